@@ -1,0 +1,42 @@
+# The two commands: `make demo` (set up, run the main job) and `make test` (set up, run every test).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+TSTAMP := $(VENV)/.installed-test
+
+.PHONY: demo test sysdeps bench clean
+
+# pycddlib (pypoman's vertex enumeration) builds against Debian's cddlib and GMP headers.
+sysdeps:
+	@if [ ! -f /usr/include/cddlib/setoper.h ] || [ ! -f /usr/include/gmp.h ]; then \
+	  if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	    echo "installing libcdd-dev libgmp-dev (apt)"; \
+	    (apt-get install -y -q libcdd-dev libgmp-dev >/dev/null 2>&1 || \
+	     (apt-get update -q >/dev/null && apt-get install -y -q libcdd-dev libgmp-dev >/dev/null)); \
+	  else \
+	    echo "need libcdd-dev and libgmp-dev (e.g. sudo apt-get install libcdd-dev libgmp-dev)"; exit 1; \
+	  fi; \
+	fi
+
+$(STAMP): pyproject.toml | sysdeps
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e .
+	touch $@
+
+$(TSTAMP): $(STAMP)
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+demo: $(STAMP)
+	$(VENV)/bin/vitl learn acc
+
+test: $(TSTAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_acc.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

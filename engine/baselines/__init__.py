@@ -1,0 +1,1 @@
+"""Baseline controllers the paper compares against (LQR; DDPG is planned)."""

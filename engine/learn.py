@@ -1,0 +1,295 @@
+"""Verification-in-the-loop learning (paper, Algorithm 1) and the X_I search (Algorithm 2).
+
+Algorithm 1 is an iterator of :class:`Iteration` records (DESIGN.md principle 7):
+each record holds ``theta``, the flowpipe of ``theta`` with its verdict, the metric
+values and the wall time.  Iteration ``i`` verifies ``theta_i``; unless that proves
+reach-avoid it draws ``p ~ U[-r, r]^d`` and verifies ``theta_i +- p``, estimates the
+gradients by central differences (eq. gradient, elementwise division)
+
+    grad s  ~=  (s(theta + p) - s(theta - p)) / (2 p)
+
+and ascends the two scores (larger is better, see :mod:`engine.metrics`):
+
+    theta <- theta + alpha w_u grad s_u + beta w_g grad s_g
+
+where ``(s_u, s_g) = (d_u, d_g)`` with weights ``(1, lambda)`` for the geometric metric
+(objective ``d_u + lambda d_g``) and ``(W(r, u), -W(r, g))`` with weights
+``(lambda, 1)`` for the Wasserstein metric (objective ``W(r, g) - lambda W(r, u)``,
+minimised).  This is the paper's ``theta - alpha grad_u + beta grad_g`` with the signs
+made explicit.  ``max_step`` optionally caps the length of one update (a trust
+region), which keeps the early iterations, where the closed loop may be unstable and
+the metrics huge, from throwing ``theta`` far away.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Iterator
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .metrics import METRICS, make_metric
+from .problem import ReachAvoidProblem
+from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, verify
+from .sets import Box
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "LearnOptions",
+    "Iteration",
+    "learn",
+    "PartitionOptions",
+    "Cell",
+    "Partition",
+    "iter_initial_set",
+    "search_initial_set",
+]
+
+
+@dataclass(frozen=True)
+class LearnOptions:
+    """Hyper-parameters of Algorithm 1.
+
+    alpha, beta: step lengths on the safety and goal scores.
+    lam: the paper's weight lambda.
+    perturbation: half-width r of p ~ U[-r, r] (a number, or one per parameter).
+    perturbation_goal: a separate half-width for the goal gradient (the paper's
+        oscillator uses 0.2 / 0.1); None shares one p (three verifications an
+        iteration instead of five).
+    max_iter: number of updates before giving up.
+    max_step: cap on |delta theta| per update (None: no cap).
+    seed: seeds theta's initialisation and the perturbations.
+    wasserstein_samples, wasserstein_cost: see :class:`engine.metrics.WassersteinMetric`.
+    """
+
+    metric: str = "geometric"
+    alpha: float = 1e-4
+    beta: float = 1e-4
+    lam: float = 1.0
+    perturbation: float | tuple[float, ...] = 1.0
+    perturbation_goal: float | tuple[float, ...] | None = None
+    max_iter: int = 200
+    max_step: float | None = None
+    seed: int = 0
+    wasserstein_samples: int = 64
+    wasserstein_cost: str = "euclidean"
+
+    def __post_init__(self):
+        if self.metric not in METRICS:
+            raise ValueError(f"unknown metric {self.metric!r} (choose from {', '.join(METRICS)})")
+        for name in ("alpha", "beta", "lam"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+        for name in ("perturbation", "perturbation_goal"):
+            v = getattr(self, name)
+            if v is not None and not np.all(np.isfinite(v) & (np.asarray(v) > 0)):
+                raise ValueError(f"{name} must be > 0, got {v}")
+        if self.max_iter < 0:
+            raise ValueError("max_iter must be >= 0")
+        if self.max_step is not None and not self.max_step > 0:
+            raise ValueError("max_step must be > 0")
+
+    def replace(self, **changes) -> "LearnOptions":
+        """A copy with ``changes``; unknown names are rejected."""
+        known = {f.name for f in fields(self)}
+        unknown = set(changes) - known
+        if unknown:
+            raise TypeError(f"unknown learning option(s): {', '.join(sorted(unknown))}")
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True, eq=False)
+class Iteration:
+    """One record of Algorithm 1: the state at ``theta`` before its update."""
+
+    index: int
+    theta: Array
+    values: dict[str, float]
+    flowpipe: Flowpipe
+    time_s: float
+    gradient: dict[str, Array] = field(default_factory=dict)
+
+    @property
+    def verdict(self) -> str:
+        return self.flowpipe.verdict
+
+    @property
+    def proved(self) -> bool:
+        return self.flowpipe.verdict == REACH_AVOID
+
+    def to_json(self) -> dict:
+        return {
+            "iteration": self.index,
+            "theta": self.theta.tolist(),
+            "metrics": self.values,
+            "verdict": self.verdict,
+            "time_s": self.time_s,
+        }
+
+
+def _fast(verify_options: AffineReachOptions | None) -> AffineReachOptions:
+    """The perturbed verifications only feed metrics: skip counterexample search there."""
+    return replace(verify_options or AffineReachOptions(), counterexample=False)
+
+
+def learn(
+    problem: ReachAvoidProblem,
+    template,
+    options: LearnOptions = LearnOptions(),
+    theta0: Array | None = None,
+    verify_options: AffineReachOptions | None = None,
+) -> Iterator[Iteration]:
+    """Algorithm 1.  Yields one :class:`Iteration` per update; stops after a proof or ``max_iter`` updates.
+
+    ``theta0`` defaults to ``U[0, 1]^d`` drawn with ``options.seed`` (the paper's
+    initialisation).  The last record is the proved one when learning succeeds.
+    """
+    rng = np.random.default_rng(options.seed)
+    d = template.size
+    theta = rng.uniform(0.0, 1.0, d) if theta0 is None else np.asarray(theta0, dtype=float).reshape(d)
+    metric = make_metric(
+        options.metric,
+        problem,
+        **(
+            {"n_samples": options.wasserstein_samples, "cost": options.wasserstein_cost}
+            if options.metric == "wasserstein"
+            else {}
+        ),
+    )
+    fast = _fast(verify_options)
+    w_u, w_g = (1.0, options.lam) if options.metric == "geometric" else (options.lam, 1.0)
+
+    def scores(th: Array) -> tuple[float, float]:
+        return metric.scores(metric.evaluate(verify(problem, template.build(th), fast)))
+
+    for i in range(options.max_iter + 1):
+        t0 = time.perf_counter()
+        fp = verify(problem, template.build(theta), verify_options)
+        values = metric.evaluate(fp)
+        if fp.verdict == REACH_AVOID or i == options.max_iter:
+            yield Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
+            return
+        r_u = np.broadcast_to(np.asarray(options.perturbation, dtype=float), (d,))
+        p = rng.uniform(-1.0, 1.0, d) * r_u
+        su_plus, sg_plus = scores(theta + p)
+        su_minus, sg_minus = scores(theta - p)
+        g_u = (su_plus - su_minus) / (2 * p)
+        if options.perturbation_goal is None:
+            g_g = (sg_plus - sg_minus) / (2 * p)
+        else:
+            r_g = np.broadcast_to(np.asarray(options.perturbation_goal, dtype=float), (d,))
+            q = rng.uniform(-1.0, 1.0, d) * r_g
+            g_g = (scores(theta + q)[1] - scores(theta - q)[1]) / (2 * q)
+        step = options.alpha * w_u * g_u + options.beta * w_g * g_g
+        if not np.all(np.isfinite(step)):
+            step = np.zeros(d)
+        norm = float(np.linalg.norm(step))
+        if options.max_step is not None and norm > options.max_step:
+            step *= options.max_step / norm
+        record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, {"u": g_u, "g": g_g})
+        theta = theta + step
+        yield record
+
+
+# ------------------------------------------------------------------ Algorithm 2
+
+
+@dataclass(frozen=True)
+class PartitionOptions:
+    """Algorithm 2 settings: ``max_depth`` rounds of doubling the partition (2^depth cells at most)."""
+
+    max_depth: int = 8
+
+    def __post_init__(self):
+        if not 0 <= self.max_depth <= 20:
+            raise ValueError("max_depth must be in 0..20")
+
+
+@dataclass(frozen=True, eq=False)
+class Cell:
+    """A cell of the X_I partition with its verdict."""
+
+    box: Box
+    verdict: str
+    depth: int
+    reason: str = ""
+
+    def to_json(self) -> dict:
+        return {"lo": self.box.lo.tolist(), "hi": self.box.hi.tolist(), "verdict": self.verdict, "depth": self.depth}
+
+
+@dataclass(frozen=True, eq=False)
+class Partition:
+    """A cover of ``X_0`` by disjoint cells: the proved ones form ``X_I``."""
+
+    cells: list[Cell]
+    x0_volume: float
+    depth: int
+    verifications: int
+
+    @property
+    def proved(self) -> list[Box]:
+        return [c.box for c in self.cells if c.verdict == REACH_AVOID]
+
+    @property
+    def proved_fraction(self) -> float:
+        return float(sum(b.volume for b in self.proved) / self.x0_volume)
+
+    @property
+    def complete(self) -> bool:
+        return all(c.verdict == REACH_AVOID for c in self.cells)
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for c in self.cells:
+            out[c.verdict] = out.get(c.verdict, 0) + 1
+        return out
+
+
+def iter_initial_set(
+    problem: ReachAvoidProblem,
+    controller,
+    options: PartitionOptions = PartitionOptions(),
+    verify_options: AffineReachOptions | None = None,
+) -> Iterator[Partition]:
+    """Algorithm 2, one :class:`Partition` per round.
+
+    Round ``r`` partitions ``X_0`` evenly into ``P = 2^r`` cells (bisecting along axis
+    ``(r - 1) mod n``) and verifies the cells not already inside a proved cell; this
+    is the paper's loop with ``X_0 <- X_0 - X_p`` for proved cells.  Stops when every
+    cell is proved (``X_I = X_0``) or after ``max_depth`` rounds.
+    """
+    if not isinstance(problem.x0, Box):
+        raise ValueError("the X_I search partitions a box-shaped X_0")
+    n = problem.system.n
+    proved: list[Cell] = []
+    frontier = [problem.x0]
+    count = 0
+    depth = 0
+    while True:
+        open_cells: list[Cell] = []
+        for box in frontier:
+            fp = verify(problem.with_x0(box), controller, verify_options)
+            count += 1
+            cell = Cell(box, fp.verdict, depth, fp.reason)
+            (proved if fp.verdict == REACH_AVOID else open_cells).append(cell)
+        yield Partition(proved + open_cells, problem.x0.volume, depth, count)
+        if not open_cells or depth >= options.max_depth:
+            return
+        axis = depth % n
+        frontier = [half for c in open_cells for half in c.box.split(axis)]
+        depth += 1
+
+
+def search_initial_set(problem, controller, options: PartitionOptions = PartitionOptions(), verify_options=None) -> Partition:
+    """Run :func:`iter_initial_set` to the end and return the final partition."""
+    last = None
+    for last in iter_initial_set(problem, controller, options, verify_options):
+        pass
+    assert last is not None
+    return last
+

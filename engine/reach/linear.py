@@ -1,0 +1,260 @@
+"""Exact reachability for affine plants under affine feedback with zero-order hold.
+
+Plant ``x' = A x + B u + c``, controller ``u = K x_k + b`` held over each period.
+Within a period, from a state ``x_k`` at its start,
+
+    x(t_k + tau) = M(tau) x_k + m(tau),   M(tau) = Phi(tau) + Gamma(tau) B K,
+                                          m(tau) = Gamma(tau) (B b + c),
+
+with ``Phi(tau) = e^{A tau}`` and ``Gamma(tau) = int_0^tau e^{A s} ds``.  Hence every
+time-point set ``X_{k+1} = M(delta) X_k + m(delta)`` is an exact affine image of the
+polytope ``X_0`` (the paper's ``X_r[t+1] = (A_d + B_d theta) X_r[t]``), kept in
+V-representation: the images of ``X_0``'s vertices.
+
+Between sampling instants the reachable set is not convex in general, and the hull
+of ``X_k`` and ``X_{k+1}`` does not enclose it.  Split the period into ``S`` sub-steps
+of length ``h``.  Along one trajectory, each coordinate on ``[tau_j, tau_j + h]``
+differs from the chord between its end points by at most ``h^2/8 max |x''|``
+(linear interpolation error), and ``x''(tau_j + s) = A e^{A s} x'(tau_j)`` gives
+
+    |x''| <= |A| e^{|A| h} |x'(tau_j)|      (elementwise; |.| of a matrix is entrywise)
+
+where ``|x'(tau_j)|`` is an affine function's modulus over ``X_k``, maximal at a vertex.
+The time-interval set of period ``k`` is therefore enclosed by
+
+    T_k = conv{ M(tau_j) X_k + m(tau_j) : j = 0..S }  +  [-E_k, E_k]
+
+which is what this module returns.  Floating point: every set is widened by
+``rho_k = rounding * (1 + max |x|)`` in the checks (about 10^4 times the rounding
+error of the vertex recursion), so that a proof survives rounding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm
+from scipy.optimize import linprog
+
+from ..problem import ReachAvoidProblem
+from ..sets import HalfSpace, Polytope
+from ..sets import intersects
+from ..simulate import dense_flow, rollout
+from .result import REACH_AVOID, UNKNOWN, UNSAFE, Flowpipe
+
+Array = NDArray[np.float64]
+
+__all__ = ["AffineReachOptions", "reach_affine"]
+
+
+@dataclass(frozen=True)
+class AffineReachOptions:
+    """Settings of the exact affine verifier.
+
+    substeps: sub-steps per period for the time-interval enclosure (error ~ 1/S^2).
+    rounding: relative outward widening that absorbs floating-point error.
+    counterexample: when a time-interval set meets the unsafe set, look for an
+        initial state whose simulated trajectory enters it (verdict ``unsafe``).
+    blowup: a state magnitude beyond which the closed loop counts as diverged; the
+        flowpipe then stops at the last sampling instant below it (verdict ``unknown``
+        unless a counterexample is found).
+    """
+
+    substeps: int = 4
+    rounding: float = 1e-9
+    counterexample: bool = True
+    blowup: float = 1e9
+
+    def __post_init__(self):
+        if self.substeps < 1:
+            raise ValueError("substeps must be >= 1")
+        if not self.rounding >= 0:
+            raise ValueError("rounding must be >= 0")
+
+
+def _corners(n: int) -> Array:
+    return np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+
+
+def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOptions = AffineReachOptions()) -> Flowpipe:
+    """Flowpipe and verdict of ``problem`` under the affine ``controller`` (exact up to rounding)."""
+    system = problem.system
+    form = system.affine
+    if form is None:
+        raise ValueError("reach_affine needs an affine plant")
+    A, B, c = form.A, form.B, form.c
+    K, b = controller.K, controller.b
+    n, H, S = system.n, problem.horizon, options.substeps
+    h = system.period / S
+
+    Phi, Gam = dense_flow(form, system.period, S)  # (S+1, n, n)
+    M = Phi + Gam @ (B @ K)  # (S+1, n, n)
+    m = Gam @ (B @ b + c)  # (S+1, n)
+
+    # Composed maps X_k = L_k X_0 + l_k.
+    L = np.empty((H + 1, n, n))
+    l = np.empty((H + 1, n))
+    L[0], l[0] = np.eye(n), 0.0
+    Md, md = M[-1], m[-1]
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(H):
+            L[k + 1] = Md @ L[k]
+            l[k + 1] = Md @ l[k] + md
+        V0 = problem.x0.vertices()  # (V, n)
+        P = np.einsum("kab,vb->kva", L, V0) + l[:, None, :]  # (H+1, V, n) time-point vertices
+        size = np.abs(P).reshape(H + 1, -1).max(axis=1)
+    diverged = ~(size <= options.blowup)
+    H_full = H
+    if diverged.any():
+        # Keep the periods whose start and end states stay below the blow-up bound.
+        H = max(0, int(np.argmax(diverged)) - 1)
+        L, l, P = L[: H + 1], l[: H + 1], P[: H + 1]
+    Pk = P[:-1]
+    Q = np.einsum("jab,kvb->kjva", M, Pk) + m[None, :, None, :]  # (H, S+1, V, n)
+    U = Pk @ K.T + b  # (H, V, m_u)
+    xdot = Q @ A.T + (U @ B.T + c)[:, None]  # x'(tau_j) per vertex
+    growth = np.abs(A) @ expm(np.abs(A) * h) * (1 + 1e-12)
+    dmax = np.abs(xdot[:, :-1]).max(axis=2)  # (H, S, n)
+    E = (h * h / 8.0) * np.einsum("ab,kjb->kja", growth, dmax).max(axis=1)  # (H, n)
+    V = len(V0)
+    scale = 1.0 + np.abs(Q).reshape(H, (S + 1) * V * n).max(axis=1, initial=0.0)
+    rho_pt = options.rounding * (1.0 + size[: H + 1])
+    r = E + (options.rounding * scale)[:, None]  # (H, n)
+
+    corners = _corners(n)
+    tube_pts = Q.reshape(H, -1, 1, n) + corners[None, None] * r[:, None, None, :]
+    tube_pts = tube_pts.reshape(H, (S + 1) * V * len(corners), n)
+
+    time_point_sets = [Polytope(P[k]) for k in range(H + 1)]
+    time_interval_sets = [Polytope(tube_pts[k]) for k in range(H)]
+    controls = np.stack([U.min(axis=1, initial=np.inf), U.max(axis=1, initial=-np.inf)], axis=-1)  # (H, m, 2)
+
+    unsafe_step = _first_unsafe(problem.unsafe, tube_pts, time_interval_sets)
+    goal_step = _first_goal(problem.goal, P, rho_pt)
+
+    cex = None
+    if unsafe_step is None and goal_step is not None and H == H_full:
+        verdict = REACH_AVOID
+        reason = (
+            f"proved: no time-interval set meets the unsafe set over {H} periods, "
+            f"and every state is in the goal at step {goal_step} (t = {goal_step * system.period:.4g})"
+        )
+    elif unsafe_step is not None:
+        if options.counterexample:
+            cex = _counterexample(problem, controller, M, m, P, unsafe_step)
+        if cex is not None:
+            x0, t_hit = cex
+            verdict = UNSAFE
+            reason = (
+                f"counterexample: the trajectory from x0 = {np.array2string(x0, precision=6)} "
+                f"enters the unsafe set at t = {t_hit:.4g}"
+            )
+            cex = x0
+        else:
+            verdict = UNKNOWN
+            reason = (
+                f"the time-interval set of period {unsafe_step} "
+                f"(t in [{unsafe_step * system.period:.4g}, {(unsafe_step + 1) * system.period:.4g}]) "
+                f"meets the unsafe set; no counterexample found"
+            )
+    elif H < H_full:
+        verdict = UNKNOWN
+        reason = (
+            f"the closed loop diverges: states exceed {options.blowup:.3g} after period {H} "
+            f"of {H_full}"
+        )
+    else:
+        verdict = UNKNOWN
+        reason = f"safe over {H} periods, but no time-point set lies inside the goal"
+    return Flowpipe(
+        time_point_sets=time_point_sets,
+        time_interval_sets=time_interval_sets,
+        controls=controls,
+        verdict=verdict,
+        reason=reason,
+        period=system.period,
+        counterexample=cex,
+        goal_step=goal_step,
+        unsafe_step=unsafe_step,
+        maps=L,
+        offsets=l,
+        info={"error_radius": E, "substeps": S},
+    )
+
+
+def _first_unsafe(unsafe, tube_pts: Array, tube_sets: list[Polytope]) -> int | None:
+    """First period whose enclosure meets ``unsafe`` (vectorised where the set allows)."""
+    if isinstance(unsafe, HalfSpace):
+        hit = (tube_pts @ unsafe.a).min(axis=1) <= unsafe.b
+        idx = np.flatnonzero(hit)
+        return int(idx[0]) if idx.size else None
+    lo, hi = unsafe.bounds()
+    near = np.all((tube_pts.max(axis=1) >= lo) & (tube_pts.min(axis=1) <= hi), axis=1)
+    for k in np.flatnonzero(near):
+        if intersects(tube_sets[k], unsafe):
+            return int(k)
+    return None
+
+
+def _first_goal(goal, P: Array, rho: Array) -> int | None:
+    """First sampling instant at which every vertex lies in ``goal`` with margin ``rho``."""
+    A, b = goal.halfspaces()
+    norms = np.linalg.norm(A, axis=1)
+    slack = b[None, None, :] - P @ A.T - rho[:, None, None] * norms  # (H+1, V, rows)
+    ok = np.all(slack >= 0, axis=(1, 2))
+    idx = np.flatnonzero(ok)
+    return int(idx[0]) if idx.size else None
+
+
+def _counterexample(problem, controller, M, m, P, unsafe_step: int, fine: int = 8):
+    """An initial state whose simulated trajectory enters the unsafe set, with the time it does.
+
+    Candidates: along a fine grid in each flagged period, the state of ``X_0`` that goes
+    deepest into the unsafe set (a vertex for a half-space, a linear program otherwise,
+    both exact because the state at a fixed time is affine in the initial state).  Each
+    candidate is then confirmed by an independent dense simulation.
+    """
+    system, unsafe = problem.system, problem.unsafe
+    H = problem.horizon
+    V0 = problem.x0.vertices()
+    Phi, Gam = dense_flow(system.affine, system.period, fine)
+    Mf = Phi + Gam @ (system.affine.B @ controller.K)
+    mf = Gam @ (system.affine.B @ controller.b + system.affine.c)
+    A_u, b_u = unsafe.halfspaces()
+    A_u = A_u / np.linalg.norm(A_u, axis=1, keepdims=True)
+    b_u = b_u / np.linalg.norm(unsafe.halfspaces()[0], axis=1)
+    candidates: list[Array] = []
+    for k in range(unsafe_step, min(H, unsafe_step + 3)):
+        # Points of every vertex trajectory at fine times: affine in the vertex weights.
+        pts = np.einsum("jab,vb->jva", Mf, P[k]) + mf[:, None, :]  # (fine+1, V, n)
+        depth = (pts @ A_u.T - b_u).max(axis=2)  # (fine+1, V): < 0 means inside
+        j, v = np.unravel_index(np.argmin(depth), depth.shape)
+        if depth[j, v] < 0:
+            candidates.append(V0[v])
+            break
+        if isinstance(unsafe, HalfSpace):
+            continue
+        for j in range(fine + 1):
+            # min t  s.t.  A_u (sum_v w_v pts[j, v]) - b_u <= t,  w in the simplex.
+            Vj = pts[j]
+            nv = len(Vj)
+            cobj = np.r_[np.zeros(nv), 1.0]
+            A_ub = np.hstack([A_u @ Vj.T, -np.ones((len(b_u), 1))])
+            res = linprog(
+                cobj, A_ub=A_ub, b_ub=b_u, A_eq=np.r_[np.ones(nv), 0.0][None], b_eq=[1.0],
+                bounds=[(0, None)] * nv + [(None, None)], method="highs",
+            )
+            if res.status == 0 and res.x[-1] < 0:
+                candidates.append(res.x[:nv] @ V0)
+                break
+        if candidates:
+            break
+    for x0 in candidates:
+        steps = min(H, unsafe_step + 3)
+        traj = rollout(system, controller, x0[None], steps, substeps=40)
+        inside = problem.unsafe.contains_points(traj.states[0])
+        if inside.any():
+            return x0, float(traj.times[np.argmax(inside)])
+    return None

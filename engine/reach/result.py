@@ -1,0 +1,92 @@
+"""Flowpipes and verdicts: what every verifier returns (DESIGN.md principle 5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..sets import Polytope
+
+Array = NDArray[np.float64]
+
+REACH_AVOID = "reach-avoid"
+UNSAFE = "unsafe"
+UNKNOWN = "unknown"
+VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN)
+
+__all__ = ["Flowpipe", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS"]
+
+
+@dataclass(frozen=True, eq=False)
+class Flowpipe:
+    """Over-approximation of the closed loop's reachable states over a horizon.
+
+    ``time_point_sets[k]`` encloses every state at the sampling instant ``k * period``
+    (``k = 0 .. horizon``); ``time_interval_sets[k]`` encloses every state during the
+    ``k``-th control period ``[k * period, (k + 1) * period]`` (``k = 0 .. horizon-1``).
+    ``controls[k]`` bounds the control input of period ``k`` as ``(lo, hi)`` rows.
+
+    ``verdict`` is one of ``reach-avoid`` (proved), ``unsafe`` (a simulated trajectory
+    from ``counterexample`` enters the unsafe set) or ``unknown``, with a ``reason``.
+    ``goal_step`` is the first sampling instant whose set lies inside the goal;
+    ``unsafe_step`` the first period whose time-interval set meets the unsafe set.
+
+    ``maps`` / ``offsets`` (shape (horizon+1, n, n) and (horizon+1, n)), when present,
+    give each time-point set as the affine image ``maps[k] @ x0 + offsets[k]`` of
+    the initial set: :meth:`push` moves points of ``X_0`` along the flow with them.
+    """
+
+    time_point_sets: list[Polytope]
+    time_interval_sets: list[Polytope]
+    controls: Array
+    verdict: str
+    reason: str
+    period: float
+    counterexample: Array | None = None
+    goal_step: int | None = None
+    unsafe_step: int | None = None
+    maps: Array | None = None
+    offsets: Array | None = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def horizon(self) -> int:
+        return len(self.time_interval_sets)
+
+    @property
+    def proved(self) -> bool:
+        return self.verdict == REACH_AVOID
+
+    @property
+    def last(self) -> Polytope:
+        return self.time_point_sets[-1]
+
+    def push(self, points: Array, step: int | None = None) -> Array:
+        """Images at sampling instant ``step`` (default: the last) of points of ``X_0``."""
+        if self.maps is None:
+            raise NotImplementedError("this flowpipe carries no point map")
+        k = self.horizon if step is None else step
+        return np.asarray(points, dtype=float) @ self.maps[k].T + self.offsets[k]
+
+    def push_all(self, points: Array) -> Array:
+        """Images of points of ``X_0`` at every sampling instant, shape (horizon+1, N, n)."""
+        if self.maps is None:
+            raise NotImplementedError("this flowpipe carries no point map")
+        return np.einsum("kab,nb->kna", self.maps, np.asarray(points, dtype=float)) + self.offsets[:, None, :]
+
+    def to_json(self) -> dict:
+        """The ``vitl verify --json`` object: verdict, reason and every set's vertices."""
+        return {
+            "verdict": self.verdict,
+            "reason": self.reason,
+            "period": self.period,
+            "horizon": self.horizon,
+            "goal_step": self.goal_step,
+            "unsafe_step": self.unsafe_step,
+            "counterexample": None if self.counterexample is None else self.counterexample.tolist(),
+            "controls": self.controls.tolist(),
+            "time_point_sets": [s.vertices().tolist() for s in self.time_point_sets],
+            "time_interval_sets": [s.vertices().tolist() for s in self.time_interval_sets],
+        }

@@ -1,0 +1,83 @@
+"""Scenes: a reach-avoid problem with its controller template and tuned defaults.
+
+A scene is a small declarative module (DESIGN.md principle 8) that defines
+``make_scene() -> Scene``.  :func:`load_scene_file` loads a user's scene file with
+errors that name the file and the problem.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .learn import LearnOptions, PartitionOptions
+from .problem import ReachAvoidProblem
+from .reach import AffineReachOptions
+
+__all__ = ["Scene", "SceneError", "load_scene_file"]
+
+
+class SceneError(ValueError):
+    """A scene could not be found or loaded."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything ``vitl`` needs to learn and verify one benchmark.
+
+    ``learn_defaults`` maps a metric name to the scene's tuned :class:`LearnOptions`.
+    """
+
+    name: str
+    title: str
+    problem: ReachAvoidProblem
+    template: object
+    learn_defaults: dict[str, LearnOptions] = field(default_factory=dict)
+    verify_options: AffineReachOptions = AffineReachOptions()
+    partition_options: PartitionOptions = PartitionOptions()
+    description: str = ""
+    default_metric: str = "geometric"
+
+    def __post_init__(self):
+        if self.template.n != self.problem.system.n:
+            raise SceneError(
+                f"scene {self.name!r}: controller template takes {self.template.n} states, "
+                f"the plant has {self.problem.system.n}"
+            )
+
+    def learn_options(self, metric: str | None = None, **overrides) -> LearnOptions:
+        """The scene's defaults for ``metric`` with ``overrides`` applied (unknown keys rejected)."""
+        metric = metric or self.default_metric
+        base = self.learn_defaults.get(metric, LearnOptions(metric=metric))
+        return base.replace(metric=metric, **overrides)
+
+
+def load_scene_file(path: str | Path) -> Scene:
+    """Import a scene module from ``path`` and call its ``make_scene()``."""
+    p = Path(path)
+    if not p.is_file():
+        raise SceneError(f"scene file {p} does not exist")
+    mod_name = f"vitl_user_scene_{abs(hash(str(p.resolve())))}"
+    spec = importlib.util.spec_from_file_location(mod_name, p)
+    if spec is None or spec.loader is None:
+        raise SceneError(f"scene file {p} is not a Python module")
+    module = importlib.util.module_from_spec(spec)
+    try:
+        sys.modules[mod_name] = module
+        spec.loader.exec_module(module)
+    except Exception as exc:  # the user's code: report, never crash
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        raise SceneError(f"scene file {p} failed to load: {type(exc).__name__}: {exc} (line {where.lineno})") from exc
+    make = getattr(module, "make_scene", None)
+    if not callable(make):
+        raise SceneError(f"scene file {p} defines no make_scene() function")
+    try:
+        scene = make()
+    except Exception as exc:
+        raise SceneError(f"scene file {p}: make_scene() failed: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(scene, Scene):
+        raise SceneError(f"scene file {p}: make_scene() returned {type(scene).__name__}, not a Scene")
+    return scene

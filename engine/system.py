@@ -1,0 +1,91 @@
+"""Plants under zero-order-hold control.
+
+A plant is ``x' = f(x, u)`` with the control held constant over each period
+``[k delta, (k+1) delta]``.  ``f`` is written once against a numeric namespace
+``ops`` (DESIGN.md principle 2): :data:`FLOAT_OPS` evaluates it on numpy arrays
+(simulation); the verifiers pass their own number types.  A plant that is affine,
+``x' = A x + B u + c``, says so with :class:`AffineForm`; the exact verifier uses
+it, everything else uses ``f``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm
+
+Array = NDArray[np.float64]
+
+FLOAT_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt)
+"""Numeric namespace for float evaluation of a dynamics function."""
+
+Dynamics = Callable[[Array, Array, SimpleNamespace], Array]
+
+
+@dataclass(frozen=True)
+class AffineForm:
+    """``x' = A x + B u + c``."""
+
+    A: Array
+    B: Array
+    c: Array
+
+    def __post_init__(self):
+        A = np.atleast_2d(np.asarray(self.A, dtype=float))
+        B = np.asarray(self.B, dtype=float).reshape(A.shape[0], -1)
+        c = np.asarray(self.c, dtype=float).reshape(A.shape[0])
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "c", c)
+
+    def flow_matrices(self, t: float) -> tuple[Array, Array]:
+        """``(Phi(t), Gamma(t))`` with ``Phi = e^{A t}``, ``Gamma = int_0^t e^{A s} ds``.
+
+        The state after time ``t`` from ``x`` under constant input ``w = B u + c`` is
+        ``Phi x + Gamma w``.  Both come from one exponential of the augmented matrix
+        ``[[A, I], [0, 0]] t``.
+        """
+        n = self.A.shape[0]
+        aug = np.zeros((2 * n, 2 * n))
+        aug[:n, :n] = self.A
+        aug[:n, n:] = np.eye(n)
+        E = expm(aug * t)
+        return E[:n, :n], E[:n, n:]
+
+
+@dataclass(frozen=True)
+class System:
+    """A plant: state dimension ``n``, input dimension ``m``, control period ``period``.
+
+    ``dynamics(x, u, ops)`` takes ``x`` of shape (..., n) and ``u`` of shape (..., m)
+    and returns ``x'`` of shape (..., n).
+    """
+
+    n: int
+    m: int
+    period: float
+    dynamics: Dynamics
+    affine: AffineForm | None = None
+    state_names: tuple[str, ...] = field(default=())
+    state_units: tuple[str, ...] = field(default=())
+
+    def __post_init__(self):
+        if self.period <= 0:
+            raise ValueError("control period must be positive")
+        if not self.state_names:
+            object.__setattr__(self, "state_names", tuple(f"x{i + 1}" for i in range(self.n)))
+        if not self.state_units:
+            object.__setattr__(self, "state_units", ("",) * self.n)
+
+    def f(self, x: Array, u: Array) -> Array:
+        """Float evaluation of the dynamics."""
+        return self.dynamics(np.asarray(x, dtype=float), np.asarray(u, dtype=float), FLOAT_OPS)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Axis labels such as ``s [m]``."""
+        return tuple(f"{n} [{u}]" if u else n for n, u in zip(self.state_names, self.state_units))

@@ -1,0 +1,32 @@
+"""Benchmark scenes and their registry.
+
+``get_scene("acc")`` builds a registered scene; ``get_scene("path/to/file.py")``
+loads a user's scene file (a module with ``make_scene() -> engine.scene.Scene``).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from engine.scene import Scene, SceneError, load_scene_file
+
+REGISTRY: dict[str, str] = {
+    "acc": "scenes.acc",
+}
+"""Scene name -> module defining ``make_scene()``."""
+
+__all__ = ["REGISTRY", "get_scene", "list_scenes"]
+
+
+def get_scene(name: str) -> Scene:
+    """A registered scene by name, or a scene file by path (``*.py``)."""
+    if name.endswith(".py") or "/" in name:
+        return load_scene_file(name)
+    if name not in REGISTRY:
+        raise SceneError(f"unknown scene {name!r} (known: {', '.join(sorted(REGISTRY))}; or give a path to a .py file)")
+    return importlib.import_module(REGISTRY[name]).make_scene()
+
+
+def list_scenes() -> list[Scene]:
+    """Every registered scene, in name order."""
+    return [get_scene(n) for n in sorted(REGISTRY)]

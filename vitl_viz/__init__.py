@@ -1,0 +1,1 @@
+"""vitl's user-facing layer: the ``vitl`` command line (and, next, the viser viewer)."""

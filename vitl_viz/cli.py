@@ -1,0 +1,279 @@
+"""``vitl``: headless learning, verification and simulation.
+
+Exit status: 0 success (for ``verify``: reach-avoid proved), 1 not proved /
+learning stopped without a proof, 2 bad input (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK, EXIT_NOT_PROVED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+
+class BadInput(Exception):
+    """Raised for anything the user can fix; printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse prints usage too)
+        raise BadInput(f"{self.prog}: {message}")
+
+
+# ------------------------------------------------------------------- helpers
+
+
+def _scene(name: str):
+    from engine.scene import SceneError
+    from scenes import get_scene
+
+    try:
+        return get_scene(name)
+    except SceneError as exc:
+        raise BadInput(str(exc)) from exc
+
+
+def _parse_theta(text: str, size: int) -> np.ndarray:
+    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    try:
+        theta = np.array([float(p) for p in parts])
+    except ValueError as exc:
+        raise BadInput(f"--theta must be comma-separated numbers, got {text!r}") from exc
+    if theta.size != size:
+        raise BadInput(f"--theta needs {size} numbers for this scene's controller, got {theta.size}")
+    if not np.all(np.isfinite(theta)):
+        raise BadInput(f"--theta must be finite numbers, got {text!r}")
+    return theta
+
+
+def _controller(args, scene):
+    from engine.controllers import ControllerError, load_controller
+
+    if (args.theta is None) == (args.controller is None):
+        raise BadInput("give exactly one of --theta a,b,... or --controller FILE.json")
+    try:
+        if args.theta is not None:
+            return scene.template.build(_parse_theta(args.theta, scene.template.size))
+        ctrl = load_controller(args.controller)
+    except ControllerError as exc:
+        raise BadInput(str(exc)) from exc
+    if ctrl.n != scene.problem.system.n or ctrl.m != scene.problem.system.m:
+        raise BadInput(
+            f"controller maps {ctrl.n} states to {ctrl.m} inputs; scene {scene.name!r} has "
+            f"{scene.problem.system.n} states and {scene.problem.system.m} inputs"
+        )
+    return ctrl
+
+
+def _problem(args, scene):
+    if getattr(args, "horizon", None) is None:
+        return scene.problem
+    if args.horizon < 1:
+        raise BadInput(f"--horizon must be at least 1, got {args.horizon}")
+    return scene.problem.with_horizon(args.horizon)
+
+
+def _fmt_values(values: dict[str, float]) -> str:
+    return "  ".join(f"{k}={v:+.4e}" for k, v in values.items())
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+# ------------------------------------------------------------------ commands
+
+
+def cmd_scenes(args) -> int:
+    from scenes import list_scenes
+
+    for sc in list_scenes():
+        p = sc.problem
+        print(f"{sc.name:<12} {sc.title}  [{p.system.n} states, horizon {p.horizon}, period {p.system.period} s]")
+    return EXIT_OK
+
+
+def cmd_verify(args) -> int:
+    scene = _scene(args.scene)
+    ctrl = _controller(args, scene)
+    problem = _problem(args, scene)
+    from engine.reach import verify
+
+    fp = verify(problem, ctrl, scene.verify_options)
+    if args.json:
+        print(json.dumps(fp.to_json()))
+    else:
+        print(f"{fp.verdict}: {fp.reason}")
+    return EXIT_OK if fp.proved else EXIT_NOT_PROVED
+
+
+def cmd_simulate(args) -> int:
+    scene = _scene(args.scene)
+    ctrl = _controller(args, scene)
+    problem = _problem(args, scene)
+    if args.n < 1:
+        raise BadInput(f"--n must be at least 1, got {args.n}")
+    from engine.simulate import simulate
+
+    res = simulate(problem, ctrl, n=args.n, seed=args.seed)
+    if args.json:
+        print(json.dumps(res.to_json()))
+    else:
+        print(f"{args.n} simulations, horizon {problem.horizon}: safe rate {_pct(res.safe_rate)}, goal rate {_pct(res.goal_rate)}")
+    return EXIT_OK
+
+
+def _summary_table(rows: list[tuple]) -> str:
+    head = ("method", "iterations", "safe rate", "goal rate", "verified", "X_I fraction", "time")
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def cmd_learn(args) -> int:
+    scene = _scene(args.scene)
+    overrides = {"seed": args.seed}
+    if args.max_iter is not None:
+        if args.max_iter < 0:
+            raise BadInput(f"--max-iter must be >= 0, got {args.max_iter}")
+        overrides["max_iter"] = args.max_iter
+    try:
+        options = scene.learn_options(args.metric, **overrides)
+    except (ValueError, TypeError) as exc:
+        raise BadInput(str(exc)) from exc
+    if args.out is not None:
+        _check_writable(args.out)
+    from engine.pipeline import run_learning
+
+    quiet = args.quiet
+    print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, seed {options.seed}, horizon {scene.problem.horizon}")
+
+    def on_iteration(it):
+        if not quiet:
+            theta = ", ".join(f"{t:.4f}" for t in it.theta)
+            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
+
+    def on_partition(part):
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
+        print(f"X_I search: depth {part.depth}, {len(part.cells)} cells ({counts}), proved fraction {part.proved_fraction:.3f}", flush=True)
+
+    result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
+    final = result.final
+    print(f"{final.verdict}: {final.flowpipe.reason}")
+    print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
+    row = (
+        f"ours ({options.metric})",
+        final.index if final.proved else f"> {final.index}",
+        _pct(result.simulation.safe_rate),
+        _pct(result.simulation.goal_rate),
+        final.verdict,
+        f"{result.partition.proved_fraction:.3f}",
+        f"{result.time_s:.2f} s",
+    )
+    print(_summary_table([row]))
+    if args.out is not None:
+        Path(args.out).write_text(json.dumps(result.to_json(), indent=1))
+        print(f"wrote {args.out}")
+    return EXIT_OK if final.proved else EXIT_NOT_PROVED
+
+
+def cmd_lqr(args) -> int:
+    scene = _scene(args.scene)
+    if scene.problem.system.affine is None:
+        raise BadInput(f"scene {scene.name!r} has a nonlinear plant; the LQR baseline needs an affine one")
+    from engine.baselines.lqr import lqr_controller
+    from engine.learn import search_initial_set
+    from engine.reach import verify
+    from engine.simulate import simulate
+
+    ctrl = lqr_controller(scene.problem)
+    fp = verify(scene.problem, ctrl, scene.verify_options)
+    sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
+    part = search_initial_set(scene.problem, ctrl, scene.partition_options, scene.verify_options)
+    print(f"controller: {ctrl.describe(scene.problem.system.state_names)}")
+    print(f"{fp.verdict}: {fp.reason}")
+    print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), fp.verdict, f"{part.proved_fraction:.3f}", "-")]))
+    if args.out is not None:
+        _check_writable(args.out)
+        Path(args.out).write_text(json.dumps(ctrl.to_json()))
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _check_writable(path: str) -> None:
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise BadInput(f"cannot write {path}: folder {parent} does not exist")
+
+
+# ---------------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="vitl", description="Verification-in-the-loop control learning.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sub.add_parser("scenes", help="list the registered scenes").set_defaults(func=cmd_scenes)
+
+    def controller_args(sp):
+        sp.add_argument("scene", help="scene name (see `vitl scenes`) or path to a scene .py file")
+        sp.add_argument("--theta", help="controller parameters, comma-separated (the scene's template)")
+        sp.add_argument("--controller", help="controller JSON file ({'type': 'linear', 'K': ..., 'b': ...}) or a learn result")
+        sp.add_argument("--horizon", type=int, help="number of control periods (default: the scene's)")
+
+    sp = sub.add_parser("learn", help="learn a controller (Algorithm 1), then search X_I (Algorithm 2)")
+    sp.add_argument("scene", help="scene name or path to a scene .py file")
+    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--max-iter", type=int, default=None)
+    sp.add_argument("--out", help="write the result JSON here")
+    sp.add_argument("--quiet", action="store_true", help="no per-iteration lines")
+    sp.set_defaults(func=cmd_learn)
+
+    sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")
+    controller_args(sp)
+    sp.add_argument("--json", action="store_true", help="print the flowpipe as one JSON object")
+    sp.set_defaults(func=cmd_verify)
+
+    sp = sub.add_parser("simulate", help="safe and goal rates of random simulations")
+    controller_args(sp)
+    sp.add_argument("--n", type=int, default=500)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (affine scenes)")
+    sp.add_argument("scene")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--out", help="write the LQR controller JSON here")
+    sp.set_defaults(func=cmd_lqr)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except BadInput as exc:
+        print(f"vitl: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("vitl: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return EXIT_OK
+    except Exception as exc:  # a bug: say so in one line; VITL_DEBUG=1 shows the traceback
+        if os.environ.get("VITL_DEBUG"):
+            raise
+        print(f"vitl: internal error: {type(exc).__name__}: {exc} (set VITL_DEBUG=1 for a traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())
