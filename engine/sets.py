@@ -266,8 +266,27 @@ class Polytope:
         return Box(*self.bounds())
 
     def contains_points(self, x: ArrayLike, tol: float = 1e-12) -> NDArray[np.bool_]:
-        A, b = self.halfspaces()
-        return np.all(np.asarray(x, dtype=float) @ A.T <= b + tol, axis=-1)
+        """Points within ``tol`` of the polytope (per inequality; for flat ones, of its affine hull)."""
+        x = np.asarray(x, dtype=float)
+        if self._hull is not None:
+            A, b = self.halfspaces()
+            return np.all(x @ A.T <= b + tol, axis=-1)
+        # Flat: coordinates in the polytope's affine hull, residual orthogonal to it.
+        c = self._points.mean(axis=0)
+        _, sv, vt = np.linalg.svd(self._points - c, full_matrices=False)
+        basis = vt[sv > 1e-12 * max(1.0, sv.max(initial=0.0))]
+        d = x.reshape(-1, self.dim) - c
+        coords = d @ basis.T
+        resid = np.linalg.norm(d - coords @ basis, axis=1)
+        ok = resid <= tol
+        if basis.shape[0] == 0:
+            return ok.reshape(x.shape[:-1])
+        pc = (self._points - c) @ basis.T
+        if basis.shape[0] == 1:
+            inside = (coords[:, 0] >= pc.min() - tol) & (coords[:, 0] <= pc.max() + tol)
+        else:
+            inside = Polytope(pc).contains_points(coords, tol)
+        return (ok & inside).reshape(x.shape[:-1])
 
     def affine_image(self, M: ArrayLike, m: ArrayLike) -> "Polytope":
         """``{M x + m : x in P}`` (exact: the hull of the vertex images)."""
