@@ -124,7 +124,7 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     r = E + (options.rounding * scale)[:, None]  # (H, n)
 
     corners = _corners(n)
-    tube_pts = Q.reshape(H, -1, 1, n) + corners[None, None] * r[:, None, None, :]
+    tube_pts = Q.reshape(H, (S + 1) * V, 1, n) + corners[None, None] * r[:, None, None, :]
     tube_pts = tube_pts.reshape(H, (S + 1) * V * len(corners), n)
 
     time_point_sets = [Polytope(P[k]) for k in range(H + 1)]

@@ -1,0 +1,97 @@
+"""Algorithm 1 and 2 on ACC end to end, with real verification and simulation."""
+
+import numpy as np
+import pytest
+
+from engine.baselines.lqr import lqr_controller
+from engine.controllers import LinearController
+from engine.learn import LearnOptions, PartitionOptions, iter_initial_set, learn, search_initial_set
+from engine.reach import REACH_AVOID, UNSAFE, verify
+from engine.simulate import simulate
+
+
+@pytest.mark.parametrize("metric", ["geometric", "wasserstein"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_learning_proves_acc(acc, metric, seed):
+    records = list(learn(acc.problem, acc.template, acc.learn_options(metric, seed=seed), verify_options=acc.verify_options))
+    final = records[-1]
+    assert final.proved, f"{metric} seed {seed}: {final.flowpipe.reason}"
+    assert [r.index for r in records] == list(range(len(records)))
+    assert all(not r.proved for r in records[:-1])
+    # the record's verdict is an independent re-verification's verdict
+    ctrl = acc.template.build(final.theta)
+    assert verify(acc.problem, ctrl).verdict == REACH_AVOID
+    sim = simulate(acc.problem, ctrl, n=500, seed=seed)
+    assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
+    assert set(final.values) == ({"d_u", "d_g"} if metric == "geometric" else {"W_u", "W_g"})
+
+
+def test_learning_is_reproducible(acc):
+    a = [r.theta for r in learn(acc.problem, acc.template, acc.learn_options(seed=5, max_iter=10))]
+    b = [r.theta for r in learn(acc.problem, acc.template, acc.learn_options(seed=5, max_iter=10))]
+    assert np.array_equal(np.array(a), np.array(b))
+
+
+def test_learning_stops_at_max_iter(acc):
+    records = list(learn(acc.problem, acc.template, acc.learn_options(seed=0, max_iter=3)))
+    assert len(records) == 4 and not records[-1].proved
+
+
+def test_update_follows_the_paper_rule(acc):
+    """theta_{i+1} - theta_i equals alpha grad s_u + lambda beta grad s_g (no trust-region clip here)."""
+    opts = acc.learn_options("geometric", seed=1, max_iter=2, max_step=None, alpha=1e-7, beta=2e-7, lam=0.5)
+    recs = list(learn(acc.problem, acc.template, opts))
+    g = recs[0].gradient
+    expected = recs[0].theta + 1e-7 * g["u"] + 0.5 * 2e-7 * g["g"]
+    assert np.allclose(recs[1].theta, expected)
+
+
+def test_options_reject_unknown_and_bad_values(acc):
+    with pytest.raises(TypeError, match="unknown learning option"):
+        acc.learn_options(alpah=1.0)
+    with pytest.raises(ValueError):
+        LearnOptions(metric="manhattan")
+    with pytest.raises(ValueError):
+        LearnOptions(alpha=float("nan"))
+    with pytest.raises(ValueError):
+        LearnOptions(perturbation=0.0)
+
+
+def test_lqr_baseline_matches_paper_and_is_not_proved(acc):
+    ctrl = lqr_controller(acc.problem)
+    assert np.allclose(ctrl.K, [[0.3162, -0.6789]], atol=1e-4)
+    assert ctrl.b[0] == pytest.approx(-12.3, abs=0.05)
+    fp = verify(acc.problem, ctrl)
+    assert fp.verdict == UNSAFE
+    sim = simulate(acc.problem, ctrl, n=500)
+    assert sim.safe_rate < 1.0
+
+
+def test_initial_set_search_partial_proof(acc):
+    """A controller proved on part of X_0 only: the cells cover X_0, and proved cells are real proofs."""
+    ctrl = LinearController([[0.4658, -1.5]])  # brakes too late from the fast, close corner of X_0
+    assert verify(acc.problem, ctrl).verdict != REACH_AVOID
+    rounds = list(iter_initial_set(acc.problem, ctrl, PartitionOptions(max_depth=6)))
+    part = rounds[-1]
+    assert [r.depth for r in rounds] == list(range(len(rounds)))
+    vols = sum(c.box.volume for c in part.cells)
+    assert vols == pytest.approx(acc.problem.x0.volume)
+    assert 0.0 < part.proved_fraction < 1.0
+    fractions = [r.proved_fraction for r in rounds]
+    assert fractions == sorted(fractions)  # X_I only grows
+    for box in part.proved:
+        sub = acc.problem.with_x0(box)
+        assert verify(sub, ctrl).verdict == REACH_AVOID
+        sim = simulate(sub, ctrl, n=100)
+        assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
+    # cells are pairwise disjoint (interiors)
+    boxes = [c.box for c in part.cells]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            overlap = np.minimum(a.hi, b.hi) - np.maximum(a.lo, b.lo)
+            assert np.any(overlap <= 1e-12)
+
+
+def test_initial_set_search_full_proof_is_one_cell(acc):
+    part = search_initial_set(acc.problem, LinearController([[0.868, -3.035]]))
+    assert part.complete and part.proved_fraction == 1.0 and len(part.cells) == 1
