@@ -36,6 +36,7 @@ __all__ = [
     "Polytope",
     "SetError",
     "intersects",
+    "intersection",
     "contains",
     "intersection_volume",
     "distance",
@@ -473,20 +474,30 @@ def contains(outer: AnySet, inner: AnySet, margin: float = 0.0) -> bool:
     return bool(np.all(V @ A.T <= b - margin))
 
 
-def intersection_volume(p: AnySet, q: AnySet) -> float:
-    """Volume (area in 2-D) of ``p ∩ q``."""
+def intersection(p: AnySet, q: AnySet) -> Polytope | None:
+    """``p ∩ q`` as a polytope (``None`` when empty); at least one set must be bounded."""
     if not intersects(p, q):
-        return 0.0
+        return None
     if p.dim == 2:
         w = window(p, q)
-        return float(shapely_of(p, w).intersection(shapely_of(q, w)).area)
+        geom = shapely_of(p, w).intersection(shapely_of(q, w))
+        if geom.is_empty:
+            return None
+        import shapely
+
+        return Polytope(shapely.get_coordinates(geom))
     A1, b1 = p.halfspaces()
     A2, b2 = q.halfspaces()
     try:
-        inter = Polytope.from_halfspaces(np.vstack([A1, A2]), np.concatenate([b1, b2]))
+        return Polytope.from_halfspaces(np.vstack([A1, A2]), np.concatenate([b1, b2]))
     except SetError:
-        return 0.0
-    return inter.volume
+        return None
+
+
+def intersection_volume(p: AnySet, q: AnySet) -> float:
+    """Volume (area in 2-D) of ``p ∩ q``."""
+    inter = intersection(p, q)
+    return 0.0 if inter is None else inter.volume
 
 
 def distance(p: AnySet, q: AnySet) -> float:

@@ -5,7 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from engine.sets import Box, HalfSpace, Polytope, SetError, contains, distance, intersection_volume, intersects
+from engine.sets import (
+    Box,
+    HalfSpace,
+    Polytope,
+    SetError,
+    contains,
+    distance,
+    intersection,
+    intersection_volume,
+    intersects,
+)
 
 
 def test_box_basics():
@@ -107,3 +117,13 @@ def test_sampling_is_uniform_and_fixed():
     assert np.array_equal(x, tri.sample(4096, seed=3))
     b = Box([0, 0], [2, 1]).sample(1000, seed=0)
     assert np.allclose(b.mean(axis=0), [1, 0.5], atol=0.01)
+
+
+def test_intersection_sets():
+    inter = intersection(Box([0, 0], [2, 2]), HalfSpace([1, 1], 2))  # triangle below x + y = 2
+    assert inter.volume == pytest.approx(2.0)
+    assert len(inter.vertices()) == 3
+    assert intersection(Box([0, 0], [1, 1]), Box([2, 2], [3, 3])) is None
+    cube = intersection(Box([0, 0, 0], [2, 2, 2]).to_polytope(), Box([1, 1, 1], [3, 3, 3]))
+    assert cube.volume == pytest.approx(1.0)
+    assert np.allclose(cube.bounds()[0], [1, 1, 1]) and np.allclose(cube.bounds()[1], [2, 2, 2])
