@@ -178,3 +178,20 @@ def test_halfspace_helpers_agree_with_generic_path():
         a = verify(ReachAvoidProblem(sysm, Box([122, 48], [124, 52]), HalfSpace([1, 0], 120), Box([145, 39.5], [155, 40.5]), 40), ctrl)
         b = verify(ReachAvoidProblem(sysm, Box([122, 48], [124, 52]), box_unsafe, Box([145, 39.5], [155, 40.5]), 40), ctrl)
         assert a.unsafe_step == b.unsafe_step
+
+
+def test_counterexample_from_the_interior_of_x0():
+    """A tiny unsafe box hit only by interior trajectories: the LP finds one, scipy confirms it."""
+    sysm = make_system()
+    ctrl = LinearController([[0.5, -2.0]])
+    centre = rollout(sysm, ctrl, [[123.0, 50.0]], 2, substeps=20, method="scipy").states[0, 27]  # t = 0.135
+    unsafe = Box(centre - 0.005, centre + 0.005)
+    problem = ReachAvoidProblem(sysm, Box([122, 48], [124, 52]), unsafe, Box([145, 39.5], [155, 40.5]), 30)
+    corners = rollout(sysm, ctrl, problem.x0.vertices(), 30, substeps=40, method="scipy")
+    assert not unsafe.contains_points(corners.states).any()  # no vertex start is a witness
+    fp = verify(problem, ctrl)
+    assert fp.verdict == UNSAFE
+    x0 = fp.counterexample
+    assert problem.x0.contains_points(x0[None])[0]
+    traj = rollout(sysm, ctrl, x0[None], 30, substeps=200, method="scipy")
+    assert unsafe.contains_points(traj.states[0]).any()
