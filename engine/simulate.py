@@ -89,6 +89,15 @@ def rollout(
     dt = system.period / substeps
     out = np.empty((N, horizon * substeps + 1, n))
     out[:, 0] = x
+    with np.errstate(over="ignore", invalid="ignore"):
+        _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol)
+    times = dt * np.arange(horizon * substeps + 1)
+    return Trajectories(times=times, states=out, substeps=substeps)
+
+
+def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol) -> None:
+    """Fill ``out[:, 1:]`` period by period (see :func:`rollout`)."""
+    N, n = x.shape
     if method == "exact":
         form = system.affine
         Phi, Gam = dense_flow(form, system.period, substeps)
@@ -98,7 +107,7 @@ def rollout(
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
     else:
-        t_eval = dt * np.arange(1, substeps + 1)
+        t_eval = system.period / substeps * np.arange(1, substeps + 1)
         t_eval[-1] = system.period
         for k in range(horizon):
             u = controller(x)
@@ -112,14 +121,17 @@ def rollout(
             seg = sol.y.T.reshape(substeps, N, n).transpose(1, 0, 2)
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
-    times = dt * np.arange(horizon * substeps + 1)
-    return Trajectories(times=times, states=out, substeps=substeps)
 
 
 def check_trajectories(problem: ReachAvoidProblem, traj: Trajectories) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """Per run: (never in the unsafe set at any recorded time, in the goal at some recorded time)."""
-    safe = ~np.any(problem.unsafe.contains_points(traj.states), axis=1)
-    goal = np.any(problem.goal.contains_points(traj.states), axis=1)
+    """Per run: (never in the unsafe set at any recorded time, in the goal at some recorded time).
+
+    A run whose states overflow (a diverging closed loop) counts as neither: nothing
+    can be said of it after that.
+    """
+    finite = np.all(np.isfinite(traj.states), axis=(1, 2))
+    safe = ~np.any(problem.unsafe.contains_points(traj.states), axis=1) & finite
+    goal = np.any(problem.goal.contains_points(traj.states), axis=1) & finite
     return safe, goal
 
 

@@ -95,3 +95,10 @@ def test_initial_set_search_partial_proof(acc):
 def test_initial_set_search_full_proof_is_one_cell(acc):
     part = search_initial_set(acc.problem, LinearController([[0.868, -3.035]]))
     assert part.complete and part.proved_fraction == 1.0 and len(part.cells) == 1
+
+
+def test_simulation_rates_of_a_diverging_loop(acc):
+    """Runs that overflow are counted neither safe nor goal-reaching (nothing is known of them)."""
+    sim = simulate(acc.problem, LinearController([[0.0, 1e4]], [-6e5]), n=50)  # v grows ~1000x a period
+    assert not np.isfinite(sim.trajectories.states).all()
+    assert sim.safe_rate == 0.0 and sim.goal_rate == 0.0
