@@ -127,3 +127,16 @@ def test_intersection_sets():
     cube = intersection(Box([0, 0, 0], [2, 2, 2]).to_polytope(), Box([1, 1, 1], [3, 3, 3]))
     assert cube.volume == pytest.approx(1.0)
     assert np.allclose(cube.bounds()[0], [1, 1, 1]) and np.allclose(cube.bounds()[1], [2, 2, 2])
+
+
+def test_batched_hulls_match_qhull():
+    import shapely
+
+    from engine.sets import hulls_2d
+
+    rng = np.random.default_rng(0)
+    sets = [rng.normal(size=(k, 2)) for k in (3, 7, 20, 20, 50)]
+    areas = shapely.area(hulls_2d(sets))
+    assert np.allclose(areas, [Polytope(s).volume for s in sets])
+    same = [rng.normal(size=(12, 2)) for _ in range(6)]  # the equal-size fast path
+    assert np.allclose(shapely.area(hulls_2d(same)), [Polytope(s).volume for s in same])
