@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from .sets import AnySet, Box, HalfSpace, Polytope, SetError
+from .sets import AnySet, Box, HalfSpace, Polytope
 from .system import System
 
 __all__ = ["ReachAvoidProblem", "ProblemError"]
@@ -53,7 +53,7 @@ class ReachAvoidProblem:
             if self.unsafe.bounded:
                 object.__setattr__(self, "unsafe_bounded", self.unsafe)
         elif not self.unsafe_bounded.bounded:
-            raise SetError("unsafe_bounded must be a bounded set")
+            raise ProblemError("unsafe_bounded must be a bounded set")
 
     def with_x0(self, x0: Box | Polytope) -> "ReachAvoidProblem":
         return replace(self, x0=x0)

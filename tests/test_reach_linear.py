@@ -7,7 +7,6 @@ the time-point sets, so the sets are no larger than the true reachable sets.
 """
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -31,8 +30,8 @@ def _initial_states(box: Box, n: int, seed: int) -> np.ndarray:
     return np.vstack([corners, mids, box.lo + rng.random((n, box.dim)) * (box.hi - box.lo)])
 
 
-def _assert_enclosed(problem, fp, x0s, substeps=25):
-    traj = rollout(problem.system, fp_controller(fp), x0s, fp.horizon, substeps=substeps, method="scipy")
+def _assert_enclosed(problem, fp, ctrl, x0s, substeps=25):
+    traj = rollout(problem.system, ctrl, x0s, fp.horizon, substeps=substeps, method="scipy")
     for k in range(fp.horizon):
         seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
         inside = fp.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
@@ -43,17 +42,8 @@ def _assert_enclosed(problem, fp, x0s, substeps=25):
         assert inside.all(), f"step {k}: {np.count_nonzero(~inside)} sampled states outside the time-point set"
 
 
-_CONTROLLERS = {}
-
-
-def fp_controller(fp):
-    return _CONTROLLERS[id(fp)]
-
-
 def _verify(problem, ctrl, **opts):
-    fp = verify(problem, ctrl, AffineReachOptions(**opts))
-    _CONTROLLERS[id(fp)] = ctrl
-    return fp
+    return verify(problem, ctrl, AffineReachOptions(**opts))
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -69,7 +59,7 @@ def test_trajectories_lie_in_computed_sets(theta1, theta2, bias, horizon, subste
     ctrl = LinearController([[theta1, theta2]], [bias])
     fp = _verify(problem, ctrl, substeps=substeps, blowup=1e30)
     assert fp.horizon == horizon
-    _assert_enclosed(problem, fp, _initial_states(problem.x0, 1500, seed=horizon))
+    _assert_enclosed(problem, fp, ctrl, _initial_states(problem.x0, 1500, seed=horizon))
 
 
 def test_full_horizon_thousands_of_trajectories(acc):
@@ -77,7 +67,7 @@ def test_full_horizon_thousands_of_trajectories(acc):
     ctrl = LinearController([[0.868, -3.035]])
     fp = _verify(acc.problem, ctrl)
     assert fp.verdict == REACH_AVOID
-    _assert_enclosed(acc.problem, fp, _initial_states(acc.problem.x0, 2000, seed=1), substeps=20)
+    _assert_enclosed(acc.problem, fp, ctrl, _initial_states(acc.problem.x0, 2000, seed=1), substeps=20)
 
 
 def test_polytope_initial_set_and_box_unsafe():
@@ -94,7 +84,7 @@ def test_polytope_initial_set_and_box_unsafe():
     rng = np.random.default_rng(0)
     w = rng.dirichlet(np.ones(3), size=800)
     x0s = np.vstack([problem.x0.vertices(), w @ problem.x0.vertices()])
-    _assert_enclosed(problem, fp, x0s)
+    _assert_enclosed(problem, fp, ctrl, x0s)
 
 
 def test_time_point_sets_are_exact(acc):
