@@ -41,6 +41,7 @@ __all__ = [
     "LearnOptions",
     "Iteration",
     "learn",
+    "Learner",
     "PartitionOptions",
     "Cell",
     "Partition",
@@ -136,6 +137,93 @@ def _fast(verify_options: AffineReachOptions | None) -> AffineReachOptions:
     return replace(verify_options or AffineReachOptions(), counterexample=False)
 
 
+class Learner:
+    """Algorithm 1 as a stepper: :meth:`step` runs one iteration and returns its record.
+
+    ``options`` may be replaced between steps (the viewer's sliders); a new metric
+    takes effect at the next step.  ``theta0`` defaults to ``U[0, 1]^d`` drawn with
+    ``options.seed`` (the paper's initialisation).
+    """
+
+    def __init__(
+        self,
+        problem: ReachAvoidProblem,
+        template,
+        options: LearnOptions = LearnOptions(),
+        theta0: Array | None = None,
+        verify_options: AffineReachOptions | None = None,
+    ):
+        self.problem = problem
+        self.template = template
+        self.verify_options = verify_options
+        self._fast = _fast(verify_options)
+        self._rng = np.random.default_rng(options.seed)
+        d = template.size
+        self.theta = self._rng.uniform(0.0, 1.0, d) if theta0 is None else np.asarray(theta0, dtype=float).reshape(d)
+        self.index = 0
+        self.done = False
+        self._metric = None
+        self.options = options
+
+    @property
+    def options(self) -> LearnOptions:
+        return self._options
+
+    @options.setter
+    def options(self, options: LearnOptions) -> None:
+        old = getattr(self, "_options", None)
+        if self._metric is None or old is None or (options.metric, options.wasserstein_samples, options.wasserstein_cost) != (
+            old.metric,
+            old.wasserstein_samples,
+            old.wasserstein_cost,
+        ):
+            kwargs = (
+                {"n_samples": options.wasserstein_samples, "cost": options.wasserstein_cost}
+                if options.metric == "wasserstein"
+                else {}
+            )
+            self._metric = make_metric(options.metric, self.problem, **kwargs)
+        self._options = options
+
+    def _scores(self, th: Array) -> tuple[float, float]:
+        m = self._metric
+        return m.scores(m.evaluate(verify(self.problem, self.template.build(th), self._fast)))
+
+    def step(self) -> Iteration:
+        """Verify ``theta``; unless proved (or at ``max_iter``), estimate gradients and update it."""
+        if self.done:
+            raise StopIteration("learning has finished")
+        o, d, i, theta = self._options, self.template.size, self.index, self.theta
+        t0 = time.perf_counter()
+        fp = verify(self.problem, self.template.build(theta), self.verify_options)
+        values = self._metric.evaluate(fp)
+        if fp.verdict == REACH_AVOID or i >= o.max_iter:
+            self.done = True
+            return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
+        w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
+        r_u = np.broadcast_to(np.asarray(o.perturbation, dtype=float), (d,))
+        p = self._rng.uniform(-1.0, 1.0, d) * r_u
+        su_plus, sg_plus = self._scores(theta + p)
+        su_minus, sg_minus = self._scores(theta - p)
+        g_u = (su_plus - su_minus) / (2 * p)
+        if o.perturbation_goal is None:
+            g_g = (sg_plus - sg_minus) / (2 * p)
+        else:
+            r_g = np.broadcast_to(np.asarray(o.perturbation_goal, dtype=float), (d,))
+            q = self._rng.uniform(-1.0, 1.0, d) * r_g
+            g_g = (self._scores(theta + q)[1] - self._scores(theta - q)[1]) / (2 * q)
+        step = o.alpha * w_u * g_u + o.beta * w_g * g_g
+        if not np.all(np.isfinite(step)):
+            step = np.zeros(d)
+        norm = float(np.linalg.norm(step))
+        if o.max_step is not None and norm > o.max_step:
+            step *= o.max_step / norm
+        record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, {"u": g_u, "g": g_g})
+        self.theta = theta + step
+        self.index = i + 1
+        return record
+
+
 def learn(
     problem: ReachAvoidProblem,
     template,
@@ -145,54 +233,11 @@ def learn(
 ) -> Iterator[Iteration]:
     """Algorithm 1.  Yields one :class:`Iteration` per update; stops after a proof or ``max_iter`` updates.
 
-    ``theta0`` defaults to ``U[0, 1]^d`` drawn with ``options.seed`` (the paper's
-    initialisation).  The last record is the proved one when learning succeeds.
+    The last record is the proved one when learning succeeds.  See :class:`Learner`.
     """
-    rng = np.random.default_rng(options.seed)
-    d = template.size
-    theta = rng.uniform(0.0, 1.0, d) if theta0 is None else np.asarray(theta0, dtype=float).reshape(d)
-    metric = make_metric(
-        options.metric,
-        problem,
-        **(
-            {"n_samples": options.wasserstein_samples, "cost": options.wasserstein_cost}
-            if options.metric == "wasserstein"
-            else {}
-        ),
-    )
-    fast = _fast(verify_options)
-    w_u, w_g = (1.0, options.lam) if options.metric == "geometric" else (options.lam, 1.0)
-
-    def scores(th: Array) -> tuple[float, float]:
-        return metric.scores(metric.evaluate(verify(problem, template.build(th), fast)))
-
-    for i in range(options.max_iter + 1):
-        t0 = time.perf_counter()
-        fp = verify(problem, template.build(theta), verify_options)
-        values = metric.evaluate(fp)
-        if fp.verdict == REACH_AVOID or i == options.max_iter:
-            yield Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
-            return
-        r_u = np.broadcast_to(np.asarray(options.perturbation, dtype=float), (d,))
-        p = rng.uniform(-1.0, 1.0, d) * r_u
-        su_plus, sg_plus = scores(theta + p)
-        su_minus, sg_minus = scores(theta - p)
-        g_u = (su_plus - su_minus) / (2 * p)
-        if options.perturbation_goal is None:
-            g_g = (sg_plus - sg_minus) / (2 * p)
-        else:
-            r_g = np.broadcast_to(np.asarray(options.perturbation_goal, dtype=float), (d,))
-            q = rng.uniform(-1.0, 1.0, d) * r_g
-            g_g = (scores(theta + q)[1] - scores(theta - q)[1]) / (2 * q)
-        step = options.alpha * w_u * g_u + options.beta * w_g * g_g
-        if not np.all(np.isfinite(step)):
-            step = np.zeros(d)
-        norm = float(np.linalg.norm(step))
-        if options.max_step is not None and norm > options.max_step:
-            step *= options.max_step / norm
-        record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, {"u": g_u, "g": g_g})
-        theta = theta + step
-        yield record
+    learner = Learner(problem, template, options, theta0, verify_options)
+    while not learner.done:
+        yield learner.step()
 
 
 # ------------------------------------------------------------------ Algorithm 2

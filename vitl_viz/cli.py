@@ -206,6 +206,16 @@ def cmd_lqr(args) -> int:
     return EXIT_OK
 
 
+def cmd_viz(args) -> int:
+    _scene(args.scene)  # a bad scene is bad input, before any server starts
+    if not 0 <= args.port <= 65535:
+        raise BadInput(f"--port must be in 0..65535, got {args.port}")
+    from .app import main as viewer_main
+
+    viewer_main(scene=args.scene, host=args.host, port=args.port, metric=args.metric)
+    return EXIT_OK
+
+
 def _check_writable(path: str) -> None:
     parent = Path(path).resolve().parent
     if not parent.is_dir():
@@ -247,6 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("viz", help="the browser viewer: watch learning live, tweak it, inspect X_I")
+    sp.add_argument("--scene", default="acc")
+    sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    sp.add_argument("--port", type=int, default=8080)
+    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.set_defaults(func=cmd_viz)
 
     sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (affine scenes)")
     sp.add_argument("scene")

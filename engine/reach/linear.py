@@ -131,7 +131,8 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     time_interval_sets = [Polytope(tube_pts[k]) for k in range(H)]
     controls = np.stack([U.min(axis=1, initial=np.inf), U.max(axis=1, initial=-np.inf)], axis=-1)  # (H, m, 2)
 
-    unsafe_step = _first_unsafe(problem.unsafe, tube_pts, time_interval_sets)
+    meets_unsafe = _unsafe_flags(problem.unsafe, tube_pts, time_interval_sets)
+    unsafe_step = int(np.argmax(meets_unsafe)) if meets_unsafe.any() else None
     goal_step = _first_goal(problem.goal, P, rho_pt)
 
     cex = None
@@ -180,22 +181,20 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
         unsafe_step=unsafe_step,
         maps=L,
         offsets=l,
+        meets_unsafe=meets_unsafe,
         info={"error_radius": E, "substeps": S},
     )
 
 
-def _first_unsafe(unsafe, tube_pts: Array, tube_sets: list[Polytope]) -> int | None:
-    """First period whose enclosure meets ``unsafe`` (vectorised where the set allows)."""
+def _unsafe_flags(unsafe, tube_pts: Array, tube_sets: list[Polytope]) -> NDArray[np.bool_]:
+    """Per period: whether its enclosure meets ``unsafe`` (vectorised where the set allows)."""
     if isinstance(unsafe, HalfSpace):
-        hit = (tube_pts @ unsafe.a).min(axis=1) <= unsafe.b
-        idx = np.flatnonzero(hit)
-        return int(idx[0]) if idx.size else None
+        return (tube_pts @ unsafe.a).min(axis=1, initial=np.inf) <= unsafe.b
     lo, hi = unsafe.bounds()
-    near = np.all((tube_pts.max(axis=1) >= lo) & (tube_pts.min(axis=1) <= hi), axis=1)
-    for k in np.flatnonzero(near):
-        if intersects(tube_sets[k], unsafe):
-            return int(k)
-    return None
+    flags = np.all((tube_pts.max(axis=1, initial=-np.inf) >= lo) & (tube_pts.min(axis=1, initial=np.inf) <= hi), axis=1)
+    for k in np.flatnonzero(flags):
+        flags[k] = intersects(tube_sets[k], unsafe)
+    return flags
 
 
 def _first_goal(goal, P: Array, rho: Array) -> int | None:

@@ -33,6 +33,8 @@ class Flowpipe:
     ``goal_step`` is the first sampling instant whose set lies inside the goal;
     ``unsafe_step`` the first period whose time-interval set meets the unsafe set.
 
+    ``meets_unsafe[k]`` says whether time-interval set ``k`` meets the unsafe set.
+
     ``maps`` / ``offsets`` (shape (horizon+1, n, n) and (horizon+1, n)), when present,
     give each time-point set as the affine image ``maps[k] @ x0 + offsets[k]`` of
     the initial set: :meth:`push` moves points of ``X_0`` along the flow with them.
@@ -49,6 +51,7 @@ class Flowpipe:
     unsafe_step: int | None = None
     maps: Array | None = None
     offsets: Array | None = None
+    meets_unsafe: NDArray[np.bool_] | None = None
     info: dict = field(default_factory=dict)
 
     @property

@@ -1,0 +1,89 @@
+"""Data coordinates to viser's world units, axes with ticks, and polygon meshes.
+
+viser has no 2-D plot: the scene is drawn in the z = 0 plane seen from +z.  A
+parent frame's scale does not scale its children, so data coordinates (ACC: s in
+[115, 158] m, v in [22, 57] m/s) are mapped here to a ``width x height`` rectangle
+centred at the origin.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def nice_ticks(lo: float, hi: float, target: int = 6) -> Array:
+    """Round tick values (1, 2, 5 x 10^k steps) inside [lo, hi]."""
+    span = hi - lo
+    if not span > 0:
+        return np.array([lo])
+    raw = span / max(target - 1, 1)
+    mag = 10 ** math.floor(math.log10(raw))
+    step = min((m * mag for m in (1, 2, 5, 10) if m * mag >= raw), default=10 * mag)
+    first = math.ceil(lo / step) * step
+    return np.arange(first, hi + 1e-9 * span, step)
+
+
+def fan_faces(k: int) -> NDArray[np.uint32]:
+    """Triangles of a convex polygon with ``k`` vertices (a fan from vertex 0)."""
+    if k < 3:
+        return np.zeros((0, 3), dtype=np.uint32)
+    i = np.arange(1, k - 1, dtype=np.uint32)
+    return np.stack([np.zeros_like(i), i, i + 1], axis=1)
+
+
+def closed_edges(poly: Array) -> Array:
+    """Segments (k, 2, 2) of a closed polygon outline."""
+    return np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
+
+
+class PlotFrame:
+    """Affine map from the data window ``[lo, hi]`` (2-D) onto a ``width x height`` rectangle."""
+
+    def __init__(self, lo: Array, hi: Array, width: float = 2.0, height: float = 1.5):
+        self.lo = np.asarray(lo, dtype=float)
+        self.hi = np.asarray(hi, dtype=float)
+        self.width, self.height = width, height
+        ext = np.maximum(self.hi - self.lo, 1e-12)
+        self.scale = np.array([width, height]) / ext
+
+    def world(self, xy: Array, z: float = 0.0) -> NDArray[np.float32]:
+        """(k, 2) data points to (k, 3) world points, clipped to 50 widths (float32 precision)."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        w = (xy - self.lo) * self.scale - np.array([self.width, self.height]) / 2
+        w = np.clip(w, -50 * self.width, 50 * self.width)
+        return np.column_stack([w, np.full(len(w), z)]).astype(np.float32)
+
+    def world_segments(self, seg: Array, z: float = 0.0) -> NDArray[np.float32]:
+        """(k, 2, 2) data segments to (k, 2, 3) world segments."""
+        return self.world(seg.reshape(-1, 2), z).reshape(-1, 2, 3)
+
+    def axes(self, n_ticks: int = 6) -> tuple[Array, list[tuple[str, Array, str]]]:
+        """Frame and tick segments (data coordinates) and tick labels ``(text, position, anchor)``."""
+        (x0, y0), (x1, y1) = self.lo, self.hi
+        box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        segs = [closed_edges(box)]
+        labels: list[tuple[str, Array, str]] = []
+        tx = (y1 - y0) * 0.015
+        ty = (x1 - x0) * 0.015
+        for x in nice_ticks(x0, x1, n_ticks):
+            segs.append(np.array([[[x, y0], [x, y0 + tx]]]))
+            labels.append((f"{x:g}", np.array([x, y0 - tx]), "top-center"))
+        for y in nice_ticks(y0, y1, n_ticks):
+            segs.append(np.array([[[x0, y], [x0 + ty, y]]]))
+            labels.append((f"{y:g}", np.array([x0 - ty, y]), "center-right"))
+        return np.concatenate(segs), labels
+
+
+def time_colours(n: int) -> NDArray[np.uint8]:
+    """``n`` colours from early (deep blue) to late (yellow), viridis-like."""
+    anchors = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=float)
+    t = np.linspace(0, 1, max(n, 1))
+    pos = t * (len(anchors) - 1)
+    i = np.minimum(pos.astype(int), len(anchors) - 2)
+    f = (pos - i)[:, None]
+    return ((1 - f) * anchors[i] + f * anchors[i + 1]).astype(np.uint8)
