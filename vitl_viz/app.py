@@ -10,6 +10,8 @@ handles mutated in place.  Everything drawn comes from the engine's exports
 
 from __future__ import annotations
 
+import contextlib
+import io
 import threading
 import time
 from itertools import combinations
@@ -129,8 +131,8 @@ class ViewerApp:
             f = self.gui_load.value
             post("load", name=f.name, content=f.content)
 
-        self.gui_scene.on_update(lambda _: post("problem", scene=self.gui_scene.value))
-        self.gui_horizon.on_update(lambda _: post("problem", horizon=int(self.gui_horizon.value)))
+        self.gui_scene.on_update(lambda _: self._programmatic or post("problem", scene=self.gui_scene.value))
+        self.gui_horizon.on_update(lambda _: self._programmatic or post("problem", horizon=int(self.gui_horizon.value)))
         self.gui_metric.on_update(self._on_metric)
         for handle, key in (
             (self.gui_alpha, "alpha"),
@@ -173,10 +175,11 @@ class ViewerApp:
             self.worker.post("show", index=int(self.gui_timeline.value))
 
     def _on_dims(self, _) -> None:
+        if self._programmatic:
+            return
         names = self.worker.state.scene.problem.system.state_names
         pick = self.gui_dims.value.split(" / ")
-        self.dims = (names.index(pick[0]), names.index(pick[1]))
-        self.worker.post("reset_view")
+        self.worker.post("reset_view", dims=(names.index(pick[0]), names.index(pick[1])))
 
     def _ack(self, text: str) -> None:
         """Immediate acknowledgement of a control change (the worker applies it)."""
@@ -382,6 +385,8 @@ class ViewerApp:
     # ======================================================= Listener API
     def on_reset(self, st: State) -> None:
         with self._draw_lock:
+            if max(self.dims) >= st.scene.problem.system.n:
+                self.dims = (0, 1)
             self._programmatic = True
             try:
                 self.gui_scene.value = st.scene.name
@@ -425,9 +430,11 @@ class ViewerApp:
         with self._draw_lock:
             self._draw_flowpipe(record)
 
-    def on_redraw(self, st: State) -> None:
-        """Redraw everything (new projection)."""
+    def on_redraw(self, st: State, dims: tuple[int, int] | None = None) -> None:
+        """Redraw everything (new projection ``dims``)."""
         with self._draw_lock:
+            if dims is not None:
+                self.dims = dims
             self._draw_static(st)
             self._clear_dynamic()
             if st.current is not None:
@@ -513,7 +520,8 @@ class ViewerApp:
 
 def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: str | None = None) -> None:
     """Start the viewer, print its URL, serve until Ctrl-C."""
-    server = viser.ViserServer(host=host, port=port, label="vitl", verbose=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
+        server = viser.ViserServer(host=host, port=port, label="vitl", verbose=False)
     app = ViewerApp(server, scene, metric)
     real_port = server.get_port()
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
@@ -527,4 +535,5 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
         print("stopping the viewer", flush=True)
     finally:
         app.close()
-        server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()

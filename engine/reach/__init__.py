@@ -18,6 +18,11 @@ def verify(problem, controller, options: AffineReachOptions | None = None) -> Fl
 
     Returns a :class:`Flowpipe` whose ``verdict`` is ``reach-avoid`` only when proved.
     """
+    n, m = problem.system.n, problem.system.m
+    if (getattr(controller, "n", n), getattr(controller, "m", m)) != (n, m):
+        raise ValueError(
+            f"controller maps {controller.n} states to {controller.m} inputs; the plant has {n} states and {m} inputs"
+        )
     if problem.system.affine is not None and getattr(controller, "is_affine", False):
         return reach_affine(problem, controller, options or AffineReachOptions())
     raise NotImplementedError(

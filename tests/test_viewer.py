@@ -1,0 +1,311 @@
+"""The viewer driven through its GUI handles (setting ``handle.value`` fires callbacks).
+
+Assertions are on what the server would send to a browser: the scene nodes in
+viser's persistent message buffer, the GUI contents, and the worker's state.
+"""
+
+import json
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from urllib.request import urlopen
+
+import numpy as np
+import pytest
+import viser
+
+from engine.reach import REACH_AVOID
+from vitl_viz.app import ViewerApp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def viewer():
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "acc", animate_s=0.0)
+    messages = []
+    app.on_message_orig = app.on_message
+
+    def record(st, title, body, kind):
+        messages.append((title, body, kind))
+        app.on_message_orig(st, title, body, kind)
+
+    app.on_message = record
+    app.messages = messages
+    yield app
+    app.close()
+    server.stop()
+
+
+def buffer(app):
+    return app.server._websock_server._broadcast_buffer.message_from_id
+
+
+def node_names(app) -> set[str]:
+    """Scene nodes a newly connecting browser would receive."""
+    return {m.name for m in buffer(app).values() if hasattr(m, "name") and isinstance(getattr(m, "name"), str)}
+
+
+def click(handle):
+    handle.value = True
+
+
+def run_to_end(app, timeout=90):
+    click(app.gui_start)
+    time.sleep(0.05)
+    assert app.worker.wait_idle(timeout), "worker did not finish"
+
+
+def test_static_scene(viewer):
+    names = node_names(viewer)
+    for n in ("/sets/unsafe", "/sets/goal", "/sets/x0", "/sets/unsafe_outline", "/axes/frame", "/axes/xlabel", "/axes/ylabel"):
+        assert n in names, n
+    texts = {m.props.text for m in buffer(viewer).values() if type(m).__name__ == "LabelMessage"}
+    assert "s [m]" in texts and "v [m/s]" in texts
+    assert {"120", "130", "140", "150"} <= texts  # tick labels in the scene's units
+    assert viewer.gui_degree.disabled  # linear controller: no Bernstein degree
+    assert viewer.gui_dims.disabled  # two states: one projection
+
+
+def test_learning_to_a_proof_through_the_gui(viewer):
+    run_to_end(viewer)
+    st = viewer.worker.state
+    assert st.status == "proved" and st.history[-1].verdict == REACH_AVOID
+    assert "reach-avoid" in viewer.gui_status.content and "**Iteration**" in viewer.gui_status.content
+    flow = sorted(n for n in node_names(viewer) if n.startswith("/flowpipe/step_"))
+    assert len(flow) == st.horizon == 120
+    assert all(h.visible for h in viewer._flow_handles)
+    assert viewer.gui_timeline.max == len(st.history) - 1 and viewer.gui_timeline.value == len(st.history) - 1
+    assert len(viewer.gui_curves.data[0]) == len(st.history)
+    assert viewer.gui_progress.value == 100.0
+    assert any(m[0] == "Proved" for m in viewer.messages)
+    # the drawn polygons are the engine's time-interval sets, mapped to world units
+    fp = st.history[-1].flowpipe
+    k = 37
+    verts = viewer._flow_handles[k].vertices[:, :2]
+    back = verts / viewer.frame.scale + viewer.frame.lo + np.array([viewer.frame.width, viewer.frame.height]) / 2 / viewer.frame.scale
+    assert fp.time_interval_sets[k].contains_points(back, tol=1e-3).all()
+
+
+def test_timeline_scrubs_history(viewer):
+    run_to_end(viewer)
+    first = viewer._flow_handles[0].vertices.copy()
+    viewer.gui_timeline.value = 0
+    assert viewer.worker.wait_idle(10)
+    assert viewer.worker.state.shown == 0
+    assert not np.allclose(first, viewer._flow_handles[0].vertices)
+    assert "**Iteration** 0 (of" in viewer.gui_status.content
+
+
+def test_step_pause_and_live_hyperparameters(viewer):
+    click(viewer.gui_step)
+    assert viewer.worker.wait_idle(10)
+    assert len(viewer.worker.state.history) == 1 and viewer.worker.state.status == "paused"
+    viewer.gui_alpha.value = 5e-5
+    viewer.gui_lam.value = 2.0
+    assert viewer.worker.wait_idle(10)
+    assert "applies at the next iteration" in viewer.gui_xi_status.content
+    click(viewer.gui_step)
+    assert viewer.worker.wait_idle(10)
+    assert viewer.worker._learner.options.alpha == 5e-5 and viewer.worker._learner.options.lam == 2.0
+    assert len(viewer.worker.state.history) == 2
+    viewer.gui_metric.value = "wasserstein"
+    click(viewer.gui_step)
+    assert viewer.worker.wait_idle(10)
+    assert set(viewer.worker.state.history[-1].values) == {"W_u", "W_g"}
+
+
+def test_problem_changes_wait_for_reset(viewer):
+    viewer.gui_horizon.value = 100
+    assert viewer.worker.wait_idle(10)
+    assert "Reset to apply" in viewer.gui_status.content
+    click(viewer.gui_start)
+    assert viewer.worker.wait_idle(10)
+    assert viewer.worker.state.status == "idle" and any(m[0] == "Reset needed" for m in viewer.messages)
+    click(viewer.gui_reset)
+    click(viewer.gui_step)
+    assert viewer.worker.wait_idle(10)
+    st = viewer.worker.state
+    assert st.horizon == 100 and st.history[-1].flowpipe.horizon <= 100
+    assert sum(h.visible for h in viewer._flow_handles) == st.history[-1].flowpipe.horizon
+
+
+def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
+    doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}, "history": []}
+    viewer.worker.post("load", name="late-braking.json", content=json.dumps(doc).encode())
+    assert viewer.worker.wait_idle(10)
+    viewer.gui_depth.value = 6
+    click(viewer.gui_search)
+    assert viewer.worker.wait_idle(30)
+    part = viewer.worker.state.partition
+    counts = part.counts()
+    assert counts["reach-avoid"] > 0 and counts.get("unsafe", 0) > 0
+    for key, verdict in (("proved", "reach-avoid"), ("unsafe", "unsafe")):
+        node = viewer._partition_nodes[key]
+        assert len(node.batched_positions) == counts[verdict]
+    assert tuple(viewer._partition_nodes["proved"].batched_colors[0]) == (40, 170, 80)
+    assert f"{part.proved_fraction:.3f}" in viewer.gui_xi_status.content
+    assert 0 < part.proved_fraction < 1
+
+
+def test_simulate_draws_trajectories(viewer):
+    run_to_end(viewer)
+    viewer.gui_sim_n.value = 40
+    click(viewer.gui_simulate)
+    assert viewer.worker.wait_idle(30)
+    sim = viewer.worker.state.simulation
+    assert sim.safe_rate == 1.0 and "safe rate **100.0 %**" in viewer.gui_xi_status.content
+    seg = viewer._sim_nodes["safe"].points
+    steps = sim.trajectories.states[:, :: sim.trajectories.substeps // 4].shape[1]
+    assert seg.shape == (40 * (steps - 1), 2, 3)
+    assert "unsafe" not in viewer._sim_nodes
+
+
+def test_export_and_load_round_trip(viewer, tmp_path):
+    run_to_end(viewer)
+    click(viewer.gui_export)
+    assert viewer.worker.wait_idle(30)
+    doc = json.loads(viewer.last_export)
+    for key in ("scene", "metric", "seed", "iterations", "verdict", "theta", "controller", "x_i", "x_i_fraction",
+                "safe_rate", "goal_rate", "history", "time_s", "flowpipe"):
+        assert key in doc, key
+    assert doc["verdict"] == "reach-avoid" and doc["x_i_fraction"] == 1.0 and doc["safe_rate"] == 1.0
+    # the exported file is what `vitl verify --controller` reads
+    f = tmp_path / "r.json"
+    f.write_bytes(viewer.last_export)
+    from vitl_viz.cli import main
+
+    assert main(["verify", "acc", "--controller", str(f)]) == 0
+    click(viewer.gui_reset)
+    viewer.worker.post("load", name="r.json", content=viewer.last_export)
+    assert viewer.worker.wait_idle(10)
+    st = viewer.worker.state
+    assert st.loaded_from == "r.json" and st.status == "proved"
+    assert len(st.history) == len(doc["history"])
+    assert "Loaded" in viewer.gui_status.content
+
+
+@pytest.mark.parametrize(
+    "content,needle",
+    [
+        (b"\xff\xfe not utf8", "utf-8"),
+        (b"{not json", "Expecting"),
+        (b"[1, 2]", "not a JSON object"),
+        (b'{"scene": "acc"}', "missing keys"),
+        (b'{"scene": "nope", "controller": {}, "history": []}', "unknown scene"),
+        (b'{"scene": "acc", "controller": {"type": "linear", "K": [[1]]}, "history": []}', "states"),
+    ],
+)
+def test_corrupt_result_files(viewer, content, needle):
+    before = list(viewer.worker.state.history)
+    viewer.worker.post("load", name="bad.json", content=content)
+    assert viewer.worker.wait_idle(10)
+    title, body, kind = viewer.messages[-1]
+    assert title == "Cannot load result" and kind == "error" and needle in body
+    assert viewer.worker.state.history == before and viewer.worker.state.status == "idle"
+
+
+def test_bad_controls_give_messages_not_crashes(viewer):
+    viewer.gui_pert.value = 0.0  # p ~ U[-0, 0]: finite differences undefined
+    assert viewer.worker.wait_idle(10)
+    assert viewer.messages[-1][0] == "Invalid setting"
+    assert float(np.max(viewer.worker.state.options.perturbation)) > 0
+    viewer.gui_alpha.value = -1.0
+    assert viewer.worker.wait_idle(10)
+    assert viewer.messages[-1][0] == "Invalid setting" and viewer.worker.state.options.alpha > 0
+    # Start twice, Reset while running
+    viewer.gui_max_iter.value = 400
+    viewer.gui_alpha.value = 0.0
+    viewer.gui_beta.value = 0.0  # theta never moves: learning runs to max_iter
+    assert viewer.worker.wait_idle(10)
+    click(viewer.gui_start)
+    click(viewer.gui_start)
+    time.sleep(0.3)
+    assert viewer.worker.state.status == "running"
+    assert any(m[0] == "Already running" for m in viewer.messages)
+    click(viewer.gui_reset)
+    assert viewer.worker.wait_idle(20)
+    assert viewer.worker.state.status == "idle" and viewer.worker.state.history == []
+    # Export with nothing to export
+    click(viewer.gui_export)
+    assert viewer.worker.wait_idle(10)
+    assert viewer.messages[-1][0] == "Nothing to export"
+
+
+def test_worker_exception_is_shown_and_reset_recovers(viewer, monkeypatch):
+    def boom():
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(viewer.worker._learner, "step", boom)
+    click(viewer.gui_step)
+    assert viewer.worker.wait_idle(10)
+    st = viewer.worker.state
+    assert st.status == "error" and "solver exploded" in viewer.gui_status.content
+    assert viewer.messages[-1][0] == "Error"
+    assert viewer.worker.is_alive()
+    click(viewer.gui_reset)
+    click(viewer.gui_step)
+    assert viewer.worker.wait_idle(10)
+    assert viewer.worker.state.status == "paused" and len(viewer.worker.state.history) == 1
+
+
+def test_memory_stays_flat_over_300_iterations(viewer):
+    viewer.gui_alpha.value = 0.0
+    viewer.gui_beta.value = 0.0
+    viewer.gui_max_iter.value = 300
+    assert viewer.worker.wait_idle(10)
+    for _ in range(10):
+        click(viewer.gui_step)
+    assert viewer.worker.wait_idle(30)
+    after_10 = len(buffer(viewer))
+    nodes_10 = len(node_names(viewer))
+    click(viewer.gui_start)
+    time.sleep(0.1)
+    assert viewer.worker.wait_idle(240)
+    st = viewer.worker.state
+    assert len(st.history) == 301 and st.status == "stopped"
+    assert len(node_names(viewer)) == nodes_10
+    assert len(buffer(viewer)) <= after_10 + 5
+    assert len(viewer._flow_handles) == 120
+
+
+def test_cli_viz_binds_loopback_and_stops_on_ctrl_c():
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--port", str(port)], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline()
+        assert f"http://127.0.0.1:{port}" in line
+        html = urlopen(f"http://127.0.0.1:{port}", timeout=10).read()
+        assert b"<html" in html.lower() or b"<!doctype" in html.lower()
+        # a second viewer on the same port says where it really went
+        q = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--port", str(port)], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            line2 = q.stdout.readline()
+            m = re.search(r"http://127\.0\.0\.1:(\d+)", line2)
+            assert m and int(m.group(1)) != port
+            assert "was busy" in q.stdout.readline()
+        finally:
+            q.send_signal(2)
+            q.wait(20)
+    finally:
+        p.send_signal(2)  # Ctrl-C
+        out, err = p.communicate(timeout=20)
+    assert p.returncode == 0, err
+    assert "stopping the viewer" in out and "Traceback" not in err
+
+
+def test_cli_viz_bad_scene():
+    p = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--scene", "nope"], cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 2 and "unknown scene" in p.stderr
