@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TSTAMP := $(VENV)/.installed-test
 
-.PHONY: demo test sysdeps bench clean
+.PHONY: demo test sysdeps browser bench clean
 
 # pycddlib (pypoman's vertex enumeration) builds against Debian's cddlib and GMP headers.
 sysdeps:
@@ -16,6 +16,18 @@ sysdeps:
 	     (apt-get update -q >/dev/null && apt-get install -y -q libcdd-dev libgmp-dev >/dev/null)); \
 	  else \
 	    echo "need libcdd-dev and libgmp-dev (e.g. sudo apt-get install libcdd-dev libgmp-dev)"; exit 1; \
+	  fi; \
+	fi
+
+# The browser tests drive Debian's Chromium (Playwright cannot download browsers here).
+browser:
+	@if ! command -v chromium >/dev/null; then \
+	  if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	    echo "installing chromium (apt)"; \
+	    (apt-get install -y -q chromium >/dev/null 2>&1 || \
+	     (apt-get update -q >/dev/null && apt-get install -y -q chromium >/dev/null)); \
+	  else \
+	    echo "the browser tests need Debian's chromium (sudo apt-get install chromium)"; exit 1; \
 	  fi; \
 	fi
 
@@ -30,9 +42,9 @@ $(TSTAMP): $(STAMP)
 	touch $@
 
 demo: $(STAMP)
-	$(VENV)/bin/vitl learn acc
+	$(VENV)/bin/vitl viz --scene acc
 
-test: $(TSTAMP)
+test: $(TSTAMP) | browser
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

@@ -193,15 +193,15 @@ class ViewerApp:
 
     def _setup_camera(self) -> None:
         cam = self.server.initial_camera
-        cam.position = (0.45, -0.05, 3.0)
-        cam.look_at = (0.45, -0.05, 0.0)
+        cam.position = (0.3, -0.05, 3.3)
+        cam.look_at = (0.3, -0.05, 0.0)
         cam.up = (0.0, 1.0, 0.0)
         cam.fov = 0.7
 
         @self.server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
-            client.camera.position = (0.45, -0.05, 3.0)
-            client.camera.look_at = (0.45, -0.05, 0.0)
+            client.camera.position = (0.3, -0.05, 3.3)
+            client.camera.look_at = (0.3, -0.05, 0.0)
             client.camera.up_direction = (0.0, 1.0, 0.0)
 
     # ============================================================ drawing

@@ -1,0 +1,102 @@
+"""End to end in a real browser: Debian's headless Chromium driven by Playwright.
+
+Opens the viewer, clicks Start, waits for the proved verdict in the status panel,
+checks that the flowpipe reached the browser (its colours are on the canvas) and
+that a second tab sees the same state, and saves screenshots to ``artifacts/``.
+"""
+
+import os
+import shutil
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from vitl_viz.app import ViewerApp
+from vitl_viz.plot import time_colours
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "artifacts"
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def served():
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "acc", animate_s=0.0)
+    yield app, server.get_port()
+    app.close()
+    server.stop()
+
+
+def flowpipe_pixels(png: bytes) -> int:
+    """Canvas pixels close to one of the flowpipe's time colours (blended at 45 % over white)."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    img = np.asarray(Image.open(BytesIO(png)).convert("RGB"), dtype=np.float32)[::2, :900:2].reshape(-1, 3)
+    cols = time_colours(120)[::4].astype(np.float32)
+    ref = np.vstack([cols, 0.45 * cols + 0.55 * 255.0])  # opaque, and blended at 45 % over white
+    d2 = (img**2).sum(1)[:, None] - 2 * img @ ref.T + (ref**2).sum(1)[None, :]
+    return int(np.count_nonzero(d2.min(axis=1) < 12.0**2)) * 4  # 2x2 subsampling
+
+
+def test_start_to_proof_in_a_real_browser(served):
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing: `make test` installs Debian's chromium")
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    from playwright.sync_api import sync_playwright
+
+    app, port = served
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            t0 = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{port}")
+            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            page.wait_for_timeout(1500)  # let the first frame render
+            before = flowpipe_pixels(page.screenshot())
+            page.get_by_role("button", name="Start").click()
+            page.get_by_text("reach-avoid —").first.wait_for(timeout=120000)
+            elapsed = time.perf_counter() - t0
+            page.wait_for_timeout(1500)
+            shot = page.screenshot(path=str(ARTIFACTS / "viewer_proved.png"))
+            after = flowpipe_pixels(shot)
+            assert app.worker.state.status == "proved"
+            assert len(app.server.get_clients()) >= 1
+            assert after > before + 2000, f"flowpipe not visible in the browser ({before} -> {after} pixels)"
+            # a second tab sees the same state
+            other = browser.new_page(viewport={"width": 1400, "height": 900})
+            other.goto(f"http://127.0.0.1:{port}")
+            other.get_by_text("reach-avoid —").first.wait_for(timeout=30000)
+            other.get_by_text(f"**Iteration** {app.worker.state.history[-1].index}".replace("**", "")).first.wait_for(timeout=10000)
+            # X_I search from the browser
+            page.get_by_role("button", name="Search X_I").click()
+            page.get_by_text("proved fraction").first.wait_for(timeout=30000)
+            page.screenshot(path=str(ARTIFACTS / "viewer_xi.png"))
+            print(f"start to proof in the browser: {elapsed:.1f} s; flowpipe pixels {before} -> {after}")
+        finally:
+            browser.close()
