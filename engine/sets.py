@@ -24,9 +24,7 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog, minimize
 from scipy.spatial import ConvexHull, QhullError
-from scipy.stats import qmc
 
 Array = NDArray[np.float64]
 
@@ -204,6 +202,8 @@ class Polytope:
         b = _finite(b, "H-representation offsets").reshape(-1)
         if A.ndim != 2 or A.shape[0] != b.size:
             raise SetError("H-representation needs A of shape (k, n) and b of length k")
+        from scipy.optimize import linprog
+
         n = A.shape[1]
         # Boundedness: max/min of every coordinate must be finite.
         for i in range(n):
@@ -339,6 +339,8 @@ def _flat_vertices_2d(pts: Array) -> Array:
 
 def _sobol(d: int, n: int, seed: int) -> Array:
     """Fixed scrambled Sobol points in [0, 1)^d (first ``n`` of a 2^k sequence)."""
+    from scipy.stats import qmc  # imported on first use: scipy.stats costs ~0.3 s to import
+
     m = max(1, math.ceil(math.log2(max(n, 1))))
     return qmc.Sobol(d, scramble=True, seed=seed).random_base2(m)[:n]
 
@@ -456,6 +458,8 @@ def _lp_intersects(p: AnySet, q: AnySet) -> bool:
     # Find x = V_p l with l in the simplex and A_q x <= b_q.
     if isinstance(p, Box):
         p, q = q, p
+    from scipy.optimize import linprog
+
     V = _support_points(p)
     A, b = q.halfspaces()
     k = len(V)
@@ -526,6 +530,8 @@ def distance(p: AnySet, q: AnySet) -> float:
 
 
 def _qp_distance(V: Array, W: Array) -> float:
+    from scipy.optimize import minimize
+
     kv, kw = len(V), len(W)
 
     def f(z):

@@ -14,7 +14,6 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.integrate import solve_ivp
 
 from .problem import ReachAvoidProblem
 from .system import AffineForm, System
@@ -107,6 +106,8 @@ def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
     else:
+        from scipy.integrate import solve_ivp
+
         t_eval = system.period / substeps * np.arange(1, substeps + 1)
         t_eval[-1] = system.period
         for k in range(horizon):

@@ -34,6 +34,7 @@ RED, GREEN, BLUE = (220, 50, 47), (40, 170, 80), (38, 110, 220)
 ORANGE, GREY = (240, 150, 30), (150, 150, 150)
 VERDICT_COLOUR = {REACH_AVOID: GREEN, UNSAFE: ORANGE}
 UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], dtype=np.float32)
+AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 
 
@@ -192,6 +193,11 @@ class ViewerApp:
         return tuple(f"{a} / {b}" for a, b in combinations(names, 2))
 
     def _setup_camera(self) -> None:
+        # A flat plot needs no image-based lighting; without it the first frame in a
+        # software-rendered browser comes ~4 s sooner (no environment-map prefiltering).
+        self.server.scene.configure_environment_map(hdri=None)
+        self.server.scene.configure_default_lights(enabled=False)
+        self.server.scene.add_light_ambient("/light", color=(255, 255, 255), intensity=AMBIENT)
         cam = self.server.initial_camera
         cam.position = (0.3, -0.05, 3.3)
         cam.look_at = (0.3, -0.05, 0.0)

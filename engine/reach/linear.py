@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
-from scipy.optimize import linprog
 
 from ..problem import ReachAvoidProblem
 from ..sets import HalfSpace, Polytope
@@ -215,6 +214,8 @@ def _counterexample(problem, controller, M, m, P, unsafe_step: int, fine: int = 
     both exact because the state at a fixed time is affine in the initial state).  Each
     candidate is then confirmed by an independent dense simulation.
     """
+    from scipy.optimize import linprog
+
     system, unsafe = problem.system, problem.unsafe
     H = problem.horizon
     V0 = problem.x0.vertices()
