@@ -363,7 +363,7 @@ class ViewerApp:
         i, j = self.dims
         samples = sim.trajectories.states[:, :: max(1, sim.trajectories.substeps // 4)][:, :, [i, j]]
         with self.server.atomic():
-            for key, mask, colour in (("safe", sim.safe, (30, 30, 30)), ("unsafe", ~sim.safe, RED)):
+            for key, mask, colour in (("safe", sim.safe, (70, 70, 90)), ("unsafe", ~sim.safe, RED)):
                 old = self._sim_nodes.pop(key, None)
                 if old is not None:
                     old.remove()
