@@ -197,16 +197,21 @@ class Polytope:
 
     @classmethod
     def from_halfspaces(cls, A: ArrayLike, b: ArrayLike) -> "Polytope":
-        """Vertex enumeration of ``{x : A x <= b}`` (pypoman / cdd).  Raises if empty or unbounded."""
+        """Vertex enumeration of ``{x : A x <= b}``.  Raises :class:`SetError` if empty or unbounded.
+
+        The Chebyshev centre (a linear program) tells empty from bounded and gives an
+        interior point for scipy's half-space intersection (Qhull); a polytope too thin
+        for that is enumerated by pypoman (cdd) instead.
+        """
+        from scipy.optimize import linprog
+        from scipy.spatial import HalfspaceIntersection
+
         A = _finite(A, "H-representation matrix")
         b = _finite(b, "H-representation offsets").reshape(-1)
         if A.ndim != 2 or A.shape[0] != b.size:
             raise SetError("H-representation needs A of shape (k, n) and b of length k")
-        from scipy.optimize import linprog
-
         n = A.shape[1]
-        # Boundedness: max/min of every coordinate must be finite.
-        for i in range(n):
+        for i in range(n):  # boundedness: every coordinate has a finite max and min
             for sign in (1.0, -1.0):
                 c = np.zeros(n)
                 c[i] = -sign
@@ -215,9 +220,26 @@ class Polytope:
                     raise SetError("polytope is empty: the inequalities have no common point")
                 if res.status == 3:
                     raise SetError("polytope is unbounded")
-        import pypoman  # imported lazily: cdd is only needed here
+        norms = np.linalg.norm(A, axis=1)
+        # max r  s.t.  A x + r |a_i| <= b
+        res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.column_stack([A, norms]), b_ub=b,
+                      bounds=[(None, None)] * n + [(0, None)], method="highs")
+        if res.status != 0:
+            raise SetError("polytope is empty: the inequalities have no common point")
+        centre, radius = res.x[:n], res.x[n]
+        scale = 1.0 + np.abs(centre).max()
+        if radius > 1e-9 * scale:
+            try:
+                hs = HalfspaceIntersection(np.column_stack([A, -b]), centre)
+                return cls(hs.intersections)
+            except QhullError:
+                pass
+        import pypoman  # thin or degenerate: exact-ish enumeration by cdd
 
-        verts = np.array(pypoman.compute_polytope_vertices(A, b), dtype=float)
+        try:
+            verts = np.array(pypoman.compute_polytope_vertices(A, b), dtype=float)
+        except RuntimeError:
+            verts = centre[None, :]  # cdd gave up on a numerically flat set: its centre
         if verts.size == 0:
             raise SetError("polytope is empty: the inequalities have no common point")
         return cls(verts)

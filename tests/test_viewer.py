@@ -309,3 +309,50 @@ def test_cli_viz_binds_loopback_and_stops_on_ctrl_c():
 def test_cli_viz_bad_scene():
     p = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--scene", "nope"], cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 2 and "unknown scene" in p.stderr
+
+
+THREE_D_SCENE = '''
+import numpy as np
+from engine.controllers import AffineTemplate
+from engine.problem import ReachAvoidProblem
+from engine.scene import Scene
+from engine.sets import Box, HalfSpace
+from engine.system import AffineForm, System
+
+def make_scene():
+    # ACC with a third, decoupled state w' = -w (a plant the viewer has never seen)
+    system = System(3, 1, 0.1, lambda x, u, ops: np.stack([40 - x[..., 1], -0.2 * x[..., 1] + u[..., 0], -x[..., 2]], -1),
+                    AffineForm([[0, -1, 0], [0, -0.2, 0], [0, 0, -1]], [[0], [1], [0]], [40, 0, 0]),
+                    ("s", "v", "w"), ("m", "m/s", ""))
+    problem = ReachAvoidProblem(system, Box([122, 48, 0.5], [124, 52, 1.0]), HalfSpace([1, 0, 0], 120),
+                                Box([145, 39.5, -1], [155, 40.5, 1]), 120, Box([118, 25, -1], [120, 55, 1]))
+    return Scene(name="acc3", title="ACC with an extra state", problem=problem, template=AffineTemplate(3))
+'''
+
+
+def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
+    f = tmp_path / "acc3.py"
+    f.write_text(THREE_D_SCENE)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, str(f), animate_s=0.0)
+    try:
+        assert app.gui_scene.value == "acc3" and "acc" in app.gui_scene.options
+        assert app.gui_dims.options == ("s / v", "s / w", "v / w") and not app.gui_dims.disabled
+        click(app.gui_step)
+        assert app.worker.wait_idle(20)
+        assert sum(h.visible for h in app._flow_handles) == app.worker.state.history[-1].flowpipe.horizon
+        before = app._flow_handles[5].vertices.copy()
+        app.gui_dims.value = "v / w"
+        assert app.worker.wait_idle(20)
+        assert app.dims == (1, 2)
+        assert not np.allclose(before, app._flow_handles[5].vertices)
+        texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
+        assert "v [m/s]" in texts and "w" in texts
+        # switching scenes waits for Reset, then loads the registered one
+        app.gui_scene.value = "acc"
+        click(app.gui_reset)
+        assert app.worker.wait_idle(20)
+        assert app.worker.state.scene.name == "acc" and app.dims == (0, 1)
+    finally:
+        app.close()
+        server.stop()

@@ -25,7 +25,6 @@ from engine.geometry import flowpipe_polygons, polygon, scene_window
 from engine.learn import Iteration, Partition
 from engine.reach import REACH_AVOID, UNSAFE
 from engine.simulate import SimulationResult
-from scenes import REGISTRY
 
 from .plot import PlotFrame, closed_edges, fan_faces, time_colours
 from .worker import ERROR, PROVED, RUNNING, State, Worker
@@ -54,7 +53,7 @@ class ViewerApp:
         self.draw_times: list[float] = []
         self._programmatic = False
         scene = get_scene(scene_name)
-        self.worker = Worker(scene, self, metric)
+        self.worker = Worker(scene, self, metric, source=scene_name)
         self._flow_handles: list[Any] = []
         self._flow_outline = None
         self._pad = 16
@@ -74,7 +73,7 @@ class ViewerApp:
         st = self.worker.state
         g.configure_theme(control_width="large")
         with g.add_folder("Problem"):
-            self.gui_scene = g.add_dropdown("Scene", tuple(sorted(REGISTRY)), initial_value=st.scene.name)
+            self.gui_scene = g.add_dropdown("Scene", tuple(sorted(self.worker.sources)), initial_value=st.scene.name)
             self.gui_horizon = g.add_slider("Horizon", min=1, max=400, step=1, initial_value=st.horizon)
             self.gui_dims = g.add_dropdown("Projection", self._dim_options(st), initial_value=self._dim_options(st)[0])
         with g.add_folder("Learning"):

@@ -24,7 +24,7 @@ from engine.pipeline import LearnResult, result_json
 from engine.reach import verify
 from engine.scene import Scene, SceneError
 from engine.simulate import SimulationResult, simulate
-from scenes import get_scene
+from scenes import REGISTRY, get_scene
 
 IDLE, RUNNING, PAUSED, PROVED, STOPPED, ERROR = "idle", "running", "paused", "proved", "stopped", "error"
 
@@ -72,8 +72,11 @@ class State:
 class Worker(threading.Thread):
     """Runs the engine in the background; see the module docstring."""
 
-    def __init__(self, scene: Scene, listener: Listener, metric: str | None = None):
+    def __init__(self, scene: Scene, listener: Listener, metric: str | None = None, source: str | None = None):
         super().__init__(name="vitl-worker", daemon=True)
+        # Scene name -> what get_scene() loads it from (a registry name or a user's file).
+        self.sources: dict[str, str] = {name: name for name in REGISTRY}
+        self.sources[scene.name] = source or scene.name
         self.lock = threading.RLock()
         self.listener = listener
         opts = scene.learn_options(metric)
@@ -210,7 +213,7 @@ class Worker(threading.Thread):
         s = self.state
         with self.lock:
             if "scene" in s.pending:
-                s.scene = get_scene(s.pending["scene"])
+                s.scene = get_scene(self.sources.get(s.pending["scene"], s.pending["scene"]))
                 s.options = s.scene.learn_options(s.options.metric, seed=s.options.seed)
                 s.horizon = s.scene.problem.horizon
             if "horizon" in s.pending:
@@ -329,7 +332,7 @@ class Worker(threading.Thread):
             missing = [k for k in ("scene", "controller", "history") if k not in doc]
             if missing:
                 raise ValueError(f"missing keys {missing}: not a vitl result file")
-            scene = get_scene(str(doc["scene"]))
+            scene = get_scene(self.sources.get(str(doc["scene"]), str(doc["scene"])))
             ctrl = controller_from_json(doc["controller"])
             horizon = int(doc.get("horizon", scene.problem.horizon))
             problem = scene.problem.with_horizon(horizon)
