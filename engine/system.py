@@ -20,7 +20,9 @@ from scipy.linalg import expm
 
 Array = NDArray[np.float64]
 
-FLOAT_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt)
+FLOAT_OPS = SimpleNamespace(
+    sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt, stack=lambda items: np.stack(list(items), axis=-1)
+)
 """Numeric namespace for float evaluation of a dynamics function."""
 
 Dynamics = Callable[[Array, Array, SimpleNamespace], Array]

@@ -21,8 +21,6 @@ this scene reports is for exactly this horizon.
 
 from __future__ import annotations
 
-import numpy as np
-
 from engine.controllers import AffineTemplate
 from engine.learn import LearnOptions
 from engine.problem import ReachAvoidProblem
@@ -39,7 +37,7 @@ HORIZON = 120
 def dynamics(x, u, ops):
     """``(s', v') = (v_f - v, k v + u)`` for stacked states ``x[..., (s, v)]``."""
     v = x[..., 1]
-    return np.stack([V_FRONT - v, K_DRAG * v + u[..., 0]], axis=-1)
+    return ops.stack([V_FRONT - v, K_DRAG * v + u[..., 0]])
 
 
 def make_system() -> System:

@@ -1,0 +1,436 @@
+"""Taylor models: a polynomial over normalised variables plus an interval remainder.
+
+A :class:`TM` encloses a function ``g`` on the domain ``D`` of a :class:`TMSpace`
+(state variables ``xi_i in [-1, 1]``, optionally a time variable ``tau in [0, h]``
+with ``h <= 1``):  ``g(z) in p(z) + I`` for every ``z in D``.
+
+``p`` is dense over the monomials of total degree ``<= order``; coefficients live
+in the last axis of ``c`` (shape ``(..., M)``), so one TM object holds a whole
+vector of models (the state of a plant) and every operation broadcasts over the
+leading axes.  Products of degree above ``order`` are bounded over ``D`` and moved
+into the remainder; so is the floating-point error of every coefficient operation
+(``gamma_n = n u`` bounds of recursive summation, with ``|monomial| <= 1`` on ``D``),
+so that a proof is not broken by rounding.
+
+Elementary functions use the Taylor expansion about the constant term with a
+Lagrange remainder bounded by interval arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from itertools import product as iproduct
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .interval import Interval
+
+Array = NDArray[np.float64]
+EPS = np.finfo(float).eps
+
+__all__ = ["TMSpace", "TM", "TM_OPS", "space"]
+
+
+class TMSpace:
+    """Monomial basis of ``n_vars`` variables (``n_xi`` on [-1, 1], then ``tau`` on [0, h] if ``h``) up to ``order``."""
+
+    def __init__(self, n_xi: int, order: int, h: float | None = None):
+        if order < 1:
+            raise ValueError("Taylor-model order must be >= 1")
+        if h is not None and not 0 < h <= 1:
+            raise ValueError("the time variable's range [0, h] needs 0 < h <= 1")
+        self.n_xi, self.order, self.h = n_xi, order, h
+        nv = n_xi + (1 if h is not None else 0)
+        self.n_vars = nv
+        exps = [e for e in iproduct(range(order + 1), repeat=nv) if sum(e) <= order]
+        exps.sort(key=lambda e: (sum(e), tuple(-x for x in e)))
+        self.exps = np.array(exps, dtype=int).reshape(-1, nv)
+        self.M = len(exps)
+        self.index = {tuple(e): k for k, e in enumerate(exps)}
+        self.degree = self.exps.sum(axis=1)
+        # Range of every monomial over the domain.
+        lo = np.ones(self.M)
+        hi = np.ones(self.M)
+        for v in range(nv):
+            e = self.exps[:, v]
+            if h is not None and v == nv - 1:
+                vlo, vhi = np.where(e > 0, 0.0, 1.0), np.where(e > 0, float(h) ** e, 1.0)
+            else:
+                vlo = np.where(e == 0, 1.0, np.where(e % 2 == 0, 0.0, -1.0))
+                vhi = np.ones(self.M)
+            cand = np.stack([lo * vlo, lo * vhi, hi * vlo, hi * vhi])
+            lo, hi = cand.min(axis=0), cand.max(axis=0)
+        self.mono_lo, self.mono_hi = lo, hi
+        # Product tables: kept pairs scatter into the basis, the others are bounded.
+        deg = self.degree
+        I, J = np.meshgrid(np.arange(self.M), np.arange(self.M), indexing="ij")
+        I, J = I.ravel(), J.ravel()
+        keep = deg[I] + deg[J] <= order
+        self.pI, self.pJ = I[keep], J[keep]
+        self.tI, self.tJ = I[~keep], J[~keep]
+        target = np.array([self.index[tuple(e)] for e in (self.exps[self.pI] + self.exps[self.pJ])], dtype=int)
+        S = np.zeros((len(target), self.M))
+        S[np.arange(len(target)), target] = 1.0
+        self.scatter = S
+        self.terms_per_coeff = int(np.bincount(target, minlength=self.M).max())
+        # Linear monomials of each xi.
+        self.linear = np.array([self.index[tuple(np.eye(nv, dtype=int)[v])] for v in range(n_xi)], dtype=int)
+        if h is not None:
+            t = nv - 1
+            self.t_exp = self.exps[:, t]
+            # integration in tau: monomial k -> k with t exponent + 1 (or truncated)
+            up = self.exps.copy()
+            up[:, t] += 1
+            self.int_target = np.array([self.index.get(tuple(e), -1) for e in up], dtype=int)
+            self.int_mag = float(h) ** up[:, t]  # |tau^(b+1)| <= h^(b+1)
+            # substitution tau = value -> the tau-free monomial
+            base = self.exps.copy()
+            base[:, t] = 0
+            self.sub_target = np.array([self.index[tuple(e)] for e in base], dtype=int)
+            self.sub_matrix = np.zeros((self.M, self.M))
+            self.sub_matrix[np.arange(self.M), self.sub_target] = 1.0
+
+    def zero(self, shape: tuple[int, ...] = ()) -> "TM":
+        return TM(self, np.zeros(shape + (self.M,)), Interval(np.zeros(shape)))
+
+    def constant(self, value) -> "TM":
+        v = np.asarray(value, dtype=float)
+        c = np.zeros(v.shape + (self.M,))
+        c[..., 0] = v
+        return TM(self, c, Interval(np.zeros(v.shape)))
+
+    def variables(self) -> "TM":
+        """The identity TM vector ``(xi_1, ..., xi_n)`` (shape (n_xi,))."""
+        c = np.zeros((self.n_xi, self.M))
+        c[np.arange(self.n_xi), self.linear] = 1.0
+        return TM(self, c, Interval(np.zeros(self.n_xi)))
+
+    def time(self) -> "TM":
+        if self.h is None:
+            raise ValueError("this space has no time variable")
+        c = np.zeros(self.M)
+        c[self.index[tuple(np.eye(self.n_vars, dtype=int)[-1])]] = 1.0
+        return TM(self, c, Interval(0.0))
+
+    def monomials(self, z: Array) -> Array:
+        """Values of every monomial at points ``z`` (shape (N, n_vars)) -> (N, M)."""
+        z = np.asarray(z, dtype=float).reshape(-1, self.n_vars)
+        return np.prod(z[:, None, :] ** self.exps[None, :, :], axis=2)
+
+
+@lru_cache(maxsize=32)
+def space(n_xi: int, order: int, h: float | None = None) -> TMSpace:
+    """Cached :class:`TMSpace`."""
+    return TMSpace(n_xi, order, h)
+
+
+def _sum_abs(x: Array) -> Array:
+    return np.abs(x).sum(axis=-1)
+
+
+def _sym(r: Array) -> Interval:
+    r = np.asarray(r, dtype=float)
+    return Interval(-r, r)
+
+
+class TM:
+    """Taylor model ``p(z) + rem`` (see the module docstring)."""
+
+    __slots__ = ("space", "c", "rem")
+    __array_ufunc__ = None  # numpy scalars and arrays defer to our reflected operators
+
+    def __init__(self, space: TMSpace, c: Array, rem: Interval):
+        self.space = space
+        self.c = np.asarray(c, dtype=float)
+        self.rem = rem
+
+    # ---------------------------------------------------------------- shape
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.c.shape[:-1]
+
+    def __getitem__(self, idx) -> "TM":
+        if isinstance(idx, tuple) and len(idx) and idx[0] is Ellipsis:
+            idx = idx[1:] if len(idx) > 1 else ()
+            idx = idx[0] if len(idx) == 1 else idx
+        return TM(self.space, self.c[idx], self.rem[idx])
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    @staticmethod
+    def stack(items: list["TM"]) -> "TM":
+        sp = items[0].space
+        return TM(sp, np.stack([t.c for t in items]), Interval(np.stack([t.rem.lo for t in items]), np.stack([t.rem.hi for t in items])))
+
+    # -------------------------------------------------------- evaluation
+    def poly_range(self) -> Interval:
+        """Enclosure of the polynomial part over the domain (interval evaluation by monomial)."""
+        sp, c = self.space, self.c
+        a, b = c * sp.mono_lo, c * sp.mono_hi
+        lo, hi = np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
+        slack = (sp.M + 1) * EPS * _sum_abs(c)
+        return Interval(lo - slack, hi + slack)
+
+    def range(self) -> Interval:
+        """Enclosure of the model over its domain."""
+        return self.poly_range() + self.rem
+
+    def eval_poly(self, z: Array) -> Array:
+        """Polynomial part at points ``z`` of the domain: shape (N,) + self.shape."""
+        return np.einsum("nm,...m->n...", self.space.monomials(z), self.c)
+
+    def linear_part(self) -> Array:
+        """Coefficients of ``xi_1 .. xi_n`` (shape self.shape + (n_xi,))."""
+        return self.c[..., self.space.linear]
+
+    def constant_term(self) -> Array:
+        return self.c[..., 0]
+
+    # -------------------------------------------------------- arithmetic
+    def _coerce(self, other) -> "TM":
+        if isinstance(other, TM):
+            return other
+        if isinstance(other, Interval):
+            t = self.space.constant(other.mid)
+            t.rem = other - other.mid
+            return t
+        return self.space.constant(other)
+
+    def __neg__(self) -> "TM":
+        return TM(self.space, -self.c, -self.rem)
+
+    def __add__(self, other) -> "TM":
+        if not isinstance(other, (TM, Interval)):
+            c = self.c.copy()
+            c[..., 0] = c[..., 0] + other
+            err = EPS * np.abs(c[..., 0])
+            return TM(self.space, c, self.rem + _sym(err))
+        o = self._coerce(other)
+        c = self.c + o.c
+        err = EPS * _sum_abs(c)
+        return TM(self.space, c, self.rem + o.rem + _sym(err))
+
+    __radd__ = __add__
+
+    def __sub__(self, other) -> "TM":
+        return self + (-other)
+
+    def __rsub__(self, other) -> "TM":
+        return (-self) + other
+
+    def __mul__(self, other) -> "TM":
+        sp = self.space
+        if isinstance(other, Interval):
+            return self._mul_interval(other)
+        if not isinstance(other, TM):
+            k = np.asarray(other, dtype=float)
+            c = self.c * k[..., None] if k.ndim else self.c * k
+            err = EPS * _sum_abs(c)
+            return TM(sp, c, self.rem * Interval(k) + _sym(err))
+        a, b = self.c, other.c
+        prod = a[..., sp.pI] * b[..., sp.pJ]
+        c = prod @ sp.scatter
+        trunc = _sum_abs(a[..., sp.tI] * b[..., sp.tJ]) if sp.tI.size else np.zeros(c.shape[:-1])
+        err = (sp.terms_per_coeff + 2) * EPS * _sum_abs(prod) * 1.01 + trunc * (1 + 4 * EPS)
+        ra, rb = self.poly_range(), other.poly_range()
+        rem = ra * other.rem + self.rem * rb + self.rem * other.rem + _sym(err)
+        return TM(sp, c, rem)
+
+    __rmul__ = __mul__
+
+    def _mul_interval(self, iv: Interval) -> "TM":
+        m = iv.mid
+        scaled = self * m
+        return TM(self.space, scaled.c, scaled.rem + self.range() * (iv - m))
+
+    def __truediv__(self, other) -> "TM":
+        if isinstance(other, TM):
+            return self * other.reciprocal()
+        if isinstance(other, Interval):
+            return self._mul_interval(other.reciprocal())
+        return self * Interval(np.asarray(other, dtype=float)).reciprocal()
+
+    def __rtruediv__(self, other) -> "TM":
+        return self.reciprocal() * other
+
+    def __pow__(self, k: int) -> "TM":
+        if not isinstance(k, (int, np.integer)) or k < 0:
+            raise ValueError("Taylor-model powers take integers >= 0")
+        result = self.space.constant(np.ones(self.shape))
+        base = self
+        while k:
+            if k & 1:
+                result = result * base
+            k >>= 1
+            if k:
+                base = base * base
+        return result
+
+    # -------------------------------------------------- time variable
+    def integrate(self) -> "TM":
+        """``z -> int_0^tau g(xi, s) ds`` (needs a time variable)."""
+        sp = self.space
+        t = sp.t_exp
+        coef = self.c / (t + 1)
+        c = np.zeros_like(self.c)
+        ok = sp.int_target >= 0
+        c[..., sp.int_target[ok]] += coef[..., ok]
+        trunc = _sum_abs(coef[..., ~ok] * sp.int_mag[~ok]) if (~ok).any() else np.zeros(self.shape)
+        err = 2 * EPS * _sum_abs(coef) + trunc * (1 + 4 * EPS)
+        h = sp.h
+        r = self.rem
+        rem_int = Interval(np.minimum(0.0, r.lo * h), np.maximum(0.0, r.hi * h)) * Interval(1.0, 1.0 + 4 * EPS)
+        return TM(sp, c, rem_int + _sym(err))
+
+    def at_time(self, value: float, target: TMSpace | None = None) -> "TM":
+        """Substitute ``tau = value`` (``0 <= value <= h``); the result lives in ``target`` (a space without tau)."""
+        sp = self.space
+        powers = float(value) ** sp.t_exp
+        c = (self.c * powers) @ sp.sub_matrix
+        err = (sp.order + 2) * EPS * _sum_abs(self.c * powers)
+        out = TM(sp, c, self.rem + _sym(err))
+        return out.drop_time(target) if target is not None else out
+
+    def drop_time(self, target: TMSpace) -> "TM":
+        """Move a tau-free model into ``target`` (same xi variables, no tau)."""
+        sp = self.space
+        idx = [sp.index[tuple(e) + (0,)] for e in target.exps]
+        if np.any(np.abs(np.delete(self.c, idx, axis=-1)) > 0):
+            raise ValueError("model still depends on tau")
+        return TM(target, self.c[..., idx], self.rem)
+
+    def with_time(self, target: TMSpace) -> "TM":
+        """Embed a tau-free model into ``target`` (same xi, with tau)."""
+        c = np.zeros(self.shape + (target.M,))
+        for k, e in enumerate(self.space.exps):
+            c[..., target.index[tuple(e) + (0,)]] = self.c[..., k]
+        return TM(target, c, self.rem)
+
+    def truncate_remainder_to(self, order: int) -> "TM":
+        """Move the terms of degree above ``order`` into the remainder."""
+        sp = self.space
+        high = sp.degree > order
+        c = self.c.copy()
+        moved = TM(sp, np.where(high, c, 0.0), Interval(np.zeros(self.shape))).poly_range()
+        c[..., high] = 0.0
+        return TM(sp, c, self.rem + moved)
+
+    # ------------------------------------------- elementary functions
+    def _series(self, derivs_at_c: list[Array], lagrange: Interval) -> "TM":
+        """``sum_k d_k / k! y^k + lagrange * y^(K+1) / (K+1)!`` with ``y = self - c0``."""
+        sp = self.space
+        K = sp.order
+        c0 = self.constant_term()
+        y = self - c0
+        y = TM(sp, np.concatenate([np.zeros(self.shape + (1,)), y.c[..., 1:]], axis=-1), y.rem + _sym(EPS * np.abs(c0)))
+        result = sp.constant(derivs_at_c[0])
+        power = sp.constant(np.ones(self.shape))
+        for k in range(1, K + 1):
+            power = power * y
+            result = result + power * (derivs_at_c[k] / math.factorial(k))
+        yr = y.range()
+        tail = lagrange * (yr ** (K + 1)) * Interval(1.0 / math.factorial(K + 1))
+        # the derivative values themselves carry a few ulps of error
+        mag = yr.mag
+        coef_err = 8 * EPS * sum(np.abs(d) / math.factorial(k) * mag**k for k, d in enumerate(derivs_at_c))
+        return TM(sp, result.c, result.rem + tail + _sym(coef_err))
+
+    def exp(self) -> "TM":
+        K = self.space.order
+        e = np.exp(self.constant_term())
+        return self._series([e] * (K + 1), self.range().exp())
+
+    def sin(self) -> "TM":
+        K = self.space.order
+        c0 = self.constant_term()
+        cyc = [np.sin(c0), np.cos(c0), -np.sin(c0), -np.cos(c0)]
+        r = self.range()
+        lag = [r.sin(), r.cos(), -r.sin(), -r.cos()][(K + 1) % 4]
+        return self._series([cyc[k % 4] for k in range(K + 1)], lag)
+
+    def cos(self) -> "TM":
+        K = self.space.order
+        c0 = self.constant_term()
+        cyc = [np.cos(c0), -np.sin(c0), -np.cos(c0), np.sin(c0)]
+        r = self.range()
+        lag = [r.cos(), -r.sin(), -r.cos(), r.sin()][(K + 1) % 4]
+        return self._series([cyc[k % 4] for k in range(K + 1)], lag)
+
+    def tanh(self) -> "TM":
+        # d^k tanh = P_k(tanh), P_0 = t, P_{k+1} = P_k'(t) (1 - t^2)
+        polys = _derivative_polys("tanh", self.space.order + 1)
+        c0 = self.constant_term()
+        t0 = np.tanh(c0)
+        derivs = [np.polyval(p, t0) for p in polys[:-1]]
+        lag = _interval_polyval(polys[-1], self.range().tanh())
+        return self._series(derivs, lag)
+
+    def sigmoid(self) -> "TM":
+        # d^k sigma = Q_k(sigma), Q_0 = s, Q_{k+1} = Q_k'(s) (s - s^2)
+        polys = _derivative_polys("sigmoid", self.space.order + 1)
+        s0 = 1.0 / (1.0 + np.exp(-self.constant_term()))
+        derivs = [np.polyval(p, s0) for p in polys[:-1]]
+        lag = _interval_polyval(polys[-1], self.range().sigmoid())
+        return self._series(derivs, lag)
+
+    def reciprocal(self) -> "TM":
+        r = self.range()
+        if np.any((r.lo <= 0) & (r.hi >= 0)):
+            raise ZeroDivisionError("Taylor-model division by a model whose range contains 0")
+        K = self.space.order
+        c0 = self.constant_term()
+        derivs = [((-1) ** k) * math.factorial(k) / c0 ** (k + 1) for k in range(K + 1)]
+        lag = Interval(float((-1) ** (K + 1) * math.factorial(K + 1))) * (r ** (K + 2)).reciprocal()
+        return self._series(derivs, lag)
+
+    def __repr__(self) -> str:
+        return f"TM(shape={self.shape}, order={self.space.order}, rem={self.rem})"
+
+
+@lru_cache(maxsize=8)
+def _derivative_polys(kind: str, n: int) -> list[Array]:
+    """Coefficients (numpy.polyval order) of the first ``n + 1`` derivatives as polynomials in f."""
+    t = np.array([1.0, 0.0])  # P_0(t) = t
+    factor = np.array([-1.0, 0.0, 1.0]) if kind == "tanh" else np.array([-1.0, 1.0, 0.0])  # 1 - t^2 | s - s^2
+    out = [t]
+    for _ in range(n):
+        out.append(np.polymul(np.polyder(out[-1]), factor))
+    return out
+
+
+def _interval_polyval(p: Array, x: Interval) -> Interval:
+    """Horner evaluation of a polynomial on an interval (sound, not tight)."""
+    acc = Interval(np.full(x.shape, p[0]))
+    for coef in p[1:]:
+        acc = acc * x + float(coef)
+    return acc
+
+
+class _TMOps:
+    """The ``ops`` namespace for dynamics functions evaluated on Taylor models."""
+
+    @staticmethod
+    def sin(x):
+        return x.sin()
+
+    @staticmethod
+    def cos(x):
+        return x.cos()
+
+    @staticmethod
+    def exp(x):
+        return x.exp()
+
+    @staticmethod
+    def tanh(x):
+        return x.tanh()
+
+    @staticmethod
+    def stack(items):
+        return TM.stack(list(items))
+
+
+TM_OPS = _TMOps()
