@@ -162,10 +162,12 @@ class Interval:
         return Interval(np.maximum(_down(np.tanh(self.lo), 2), -1.0), np.minimum(_up(np.tanh(self.hi), 2), 1.0))
 
     def sigmoid(self) -> "Interval":
-        def s(x):
-            return 0.5 * (1.0 + np.tanh(0.5 * x))
+        def s(x):  # 1 / (1 + e^-x) without cancellation on either side: a few ulps relative
+            e = np.exp(-np.abs(x))
+            return np.where(x >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
 
-        return Interval(np.maximum(_down(s(self.lo), 4), 0.0), np.minimum(_up(s(self.hi), 4), 1.0))
+        rel = 8 * np.finfo(float).eps
+        return Interval(np.maximum(s(self.lo) * (1 - rel), 0.0), np.minimum(s(self.hi) * (1 + rel), 1.0))
 
     def relu(self) -> "Interval":
         return Interval(np.maximum(self.lo, 0.0), np.maximum(self.hi, 0.0))

@@ -371,7 +371,9 @@ class TM:
     def sigmoid(self) -> "TM":
         # d^k sigma = Q_k(sigma), Q_0 = s, Q_{k+1} = Q_k'(s) (s - s^2)
         polys = _derivative_polys("sigmoid", self.space.order + 1)
-        s0 = 1.0 / (1.0 + np.exp(-self.constant_term()))
+        c0 = self.constant_term()
+        e = np.exp(-np.abs(c0))
+        s0 = np.where(c0 >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
         derivs = [np.polyval(p, s0) for p in polys[:-1]]
         lag = _interval_polyval(polys[-1], self.range().sigmoid())
         return self._series(derivs, lag)

@@ -1,0 +1,146 @@
+"""Interval and Taylor-model enclosures contain the true function on many points.
+
+Points are drawn across the whole domain and pinned to its edges and corners,
+where remainders are tightest against the truth.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from engine.arith.interval import Interval
+from engine.arith.taylor import TM, space
+
+finite = st.floats(-5, 5, allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def intervals(draw, lo=-5.0, hi=5.0):
+    a = draw(st.floats(lo, hi))
+    b = draw(st.floats(lo, hi))
+    return Interval(min(a, b), max(a, b))
+
+
+def _points(iv: Interval, n=64):
+    t = np.r_[0.0, 1.0, np.linspace(0, 1, n)]
+    return np.clip(iv.lo + t * (iv.hi - iv.lo), iv.lo, iv.hi)  # points of the interval, ends included
+
+
+@settings(max_examples=200, deadline=None)
+@given(intervals(), intervals())
+def test_interval_binary_ops_enclose(a, b):
+    xa, xb = np.meshgrid(_points(a, 16), _points(b, 16))
+    for op in (np.add, np.subtract, np.multiply):
+        r = {np.add: a + b, np.subtract: a - b, np.multiply: a * b}[op]
+        v = op(xa, xb)
+        assert np.all((r.lo <= v) & (v <= r.hi))
+    if not (b.lo <= 0 <= b.hi):
+        r = a / b
+        v = xa / xb
+        assert np.all((r.lo <= v) & (v <= r.hi))
+
+
+@settings(max_examples=200, deadline=None)
+@given(intervals(-20, 20), st.integers(0, 5))
+def test_interval_functions_enclose(a, k):
+    x = _points(a, 200)
+    cases = [(a.sin(), np.sin(x)), (a.cos(), np.cos(x)), (a.tanh(), np.tanh(x)), (a.sigmoid(), 1 / (1 + np.exp(-x))),
+             (a**k, x**k), (a.relu(), np.maximum(x, 0))]
+    if a.hi < 30:
+        cases.append((a.exp(), np.exp(x)))
+    for r, v in cases:
+        assert np.all((r.lo <= v) & (v <= r.hi)), (r, v.min(), v.max())
+
+
+def test_interval_cos_extrema_are_exact():
+    r = Interval(-0.1, 0.1).cos()
+    assert r.hi == 1.0 and r.lo == pytest.approx(np.cos(0.1))
+    r = Interval(3.0, 3.3).cos()
+    assert r.lo == -1.0
+    assert Interval(0, 7).cos().lo == -1.0 and Interval(0, 7).cos().hi == 1.0
+
+
+# ---------------------------------------------------------------- Taylor models
+
+
+def _tm_points(sp, n, seed):
+    """Random points of the domain plus its corners (xi in [-1,1]^n, tau in [0, h])."""
+    rng = np.random.default_rng(seed)
+    lo = np.r_[-np.ones(sp.n_xi), [0.0] * (sp.h is not None)]
+    hi = np.r_[np.ones(sp.n_xi), [sp.h] * (sp.h is not None)]
+    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij")).reshape(len(lo), -1).T
+    return np.clip(np.vstack([corners, lo + rng.random((n, len(lo))) * (hi - lo)]), lo, hi)
+
+
+def _assert_encloses(tm: TM, truth: np.ndarray, pts):
+    err = truth - tm.eval_poly(pts)
+    assert np.all(tm.rem.lo <= tm.rem.hi)
+    bad = (err < tm.rem.lo) | (err > tm.rem.hi)
+    assert not bad.any(), f"{bad.sum()} points outside: err in [{err.min()}, {err.max()}], rem {tm.rem}"
+    r = tm.range()
+    assert np.all((r.lo <= truth) & (truth <= r.hi))
+
+
+coef = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(coef, min_size=6, max_size=6), st.integers(2, 5), st.sampled_from([None, 0.1, 0.5]), st.integers(0, 10**6))
+def test_tm_arithmetic_encloses(cs, order, h, seed):
+    sp = space(2, order, h)
+    v = sp.variables()
+    x, y = v[0], v[1]
+    a, b, c, d, e, f = cs
+    pts = _tm_points(sp, 300, seed)
+    X, Y = pts[:, 0], pts[:, 1]
+    if h is not None:
+        t = sp.time()
+        T = pts[:, 2]
+    else:
+        t, T = 0.0, 0.0
+    p = a + b * x + c * y * x + d * x**3 - e * t
+    P = a + b * X + c * Y * X + d * X**3 - e * T
+    q = f * y - 0.5 + 0.2 * x * x
+    Q = f * Y - 0.5 + 0.2 * X * X
+    _assert_encloses(p * q, P * Q, pts)
+    _assert_encloses(p - q * 3.0, P - Q * 3.0, pts)
+    _assert_encloses((p * q) ** 2, (P * Q) ** 2, pts)
+    _assert_encloses((0.3 * p).sin(), np.sin(0.3 * P), pts)
+    _assert_encloses((0.3 * p).cos(), np.cos(0.3 * P), pts)
+    _assert_encloses((0.5 * q).exp(), np.exp(0.5 * Q), pts)
+    _assert_encloses((2.0 * p).tanh(), np.tanh(2.0 * P), pts)
+    _assert_encloses((2.0 * p).sigmoid(), 1 / (1 + np.exp(-2.0 * P)), pts)
+    # division by an interval bounded away from 0, and by a model
+    _assert_encloses(p / Interval(2.0, 2.5), P / 2.0, pts)
+    _assert_encloses(p / Interval(2.0, 2.5), P / 2.5, pts)
+    _assert_encloses(p / (q * 0.1 + 3.0), P / (Q * 0.1 + 3.0), pts)
+
+
+def test_tm_with_interval_remainders_and_integration():
+    sp = space(2, 4, 0.2)
+    v = sp.variables()
+    # g(xi, tau) = xi_0 + [-0.1, 0.1] : any function in that band; take the extremes
+    g = v[0] + Interval(-0.1, 0.1)
+    gi = (g * g).integrate()
+    pts = _tm_points(sp, 500, 1)
+    for off in (-0.1, 0.0, 0.1):
+        truth = (pts[:, 0] + off) ** 2 * pts[:, 2]  # int_0^tau (xi + off)^2 ds
+        _assert_encloses(gi, truth, pts)
+    at = gi.at_time(0.2)
+    for off in (-0.1, 0.1):
+        truth = (pts[:, 0] + off) ** 2 * 0.2
+        err = truth - at.eval_poly(pts)
+        assert np.all((at.rem.lo <= err) & (err <= at.rem.hi))
+
+
+def test_tm_vector_shapes_and_ranges():
+    sp = space(2, 3)
+    v = sp.variables()
+    stacked = TM.stack([v[0] * 2.0, v[1] - 1.0])
+    assert stacked.shape == (2,)
+    r = stacked.range()
+    assert np.allclose(r.lo, [-2, -2], atol=1e-12) and np.allclose(r.hi, [2, 0], atol=1e-12)
+    assert np.allclose(stacked.linear_part(), [[2, 0], [0, 1]])
+    with pytest.raises(ZeroDivisionError):
+        v[0].reciprocal()
