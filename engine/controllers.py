@@ -17,7 +17,24 @@ from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
-__all__ = ["ControllerError", "LinearController", "AffineTemplate", "controller_from_json", "load_controller"]
+__all__ = [
+    "ControllerError",
+    "LinearController",
+    "AffineTemplate",
+    "MLPController",
+    "MLPTemplate",
+    "ACTIVATIONS",
+    "controller_from_json",
+    "load_controller",
+]
+
+ACTIVATIONS = {
+    # name: (numpy function, Lipschitz constant)
+    "relu": (lambda z: np.maximum(z, 0.0), 1.0),
+    "tanh": (np.tanh, 1.0),
+    "sigmoid": (lambda z: 0.5 * (1.0 + np.tanh(0.5 * z)), 0.25),
+    "linear": (lambda z: z, 1.0),
+}
 
 
 class ControllerError(ValueError):
@@ -113,7 +130,217 @@ class AffineTemplate:
         return np.concatenate(parts)
 
 
-def controller_from_json(obj: object) -> LinearController:
+@dataclass(frozen=True, eq=False)
+class MLPController:
+    """Feed-forward network ``u = a_L(W_L ... a_1(W_1 x + b_1) ... + b_L)``.
+
+    ``layers`` is a tuple of ``(W, b, activation)`` with ``W`` of shape (out, in).
+    Evaluation is numpy (these networks are tiny); :meth:`torch_module` gives the
+    same network as ``torch.nn.Sequential`` and :meth:`from_torch` reads one back.
+    """
+
+    layers: tuple
+
+    def __init__(self, layers):
+        checked = []
+        prev = None
+        for k, (W, b, act) in enumerate(layers):
+            W = _finite_array(W, f"layer {k} weights")
+            if W.ndim != 2:
+                raise ControllerError(f"layer {k} weights must be a matrix, got shape {W.shape}")
+            b = np.zeros(W.shape[0]) if b is None else _finite_array(b, f"layer {k} bias").reshape(-1)
+            if b.shape != (W.shape[0],):
+                raise ControllerError(f"layer {k} bias must have {W.shape[0]} entries, got {b.size}")
+            if act not in ACTIVATIONS:
+                raise ControllerError(f"layer {k}: unknown activation {act!r} (known: {', '.join(ACTIVATIONS)})")
+            if prev is not None and W.shape[1] != prev:
+                raise ControllerError(f"layer {k} takes {W.shape[1]} inputs but layer {k - 1} gives {prev}")
+            prev = W.shape[0]
+            checked.append((W, b, act))
+        if not checked:
+            raise ControllerError("a network needs at least one layer")
+        object.__setattr__(self, "layers", tuple(checked))
+
+    @property
+    def n(self) -> int:
+        return self.layers[0][0].shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.layers[-1][0].shape[0]
+
+    is_affine = False
+
+    def __call__(self, x: ArrayLike) -> Array:
+        z = np.asarray(x, dtype=float)
+        for W, b, act in self.layers:
+            z = ACTIVATIONS[act][0](z @ W.T + b)
+        return z
+
+    def lipschitz(self, lo: ArrayLike | None = None, hi: ArrayLike | None = None) -> float:
+        """A 2-norm Lipschitz bound, on the box ``[lo, hi]`` when given.
+
+        Global: ``prod_l |W_l|_2 slope(a_l)``.  On a box: interval propagation gives
+        each activation's derivative range (a ReLU that is always off contributes 0,
+        tanh saturates), the Jacobian lies in the interval matrix
+        ``prod_l diag(a_l') W_l``, and the spectral norm of its entrywise magnitude
+        bounds every member's.  Slightly inflated for rounding.
+        """
+        if lo is None:
+            L = 1.0
+            for W, _, act in self.layers:
+                L *= np.linalg.norm(W, 2) * ACTIVATIONS[act][1]
+            return float(L) * (1 + 1e-9)
+        from .arith.interval import Interval
+
+        z = Interval(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+        J = None  # |Jacobian| bound so far, (out, n)
+        for W, b, act in self.layers:
+            pre = _interval_affine(W, b, z)
+            if act == "relu":
+                dmax = (pre.hi > 0).astype(float)
+                z = pre.relu()
+            elif act == "tanh":
+                m = np.where((pre.lo <= 0) & (pre.hi >= 0), 0.0, np.minimum(np.abs(pre.lo), np.abs(pre.hi)))
+                dmax = 1.0 - np.tanh(m) ** 2
+                z = pre.tanh()
+            elif act == "sigmoid":
+                m = np.where((pre.lo <= 0) & (pre.hi >= 0), 0.0, np.minimum(np.abs(pre.lo), np.abs(pre.hi)))
+                s = 1.0 / (1.0 + np.exp(-m))
+                dmax = s * (1 - s)
+                z = pre.sigmoid()
+            else:
+                dmax = np.ones(W.shape[0])
+                z = pre
+            layer = dmax[:, None] * np.abs(W)
+            J = layer if J is None else layer @ J
+        local = float(np.linalg.norm(J, 2)) * (1 + 1e-9) + 1e-300
+        return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
+
+    def to_json(self) -> dict:
+        return {
+            "type": "mlp",
+            "layers": [{"W": W.tolist(), "b": b.tolist(), "activation": act} for W, b, act in self.layers],
+        }
+
+    def torch_module(self):
+        import torch
+
+        mods = []
+        for W, b, act in self.layers:
+            lin = torch.nn.Linear(W.shape[1], W.shape[0])
+            with torch.no_grad():
+                lin.weight.copy_(torch.as_tensor(W))
+                lin.bias.copy_(torch.as_tensor(b))
+            mods.append(lin)
+            mods.append({"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "sigmoid": torch.nn.Sigmoid, "linear": torch.nn.Identity}[act]())
+        return torch.nn.Sequential(*mods).double()
+
+    @classmethod
+    def from_torch(cls, module) -> "MLPController":
+        """Read a ``torch.nn.Sequential`` of Linear layers, each optionally followed by an activation."""
+        import torch
+
+        names = {torch.nn.ReLU: "relu", torch.nn.Tanh: "tanh", torch.nn.Sigmoid: "sigmoid", torch.nn.Identity: "linear"}
+        layers = []
+        mods = list(module)
+        k = 0
+        while k < len(mods):
+            lin = mods[k]
+            if not isinstance(lin, torch.nn.Linear):
+                raise ControllerError(f"expected a Linear layer at position {k}, got {type(lin).__name__}")
+            act = "linear"
+            if k + 1 < len(mods) and type(mods[k + 1]) in names:
+                act = names[type(mods[k + 1])]
+                k += 1
+            b = lin.bias.detach().double().numpy() if lin.bias is not None else None
+            layers.append((lin.weight.detach().double().numpy(), b, act))
+            k += 1
+        return cls(layers)
+
+    def save_state_dict(self, path) -> None:
+        """Save as a torch state dict plus the activations (``torch.load`` + :meth:`load_state_dict`)."""
+        import torch
+
+        torch.save({"state_dict": self.torch_module().state_dict(), "activations": [a for _, _, a in self.layers]}, path)
+
+    @classmethod
+    def load_state_dict(cls, path) -> "MLPController":
+        import torch
+
+        blob = torch.load(path, weights_only=True)
+        sd, acts = blob["state_dict"], blob["activations"]
+        keys = sorted({k.split(".")[0] for k in sd}, key=int)
+        layers = [(sd[f"{k}.weight"].double().numpy(), sd[f"{k}.bias"].double().numpy(), a) for k, a in zip(keys, acts)]
+        return cls(layers)
+
+
+def _interval_affine(W: Array, b: Array, z):
+    """Enclosure of ``W z + b`` for an interval vector ``z`` (rounded outward)."""
+    from .arith.interval import Interval
+
+    mid, rad = z.mid, z.hi - z.mid
+    c = W @ mid + b
+    r = np.abs(W) @ np.maximum(rad, z.mid - z.lo)
+    slack = 4 * np.finfo(float).eps * (np.abs(W) @ np.abs(mid) + np.abs(b) + r) * W.shape[1]
+    return Interval(c - r - slack, c + r + slack)
+
+
+@dataclass(frozen=True)
+class MLPTemplate:
+    """``theta -> MLPController`` for layer sizes ``sizes`` (input first) and one activation per layer.
+
+    theta lists each layer's ``W`` (row-major), then its ``b`` when ``bias``.
+    """
+
+    sizes: tuple[int, ...]
+    activations: tuple[str, ...]
+    bias: bool = True
+    is_network = True
+
+    def __post_init__(self):
+        if len(self.activations) != len(self.sizes) - 1:
+            raise ControllerError("one activation per layer")
+
+    @property
+    def n(self) -> int:
+        return self.sizes[0]
+
+    @property
+    def m(self) -> int:
+        return self.sizes[-1]
+
+    @property
+    def size(self) -> int:
+        return sum(o * i + (o if self.bias else 0) for i, o in zip(self.sizes[:-1], self.sizes[1:]))
+
+    def build(self, theta: ArrayLike) -> MLPController:
+        t = _finite_array(theta, "theta").reshape(-1)
+        if t.size != self.size:
+            raise ControllerError(f"theta must have {self.size} entries for this network, got {t.size}")
+        layers, k = [], 0
+        for (i, o), act in zip(zip(self.sizes[:-1], self.sizes[1:]), self.activations):
+            W = t[k : k + o * i].reshape(o, i)
+            k += o * i
+            b = None
+            if self.bias:
+                b = t[k : k + o]
+                k += o
+            layers.append((W, b, act))
+        return MLPController(layers)
+
+    def theta_of(self, controller: MLPController) -> Array:
+        parts = []
+        for W, b, _ in controller.layers:
+            parts.append(W.reshape(-1))
+            if self.bias:
+                parts.append(b)
+            elif np.any(b != 0):
+                raise ControllerError("this template has no biases")
+        return np.concatenate(parts)
+
+
+def controller_from_json(obj: object) -> LinearController | MLPController:
     """Build a controller from its JSON object (``{"type": "linear", "K": ..., "b": ...}``)."""
     if not isinstance(obj, dict):
         raise ControllerError("a controller must be a JSON object with a 'type' key")
@@ -125,10 +352,18 @@ def controller_from_json(obj: object) -> LinearController:
         if unknown:
             raise ControllerError(f"unknown keys in linear controller: {sorted(unknown)}")
         return LinearController(obj["K"], obj.get("b"))
-    raise ControllerError(f"unknown controller type {kind!r} (known: 'linear')")
+    if kind == "mlp":
+        layers = obj.get("layers")
+        if not isinstance(layers, list) or not layers:
+            raise ControllerError("an mlp controller needs a non-empty 'layers' list")
+        try:
+            return MLPController([(L["W"], L.get("b"), L.get("activation", "linear")) for L in layers])
+        except (KeyError, TypeError) as exc:
+            raise ControllerError("each mlp layer needs 'W' (and optionally 'b', 'activation')") from exc
+    raise ControllerError(f"unknown controller type {kind!r} (known: 'linear', 'mlp')")
 
 
-def load_controller(path: str | Path) -> LinearController:
+def load_controller(path: str | Path) -> LinearController | MLPController:
     """Read a controller JSON file; also accepts a ``vitl learn --out`` result file."""
     p = Path(path)
     try:

@@ -132,9 +132,9 @@ class Iteration:
         }
 
 
-def _fast(verify_options: AffineReachOptions | None) -> AffineReachOptions:
+def _fast(verify_options):
     """The perturbed verifications only feed metrics: skip counterexample search there."""
-    return replace(verify_options or AffineReachOptions(), counterexample=False)
+    return None if verify_options is None else replace(verify_options, counterexample=False)
 
 
 class Learner:
@@ -156,7 +156,6 @@ class Learner:
         self.problem = problem
         self.template = template
         self.verify_options = verify_options
-        self._fast = _fast(verify_options)
         self._rng = np.random.default_rng(options.seed)
         d = template.size
         self.theta = self._rng.uniform(0.0, 1.0, d) if theta0 is None else np.asarray(theta0, dtype=float).reshape(d)
@@ -164,6 +163,16 @@ class Learner:
         self.done = False
         self._metric = None
         self.options = options
+
+    @property
+    def verify_options(self):
+        return self._verify_options
+
+    @verify_options.setter
+    def verify_options(self, value) -> None:
+        """Verifier settings (e.g. the Bernstein degree); take effect at the next step."""
+        self._verify_options = value
+        self._fast = _fast(value)
 
     @property
     def options(self) -> LearnOptions:

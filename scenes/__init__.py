@@ -12,6 +12,7 @@ from engine.scene import Scene, SceneError, load_scene_file
 
 REGISTRY: dict[str, str] = {
     "acc": "scenes.acc",
+    "oscillator": "scenes.oscillator",
 }
 """Scene name -> module defining ``make_scene()``."""
 

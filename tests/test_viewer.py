@@ -356,3 +356,22 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
     finally:
         app.close()
         server.stop()
+
+
+def test_network_scene_enables_the_bernstein_degree():
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "oscillator", animate_s=0.0)
+    try:
+        assert not app.gui_degree.disabled and app.gui_degree.value == 2
+        app.gui_degree.value = 1
+        click(app.gui_step)
+        assert app.worker.wait_idle(60)
+        assert app.worker._learner.verify_options.bernstein_degree == 1
+        rec = app.worker.state.history[-1]
+        assert rec.flowpipe.poly is not None  # drawn from a Taylor-model flowpipe
+        assert sum(h.visible for h in app._flow_handles) == rec.flowpipe.horizon
+        texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
+        assert "x1" in texts and "x2" in texts
+    finally:
+        app.close()
+        server.stop()

@@ -144,6 +144,7 @@ class ViewerApp:
             (self.gui_seed, "seed"),
         ):
             handle.on_update(self._option_callback(handle, key))
+        self.gui_degree.on_update(self._on_degree)
         self.gui_animate.on_update(lambda _: setattr(self, "animate_s", float(self.gui_animate.value)))
         self.gui_timeline.on_update(self._on_timeline)
         self.gui_dims.on_update(self._on_dims)
@@ -169,6 +170,13 @@ class ViewerApp:
             return
         self.worker.post("options", metric=self.gui_metric.value)
         self._ack(f"metric = {self.gui_metric.value}: applies at the next iteration")
+
+    def _on_degree(self, _) -> None:
+        if self._programmatic:
+            return
+        d = int(self.gui_degree.value)
+        self.worker.post("verifier", bernstein_degree=d)
+        self._ack(f"Bernstein degree = {d}: applies at the next iteration")
 
     def _on_timeline(self, _) -> None:
         if not self._programmatic:
@@ -405,7 +413,11 @@ class ViewerApp:
                 self.gui_max_step.value = o.max_step or 0.0
                 self.gui_max_iter.value = o.max_iter
                 self.gui_seed.value = o.seed
-                self.gui_degree.disabled = getattr(st.scene.template, "is_network", False) is False
+                network = getattr(st.scene.template, "is_network", False)
+                self.gui_degree.disabled = not network
+                if network:
+                    deg = getattr(st.verify_options, "bernstein_degree", 2)
+                    self.gui_degree.value = int(np.max(deg))
                 opts = self._dim_options(st)
                 self.gui_dims.options = opts
                 self.gui_dims.disabled = len(opts) == 1

@@ -8,6 +8,7 @@ iterations, X_I searches and simulations, and hands each result to the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import queue
 import threading
@@ -57,6 +58,11 @@ class State:
     shown: int = -1
     loaded_from: str = ""
     started_at: float = 0.0
+    verify_options: Any = None
+
+    def __post_init__(self):
+        if self.verify_options is None:
+            self.verify_options = self.scene.verify_options
 
     @property
     def problem(self):
@@ -138,7 +144,7 @@ class Worker(threading.Thread):
     # ------------------------------------------------------------- helpers
     def _new_learner(self) -> None:
         s = self.state
-        self._learner = Learner(s.problem, s.scene.template, s.options, verify_options=s.scene.verify_options)
+        self._learner = Learner(s.problem, s.scene.template, s.options, verify_options=s.verify_options)
 
     def _controller(self):
         cur = self.state.current
@@ -216,6 +222,7 @@ class Worker(threading.Thread):
                 s.scene = get_scene(self.sources.get(s.pending["scene"], s.pending["scene"]))
                 s.options = s.scene.learn_options(s.options.metric, seed=s.options.seed)
                 s.horizon = s.scene.problem.horizon
+                s.verify_options = s.scene.verify_options
             if "horizon" in s.pending:
                 s.horizon = int(s.pending["horizon"])
             s.pending = {}
@@ -259,6 +266,20 @@ class Worker(threading.Thread):
                 s.pending["seed"] = new.seed
         self.listener.on_status(s)
 
+    def _cmd_verifier(self, **changes) -> None:
+        """Verifier settings (the Bernstein degree); they take effect at the next iteration."""
+        s = self.state
+        try:
+            new = dataclasses.replace(s.verify_options, **changes)
+        except (TypeError, ValueError) as exc:
+            self.listener.on_message(s, "Invalid setting", str(exc), "error")
+            return
+        with self.lock:
+            s.verify_options = new
+            if self._learner is not None:
+                self._learner.verify_options = new
+        self.listener.on_status(s)
+
     def _cmd_problem(self, **changes) -> None:
         """Scene or horizon: they change the problem, so they wait for Reset."""
         s = self.state
@@ -291,7 +312,7 @@ class Worker(threading.Thread):
         opts = PartitionOptions(max_depth=max_depth) if max_depth is not None else s.scene.partition_options
         ctrl = self._controller()
         last = None
-        for part in iter_initial_set(s.problem, ctrl, opts, s.scene.verify_options):
+        for part in iter_initial_set(s.problem, ctrl, opts, s.verify_options):
             last = part
             with self.lock:
                 s.partition = part
@@ -349,6 +370,7 @@ class Worker(threading.Thread):
             return
         with self.lock:
             s.scene, s.horizon = scene, horizon
+            s.verify_options = scene.verify_options
             s.options = scene.learn_options(doc.get("metric") if doc.get("metric") in ("geometric", "wasserstein") else None)
             s.history = hist
             s.partition = None

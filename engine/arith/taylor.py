@@ -70,6 +70,9 @@ class TMSpace:
         keep = deg[I] + deg[J] <= order
         self.pI, self.pJ = I[keep], J[keep]
         self.tI, self.tJ = I[~keep], J[~keep]
+        mag = np.maximum(np.abs(self.mono_lo), np.abs(self.mono_hi))
+        self.mono_mag = mag
+        self.t_mag = mag[self.tI] * mag[self.tJ]  # |monomial_i * monomial_j| <= this on the domain
         target = np.array([self.index[tuple(e)] for e in (self.exps[self.pI] + self.exps[self.pJ])], dtype=int)
         S = np.zeros((len(target), self.M))
         S[np.arange(len(target)), target] = 1.0
@@ -233,7 +236,7 @@ class TM:
         a, b = self.c, other.c
         prod = a[..., sp.pI] * b[..., sp.pJ]
         c = prod @ sp.scatter
-        trunc = _sum_abs(a[..., sp.tI] * b[..., sp.tJ]) if sp.tI.size else np.zeros(c.shape[:-1])
+        trunc = _sum_abs(a[..., sp.tI] * b[..., sp.tJ] * sp.t_mag) if sp.tI.size else np.zeros(c.shape[:-1])
         err = (sp.terms_per_coeff + 2) * EPS * _sum_abs(prod) * 1.01 + trunc * (1 + 4 * EPS)
         ra, rb = self.poly_range(), other.poly_range()
         rem = ra * other.rem + self.rem * rb + self.rem * other.rem + _sym(err)
@@ -295,7 +298,7 @@ class TM:
         return out.drop_time(target) if target is not None else out
 
     def drop_time(self, target: TMSpace) -> "TM":
-        """Move a tau-free model into ``target`` (same xi variables, no tau)."""
+        """Move a tau-free model into ``target`` (same xi variables, no tau, order <= this one's)."""
         sp = self.space
         idx = [sp.index[tuple(e) + (0,)] for e in target.exps]
         if np.any(np.abs(np.delete(self.c, idx, axis=-1)) > 0):
@@ -303,7 +306,7 @@ class TM:
         return TM(target, self.c[..., idx], self.rem)
 
     def with_time(self, target: TMSpace) -> "TM":
-        """Embed a tau-free model into ``target`` (same xi, with tau)."""
+        """Embed a tau-free model into ``target`` (same xi, with tau, order >= this one's)."""
         c = np.zeros(self.shape + (target.M,))
         for k, e in enumerate(self.space.exps):
             c[..., target.index[tuple(e) + (0,)]] = self.c[..., k]

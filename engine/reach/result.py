@@ -38,6 +38,10 @@ class Flowpipe:
     ``maps`` / ``offsets`` (shape (horizon+1, n, n) and (horizon+1, n)), when present,
     give each time-point set as the affine image ``maps[k] @ x0 + offsets[k]`` of
     the initial set: :meth:`push` moves points of ``X_0`` along the flow with them.
+    A Taylor-model flowpipe instead carries ``poly`` (shape (horizon+1, n, M)), the
+    polynomial part of each time-point model over ``xi = (x0 - x0_center) / x0_radius``
+    with monomial exponents ``poly_exps``; :meth:`push` evaluates it (the remainder,
+    tiny, is left out: pushed points serve the metrics, not the proof).
     """
 
     time_point_sets: list[Polytope]
@@ -52,6 +56,10 @@ class Flowpipe:
     maps: Array | None = None
     offsets: Array | None = None
     meets_unsafe: NDArray[np.bool_] | None = None
+    poly: Array | None = None
+    poly_exps: NDArray[np.int_] | None = None
+    x0_center: Array | None = None
+    x0_radius: Array | None = None
     info: dict = field(default_factory=dict)
 
     @property
@@ -68,16 +76,26 @@ class Flowpipe:
 
     def push(self, points: Array, step: int | None = None) -> Array:
         """Images at sampling instant ``step`` (default: the last) of points of ``X_0``."""
-        if self.maps is None:
-            raise NotImplementedError("this flowpipe carries no point map")
         k = self.horizon if step is None else step
-        return np.asarray(points, dtype=float) @ self.maps[k].T + self.offsets[k]
+        return self.push_all(points)[k]
 
     def push_all(self, points: Array) -> Array:
         """Images of points of ``X_0`` at every sampling instant, shape (horizon+1, N, n)."""
-        if self.maps is None:
+        pts = np.asarray(points, dtype=float)
+        if self.maps is not None:
+            return np.einsum("kab,nb->kna", self.maps, pts) + self.offsets[:, None, :]
+        if self.poly is None:
             raise NotImplementedError("this flowpipe carries no point map")
-        return np.einsum("kab,nb->kna", self.maps, np.asarray(points, dtype=float)) + self.offsets[:, None, :]
+        xi = (pts - self.x0_center) / np.where(self.x0_radius > 0, self.x0_radius, 1.0)
+        reframes = self.info.get("reframes", {})
+        out = np.empty((len(self.poly), len(pts), self.poly.shape[1]))
+        for k in range(len(self.poly)):
+            mono = np.prod(xi[:, None, :] ** self.poly_exps[None, :, :], axis=2)  # (N, M)
+            out[k] = mono @ self.poly[k].T
+            if k in reframes:  # the models from here on use new coordinates
+                A, c = reframes[k]
+                xi = (out[k] - c) @ A.T
+        return out
 
     def to_json(self) -> dict:
         """The ``vitl verify --json`` object: verdict, reason and every set's vertices."""

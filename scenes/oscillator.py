@@ -1,0 +1,62 @@
+"""Van der Pol oscillator under a 2-2-1 network controller (the paper's second experiment).
+
+    x1' = x2,    x2' = gamma (1 - x1^2) x2 - x1 + u,    gamma = 1,   control period 0.1 s
+
+X_0 = [-0.51, -0.49] x [0.49, 0.51], unsafe [-0.3, -0.25] x [0.2, 0.35], goal
+[-0.05, 0.05]^2, horizon 15 periods.  Controller: the original code's network,
+ReLU hidden layer of 2, tanh output, no biases (so |u| < 1), 6 weights initialised
+from U[0, 1].  Verified with Taylor-model flowpipes and the network's Bernstein
+abstraction (degree [2, 2] by default, the paper's "tight" setting).
+"""
+
+from __future__ import annotations
+
+from engine.controllers import MLPTemplate
+from engine.learn import LearnOptions
+from engine.problem import ReachAvoidProblem
+from engine.reach import TaylorReachOptions
+from engine.scene import Scene
+from engine.sets import Box
+from engine.system import System
+
+GAMMA = 1.0
+PERIOD = 0.1
+HORIZON = 15
+
+
+def dynamics(x, u, ops):
+    x1, x2 = x[..., 0], x[..., 1]
+    return ops.stack([x2, GAMMA * (1.0 - x1 * x1) * x2 - x1 + u[..., 0]])
+
+
+def make_problem(horizon: int = HORIZON) -> ReachAvoidProblem:
+    system = System(n=2, m=1, period=PERIOD, dynamics=dynamics, state_names=("x1", "x2"))
+    return ReachAvoidProblem(
+        system=system,
+        x0=Box([-0.51, 0.49], [-0.49, 0.51]),
+        unsafe=Box([-0.3, 0.2], [-0.25, 0.35]),
+        goal=Box([-0.05, -0.05], [0.05, 0.05]),
+        horizon=horizon,
+    )
+
+
+TEMPLATE = MLPTemplate(sizes=(2, 2, 1), activations=("relu", "tanh"), bias=False)
+
+
+def make_scene() -> Scene:
+    return Scene(
+        name="oscillator",
+        title="Van der Pol oscillator (2-2-1 ReLU/tanh network)",
+        problem=make_problem(),
+        template=TEMPLATE,
+        learn_defaults={
+            "geometric": LearnOptions(
+                metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_iter=150
+            ),
+            "wasserstein": LearnOptions(
+                metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_iter=150
+            ),
+        },
+        verify_options=TaylorReachOptions(order=4, bernstein_degree=2),
+        description=__doc__.split("\n\n")[0],
+    )

@@ -1,0 +1,176 @@
+"""The Taylor-model verifier against independent simulation, and the Bernstein error bound.
+
+Soundness: thousands of trajectories (scipy RK45 at tight tolerances, 25 states
+per period) lie in the time-interval sets, and sampling-instant states in the
+time-point sets, for random network weights on the oscillator, for ACC (where
+it must also contain the exact sets) and with the cross-check of a controller's
+Bernstein abstraction.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from engine.bernstein import bernstein_approx
+from engine.controllers import LinearController, MLPController, MLPTemplate
+from engine.reach import REACH_AVOID, UNSAFE, TaylorReachOptions, verify
+from engine.simulate import rollout
+from scenes.acc import make_problem as acc_problem
+from scenes.oscillator import TEMPLATE, make_problem as osc_problem
+
+SIM_TOL = 1e-7
+
+
+def _starts(box, n, seed):
+    rng = np.random.default_rng(seed)
+    corners = box.vertices()
+    mids = 0.5 * (corners + np.roll(corners, 1, axis=0))
+    return np.vstack([corners, mids, box.center[None], box.lo + rng.random((n, box.dim)) * (box.hi - box.lo)])
+
+
+def _assert_enclosed(problem, fp, ctrl, x0s, substeps=25):
+    H = fp.horizon
+    traj = rollout(problem.system, ctrl, x0s, H, substeps=substeps, method="scipy", rtol=1e-10, atol=1e-12)
+    for k in range(H):
+        seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
+        inside = fp.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
+        assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
+    for k in range(H + 1):
+        inside = fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=SIM_TOL)
+        assert inside.all(), f"step {k}: {np.count_nonzero(~inside)} states outside the time-point set"
+
+
+weights = st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=6, max_size=6)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(weights, st.sampled_from([1, 2]), st.integers(3, 4))
+def test_oscillator_random_networks_enclosed(theta, degree, order):
+    problem = osc_problem(8)
+    ctrl = TEMPLATE.build(theta)
+    fp = verify(problem, ctrl, TaylorReachOptions(order=order, bernstein_degree=degree, counterexample=False))
+    assert fp.horizon >= 1
+    _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1500, seed=int(abs(theta[0]) * 1000)))
+
+
+def test_oscillator_tanh_and_sigmoid_networks_with_biases():
+    problem = osc_problem(10)
+    tpl = MLPTemplate((2, 3, 1), ("tanh", "sigmoid"), bias=True)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        ctrl = tpl.build(rng.uniform(-2, 2, tpl.size))
+        fp = verify(problem, ctrl, TaylorReachOptions(counterexample=False))
+        _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1000, seed=1))
+
+
+def test_acc_cross_check_contains_exact_sets():
+    """On ACC the Taylor-model flowpipe contains the exact affine sets and is nearly as tight."""
+    problem = acc_problem()
+    ctrl = LinearController([[0.868, -3.035]])
+    exact = verify(problem, ctrl)
+    tm = verify(problem, ctrl, TaylorReachOptions(order=3))
+    assert tm.horizon == exact.horizon == 120
+    assert tm.verdict == exact.verdict == REACH_AVOID
+    for k in range(0, 121):
+        assert tm.time_point_sets[k].contains_points(exact.time_point_sets[k].vertices(), tol=1e-9).all(), k
+    # nearly as tight: sampling-instant sets within 1 %, period sets within 6 % once past
+    # the fast braking transient of the first periods (24 % in period 1 with one sub-step)
+    for k in (1, 10, 60, 119):
+        ratio_pt = np.ptp(tm.time_point_sets[k].points, axis=0) / np.ptp(exact.time_point_sets[k].points, axis=0)
+        ratio_iv = np.ptp(tm.time_interval_sets[k].points, axis=0) / np.ptp(exact.time_interval_sets[k].points, axis=0)
+        assert ratio_pt.max() <= 1.01, (k, ratio_pt)
+        assert ratio_iv.max() <= (1.3 if k < 10 else 1.06), (k, ratio_iv)
+    _assert_enclosed(problem.with_horizon(30), verify(problem.with_horizon(30), ctrl, TaylorReachOptions(order=3)), ctrl,
+                     _starts(problem.x0, 1500, seed=0))
+
+
+def test_acc_network_controller_goes_through_the_taylor_verifier():
+    """A network controller on the affine plant: the front door picks Taylor models."""
+    problem = acc_problem(20)
+    ctrl = MLPController([(np.array([[0.05, -0.3]]), np.array([0.0]), "tanh"), (np.array([[30.0]]), np.array([0.0]), "linear")])
+    fp = verify(problem, ctrl)
+    assert fp.poly is not None  # a Taylor-model flowpipe
+    _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1000, seed=2))
+
+
+def test_unsafe_counterexample_is_real():
+    """An unsafe box on the free oscillator's path: the verdict is unsafe and scipy confirms the witness."""
+    from dataclasses import replace
+
+    from engine.sets import Box
+
+    base = osc_problem(15)
+    ctrl = TEMPLATE.build([0, 0, 0, 0, 0, 0])  # u = 0
+    centre = rollout(base.system, ctrl, base.x0.center[None], 6, substeps=10, method="scipy").states[0, 55]
+    problem = replace(base, unsafe=Box(centre - 0.01, centre + 0.01), unsafe_bounded=None)
+    fp = verify(problem, ctrl)
+    assert fp.verdict == UNSAFE, fp.reason
+    assert problem.x0.contains_points(fp.counterexample[None])[0]
+    traj = rollout(problem.system, ctrl, fp.counterexample[None], problem.horizon, substeps=100, method="scipy")
+    assert problem.unsafe.contains_points(traj.states[0]).any()
+
+
+# ------------------------------------------------------------- Bernstein bound
+
+
+def _relu_net(rng):
+    return MLPController([(rng.uniform(-6, 6, (4, 2)), rng.uniform(-1, 1, 4), "relu"), (rng.uniform(-3, 3, (1, 4)), None, "tanh")])
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3])
+def test_bernstein_error_bound_holds_near_kinks(degree):
+    rng = np.random.default_rng(degree)
+    for _ in range(20):
+        net = _relu_net(rng)
+        lo = rng.uniform(-1, 1, 2)
+        hi = lo + rng.uniform(0.01, 0.5, 2)
+        approx = bernstein_approx(net, lo, hi, degree, grid=10)
+        pts = lo + rng.random((4000, 2)) * (hi - lo)
+        # adversarial points: on every hidden ReLU's kink line inside the box, and the corners
+        W, b, _ = net.layers[0]
+        kinks = []
+        for i in range(W.shape[0]):
+            xs = np.linspace(lo[0], hi[0], 200)
+            if abs(W[i, 1]) > 1e-9:
+                ys = -(W[i, 0] * xs + b[i]) / W[i, 1]
+                ok = (ys >= lo[1]) & (ys <= hi[1])
+                kinks.append(np.column_stack([xs[ok], ys[ok]]))
+        # and the points where the sampled error is worst, refined by a local search
+        grid = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 60), np.linspace(lo[1], hi[1], 60)), -1).reshape(-1, 2)
+        err_grid = np.abs(net(grid) - approx(grid))[:, 0]
+        worst = grid[np.argsort(err_grid)[-20:]]
+        local = (worst[:, None, :] + rng.normal(0, 0.002, (20, 50, 2)) * (hi - lo)).reshape(-1, 2)
+        probe = np.clip(np.vstack([pts, *kinks, local, np.array([lo, hi, [lo[0], hi[1]], [hi[0], lo[1]]])]), lo, hi)
+        err = np.abs(net(probe) - approx(probe))[:, 0]
+        assert err.max() <= approx.eps[0], (err.max(), approx.eps)
+
+
+def test_bernstein_reproduces_polynomials_of_its_degree():
+    """Degree-1 Bernstein is exact for affine functions: the sampled error is ~0."""
+
+    class Affine:
+        def __call__(self, x):
+            return x @ np.array([[2.0], [-1.0]]) + 0.5
+
+        def lipschitz(self):
+            return float(np.sqrt(5.0))
+
+    a = bernstein_approx(Affine(), np.array([0.0, 0.0]), np.array([1.0, 2.0]), 1, grid=5)
+    assert a.sampled_error[0] < 1e-12
+    x = np.random.default_rng(0).random((100, 2)) * [1, 2]
+    assert np.allclose(a(x), Affine()(x))
+
+
+def test_local_lipschitz_is_sound_and_tighter():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        net = _relu_net(rng)
+        lo = rng.uniform(-1, 1, 2)
+        hi = lo + 0.2
+        L_local = net.lipschitz(lo, hi)
+        assert L_local <= net.lipschitz() + 1e-12
+        p = lo + rng.random((3000, 2)) * (hi - lo)
+        q = np.clip(p + rng.normal(0, 1e-3, p.shape), lo, hi)
+        ratio = np.abs(net(p) - net(q))[:, 0] / np.maximum(np.linalg.norm(p - q, axis=1), 1e-15)
+        assert ratio.max() <= L_local * (1 + 1e-6)
