@@ -48,6 +48,13 @@ class Interval:
 
     # ---------------------------------------------------------------- basics
     @classmethod
+    def _raw(cls, lo: Array, hi: Array) -> "Interval":
+        """Construct without checks (internal: results of sound operations)."""
+        iv = object.__new__(cls)
+        iv.lo, iv.hi = lo, hi
+        return iv
+
+    @classmethod
     def point(cls, x: ArrayLike) -> "Interval":
         return cls(x, x)
 
@@ -94,27 +101,35 @@ class Interval:
 
     # ------------------------------------------------------------ arithmetic
     def __neg__(self) -> "Interval":
-        return Interval(-self.hi, -self.lo)
+        return Interval._raw(-self.hi, -self.lo)
 
     def __add__(self, other) -> "Interval":
-        o = self._wrap(other)
-        return Interval(_down(self.lo + o.lo), _up(self.hi + o.hi))
+        if not isinstance(other, Interval):
+            o = np.asarray(other, dtype=float)
+            return Interval._raw(_down(self.lo + o), _up(self.hi + o))
+        return Interval._raw(_down(self.lo + other.lo), _up(self.hi + other.hi))
 
     __radd__ = __add__
 
     def __sub__(self, other) -> "Interval":
         o = self._wrap(other)
-        return Interval(_down(self.lo - o.hi), _up(self.hi - o.lo))
+        return Interval._raw(_down(self.lo - o.hi), _up(self.hi - o.lo))
 
     def __rsub__(self, other) -> "Interval":
         return self._wrap(other) - self
 
     def __mul__(self, other) -> "Interval":
-        o = self._wrap(other)
-        p = np.stack(np.broadcast_arrays(self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi))
-        # 0 * inf would be nan: treat as 0 (the product of a point zero and anything)
-        p = np.where(np.isnan(p), 0.0, p)
-        return Interval(_down(p.min(axis=0)), _up(p.max(axis=0)))
+        if not isinstance(other, Interval):
+            k = np.asarray(other, dtype=float)
+            a, b = self.lo * k, self.hi * k
+            return Interval._raw(_down(np.minimum(a, b)), _up(np.maximum(a, b)))
+        a, b, c, d = self.lo * other.lo, self.lo * other.hi, self.hi * other.lo, self.hi * other.hi
+        lo = np.minimum(np.minimum(a, b), np.minimum(c, d))
+        hi = np.maximum(np.maximum(a, b), np.maximum(c, d))
+        if np.isnan(lo).any() or np.isnan(hi).any():  # 0 * inf: the product of a point zero
+            p = np.nan_to_num(np.stack(np.broadcast_arrays(a, b, c, d)), nan=0.0)
+            lo, hi = p.min(axis=0), p.max(axis=0)
+        return Interval._raw(_down(lo), _up(hi))
 
     __rmul__ = __mul__
 
@@ -122,7 +137,7 @@ class Interval:
         """``1 / X``; X must not contain 0."""
         if np.any((self.lo <= 0) & (self.hi >= 0)):
             raise ZeroDivisionError("interval division by an interval containing 0")
-        return Interval(_down(1.0 / self.hi), _up(1.0 / self.lo))
+        return Interval._raw(_down(1.0 / self.hi), _up(1.0 / self.lo))
 
     def __truediv__(self, other) -> "Interval":
         return self * self._wrap(other).reciprocal()
@@ -134,32 +149,32 @@ class Interval:
         if not isinstance(k, (int, np.integer)) or k < 0:
             raise ValueError("interval powers take integers >= 0")
         if k == 0:
-            return Interval(np.ones(self.shape))
+            return Interval._raw(np.ones(self.shape), np.ones(self.shape))
         a, b = self.lo**k, self.hi**k
         if k % 2 == 1:
-            return Interval(_down(a, k), _up(b, k))
+            return Interval._raw(_down(a, k), _up(b, k))
         lo = np.where((self.lo <= 0) & (self.hi >= 0), 0.0, np.minimum(a, b))
-        return Interval(np.maximum(_down(lo, k), 0.0), _up(np.maximum(a, b), k))
+        return Interval._raw(np.maximum(_down(lo, k), 0.0), _up(np.maximum(a, b), k))
 
     def sqr(self) -> "Interval":
         return self**2
 
     # ------------------------------------------------ elementary functions
     def exp(self) -> "Interval":
-        return Interval(np.maximum(_down(np.exp(self.lo), 2), 0.0), _up(np.exp(self.hi), 2))
+        return Interval._raw(np.maximum(_down(np.exp(self.lo), 2), 0.0), _up(np.exp(self.hi), 2))
 
     def log(self) -> "Interval":
         if np.any(self.lo <= 0):
             raise ValueError("log of an interval reaching 0 or below")
-        return Interval(_down(np.log(self.lo), 2), _up(np.log(self.hi), 2))
+        return Interval._raw(_down(np.log(self.lo), 2), _up(np.log(self.hi), 2))
 
     def sqrt(self) -> "Interval":
         if np.any(self.lo < 0):
             raise ValueError("sqrt of an interval reaching below 0")
-        return Interval(np.maximum(_down(np.sqrt(self.lo), 2), 0.0), _up(np.sqrt(self.hi), 2))
+        return Interval._raw(np.maximum(_down(np.sqrt(self.lo), 2), 0.0), _up(np.sqrt(self.hi), 2))
 
     def tanh(self) -> "Interval":
-        return Interval(np.maximum(_down(np.tanh(self.lo), 2), -1.0), np.minimum(_up(np.tanh(self.hi), 2), 1.0))
+        return Interval._raw(np.maximum(_down(np.tanh(self.lo), 2), -1.0), np.minimum(_up(np.tanh(self.hi), 2), 1.0))
 
     def sigmoid(self) -> "Interval":
         def s(x):  # 1 / (1 + e^-x) without cancellation on either side: a few ulps relative
@@ -167,10 +182,10 @@ class Interval:
             return np.where(x >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
 
         rel = 8 * np.finfo(float).eps
-        return Interval(np.maximum(s(self.lo) * (1 - rel), 0.0), np.minimum(s(self.hi) * (1 + rel), 1.0))
+        return Interval._raw(np.maximum(s(self.lo) * (1 - rel), 0.0), np.minimum(s(self.hi) * (1 + rel), 1.0))
 
     def relu(self) -> "Interval":
-        return Interval(np.maximum(self.lo, 0.0), np.maximum(self.hi, 0.0))
+        return Interval._raw(np.maximum(self.lo, 0.0), np.maximum(self.hi, 0.0))
 
     def sin(self) -> "Interval":
         return (self - np.pi / 2).cos()
@@ -192,7 +207,7 @@ class Interval:
         wide = (hi - lo) >= 2 * np.pi
         out_hi = np.where(has_max | wide, 1.0, out_hi)
         out_lo = np.where(has_min | wide, -1.0, out_lo)
-        return Interval(np.maximum(out_lo, -1.0), np.minimum(out_hi, 1.0))
+        return Interval._raw(np.maximum(out_lo, -1.0), np.minimum(out_hi, 1.0))
 
 
 def as_interval(x) -> Interval:

@@ -102,7 +102,8 @@ class TMSpace:
         v = np.asarray(value, dtype=float)
         c = np.zeros(v.shape + (self.M,))
         c[..., 0] = v
-        return TM(self, c, Interval(np.zeros(v.shape)))
+        z = np.zeros(v.shape)
+        return TM(self, c, Interval._raw(z, z.copy()))
 
     def variables(self) -> "TM":
         """The identity TM vector ``(xi_1, ..., xi_n)`` (shape (n_xi,))."""
@@ -135,7 +136,7 @@ def _sum_abs(x: Array) -> Array:
 
 def _sym(r: Array) -> Interval:
     r = np.asarray(r, dtype=float)
-    return Interval(-r, r)
+    return Interval._raw(-r, r)
 
 
 class TM:
@@ -166,7 +167,7 @@ class TM:
     @staticmethod
     def stack(items: list["TM"]) -> "TM":
         sp = items[0].space
-        return TM(sp, np.stack([t.c for t in items]), Interval(np.stack([t.rem.lo for t in items]), np.stack([t.rem.hi for t in items])))
+        return TM(sp, np.stack([t.c for t in items]), Interval._raw(np.stack([t.rem.lo for t in items]), np.stack([t.rem.hi for t in items])))
 
     # -------------------------------------------------------- evaluation
     def poly_range(self) -> Interval:
@@ -175,7 +176,7 @@ class TM:
         a, b = c * sp.mono_lo, c * sp.mono_hi
         lo, hi = np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
         slack = (sp.M + 1) * EPS * _sum_abs(c)
-        return Interval(lo - slack, hi + slack)
+        return Interval._raw(lo - slack, hi + slack)
 
     def range(self) -> Interval:
         """Enclosure of the model over its domain."""
@@ -232,7 +233,7 @@ class TM:
             k = np.asarray(other, dtype=float)
             c = self.c * k[..., None] if k.ndim else self.c * k
             err = EPS * _sum_abs(c)
-            return TM(sp, c, self.rem * Interval(k) + _sym(err))
+            return TM(sp, c, self.rem * k + _sym(err))
         a, b = self.c, other.c
         prod = a[..., sp.pI] * b[..., sp.pJ]
         c = prod @ sp.scatter
