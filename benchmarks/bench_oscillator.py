@@ -1,0 +1,76 @@
+"""Oscillator timings (Taylor-model verifier, 2-2-1 network): medians and the reference figures.
+
+    python benchmarks/bench_oscillator.py [--repeats N] [--profile]
+
+Targets: one verification (15 steps) <= 150 ms; one learning iteration (theta,
+theta +- p, theta +- q and the metrics) <= 0.5 s.  Reference: the authors'
+Flow* + ReachNN pipeline, 58 s per 15-step query and 120-135 s per iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from engine.learn import Learner  # noqa: E402
+from engine.reach import verify  # noqa: E402
+from scenes import get_scene  # noqa: E402
+
+REFERENCE_QUERY_S = 58.0
+REFERENCE_ITERATION_S = 127.5  # middle of 120-135 s
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--profile", action="store_true")
+    args = ap.parse_args()
+    sc = get_scene("oscillator")
+    rng = np.random.default_rng(0)
+    thetas = [rng.uniform(0, 1, sc.template.size) for _ in range(args.repeats)] + [
+        np.array([4.22, 4.67, -5.09, -5.89, -2.49, -1.19])
+    ]
+    ctrls = [sc.template.build(t) for t in thetas]
+    k = iter(range(10**9))
+
+    def one_verify():
+        return verify(sc.problem, ctrls[next(k) % len(ctrls)], sc.verify_options)
+
+    t_v = median_time(one_verify, args.repeats)
+    print(f"one verification (15 steps)       median {1e3 * t_v:8.1f} ms   target <= 150 ms ({t_v / 0.15:.2f} of target)"
+          f"   Flow*+ReachNN {REFERENCE_QUERY_S:.0f} s: {REFERENCE_QUERY_S / t_v:,.0f}x faster")
+    for metric in ("geometric", "wasserstein"):
+        learner = Learner(sc.problem, sc.template, sc.learn_options(metric, seed=0), verify_options=sc.verify_options)
+        t_it = median_time(learner.step, args.repeats)
+        print(f"one learning iteration ({metric:<11}) median {t_it:8.3f} s    target <= 0.5 s ({t_it / 0.5:.2f} of target)"
+              f"   reference {REFERENCE_ITERATION_S:.0f} s: {REFERENCE_ITERATION_S / t_it:,.0f}x faster (5 verifications + 5 metrics)")
+    if args.profile:
+        pr = cProfile.Profile()
+        pr.enable()
+        for _ in range(5):
+            one_verify()
+        pr.disable()
+        pstats.Stats(pr).sort_stats("cumtime").print_stats(18)
+
+
+if __name__ == "__main__":
+    main()
