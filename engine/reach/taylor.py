@@ -124,7 +124,9 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
             for _ in range(options.refine):
                 J = picard_rem(J)
             return J
-        J = Interval(np.minimum(J.lo, new.lo) * 2 - 1e-12, np.maximum(J.hi, new.hi) * 2 + 1e-12)
+        U = J.hull(new)  # widen around the hull: twice its radius, same centre
+        r = (U.hi - U.lo) + 1e-12  # twice the hull radius
+        J = Interval(U.mid - r, U.mid + r)
         if np.any(J.width > options.blowup):
             break
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
