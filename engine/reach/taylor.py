@@ -62,7 +62,7 @@ class TaylorReachOptions:
     substeps: int = 1
     bernstein_degree: int | tuple[int, ...] = 2
     bernstein_grid: int = 8
-    refine: int = 2
+    refine: int = 1
     max_widen: int = 30
     counterexample: bool = True
     blowup: float = 1e3
