@@ -1,3 +1,4 @@
+import socket
 import sys
 from pathlib import Path
 
@@ -13,3 +14,10 @@ def acc():
     from scenes import get_scene
 
     return get_scene("acc")
+
+
+def free_port() -> int:
+    """A loopback port nobody listens on (for viewer tests)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

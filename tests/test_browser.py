@@ -7,13 +7,13 @@ that a second tab sees the same state, and saves screenshots to ``artifacts/``.
 
 import os
 import shutil
-import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import viser
+from conftest import free_port
 
 from vitl_viz.app import ViewerApp
 from vitl_viz.plot import time_colours
@@ -31,12 +31,6 @@ ARGS = [
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
 ]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

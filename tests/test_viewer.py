@@ -6,7 +6,6 @@ viser's persistent message buffer, the GUI contents, and the worker's state.
 
 import json
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -16,17 +15,12 @@ from urllib.request import urlopen
 import numpy as np
 import pytest
 import viser
+from conftest import free_port
 
 from engine.reach import REACH_AVOID
 from vitl_viz.app import ViewerApp
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

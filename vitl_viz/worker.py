@@ -175,16 +175,22 @@ class Worker(threading.Thread):
         self.listener.on_status(s)
 
     # ------------------------------------------------------------ handlers
-    def _cmd_start(self) -> None:
+    def _refused(self, running_title: str, running_body: str) -> bool:
+        """Tell the user why Start/Step cannot run now; True when refused."""
         s = self.state
         if s.status == RUNNING:
-            self.listener.on_message(s, "Already running", "Learning is already running; Pause stops it.", "info")
-            return
-        if s.status in (PROVED, STOPPED) or s.status == ERROR:
+            self.listener.on_message(s, running_title, running_body, "info")
+        elif s.status in (PROVED, STOPPED, ERROR):
             self.listener.on_message(s, "Finished", "This run has finished; press Reset for a new one.", "info")
-            return
-        if s.pending:
+        elif s.pending:
             self.listener.on_message(s, "Reset needed", f"Press Reset to apply: {', '.join(s.pending)}.", "warning")
+        else:
+            return False
+        return True
+
+    def _cmd_start(self) -> None:
+        s = self.state
+        if self._refused("Already running", "Learning is already running; Pause stops it."):
             return
         with self.lock:
             s.status = RUNNING
@@ -200,14 +206,7 @@ class Worker(threading.Thread):
 
     def _cmd_step(self) -> None:
         s = self.state
-        if s.status == RUNNING:
-            self.listener.on_message(s, "Running", "Pause first to step one iteration at a time.", "info")
-            return
-        if s.status in (PROVED, STOPPED, ERROR):
-            self.listener.on_message(s, "Finished", "This run has finished; press Reset for a new one.", "info")
-            return
-        if s.pending:
-            self.listener.on_message(s, "Reset needed", f"Press Reset to apply: {', '.join(s.pending)}.", "warning")
+        if self._refused("Running", "Pause first to step one iteration at a time."):
             return
         with self.lock:
             s.status = PAUSED

@@ -41,7 +41,7 @@ from ..problem import ReachAvoidProblem
 from ..sets import HalfSpace, Polytope
 from ..sets import intersects
 from ..simulate import dense_flow, rollout
-from .result import REACH_AVOID, UNKNOWN, UNSAFE, Flowpipe
+from .result import Flowpipe, decide
 
 Array = NDArray[np.float64]
 
@@ -134,40 +134,15 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     unsafe_step = int(np.argmax(meets_unsafe)) if meets_unsafe.any() else None
     goal_step = _first_goal(problem.goal, P, rho_pt)
 
-    cex = None
-    if unsafe_step is None and goal_step is not None and H == H_full:
-        verdict = REACH_AVOID
-        reason = (
-            f"proved: no time-interval set meets the unsafe set over {H} periods, "
-            f"and every state is in the goal at step {goal_step} (t = {goal_step * system.period:.4g})"
-        )
-    elif unsafe_step is not None:
-        if options.counterexample:
-            cex = _counterexample(problem, controller, M, m, P, unsafe_step)
-        if cex is not None:
-            x0, t_hit = cex
-            verdict = UNSAFE
-            reason = (
-                f"counterexample: the trajectory from x0 = {np.array2string(x0, precision=6)} "
-                f"enters the unsafe set at t = {t_hit:.4g}"
-            )
-            cex = x0
-        else:
-            verdict = UNKNOWN
-            reason = (
-                f"the time-interval set of period {unsafe_step} "
-                f"(t in [{unsafe_step * system.period:.4g}, {(unsafe_step + 1) * system.period:.4g}]) "
-                f"meets the unsafe set; no counterexample found"
-            )
-    elif H < H_full:
-        verdict = UNKNOWN
-        reason = (
-            f"the closed loop diverges: states exceed {options.blowup:.3g} after period {H} "
-            f"of {H_full}"
-        )
-    else:
-        verdict = UNKNOWN
-        reason = f"safe over {H} periods, but no time-point set lies inside the goal"
+    verdict, reason, cex = decide(
+        system.period,
+        H_full,
+        H,
+        unsafe_step,
+        goal_step,
+        lambda: _counterexample(problem, controller, M, m, P, unsafe_step) if options.counterexample else None,
+        f"the closed loop diverges: states exceed {options.blowup:.3g} after period {H} of {H_full}",
+    )
     return Flowpipe(
         time_point_sets=time_point_sets,
         time_interval_sets=time_interval_sets,

@@ -16,7 +16,37 @@ UNSAFE = "unsafe"
 UNKNOWN = "unknown"
 VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN)
 
-__all__ = ["Flowpipe", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS"]
+__all__ = ["Flowpipe", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS", "decide"]
+
+
+def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, find_counterexample, stop_reason: str = ""):
+    """Verdict, reason and counterexample from what a verifier found (shared by all verifiers).
+
+    ``computed`` periods of ``horizon`` were enclosed (fewer when the flowpipe stopped,
+    with ``stop_reason``); ``find_counterexample()`` returns ``(x0, t)`` or None and is
+    only called when some time-interval set meets the unsafe set.
+    """
+    if unsafe_step is None and goal_step is not None and computed == horizon:
+        return REACH_AVOID, (
+            f"proved: no time-interval set meets the unsafe set over {horizon} periods, "
+            f"and every state is in the goal at step {goal_step} (t = {goal_step * period:.4g})"
+        ), None
+    if unsafe_step is not None:
+        found = find_counterexample()
+        if found is not None:
+            x0, t_hit = found
+            return UNSAFE, (
+                f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
+                f"enters the unsafe set at t = {t_hit:.4g}"
+            ), np.asarray(x0)
+        return UNKNOWN, (
+            f"the time-interval set of period {unsafe_step} "
+            f"(t in [{unsafe_step * period:.4g}, {(unsafe_step + 1) * period:.4g}]) "
+            "meets the unsafe set; no counterexample found"
+        ), None
+    if computed < horizon:
+        return UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {horizon}", None
+    return UNKNOWN, f"safe over {horizon} periods, but no time-point set lies inside the goal", None
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,7 +33,7 @@ from ..bernstein import bernstein_approx
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, intersects
 from ..simulate import rollout
-from .result import REACH_AVOID, UNKNOWN, UNSAFE, Flowpipe
+from .result import Flowpipe, decide
 
 Array = NDArray[np.float64]
 
@@ -269,31 +269,15 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     # polynomial of each time-point model in its own frame; at a reframe the model
     # *before* it maps the previous frame's xi to the state, which the new frame takes over
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
-    cex = None
-    if unsafe_step is None and goal_step is not None and Hc == H:
-        verdict = REACH_AVOID
-        reason = (
-            f"proved: no time-interval set meets the unsafe set over {H} periods, "
-            f"and every state is in the goal at step {goal_step} (t = {goal_step * system.period:.4g})"
-        )
-    elif unsafe_step is not None:
-        found = _counterexample(problem, controller, x0, sp, coeffs, unsafe_step) if options.counterexample else None
-        if found is not None:
-            cex, t_hit = found
-            verdict = UNSAFE
-            reason = f"counterexample: the trajectory from x0 = {np.array2string(cex, precision=6)} enters the unsafe set at t = {t_hit:.4g}"
-        else:
-            verdict = UNKNOWN
-            reason = (
-                f"the time-interval set of period {unsafe_step} "
-                f"(t in [{unsafe_step * system.period:.4g}, {(unsafe_step + 1) * system.period:.4g}]) "
-                "meets the unsafe set; no counterexample found"
-            )
-    elif Hc < H:
-        verdict = UNKNOWN
-    else:
-        verdict = UNKNOWN
-        reason = f"safe over {H} periods, but no time-point set lies inside the goal"
+    verdict, reason, cex = decide(
+        system.period,
+        H,
+        Hc,
+        unsafe_step,
+        goal_step,
+        lambda: _counterexample(problem, controller, x0, sp, coeffs, unsafe_step) if options.counterexample else None,
+        reason,
+    )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
     return Flowpipe(
         time_point_sets=point_sets,
