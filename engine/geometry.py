@@ -15,7 +15,7 @@ from .sets import AnySet, Box, HalfSpace, _halfplane_polygon, hulls_2d
 
 Array = NDArray[np.float64]
 
-__all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window"]
+__all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window", "clip_polygons"]
 
 
 def hull_polygons(point_sets: list[Array]) -> list[Array]:
@@ -84,3 +84,27 @@ def scene_window(sets: list[AnySet], dims: tuple[int, int] = (0, 1), pad: float 
     return lo - pad * ext, hi + pad * ext
 
 
+
+
+def clip_polygons(polys: list[Array], window: tuple[Array, Array]) -> list[Array]:
+    """Convex polygons clipped to the rectangle ``window = (lo, hi)`` (batched; CCW, not closed).
+
+    A polygon entirely outside comes back empty (shape (0, 2)).
+    """
+    import shapely
+
+    if not polys:
+        return []
+    (x0, y0), (x1, y1) = (np.asarray(w, dtype=float) for w in window)
+    geoms = hulls_2d([p if len(p) else np.zeros((1, 2)) for p in polys])
+    clipped = shapely.clip_by_rect(geoms, x0, y0, x1, y1)
+    out = []
+    for g, p in zip(clipped, polys):
+        if g.is_empty or len(p) == 0 or shapely.get_type_id(g) != 3:
+            out.append(np.zeros((0, 2)))
+            continue
+        ring = shapely.get_coordinates(g)[:-1]
+        if not shapely.is_ccw(g.exterior):
+            ring = ring[::-1]
+        out.append(ring)
+    return out

@@ -335,11 +335,11 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
         click(app.gui_step)
         assert app.worker.wait_idle(20)
         assert sum(h.visible for h in app._flow_handles) == app.worker.state.history[-1].flowpipe.horizon
-        before = app._flow_handles[5].vertices.copy()
+        before = app._flow_handles[1].vertices.copy()
         app.gui_dims.value = "v / w"
         assert app.worker.wait_idle(20)
         assert app.dims == (1, 2)
-        assert not np.allclose(before, app._flow_handles[5].vertices)
+        assert not np.allclose(before, app._flow_handles[1].vertices)
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "v [m/s]" in texts and "w" in texts
         # switching scenes waits for Reset, then loads the registered one
@@ -369,3 +369,16 @@ def test_network_scene_enables_the_bernstein_degree():
     finally:
         app.close()
         server.stop()
+
+
+def test_diverging_flowpipes_are_clipped_to_the_plot(viewer):
+    """A diverging iterate's huge sets stay inside the plot frame."""
+    doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}, "history": []}
+    viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
+    assert viewer.worker.wait_idle(20)
+    fr = viewer.frame
+    for h in viewer._flow_handles:
+        if h.visible:
+            v = h.vertices[:, :2]
+            assert np.all(v >= -np.array([fr.width, fr.height]) / 2 - 1e-5)
+            assert np.all(v <= np.array([fr.width, fr.height]) / 2 + 1e-5)

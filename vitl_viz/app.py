@@ -21,7 +21,7 @@ import numpy as np
 import viser
 import viser.uplot
 
-from engine.geometry import flowpipe_polygons, polygon, scene_window
+from engine.geometry import clip_polygons, flowpipe_polygons, polygon, scene_window
 from engine.learn import Iteration, Partition
 from engine.reach import REACH_AVOID, UNSAFE
 from engine.simulate import SimulationResult
@@ -263,11 +263,13 @@ class ViewerApp:
         """
         t0 = time.perf_counter()
         fp = record.flowpipe
-        polys = flowpipe_polygons(fp, "interval", self.dims)
-        H = len(polys)
+        fr = self.frame
+        H = fp.horizon
+        # Clipped to the plot: a diverging flowpipe must not paint over the whole view.
+        polys = clip_polygons(flowpipe_polygons(fp, "interval", self.dims), (fr.lo, fr.hi))
+        polys = [p if len(p) else np.repeat(fr.lo[None], 3, axis=0) for p in polys]  # empty: a degenerate point
         colours = time_colours(max(H, 1))
         flags = fp.meets_unsafe if fp.meets_unsafe is not None else np.zeros(H, bool)
-        fr = self.frame
         scene = self.server.scene
         reveal = self.animate_s > 0 and H > 1
         K = max([self._pad] + [len(p) for p in polys])
@@ -522,10 +524,10 @@ class ViewerApp:
         return "  \n".join(lines)
 
     def _curves(self, st: State) -> None:
-        if not st.history:
+        keys = list(st.history[-1].values) if st.history else []
+        if not keys:
             self.gui_curves.data = (np.zeros(1), np.zeros(1), np.zeros(1))
             return
-        keys = list(st.history[0].values)
         x = np.array([r.index for r in st.history], dtype=float)
         y1 = _symlog(np.array([r.values.get(keys[0], np.nan) for r in st.history], dtype=float))
         y2 = _symlog(np.array([r.values.get(keys[-1], np.nan) for r in st.history], dtype=float))

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from engine.controllers import ControllerError, controller_from_json
+from engine.metrics import make_metric
 from engine.learn import Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.pipeline import LearnResult, result_json
 from engine.reach import verify
@@ -362,7 +363,8 @@ class Worker(threading.Thread):
                 Iteration(int(h["iteration"]), np.asarray(h["theta"], dtype=float), dict(h["metrics"]), fp, float(h.get("time_s", 0)))
                 for h in doc["history"][:-1]
             ]
-            last_vals = doc["history"][-1]["metrics"] if doc["history"] else {}
+            metric = doc.get("metric") if doc.get("metric") in ("geometric", "wasserstein") else scene.default_metric
+            last_vals = doc["history"][-1]["metrics"] if doc["history"] else make_metric(metric, problem).evaluate(fp)
             hist.append(Iteration(len(hist), theta, dict(last_vals), fp, 0.0))
         except (UnicodeDecodeError, json.JSONDecodeError, ValueError, KeyError, TypeError, SceneError, ControllerError) as exc:
             self.listener.on_message(s, "Cannot load result", f"{name}: {exc}", "error")
@@ -370,7 +372,7 @@ class Worker(threading.Thread):
         with self.lock:
             s.scene, s.horizon = scene, horizon
             s.verify_options = scene.verify_options
-            s.options = scene.learn_options(doc.get("metric") if doc.get("metric") in ("geometric", "wasserstein") else None)
+            s.options = scene.learn_options(metric)
             s.history = hist
             s.partition = None
             s.simulation = None

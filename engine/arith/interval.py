@@ -137,7 +137,8 @@ class Interval:
         """``1 / X``; X must not contain 0."""
         if np.any((self.lo <= 0) & (self.hi >= 0)):
             raise ZeroDivisionError("interval division by an interval containing 0")
-        return Interval._raw(_down(1.0 / self.hi), _up(1.0 / self.lo))
+        with np.errstate(over="ignore"):  # 1 / tiny = inf is the right (sound) bound
+            return Interval._raw(_down(1.0 / self.hi), _up(1.0 / self.lo))
 
     def __truediv__(self, other) -> "Interval":
         return self * self._wrap(other).reciprocal()
