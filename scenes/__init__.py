@@ -13,6 +13,7 @@ from engine.scene import Scene, SceneError, load_scene_file
 REGISTRY: dict[str, str] = {
     "acc": "scenes.acc",
     "oscillator": "scenes.oscillator",
+    "reachnn1": "scenes.reachnn1",
 }
 """Scene name -> module defining ``make_scene()``."""
 

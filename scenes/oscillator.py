@@ -51,12 +51,12 @@ def make_scene() -> Scene:
         template=TEMPLATE,
         learn_defaults={
             "geometric": LearnOptions(
-                metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_iter=150
+                metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_step=0.3, max_iter=150
             ),
             "wasserstein": LearnOptions(
-                metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_iter=150
+                metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_step=0.3, max_iter=150
             ),
         },
-        verify_options=TaylorReachOptions(order=4, bernstein_degree=2),
+        verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32),
         description=__doc__.split("\n\n")[0],
     )

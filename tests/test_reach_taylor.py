@@ -174,3 +174,46 @@ def test_local_lipschitz_is_sound_and_tighter():
         q = np.clip(p + rng.normal(0, 1e-3, p.shape), lo, hi)
         ratio = np.abs(net(p) - net(q))[:, 0] / np.maximum(np.linalg.norm(p - q, axis=1), 1e-15)
         assert ratio.max() <= L_local * (1 + 1e-6)
+
+
+def test_reachnn1_shipped_network_is_proved_and_flowpipes_enclose():
+    from scenes.reachnn1 import TEMPLATE as R_TEMPLATE
+    from scenes.reachnn1 import make_scene, shipped_controller
+    from engine.simulate import simulate
+
+    sc = make_scene()
+    ctrl = shipped_controller()
+    fp = verify(sc.problem, ctrl, sc.verify_options)
+    assert fp.verdict == REACH_AVOID, fp.reason
+    sim = simulate(sc.problem, ctrl, n=500)
+    assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
+    _assert_enclosed(sc.problem, fp, ctrl, _starts(sc.problem.x0, 800, seed=4))
+    # perturbed weights: still enclosed (whatever the verdict)
+    theta = R_TEMPLATE.theta_of(ctrl)
+    rng = np.random.default_rng(0)
+    other = R_TEMPLATE.build(theta + rng.normal(0, 0.1, theta.size))
+    problem = sc.problem.with_horizon(15)
+    fp2 = verify(problem, other, sc.verify_options)
+    _assert_enclosed(problem, fp2, other, _starts(problem.x0, 800, seed=5))
+
+
+def test_mlp_json_and_torch_round_trips(tmp_path):
+    from engine.controllers import controller_from_json
+
+    rng = np.random.default_rng(1)
+    tpl = MLPTemplate((2, 4, 3, 1), ("relu", "sigmoid", "tanh"), bias=True)
+    theta = rng.normal(size=tpl.size)
+    ctrl = tpl.build(theta)
+    assert np.array_equal(tpl.theta_of(ctrl), theta)
+    x = rng.normal(size=(50, 2))
+    back = controller_from_json(ctrl.to_json())
+    assert np.allclose(back(x), ctrl(x))
+    mod = ctrl.torch_module()
+    import torch
+
+    with torch.no_grad():
+        assert np.allclose(mod(torch.as_tensor(x)).numpy(), ctrl(x))
+    assert np.allclose(MLPController.from_torch(mod)(x), ctrl(x))
+    f = tmp_path / "net.pt"
+    ctrl.save_state_dict(f)
+    assert np.allclose(MLPController.load_state_dict(f)(x), ctrl(x))

@@ -61,7 +61,7 @@ class TaylorReachOptions:
     order: int = 4
     substeps: int = 1
     bernstein_degree: int | tuple[int, ...] = 2
-    bernstein_grid: int = 8
+    bernstein_grid: int = 32
     refine: int = 1
     max_widen: int = 30
     counterexample: bool = True
