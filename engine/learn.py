@@ -60,6 +60,9 @@ class LearnOptions:
     perturbation_goal: a separate half-width for the goal gradient (the paper's
         oscillator uses 0.2 / 0.1); None shares one p (three verifications an
         iteration instead of five).
+    perturbation_kind: ``"uniform"`` (the paper's p ~ U[-r, r]) or ``"sign"``
+        (p = +-r, SPSA's Rademacher perturbations: no division by a near-zero
+        component, so the gradient estimate is far less noisy).
     max_iter: number of updates before giving up.
     max_step: cap on |delta theta| per update (None: no cap).
     seed: seeds theta's initialisation and the perturbations.
@@ -72,6 +75,7 @@ class LearnOptions:
     lam: float = 1.0
     perturbation: float | tuple[float, ...] = 1.0
     perturbation_goal: float | tuple[float, ...] | None = None
+    perturbation_kind: str = "uniform"
     max_iter: int = 200
     max_step: float | None = None
     seed: int = 0
@@ -91,6 +95,8 @@ class LearnOptions:
                 raise ValueError(f"{name} must be > 0, got {v}")
         if self.max_iter < 0:
             raise ValueError("max_iter must be >= 0")
+        if self.perturbation_kind not in ("uniform", "sign"):
+            raise ValueError(f"perturbation_kind must be 'uniform' or 'sign', got {self.perturbation_kind!r}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError("max_step must be > 0")
 
@@ -194,6 +200,12 @@ class Learner:
             self._metric = make_metric(options.metric, self.problem, **kwargs)
         self._options = options
 
+    def _perturbation(self, radius, d: int) -> Array:
+        r = np.broadcast_to(np.asarray(radius, dtype=float), (d,))
+        if self._options.perturbation_kind == "sign":
+            return self._rng.choice([-1.0, 1.0], size=d) * r
+        return self._rng.uniform(-1.0, 1.0, d) * r
+
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
         return m.scores(m.evaluate(verify(self.problem, self.template.build(th), self._fast)))
@@ -210,16 +222,14 @@ class Learner:
             self.done = True
             return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
-        r_u = np.broadcast_to(np.asarray(o.perturbation, dtype=float), (d,))
-        p = self._rng.uniform(-1.0, 1.0, d) * r_u
+        p = self._perturbation(o.perturbation, d)
         su_plus, sg_plus = self._scores(theta + p)
         su_minus, sg_minus = self._scores(theta - p)
         g_u = (su_plus - su_minus) / (2 * p)
         if o.perturbation_goal is None:
             g_g = (sg_plus - sg_minus) / (2 * p)
         else:
-            r_g = np.broadcast_to(np.asarray(o.perturbation_goal, dtype=float), (d,))
-            q = self._rng.uniform(-1.0, 1.0, d) * r_g
+            q = self._perturbation(o.perturbation_goal, d)
             g_g = (self._scores(theta + q)[1] - self._scores(theta - q)[1]) / (2 * q)
         step = o.alpha * w_u * g_u + o.beta * w_g * g_g
         if not np.all(np.isfinite(step)):

@@ -102,3 +102,17 @@ def test_simulation_rates_of_a_diverging_loop(acc):
     sim = simulate(acc.problem, LinearController([[0.0, 1e4]], [-6e5]), n=50)  # v grows ~1000x a period
     assert not np.isfinite(sim.trajectories.states).all()
     assert sim.safe_rate == 0.0 and sim.goal_rate == 0.0
+
+
+def test_sign_perturbations_are_plus_minus_r(acc):
+    """SPSA-style perturbations: every component of theta_{i+1} - theta_i comes from p = +-r."""
+    opts = acc.learn_options("geometric", seed=3, max_iter=3, perturbation_kind="sign", perturbation=0.25)
+    from engine.learn import Learner
+
+    learner = Learner(acc.problem, acc.template, opts)
+    draws = [learner._perturbation(0.25, 2) for _ in range(20)]
+    assert all(set(np.abs(d)) == {0.25} for d in draws)
+    recs = list(learn(acc.problem, acc.template, opts))
+    assert len(recs) == 4 and all(np.all(np.isfinite(r.theta)) for r in recs)
+    with pytest.raises(ValueError):
+        LearnOptions(perturbation_kind="gaussian")
