@@ -264,8 +264,11 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     Hc = len(interval_sets)
     meets = np.array([intersects(s, problem.unsafe) for s in interval_sets], dtype=bool)
     unsafe_step = int(np.argmax(meets)) if meets.any() else None
-    rho = 1e-12
-    goal_step = next((k for k, s in enumerate(point_sets) if contains(problem.goal, s, margin=rho)), None)
+    # the enclosures' vertices are float sums: keep a relative margin to the goal's faces
+    goal_step = next(
+        (k for k, s in enumerate(point_sets) if contains(problem.goal, s, margin=1e-10 * (1 + np.abs(s.points).max()))),
+        None,
+    )
     # polynomial of each time-point model in its own frame; at a reframe the model
     # *before* it maps the previous frame's xi to the state, which the new frame takes over
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
