@@ -63,6 +63,8 @@ class LearnOptions:
     perturbation_kind: ``"uniform"`` (the paper's p ~ U[-r, r]) or ``"sign"``
         (p = +-r, SPSA's Rademacher perturbations: no division by a near-zero
         component, so the gradient estimate is far less noisy).
+    When both metrics are identical at theta + p and theta - p (a flat
+    neighbourhood), p is redrawn at twice the width, up to four times.
     max_iter: number of updates before giving up.
     max_step: cap on |delta theta| per update (None: no cap).
     seed: seeds theta's initialisation and the perturbations.
@@ -222,9 +224,16 @@ class Learner:
             self.done = True
             return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
-        p = self._perturbation(o.perturbation, d)
-        su_plus, sg_plus = self._scores(theta + p)
-        su_minus, sg_minus = self._scores(theta - p)
+        # A flat neighbourhood (e.g. every ReLU of a network dead over the flowpipe)
+        # gives a zero estimate: widen the perturbation, up to 16x, until the metrics move.
+        scale = 1.0
+        for _ in range(5):
+            p = self._perturbation(np.asarray(o.perturbation, dtype=float) * scale, d)
+            su_plus, sg_plus = self._scores(theta + p)
+            su_minus, sg_minus = self._scores(theta - p)
+            if (su_plus, sg_plus) != (su_minus, sg_minus):
+                break
+            scale *= 2.0
         g_u = (su_plus - su_minus) / (2 * p)
         if o.perturbation_goal is None:
             g_g = (sg_plus - sg_minus) / (2 * p)

@@ -7,6 +7,13 @@ X_0 = [-0.51, -0.49] x [0.49, 0.51], unsafe [-0.3, -0.25] x [0.2, 0.35], goal
 ReLU hidden layer of 2, tanh output, no biases (so |u| < 1), 6 weights initialised
 from U[0, 1].  Verified with Taylor-model flowpipes and the network's Bernstein
 abstraction (degree [2, 2] by default, the paper's "tight" setting).
+
+Learning defaults: the paper's step lengths (geometric 5 for d_u, 1 for d_g;
+Wasserstein 1 and 1) and perturbation widths (0.2 safety, 0.1 goal), with two
+changes measured to matter: perturbations are +-r (SPSA signs) rather than
+U[-r, r], whose near-zero components blow the estimate up, and one update is
+capped at 0.3 (uncapped, the first updates throw theta to |theta| ~ 30 where both
+ReLUs are dead and the metrics flat).
 """
 
 from __future__ import annotations
@@ -51,10 +58,12 @@ def make_scene() -> Scene:
         template=TEMPLATE,
         learn_defaults={
             "geometric": LearnOptions(
-                metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_step=0.3, max_iter=150
+                metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,
+                perturbation_kind="sign", max_step=0.3, max_iter=300,
             ),
             "wasserstein": LearnOptions(
-                metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1, max_step=0.3, max_iter=150
+                metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,
+                perturbation_kind="sign", max_step=0.3, max_iter=300,
             ),
         },
         verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32),
