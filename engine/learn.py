@@ -63,8 +63,8 @@ class LearnOptions:
     perturbation_kind: ``"uniform"`` (the paper's p ~ U[-r, r]) or ``"sign"``
         (p = +-r, SPSA's Rademacher perturbations: no division by a near-zero
         component, so the gradient estimate is far less noisy).
-    When both metrics are identical at theta + p and theta - p (a flat
-    neighbourhood), p is redrawn at twice the width, up to four times.
+    When the scores a gradient is taken from are identical at theta + p and
+    theta - p (a flat neighbourhood), p is redrawn at twice the width, up to 16x.
     max_iter: number of updates before giving up.
     max_step: cap on |delta theta| per update (None: no cap).
     seed: seeds theta's initialisation and the perturbations.
@@ -208,6 +208,20 @@ class Learner:
             return self._rng.choice([-1.0, 1.0], size=d) * r
         return self._rng.uniform(-1.0, 1.0, d) * r
 
+    def _probe(self, radius, watch: tuple[int, ...]):
+        """Scores at theta +- p.  A flat neighbourhood (e.g. every ReLU of a network dead
+        over the flowpipe) gives a zero estimate: while the watched scores are equal at
+        both points, p is redrawn at twice the width, up to 16x."""
+        d, theta = self.template.size, self.theta
+        scale = 1.0
+        for _ in range(5):
+            p = self._perturbation(np.asarray(radius, dtype=float) * scale, d)
+            plus, minus = self._scores(theta + p), self._scores(theta - p)
+            if any(plus[k] != minus[k] for k in watch):
+                break
+            scale *= 2.0
+        return p, plus, minus
+
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
         return m.scores(m.evaluate(verify(self.problem, self.template.build(th), self._fast)))
@@ -224,22 +238,13 @@ class Learner:
             self.done = True
             return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
-        # A flat neighbourhood (e.g. every ReLU of a network dead over the flowpipe)
-        # gives a zero estimate: widen the perturbation, up to 16x, until the metrics move.
-        scale = 1.0
-        for _ in range(5):
-            p = self._perturbation(np.asarray(o.perturbation, dtype=float) * scale, d)
-            su_plus, sg_plus = self._scores(theta + p)
-            su_minus, sg_minus = self._scores(theta - p)
-            if (su_plus, sg_plus) != (su_minus, sg_minus):
-                break
-            scale *= 2.0
+        p, (su_plus, sg_plus), (su_minus, sg_minus) = self._probe(o.perturbation, (0, 1))
         g_u = (su_plus - su_minus) / (2 * p)
         if o.perturbation_goal is None:
             g_g = (sg_plus - sg_minus) / (2 * p)
         else:
-            q = self._perturbation(o.perturbation_goal, d)
-            g_g = (self._scores(theta + q)[1] - self._scores(theta - q)[1]) / (2 * q)
+            q, plus, minus = self._probe(o.perturbation_goal, (1,))
+            g_g = (plus[1] - minus[1]) / (2 * q)
         step = o.alpha * w_u * g_u + o.beta * w_g * g_g
         if not np.all(np.isfinite(step)):
             step = np.zeros(d)
