@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from .metrics import METRICS, make_metric
 from .problem import ReachAvoidProblem
 from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, verify
-from .sets import Box
+from .sets import Box, intersects
 
 Array = NDArray[np.float64]
 
@@ -65,6 +65,11 @@ class LearnOptions:
         component, so the gradient estimate is far less noisy).
     When the scores a gradient is taken from are identical at theta + p and
     theta - p (a flat neighbourhood), p is redrawn at twice the width, up to 16x.
+    stop: ``"proof"`` stops when reach-avoid is proved for all of X_0;
+        ``"safe-meets-goal"`` is the paper's criterion (Algorithm 1's loop runs while
+        the reachable set is not "reach-avoid" in the metrics' sense): stop once
+        safety is proved over the whole horizon and the last set meets the goal;
+        Algorithm 2 then proves goal-reaching on the part X_I of X_0 it can.
     max_iter: number of updates before giving up.
     max_step: cap on |delta theta| per update (None: no cap).
     seed: seeds theta's initialisation and the perturbations.
@@ -78,6 +83,7 @@ class LearnOptions:
     perturbation: float | tuple[float, ...] = 1.0
     perturbation_goal: float | tuple[float, ...] | None = None
     perturbation_kind: str = "uniform"
+    stop: str = "proof"
     max_iter: int = 200
     max_step: float | None = None
     seed: int = 0
@@ -97,6 +103,8 @@ class LearnOptions:
                 raise ValueError(f"{name} must be > 0, got {v}")
         if self.max_iter < 0:
             raise ValueError("max_iter must be >= 0")
+        if self.stop not in ("proof", "safe-meets-goal"):
+            raise ValueError(f"stop must be 'proof' or 'safe-meets-goal', got {self.stop!r}")
         if self.perturbation_kind not in ("uniform", "sign"):
             raise ValueError(f"perturbation_kind must be 'uniform' or 'sign', got {self.perturbation_kind!r}")
         if self.max_step is not None and not self.max_step > 0:
@@ -202,6 +210,10 @@ class Learner:
             self._metric = make_metric(options.metric, self.problem, **kwargs)
         self._options = options
 
+    def _safe_meets_goal(self, fp: Flowpipe) -> bool:
+        """Safety proved over the whole horizon, and the last set meets the goal."""
+        return fp.unsafe_step is None and fp.horizon == self.problem.horizon and intersects(fp.last, self.problem.goal)
+
     def _perturbation(self, radius, d: int) -> Array:
         r = np.broadcast_to(np.asarray(radius, dtype=float), (d,))
         if self._options.perturbation_kind == "sign":
@@ -234,7 +246,7 @@ class Learner:
         t0 = time.perf_counter()
         fp = verify(self.problem, self.template.build(theta), self.verify_options)
         values = self._metric.evaluate(fp)
-        if fp.verdict == REACH_AVOID or i >= o.max_iter:
+        if fp.verdict == REACH_AVOID or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(fp)):
             self.done = True
             return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)

@@ -116,3 +116,19 @@ def test_sign_perturbations_are_plus_minus_r(acc):
     assert len(recs) == 4 and all(np.all(np.isfinite(r.theta)) for r in recs)
     with pytest.raises(ValueError):
         LearnOptions(perturbation_kind="gaussian")
+
+
+def test_paper_stop_criterion_then_initial_set_search(acc):
+    """stop="safe-meets-goal": the loop ends once safety is proved and the last set meets the goal."""
+    opts = acc.learn_options("geometric", seed=0, stop="safe-meets-goal")
+    recs = list(learn(acc.problem, acc.template, opts, verify_options=acc.verify_options))
+    final = recs[-1].flowpipe
+    assert final.unsafe_step is None and final.horizon == acc.problem.horizon
+    from engine.sets import intersects
+
+    assert intersects(final.last, acc.problem.goal)
+    assert all(not (r.flowpipe.unsafe_step is None and intersects(r.flowpipe.last, acc.problem.goal)) for r in recs[:-1])
+    assert len(recs) <= len(list(learn(acc.problem, acc.template, acc.learn_options("geometric", seed=0), verify_options=acc.verify_options)))
+    part = search_initial_set(acc.problem, acc.template.build(recs[-1].theta), PartitionOptions(max_depth=4))
+    for box in part.proved:
+        assert verify(acc.problem.with_x0(box), acc.template.build(recs[-1].theta)).verdict == REACH_AVOID
