@@ -20,7 +20,7 @@ from .system import AffineForm, System
 
 Array = NDArray[np.float64]
 
-__all__ = ["Trajectories", "SimulationResult", "rollout", "simulate", "check_trajectories"]
+__all__ = ["Trajectories", "SimulationResult", "rollout", "simulate", "check_trajectories", "first_entry"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +122,21 @@ def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol
             seg = sol.y.T.reshape(substeps, N, n).transpose(1, 0, 2)
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
+
+
+def first_entry(problem: ReachAvoidProblem, controller, x0s: ArrayLike, periods: int, method: str = "auto"):
+    """The first of ``x0s`` whose dense rollout (40 states a period) enters the unsafe set, and when.
+
+    Returns ``(x0, t)`` or None: the verifiers' confirmation of a counterexample.
+    """
+    x0s = np.array(x0s, dtype=float, ndmin=2)
+    traj = rollout(problem.system, controller, x0s, periods, substeps=40, method=method, rtol=1e-9, atol=1e-10)
+    inside = problem.unsafe.contains_points(traj.states)  # (N, T)
+    hit = np.flatnonzero(inside.any(axis=1))
+    if hit.size == 0:
+        return None
+    i = hit[0]
+    return x0s[i], float(traj.times[np.argmax(inside[i])])
 
 
 def check_trajectories(problem: ReachAvoidProblem, traj: Trajectories) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:

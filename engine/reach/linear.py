@@ -40,7 +40,7 @@ from scipy.linalg import expm
 from ..problem import ReachAvoidProblem
 from ..sets import HalfSpace, Polytope
 from ..sets import intersects
-from ..simulate import dense_flow, rollout
+from ..simulate import dense_flow, first_entry
 from .result import Flowpipe, decide
 
 Array = NDArray[np.float64]
@@ -226,10 +226,6 @@ def _counterexample(problem, controller, M, m, P, unsafe_step: int, fine: int = 
                 break
         if candidates:
             break
-    for x0 in candidates:
-        steps = min(H, unsafe_step + 3)
-        traj = rollout(system, controller, x0[None], steps, substeps=40)
-        inside = problem.unsafe.contains_points(traj.states[0])
-        if inside.any():
-            return x0, float(traj.times[np.argmax(inside)])
-    return None
+    if not candidates:
+        return None
+    return first_entry(problem, controller, np.array(candidates), min(H, unsafe_step + 3))

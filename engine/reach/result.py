@@ -16,7 +16,7 @@ UNSAFE = "unsafe"
 UNKNOWN = "unknown"
 VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN)
 
-__all__ = ["Flowpipe", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS", "decide"]
+__all__ = ["Flowpipe", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS", "decide", "poly_images"]
 
 
 def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, find_counterexample, stop_reason: str = ""):
@@ -49,6 +49,23 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
     return UNKNOWN, f"safe over {horizon} periods, but no time-point set lies inside the goal", None
 
 
+def poly_images(points: Array, x0_center: Array, x0_radius: Array, poly: Array, exps: Array, reframes: dict) -> Array:
+    """Images of points of ``X_0`` under a Taylor-model flowpipe's polynomials, (steps, N, n).
+
+    ``poly[k]`` is the polynomial of step ``k`` over its own coordinates; at a step in
+    ``reframes`` (``A, c``) the models after it use ``xi = A (state - c)``.
+    """
+    xi = (np.asarray(points, dtype=float) - x0_center) / np.where(x0_radius > 0, x0_radius, 1.0)
+    out = np.empty((len(poly), len(xi), poly.shape[1]))
+    for k in range(len(poly)):
+        mono = np.prod(xi[:, None, :] ** exps[None, :, :], axis=2)  # (N, M)
+        out[k] = mono @ poly[k].T
+        if k in reframes:
+            A, c = reframes[k]
+            xi = (out[k] - c) @ A.T
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Flowpipe:
     """Over-approximation of the closed loop's reachable states over a horizon.
@@ -67,10 +84,10 @@ class Flowpipe:
 
     ``maps`` / ``offsets`` (shape (horizon+1, n, n) and (horizon+1, n)), when present,
     give each time-point set as the affine image ``maps[k] @ x0 + offsets[k]`` of
-    the initial set: :meth:`push` moves points of ``X_0`` along the flow with them.
+    the initial set: :meth:`push_all` moves points of ``X_0`` along the flow with them.
     A Taylor-model flowpipe instead carries ``poly`` (shape (horizon+1, n, M)), the
     polynomial part of each time-point model over ``xi = (x0 - x0_center) / x0_radius``
-    with monomial exponents ``poly_exps``; :meth:`push` evaluates it (the remainder,
+    with monomial exponents ``poly_exps``; :meth:`push_all` evaluates it (the remainder,
     tiny, is left out: pushed points serve the metrics, not the proof).
     """
 
@@ -104,11 +121,6 @@ class Flowpipe:
     def last(self) -> Polytope:
         return self.time_point_sets[-1]
 
-    def push(self, points: Array, step: int | None = None) -> Array:
-        """Images at sampling instant ``step`` (default: the last) of points of ``X_0``."""
-        k = self.horizon if step is None else step
-        return self.push_all(points)[k]
-
     def push_all(self, points: Array) -> Array:
         """Images of points of ``X_0`` at every sampling instant, shape (horizon+1, N, n)."""
         pts = np.asarray(points, dtype=float)
@@ -116,16 +128,7 @@ class Flowpipe:
             return np.einsum("kab,nb->kna", self.maps, pts) + self.offsets[:, None, :]
         if self.poly is None:
             raise NotImplementedError("this flowpipe carries no point map")
-        xi = (pts - self.x0_center) / np.where(self.x0_radius > 0, self.x0_radius, 1.0)
-        reframes = self.info.get("reframes", {})
-        out = np.empty((len(self.poly), len(pts), self.poly.shape[1]))
-        for k in range(len(self.poly)):
-            mono = np.prod(xi[:, None, :] ** self.poly_exps[None, :, :], axis=2)  # (N, M)
-            out[k] = mono @ self.poly[k].T
-            if k in reframes:  # the models from here on use new coordinates
-                A, c = reframes[k]
-                xi = (out[k] - c) @ A.T
-        return out
+        return poly_images(pts, self.x0_center, self.x0_radius, self.poly, self.poly_exps, self.info.get("reframes", {}))
 
     def to_json(self) -> dict:
         """The ``vitl verify --json`` object: verdict, reason and every set's vertices."""

@@ -32,8 +32,8 @@ from ..arith.taylor import TM, TM_OPS, space
 from ..bernstein import bernstein_approx
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, intersects
-from ..simulate import rollout
-from .result import Flowpipe, decide
+from ..simulate import first_entry
+from .result import Flowpipe, decide, poly_images
 
 Array = NDArray[np.float64]
 
@@ -272,13 +272,14 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     # polynomial of each time-point model in its own frame; at a reframe the model
     # *before* it maps the previous frame's xi to the state, which the new frame takes over
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
+    frames = {k: (v[0], v[1]) for k, v in reframes.items()}
     verdict, reason, cex = decide(
         system.period,
         H,
         Hc,
         unsafe_step,
         goal_step,
-        lambda: _counterexample(problem, controller, x0, sp, coeffs, unsafe_step) if options.counterexample else None,
+        lambda: _counterexample(problem, controller, x0, sp, coeffs, frames, unsafe_step) if options.counterexample else None,
         reason,
     )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
@@ -297,29 +298,18 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         poly_exps=sp.exps,
         x0_center=x0.center,
         x0_radius=x0.radius,
-        info={"order": K, "substeps": S, "reframes": {k: (v[0], v[1]) for k, v in reframes.items()}},
+        info={"order": K, "substeps": S, "reframes": frames},
     )
 
 
-def _counterexample(problem, controller, x0: Box, sp, coeffs: Array, unsafe_step: int):
+def _counterexample(problem, controller, x0: Box, sp, coeffs: Array, reframes: dict, unsafe_step: int):
     """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy."""
     unsafe = problem.unsafe
     samples = x0.sample(256, seed=7)
-    xi = (samples - x0.center) / np.where(x0.radius > 0, x0.radius, 1.0)
-    mono = sp.monomials(xi)
+    images = poly_images(samples, x0.center, x0.radius, coeffs, sp.exps, reframes)
     cands = [x0.vertices(), x0.center[None]]
     A, b = unsafe.halfspaces()
     for k in range(unsafe_step, min(unsafe_step + 2, len(coeffs))):
-        img = mono @ coeffs[k].T  # (N, n)
-        depth = (img @ A.T - b).max(axis=1)
+        depth = (images[k] @ A.T - b).max(axis=1)
         cands.append(samples[np.argsort(depth)[:4]])
-    cands = np.vstack(cands)
-    steps = min(problem.horizon, unsafe_step + 2)
-    traj = rollout(problem.system, controller, cands, steps, substeps=40, method="scipy", rtol=1e-9, atol=1e-10)
-    inside = unsafe.contains_points(traj.states)  # (N, T)
-    hit = np.flatnonzero(inside.any(axis=1))
-    if hit.size == 0:
-        return None
-    i = hit[0]
-    return cands[i], float(traj.times[np.argmax(inside[i])])
-
+    return first_entry(problem, controller, np.vstack(cands), min(problem.horizon, unsafe_step + 2), method="scipy")
