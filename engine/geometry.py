@@ -18,28 +18,33 @@ Array = NDArray[np.float64]
 __all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window", "clip_polygons"]
 
 
-def hull_polygons(point_sets: list[Array]) -> list[Array]:
-    """Counter-clockwise hull vertices (not closed) of many 2-D point sets, batched."""
+def _ccw_rings(geoms, keep_degenerate: bool) -> list[Array]:
+    """Vertices (CCW, not closed) of shapely polygons; other geometries give their
+    coordinates when ``keep_degenerate``, else an empty (0, 2) array."""
     import shapely
 
-    n = len(point_sets)
-    if n == 0:
-        return []
-    hulls = hulls_2d(point_sets)
-    is_poly = shapely.get_type_id(hulls) == 3
+    n = len(geoms)
+    is_poly = shapely.get_type_id(geoms) == 3
     ccw = np.ones(n, dtype=bool)
     if is_poly.any():
-        ccw[is_poly] = shapely.is_ccw(shapely.get_exterior_ring(hulls[is_poly]))
-    coords, index = shapely.get_coordinates(hulls, return_index=True)
+        ccw[is_poly] = shapely.is_ccw(shapely.get_exterior_ring(geoms[is_poly]))
+    coords, index = shapely.get_coordinates(geoms, return_index=True)
     parts = np.split(coords, np.cumsum(np.bincount(index, minlength=n))[:-1])
     out = []
     for k, ring in enumerate(parts):
         if is_poly[k]:
-            ring = ring[:-1]  # drop the closing point
-            if not ccw[k]:
-                ring = ring[::-1]
+            ring = ring[:-1] if ccw[k] else ring[:-1][::-1]  # drop the closing point
+        elif not keep_degenerate:
+            ring = np.zeros((0, 2))
         out.append(ring)
     return out
+
+
+def hull_polygons(point_sets: list[Array]) -> list[Array]:
+    """Counter-clockwise hull vertices (not closed) of many 2-D point sets, batched."""
+    if not point_sets:
+        return []
+    return _ccw_rings(hulls_2d(point_sets), keep_degenerate=True)
 
 
 def polygon(s: AnySet, dims: tuple[int, int] = (0, 1), window: tuple[Array, Array] | None = None) -> Array:
@@ -85,7 +90,6 @@ def scene_window(sets: list[AnySet], dims: tuple[int, int] = (0, 1), pad: float 
 
 
 
-
 def clip_polygons(polys: list[Array], window: tuple[Array, Array]) -> list[Array]:
     """Convex polygons clipped to the rectangle ``window = (lo, hi)`` (batched; CCW, not closed).
 
@@ -97,14 +101,5 @@ def clip_polygons(polys: list[Array], window: tuple[Array, Array]) -> list[Array
         return []
     (x0, y0), (x1, y1) = (np.asarray(w, dtype=float) for w in window)
     geoms = hulls_2d([p if len(p) else np.zeros((1, 2)) for p in polys])
-    clipped = shapely.clip_by_rect(geoms, x0, y0, x1, y1)
-    out = []
-    for g, p in zip(clipped, polys):
-        if g.is_empty or len(p) == 0 or shapely.get_type_id(g) != 3:
-            out.append(np.zeros((0, 2)))
-            continue
-        ring = shapely.get_coordinates(g)[:-1]
-        if not shapely.is_ccw(g.exterior):
-            ring = ring[::-1]
-        out.append(ring)
-    return out
+    rings = _ccw_rings(shapely.clip_by_rect(geoms, x0, y0, x1, y1), keep_degenerate=False)
+    return [r if len(p) else np.zeros((0, 2)) for r, p in zip(rings, polys)]

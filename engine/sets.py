@@ -46,6 +46,11 @@ class SetError(ValueError):
     """A set was defined with bad data (empty, unbounded where it must not be, NaN)."""
 
 
+def cube_corners(n: int) -> Array:
+    """The 2^n corners of [-1, 1]^n, shape (2^n, n)."""
+    return np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+
+
 def _finite(x: ArrayLike, what: str) -> Array:
     a = np.asarray(x, dtype=float)
     if not np.all(np.isfinite(a)):
@@ -101,8 +106,7 @@ class Box:
         if self.dim == 2:
             (x0, y0), (x1, y1) = self.lo, self.hi
             return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-        grid = np.array(np.meshgrid(*[[0, 1]] * self.dim, indexing="ij")).reshape(self.dim, -1).T
-        return self.lo + grid * (self.hi - self.lo)
+        return np.where(cube_corners(self.dim) > 0, self.hi, self.lo)  # exact bounds, no rounding
 
     def contains_points(self, x: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_]:
         x = np.asarray(x, dtype=float)

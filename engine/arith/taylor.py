@@ -182,6 +182,13 @@ class TM:
         """Enclosure of the model over its domain."""
         return self.poly_range() + self.rem
 
+    def range_without(self, idx) -> Interval:
+        """Range of the model with the coefficients ``idx`` (and the constant term) left out."""
+        c = self.c.copy()
+        c[..., list(idx)] = 0.0
+        c[..., 0] = 0.0
+        return TM(self.space, c, self.rem).range()
+
     def eval_poly(self, z: Array) -> Array:
         """Polynomial part at points ``z`` of the domain: shape (N,) + self.shape."""
         return np.einsum("nm,...m->n...", self.space.monomials(z), self.c)

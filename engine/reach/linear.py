@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from scipy.linalg import expm
 
 from ..problem import ReachAvoidProblem
-from ..sets import HalfSpace, Polytope
+from ..sets import HalfSpace, Polytope, cube_corners
 from ..sets import intersects
 from ..simulate import dense_flow, first_entry
 from .result import Flowpipe, decide
@@ -71,10 +71,6 @@ class AffineReachOptions:
             raise ValueError("substeps must be >= 1")
         if not self.rounding >= 0:
             raise ValueError("rounding must be >= 0")
-
-
-def _corners(n: int) -> Array:
-    return np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
 
 
 def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOptions = AffineReachOptions()) -> Flowpipe:
@@ -122,7 +118,7 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     rho_pt = options.rounding * (1.0 + size[: H + 1])
     r = E + (options.rounding * scale)[:, None]  # (H, n)
 
-    corners = _corners(n)
+    corners = cube_corners(n)
     tube_pts = Q.reshape(H, (S + 1) * V, 1, n) + corners[None, None] * r[:, None, None, :]
     tube_pts = tube_pts.reshape(H, (S + 1) * V * len(corners), n)
 

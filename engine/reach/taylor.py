@@ -31,7 +31,7 @@ from ..arith.interval import Interval
 from ..arith.taylor import TM, TM_OPS, space
 from ..bernstein import bernstein_approx
 from ..problem import ReachAvoidProblem
-from ..sets import Box, Polytope, contains, intersects
+from ..sets import Box, Polytope, contains, cube_corners, intersects
 from ..simulate import first_entry
 from .result import Flowpipe, decide, poly_images
 
@@ -138,30 +138,21 @@ def _enclosure(t: TM, with_time: bool) -> Polytope:
     n = t.shape[0]
     lin_idx = list(sp.linear) + ([sp.index[tuple(np.eye(sp.n_vars, dtype=int)[-1])]] if with_time else [])
     G = t.c[:, lin_idx]  # (n, g) generators
-    rest = TM(sp, t.c.copy(), t.rem)
-    rest.c[:, lin_idx] = 0.0
-    rest.c[:, 0] = 0.0
-    rb = rest.range()
+    rb = t.range_without(lin_idx)
     centre = t.c[:, 0]
-    g = G.shape[1]
-    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * g, indexing="ij")).reshape(g, -1).T
+    signs = cube_corners(G.shape[1])
     if with_time:  # tau in [0, h]: map the sign to [0, h]
         signs[:, -1] = np.where(signs[:, -1] > 0, sp.h, 0.0)
-    corners = np.array(np.meshgrid(*[[0, 1]] * n, indexing="ij")).reshape(n, -1).T
-    box_pts = np.where(corners == 1, rb.hi, rb.lo)
+    box_pts = np.where(cube_corners(n) > 0, rb.hi, rb.lo)
     pts = centre + signs @ G.T
     pts = (pts[:, None, :] + box_pts[None, :, :]).reshape(-1, n)
     rng = t.range()
     if n == 2:
-        import shapely
+        from ..geometry import clip_polygons, hull_polygons
 
-        from ..geometry import hull_polygons
-
-        poly = shapely.Polygon(hull_polygons([pts])[0]) if len(pts) >= 3 else None
-        if poly is not None and poly.is_valid and poly.area > 0:
-            clipped = shapely.clip_by_rect(poly, rng.lo[0], rng.lo[1], rng.hi[0], rng.hi[1])
-            if not clipped.is_empty and clipped.area > 0:
-                return Polytope(shapely.get_coordinates(clipped))
+        clipped = clip_polygons(hull_polygons([pts]), (rng.lo, rng.hi))[0]
+        if len(clipped) >= 3 and Polytope(clipped).volume > 0:
+            return Polytope(clipped)
         return Box(rng.lo, rng.hi).to_polytope()
     # n-D: keep the parallelotope points, each clipped into the box (still an enclosure:
     # the clipped hull contains the intersection)
@@ -183,10 +174,7 @@ def _reframe(x: TM, tol: float):
 
     sp = x.space
     G = x.linear_part()
-    rest = TM(sp, x.c.copy(), x.rem)
-    rest.c[:, sp.linear] = 0.0
-    rest.c[:, 0] = 0.0
-    rb = rest.range()
+    rb = x.range_without(sp.linear)
     mid, rad = rb.mid, rb.rad + np.abs(rb.mid) * 1e-15
     extent = np.abs(G).sum(axis=1)
     if np.all(rad <= tol * np.maximum(extent, 1e-300)):
