@@ -241,22 +241,17 @@ class Worker(threading.Thread):
     def _cmd_options(self, **changes) -> None:
         """New hyper-parameters; they take effect at the next iteration."""
         s = self.state
+        base = s.options
         if "metric" in changes and changes["metric"] != s.options.metric:
             # Step lengths are tuned per metric: take the scene's for the new one.
             base = s.scene.learn_options(changes["metric"], seed=s.options.seed, max_iter=s.options.max_iter)
             changes = {k: v for k, v in changes.items() if k != "metric"}
-            try:
-                new = base.replace(**changes)
-            except (TypeError, ValueError) as exc:
-                self.listener.on_message(s, "Invalid setting", str(exc), "error")
-                return
-        else:
-            try:
-                new = s.options.replace(**changes)
-            except (TypeError, ValueError) as exc:
-                self.listener.on_message(s, "Invalid setting", str(exc), "error")
-                self.listener.on_status(s)
-                return
+        try:
+            new = base.replace(**changes)
+        except (TypeError, ValueError) as exc:
+            self.listener.on_message(s, "Invalid setting", str(exc), "error")
+            self.listener.on_status(s)
+            return
         with self.lock:
             seed_changed = new.seed != s.options.seed
             s.options = new
