@@ -30,7 +30,7 @@ from typing import Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from .metrics import METRICS, make_metric
+from .metrics import GOAL_MEASURES, METRICS, make_metric
 from .problem import ReachAvoidProblem
 from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, verify
 from .sets import Box, intersects
@@ -65,6 +65,21 @@ class LearnOptions:
         component, so the gradient estimate is far less noisy).
     When the scores a gradient is taken from are identical at theta + p and
     theta - p (a flat neighbourhood), p is redrawn at twice the width, up to 16x.
+    restart: when no gradient can come from theta, draw it afresh from the initial
+        distribution ``U[0, 1]^d`` (the record of that iteration has
+        ``restarted=True``) instead of taking a zero step: when even the widest
+        probes leave every score unchanged, or when a network controller's hidden
+        units are all off over the box of the whole flowpipe (its output is then
+        constant and stays so under small changes of theta).
+    safety: ``"always"`` follows the safety gradient at every iteration (the paper's
+        update); ``"until-safe"`` treats safety as the constraint of the paper's
+        problem (``d_u >= 0``): while the flowpipe of theta is proved to avoid X_u over
+        the whole horizon, only the goal score is followed (and its probes are the
+        only verifications), so a score that grows without bound away from X_u cannot
+        balance the goal term short of a proof.
+    geometric_goal: ``"area"`` (the paper's ``|X_last ∩ X_g|``) or ``"fraction"``
+        (``|X_last ∩ X_g| / |X_last|``, which reaches 1 exactly at containment and does
+        not shrink with the set; see :func:`engine.metrics.geometric_distances`).
     stop: ``"proof"`` stops when reach-avoid is proved for all of X_0;
         ``"safe-meets-goal"`` is the paper's criterion (Algorithm 1's loop runs while
         the reachable set is not "reach-avoid" in the metrics' sense): stop once
@@ -84,11 +99,14 @@ class LearnOptions:
     perturbation_goal: float | tuple[float, ...] | None = None
     perturbation_kind: str = "uniform"
     stop: str = "proof"
+    safety: str = "always"
+    restart: bool = False
     max_iter: int = 200
     max_step: float | None = None
     seed: int = 0
     wasserstein_samples: int = 64
     wasserstein_cost: str = "euclidean"
+    geometric_goal: str = "area"
 
     def __post_init__(self):
         if self.metric not in METRICS:
@@ -105,6 +123,10 @@ class LearnOptions:
             raise ValueError("max_iter must be >= 0")
         if self.stop not in ("proof", "safe-meets-goal"):
             raise ValueError(f"stop must be 'proof' or 'safe-meets-goal', got {self.stop!r}")
+        if self.geometric_goal not in GOAL_MEASURES:
+            raise ValueError(f"geometric_goal must be one of {', '.join(GOAL_MEASURES)}, got {self.geometric_goal!r}")
+        if self.safety not in ("always", "until-safe"):
+            raise ValueError(f"safety must be 'always' or 'until-safe', got {self.safety!r}")
         if self.perturbation_kind not in ("uniform", "sign"):
             raise ValueError(f"perturbation_kind must be 'uniform' or 'sign', got {self.perturbation_kind!r}")
         if self.max_step is not None and not self.max_step > 0:
@@ -129,6 +151,7 @@ class Iteration:
     flowpipe: Flowpipe
     time_s: float
     gradient: dict[str, Array] = field(default_factory=dict)
+    restarted: bool = False
 
     @property
     def verdict(self) -> str:
@@ -145,6 +168,7 @@ class Iteration:
             "metrics": self.values,
             "verdict": self.verdict,
             "time_s": self.time_s,
+            "restarted": self.restarted,
         }
 
 
@@ -197,15 +221,12 @@ class Learner:
     @options.setter
     def options(self, options: LearnOptions) -> None:
         old = getattr(self, "_options", None)
-        if self._metric is None or old is None or (options.metric, options.wasserstein_samples, options.wasserstein_cost) != (
-            old.metric,
-            old.wasserstein_samples,
-            old.wasserstein_cost,
-        ):
+        key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal")
+        if self._metric is None or old is None or any(getattr(options, k) != getattr(old, k) for k in key):
             kwargs = (
                 {"n_samples": options.wasserstein_samples, "cost": options.wasserstein_cost}
                 if options.metric == "wasserstein"
-                else {}
+                else {"goal": options.geometric_goal}
             )
             self._metric = make_metric(options.metric, self.problem, **kwargs)
         self._options = options
@@ -221,18 +242,35 @@ class Learner:
         return self._rng.uniform(-1.0, 1.0, d) * r
 
     def _probe(self, radius, watch: tuple[int, ...]):
-        """Scores at theta +- p.  A flat neighbourhood (e.g. every ReLU of a network dead
-        over the flowpipe) gives a zero estimate: while the watched scores are equal at
-        both points, p is redrawn at twice the width, up to 16x."""
+        """Scores at theta +- p, and whether they stayed flat.  A flat neighbourhood (e.g.
+        every ReLU of a network dead over the flowpipe) gives a zero estimate: while the
+        watched scores are equal at both points, p is redrawn at twice the width, up to 16x."""
         d, theta = self.template.size, self.theta
         scale = 1.0
         for _ in range(5):
             p = self._perturbation(np.asarray(radius, dtype=float) * scale, d)
             plus, minus = self._scores(theta + p), self._scores(theta - p)
             if any(plus[k] != minus[k] for k in watch):
-                break
+                return p, plus, minus, False
             scale *= 2.0
-        return p, plus, minus
+        return p, plus, minus, True
+
+    def _constant_control(self, theta: Array, fp: Flowpipe) -> bool:
+        """A network whose hidden units are all off over the box of every reachable state:
+        its output is constant there, and stays so for small changes of theta (zero
+        gradient; shown by interval propagation, :meth:`MLPController.lipschitz`)."""
+        ctrl = self.template.build(theta)
+        if not hasattr(ctrl, "lipschitz") or not hasattr(ctrl, "layers"):
+            return False
+        bounds = [s.bounds() for s in (fp.time_interval_sets or fp.time_point_sets)]
+        lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
+        return bool(np.all(np.isfinite(lo) & np.isfinite(hi))) and ctrl.lipschitz(lo, hi) < 1e-12
+
+    def _restart(self, i: int, theta: Array, values, fp: Flowpipe, t0: float, gradient) -> Iteration:
+        record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, gradient, True)
+        self.theta = self._rng.uniform(0.0, 1.0, self.template.size)
+        self.index = i + 1
+        return record
 
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
@@ -250,13 +288,27 @@ class Learner:
             self.done = True
             return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
-        p, (su_plus, sg_plus), (su_minus, sg_minus) = self._probe(o.perturbation, (0, 1))
-        g_u = (su_plus - su_minus) / (2 * p)
+        safe = fp.unsafe_step is None and fp.horizon == self.problem.horizon
+        if o.safety == "until-safe" and safe:
+            # the constraint d_u >= 0 holds (proved): only the goal is pursued
+            w_u = 0.0
+        if o.restart and self._constant_control(theta, fp):
+            return self._restart(i, theta, values, fp, t0, {})
+        flat_u = True
+        if w_u == 0.0 and o.perturbation_goal is not None:
+            g_u = np.zeros(d)
+        else:
+            p, (su_plus, sg_plus), (su_minus, sg_minus), flat_u = self._probe(o.perturbation, (0, 1))
+            g_u = (su_plus - su_minus) / (2 * p)
         if o.perturbation_goal is None:
             g_g = (sg_plus - sg_minus) / (2 * p)
+            flat_g = flat_u
         else:
-            q, plus, minus = self._probe(o.perturbation_goal, (1,))
+            q, plus, minus, flat_g = self._probe(o.perturbation_goal, (1,))
             g_g = (plus[1] - minus[1]) / (2 * q)
+        if o.restart and flat_u and flat_g:
+            # nothing moves within 16x the perturbation: no gradient will ever come from here
+            return self._restart(i, theta, values, fp, t0, {"u": g_u, "g": g_g})
         step = o.alpha * w_u * g_u + o.beta * w_g * g_g
         if not np.all(np.isfinite(step)):
             step = np.zeros(d)

@@ -39,6 +39,7 @@ from .sets import HalfSpace, distance, hulls_2d, intersection_volume, intersects
 __all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein"]
 
 METRICS = ("geometric", "wasserstein")
+GOAL_MEASURES = ("area", "fraction")
 
 
 def _tube(fp: Flowpipe):
@@ -77,13 +78,21 @@ def _tube_distance(problem: ReachAvoidProblem, fp: Flowpipe) -> float:
     return float(best)
 
 
-def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe) -> dict[str, float]:
-    """``{"d_u": ..., "d_g": ...}`` as defined in the module docstring."""
+def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area") -> dict[str, float]:
+    """``{"d_u": ..., "d_g": ...}`` as defined in the module docstring.
+
+    ``goal="fraction"`` measures an overlap with the goal as ``|X_last ∩ X_g| / |X_last|``
+    (1 exactly when the last set is inside the goal) instead of the area.
+    """
+    if goal not in GOAL_MEASURES:
+        raise ValueError(f"unknown goal measure {goal!r} (choose from {', '.join(GOAL_MEASURES)})")
     overlap = _tube_unsafe_overlap(problem, fp)
     d_u = -overlap if overlap > 0 else _tube_distance(problem, fp) ** 2
     last = fp.last
     if intersects(last, problem.goal):
         d_g = intersection_volume(last, problem.goal)
+        if goal == "fraction":
+            d_g /= max(last.volume, np.finfo(float).tiny) if d_g > 0 else 1.0
     else:
         d_g = -distance(last, problem.goal) ** 2
     return {"d_u": float(d_u), "d_g": float(d_g)}
@@ -114,11 +123,16 @@ class GeometricMetric:
     """The paper's geometric metric; scores ``s_u = d_u``, ``s_g = d_g`` (larger is better)."""
 
     problem: ReachAvoidProblem
+    goal: str = "area"
     name = "geometric"
     keys = ("d_u", "d_g")
 
+    def __post_init__(self):
+        if self.goal not in GOAL_MEASURES:
+            raise ValueError(f"unknown goal measure {self.goal!r} (choose from {', '.join(GOAL_MEASURES)})")
+
     def evaluate(self, fp: Flowpipe) -> dict[str, float]:
-        return geometric_distances(self.problem, fp)
+        return geometric_distances(self.problem, fp, self.goal)
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:
         return values["d_u"], values["d_g"]
@@ -163,9 +177,9 @@ class WassersteinMetric:
 
 
 def make_metric(name: str, problem: ReachAvoidProblem, **kwargs):
-    """``"geometric"`` or ``"wasserstein"`` (kwargs go to :class:`WassersteinMetric`)."""
+    """``"geometric"`` or ``"wasserstein"`` (kwargs go to the metric's class)."""
     if name == "geometric":
-        return GeometricMetric(problem)
+        return GeometricMetric(problem, **kwargs)
     if name == "wasserstein":
         return WassersteinMetric(problem, **kwargs)
     raise ValueError(f"unknown metric {name!r} (choose from {', '.join(METRICS)})")

@@ -9,11 +9,21 @@ from U[0, 1].  Verified with Taylor-model flowpipes and the network's Bernstein
 abstraction (degree [2, 2] by default, the paper's "tight" setting).
 
 Learning defaults: the paper's step lengths (geometric 5 for d_u, 1 for d_g;
-Wasserstein 1 and 1) and perturbation widths (0.2 safety, 0.1 goal), with two
-changes measured to matter: perturbations are +-r (SPSA signs) rather than
-U[-r, r], whose near-zero components blow the estimate up, and one update is
-capped at 0.3 (uncapped, the first updates throw theta to |theta| ~ 30 where both
-ReLUs are dead and the metrics flat).
+Wasserstein 1 and 1) and perturbation widths (0.2 safety, 0.1 goal), with changes
+measured to matter (five seeds each, see benchmarks/bench_oscillator.py --learn):
+
+* perturbations are +-r (SPSA signs) rather than U[-r, r], whose near-zero
+  components blow the estimate up, and one update is capped at 0.3 (uncapped, the
+  first updates throw theta to |theta| ~ 30 where both ReLUs are dead);
+* safety is the constraint of the paper's problem (``safety="until-safe"``): once
+  the flowpipe is proved to avoid X_u, only the goal is followed.  Following the
+  ever-growing d_u as well balanced the goal term short of containment (geometric
+  seeds hovered at d_g ~ -0.003 for 300 iterations);
+* a network whose ReLUs are all off over the flowpipe is redrawn (``restart``):
+  such a theta has no gradient (one Wasserstein seed sat there for 75 iterations);
+* the geometric goal overlap is a fraction of the last set (``geometric_goal=
+  "fraction"``): the paper's area is at most |X_last| ~ 1e-4 here, so its gradient
+  moved theta by ~1e-3 an iteration once the set met the goal.
 """
 
 from __future__ import annotations
@@ -47,6 +57,10 @@ def make_problem(horizon: int = HORIZON) -> ReachAvoidProblem:
     )
 
 
+# Safety as the constraint it is in the paper's problem, and a fresh draw when every
+# hidden unit is dead over the flowpipe (see the module docstring).
+_SEARCH = {"safety": "until-safe", "restart": True}
+
 TEMPLATE = MLPTemplate(sizes=(2, 2, 1), activations=("relu", "tanh"), bias=False)
 
 
@@ -59,11 +73,11 @@ def make_scene() -> Scene:
         learn_defaults={
             "geometric": LearnOptions(
                 metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,
-                perturbation_kind="sign", max_step=0.3, max_iter=300,
+                perturbation_kind="sign", max_step=0.3, max_iter=300, **_SEARCH, geometric_goal="fraction",
             ),
             "wasserstein": LearnOptions(
                 metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,
-                perturbation_kind="sign", max_step=0.3, max_iter=300,
+                perturbation_kind="sign", max_step=0.3, max_iter=300, **_SEARCH,
             ),
         },
         verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32),

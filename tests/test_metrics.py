@@ -97,3 +97,18 @@ def test_metric_scores_signs(acc):
     assert sg_good > sg_bad
     w = WassersteinMetric(acc.problem)
     assert w.scores(w.evaluate(good))[1] > w.scores(w.evaluate(bad))[1]
+
+
+def test_geometric_goal_fraction_is_one_exactly_at_containment():
+    problem = _problem(Box([10, 10], [11, 11]), Box([1, 0.5], [3, 3]))
+    half_in = _flowpipe([Box([0, 0], [1, 1])], last_box=Box([0.5, 1], [1.5, 2]))  # area 1, half inside
+    assert geometric_distances(problem, half_in, "fraction")["d_g"] == pytest.approx(0.5)
+    assert geometric_distances(problem, half_in, "area")["d_g"] == pytest.approx(0.5)
+    small_in = _flowpipe([Box([0, 0], [1, 1])], last_box=Box([1.5, 1], [1.6, 1.1]))  # inside, area 0.01
+    assert geometric_distances(problem, small_in, "fraction")["d_g"] == pytest.approx(1.0)
+    assert geometric_distances(problem, small_in, "area")["d_g"] == pytest.approx(0.01)
+    apart = _flowpipe([Box([0, 0], [1, 1])], last_box=Box([4, 0.5], [5, 1]))  # 1 to the right of the goal
+    assert geometric_distances(problem, apart, "fraction")["d_g"] == pytest.approx(-1.0)  # as the paper's
+    assert GeometricMetric(problem, goal="fraction").evaluate(small_in)["d_g"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="goal measure"):
+        GeometricMetric(problem, goal="volume")
