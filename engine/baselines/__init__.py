@@ -1,1 +1,1 @@
-"""Baseline controllers the paper compares against (LQR; DDPG is planned)."""
+"""Baseline controllers the paper compares against: LQR (lqr.py) and DDPG (ddpg.py)."""
