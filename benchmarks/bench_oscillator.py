@@ -1,10 +1,14 @@
 """Oscillator timings (Taylor-model verifier, 2-2-1 network): medians and the reference figures.
 
-    python benchmarks/bench_oscillator.py [--repeats N] [--profile]
+    python benchmarks/bench_oscillator.py [--repeats N] [--profile] [--learn] [--seeds 5]
 
 Targets: one verification (15 steps) <= 150 ms; one learning iteration (theta,
 theta +- p, theta +- q and the metrics) <= 0.5 s.  Reference: the authors'
 Flow* + ReachNN pipeline, 58 s per 15-step query and 120-135 s per iteration.
+``--learn`` also runs whole ``vitl learn oscillator`` jobs (learning + X_I + 500
+simulations) for seeds 0..N-1 and both metrics: iterations and wall time per run
+(target: under 60 s), against the paper's 65 ± 4 (geometric) and 55 ± 13
+(Wasserstein) iterations.
 """
 
 from __future__ import annotations
@@ -39,10 +43,34 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(ts)
 
 
+PAPER_ITERATIONS = {"geometric": "65 (± 4)", "wasserstein": "55 (± 13)"}
+
+
+def learn_runs(sc, seeds: int) -> None:
+    from engine.pipeline import run_learning
+
+    for metric in ("geometric", "wasserstein"):
+        its, times, proved = [], [], 0
+        for seed in range(seeds):
+            r = run_learning(sc, sc.learn_options(metric, seed=seed), n_simulations=500)
+            restarts = sum(it.restarted for it in r.history)
+            its.append(r.final.index)
+            times.append(r.time_s)
+            proved += r.final.proved
+            print(f"  {metric:<11} seed {seed}: {r.final.verdict:<11} {r.final.index:4d} iterations "
+                  f"({restarts} restarts)  {r.time_s:6.1f} s  safe {100 * r.simulation.safe_rate:.1f} %  "
+                  f"goal {100 * r.simulation.goal_rate:.1f} %  X_I {r.partition.proved_fraction:.3f}", flush=True)
+        print(f"vitl learn oscillator --metric {metric:<11}: proved {proved}/{seeds}, iterations "
+              f"{np.mean(its):.1f} (± {np.std(its, ddof=1) if seeds > 1 else 0.0:.1f}) [paper {PAPER_ITERATIONS[metric]}], "
+              f"median run {statistics.median(times):.1f} s, max {max(times):.1f} s (target < 60 s)", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--learn", action="store_true", help="whole learning runs for --seeds seeds and both metrics")
+    ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args()
     sc = get_scene("oscillator")
     rng = np.random.default_rng(0)
@@ -63,6 +91,8 @@ def main() -> None:
         t_it = median_time(learner.step, args.repeats)
         print(f"one learning iteration ({metric:<11}) median {t_it:8.3f} s    target <= 0.5 s ({t_it / 0.5:.2f} of target)"
               f"   reference {REFERENCE_ITERATION_S:.0f} s: {REFERENCE_ITERATION_S / t_it:,.0f}x faster (5 verifications + 5 metrics)")
+    if args.learn:
+        learn_runs(sc, args.seeds)
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()

@@ -132,3 +132,22 @@ def test_paper_stop_criterion_then_initial_set_search(acc):
     part = search_initial_set(acc.problem, acc.template.build(recs[-1].theta), PartitionOptions(max_depth=4))
     for box in part.proved:
         assert verify(acc.problem.with_x0(box), acc.template.build(recs[-1].theta)).verdict == REACH_AVOID
+
+
+def test_lqr_on_a_nonlinear_plant_linearises_at_the_goal():
+    """Van der Pol at the origin: A = [[0, 1], [-1, gamma]], B = [0, 1]', u* = 0."""
+    from scipy.linalg import solve_continuous_are
+
+    from engine.baselines.lqr import _linearise
+    from scenes import get_scene
+
+    sc = get_scene("oscillator")
+    A, B, u = _linearise(sc.problem.system, np.zeros(2), 1)
+    assert np.allclose(A, [[0, 1], [-1, 1]], atol=1e-6) and np.allclose(B, [[0], [1]], atol=1e-6)
+    assert np.allclose(u, 0, atol=1e-12)
+    ctrl = lqr_controller(sc.problem)
+    P = solve_continuous_are(np.array([[0.0, 1], [-1, 1]]), np.array([[0.0], [1]]), np.eye(2), 10 * np.eye(1))
+    assert np.allclose(ctrl.K, -(np.array([[0.0, 1]]) @ P) / 10, atol=1e-5) and np.allclose(ctrl.b, 0, atol=1e-9)
+    # the linearisation is only locally good: our verifier and simulations judge it
+    fp = verify(sc.problem, ctrl, sc.verify_options)
+    assert fp.verdict in ("reach-avoid", "unsafe", "unknown") and fp.horizon >= 1

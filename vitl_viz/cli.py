@@ -185,8 +185,6 @@ def cmd_learn(args) -> int:
 
 def cmd_lqr(args) -> int:
     scene = _scene(args.scene)
-    if scene.problem.system.affine is None:
-        raise BadInput(f"scene {scene.name!r} has a nonlinear plant; the LQR baseline needs an affine one")
     from engine.baselines.lqr import lqr_controller
     from engine.learn import search_initial_set
     from engine.reach import verify
@@ -203,6 +201,77 @@ def cmd_lqr(args) -> int:
         _check_writable(args.out)
         Path(args.out).write_text(json.dumps(ctrl.to_json()))
         print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+class Progress:
+    """A terminal progress bar on stderr (one line per event when stderr is not a terminal)."""
+
+    def __init__(self, total: int, label: str, stream=None, width: int = 28):
+        import time
+
+        self.total, self.label, self.width = total, label, width
+        self.stream = stream or sys.stderr
+        self.count = 0
+        self.t0 = time.perf_counter()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def advance(self, message: str) -> None:
+        import time
+
+        self.count += 1
+        filled = int(round(self.width * self.count / max(self.total, 1)))
+        bar = "#" * filled + "-" * (self.width - filled)
+        line = f"{self.label} [{bar}] {self.count}/{self.total}  {time.perf_counter() - self.t0:6.1f} s  {message}"
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + line + ("\n" if self.count >= self.total else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _run_message(rec: dict) -> str:
+    its = "" if rec["iterations"] is None else f", {rec['iterations']} {'episodes' if rec['method'] == 'ddpg' else 'iterations'}"
+    return f"{rec['method']} seed {rec['seed']}: {rec['verdict']}{its}, safe {_pct(rec['safe_rate'])}, goal {_pct(rec['goal_rate'])}"
+
+
+def cmd_experiment(args) -> int:
+    scene = _scene(args.scene)
+    from engine.executors import make_executor
+    from engine.experiment import Budget, ExperimentError, markdown_table, plan, run_sweep, summarize
+
+    from .figures import write_figures
+
+    scene_ref = args.scene if scene.name == args.scene else str(Path(args.scene).resolve())
+    try:
+        budget = Budget(max_iter=args.max_iter, ddpg_episodes=args.ddpg_episodes, n_simulations=args.simulations)
+        specs = plan(scene_ref, [m for m in args.methods.split(",") if m], args.seeds, budget)
+    except ExperimentError as exc:
+        raise BadInput(str(exc)) from exc
+    if args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder")
+    try:
+        executor = make_executor(args.workers, args.scheduler)
+    except (ConnectionError, RuntimeError) as exc:
+        raise BadInput(str(exc)) from exc
+    print(f"experiment {scene.name}: {len(specs)} runs ({args.methods}; {args.seeds} seeds) on {executor.describe()}, writing {out}/")
+    bar = Progress(len(specs), "runs")
+
+    def on_event(kind, spec, rec):
+        bar.advance(("already done: " if kind == "skipped" else "") + _run_message(rec))
+
+    try:
+        with executor:
+            records = run_sweep(specs, out, executor, resume=args.resume, on_event=on_event)
+    except ExperimentError as exc:
+        raise BadInput(str(exc)) from exc
+    figures = write_figures(scene, records, out)
+    print(markdown_table(summarize(records)), end="")
+    print(f"wrote {out / 'results.md'}, {out / 'results.csv'}, {len(records)} run files in {out / 'runs'}, "
+          + ", ".join(p.name for p in figures))
     return EXIT_OK
 
 
@@ -265,7 +334,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
     sp.set_defaults(func=cmd_viz)
 
-    sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (affine scenes)")
+    sp = sub.add_parser("experiment", help="every method for every seed: the paper's table and figures")
+    sp.add_argument("scene", help="scene name or path to a scene .py file")
+    sp.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default 5)")
+    sp.add_argument("--methods", default="ours-g,ours-w,ddpg,lqr", help="comma-separated: ours-g, ours-w, ddpg, lqr")
+    sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
+    sp.add_argument("--out", default="experiment", help="output folder (default ./experiment)")
+    sp.add_argument("--resume", action="store_true", help="keep the finished runs in --out and do the rest")
+    sp.add_argument("--max-iter", type=int, default=None, help="learning iterations per run (default: the scene's)")
+    sp.add_argument("--ddpg-episodes", type=int, default=None, help="DDPG episode budget (default: its own)")
+    sp.add_argument("--simulations", type=int, default=500, help="simulations per run for the rates (default 500)")
+    sp.set_defaults(func=cmd_experiment)
+
+    sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (nonlinear plants: linearised at the goal)")
     sp.add_argument("scene")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--out", help="write the LQR controller JSON here")

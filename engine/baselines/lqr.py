@@ -9,6 +9,11 @@ gives ``K_lqr = R^-1 B' P`` and the affine controller
 
 With ``Q = I``, ``R = 10`` and ``x*`` the centre of ACC's goal this reproduces the
 paper's ``u = 0.3162 s - 0.6789 v - 12.3``.
+
+A nonlinear plant is linearised at ``(x*, u*)`` first: ``u*`` makes ``x*`` an
+equilibrium of ``f(x*, u*) = 0`` (least squares over a few Gauss-Newton steps) and
+``A, B`` are central-difference Jacobians of the scene's own dynamics.  The
+controller is then only locally good; our verifier says how good.
 """
 
 from __future__ import annotations
@@ -31,17 +36,47 @@ def lqr_controller(
 ) -> LinearController:
     """The LQR controller of an affine plant about ``target`` (default: the goal's centre)."""
     form = problem.system.affine
-    if form is None:
-        raise ValueError("the LQR baseline needs an affine plant")
-    n, m = form.B.shape
+    n, m = problem.system.n, problem.system.m
     Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
     R = 10.0 * np.eye(m) if R is None else np.atleast_2d(np.asarray(R, dtype=float))
     if target is None:
         lo, hi = problem.goal.bounds()
         target = 0.5 * (lo + hi)
     x_star = np.asarray(target, dtype=float)
-    # u* with B u* = -(A x* + c); for ACC exact (u* = 8).
-    u_star, *_ = np.linalg.lstsq(form.B, -(form.A @ x_star + form.c), rcond=None)
-    P = solve_continuous_are(form.A, form.B, Q, R)
-    K = np.linalg.solve(R, form.B.T @ P)
+    if form is not None:
+        A, B = form.A, form.B
+        # u* with B u* = -(A x* + c); for ACC exact (u* = 8).
+        u_star, *_ = np.linalg.lstsq(B, -(A @ x_star + form.c), rcond=None)
+    else:
+        A, B, u_star = _linearise(problem.system, x_star, m)
+    P = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
     return LinearController(-K, u_star + K @ x_star)
+
+
+def _jacobians(system, x: np.ndarray, u: np.ndarray, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    n, m = x.size, u.size
+    A = np.empty((n, n))
+    B = np.empty((n, m))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        A[:, i] = (system.f(x + e, u) - system.f(x - e, u)) / (2 * h)
+    for j in range(m):
+        e = np.zeros(m)
+        e[j] = h
+        B[:, j] = (system.f(x, u + e) - system.f(x, u - e)) / (2 * h)
+    return A, B
+
+
+def _linearise(system, x_star: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A, B`` at ``(x*, u*)`` with ``u*`` the least-squares equilibrium input."""
+    u = np.zeros(m)
+    for _ in range(20):
+        _, B = _jacobians(system, x_star, u)
+        du, *_ = np.linalg.lstsq(B, -system.f(x_star, u), rcond=None)
+        u = u + du
+        if np.linalg.norm(du) < 1e-12 * (1 + np.linalg.norm(u)):
+            break
+    A, B = _jacobians(system, x_star, u)
+    return A, B, u

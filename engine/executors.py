@@ -1,0 +1,128 @@
+"""Where independent jobs run: in this process, a local process pool, or a Dask cluster.
+
+The runs of a sweep and the cells of an X_I search do not depend on each other, so
+they go through one small interface, :class:`Executor`: ``imap_unordered(fn, items)``
+yields ``(item, fn(item))`` pairs as they finish.  ``fn`` must be a module-level
+function and ``items`` picklable.  Every job seeds itself from its item, so the
+numbers are the same whichever executor ran it; only the order of completion differs.
+
+* :class:`InlineExecutor` runs jobs one after another here (``workers=1``).
+* :class:`PoolExecutor` runs them in ``workers`` local processes (spawned, so that
+  nothing the parent holds, such as torch's or a viewer's threads, is forked).
+* :class:`DaskExecutor` submits them to a ``distributed`` scheduler (``--scheduler
+  tcp://host:8786``), the way past one machine; install the ``dask`` extra.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Callable, Iterable, Iterator, TypeVar
+
+__all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_executor"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+class Executor:
+    """Runs independent jobs; use as a context manager so workers are released."""
+
+    workers: int = 1
+
+    def imap_unordered(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[tuple[T, R]]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+
+class InlineExecutor(Executor):
+    """One job after another, in this process."""
+
+    def imap_unordered(self, fn, items):
+        for item in items:
+            yield item, fn(item)
+
+    def describe(self) -> str:
+        return "this process"
+
+
+class PoolExecutor(Executor):
+    """A local pool of ``workers`` spawned processes."""
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = workers
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def imap_unordered(self, fn, items):
+        pending = {self._pool.submit(fn, item): item for item in items}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    item = pending.pop(fut)
+                    yield item, fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def describe(self) -> str:
+        return f"{self.workers} local processes"
+
+
+class DaskExecutor(Executor):
+    """Jobs on the Dask cluster whose scheduler listens at ``address``."""
+
+    def __init__(self, address: str, timeout: float = 5.0):
+        try:
+            from distributed import Client
+        except ImportError as exc:  # pragma: no cover - the dask extra is part of the test set-up
+            raise RuntimeError("the Dask executor needs the 'dask' extra: pip install 'vitl-viz[dask]'") from exc
+        try:
+            self._client = Client(address, timeout=timeout)
+        except (OSError, TimeoutError) as exc:
+            raise ConnectionError(f"no Dask scheduler answered at {address}: {exc}") from exc
+        self.address = address
+        self.workers = max(1, sum(w.get("nthreads", 1) for w in self._client.scheduler_info()["workers"].values()))
+
+    def imap_unordered(self, fn, items):
+        from distributed import as_completed
+
+        items = list(items)
+        futures = self._client.map(fn, items, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for fut, result in as_completed(futures, with_results=True):
+                yield items[index[fut.key]], result
+        finally:
+            self._client.cancel([f for f in futures if not f.done()])
+
+    def close(self) -> None:
+        self._client.close()
+
+    def describe(self) -> str:
+        return f"Dask cluster at {self.address} ({self.workers} threads)"
+
+
+def make_executor(workers: int = 1, scheduler: str | None = None) -> Executor:
+    """A Dask executor when ``scheduler`` is given, else a pool (``workers > 1``) or inline."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    return PoolExecutor(workers) if workers > 1 else InlineExecutor()

@@ -1,0 +1,359 @@
+"""Sweeps: every method for every seed on one scene, and the paper's results table.
+
+A sweep is a list of :class:`RunSpec` (scene, method, seed, budget).  :func:`run_one`
+turns one spec into a JSON-ready record; it loads the scene by name inside the worker
+and seeds everything from the spec, so a record is the same whichever executor
+(:mod:`engine.executors`) computed it.  :func:`run_sweep` writes each record to
+``DIR/runs/<method>-seed<k>.json`` as soon as it finishes (write to a temporary
+file, then rename), so an interrupted sweep loses at most the runs in flight and
+``resume=True`` skips the finished ones.  :func:`summarize` reads the records back
+into the paper's Table 1 (convergence iterations as mean ± sample std, safe control
+and goal-reaching rates from the simulations, the verified result) and
+:func:`write_tables` writes it as Markdown and CSV.
+
+Methods: ``ours-g`` / ``ours-w`` (Algorithm 1 with the geometric / Wasserstein
+metric, then Algorithm 2), ``ddpg`` (:mod:`engine.baselines.ddpg`, then our verifier
+on the trained actor) and ``lqr`` (:mod:`engine.baselines.lqr`; nothing is learned,
+so it has no convergence iterations).  Baselines get an X_I search of depth
+``Budget.baseline_depth`` (4 by default: at most 31 verifications) since their
+controllers are rarely proved on all of ``X_0`` and a full-depth search of an
+unproved network controller costs hundreds of verifications.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .executors import Executor, InlineExecutor
+
+__all__ = [
+    "METHODS",
+    "Budget",
+    "RunSpec",
+    "ExperimentError",
+    "plan",
+    "run_one",
+    "run_sweep",
+    "load_records",
+    "summarize",
+    "write_tables",
+]
+
+METHODS = {
+    "ours-g": "ours, geometric",
+    "ours-w": "ours, Wasserstein",
+    "ddpg": "DDPG",
+    "lqr": "LQR",
+}
+"""Method key -> the name the table prints."""
+
+TABLE_COLUMNS = (
+    "method",
+    "runs",
+    "iterations_mean",
+    "iterations_std",
+    "converged",
+    "safe_rate",
+    "goal_rate",
+    "verified",
+    "verified_runs",
+    "x_i_fraction",
+)
+
+
+class ExperimentError(ValueError):
+    """A sweep cannot run as asked (bad methods, an output folder that holds other results)."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much work one run may do; ``None`` keeps the scene's own default."""
+
+    max_iter: int | None = None
+    ddpg_episodes: int | None = None
+    n_simulations: int = 500
+    baseline_depth: int = 4
+
+    def __post_init__(self):
+        for name in ("max_iter", "ddpg_episodes"):
+            v = getattr(self, name)
+            if v is not None and v < 0:
+                raise ExperimentError(f"{name} must be >= 0, got {v}")
+        if self.n_simulations < 1:
+            raise ExperimentError(f"n_simulations must be >= 1, got {self.n_simulations}")
+        if not 0 <= self.baseline_depth <= 12:
+            raise ExperimentError(f"baseline_depth must be in 0..12, got {self.baseline_depth}")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep."""
+
+    scene: str
+    method: str
+    seed: int
+    budget: Budget = Budget()
+
+    @property
+    def key(self) -> str:
+        return f"{self.method}-seed{self.seed}"
+
+    def to_json(self) -> dict:
+        return {"scene": self.scene, "method": self.method, "seed": self.seed, "budget": asdict(self.budget)}
+
+
+def plan(scene: str, methods, seeds: int, budget: Budget = Budget()) -> list[RunSpec]:
+    """The runs of a sweep, in table order (method, then seed)."""
+    methods = list(methods)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ExperimentError(f"unknown method(s) {', '.join(unknown)} (choose from {', '.join(METHODS)})")
+    if not methods:
+        raise ExperimentError("no methods given")
+    if len(set(methods)) != len(methods):
+        raise ExperimentError("a method is listed twice")
+    if seeds < 1:
+        raise ExperimentError(f"seeds must be >= 1, got {seeds}")
+    return [RunSpec(scene, m, s, budget) for m in methods for s in range(seeds)]
+
+
+# ------------------------------------------------------------------ one run
+
+
+def _polygons(fp) -> list[list[list[float]]]:
+    from .geometry import flowpipe_polygons
+
+    return [p.tolist() for p in flowpipe_polygons(fp, "interval")]
+
+
+def _evaluate(scene, controller, seed: int, n_simulations: int, depth: int) -> dict:
+    """Verify on all of X_0, search X_I to ``depth`` and simulate: the baselines' columns."""
+    from dataclasses import replace
+
+    from .learn import search_initial_set
+    from .reach import verify
+    from .simulate import simulate
+
+    fp = verify(scene.problem, controller, scene.verify_options)
+    part = search_initial_set(scene.problem, controller, replace(scene.partition_options, max_depth=depth), scene.verify_options)
+    sim = simulate(scene.problem, controller, n=n_simulations, seed=seed)
+    return {
+        "verdict": fp.verdict,
+        "reason": fp.reason,
+        "x_i_fraction": part.proved_fraction,
+        "partition": [c.to_json() for c in part.cells],
+        "safe_rate": sim.safe_rate,
+        "goal_rate": sim.goal_rate,
+        "simulations": int(sim.safe.size),
+        "final_sets": _polygons(fp),
+    }
+
+
+def _run_ours(scene, spec: RunSpec) -> dict:
+    from .pipeline import run_learning
+
+    metric = "geometric" if spec.method == "ours-g" else "wasserstein"
+    overrides = {"seed": spec.seed}
+    if spec.budget.max_iter is not None:
+        overrides["max_iter"] = spec.budget.max_iter
+    options = scene.learn_options(metric, **overrides)
+    r = run_learning(scene, options, n_simulations=spec.budget.n_simulations)
+    final = r.final
+    keys = list(r.history[0].values)
+    return {
+        "iterations": final.index,
+        "converged": final.proved,
+        "verdict": final.verdict,
+        "reason": final.flowpipe.reason,
+        "x_i_fraction": r.partition.proved_fraction,
+        "partition": [c.to_json() for c in r.partition.cells],
+        "safe_rate": r.simulation.safe_rate,
+        "goal_rate": r.simulation.goal_rate,
+        "simulations": int(r.simulation.safe.size),
+        "final_sets": _polygons(final.flowpipe),
+        "controller": r.controller.to_json(),
+        "curve": {"x": "iteration", "series": {k: [it.values[k] for it in r.history] for k in keys}},
+    }
+
+
+def _run_ddpg(scene, spec: RunSpec) -> dict:
+    from .baselines.ddpg import DDPGOptions, train_ddpg
+
+    kwargs = {"seed": spec.seed}
+    if spec.budget.ddpg_episodes is not None:
+        kwargs["episodes"] = spec.budget.ddpg_episodes
+    res = train_ddpg(scene, DDPGOptions(**kwargs))
+    out = {
+        "iterations": res.episodes,
+        "updates": res.updates,
+        "converged": res.converged,
+        "controller": res.controller.to_json(),
+        "curve": {"x": "episode", "series": {"reward": list(res.episode_rewards)}},
+    }
+    out.update(_evaluate(scene, res.controller, spec.seed, spec.budget.n_simulations, spec.budget.baseline_depth))
+    return out
+
+
+def _run_lqr(scene, spec: RunSpec) -> dict:
+    from .baselines.lqr import lqr_controller
+
+    ctrl = lqr_controller(scene.problem)
+    out = {"iterations": None, "converged": None, "controller": ctrl.to_json(), "curve": None}
+    out.update(_evaluate(scene, ctrl, spec.seed, spec.budget.n_simulations, spec.budget.baseline_depth))
+    return out
+
+
+_RUNNERS = {"ours-g": _run_ours, "ours-w": _run_ours, "ddpg": _run_ddpg, "lqr": _run_lqr}
+
+
+def run_one(spec: RunSpec) -> dict:
+    """Run ``spec`` and return its record (JSON-ready).  Safe to call in any process."""
+    from scenes import get_scene
+
+    scene = get_scene(spec.scene)
+    t0 = time.perf_counter()
+    record = _RUNNERS[spec.method](scene, spec)
+    return {"spec": spec.to_json(), "scene": scene.name, "method": spec.method, "seed": spec.seed, **record,
+            "time_s": time.perf_counter() - t0}
+
+
+# ------------------------------------------------------------------ sweeps
+
+
+def _run_path(out_dir: Path, spec: RunSpec) -> Path:
+    return out_dir / "runs" / f"{spec.key}.json"
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
+
+
+def load_records(out_dir: str | Path, specs: list[RunSpec]) -> dict[str, dict]:
+    """The finished runs of ``specs`` found in ``out_dir``, by key; a record made with
+    other settings (another scene or budget) is an error, not silently reused."""
+    out: dict[str, dict] = {}
+    for spec in specs:
+        path = _run_path(Path(out_dir), spec)
+        if not path.is_file():
+            continue
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue  # half-written by a killed sweep: redo it
+        if doc.get("spec") != spec.to_json():
+            raise ExperimentError(
+                f"{path} was made with other settings ({doc.get('spec')}); resume with the same settings or use another folder"
+            )
+        out[spec.key] = doc
+    return out
+
+
+def run_sweep(
+    specs: list[RunSpec],
+    out_dir: str | Path,
+    executor: Executor | None = None,
+    resume: bool = False,
+    on_event: Callable[[str, RunSpec, dict | None], None] | None = None,
+) -> list[dict]:
+    """Run ``specs`` (skipping finished ones when ``resume``), write each record as it
+    finishes, then the tables; return the records in ``specs`` order.
+
+    ``on_event(kind, spec, record)`` reports ``"skipped"`` (already done) and ``"done"``.
+    """
+    out = Path(out_dir)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    done = load_records(out, specs)
+    if done and not resume:
+        raise ExperimentError(f"{out} already holds results of this sweep; pass --resume to finish it, or use another folder")
+    todo = [s for s in specs if s.key not in done]
+    for spec in specs:
+        if spec.key in done and on_event is not None:
+            on_event("skipped", spec, done[spec.key])
+    executor = executor or InlineExecutor()
+    for spec, record in executor.imap_unordered(run_one, todo):
+        _write_json(_run_path(out, spec), record)
+        done[spec.key] = record
+        if on_event is not None:
+            on_event("done", spec, record)
+    records = [done[s.key] for s in specs]
+    write_tables(out, summarize(records))
+    return records
+
+
+# ------------------------------------------------------------------ the table
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    a = np.asarray(values, dtype=float)
+    return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
+
+
+def summarize(records: list[dict]) -> list[dict]:
+    """One row per method (in first-seen order): the paper's Table 1 columns."""
+    rows = []
+    for method in dict.fromkeys(r["method"] for r in records):
+        rs = [r for r in records if r["method"] == method]
+        iters = [r["iterations"] for r in rs if r["iterations"] is not None]
+        it_mean, it_std = _mean_std(iters) if iters else (None, None)
+        verdicts = [r["verdict"] for r in rs]
+        top = max(dict.fromkeys(verdicts), key=verdicts.count)
+        rows.append(
+            {
+                "method": METHODS[method],
+                "runs": len(rs),
+                "iterations_mean": it_mean,
+                "iterations_std": it_std,
+                "converged": None if rs[0]["converged"] is None else sum(bool(r["converged"]) for r in rs),
+                "safe_rate": float(np.mean([r["safe_rate"] for r in rs])),
+                "goal_rate": float(np.mean([r["goal_rate"] for r in rs])),
+                "verified": top,
+                "verified_runs": verdicts.count(top),
+                "x_i_fraction": float(np.mean([r["x_i_fraction"] for r in rs])),
+            }
+        )
+    return rows
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The rows as the paper prints them."""
+    head = "| Method | Convergence iterations | Safe control rate | Goal-reaching rate | Verified result | X_I fraction |"
+    lines = [head, "|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["iterations_mean"] is None:
+            its = "—"
+        else:
+            its = f"{r['iterations_mean']:.1f} (± {r['iterations_std']:.1f})"
+            if r["converged"] is not None and r["converged"] < r["runs"]:
+                its += f", {r['converged']}/{r['runs']} converged"
+        verified = r["verified"] if r["verified_runs"] == r["runs"] else f"{r['verified']} ({r['verified_runs']}/{r['runs']})"
+        lines.append(
+            f"| {r['method']} | {its} | {_pct(r['safe_rate'])} | {_pct(r['goal_rate'])} | {verified} | {r['x_i_fraction']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(out_dir: str | Path, rows: list[dict]) -> tuple[Path, Path]:
+    """``results.md`` and ``results.csv`` in ``out_dir``."""
+    out = Path(out_dir)
+    md, csv_path = out / "results.md", out / "results.csv"
+    md.write_text(markdown_table(rows))
+    with csv_path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=TABLE_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r[k] is None else r[k]) for k in TABLE_COLUMNS})
+    return md, csv_path

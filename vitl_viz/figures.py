@@ -1,0 +1,153 @@
+"""PNG figures of a sweep, like the paper's: learning curves, final reachable sets, X_I.
+
+Everything is drawn from the run records of :mod:`engine.experiment` (the JSON files
+a sweep writes), so figures can be redrawn from a finished folder without rerunning
+anything.  matplotlib with the Agg backend: no display needed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from engine.experiment import METHODS
+from engine.geometry import polygon, scene_window
+
+__all__ = ["write_figures", "learning_curves", "reachable_sets", "partitions"]
+
+COLOURS = {"ours-g": "#1f77b4", "ours-w": "#9467bd", "ddpg": "#ff7f0e", "lqr": "#2ca02c"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _signed_log(y: np.ndarray) -> np.ndarray:
+    return np.sign(y) * np.log10(1.0 + np.abs(y))
+
+
+def _padded(series: list[list[float]]) -> np.ndarray:
+    """Runs of different lengths, each held at its last value (a finished run stays finished)."""
+    n = max(len(s) for s in series)
+    return np.array([list(s) + [s[-1]] * (n - len(s)) for s in series], dtype=float)
+
+
+def learning_curves(records: list[dict], path: Path) -> Path | None:
+    """One panel per (method, series): mean over seeds with ± one standard deviation shaded."""
+    groups: dict[tuple[str, str], list[list[float]]] = {}
+    xlabel = {}
+    for r in records:
+        if not r.get("curve"):
+            continue
+        for name, values in r["curve"]["series"].items():
+            if values:
+                groups.setdefault((r["method"], name), []).append(values)
+                xlabel[r["method"]] = r["curve"]["x"]
+    if not groups:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.4), squeeze=False)
+    for ax, ((method, name), series) in zip(axes[0], groups.items()):
+        y = _padded(series)
+        # metrics span many decades (1e-6 near a proof, 1e2 when unstable): sign * log10(1 + |y|)
+        log = method != "ddpg" and np.nanmax(np.abs(y)) > 10 * max(np.nanmin(np.abs(y[y != 0])) if np.any(y != 0) else 1, 1e-12)
+        z = _signed_log(y) if log else y
+        mean, std = z.mean(axis=0), z.std(axis=0)
+        x = np.arange(len(mean))
+        c = COLOURS.get(method, "k")
+        ax.plot(x, mean, color=c, lw=1.5)
+        ax.fill_between(x, mean - std, mean + std, color=c, alpha=0.25, lw=0)
+        ax.axhline(0.0, color="0.6", lw=0.8, ls="--")
+        ax.set_title(f"{METHODS.get(method, method)}: {name} ({len(series)} runs)")
+        ax.set_xlabel(xlabel[method])
+        ax.set_ylabel(f"sign·log10(1+|{name}|)" if log else name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _draw_sets(ax, scene, window) -> None:
+    p = scene.problem
+    for s, colour, label in ((p.unsafe, "#d62728", "unsafe"), (p.goal, "#2ca02c", "goal"), (p.x0, "#1f77b4", "X_0")):
+        poly = polygon(s, window=window)
+        if len(poly):
+            ax.fill(poly[:, 0], poly[:, 1], color=colour, alpha=0.35, lw=1, ec=colour, label=label)
+
+
+def _window(scene, records):
+    lo, hi = scene_window([scene.problem.x0, scene.problem.goal] + ([] if scene.problem.unsafe_bounded is None else [scene.problem.unsafe_bounded]))
+    pts = [np.asarray(poly) for r in records for poly in r.get("final_sets", []) if len(poly)]
+    if pts:
+        allp = np.concatenate(pts)
+        allp = allp[np.all(np.isfinite(allp) & (np.abs(allp) < 1e6), axis=1)]
+        if len(allp):
+            lo, hi = np.minimum(lo, allp.min(axis=0)), np.maximum(hi, allp.max(axis=0))
+            pad = 0.05 * (hi - lo)
+            lo, hi = lo - pad, hi + pad
+    return lo, hi
+
+
+def reachable_sets(scene, records: list[dict], path: Path) -> Path:
+    """One panel per method: the final flowpipe of its first seed against X_u, X_g, X_0."""
+    plt = _plt()
+    methods = list(dict.fromkeys(r["method"] for r in records))
+    window = _window(scene, records)
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.8), squeeze=False)
+    names = scene.problem.system.labels
+    for ax, method in zip(axes[0], methods):
+        r = next(r for r in records if r["method"] == method)
+        _draw_sets(ax, scene, window)
+        for poly in r.get("final_sets", []):
+            poly = np.asarray(poly)
+            if len(poly) >= 3:
+                ax.fill(poly[:, 0], poly[:, 1], color="0.2", alpha=0.18, lw=0.4, ec="0.2")
+        ax.set_xlim(window[0][0], window[1][0])
+        ax.set_ylim(window[0][1], window[1][1])
+        ax.set_title(f"{METHODS.get(method, method)}, seed {r['seed']}: {r['verdict']}")
+        ax.set_xlabel(names[0])
+        ax.set_ylabel(names[1])
+    axes[0][0].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+VERDICT_COLOURS = {"reach-avoid": "#2ca02c", "unknown": "#bbbbbb", "unsafe": "#ff7f0e"}
+
+
+def partitions(scene, records: list[dict], path: Path) -> Path:
+    """One panel per method: the X_I partition of its first seed (green: proved)."""
+    plt = _plt()
+    methods = list(dict.fromkeys(r["method"] for r in records))
+    fig, axes = plt.subplots(1, len(methods), figsize=(3.6 * len(methods), 3.4), squeeze=False)
+    x0 = scene.problem.x0
+    for ax, method in zip(axes[0], methods):
+        r = next(r for r in records if r["method"] == method)
+        for c in r["partition"]:
+            (x, y), (X, Y) = c["lo"][:2], c["hi"][:2]
+            ax.add_patch(plt.Rectangle((x, y), X - x, Y - y, fc=VERDICT_COLOURS.get(c["verdict"], "w"), ec="k", lw=0.5))
+        ax.set_xlim(x0.lo[0], x0.hi[0])
+        ax.set_ylim(x0.lo[1], x0.hi[1])
+        ax.set_title(f"{METHODS.get(method, method)}: X_I {r['x_i_fraction']:.3f}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_figures(scene, records: list[dict], out_dir: str | Path) -> list[Path]:
+    """``learning_curves.png`` (if anything was learned), ``reachable_sets.png``, ``x_i.png``."""
+    out = Path(out_dir)
+    paths = [learning_curves(records, out / "learning_curves.png")]
+    if scene.problem.system.n >= 2:
+        paths.append(reachable_sets(scene, records, out / "reachable_sets.png"))
+        paths.append(partitions(scene, records, out / "x_i.png"))
+    return [p for p in paths if p is not None]
