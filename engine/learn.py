@@ -71,6 +71,9 @@ class LearnOptions:
         probes leave every score unchanged, or when a network controller's hidden
         units are all off over the box of the whole flowpipe (its output is then
         constant and stays so under small changes of theta).
+    patience: with ``restart``, also redraw theta when the goal score has not
+        improved by more than 1e-3 on its best for this many iterations (a local
+        optimum, e.g. pressed against X_u with the goal on its far side).
     safety: ``"always"`` follows the safety gradient at every iteration (the paper's
         update); ``"until-safe"`` treats safety as the constraint of the paper's
         problem (``d_u >= 0``): while the flowpipe of theta is proved to avoid X_u over
@@ -101,6 +104,7 @@ class LearnOptions:
     stop: str = "proof"
     safety: str = "always"
     restart: bool = False
+    patience: int | None = None
     max_iter: int = 200
     max_step: float | None = None
     seed: int = 0
@@ -129,6 +133,8 @@ class LearnOptions:
             raise ValueError(f"safety must be 'always' or 'until-safe', got {self.safety!r}")
         if self.perturbation_kind not in ("uniform", "sign"):
             raise ValueError(f"perturbation_kind must be 'uniform' or 'sign', got {self.perturbation_kind!r}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 (or None), got {self.patience}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError("max_step must be > 0")
 
@@ -202,6 +208,7 @@ class Learner:
         self.index = 0
         self.done = False
         self._metric = None
+        self._best_goal, self._stalled = -np.inf, 0
         self.options = options
 
     @property
@@ -270,6 +277,7 @@ class Learner:
         record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, gradient, True)
         self.theta = self._rng.uniform(0.0, 1.0, self.template.size)
         self.index = i + 1
+        self._best_goal, self._stalled = -np.inf, 0
         return record
 
     def _scores(self, th: Array) -> tuple[float, float]:
@@ -292,7 +300,12 @@ class Learner:
         if o.safety == "until-safe" and safe:
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0
-        if o.restart and self._constant_control(theta, fp):
+        s_goal = self._metric.scores(values)[1]
+        if s_goal > self._best_goal + 1e-3:
+            self._best_goal, self._stalled = s_goal, 0
+        else:
+            self._stalled += 1
+        if o.restart and (self._constant_control(theta, fp) or (o.patience is not None and self._stalled >= o.patience)):
             return self._restart(i, theta, values, fp, t0, {})
         flat_u = True
         if w_u == 0.0 and o.perturbation_goal is not None:
@@ -392,18 +405,29 @@ class Partition:
         return out
 
 
+def _verify_cell(job) -> tuple[str, str]:
+    """One cell of the X_I search (module level, so that process pools and Dask can run it)."""
+    problem, controller, box, verify_options = job
+    fp = verify(problem.with_x0(box), controller, verify_options)
+    return fp.verdict, fp.reason
+
+
 def iter_initial_set(
     problem: ReachAvoidProblem,
     controller,
     options: PartitionOptions = PartitionOptions(),
     verify_options: AffineReachOptions | None = None,
+    executor=None,
 ) -> Iterator[Partition]:
     """Algorithm 2, one :class:`Partition` per round.
 
     Round ``r`` partitions ``X_0`` evenly into ``P = 2^r`` cells (bisecting along axis
     ``(r - 1) mod n``) and verifies the cells not already inside a proved cell; this
     is the paper's loop with ``X_0 <- X_0 - X_p`` for proved cells.  Stops when every
-    cell is proved (``X_I = X_0``) or after ``max_depth`` rounds.
+    cell is proved (``X_I = X_0``) or after ``max_depth`` rounds.  The cells of a round
+    are independent: an :class:`engine.executors.Executor` may verify them in parallel
+    (the partition is the same; the problem's dynamics must then be picklable, i.e. a
+    module-level function).
     """
     if not isinstance(problem.x0, Box):
         raise ValueError("the X_I search partitions a box-shaped X_0")
@@ -413,12 +437,17 @@ def iter_initial_set(
     count = 0
     depth = 0
     while True:
+        jobs = [(k, (problem, controller, box, verify_options)) for k, box in enumerate(frontier)]
+        if executor is None or len(jobs) == 1:
+            verdicts = {k: _verify_cell(job) for k, job in jobs}
+        else:
+            verdicts = {item[0]: res for item, res in executor.imap_unordered(_indexed_cell, jobs)}
+        count += len(frontier)
         open_cells: list[Cell] = []
-        for box in frontier:
-            fp = verify(problem.with_x0(box), controller, verify_options)
-            count += 1
-            cell = Cell(box, fp.verdict, depth, fp.reason)
-            (proved if fp.verdict == REACH_AVOID else open_cells).append(cell)
+        for k, box in enumerate(frontier):
+            verdict, reason = verdicts[k]
+            cell = Cell(box, verdict, depth, reason)
+            (proved if verdict == REACH_AVOID else open_cells).append(cell)
         yield Partition(proved + open_cells, problem.x0.volume, depth, count)
         if not open_cells or depth >= options.max_depth:
             return
@@ -427,10 +456,16 @@ def iter_initial_set(
         depth += 1
 
 
-def search_initial_set(problem, controller, options: PartitionOptions = PartitionOptions(), verify_options=None) -> Partition:
+def _indexed_cell(item) -> tuple[str, str]:
+    return _verify_cell(item[1])
+
+
+def search_initial_set(
+    problem, controller, options: PartitionOptions = PartitionOptions(), verify_options=None, executor=None
+) -> Partition:
     """Run :func:`iter_initial_set` to the end and return the final partition."""
     last = None
-    for last in iter_initial_set(problem, controller, options, verify_options):
+    for last in iter_initial_set(problem, controller, options, verify_options, executor):
         pass
     assert last is not None
     return last

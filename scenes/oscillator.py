@@ -20,7 +20,9 @@ measured to matter (five seeds each, see benchmarks/bench_oscillator.py --learn)
   ever-growing d_u as well balanced the goal term short of containment (geometric
   seeds hovered at d_g ~ -0.003 for 300 iterations);
 * a network whose ReLUs are all off over the flowpipe is redrawn (``restart``):
-  such a theta has no gradient (one Wasserstein seed sat there for 75 iterations);
+  such a theta has no gradient (one Wasserstein seed sat there for 75 iterations),
+  and so is one whose goal score has not improved for 40 iterations (a seed of each
+  metric stalled pressed against X_u with the goal on its far side);
 * the geometric goal overlap is a fraction of the last set (``geometric_goal=
   "fraction"``): the paper's area is at most |X_last| ~ 1e-4 here, so its gradient
   moved theta by ~1e-3 an iteration once the set met the goal.
@@ -59,7 +61,7 @@ def make_problem(horizon: int = HORIZON) -> ReachAvoidProblem:
 
 # Safety as the constraint it is in the paper's problem, and a fresh draw when every
 # hidden unit is dead over the flowpipe (see the module docstring).
-_SEARCH = {"safety": "until-safe", "restart": True}
+_SEARCH = {"safety": "until-safe", "restart": True, "patience": 40}
 
 TEMPLATE = MLPTemplate(sizes=(2, 2, 1), activations=("relu", "tanh"), bias=False)
 

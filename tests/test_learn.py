@@ -151,3 +151,14 @@ def test_lqr_on_a_nonlinear_plant_linearises_at_the_goal():
     # the linearisation is only locally good: our verifier and simulations judge it
     fp = verify(sc.problem, ctrl, sc.verify_options)
     assert fp.verdict in ("reach-avoid", "unsafe", "unknown") and fp.horizon >= 1
+
+
+def test_initial_set_search_in_a_process_pool_is_the_same(acc):
+    from engine.executors import PoolExecutor
+
+    ctrl = LinearController([[0.4658, -1.5]])
+    here = search_initial_set(acc.problem, ctrl, PartitionOptions(max_depth=4))
+    with PoolExecutor(2) as pool:
+        there = search_initial_set(acc.problem, ctrl, PartitionOptions(max_depth=4), executor=pool)
+    assert [c.to_json() for c in there.cells] == [c.to_json() for c in here.cells]
+    assert there.verifications == here.verifications and 0 < there.proved_fraction < 1
