@@ -4,6 +4,10 @@ Every controller has a flat parameter vector ``theta`` (the variable that
 Algorithm 1 perturbs) and a JSON form.  A *template* says which entries of a
 controller are free: the ACC template ``kappa(s, v) = theta_1 s + theta_2 v`` is an
 :class:`AffineTemplate` with no bias.
+
+Controllers may change with the control period: ``controller.at(k)`` is the
+stationary controller used in period ``k`` (itself, except for a
+:class:`SwitchedController`); verifiers and rollouts ask for it period by period.
 """
 
 from __future__ import annotations
@@ -23,7 +27,10 @@ __all__ = [
     "AffineTemplate",
     "MLPController",
     "MLPTemplate",
+    "SwitchedController",
+    "SwitchedTemplate",
     "ACTIVATIONS",
+    "controller_at",
     "controller_from_json",
     "load_controller",
 ]
@@ -79,6 +86,10 @@ class LinearController:
     @property
     def is_affine(self) -> bool:
         return True
+
+    def at(self, k: int) -> "LinearController":
+        """The controller of period ``k``: this one (stationary)."""
+        return self
 
     def __call__(self, x: ArrayLike) -> Array:
         """``u = K x + b`` for ``x`` of shape (..., n)."""
@@ -171,6 +182,10 @@ class MLPController:
 
     is_affine = False
 
+    def at(self, k: int) -> "MLPController":
+        """The controller of period ``k``: this one (stationary)."""
+        return self
+
     def __call__(self, x: ArrayLike) -> Array:
         z = np.asarray(x, dtype=float)
         for W, b, act in self.layers:
@@ -216,6 +231,13 @@ class MLPController:
             J = layer if J is None else layer @ J
         local = float(np.linalg.norm(J, 2)) * (1 + 1e-9) + 1e-300
         return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
+
+    def describe(self, names: tuple[str, ...] = ()) -> str:
+        """Human form, e.g. ``2-2-1 network (relu, tanh), 6 weights and biases``."""
+        sizes = [self.n] + [W.shape[0] for W, _, _ in self.layers]
+        count = sum(W.size + b.size for W, b, _ in self.layers)
+        acts = ", ".join(a for _, _, a in self.layers)
+        return f"{'-'.join(map(str, sizes))} network ({acts}), {count} weights and biases"
 
     def to_json(self) -> dict:
         return {
@@ -340,7 +362,124 @@ class MLPTemplate:
         return np.concatenate(parts)
 
 
-def controller_from_json(obj: object) -> LinearController | MLPController:
+def _check_switch(switch) -> int:
+    if isinstance(switch, bool) or not isinstance(switch, (int, np.integer)) or switch < 1:
+        raise ControllerError(f"the switch period must be an integer >= 1, got {switch!r}")
+    return int(switch)
+
+
+@dataclass(frozen=True, eq=False)
+class SwitchedController:
+    """``first`` in periods ``k < switch``, ``second`` from period ``switch`` on.
+
+    ``second`` runs on its own clock: period ``k >= switch`` uses
+    ``second.at(k - switch)``, so switched controllers nest into longer schedules.
+    Calling it directly is an error: the control depends on the period, ask
+    :meth:`at`.  ``is_affine`` holds when both parts are affine (the exact affine
+    verifier then takes the period's gain).
+    """
+
+    first: object
+    second: object
+    switch: int
+
+    def __init__(self, first, second, switch: int):
+        for part, what in ((first, "first"), (second, "second")):
+            if not callable(part) or not hasattr(part, "n") or not hasattr(part, "m"):
+                raise ControllerError(f"the {what} part of a switched controller must be a controller")
+        if (first.n, first.m) != (second.n, second.m):
+            raise ControllerError(
+                f"the parts of a switched controller disagree: {first.n} -> {first.m} and {second.n} -> {second.m}"
+            )
+        object.__setattr__(self, "first", first)
+        object.__setattr__(self, "second", second)
+        object.__setattr__(self, "switch", _check_switch(switch))
+
+    @property
+    def n(self) -> int:
+        return self.first.n
+
+    @property
+    def m(self) -> int:
+        return self.first.m
+
+    @property
+    def is_affine(self) -> bool:
+        return bool(getattr(self.first, "is_affine", False) and getattr(self.second, "is_affine", False))
+
+    def at(self, k: int) -> object:
+        """The stationary controller of period ``k``."""
+        if k < self.switch:
+            return controller_at(self.first, k)
+        return controller_at(self.second, k - self.switch)
+
+    def __call__(self, x: ArrayLike) -> Array:
+        raise TypeError("a switched controller depends on the period: call controller.at(k)(x)")
+
+    def to_json(self) -> dict:
+        return {"type": "switched", "switch": self.switch, "first": self.first.to_json(), "second": self.second.to_json()}
+
+    def describe(self, names: tuple[str, ...] = ()) -> str:
+        """Human form, e.g. ``periods 0-5: <first>; from period 6: <second>``."""
+        return (
+            f"periods 0-{self.switch - 1}: {self.first.describe(names)}; "
+            f"from period {self.switch}: {self.second.describe(names)}"
+        )
+
+
+def controller_at(controller, k: int):
+    """The stationary controller of period ``k`` (``controller.at(k)``; a plain callable is its own)."""
+    at = getattr(controller, "at", None)
+    return controller if at is None else at(k)
+
+
+@dataclass(frozen=True)
+class SwitchedTemplate:
+    """``theta -> SwitchedController``: ``first``'s parameters, then ``second``'s."""
+
+    first: object
+    second: object
+    switch: int
+
+    def __post_init__(self):
+        _check_switch(self.switch)
+        if (self.first.n, self.first.m) != (self.second.n, self.second.m):
+            raise ControllerError("the parts of a switched template disagree on their inputs or outputs")
+
+    @property
+    def n(self) -> int:
+        return self.first.n
+
+    @property
+    def m(self) -> int:
+        return self.first.m
+
+    @property
+    def is_network(self) -> bool:
+        return bool(getattr(self.first, "is_network", False) or getattr(self.second, "is_network", False))
+
+    @property
+    def size(self) -> int:
+        return self.first.size + self.second.size
+
+    def split(self, theta: ArrayLike) -> tuple[Array, Array]:
+        """``theta`` as (first's parameters, second's parameters)."""
+        t = _finite_array(theta, "theta").reshape(-1)
+        if t.size != self.size:
+            raise ControllerError(f"theta must have {self.size} entries for this switched controller, got {t.size}")
+        return t[: self.first.size], t[self.first.size :]
+
+    def build(self, theta: ArrayLike) -> SwitchedController:
+        a, b = self.split(theta)
+        return SwitchedController(self.first.build(a), self.second.build(b), self.switch)
+
+    def theta_of(self, controller: SwitchedController) -> Array:
+        if not isinstance(controller, SwitchedController) or controller.switch != self.switch:
+            raise ControllerError(f"expected a controller switching at period {self.switch}")
+        return np.concatenate([self.first.theta_of(controller.first), self.second.theta_of(controller.second)])
+
+
+def controller_from_json(obj: object) -> LinearController | MLPController | SwitchedController:
     """Build a controller from its JSON object (``{"type": "linear", "K": ..., "b": ...}``)."""
     if not isinstance(obj, dict):
         raise ControllerError("a controller must be a JSON object with a 'type' key")
@@ -360,10 +499,18 @@ def controller_from_json(obj: object) -> LinearController | MLPController:
             return MLPController([(L["W"], L.get("b"), L.get("activation", "linear")) for L in layers])
         except (KeyError, TypeError) as exc:
             raise ControllerError("each mlp layer needs 'W' (and optionally 'b', 'activation')") from exc
-    raise ControllerError(f"unknown controller type {kind!r} (known: 'linear', 'mlp')")
+    if kind == "switched":
+        missing = {"switch", "first", "second"} - set(obj)
+        if missing:
+            raise ControllerError(f"a switched controller needs {sorted(missing)}")
+        unknown = set(obj) - {"type", "switch", "first", "second"}
+        if unknown:
+            raise ControllerError(f"unknown keys in switched controller: {sorted(unknown)}")
+        return SwitchedController(controller_from_json(obj["first"]), controller_from_json(obj["second"]), obj["switch"])
+    raise ControllerError(f"unknown controller type {kind!r} (known: 'linear', 'mlp', 'switched')")
 
 
-def load_controller(path: str | Path) -> LinearController | MLPController:
+def load_controller(path: str | Path) -> LinearController | MLPController | SwitchedController:
     """Read a controller JSON file; also accepts a ``vitl learn --out`` result file."""
     p = Path(path)
     try:

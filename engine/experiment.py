@@ -167,7 +167,7 @@ def _run_ours(scene, spec: RunSpec) -> dict:
     options = scene.learn_options(metric, **overrides)
     r = run_learning(scene, options, n_simulations=spec.budget.n_simulations)
     final = r.final
-    keys = list(r.history[0].values)
+    keys = list(dict.fromkeys(k for it in r.history for k in it.values))  # a hybrid run's phases differ
     return {
         "iterations": final.index,
         "converged": final.proved,
@@ -180,7 +180,7 @@ def _run_ours(scene, spec: RunSpec) -> dict:
         "simulations": int(r.simulation.safe.size),
         "final_sets": _polygons(final.flowpipe),
         "controller": r.controller.to_json(),
-        "curve": {"x": "iteration", "series": {k: [it.values[k] for it in r.history] for k in keys}},
+        "curve": {"x": "iteration", "series": {k: [it.values.get(k, np.nan) for it in r.history] for k in keys}},
     }
 
 

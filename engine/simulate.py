@@ -15,6 +15,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .controllers import controller_at
 from .problem import ReachAvoidProblem
 from .system import AffineForm, System
 
@@ -76,6 +77,8 @@ def rollout(
 ) -> Trajectories:
     """Integrate ``len(x0s)`` closed-loop runs for ``horizon`` periods.
 
+    Period ``k`` holds ``controller.at(k)`` (a switched controller changes at its switch).
+
     ``method``: ``"exact"`` (affine plants only), ``"scipy"`` (``solve_ivp``, RK45 with
     the given tolerances) or ``"auto"`` (exact when the plant is affine).
     """
@@ -101,7 +104,7 @@ def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol
         form = system.affine
         Phi, Gam = dense_flow(form, system.period, substeps)
         for k in range(horizon):
-            w = controller(x) @ form.B.T + form.c  # (N, n): B u + c, held over the period
+            w = controller_at(controller, k)(x) @ form.B.T + form.c  # (N, n): B u + c, held over the period
             seg = np.einsum("jab,nb->nja", Phi[1:], x) + np.einsum("jab,nb->nja", Gam[1:], w)
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
@@ -111,7 +114,7 @@ def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol
         t_eval = system.period / substeps * np.arange(1, substeps + 1)
         t_eval[-1] = system.period
         for k in range(horizon):
-            u = controller(x)
+            u = controller_at(controller, k)(x)
 
             def rhs(_t, y, u=u):
                 return system.f(y.reshape(N, n), u).reshape(-1)

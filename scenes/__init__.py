@@ -12,6 +12,7 @@ from engine.scene import Scene, SceneError, load_scene_file
 
 REGISTRY: dict[str, str] = {
     "acc": "scenes.acc",
+    "acc-hybrid": "scenes.acc_hybrid",
     "oscillator": "scenes.oscillator",
     "reachnn1": "scenes.reachnn1",
 }

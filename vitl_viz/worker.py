@@ -21,6 +21,7 @@ import numpy as np
 
 from engine.controllers import ControllerError, controller_from_json
 from engine.metrics import make_metric
+from engine.hybrid import make_learner
 from engine.learn import Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.pipeline import LearnResult, result_json
 from engine.reach import verify
@@ -145,7 +146,7 @@ class Worker(threading.Thread):
     # ------------------------------------------------------------- helpers
     def _new_learner(self) -> None:
         s = self.state
-        self._learner = Learner(s.problem, s.scene.template, s.options, verify_options=s.verify_options)
+        self._learner = make_learner(s.scene, s.problem, s.options, s.verify_options)
 
     def _controller(self):
         cur = self.state.current

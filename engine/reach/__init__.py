@@ -3,6 +3,11 @@
 Affine plant with an affine controller: the exact affine verifier
 (:mod:`engine.reach.linear`); anything else, or :class:`TaylorReachOptions` asked
 for explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).
+
+Both take the controller of each period from ``controller.at(k)``: a switched
+controller (:class:`engine.controllers.SwitchedController`) gets one flowpipe over
+the whole horizon, its parts' flowpipes concatenated at the switch, and one verdict
+for all of it.  It is affine, and goes to the exact verifier, only when both parts are.
 """
 
 from __future__ import annotations

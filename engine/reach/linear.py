@@ -1,6 +1,8 @@
 """Exact reachability for affine plants under affine feedback with zero-order hold.
 
-Plant ``x' = A x + B u + c``, controller ``u = K x_k + b`` held over each period.
+Plant ``x' = A x + B u + c``, controller ``u = K x_k + b`` held over each period;
+the gain may change from period to period (``controller.at(k)``, e.g. a switched
+controller of two affine parts), every formula below then takes period ``k``'s.
 Within a period, from a state ``x_k`` at its start,
 
     x(t_k + tau) = M(tau) x_k + m(tau),   M(tau) = Phi(tau) + Gamma(tau) B K,
@@ -37,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
+from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import HalfSpace, Polytope, cube_corners
 from ..sets import intersects
@@ -80,23 +83,26 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     if form is None:
         raise ValueError("reach_affine needs an affine plant")
     A, B, c = form.A, form.B, form.c
-    K, b = controller.K, controller.b
     n, H, S = system.n, problem.horizon, options.substeps
     h = system.period / S
 
+    # The gain of each period (a switched controller changes it): one flow per distinct gain.
+    parts, which = _period_controllers(controller, H)
+    Ks = np.stack([p.K for p in parts])  # (G, m, n)
+    bs = np.stack([p.b for p in parts])  # (G, m)
     Phi, Gam = dense_flow(form, system.period, S)  # (S+1, n, n)
-    M = Phi + Gam @ (B @ K)  # (S+1, n, n)
-    m = Gam @ (B @ b + c)  # (S+1, n)
+    Mg = Phi[None] + Gam[None] @ (B @ Ks)[:, None]  # (G, S+1, n, n)
+    mg = np.einsum("jab,gb->gja", Gam, bs @ B.T + c)  # (G, S+1, n)
+    M, m, Kk, bk = Mg[which], mg[which], Ks[which], bs[which]  # per period
 
     # Composed maps X_k = L_k X_0 + l_k.
     L = np.empty((H + 1, n, n))
     l = np.empty((H + 1, n))
     L[0], l[0] = np.eye(n), 0.0
-    Md, md = M[-1], m[-1]
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(H):
-            L[k + 1] = Md @ L[k]
-            l[k + 1] = Md @ l[k] + md
+            L[k + 1] = M[k, -1] @ L[k]
+            l[k + 1] = M[k, -1] @ l[k] + m[k, -1]
         V0 = problem.x0.vertices()  # (V, n)
         P = np.einsum("kab,vb->kva", L, V0) + l[:, None, :]  # (H+1, V, n) time-point vertices
         size = np.abs(P).reshape(H + 1, -1).max(axis=1)
@@ -107,8 +113,8 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
         H = max(0, int(np.argmax(diverged)) - 1)
         L, l, P = L[: H + 1], l[: H + 1], P[: H + 1]
     Pk = P[:-1]
-    Q = np.einsum("jab,kvb->kjva", M, Pk) + m[None, :, None, :]  # (H, S+1, V, n)
-    U = Pk @ K.T + b  # (H, V, m_u)
+    Q = np.einsum("kjab,kvb->kjva", M[:H], Pk) + m[:H, :, None, :]  # (H, S+1, V, n)
+    U = np.einsum("kvb,kub->kvu", Pk, Kk[:H]) + bk[:H, None, :]  # (H, V, m_u)
     xdot = Q @ A.T + (U @ B.T + c)[:, None]  # x'(tau_j) per vertex
     growth = np.abs(A) @ expm(np.abs(A) * h) * (1 + 1e-12)
     dmax = np.abs(xdot[:, :-1]).max(axis=2)  # (H, S, n)
@@ -136,7 +142,7 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
         H,
         unsafe_step,
         goal_step,
-        lambda: _counterexample(problem, controller, M, m, P, unsafe_step) if options.counterexample else None,
+        lambda: _counterexample(problem, controller, P, unsafe_step) if options.counterexample else None,
         f"the closed loop diverges: states exceed {options.blowup:.3g} after period {H} of {H_full}",
     )
     return Flowpipe(
@@ -154,6 +160,22 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
         meets_unsafe=meets_unsafe,
         info={"error_radius": E, "substeps": S},
     )
+
+
+def _period_controllers(controller, H: int):
+    """The distinct affine controllers of periods ``0 .. H-1`` and each period's index into them."""
+    parts: list = []
+    which = np.empty(H, dtype=int)
+    for k in range(H):
+        ck = controller_at(controller, k)
+        if not getattr(ck, "is_affine", False):
+            raise ValueError(f"reach_affine needs an affine controller in every period (period {k} is not)")
+        j = next((i for i, p in enumerate(parts) if p is ck), None)
+        if j is None:
+            parts.append(ck)
+            j = len(parts) - 1
+        which[k] = j
+    return parts, which
 
 
 def _unsafe_flags(unsafe, tube_pts: Array, tube_sets: list[Polytope]) -> NDArray[np.bool_]:
@@ -177,7 +199,7 @@ def _first_goal(goal, P: Array, rho: Array) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def _counterexample(problem, controller, M, m, P, unsafe_step: int, fine: int = 8):
+def _counterexample(problem, controller, P, unsafe_step: int, fine: int = 8):
     """An initial state whose simulated trajectory enters the unsafe set, with the time it does.
 
     Candidates: along a fine grid in each flagged period, the state of ``X_0`` that goes
@@ -191,13 +213,14 @@ def _counterexample(problem, controller, M, m, P, unsafe_step: int, fine: int = 
     H = problem.horizon
     V0 = problem.x0.vertices()
     Phi, Gam = dense_flow(system.affine, system.period, fine)
-    Mf = Phi + Gam @ (system.affine.B @ controller.K)
-    mf = Gam @ (system.affine.B @ controller.b + system.affine.c)
     A_u, b_u = unsafe.halfspaces()
     A_u = A_u / np.linalg.norm(A_u, axis=1, keepdims=True)
     b_u = b_u / np.linalg.norm(unsafe.halfspaces()[0], axis=1)
     candidates: list[Array] = []
     for k in range(unsafe_step, min(H, unsafe_step + 3)):
+        ck = controller_at(controller, k)
+        Mf = Phi + Gam @ (system.affine.B @ ck.K)
+        mf = Gam @ (system.affine.B @ ck.b + system.affine.c)
         # Points of every vertex trajectory at fine times: affine in the vertex weights.
         pts = np.einsum("jab,vb->jva", Mf, P[k]) + mf[:, None, :]  # (fine+1, V, n)
         depth = (pts @ A_u.T - b_u).max(axis=2)  # (fine+1, V): < 0 means inside

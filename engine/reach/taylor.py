@@ -4,9 +4,10 @@ The state at a sampling instant is a Taylor model ``x(xi) = p(xi) + I`` over the
 normalised initial set ``xi in [-1, 1]^n`` (``x0 = c + r * xi``).  Each control
 period (DESIGN.md principle 6):
 
-1. the control is a TM ``u(xi)``: ``K x + b`` for an affine controller, else the
-   Bernstein approximation ``B(x(xi)) + [-eps, eps]`` of the controller on the box
-   enclosing the current set (:mod:`engine.bernstein`);
+1. the control is a TM ``u(xi)`` of the period's controller ``controller.at(k)``
+   (a switched controller changes here): ``K x + b`` for an affine controller, else
+   the Bernstein approximation ``B(x(xi)) + [-eps, eps]`` of the controller on the
+   box enclosing the current set (:mod:`engine.bernstein`);
 2. per sub-step of length ``h``, Picard iteration builds the flow polynomial
    ``q(xi, tau) = x(xi) + int_0^tau f(q, u)`` (``order`` iterations reach the order
    in ``tau``); then a remainder ``J`` with ``P(q + J) - q ⊆ J`` is found by
@@ -30,6 +31,7 @@ from numpy.typing import NDArray
 from ..arith.interval import Interval
 from ..arith.taylor import TM, TM_OPS, space
 from ..bernstein import bernstein_approx
+from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
 from ..simulate import first_entry
@@ -220,7 +222,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     reason = ""
     try:
         for k in range(H):
-            u = _control(controller, x, options)
+            u = _control(controller_at(controller, k), x, options)
             ur = u.range()
             controls.append(np.stack([ur.lo, ur.hi], axis=-1))
             period_sets = []
