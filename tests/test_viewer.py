@@ -382,3 +382,22 @@ def test_diverging_flowpipes_are_clipped_to_the_plot(viewer):
             v = h.vertices[:, :2]
             assert np.all(v >= -np.array([fr.width, fr.height]) / 2 - 1e-5)
             assert np.all(v <= np.array([fr.width, fr.height]) / 2 + 1e-5)
+
+
+def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
+    """acc-hybrid in the viewer: both phases run through the same Start button."""
+    from engine.controllers import SwitchedController
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "acc-hybrid", animate_s=0.0)
+    try:
+        run_to_end(app, timeout=120)
+        st = app.worker.state
+        last = st.history[-1]
+        assert last.verdict == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
+        assert isinstance(app.worker._controller(), SwitchedController)
+        assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
+        assert sum(h.visible for h in app._flow_handles) == 120
+    finally:
+        app.close()
+        server.stop()
