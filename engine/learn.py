@@ -72,7 +72,7 @@ class LearnOptions:
         units are all off over the box of the whole flowpipe (its output is then
         constant and stays so under small changes of theta).
     patience: with ``restart``, also redraw theta when the goal score has not
-        improved by more than 1e-3 on its best for this many iterations (a local
+        improved by more than 1 % on its best for this many iterations (a local
         optimum, e.g. pressed against X_u with the goal on its far side).
     safety: ``"always"`` follows the safety gradient at every iteration (the paper's
         update); ``"until-safe"`` treats safety as the constraint of the paper's
@@ -301,7 +301,7 @@ class Learner:
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0
         s_goal = self._metric.scores(values)[1]
-        if s_goal > self._best_goal + 1e-3:
+        if not np.isfinite(self._best_goal) or s_goal > self._best_goal + 0.01 * abs(self._best_goal):
             self._best_goal, self._stalled = s_goal, 0
         else:
             self._stalled += 1
