@@ -80,6 +80,10 @@ class LearnOptions:
         the whole horizon, only the goal score is followed (and its probes are the
         only verifications), so a score that grows without bound away from X_u cannot
         balance the goal term short of a proof.
+    reuse_safety_probe: with ``safety="until-safe"`` and a separate goal perturbation,
+        an iteration at a proved-safe theta spends the safety probe's two
+        verifications on a second goal probe and averages the two estimates (the
+        SPSA estimate along one random sign vector is mostly noise in 6 dimensions).
     geometric_goal: ``"area"`` (the paper's ``|X_last ∩ X_g|``) or ``"fraction"``
         (``|X_last ∩ X_g| / |X_last|``, which reaches 1 exactly at containment and does
         not shrink with the set; see :func:`engine.metrics.geometric_distances`).
@@ -105,6 +109,7 @@ class LearnOptions:
     safety: str = "always"
     restart: bool = False
     patience: int | None = None
+    reuse_safety_probe: bool = False
     max_iter: int = 200
     max_step: float | None = None
     seed: int = 0
@@ -319,6 +324,12 @@ class Learner:
         else:
             q, plus, minus, flat_g = self._probe(o.perturbation_goal, (1,))
             g_g = (plus[1] - minus[1]) / (2 * q)
+            if w_u == 0.0 and o.reuse_safety_probe:
+                # the safety probe's two verifications go to a second goal probe: same
+                # cost per iteration, half the variance of the goal gradient
+                q2, plus2, minus2, flat_g2 = self._probe(o.perturbation_goal, (1,))
+                g_g = 0.5 * (g_g + (plus2[1] - minus2[1]) / (2 * q2))
+                flat_g = flat_g and flat_g2
         if o.restart and flat_u and flat_g:
             # nothing moves within 16x the perturbation: no gradient will ever come from here
             return self._restart(i, theta, values, fp, t0, {"u": g_u, "g": g_g})

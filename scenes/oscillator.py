@@ -25,7 +25,13 @@ measured to matter (five seeds each, see benchmarks/bench_oscillator.py --learn)
   metric stalled pressed against X_u with the goal on its far side);
 * the geometric goal overlap is a fraction of the last set (``geometric_goal=
   "fraction"``): the paper's area is at most |X_last| ~ 1e-4 here, so its gradient
-  moved theta by ~1e-3 an iteration once the set met the goal.
+  moved theta by ~1e-3 an iteration once the set met the goal;
+* (geometric) at a proved-safe theta the two verifications of the skipped safety
+  probe go to a second goal probe (``reuse_safety_probe``): the same four perturbed
+  verifications an iteration as the paper's, half the variance of the goal
+  gradient.  Five seeds: 117 -> 76 iterations on average.  The Wasserstein metric
+  did worse with it (seeds 0-3: 224, 40, 224, 38 against 83, 87, 157, 65), so it
+  keeps one probe.
 """
 
 from __future__ import annotations
@@ -76,6 +82,7 @@ def make_scene() -> Scene:
             "geometric": LearnOptions(
                 metric="geometric", alpha=5.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,
                 perturbation_kind="sign", max_step=0.3, max_iter=300, **_SEARCH, geometric_goal="fraction",
+                reuse_safety_probe=True,
             ),
             "wasserstein": LearnOptions(
                 metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,

@@ -22,7 +22,7 @@ def osc():
     return get_scene("oscillator")
 
 
-@pytest.mark.parametrize("metric, seed", [("geometric", 0), ("wasserstein", 0)])
+@pytest.mark.parametrize("metric, seed", [("geometric", 1), ("geometric", 3), ("wasserstein", 0), ("wasserstein", 3)])
 def test_learning_proves_the_oscillator(osc, metric, seed):
     r = run_learning(osc, osc.learn_options(metric, seed=seed), n_simulations=500)
     final = r.final
@@ -95,3 +95,18 @@ def test_patience_counts_iterations_without_goal_progress(osc):
     learner._probe = lambda r, w: (np.full(6, 0.1), (0.0, 0.0), (0.0, 0.0), False)
     restarted = [learner.step().restarted for _ in range(6)]
     assert restarted == [False, False, False, False, True, False]
+
+
+def test_a_safe_geometric_iteration_spends_the_safety_probe_on_the_goal(osc):
+    theta = np.array([1.1, 1.43, 0.73, -1.18, -1.21, -0.96])  # proved safe, not in the goal
+    opts = osc.learn_options("geometric")
+    assert opts.reuse_safety_probe and opts.safety == "until-safe"
+    learner = Learner(osc.problem, osc.template, opts, theta0=theta, verify_options=osc.verify_options)
+    calls = []
+    orig = learner._scores
+    learner._scores = lambda th: calls.append(th.copy()) or orig(th)
+    rec = learner.step()
+    assert len(calls) == 4 and not np.any(rec.gradient["u"])
+    # two different goal probes, each a +-q pair around theta
+    assert np.allclose(calls[0] + calls[1], 2 * theta) and np.allclose(calls[2] + calls[3], 2 * theta)
+    assert np.allclose(np.abs(calls[0] - theta), 0.1) and np.allclose(np.abs(calls[2] - theta), 0.1)
