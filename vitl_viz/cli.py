@@ -254,7 +254,7 @@ def cmd_experiment(args) -> int:
     if out.exists() and not out.is_dir():
         raise BadInput(f"--out {out} is a file, not a folder")
     try:
-        executor = make_executor(args.workers, args.scheduler)
+        executor = make_executor(min(args.workers, len(specs)), args.scheduler)
     except (ConnectionError, RuntimeError) as exc:
         raise BadInput(str(exc)) from exc
     print(f"experiment {scene.name}: {len(specs)} runs ({args.methods}; {args.seeds} seeds) on {executor.describe()}, writing {out}/")
@@ -338,7 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scene", help="scene name or path to a scene .py file")
     sp.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default 5)")
     sp.add_argument("--methods", default="ours-g,ours-w,ddpg,lqr", help="comma-separated: ours-g, ours-w, ddpg, lqr")
-    sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    sp.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="local worker processes (default: one per CPU; 1 runs everything in this process)")
     sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
     sp.add_argument("--out", default="experiment", help="output folder (default ./experiment)")
     sp.add_argument("--resume", action="store_true", help="keep the finished runs in --out and do the rest")

@@ -78,19 +78,22 @@ def _draw_sets(ax, scene, window) -> None:
     for s, colour, label in ((p.unsafe, "#d62728", "unsafe"), (p.goal, "#2ca02c", "goal"), (p.x0, "#1f77b4", "X_0")):
         poly = polygon(s, window=window)
         if len(poly):
-            ax.fill(poly[:, 0], poly[:, 1], color=colour, alpha=0.35, lw=1, ec=colour, label=label)
+            ax.fill(poly[:, 0], poly[:, 1], color=colour, alpha=0.45, lw=1.2, ec=colour, label=label, zorder=3)
 
 
-def _window(scene, records):
+def _window(scene, record: dict, grow: float = 3.0):
+    """The scene's sets and ``record``'s final sets, but at most ``grow`` times the
+    scene's own window: a diverging flowpipe must not shrink the others to a dot."""
     lo, hi = scene_window([scene.problem.x0, scene.problem.goal] + ([] if scene.problem.unsafe_bounded is None else [scene.problem.unsafe_bounded]))
-    pts = [np.asarray(poly) for r in records for poly in r.get("final_sets", []) if len(poly)]
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    pts = [np.asarray(poly) for poly in record.get("final_sets", []) if len(poly)]
     if pts:
         allp = np.concatenate(pts)
-        allp = allp[np.all(np.isfinite(allp) & (np.abs(allp) < 1e6), axis=1)]
+        allp = allp[np.all(np.isfinite(allp), axis=1)]
         if len(allp):
             lo, hi = np.minimum(lo, allp.min(axis=0)), np.maximum(hi, allp.max(axis=0))
             pad = 0.05 * (hi - lo)
-            lo, hi = lo - pad, hi + pad
+            lo, hi = np.maximum(lo - pad, centre - grow * half), np.minimum(hi + pad, centre + grow * half)
     return lo, hi
 
 
@@ -98,11 +101,11 @@ def reachable_sets(scene, records: list[dict], path: Path) -> Path:
     """One panel per method: the final flowpipe of its first seed against X_u, X_g, X_0."""
     plt = _plt()
     methods = list(dict.fromkeys(r["method"] for r in records))
-    window = _window(scene, records)
     fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.8), squeeze=False)
     names = scene.problem.system.labels
     for ax, method in zip(axes[0], methods):
         r = next(r for r in records if r["method"] == method)
+        window = _window(scene, r)
         _draw_sets(ax, scene, window)
         for poly in r.get("final_sets", []):
             poly = np.asarray(poly)
