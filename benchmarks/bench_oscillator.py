@@ -90,7 +90,7 @@ def main() -> None:
         learner = Learner(sc.problem, sc.template, sc.learn_options(metric, seed=0), verify_options=sc.verify_options)
         t_it = median_time(learner.step, args.repeats)
         print(f"one learning iteration ({metric:<11}) median {t_it:8.3f} s    target <= 0.5 s ({t_it / 0.5:.2f} of target)"
-              f"   reference {REFERENCE_ITERATION_S:.0f} s: {REFERENCE_ITERATION_S / t_it:,.0f}x faster (5 verifications + 5 metrics)")
+              f"   reference {REFERENCE_ITERATION_S:.0f} s: {REFERENCE_ITERATION_S / t_it:,.0f}x faster (theta and the goal probes; the safety probes too while unsafe: 3-5 verifications)")
     if args.learn:
         learn_runs(sc, args.seeds)
     if args.profile:
