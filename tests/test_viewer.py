@@ -273,6 +273,17 @@ def test_memory_stays_flat_over_300_iterations(viewer):
     assert len(viewer._flow_handles) == 120
 
 
+def _interrupt(proc, timeout=20):
+    """Ctrl-C, then the process's output; a process that does not stop fails with what it printed."""
+    proc.send_signal(2)
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"the viewer did not stop within {timeout} s of Ctrl-C; stdout: {out!r}; stderr: {err[-2000:]!r}")
+
+
 def test_cli_viz_binds_loopback_and_stops_on_ctrl_c():
     port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--port", str(port)], cwd=ROOT, stdout=subprocess.PIPE,
@@ -291,11 +302,10 @@ def test_cli_viz_binds_loopback_and_stops_on_ctrl_c():
             assert m and int(m.group(1)) != port
             assert "was busy" in q.stdout.readline()
         finally:
-            q.send_signal(2)
-            q.wait(20)
+            _, q_err = _interrupt(q)  # Ctrl-C right after start-up
+        assert q.returncode == 0, q_err
     finally:
-        p.send_signal(2)  # Ctrl-C
-        out, err = p.communicate(timeout=20)
+        out, err = _interrupt(p)
     assert p.returncode == 0, err
     assert "stopping the viewer" in out and "Traceback" not in err
 

@@ -541,18 +541,20 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
     """Start the viewer, print its URL, serve until Ctrl-C."""
     with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
         server = viser.ViserServer(host=host, port=port, label="vitl", verbose=False)
-    app = ViewerApp(server, scene, metric)
-    real_port = server.get_port()
-    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-    print(f"vitl viewer for scene {scene!r}: http://{shown_host}:{real_port}", flush=True)
-    if real_port != port:
-        print(f"(port {port} was busy; using {real_port})", flush=True)
-    try:
+    app = None
+    try:  # Ctrl-C may come at any point from here on, even before the URL is printed
+        app = ViewerApp(server, scene, metric)
+        real_port = server.get_port()
+        shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        print(f"vitl viewer for scene {scene!r}: http://{shown_host}:{real_port}", flush=True)
+        if real_port != port:
+            print(f"(port {port} was busy; using {real_port})", flush=True)
         while True:
             time.sleep(0.5)
     except KeyboardInterrupt:
         print("stopping the viewer", flush=True)
     finally:
-        app.close()
+        if app is not None:
+            app.close()
         with contextlib.redirect_stdout(io.StringIO()):
             server.stop()
