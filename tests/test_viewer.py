@@ -310,6 +310,27 @@ def test_cli_viz_binds_loopback_and_stops_on_ctrl_c():
     assert "stopping the viewer" in out and "Traceback" not in err
 
 
+@pytest.mark.parametrize("sig", [2, 15])
+def test_cli_viz_stops_on_sigint_even_when_started_ignoring_it_and_on_sigterm(sig):
+    """A background job of a script starts with SIGINT ignored; the viewer still stops on it."""
+    import signal
+
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--port", str(port)], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert f"http://127.0.0.1:{port}" in p.stdout.readline()
+    finally:
+        p.send_signal(sig)
+        try:
+            out, err = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            pytest.fail("the viewer ignored the signal")
+    assert p.returncode == 0, err
+    assert "stopping the viewer" in out
+
+
 def test_cli_viz_bad_scene():
     p = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--scene", "nope"], cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 2 and "unknown scene" in p.stderr

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import signal
 import threading
 import time
 from itertools import combinations
@@ -537,8 +538,16 @@ class ViewerApp:
         self.worker.stop()
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: str | None = None) -> None:
-    """Start the viewer, print its URL, serve until Ctrl-C."""
+    """Start the viewer, print its URL, serve until Ctrl-C (SIGINT) or SIGTERM."""
+    # Python leaves SIGINT ignored when the viewer was started from a shell that ignores
+    # it (a background job of a script): stop on it anyway, and on SIGTERM too.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
         server = viser.ViserServer(host=host, port=port, label="vitl", verbose=False)
     app = None
