@@ -9,8 +9,9 @@ from U[0, 1].  Verified with Taylor-model flowpipes and the network's Bernstein
 abstraction (degree [2, 2] by default, the paper's "tight" setting).
 
 Learning defaults: the paper's step lengths (geometric 5 for d_u, 1 for d_g;
-Wasserstein 1 and 1) and perturbation widths (0.2 safety, 0.1 goal), with changes
-measured to matter (five seeds each, see benchmarks/bench_oscillator.py --learn):
+Wasserstein 1 and 1, here 1 and 2) and perturbation widths (0.2 safety, 0.1 goal),
+with changes measured to matter (seeds 0-4 or 0-9 of each metric; see
+benchmarks/bench_oscillator.py --learn):
 
 * perturbations are +-r (SPSA signs) rather than U[-r, r], whose near-zero
   components blow the estimate up, and one update is capped at 0.3 (uncapped, the
@@ -31,7 +32,10 @@ measured to matter (five seeds each, see benchmarks/bench_oscillator.py --learn)
   verifications an iteration as the paper's, half the variance of the goal
   gradient.  Five seeds: 117 -> 76 iterations on average.  The Wasserstein metric
   did worse with it (seeds 0-3: 224, 40, 224, 38 against 83, 87, 157, 65), so it
-  keeps one probe.
+  keeps one probe;
+* (Wasserstein) goal step length 2 instead of the paper's 1, and a 0.4 cap.  Ten
+  seeds (0-9), mean iterations: paper's 1 / 0.3 cap 126.7, 2 / 0.3 98.0,
+  2 / 0.4 92.5 (seeds 0-4: 51.2, 5-9: 133.8); every one of the 30 runs proved.
 """
 
 from __future__ import annotations
@@ -85,8 +89,8 @@ def make_scene() -> Scene:
                 reuse_safety_probe=True,
             ),
             "wasserstein": LearnOptions(
-                metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.2, perturbation_goal=0.1,
-                perturbation_kind="sign", max_step=0.3, max_iter=300, **_SEARCH,
+                metric="wasserstein", alpha=1.0, beta=2.0, perturbation=0.2, perturbation_goal=0.1,
+                perturbation_kind="sign", max_step=0.4, max_iter=300, **_SEARCH,
             ),
         },
         verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32),
