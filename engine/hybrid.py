@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 
 from .controllers import ACTIVATIONS, MLPTemplate, SwitchedController, SwitchedTemplate
 from .learn import Iteration, Learner, LearnOptions
-from .metrics import make_metric
 from .problem import ReachAvoidProblem
 from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, TaylorReachOptions, verify
 from .scene import Scene
@@ -148,12 +147,6 @@ def _second_template(template, hybrid: HybridOptions):
             raise ValueError("the scene's switched template disagrees with its hybrid settings (switch or network)")
         return template.second
     return template
-
-
-def _metric_kwargs(o: LearnOptions) -> dict:
-    if o.metric == "wasserstein":
-        return {"n_samples": o.wasserstein_samples, "cost": o.wasserstein_cost}
-    return {"goal": o.geometric_goal}
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,7 +286,7 @@ class HybridLearner:
             rec = self._first.step()
             self.first_records.append(rec)
             fp = rec.flowpipe
-            safe = fp.unsafe_step is None and fp.horizon == self.hybrid.switch
+            safe = fp.safe_over(self.hybrid.switch)
             if safe or self._first.done:
                 self._first.done = True
                 self._theta1 = rec.theta.copy()
@@ -326,7 +319,7 @@ class HybridLearner:
         t0 = time.perf_counter()
         theta = self.theta
         fp = verify(self.problem, self.template.build(theta), self.hybrid.verify)
-        values = make_metric(self._options.metric, self.problem, **_metric_kwargs(self._options)).evaluate(fp)
+        values = self._options.make_metric(self.problem).evaluate(fp)
         self.final_flowpipe = fp
         self.phase = "done"
         self.done = True

@@ -143,6 +143,12 @@ class LearnOptions:
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError("max_step must be > 0")
 
+    def make_metric(self, problem: ReachAvoidProblem):
+        """The metric these options describe, on ``problem``."""
+        if self.metric == "wasserstein":
+            return make_metric("wasserstein", problem, n_samples=self.wasserstein_samples, cost=self.wasserstein_cost)
+        return make_metric("geometric", problem, goal=self.geometric_goal)
+
     def replace(self, **changes) -> "LearnOptions":
         """A copy with ``changes``; unknown names are rejected."""
         known = {f.name for f in fields(self)}
@@ -235,17 +241,12 @@ class Learner:
         old = getattr(self, "_options", None)
         key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal")
         if self._metric is None or old is None or any(getattr(options, k) != getattr(old, k) for k in key):
-            kwargs = (
-                {"n_samples": options.wasserstein_samples, "cost": options.wasserstein_cost}
-                if options.metric == "wasserstein"
-                else {"goal": options.geometric_goal}
-            )
-            self._metric = make_metric(options.metric, self.problem, **kwargs)
+            self._metric = options.make_metric(self.problem)
         self._options = options
 
     def _safe_meets_goal(self, fp: Flowpipe) -> bool:
         """Safety proved over the whole horizon, and the last set meets the goal."""
-        return fp.unsafe_step is None and fp.horizon == self.problem.horizon and intersects(fp.last, self.problem.goal)
+        return fp.safe_over(self.problem.horizon) and intersects(fp.last, self.problem.goal)
 
     def _perturbation(self, radius, d: int) -> Array:
         r = np.broadcast_to(np.asarray(radius, dtype=float), (d,))
@@ -267,11 +268,10 @@ class Learner:
             scale *= 2.0
         return p, plus, minus, True
 
-    def _constant_control(self, theta: Array, fp: Flowpipe) -> bool:
+    def _constant_control(self, ctrl, fp: Flowpipe) -> bool:
         """A network whose hidden units are all off over the box of every reachable state:
         its output is constant there, and stays so for small changes of theta (zero
         gradient; shown by interval propagation, :meth:`MLPController.lipschitz`)."""
-        ctrl = self.template.build(theta)
         if not hasattr(ctrl, "lipschitz") or not hasattr(ctrl, "layers"):
             return False
         bounds = [s.bounds() for s in (fp.time_interval_sets or fp.time_point_sets)]
@@ -285,6 +285,15 @@ class Learner:
         self._best_goal, self._stalled = -np.inf, 0
         return record
 
+    def _goal_gradient(self, probes: int) -> tuple[Array, bool]:
+        """The goal gradient averaged over ``probes`` independent +-q probes, and whether all were flat."""
+        grads, flat = [], True
+        for _ in range(probes):
+            q, plus, minus, flat_q = self._probe(self._options.perturbation_goal, (1,))
+            grads.append((plus[1] - minus[1]) / (2 * q))
+            flat = flat and flat_q
+        return np.mean(grads, axis=0), flat
+
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
         return m.scores(m.evaluate(verify(self.problem, self.template.build(th), self._fast)))
@@ -295,14 +304,14 @@ class Learner:
             raise StopIteration("learning has finished")
         o, d, i, theta = self._options, self.template.size, self.index, self.theta
         t0 = time.perf_counter()
-        fp = verify(self.problem, self.template.build(theta), self.verify_options)
+        ctrl = self.template.build(theta)
+        fp = verify(self.problem, ctrl, self.verify_options)
         values = self._metric.evaluate(fp)
         if fp.verdict == REACH_AVOID or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(fp)):
             self.done = True
             return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
-        safe = fp.unsafe_step is None and fp.horizon == self.problem.horizon
-        if o.safety == "until-safe" and safe:
+        if o.safety == "until-safe" and fp.safe_over(self.problem.horizon):
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0
         s_goal = self._metric.scores(values)[1]
@@ -310,7 +319,7 @@ class Learner:
             self._best_goal, self._stalled = s_goal, 0
         else:
             self._stalled += 1
-        if o.restart and (self._constant_control(theta, fp) or (o.patience is not None and self._stalled >= o.patience)):
+        if o.restart and (self._constant_control(ctrl, fp) or (o.patience is not None and self._stalled >= o.patience)):
             return self._restart(i, theta, values, fp, t0, {})
         flat_u = True
         if w_u == 0.0 and o.perturbation_goal is not None:
@@ -322,14 +331,9 @@ class Learner:
             g_g = (sg_plus - sg_minus) / (2 * p)
             flat_g = flat_u
         else:
-            q, plus, minus, flat_g = self._probe(o.perturbation_goal, (1,))
-            g_g = (plus[1] - minus[1]) / (2 * q)
-            if w_u == 0.0 and o.reuse_safety_probe:
-                # the safety probe's two verifications go to a second goal probe: same
-                # cost per iteration, half the variance of the goal gradient
-                q2, plus2, minus2, flat_g2 = self._probe(o.perturbation_goal, (1,))
-                g_g = 0.5 * (g_g + (plus2[1] - minus2[1]) / (2 * q2))
-                flat_g = flat_g and flat_g2
+            # with the safety probe skipped, reuse_safety_probe spends its two verifications
+            # on a second goal probe: same cost per iteration, half the variance
+            g_g, flat_g = self._goal_gradient(2 if w_u == 0.0 and o.reuse_safety_probe else 1)
         if o.restart and flat_u and flat_g:
             # nothing moves within 16x the perturbation: no gradient will ever come from here
             return self._restart(i, theta, values, fp, t0, {"u": g_u, "g": g_g})

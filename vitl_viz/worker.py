@@ -20,7 +20,6 @@ from typing import Any, Protocol
 import numpy as np
 
 from engine.controllers import ControllerError, controller_from_json
-from engine.metrics import make_metric
 from engine.hybrid import make_learner
 from engine.learn import Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.pipeline import LearnResult, result_json
@@ -360,7 +359,7 @@ class Worker(threading.Thread):
                 for h in doc["history"][:-1]
             ]
             metric = doc.get("metric") if doc.get("metric") in ("geometric", "wasserstein") else scene.default_metric
-            last_vals = doc["history"][-1]["metrics"] if doc["history"] else make_metric(metric, problem).evaluate(fp)
+            last_vals = doc["history"][-1]["metrics"] if doc["history"] else scene.learn_options(metric).make_metric(problem).evaluate(fp)
             hist.append(Iteration(len(hist), theta, dict(last_vals), fp, 0.0))
         except (UnicodeDecodeError, json.JSONDecodeError, ValueError, KeyError, TypeError, SceneError, ControllerError) as exc:
             self.listener.on_message(s, "Cannot load result", f"{name}: {exc}", "error")

@@ -117,6 +117,10 @@ class Flowpipe:
     def proved(self) -> bool:
         return self.verdict == REACH_AVOID
 
+    def safe_over(self, horizon: int) -> bool:
+        """Proved safe for ``horizon`` periods: all of them enclosed, none meeting X_u."""
+        return self.unsafe_step is None and self.horizon == horizon
+
     @property
     def last(self) -> Polytope:
         return self.time_point_sets[-1]
