@@ -57,7 +57,7 @@ def learn_runs(sc, seeds: int) -> None:
             its.append(r.final.index)
             times.append(r.time_s)
             proved += r.final.proved
-            print(f"  {metric:<11} seed {seed}: {r.final.verdict:<11} {r.final.index:4d} iterations "
+            print(f"  {metric:<11} seed {seed}: {r.final.verdict.kind:<11} {r.final.index:4d} iterations "
                   f"({restarts} restarts)  {r.time_s:6.1f} s  safe {100 * r.simulation.safe_rate:.1f} %  "
                   f"goal {100 * r.simulation.goal_rate:.1f} %  X_I {r.partition.proved_fraction:.3f}", flush=True)
         print(f"vitl learn oscillator --metric {metric:<11}: proved {proved}/{seeds}, iterations "

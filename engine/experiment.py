@@ -142,18 +142,18 @@ def _evaluate(scene, controller, seed: int, n_simulations: int, depth: int) -> d
     from .reach import verify
     from .simulate import simulate
 
-    fp = verify(scene.problem, controller, scene.verify_options)
+    res = verify(scene.problem, controller, scene.verify_options)
     part = search_initial_set(scene.problem, controller, replace(scene.partition_options, max_depth=depth), scene.verify_options)
     sim = simulate(scene.problem, controller, n=n_simulations, seed=seed)
     return {
-        "verdict": fp.verdict,
-        "reason": fp.reason,
+        "verdict": res.verdict.kind,
+        "reason": res.verdict.reason,
         "x_i_fraction": part.proved_fraction,
         "partition": [c.to_json() for c in part.cells],
         "safe_rate": sim.safe_rate,
         "goal_rate": sim.goal_rate,
         "simulations": int(sim.safe.size),
-        "final_sets": _polygons(fp),
+        "final_sets": _polygons(res.flowpipe),
     }
 
 
@@ -171,8 +171,8 @@ def _run_ours(scene, spec: RunSpec) -> dict:
     return {
         "iterations": final.index,
         "converged": final.proved,
-        "verdict": final.verdict,
-        "reason": final.flowpipe.reason,
+        "verdict": final.verdict.kind,
+        "reason": final.verdict.reason,
         "x_i_fraction": r.partition.proved_fraction,
         "partition": [c.to_json() for c in r.partition.cells],
         "safe_rate": r.simulation.safe_rate,

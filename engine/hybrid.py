@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from .controllers import ACTIVATIONS, MLPTemplate, SwitchedController, SwitchedTemplate
 from .learn import Iteration, Learner, LearnOptions
 from .problem import ReachAvoidProblem
-from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, TaylorReachOptions, verify
+from .reach import AffineReachOptions, Flowpipe, ReachResult, TaylorReachOptions, verify
 from .scene import Scene
 from .sets import Box
 
@@ -154,8 +154,8 @@ class HybridResult:
     """Outcome of :func:`learn_hybrid`.
 
     ``first`` / ``second`` are the two phases' records (their own problems and
-    ``theta``), ``final`` the end-to-end record (switched ``theta``), ``flowpipe`` its
-    flowpipe over the whole horizon from ``X_0``; ``x0_switch`` is phase 2's ``X_0'``
+    ``theta``), ``final`` the end-to-end record (switched ``theta``), ``reach`` its
+    verification over the whole horizon from ``X_0``; ``x0_switch`` is phase 2's ``X_0'``
     (None when phase 1 did not prove safety).  ``history`` holds every record in step
     order with the switched ``theta``.
     """
@@ -165,7 +165,7 @@ class HybridResult:
     second: list[Iteration]
     history: list[Iteration]
     controller: SwitchedController
-    flowpipe: Flowpipe
+    reach: ReachResult
     x0_switch: Box | None
     time_s: float
 
@@ -175,7 +175,7 @@ class HybridResult:
 
     @property
     def proved(self) -> bool:
-        return self.flowpipe.verdict == REACH_AVOID
+        return self.reach.proved
 
     @property
     def first_safe(self) -> bool:
@@ -189,10 +189,10 @@ class HybridResult:
             "first_iterations": len(self.first),
             "first_safe": self.first_safe,
             "second_iterations": len(self.second),
-            "second_verdict": self.second[-1].verdict if self.second else None,
+            "second_verdict": self.second[-1].verdict.kind if self.second else None,
             "x0_switch": None if self.x0_switch is None else [self.x0_switch.lo.tolist(), self.x0_switch.hi.tolist()],
-            "verdict": self.flowpipe.verdict,
-            "reason": self.flowpipe.reason,
+            "verdict": self.reach.verdict.kind,
+            "reason": self.reach.verdict.reason,
             "time_s": self.time_s,
         }
 
@@ -235,7 +235,7 @@ class HybridLearner:
         self.second_records: list[Iteration] = []
         self.history: list[Iteration] = []
         self.x0_switch: Box | None = None
-        self.final_flowpipe: Flowpipe | None = None
+        self.final_reach: ReachResult | None = None
 
     # Learner's interface -------------------------------------------------
     @property
@@ -285,13 +285,12 @@ class HybridLearner:
         if self.phase == "first":
             rec = self._first.step()
             self.first_records.append(rec)
-            fp = rec.flowpipe
-            safe = fp.safe_over(self.hybrid.switch)
+            safe = rec.reach.safe_over(self.hybrid.switch)
             if safe or self._first.done:
                 self._first.done = True
                 self._theta1 = rec.theta.copy()
                 if safe:
-                    self._start_second(fp)
+                    self._start_second(rec.flowpipe)
                 else:
                     self.phase = "end-to-end"
             return self._record(rec, np.concatenate([rec.theta, self._theta2]))
@@ -318,12 +317,12 @@ class HybridLearner:
     def _end_to_end(self) -> Iteration:
         t0 = time.perf_counter()
         theta = self.theta
-        fp = verify(self.problem, self.template.build(theta), self.hybrid.verify)
-        values = self._options.make_metric(self.problem).evaluate(fp)
-        self.final_flowpipe = fp
+        res = verify(self.problem, self.template.build(theta), self.hybrid.verify)
+        values = self._options.make_metric(self.problem).evaluate(res)
+        self.final_reach = res
         self.phase = "done"
         self.done = True
-        return self._record(Iteration(0, theta, values, fp, time.perf_counter() - t0), theta)
+        return self._record(Iteration(0, theta, values, res, time.perf_counter() - t0), theta)
 
     def result(self, time_s: float = float("nan")) -> HybridResult:
         """The :class:`HybridResult` once :attr:`done`."""
@@ -335,7 +334,7 @@ class HybridLearner:
             second=list(self.second_records),
             history=list(self.history),
             controller=self.template.build(self.history[-1].theta),
-            flowpipe=self.final_flowpipe,
+            reach=self.final_reach,
             x0_switch=self.x0_switch,
             time_s=time_s,
         )

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from .metrics import GOAL_MEASURES, METRICS, make_metric
 from .problem import ReachAvoidProblem
-from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, verify
+from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, ReachResult, Verdict, verify
 from .sets import Box, intersects
 
 Array = NDArray[np.float64]
@@ -165,25 +165,29 @@ class Iteration:
     index: int
     theta: Array
     values: dict[str, float]
-    flowpipe: Flowpipe
+    reach: ReachResult
     time_s: float
     gradient: dict[str, Array] = field(default_factory=dict)
     restarted: bool = False
 
     @property
-    def verdict(self) -> str:
-        return self.flowpipe.verdict
+    def flowpipe(self) -> Flowpipe:
+        return self.reach.flowpipe
+
+    @property
+    def verdict(self) -> Verdict:
+        return self.reach.verdict
 
     @property
     def proved(self) -> bool:
-        return self.flowpipe.verdict == REACH_AVOID
+        return self.reach.proved
 
     def to_json(self) -> dict:
         return {
             "iteration": self.index,
             "theta": self.theta.tolist(),
             "metrics": self.values,
-            "verdict": self.verdict,
+            "verdict": self.verdict.kind,
             "time_s": self.time_s,
             "restarted": self.restarted,
         }
@@ -244,9 +248,9 @@ class Learner:
             self._metric = options.make_metric(self.problem)
         self._options = options
 
-    def _safe_meets_goal(self, fp: Flowpipe) -> bool:
+    def _safe_meets_goal(self, res: ReachResult) -> bool:
         """Safety proved over the whole horizon, and the last set meets the goal."""
-        return fp.safe_over(self.problem.horizon) and intersects(fp.last, self.problem.goal)
+        return res.safe_over(self.problem.horizon) and intersects(res.flowpipe.last, self.problem.goal)
 
     def _perturbation(self, radius, d: int) -> Array:
         r = np.broadcast_to(np.asarray(radius, dtype=float), (d,))
@@ -268,18 +272,18 @@ class Learner:
             scale *= 2.0
         return p, plus, minus, True
 
-    def _constant_control(self, ctrl, fp: Flowpipe) -> bool:
+    def _constant_control(self, ctrl, res: ReachResult) -> bool:
         """A network whose hidden units are all off over the box of every reachable state:
         its output is constant there, and stays so for small changes of theta (zero
         gradient; shown by interval propagation, :meth:`MLPController.lipschitz`)."""
         if not hasattr(ctrl, "lipschitz") or not hasattr(ctrl, "layers"):
             return False
-        bounds = [s.bounds() for s in (fp.time_interval_sets or fp.time_point_sets)]
+        bounds = [s.bounds() for s in (res.flowpipe.time_interval_sets or res.flowpipe.time_point_sets)]
         lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
         return bool(np.all(np.isfinite(lo) & np.isfinite(hi))) and ctrl.lipschitz(lo, hi) < 1e-12
 
-    def _restart(self, i: int, theta: Array, values, fp: Flowpipe, t0: float, gradient) -> Iteration:
-        record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, gradient, True)
+    def _restart(self, i: int, theta: Array, values, res: ReachResult, t0: float, gradient) -> Iteration:
+        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, gradient, True)
         self.theta = self._rng.uniform(0.0, 1.0, self.template.size)
         self.index = i + 1
         self._best_goal, self._stalled = -np.inf, 0
@@ -305,13 +309,13 @@ class Learner:
         o, d, i, theta = self._options, self.template.size, self.index, self.theta
         t0 = time.perf_counter()
         ctrl = self.template.build(theta)
-        fp = verify(self.problem, ctrl, self.verify_options)
-        values = self._metric.evaluate(fp)
-        if fp.verdict == REACH_AVOID or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(fp)):
+        res = verify(self.problem, ctrl, self.verify_options)
+        values = self._metric.evaluate(res)
+        if res.proved or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(res)):
             self.done = True
-            return Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0)
+            return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0)
         w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
-        if o.safety == "until-safe" and fp.safe_over(self.problem.horizon):
+        if o.safety == "until-safe" and res.safe_over(self.problem.horizon):
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0
         s_goal = self._metric.scores(values)[1]
@@ -319,8 +323,8 @@ class Learner:
             self._best_goal, self._stalled = s_goal, 0
         else:
             self._stalled += 1
-        if o.restart and (self._constant_control(ctrl, fp) or (o.patience is not None and self._stalled >= o.patience)):
-            return self._restart(i, theta, values, fp, t0, {})
+        if o.restart and (self._constant_control(ctrl, res) or (o.patience is not None and self._stalled >= o.patience)):
+            return self._restart(i, theta, values, res, t0, {})
         flat_u = True
         if w_u == 0.0 and o.perturbation_goal is not None:
             g_u = np.zeros(d)
@@ -336,14 +340,14 @@ class Learner:
             g_g, flat_g = self._goal_gradient(2 if w_u == 0.0 and o.reuse_safety_probe else 1)
         if o.restart and flat_u and flat_g:
             # nothing moves within 16x the perturbation: no gradient will ever come from here
-            return self._restart(i, theta, values, fp, t0, {"u": g_u, "g": g_g})
+            return self._restart(i, theta, values, res, t0, {"u": g_u, "g": g_g})
         step = o.alpha * w_u * g_u + o.beta * w_g * g_g
         if not np.all(np.isfinite(step)):
             step = np.zeros(d)
         norm = float(np.linalg.norm(step))
         if o.max_step is not None and norm > o.max_step:
             step *= o.max_step / norm
-        record = Iteration(i, theta.copy(), values, fp, time.perf_counter() - t0, {"u": g_u, "g": g_g})
+        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, {"u": g_u, "g": g_g})
         self.theta = theta + step
         self.index = i + 1
         return record
@@ -423,8 +427,8 @@ class Partition:
 def _verify_cell(job) -> tuple[str, str]:
     """One cell of the X_I search (module level, so that process pools and Dask can run it)."""
     problem, controller, box, verify_options = job
-    fp = verify(problem.with_x0(box), controller, verify_options)
-    return fp.verdict, fp.reason
+    res = verify(problem.with_x0(box), controller, verify_options)
+    return res.verdict.kind, res.verdict.reason
 
 
 def iter_initial_set(

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .problem import ReachAvoidProblem
-from .reach.result import Flowpipe
+from .reach.result import Flowpipe, ReachResult
 from .sets import HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
 
 __all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein"]
@@ -131,8 +131,8 @@ class GeometricMetric:
         if self.goal not in GOAL_MEASURES:
             raise ValueError(f"unknown goal measure {self.goal!r} (choose from {', '.join(GOAL_MEASURES)})")
 
-    def evaluate(self, fp: Flowpipe) -> dict[str, float]:
-        return geometric_distances(self.problem, fp, self.goal)
+    def evaluate(self, result: ReachResult) -> dict[str, float]:
+        return geometric_distances(self.problem, result.flowpipe, self.goal)
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:
         return values["d_u"], values["d_g"]
@@ -159,8 +159,8 @@ class WassersteinMetric:
         object.__setattr__(self, "_goal", self.problem.goal.sample(self.n_samples, seed=self.seed + 1))
         object.__setattr__(self, "_unsafe", self.problem.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2))
 
-    def evaluate(self, fp: Flowpipe) -> dict[str, float]:
-        r = fp.push_all(self._x0)  # (steps, N, n)
+    def evaluate(self, result: ReachResult) -> dict[str, float]:
+        r = result.push(self._x0)  # (steps, N, n)
         w_g = wasserstein(r[-1], self._goal, self.cost)
         lower = np.linalg.norm(r.mean(axis=1) - self._unsafe.mean(axis=0), axis=1)
         if self.cost == "sqeuclidean":

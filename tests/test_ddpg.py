@@ -70,8 +70,8 @@ def test_controller_equals_actor(trained):
 
 def test_trained_controller_verifies_and_simulates(acc, trained):
     fp = verify(acc.problem, trained.controller, acc.verify_options)  # full 120-step horizon
-    assert fp.verdict in VERDICTS
-    assert len(fp.time_point_sets) >= 1
+    assert fp.verdict.kind in VERDICTS
+    assert len(fp.flowpipe.time_point_sets) >= 1
     sim = simulate(acc.problem, trained.controller, n=20, seed=0)
     assert 0.0 <= sim.safe_rate <= 1.0 and 0.0 <= sim.goal_rate <= 1.0
     assert sim.safe.shape == (20,)

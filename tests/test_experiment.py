@@ -139,7 +139,7 @@ def test_ddpg_rows_come_from_the_real_verifier(tmp_path):
     scene = get_scene("acc")
     ctrl = controller_from_json(rec["controller"])
     fp = verify(scene.problem, ctrl, scene.verify_options)
-    assert rec["verdict"] == fp.verdict and rec["reason"] == fp.reason
+    assert rec["verdict"] == fp.verdict.kind and rec["reason"] == fp.verdict.reason
     (row,) = summarize([rec])
-    assert row["method"] == "DDPG" and row["verified"] == fp.verdict and row["converged"] == 0
+    assert row["method"] == "DDPG" and row["verified"] == fp.verdict.kind and row["converged"] == 0
     assert len(rec["partition"]) in (1, 2, 3)  # X_I search to depth 1

@@ -107,15 +107,15 @@ def test_switched_template_builds_and_inverts():
 
 def _assert_enclosed(problem, fp, ctrl, x0s, substeps=20):
     """Dense scipy rollouts (``substeps`` states a period) lie in the flowpipe's sets."""
-    H = fp.horizon
+    H = fp.flowpipe.horizon
     traj = rollout(problem.system, ctrl, x0s, H, substeps=substeps, method="scipy", rtol=1e-10, atol=1e-12)
     assert traj.states.shape == (len(x0s), H * substeps + 1, problem.system.n) and np.isfinite(traj.states).all()
     for k in range(H):
         seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
-        inside = fp.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
+        inside = fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
         assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
     for k in range(H + 1):
-        assert fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=SIM_TOL).all(), k
+        assert fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=SIM_TOL).all(), k
 
 
 def _starts(box, n, seed=0):
@@ -132,17 +132,17 @@ def test_exact_verifier_switches_gain():
     assert "error_radius" in fp.info  # the exact verifier took it
     head = reach_affine(problem.with_horizon(30), GOOD)
     for k in range(31):
-        assert np.allclose(fp.time_point_sets[k].points, head.time_point_sets[k].points, rtol=0, atol=1e-9)
-    tail = reach_affine(problem.with_x0(Polytope(fp.time_point_sets[30].points)).with_horizon(90), slow)
+        assert np.allclose(fp.flowpipe.time_point_sets[k].points, head.flowpipe.time_point_sets[k].points, rtol=0, atol=1e-9)
+    tail = reach_affine(problem.with_x0(Polytope(fp.flowpipe.time_point_sets[30].points)).with_horizon(90), slow)
     for j in range(91):
-        a, b = fp.time_point_sets[30 + j], tail.time_point_sets[j]
+        a, b = fp.flowpipe.time_point_sets[30 + j], tail.flowpipe.time_point_sets[j]
         assert np.allclose(a.bounds(), b.bounds(), atol=1e-8) and a.volume == pytest.approx(b.volume, rel=1e-9)
     # the point map and an exact rollout agree period by period
     x0s = problem.x0.sample(50, seed=3)
     traj = rollout(problem.system, sw, x0s, problem.horizon, substeps=4, method="exact")
-    assert np.allclose(fp.push_all(x0s), traj.samples.transpose(1, 0, 2), atol=1e-8)
+    assert np.allclose(fp.push(x0s), traj.samples.transpose(1, 0, 2), atol=1e-8)
     # and differs from either part alone
-    assert not np.allclose(verify(problem, slow).time_point_sets[60].points, fp.time_point_sets[60].points)
+    assert not np.allclose(verify(problem, slow).flowpipe.time_point_sets[60].points, fp.flowpipe.time_point_sets[60].points)
 
 
 def test_unsafe_after_the_switch_is_found_with_the_switched_controller():
@@ -151,49 +151,49 @@ def test_unsafe_after_the_switch_is_found_with_the_switched_controller():
     sw = SwitchedController(GOOD, LinearController([[0.0, 0.0]], [30.0]), 10)  # full throttle after 1 s
     for opts in (AffineReachOptions(), TaylorReachOptions()):
         fp = verify(problem, sw, opts)
-        assert fp.verdict == UNSAFE and fp.unsafe_step >= 10, (opts, fp.reason)
-        hit = first_entry(problem, sw, fp.counterexample[None], problem.horizon)
+        assert fp.verdict.kind == UNSAFE and fp.verdict.unsafe_step >= 10, (opts, fp.verdict.reason)
+        hit = first_entry(problem, sw, fp.verdict.counterexample[None], problem.horizon)
         assert hit is not None and hit[1] > 10 * problem.system.period
-        assert first_entry(problem, GOOD, fp.counterexample[None], problem.horizon) is None
-    assert verify(problem, GOOD).verdict == REACH_AVOID
+        assert first_entry(problem, GOOD, fp.verdict.counterexample[None], problem.horizon) is None
+    assert verify(problem, GOOD).verdict.kind == REACH_AVOID
 
 
 def test_taylor_flowpipe_of_switched_network_concatenates_its_parts(run):
     """First ``switch`` sets: those of the network alone, bit for bit; after it: those of the exact
     flowpipe of the linear part from the bounding box of the set at the switch (the sets phase 2 proved)."""
     scene, result, _ = run
-    sw, fp = result.controller, result.hybrid.flowpipe
+    sw, fp = result.controller, result.hybrid.reach
     s, H = sw.switch, scene.problem.horizon
     head = verify(scene.problem.with_horizon(s), sw.first, scene.verify_options)
-    assert fp.horizon == H and head.horizon == s
+    assert fp.flowpipe.horizon == H and head.flowpipe.horizon == s
     for k in range(s + 1):
-        assert np.array_equal(fp.time_point_sets[k].points, head.time_point_sets[k].points), k
+        assert np.array_equal(fp.flowpipe.time_point_sets[k].points, head.flowpipe.time_point_sets[k].points), k
     for k in range(s):
-        assert np.array_equal(fp.time_interval_sets[k].points, head.time_interval_sets[k].points), k
-        assert np.array_equal(fp.controls[k], head.controls[k])
-    box = Box(*fp.time_point_sets[s].bounds())
+        assert np.array_equal(fp.flowpipe.time_interval_sets[k].points, head.flowpipe.time_interval_sets[k].points), k
+        assert np.array_equal(fp.flowpipe.controls[k], head.flowpipe.controls[k])
+    box = Box(*fp.flowpipe.time_point_sets[s].bounds())
     assert np.allclose(box.lo, result.hybrid.x0_switch.lo) and np.allclose(box.hi, result.hybrid.x0_switch.hi)
     tail = verify(scene.problem.with_x0(box).with_horizon(H - s), sw.second)
-    assert tail.verdict == REACH_AVOID
+    assert tail.verdict.kind == REACH_AVOID
     for j in range(H - s + 1):
         # the end-to-end sets follow the exact ones from the box: inside their bounding boxes (they start
         # from the Taylor model, a subset of the box) and within Taylor's remainder (1e-3) of the exact
         # sets, which flatten as the loop contracts
-        mine, exact = fp.time_point_sets[s + j], tail.time_point_sets[j]
+        mine, exact = fp.flowpipe.time_point_sets[s + j], tail.flowpipe.time_point_sets[j]
         (lo, hi), (elo, ehi) = mine.bounds(), exact.bounds()
         assert np.all(lo >= elo - 1e-9) and np.all(hi <= ehi + 1e-9), j
         assert exact.contains_points(mine.vertices(), tol=1e-3).all(), j
     # so the goal (a box) holds the end-to-end set no later than phase 2's proof says
-    assert fp.goal_step is not None and s <= fp.goal_step <= s + tail.goal_step
+    assert fp.verdict.goal_step is not None and s <= fp.verdict.goal_step <= s + tail.verdict.goal_step
     # after the switch the control is the linear part's K x over a set inside the tail's
-    assert np.all(fp.controls[s:, :, 0] >= tail.controls[:, :, 0] - 1e-6)
-    assert np.all(fp.controls[s:, :, 1] <= tail.controls[:, :, 1] + 1e-6)
+    assert np.all(fp.flowpipe.controls[s:, :, 0] >= tail.flowpipe.controls[:, :, 0] - 1e-6)
+    assert np.all(fp.flowpipe.controls[s:, :, 1] <= tail.flowpipe.controls[:, :, 1] + 1e-6)
 
 
 def test_switched_flowpipe_contains_dense_simulations(run):
     """Soundness: trajectories from X_0 under the switched controller (scipy, 20 states a period)."""
     scene, result, _ = run
-    fp = result.hybrid.flowpipe
+    fp = result.hybrid.reach
     _assert_enclosed(scene.problem, fp, result.controller, _starts(scene.problem.x0, 300))
 
 
@@ -204,18 +204,18 @@ def test_hybrid_learning_proves_acc_end_to_end(run):
     scene, result, wall = run
     hyb = result.hybrid
     assert hybrid_options_of(scene) is scene.hybrid and hyb.options.switch == 6
-    assert hyb.proved and result.final.proved and result.final.flowpipe is hyb.flowpipe
-    assert hyb.flowpipe.horizon == scene.problem.horizon == 120
+    assert hyb.proved and result.final.proved and result.final.reach is hyb.reach
+    assert hyb.reach.flowpipe.horizon == scene.problem.horizon == 120
     # phase 1: the last record is proved safe over the switch periods, none before it
     assert hyb.first_safe and all(r.flowpipe.horizon == 6 for r in hyb.first)
-    assert hyb.first[-1].flowpipe.unsafe_step is None
-    assert not any(r.flowpipe.unsafe_step is None and r.flowpipe.horizon == 6 for r in hyb.first[:-1])
+    assert hyb.first[-1].verdict.unsafe_step is None
+    assert not any(r.verdict.unsafe_step is None and r.flowpipe.horizon == 6 for r in hyb.first[:-1])
     # phase 2: Algorithm 1 from X_0' over the rest, ending in its own proof
     assert hyb.second[-1].proved and all(r.flowpipe.horizon == 114 for r in hyb.second)
     assert [r.index for r in result.history] == list(range(len(hyb.first) + len(hyb.second) + 1))
     assert all(r.theta.size == scene.template.size for r in result.history)
     # the record's verdict is an independent re-verification's, and simulations agree
-    assert verify(scene.problem, scene.template.build(result.final.theta), scene.verify_options).verdict == REACH_AVOID
+    assert verify(scene.problem, scene.template.build(result.final.theta), scene.verify_options).verdict.kind == REACH_AVOID
     assert result.simulation.safe_rate == 1.0 and result.simulation.goal_rate == 1.0 and result.simulation.safe.size == 500
     assert result.partition.complete and result.partition.proved_fraction == 1.0
     doc = json.loads(json.dumps(result.to_json()))
@@ -232,12 +232,12 @@ def test_stepper_failure_path_ends_with_the_end_to_end_verdict():
     learner = HybridLearner(acc.problem, acc.template, acc.learn_options(seed=0), opts)
     assert learner.phase == "first" and learner.theta.size == NET.size + 2
     first = learner.step()
-    assert first.flowpipe.horizon == 6 and first.flowpipe.unsafe_step is not None
+    assert first.flowpipe.horizon == 6 and first.verdict.unsafe_step is not None
     assert learner.phase == "end-to-end" and not learner.done
     last = learner.step()
     assert learner.done and last.index == 1 and not last.proved
     # the network's first periods are the same flowpipe: the same unsafe period, now confirmed
-    assert last.verdict == UNSAFE and last.flowpipe.unsafe_step == first.flowpipe.unsafe_step < 6
+    assert last.verdict.kind == UNSAFE and last.verdict.unsafe_step == first.verdict.unsafe_step < 6
     assert np.array_equal(last.theta, first.theta)
     with pytest.raises(StopIteration):
         learner.step()

@@ -15,12 +15,12 @@ from engine.simulate import simulate
 def test_learning_proves_acc(acc, metric, seed):
     records = list(learn(acc.problem, acc.template, acc.learn_options(metric, seed=seed), verify_options=acc.verify_options))
     final = records[-1]
-    assert final.proved, f"{metric} seed {seed}: {final.flowpipe.reason}"
+    assert final.proved, f"{metric} seed {seed}: {final.verdict.reason}"
     assert [r.index for r in records] == list(range(len(records)))
     assert all(not r.proved for r in records[:-1])
     # the record's verdict is an independent re-verification's verdict
     ctrl = acc.template.build(final.theta)
-    assert verify(acc.problem, ctrl).verdict == REACH_AVOID
+    assert verify(acc.problem, ctrl).verdict.kind == REACH_AVOID
     sim = simulate(acc.problem, ctrl, n=500, seed=seed)
     assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
     assert set(final.values) == ({"d_u", "d_g"} if metric == "geometric" else {"W_u", "W_g"})
@@ -62,7 +62,7 @@ def test_lqr_baseline_matches_paper_and_is_not_proved(acc):
     assert np.allclose(ctrl.K, [[0.3162, -0.6789]], atol=1e-4)
     assert ctrl.b[0] == pytest.approx(-12.3, abs=0.05)
     fp = verify(acc.problem, ctrl)
-    assert fp.verdict == UNSAFE
+    assert fp.verdict.kind == UNSAFE
     sim = simulate(acc.problem, ctrl, n=500)
     assert sim.safe_rate < 1.0
 
@@ -70,7 +70,7 @@ def test_lqr_baseline_matches_paper_and_is_not_proved(acc):
 def test_initial_set_search_partial_proof(acc):
     """A controller proved on part of X_0 only: the cells cover X_0, and proved cells are real proofs."""
     ctrl = LinearController([[0.4658, -1.5]])  # brakes too late from the fast, close corner of X_0
-    assert verify(acc.problem, ctrl).verdict != REACH_AVOID
+    assert verify(acc.problem, ctrl).verdict.kind != REACH_AVOID
     rounds = list(iter_initial_set(acc.problem, ctrl, PartitionOptions(max_depth=6)))
     part = rounds[-1]
     assert [r.depth for r in rounds] == list(range(len(rounds)))
@@ -81,7 +81,7 @@ def test_initial_set_search_partial_proof(acc):
     assert fractions == sorted(fractions)  # X_I only grows
     for box in part.proved:
         sub = acc.problem.with_x0(box)
-        assert verify(sub, ctrl).verdict == REACH_AVOID
+        assert verify(sub, ctrl).verdict.kind == REACH_AVOID
         sim = simulate(sub, ctrl, n=100)
         assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
     # cells are pairwise disjoint (interiors)
@@ -122,16 +122,16 @@ def test_paper_stop_criterion_then_initial_set_search(acc):
     """stop="safe-meets-goal": the loop ends once safety is proved and the last set meets the goal."""
     opts = acc.learn_options("geometric", seed=0, stop="safe-meets-goal")
     recs = list(learn(acc.problem, acc.template, opts, verify_options=acc.verify_options))
-    final = recs[-1].flowpipe
-    assert final.unsafe_step is None and final.horizon == acc.problem.horizon
+    final = recs[-1].reach
+    assert final.verdict.unsafe_step is None and final.flowpipe.horizon == acc.problem.horizon
     from engine.sets import intersects
 
-    assert intersects(final.last, acc.problem.goal)
-    assert all(not (r.flowpipe.unsafe_step is None and intersects(r.flowpipe.last, acc.problem.goal)) for r in recs[:-1])
+    assert intersects(final.flowpipe.last, acc.problem.goal)
+    assert all(not (r.verdict.unsafe_step is None and intersects(r.flowpipe.last, acc.problem.goal)) for r in recs[:-1])
     assert len(recs) <= len(list(learn(acc.problem, acc.template, acc.learn_options("geometric", seed=0), verify_options=acc.verify_options)))
     part = search_initial_set(acc.problem, acc.template.build(recs[-1].theta), PartitionOptions(max_depth=4))
     for box in part.proved:
-        assert verify(acc.problem.with_x0(box), acc.template.build(recs[-1].theta)).verdict == REACH_AVOID
+        assert verify(acc.problem.with_x0(box), acc.template.build(recs[-1].theta)).verdict.kind == REACH_AVOID
 
 
 def test_lqr_on_a_nonlinear_plant_linearises_at_the_goal():
@@ -150,7 +150,7 @@ def test_lqr_on_a_nonlinear_plant_linearises_at_the_goal():
     assert np.allclose(ctrl.K, -(np.array([[0.0, 1]]) @ P) / 10, atol=1e-5) and np.allclose(ctrl.b, 0, atol=1e-9)
     # the linearisation is only locally good: our verifier and simulations judge it
     fp = verify(sc.problem, ctrl, sc.verify_options)
-    assert fp.verdict in ("reach-avoid", "unsafe", "unknown") and fp.horizon >= 1
+    assert fp.verdict.kind in ("reach-avoid", "unsafe", "unknown") and fp.flowpipe.horizon >= 1
 
 
 def test_initial_set_search_in_a_process_pool_is_the_same(acc):

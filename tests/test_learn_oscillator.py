@@ -26,12 +26,12 @@ def osc():
 def test_learning_proves_the_oscillator(osc, metric, seed):
     r = run_learning(osc, osc.learn_options(metric, seed=seed), n_simulations=500)
     final = r.final
-    assert final.verdict == REACH_AVOID, final.flowpipe.reason
+    assert final.verdict.kind == REACH_AVOID, final.verdict.reason
     assert final.index <= 150
     ctrl = r.controller
     # the proof stands on its own: verify the returned controller again from scratch
     fp = verify(osc.problem, ctrl, osc.verify_options)
-    assert fp.verdict == REACH_AVOID
+    assert fp.verdict.kind == REACH_AVOID
     assert r.partition.complete and r.partition.proved_fraction == 1.0
     assert r.simulation.safe_rate == 1.0 and r.simulation.goal_rate == 1.0
     assert r.simulation.safe.size == 500
@@ -43,7 +43,7 @@ def test_until_safe_skips_the_safety_probes_once_safe(osc):
     """Safe theta: only theta and the goal probes are verified (3 verifications, not 5)."""
     theta = np.array([1.1, 1.43, 0.73, -1.18, -1.21, -0.96])  # safe over 15 steps, not yet in the goal
     fp = verify(osc.problem, osc.template.build(theta), osc.verify_options)
-    assert fp.unsafe_step is None and fp.verdict != REACH_AVOID
+    assert fp.verdict.unsafe_step is None and fp.verdict.kind != REACH_AVOID
     counts = {}
     for mode in ("always", "until-safe"):
         learner = Learner(osc.problem, osc.template, osc.learn_options("wasserstein", safety=mode), theta0=theta,
@@ -63,8 +63,8 @@ def test_a_dead_network_restarts(osc):
     theta = np.array([0.05, -0.75, 0.08, -0.77, 0.43, 0.5])
     ctrl = osc.template.build(theta)
     fp = verify(osc.problem, ctrl, osc.verify_options)
-    lo = np.min([s.bounds()[0] for s in fp.time_interval_sets], axis=0)
-    hi = np.max([s.bounds()[1] for s in fp.time_interval_sets], axis=0)
+    lo = np.min([s.bounds()[0] for s in fp.flowpipe.time_interval_sets], axis=0)
+    hi = np.max([s.bounds()[1] for s in fp.flowpipe.time_interval_sets], axis=0)
     assert ctrl.lipschitz(lo, hi) < 1e-12
     for restart, expect in ((True, True), (False, False)):
         learner = Learner(osc.problem, osc.template, osc.learn_options("geometric", seed=3, restart=restart),

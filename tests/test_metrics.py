@@ -8,7 +8,7 @@ import pytest
 from engine.controllers import LinearController
 from engine.metrics import GeometricMetric, WassersteinMetric, geometric_distances, wasserstein
 from engine.problem import ReachAvoidProblem
-from engine.reach import UNKNOWN, Flowpipe, verify
+from engine.reach import UNKNOWN, Flowpipe, ReachResult, Verdict, verify
 from engine.sets import Box, HalfSpace
 from engine.system import System
 
@@ -17,7 +17,7 @@ def _flowpipe(interval_boxes, last_box):
     """A hand-made flowpipe: time-interval sets as given boxes, the last time-point set ``last_box``."""
     tubes = [b.to_polytope() for b in interval_boxes]
     points = [interval_boxes[0].to_polytope()] + [b.to_polytope() for b in interval_boxes[1:]] + [last_box.to_polytope()]
-    return Flowpipe(points, tubes, np.zeros((len(tubes), 1, 2)), UNKNOWN, "hand-made", period=1.0)
+    return Flowpipe(points, tubes, np.zeros((len(tubes), 1, 2)), period=1.0)
 
 
 def _problem(unsafe, goal, unsafe_bounded=None):
@@ -109,6 +109,6 @@ def test_geometric_goal_fraction_is_one_exactly_at_containment():
     assert geometric_distances(problem, small_in, "area")["d_g"] == pytest.approx(0.01)
     apart = _flowpipe([Box([0, 0], [1, 1])], last_box=Box([4, 0.5], [5, 1]))  # 1 to the right of the goal
     assert geometric_distances(problem, apart, "fraction")["d_g"] == pytest.approx(-1.0)  # as the paper's
-    assert GeometricMetric(problem, goal="fraction").evaluate(small_in)["d_g"] == pytest.approx(1.0)
+    assert GeometricMetric(problem, goal="fraction").evaluate(ReachResult(small_in, Verdict(UNKNOWN, "hand-made")))["d_g"] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="goal measure"):
         GeometricMetric(problem, goal="volume")

@@ -31,14 +31,14 @@ def _initial_states(box: Box, n: int, seed: int) -> np.ndarray:
 
 
 def _assert_enclosed(problem, fp, ctrl, x0s, substeps=25):
-    traj = rollout(problem.system, ctrl, x0s, fp.horizon, substeps=substeps, method="scipy")
-    for k in range(fp.horizon):
+    traj = rollout(problem.system, ctrl, x0s, fp.flowpipe.horizon, substeps=substeps, method="scipy")
+    for k in range(fp.flowpipe.horizon):
         seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
-        inside = fp.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
+        inside = fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
         assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} simulated states outside the time-interval set"
-    for k in range(fp.horizon + 1):
+    for k in range(fp.flowpipe.horizon + 1):
         pts = traj.samples[:, k]
-        inside = fp.time_point_sets[k].contains_points(pts, tol=SIM_TOL)
+        inside = fp.flowpipe.time_point_sets[k].contains_points(pts, tol=SIM_TOL)
         assert inside.all(), f"step {k}: {np.count_nonzero(~inside)} sampled states outside the time-point set"
 
 
@@ -58,7 +58,7 @@ def test_trajectories_lie_in_computed_sets(theta1, theta2, bias, horizon, subste
     problem = make_problem(horizon)
     ctrl = LinearController([[theta1, theta2]], [bias])
     fp = _verify(problem, ctrl, substeps=substeps, blowup=1e30)
-    assert fp.horizon == horizon
+    assert fp.flowpipe.horizon == horizon
     _assert_enclosed(problem, fp, ctrl, _initial_states(problem.x0, 1500, seed=horizon))
 
 
@@ -66,7 +66,7 @@ def test_full_horizon_thousands_of_trajectories(acc):
     """The paper's learned controller over the scene's whole horizon, 2,000 runs."""
     ctrl = LinearController([[0.868, -3.035]])
     fp = _verify(acc.problem, ctrl)
-    assert fp.verdict == REACH_AVOID
+    assert fp.verdict.kind == REACH_AVOID
     _assert_enclosed(acc.problem, fp, ctrl, _initial_states(acc.problem.x0, 2000, seed=1), substeps=20)
 
 
@@ -91,9 +91,9 @@ def test_time_point_sets_are_exact(acc):
     """Each time-point set is the hull of the simulated corner trajectories: no over-approximation."""
     ctrl = LinearController([[0.868, -3.035]])
     fp = _verify(acc.problem, ctrl)
-    traj = rollout(acc.problem.system, ctrl, acc.problem.x0.vertices(), fp.horizon, method="scipy")
-    for k in range(fp.horizon + 1):
-        verts = fp.time_point_sets[k].vertices()
+    traj = rollout(acc.problem.system, ctrl, acc.problem.x0.vertices(), fp.flowpipe.horizon, method="scipy")
+    for k in range(fp.flowpipe.horizon + 1):
+        verts = fp.flowpipe.time_point_sets[k].vertices()
         sims = traj.samples[:, k]
         gap = np.linalg.norm(verts[:, None, :] - sims[None, :, :], axis=2).min(axis=1)
         assert gap.max() < 1e-5, f"step {k}: a vertex of the set is {gap.max():.2e} from every simulated corner"
@@ -107,48 +107,48 @@ def test_hull_of_time_points_is_not_an_enclosure():
     traj = rollout(problem.system, ctrl, problem.x0.vertices(), 10, substeps=40, method="scipy")
     escaped = 0
     for k in range(10):
-        hull = Polytope(np.vstack([fp.time_point_sets[k].vertices(), fp.time_point_sets[k + 1].vertices()]))
+        hull = Polytope(np.vstack([fp.flowpipe.time_point_sets[k].vertices(), fp.flowpipe.time_point_sets[k + 1].vertices()]))
         seg = traj.states[:, k * 40 : (k + 1) * 40 + 1].reshape(-1, 2)
         escaped += np.count_nonzero(~hull.contains_points(seg, tol=1e-9))
-        assert fp.time_interval_sets[k].contains_points(seg, tol=SIM_TOL).all()
+        assert fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=SIM_TOL).all()
     assert escaped > 0
 
 
 def test_verdicts(acc):
     proved = verify(acc.problem, LinearController([[0.868, -3.035]]))
-    assert proved.verdict == REACH_AVOID and proved.goal_step is not None
-    assert acc.problem.goal.contains_points(proved.time_point_sets[proved.goal_step].vertices()).all()
+    assert proved.verdict.kind == REACH_AVOID and proved.verdict.goal_step is not None
+    assert acc.problem.goal.contains_points(proved.flowpipe.time_point_sets[proved.verdict.goal_step].vertices()).all()
 
     # Unsafe: the counterexample is real; an independent simulation from it enters s <= 120.
     bad = LinearController([[0.1, 0.0]])
     fp = verify(acc.problem, bad)
-    assert fp.verdict == UNSAFE
-    assert acc.problem.x0.contains_points(fp.counterexample[None])[0]
-    traj = rollout(acc.problem.system, bad, fp.counterexample[None], acc.problem.horizon, method="scipy")
+    assert fp.verdict.kind == UNSAFE
+    assert acc.problem.x0.contains_points(fp.verdict.counterexample[None])[0]
+    traj = rollout(acc.problem.system, bad, fp.verdict.counterexample[None], acc.problem.horizon, method="scipy")
     assert (traj.states[0, :, 0] <= 120).any()
 
     # Safe but never inside the goal: unknown, with the reason.
     lazy = LinearController([[0.0, -5.0]], [200.0])  # v -> 40, s drifts, never near 150 in time
     fp = verify(acc.problem.with_horizon(20), lazy)
-    assert fp.verdict == UNKNOWN
-    assert "goal" in fp.reason
+    assert fp.verdict.kind == UNKNOWN
+    assert "goal" in fp.verdict.reason
 
 
 def test_goal_must_hold_for_all_of_x0(acc):
     """A controller whose final set only partly meets the goal is not proved."""
     ctrl = LinearController([[0.868, -3.035]])
     fp = verify(acc.problem.with_horizon(60), ctrl)  # not yet converged into the goal
-    assert fp.verdict != REACH_AVOID
-    assert fp.goal_step is None
+    assert fp.verdict.kind != REACH_AVOID
+    assert fp.verdict.goal_step is None
 
 
 def test_divergent_loop_stops_with_partial_flowpipe(acc):
     # v' = 2.8 v - 200 from v = 50: v -> -inf, s -> +inf (safe, but unstable)
     fp = verify(acc.problem, LinearController([[0.0, 3.0]], [-200.0]))
-    assert fp.verdict == UNKNOWN
-    assert fp.horizon < acc.problem.horizon
-    assert "diverges" in fp.reason
-    assert np.isfinite(np.concatenate([s.points for s in fp.time_interval_sets])).all()
+    assert fp.verdict.kind == UNKNOWN
+    assert fp.flowpipe.horizon < acc.problem.horizon
+    assert "diverges" in fp.verdict.reason
+    assert np.isfinite(np.concatenate([s.points for s in fp.flowpipe.time_interval_sets])).all()
 
 
 def test_json_export_lists_vertices(acc):
@@ -167,7 +167,7 @@ def test_halfspace_helpers_agree_with_generic_path():
         ctrl = LinearController(theta)
         a = verify(ReachAvoidProblem(sysm, Box([122, 48], [124, 52]), HalfSpace([1, 0], 120), Box([145, 39.5], [155, 40.5]), 40), ctrl)
         b = verify(ReachAvoidProblem(sysm, Box([122, 48], [124, 52]), box_unsafe, Box([145, 39.5], [155, 40.5]), 40), ctrl)
-        assert a.unsafe_step == b.unsafe_step
+        assert a.verdict.unsafe_step == b.verdict.unsafe_step
 
 
 def test_counterexample_from_the_interior_of_x0():
@@ -180,8 +180,8 @@ def test_counterexample_from_the_interior_of_x0():
     corners = rollout(sysm, ctrl, problem.x0.vertices(), 30, substeps=40, method="scipy")
     assert not unsafe.contains_points(corners.states).any()  # no vertex start is a witness
     fp = verify(problem, ctrl)
-    assert fp.verdict == UNSAFE
-    x0 = fp.counterexample
+    assert fp.verdict.kind == UNSAFE
+    x0 = fp.verdict.counterexample
     assert problem.x0.contains_points(x0[None])[0]
     traj = rollout(sysm, ctrl, x0[None], 30, substeps=200, method="scipy")
     assert unsafe.contains_points(traj.states[0]).any()

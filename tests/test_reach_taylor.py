@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from engine.bernstein import bernstein_approx
 from engine.controllers import LinearController, MLPController, MLPTemplate
-from engine.reach import REACH_AVOID, UNSAFE, TaylorReachOptions, verify
+from engine.reach import REACH_AVOID, UNSAFE, PolynomialPointMap, TaylorReachOptions, verify
 from engine.simulate import rollout
 from scenes.acc import make_problem as acc_problem
 from scenes.oscillator import TEMPLATE, make_problem as osc_problem
@@ -30,14 +30,14 @@ def _starts(box, n, seed):
 
 
 def _assert_enclosed(problem, fp, ctrl, x0s, substeps=25):
-    H = fp.horizon
+    H = fp.flowpipe.horizon
     traj = rollout(problem.system, ctrl, x0s, H, substeps=substeps, method="scipy", rtol=1e-10, atol=1e-12)
     for k in range(H):
         seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
-        inside = fp.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
+        inside = fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=SIM_TOL)
         assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
     for k in range(H + 1):
-        inside = fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=SIM_TOL)
+        inside = fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=SIM_TOL)
         assert inside.all(), f"step {k}: {np.count_nonzero(~inside)} states outside the time-point set"
 
 
@@ -50,7 +50,7 @@ def test_oscillator_random_networks_enclosed(theta, degree, order):
     problem = osc_problem(8)
     ctrl = TEMPLATE.build(theta)
     fp = verify(problem, ctrl, TaylorReachOptions(order=order, bernstein_degree=degree, counterexample=False))
-    assert fp.horizon >= 1
+    assert fp.flowpipe.horizon >= 1
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1500, seed=int(abs(theta[0]) * 1000)))
 
 
@@ -70,15 +70,15 @@ def test_acc_cross_check_contains_exact_sets():
     ctrl = LinearController([[0.868, -3.035]])
     exact = verify(problem, ctrl)
     tm = verify(problem, ctrl, TaylorReachOptions(order=3))
-    assert tm.horizon == exact.horizon == 120
-    assert tm.verdict == exact.verdict == REACH_AVOID
+    assert tm.flowpipe.horizon == exact.flowpipe.horizon == 120
+    assert tm.verdict.kind == exact.verdict.kind == REACH_AVOID
     for k in range(0, 121):
-        assert tm.time_point_sets[k].contains_points(exact.time_point_sets[k].vertices(), tol=1e-9).all(), k
+        assert tm.flowpipe.time_point_sets[k].contains_points(exact.flowpipe.time_point_sets[k].vertices(), tol=1e-9).all(), k
     # nearly as tight: sampling-instant sets within 1 %, period sets within 6 % once past
     # the fast braking transient of the first periods (24 % in period 1 with one sub-step)
     for k in (1, 10, 60, 119):
-        ratio_pt = np.ptp(tm.time_point_sets[k].points, axis=0) / np.ptp(exact.time_point_sets[k].points, axis=0)
-        ratio_iv = np.ptp(tm.time_interval_sets[k].points, axis=0) / np.ptp(exact.time_interval_sets[k].points, axis=0)
+        ratio_pt = np.ptp(tm.flowpipe.time_point_sets[k].points, axis=0) / np.ptp(exact.flowpipe.time_point_sets[k].points, axis=0)
+        ratio_iv = np.ptp(tm.flowpipe.time_interval_sets[k].points, axis=0) / np.ptp(exact.flowpipe.time_interval_sets[k].points, axis=0)
         assert ratio_pt.max() <= 1.01, (k, ratio_pt)
         assert ratio_iv.max() <= (1.3 if k < 10 else 1.06), (k, ratio_iv)
     _assert_enclosed(problem.with_horizon(30), verify(problem.with_horizon(30), ctrl, TaylorReachOptions(order=3)), ctrl,
@@ -90,7 +90,7 @@ def test_acc_network_controller_goes_through_the_taylor_verifier():
     problem = acc_problem(20)
     ctrl = MLPController([(np.array([[0.05, -0.3]]), np.array([0.0]), "tanh"), (np.array([[30.0]]), np.array([0.0]), "linear")])
     fp = verify(problem, ctrl)
-    assert fp.poly is not None  # a Taylor-model flowpipe
+    assert isinstance(fp.point_map, PolynomialPointMap)  # a Taylor-model flowpipe
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1000, seed=2))
 
 
@@ -105,9 +105,9 @@ def test_unsafe_counterexample_is_real():
     centre = rollout(base.system, ctrl, base.x0.center[None], 6, substeps=10, method="scipy").states[0, 55]
     problem = replace(base, unsafe=Box(centre - 0.01, centre + 0.01), unsafe_bounded=None)
     fp = verify(problem, ctrl)
-    assert fp.verdict == UNSAFE, fp.reason
-    assert problem.x0.contains_points(fp.counterexample[None])[0]
-    traj = rollout(problem.system, ctrl, fp.counterexample[None], problem.horizon, substeps=100, method="scipy")
+    assert fp.verdict.kind == UNSAFE, fp.verdict.reason
+    assert problem.x0.contains_points(fp.verdict.counterexample[None])[0]
+    traj = rollout(problem.system, ctrl, fp.verdict.counterexample[None], problem.horizon, substeps=100, method="scipy")
     assert problem.unsafe.contains_points(traj.states[0]).any()
 
 
@@ -184,7 +184,7 @@ def test_reachnn1_shipped_network_is_proved_and_flowpipes_enclose():
     sc = make_scene()
     ctrl = shipped_controller()
     fp = verify(sc.problem, ctrl, sc.verify_options)
-    assert fp.verdict == REACH_AVOID, fp.reason
+    assert fp.verdict.kind == REACH_AVOID, fp.verdict.reason
     sim = simulate(sc.problem, ctrl, n=500)
     assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
     _assert_enclosed(sc.problem, fp, ctrl, _starts(sc.problem.x0, 800, seed=4))

@@ -17,7 +17,7 @@ import pytest
 import viser
 from conftest import free_port
 
-from engine.reach import REACH_AVOID
+from engine.reach import REACH_AVOID, PolynomialPointMap
 from vitl_viz.app import ViewerApp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +74,7 @@ def test_static_scene(viewer):
 def test_learning_to_a_proof_through_the_gui(viewer):
     run_to_end(viewer)
     st = viewer.worker.state
-    assert st.status == "proved" and st.history[-1].verdict == REACH_AVOID
+    assert st.status == "proved" and st.history[-1].verdict.kind == REACH_AVOID
     assert "reach-avoid" in viewer.gui_status.content and "**Iteration**" in viewer.gui_status.content
     flow = sorted(n for n in node_names(viewer) if n.startswith("/flowpipe/step_"))
     assert len(flow) == st.horizon == 120
@@ -84,11 +84,11 @@ def test_learning_to_a_proof_through_the_gui(viewer):
     assert viewer.gui_progress.value == 100.0
     assert any(m[0] == "Proved" for m in viewer.messages)
     # the drawn polygons are the engine's time-interval sets, mapped to world units
-    fp = st.history[-1].flowpipe
+    fp = st.history[-1].reach
     k = 37
     verts = viewer._flow_handles[k].vertices[:, :2]
     back = verts / viewer.frame.scale + viewer.frame.lo + np.array([viewer.frame.width, viewer.frame.height]) / 2 / viewer.frame.scale
-    assert fp.time_interval_sets[k].contains_points(back, tol=1e-3).all()
+    assert fp.flowpipe.time_interval_sets[k].contains_points(back, tol=1e-3).all()
 
 
 def test_timeline_scrubs_history(viewer):
@@ -393,7 +393,7 @@ def test_network_scene_enables_the_bernstein_degree():
         assert app.worker.wait_idle(60)
         assert app.worker._learner.verify_options.bernstein_degree == 1
         rec = app.worker.state.history[-1]
-        assert rec.flowpipe.poly is not None  # drawn from a Taylor-model flowpipe
+        assert isinstance(rec.reach.point_map, PolynomialPointMap)  # drawn from a Taylor-model flowpipe
         assert sum(h.visible for h in app._flow_handles) == rec.flowpipe.horizon
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "x1" in texts and "x2" in texts
@@ -425,7 +425,7 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
         run_to_end(app, timeout=120)
         st = app.worker.state
         last = st.history[-1]
-        assert last.verdict == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
+        assert last.verdict.kind == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
         assert isinstance(app.worker._controller(), SwitchedController)
         assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
         assert sum(h.visible for h in app._flow_handles) == 120

@@ -519,7 +519,7 @@ class ViewerApp:
             f"**Iteration** {cur.index}" + ("" if st.shown < 0 else f" (of {len(st.history) - 1})"),
             f"**θ** = [{theta}]",
             f"**Metrics**: {metrics}",
-            f"**Verdict**: {cur.verdict} — {cur.flowpipe.reason}",
+            f"**Verdict**: {cur.verdict.kind} — {cur.verdict.reason}",
             f"**Time per iteration**: {1e3 * cur.time_s:.1f} ms",
         ]
         return "  \n".join(lines)

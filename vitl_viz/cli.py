@@ -105,12 +105,12 @@ def cmd_verify(args) -> int:
     problem = _problem(args, scene)
     from engine.reach import verify
 
-    fp = verify(problem, ctrl, scene.verify_options)
+    res = verify(problem, ctrl, scene.verify_options)
     if args.json:
-        print(json.dumps(fp.to_json()))
+        print(json.dumps(res.to_json()))
     else:
-        print(f"{fp.verdict}: {fp.reason}")
-    return EXIT_OK if fp.proved else EXIT_NOT_PROVED
+        print(f"{res.verdict.kind}: {res.verdict.reason}")
+    return EXIT_OK if res.proved else EXIT_NOT_PROVED
 
 
 def cmd_simulate(args) -> int:
@@ -157,7 +157,7 @@ def cmd_learn(args) -> int:
     def on_iteration(it):
         if not quiet:
             theta = ", ".join(f"{t:.4f}" for t in it.theta)
-            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
+            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
 
     def on_partition(part):
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
@@ -165,14 +165,14 @@ def cmd_learn(args) -> int:
 
     result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
     final = result.final
-    print(f"{final.verdict}: {final.flowpipe.reason}")
+    print(f"{final.verdict.kind}: {final.verdict.reason}")
     print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
     row = (
         f"ours ({options.metric})",
         final.index if final.proved else f"> {final.index}",
         _pct(result.simulation.safe_rate),
         _pct(result.simulation.goal_rate),
-        final.verdict,
+        final.verdict.kind,
         f"{result.partition.proved_fraction:.3f}",
         f"{result.time_s:.2f} s",
     )
@@ -191,12 +191,12 @@ def cmd_lqr(args) -> int:
     from engine.simulate import simulate
 
     ctrl = lqr_controller(scene.problem)
-    fp = verify(scene.problem, ctrl, scene.verify_options)
+    res = verify(scene.problem, ctrl, scene.verify_options)
     sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
     part = search_initial_set(scene.problem, ctrl, scene.partition_options, scene.verify_options)
     print(f"controller: {ctrl.describe(scene.problem.system.state_names)}")
-    print(f"{fp.verdict}: {fp.reason}")
-    print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), fp.verdict, f"{part.proved_fraction:.3f}", "-")]))
+    print(f"{res.verdict.kind}: {res.verdict.reason}")
+    print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), res.verdict.kind, f"{part.proved_fraction:.3f}", "-")]))
     if args.out is not None:
         _check_writable(args.out)
         Path(args.out).write_text(json.dumps(ctrl.to_json()))

@@ -171,7 +171,7 @@ class Worker(threading.Thread):
                 self.listener.on_message(s, "Proved", f"reach-avoid proved after {record.index} iterations.", "success")
             else:
                 self.listener.on_message(
-                    s, "Stopped without a proof", f"{record.index} iterations: {record.flowpipe.reason}", "warning"
+                    s, "Stopped without a proof", f"{record.index} iterations: {record.verdict.reason}", "warning"
                 )
         self.listener.on_status(s)
 
@@ -380,7 +380,7 @@ class Worker(threading.Thread):
         self.listener.on_reset(s)
         for record in hist:
             self.listener.on_iteration(s, record)
-        self.listener.on_message(s, "Loaded", f"{name}: {fp.verdict} ({fp.reason})", "success" if fp.proved else "info")
+        self.listener.on_message(s, "Loaded", f"{name}: {fp.verdict.kind} ({fp.verdict.reason})", "success" if fp.proved else "info")
         self.listener.on_status(s)
 
 

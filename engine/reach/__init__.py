@@ -2,7 +2,9 @@
 
 Affine plant with an affine controller: the exact affine verifier
 (:mod:`engine.reach.linear`); anything else, or :class:`TaylorReachOptions` asked
-for explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).
+for explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).  Either returns
+a :class:`ReachResult`: the :class:`Flowpipe` (sets), the :class:`Verdict` and the
+backend's point map.
 
 Both take the controller of each period from ``controller.at(k)``: a switched
 controller (:class:`engine.controllers.SwitchedController`) gets one flowpipe over
@@ -12,15 +14,24 @@ for all of it.  It is affine, and goes to the exact verifier, only when both par
 
 from __future__ import annotations
 
-from .linear import AffineReachOptions, reach_affine
-from .result import REACH_AVOID, UNKNOWN, UNSAFE, VERDICTS, Flowpipe
-from .taylor import TaylorReachOptions, reach_taylor
+from .linear import AffinePointMap, AffineReachOptions, reach_affine
+from .result import REACH_AVOID, UNKNOWN, UNSAFE, VERDICTS, Flowpipe, PointMap, ReachResult, Verdict
+from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
+
+ReachOptions = AffineReachOptions | TaylorReachOptions
+"""Settings of either verifier."""
 
 __all__ = [
     "verify",
+    "ReachOptions",
     "AffineReachOptions",
     "TaylorReachOptions",
     "Flowpipe",
+    "Verdict",
+    "PointMap",
+    "AffinePointMap",
+    "PolynomialPointMap",
+    "ReachResult",
     "REACH_AVOID",
     "UNSAFE",
     "UNKNOWN",
@@ -28,18 +39,18 @@ __all__ = [
 ]
 
 
-def verify(problem, controller, options: AffineReachOptions | TaylorReachOptions | None = None) -> Flowpipe:
+def verify(problem, controller, options: ReachOptions | None = None) -> ReachResult:
     """Over-approximate the closed loop's reachable sets and decide reach-avoid.
 
-    Returns a :class:`Flowpipe` whose ``verdict`` is ``reach-avoid`` only when proved.
+    Returns a :class:`ReachResult` whose ``verdict.kind`` is ``reach-avoid`` only when proved.
     """
     n, m = problem.system.n, problem.system.m
-    if (getattr(controller, "n", n), getattr(controller, "m", m)) != (n, m):
+    if (controller.n, controller.m) != (n, m):
         raise ValueError(
             f"controller maps {controller.n} states to {controller.m} inputs; the plant has {n} states and {m} inputs"
         )
     if isinstance(options, TaylorReachOptions):
         return reach_taylor(problem, controller, options)
-    if problem.system.affine is not None and getattr(controller, "is_affine", False):
+    if problem.system.affine is not None and controller.is_affine:
         return reach_affine(problem, controller, options or AffineReachOptions())
     return reach_taylor(problem, controller, TaylorReachOptions())

@@ -44,11 +44,11 @@ from ..problem import ReachAvoidProblem
 from ..sets import HalfSpace, Polytope, cube_corners
 from ..sets import intersects
 from ..simulate import dense_flow, first_entry
-from .result import Flowpipe, decide
+from .result import Flowpipe, ReachResult, decide
 
 Array = NDArray[np.float64]
 
-__all__ = ["AffineReachOptions", "reach_affine"]
+__all__ = ["AffineReachOptions", "AffinePointMap", "reach_affine"]
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,7 @@ class AffineReachOptions:
             raise ValueError("rounding must be >= 0")
 
 
-def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOptions = AffineReachOptions()) -> Flowpipe:
+def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOptions = AffineReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under the affine ``controller`` (exact up to rounding)."""
     system = problem.system
     form = system.affine
@@ -136,7 +136,7 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     unsafe_step = int(np.argmax(meets_unsafe)) if meets_unsafe.any() else None
     goal_step = _first_goal(problem.goal, P, rho_pt)
 
-    verdict, reason, cex = decide(
+    verdict = decide(
         system.period,
         H_full,
         H,
@@ -145,21 +145,24 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
         lambda: _counterexample(problem, controller, P, unsafe_step) if options.counterexample else None,
         f"the closed loop diverges: states exceed {options.blowup:.3g} after period {H} of {H_full}",
     )
-    return Flowpipe(
-        time_point_sets=time_point_sets,
-        time_interval_sets=time_interval_sets,
-        controls=controls,
-        verdict=verdict,
-        reason=reason,
-        period=system.period,
-        counterexample=cex,
-        goal_step=goal_step,
-        unsafe_step=unsafe_step,
-        maps=L,
-        offsets=l,
-        meets_unsafe=meets_unsafe,
-        info={"error_radius": E, "substeps": S},
-    )
+    flowpipe = Flowpipe(time_point_sets, time_interval_sets, controls, system.period, meets_unsafe)
+    return ReachResult(flowpipe, verdict, AffinePointMap(L, l), info={"error_radius": E, "substeps": S})
+
+
+@dataclass(frozen=True, eq=False)
+class AffinePointMap:
+    """Each time-point set as the affine image ``maps[k] @ x0 + offsets[k]`` of X_0.
+
+    ``maps`` has shape (steps, n, n), ``offsets`` (steps, n); exact up to rounding.
+    """
+
+    maps: Array
+    offsets: Array
+
+    def push(self, points: Array) -> Array:
+        """Images of points of X_0 at every sampling instant, shape (steps, N, n)."""
+        pts = np.asarray(points, dtype=float)
+        return np.einsum("kab,nb->kna", self.maps, pts) + self.offsets[:, None, :]
 
 
 def _period_controllers(controller, H: int):

@@ -23,7 +23,7 @@ the rest; both are enclosures, so the check may use either.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,11 +35,11 @@ from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
 from ..simulate import first_entry
-from .result import Flowpipe, decide, poly_images
+from .result import Flowpipe, ReachResult, decide
 
 Array = NDArray[np.float64]
 
-__all__ = ["TaylorReachOptions", "reach_taylor"]
+__all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor"]
 
 
 @dataclass(frozen=True)
@@ -200,7 +200,7 @@ def _reframe(x: TM, tol: float):
     return new, A, c_new
 
 
-def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> Flowpipe:
+def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
     system = problem.system
     n, H, S, K = system.n, problem.horizon, options.substeps, options.order
@@ -263,43 +263,59 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     # *before* it maps the previous frame's xi to the state, which the new frame takes over
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
     frames = {k: (v[0], v[1]) for k, v in reframes.items()}
-    verdict, reason, cex = decide(
+    point_map = PolynomialPointMap(coeffs, sp.exps, x0.center, x0.radius, frames)
+    verdict = decide(
         system.period,
         H,
         Hc,
         unsafe_step,
         goal_step,
-        lambda: _counterexample(problem, controller, x0, sp, coeffs, frames, unsafe_step) if options.counterexample else None,
+        lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
         reason,
     )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
-    return Flowpipe(
-        time_point_sets=point_sets,
-        time_interval_sets=interval_sets,
-        controls=ctrl_arr,
-        verdict=verdict,
-        reason=reason,
-        period=system.period,
-        counterexample=cex,
-        goal_step=goal_step,
-        unsafe_step=unsafe_step,
-        meets_unsafe=meets,
-        poly=coeffs,
-        poly_exps=sp.exps,
-        x0_center=x0.center,
-        x0_radius=x0.radius,
-        info={"order": K, "substeps": S, "reframes": frames},
-    )
+    flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
+    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S})
 
 
-def _counterexample(problem, controller, x0: Box, sp, coeffs: Array, reframes: dict, unsafe_step: int):
+@dataclass(frozen=True, eq=False)
+class PolynomialPointMap:
+    """The polynomial part of each time-point Taylor model, as a map of points of X_0.
+
+    ``poly[k]`` (shape (steps, n, M)) is step ``k``'s polynomial over its own coordinates
+    with monomial exponents ``exps`` (M, n); the first frame is
+    ``xi = (x0 - center) / radius``, and at a step in ``reframes`` (``A, c``) the models
+    after it use ``xi = A (state - c)``.  The remainder, tiny, is left out: pushed
+    points serve the metrics and the counterexample search, not the proof.
+    """
+
+    poly: Array
+    exps: NDArray[np.int_]
+    center: Array
+    radius: Array
+    reframes: dict = field(default_factory=dict)
+
+    def push(self, points: Array) -> Array:
+        """Images of points of X_0 at every sampling instant, shape (steps, N, n)."""
+        xi = (np.asarray(points, dtype=float) - self.center) / np.where(self.radius > 0, self.radius, 1.0)
+        out = np.empty((len(self.poly), len(xi), self.poly.shape[1]))
+        for k in range(len(self.poly)):
+            mono = np.prod(xi[:, None, :] ** self.exps[None, :, :], axis=2)  # (N, M)
+            out[k] = mono @ self.poly[k].T
+            if k in self.reframes:
+                A, c = self.reframes[k]
+                xi = (out[k] - c) @ A.T
+        return out
+
+
+def _counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap, unsafe_step: int):
     """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy."""
     unsafe = problem.unsafe
     samples = x0.sample(256, seed=7)
-    images = poly_images(samples, x0.center, x0.radius, coeffs, sp.exps, reframes)
+    images = point_map.push(samples)
     cands = [x0.vertices(), x0.center[None]]
     A, b = unsafe.halfspaces()
-    for k in range(unsafe_step, min(unsafe_step + 2, len(coeffs))):
+    for k in range(unsafe_step, min(unsafe_step + 2, len(images))):
         depth = (images[k] @ A.T - b).max(axis=1)
         cands.append(samples[np.argsort(depth)[:4]])
     return first_entry(problem, controller, np.vstack(cands), min(problem.horizon, unsafe_step + 2), method="scipy")
