@@ -50,7 +50,7 @@ def main() -> None:
             shutil.rmtree(out, ignore_errors=True)
             t0 = time.perf_counter()
             with make_executor(w) as ex:
-                records = run_sweep(specs, out, ex)
+                records = run_sweep(specs, out, get_scene, ex)
             times[w] = time.perf_counter() - t0
             tables[w] = markdown_table(summarize(records))
             write_figures(get_scene(scene), records, out)

@@ -27,6 +27,7 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -166,20 +167,11 @@ def _run_ours(scene, spec: RunSpec) -> dict:
         overrides["max_iter"] = spec.budget.max_iter
     options = scene.learn_options(metric, **overrides)
     r = run_learning(scene, options, n_simulations=spec.budget.n_simulations)
-    final = r.final
     keys = list(dict.fromkeys(k for it in r.history for k in it.values))  # a hybrid run's phases differ
     return {
-        "iterations": final.index,
-        "converged": final.proved,
-        "verdict": final.verdict.kind,
-        "reason": final.verdict.reason,
-        "x_i_fraction": r.partition.proved_fraction,
-        "partition": [c.to_json() for c in r.partition.cells],
-        "safe_rate": r.simulation.safe_rate,
-        "goal_rate": r.simulation.goal_rate,
-        "simulations": int(r.simulation.safe.size),
-        "final_sets": _polygons(final.flowpipe),
-        "controller": r.controller.to_json(),
+        **r.to_json(),
+        "converged": r.final.proved,
+        "final_sets": _polygons(r.final.flowpipe),
         "curve": {"x": "iteration", "series": {k: [it.values.get(k, np.nan) for it in r.history] for k in keys}},
     }
 
@@ -214,11 +206,12 @@ def _run_lqr(scene, spec: RunSpec) -> dict:
 _RUNNERS = {"ours-g": _run_ours, "ours-w": _run_ours, "ddpg": _run_ddpg, "lqr": _run_lqr}
 
 
-def run_one(spec: RunSpec) -> dict:
-    """Run ``spec`` and return its record (JSON-ready).  Safe to call in any process."""
-    from scenes import get_scene
+def run_one(spec: RunSpec, load_scene: Callable[[str], object]) -> dict:
+    """Run ``spec`` on the scene ``load_scene(spec.scene)`` and return its record (JSON-ready).
 
-    scene = get_scene(spec.scene)
+    Safe to call in any process: ``load_scene`` (e.g. :func:`scenes.get_scene`) is a
+    module-level function, so it travels to a worker by name."""
+    scene = load_scene(spec.scene)
     t0 = time.perf_counter()
     record = _RUNNERS[spec.method](scene, spec)
     return {"spec": spec.to_json(), "scene": scene.name, "method": spec.method, "seed": spec.seed, **record,
@@ -261,12 +254,14 @@ def load_records(out_dir: str | Path, specs: list[RunSpec]) -> dict[str, dict]:
 def run_sweep(
     specs: list[RunSpec],
     out_dir: str | Path,
+    load_scene: Callable[[str], object],
     executor: Executor | None = None,
     resume: bool = False,
     on_event: Callable[[str, RunSpec, dict | None], None] | None = None,
 ) -> list[dict]:
     """Run ``specs`` (skipping finished ones when ``resume``), write each record as it
-    finishes, then the tables; return the records in ``specs`` order.
+    finishes, then the tables; return the records in ``specs`` order.  ``load_scene``
+    turns a spec's scene name into a scene (in whichever process runs it).
 
     ``on_event(kind, spec, record)`` reports ``"skipped"`` (already done) and ``"done"``.
     """
@@ -280,7 +275,7 @@ def run_sweep(
         if spec.key in done and on_event is not None:
             on_event("skipped", spec, done[spec.key])
     executor = executor or InlineExecutor()
-    for spec, record in executor.imap_unordered(run_one, todo):
+    for spec, record in executor.imap_unordered(partial(run_one, load_scene=load_scene), todo):
         _write_json(_run_path(out, spec), record)
         done[spec.key] = record
         if on_event is not None:

@@ -11,9 +11,10 @@ with the scene's own learning settings.  The two make a
 over the whole horizon from the original ``X_0``: only that verdict counts.
 
 :class:`HybridLearner` is the stepper (the interface of :class:`engine.learn.Learner`);
-:func:`learn_hybrid` runs it to the end.  A scene asks for hybrid learning by being a
-:class:`HybridScene` (a :class:`engine.scene.Scene` with a ``hybrid`` setting), which
-:func:`engine.pipeline.run_learning` recognises through :func:`hybrid_options_of`.
+:func:`learn_hybrid` runs it to the end.  A :class:`HybridScene` (a
+:class:`engine.scene.Scene` with a ``hybrid`` setting) is learned this way: its
+:meth:`HybridScene.make_learner` returns a :class:`HybridLearner`, which
+:func:`engine.pipeline.run_learning` and the viewer drive like any learner.
 """
 
 from __future__ import annotations
@@ -40,8 +41,6 @@ __all__ = [
     "HybridLearner",
     "HybridScene",
     "learn_hybrid",
-    "hybrid_options_of",
-    "make_learner",
 ]
 
 PHASES = ("first", "second", "end-to-end", "done")
@@ -131,13 +130,15 @@ class HybridOptions:
 class HybridScene(Scene):
     """A :class:`Scene` learned in two phases (``hybrid``); its ``template`` is the switched one."""
 
-    hybrid: HybridOptions | None = None
+    hybrid: HybridOptions = HybridOptions()
 
-
-def hybrid_options_of(scene) -> HybridOptions | None:
-    """The scene's hybrid settings, or None for an ordinary scene."""
-    h = getattr(scene, "hybrid", None)
-    return h if isinstance(h, HybridOptions) else None
+    def make_learner(self, options: LearnOptions, verify_options=None, problem: ReachAvoidProblem | None = None):
+        """A :class:`HybridLearner`: ``options`` are phase 2's (their seed seeds both phases);
+        Taylor-model ``verify_options`` replace phase 1's and the end-to-end check's."""
+        hybrid = self.hybrid
+        if isinstance(verify_options, TaylorReachOptions):
+            hybrid = replace(hybrid, verify=verify_options)
+        return HybridLearner(problem or self.problem, self.template, options, hybrid.for_run(options))
 
 
 def _second_template(template, hybrid: HybridOptions):
@@ -324,6 +325,10 @@ class HybridLearner:
         self.done = True
         return self._record(Iteration(0, theta, values, res, time.perf_counter() - t0), theta)
 
+    def report(self) -> dict:
+        """What the result document adds for a hybrid run (``"hybrid"``: both phases and the switch)."""
+        return {"hybrid": self.result().to_json()} if self.done else {}
+
     def result(self, time_s: float = float("nan")) -> HybridResult:
         """The :class:`HybridResult` once :attr:`done`."""
         if not self.done:
@@ -350,7 +355,7 @@ def learn_hybrid(
     ``options`` default to the scene's hybrid settings (or :class:`HybridOptions`);
     phase 2 takes ``options.second`` or else the scene's default learning settings.
     """
-    options = options or hybrid_options_of(scene) or HybridOptions()
+    options = options or HybridOptions()
     t0 = time.perf_counter()
     learner = HybridLearner(scene.problem, scene.template, options.second or scene.learn_options(), options)
     while not learner.done:
@@ -358,14 +363,4 @@ def learn_hybrid(
         if on_iteration is not None:
             on_iteration(rec)
     return learner.result(time.perf_counter() - t0)
-
-
-def make_learner(scene: Scene, problem: ReachAvoidProblem, options: LearnOptions, verify_options=None):
-    """The stepper a viewer should drive: a :class:`HybridLearner` for a hybrid scene, else a Learner."""
-    hybrid = hybrid_options_of(scene)
-    if hybrid is None:
-        return Learner(problem, scene.template, options, verify_options=verify_options)
-    if isinstance(verify_options, TaylorReachOptions):
-        hybrid = replace(hybrid, verify=verify_options)
-    return HybridLearner(problem, scene.template, options, hybrid.for_run(options))
 

@@ -160,34 +160,44 @@ class LearnOptions:
 
 @dataclass(frozen=True, eq=False)
 class Iteration:
-    """One record of Algorithm 1: the state at ``theta`` before its update."""
+    """One record of Algorithm 1: the state at ``theta`` before its update.
+
+    ``reach`` is the verification of ``theta`` (None for a record read back from a
+    result document, which keeps only the verdict's name, ``verdict_name``).
+    """
 
     index: int
     theta: Array
     values: dict[str, float]
-    reach: ReachResult
+    reach: ReachResult | None
     time_s: float
     gradient: dict[str, Array] = field(default_factory=dict)
     restarted: bool = False
+    verdict_name: str | None = None
 
     @property
-    def flowpipe(self) -> Flowpipe:
-        return self.reach.flowpipe
+    def flowpipe(self) -> Flowpipe | None:
+        return None if self.reach is None else self.reach.flowpipe
 
     @property
-    def verdict(self) -> Verdict:
-        return self.reach.verdict
+    def verdict(self) -> Verdict | None:
+        return None if self.reach is None else self.reach.verdict
+
+    @property
+    def verdict_kind(self) -> str | None:
+        """The verdict's name: computed, or as recorded when the record has no verification."""
+        return self.verdict_name if self.reach is None else self.reach.verdict.kind
 
     @property
     def proved(self) -> bool:
-        return self.reach.proved
+        return self.verdict_kind == REACH_AVOID
 
     def to_json(self) -> dict:
         return {
             "iteration": self.index,
             "theta": self.theta.tolist(),
             "metrics": self.values,
-            "verdict": self.verdict.kind,
+            "verdict": self.verdict_kind,
             "time_s": self.time_s,
             "restarted": self.restarted,
         }
@@ -298,6 +308,10 @@ class Learner:
             flat = flat and flat_q
         return np.mean(grads, axis=0), flat
 
+    def report(self) -> dict:
+        """What the result document adds for this learner's run (nothing for Algorithm 1)."""
+        return {}
+
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
         return m.scores(m.evaluate(verify(self.problem, self.template.build(th), self._fast)))
@@ -403,7 +417,7 @@ class Partition:
     cells: list[Cell]
     x0_volume: float
     depth: int
-    verifications: int
+    verifications: int | None
 
     @property
     def proved(self) -> list[Box]:

@@ -1,36 +1,53 @@
 """The whole job: learn (Algorithm 1), search X_I (Algorithm 2), simulate; one result record.
 
-The CLI and the viewer both run this and write the same JSON (``vitl learn --out``).
-A hybrid scene (:func:`engine.hybrid.hybrid_options_of`) is learned in two phases by
-:func:`engine.hybrid.learn_hybrid`; the X_I search and the simulations then use the
-switched controller over the whole horizon.
+The CLI, the experiment sweeps and the viewer all run :func:`run_learning` and write
+the same document, :meth:`LearnResult.to_json` (``vitl learn --out``), and read it
+back with :meth:`LearnResult.from_json`.  The scene decides how it is learned
+(:meth:`engine.scene.Scene.make_learner`: Algorithm 1, or both phases of a hybrid
+scene); the X_I search and the simulations then use the learned controller over the
+whole horizon.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from typing import Callable
 
-from .hybrid import HybridResult, hybrid_options_of, learn_hybrid
-from .learn import Iteration, LearnOptions, Partition, iter_initial_set, learn
-from .scene import Scene
-from .simulate import SimulationResult, simulate
+import numpy as np
 
-__all__ = ["LearnResult", "run_learning", "result_json"]
+from .learn import Cell, Iteration, LearnOptions, Partition, iter_initial_set
+from .reach import VERDICTS, verify
+from .scene import Scene
+from .sets import Box
+from .simulate import SimulationResult, SimulationSummary, simulate
+
+__all__ = ["LearnResult", "ResultError", "run_learning"]
+
+
+class ResultError(ValueError):
+    """A result document is malformed or belongs to another scene."""
 
 
 @dataclass(frozen=True, eq=False)
 class LearnResult:
-    """Outcome of :func:`run_learning`."""
+    """Outcome of :func:`run_learning`, or a result document read back (:meth:`from_json`).
+
+    ``history`` holds one :class:`Iteration` per step; records read from a document
+    carry no flowpipe (``reach`` is None) except the last one when it was re-verified.
+    ``extra`` holds what the learner adds to the document (a hybrid run's phases);
+    ``learner`` is the stepper that ran (None for a document read back).
+    """
 
     scene: Scene
     options: LearnOptions
     history: list[Iteration]
-    partition: Partition
-    simulation: SimulationResult
+    partition: Partition | None
+    simulation: SimulationResult | SimulationSummary | None
     time_s: float
-    hybrid: HybridResult | None = None
+    horizon: int | None = None
+    extra: dict = field(default_factory=dict)
+    learner: object | None = None
 
     @property
     def final(self) -> Iteration:
@@ -38,12 +55,103 @@ class LearnResult:
 
     @property
     def controller(self):
-        if self.hybrid is not None:
-            return self.hybrid.controller
+        """The controller of the final record's ``theta``."""
         return self.scene.template.build(self.final.theta)
 
     def to_json(self) -> dict:
-        return result_json(self)
+        """The ``vitl learn --out`` document.
+
+        Keys: ``scene, metric, seed, horizon, iterations, verdict, reason, theta,
+        controller, x_i, x_i_fraction, partition, x_i_verifications, safe_rate,
+        goal_rate, simulations, history, flowpipe, options, time_s`` (and the learner's
+        ``extra``, e.g. ``hybrid``).  ``flowpipe`` is the final record's verification
+        (:meth:`engine.reach.ReachResult.to_json`).
+        """
+        final = self.final
+        part, sim = self.partition, self.simulation
+        out = {
+            "scene": self.scene.name,
+            "metric": self.options.metric,
+            "seed": self.options.seed,
+            "horizon": self.horizon if self.horizon is not None else self.scene.problem.horizon,
+            "iterations": final.index,
+            "verdict": final.verdict_kind,
+            "reason": final.verdict.reason if final.reach is not None else "",
+            "theta": final.theta.tolist(),
+            "controller": self.controller.to_json(),
+            "x_i": None if part is None else [[b.lo.tolist(), b.hi.tolist()] for b in part.proved],
+            "x_i_fraction": None if part is None else part.proved_fraction,
+            "partition": None if part is None else [c.to_json() for c in part.cells],
+            "x_i_verifications": None if part is None else part.verifications,
+            "safe_rate": None if sim is None else sim.safe_rate,
+            "goal_rate": None if sim is None else sim.goal_rate,
+            "simulations": None if sim is None else sim.n,
+            "history": [it.to_json() for it in self.history],
+            "flowpipe": None if final.reach is None else final.reach.to_json(),
+            "options": _plain(vars(self.options)),
+            "time_s": self.time_s,
+        }
+        out.update(self.extra)
+        return out
+
+    @classmethod
+    def from_json(cls, doc: object, scene: Scene, reverify: bool = True) -> "LearnResult":
+        """Read a :meth:`to_json` document of ``scene`` back.
+
+        The controller must be the one the final ``theta`` builds on the scene's template;
+        with ``reverify`` the final record gets a fresh verification (on the document's
+        horizon) instead of the recorded verdict.  Raises :class:`ResultError` on a
+        malformed document or one written for another scene.
+        """
+        from .controllers import ControllerError, controller_from_json
+
+        if not isinstance(doc, dict):
+            raise ResultError("a result document is a JSON object")
+        missing = [k for k in ("scene", "controller", "history") if k not in doc]
+        if missing:
+            raise ResultError(f"missing keys {missing}: not a vitl result document")
+        if doc["scene"] != scene.name:
+            raise ResultError(f"the result was learned on scene {doc['scene']!r}, not {scene.name!r}")
+        try:
+            ctrl = controller_from_json(doc["controller"])
+        except ControllerError as exc:
+            raise ResultError(f"its controller: {exc}") from exc
+        horizon = _int(doc.get("horizon", scene.problem.horizon), "horizon", 1)
+        known = {f.name for f in fields(LearnOptions)}
+        opts = {k: tuple(v) if isinstance(v, list) else v for k, v in (doc.get("options") or {}).items() if k in known}
+        try:
+            options = LearnOptions(**opts) if opts else scene.learn_options(doc.get("metric"))
+        except (TypeError, ValueError) as exc:
+            raise ResultError(f"its options: {exc}") from exc
+        if not isinstance(doc["history"], list):
+            raise ResultError("'history' must be a list of iteration records")
+        history = [_iteration(h, k) for k, h in enumerate(doc["history"])]
+        theta = np.asarray(doc.get("theta") if doc.get("theta") is not None else scene.template.theta_of(ctrl), dtype=float)
+        if not history:
+            history = [Iteration(0, theta, {}, None, 0.0, verdict_name=doc.get("verdict"))]
+        if theta.shape != history[-1].theta.shape or not np.allclose(theta, history[-1].theta, rtol=0, atol=0):
+            raise ResultError("'theta' differs from the last history record's")
+        try:
+            built = scene.template.build(theta)
+        except ValueError as exc:
+            raise ResultError(f"'theta' does not fit the scene's controller template: {exc}") from exc
+        if built.to_json() != ctrl.to_json():
+            raise ResultError("'controller' is not the controller that 'theta' builds on the scene's template")
+        if reverify:
+            res = verify(scene.problem.with_horizon(horizon), built, scene.verify_options)
+            last = history[-1]
+            values = last.values or options.make_metric(scene.problem.with_horizon(horizon)).evaluate(res)
+            history[-1] = Iteration(last.index, last.theta, values, res, last.time_s, restarted=last.restarted)
+        partition = None
+        if isinstance(doc.get("partition"), list):
+            cells = [_cell(c) for c in doc["partition"]]
+            depth = max((c.depth for c in cells), default=0)
+            partition = Partition(cells, scene.problem.x0.volume, depth, doc.get("x_i_verifications"))
+        simulation = None
+        if doc.get("safe_rate") is not None and doc.get("goal_rate") is not None:
+            simulation = SimulationSummary(float(doc["safe_rate"]), float(doc["goal_rate"]), _int(doc.get("simulations", 0), "simulations", 0))
+        extra = {k: doc[k] for k in ("hybrid",) if k in doc}
+        return cls(scene, options, history, partition, simulation, float(doc.get("time_s", 0.0)), horizon, extra)
 
 
 def run_learning(
@@ -53,61 +161,65 @@ def run_learning(
     on_partition: Callable[[Partition], None] | None = None,
     n_simulations: int = 500,
 ) -> LearnResult:
-    """Algorithm 1 to a proof or ``max_iter``, then Algorithm 2 and ``n_simulations`` runs.
+    """The scene's learner to a proof or ``max_iter``, then Algorithm 2 and ``n_simulations`` runs.
 
     For a hybrid scene ``options`` are phase 2's settings (and ``options.seed`` seeds both
     phases); the history is every step of both phases plus the end-to-end record.
     """
     t0 = time.perf_counter()
-    hybrid_options = hybrid_options_of(scene)
-    hybrid = None
-    verify_options = scene.verify_options
-    if hybrid_options is not None:
-        hybrid_options = hybrid_options.for_run(options)
-        hybrid = learn_hybrid(scene, hybrid_options, on_iteration)
-        history = hybrid.history
-        controller = hybrid.controller
-        verify_options = hybrid_options.verify
-    else:
-        history = []
-        for it in learn(scene.problem, scene.template, options, verify_options=scene.verify_options):
-            history.append(it)
-            if on_iteration is not None:
-                on_iteration(it)
-        controller = scene.template.build(history[-1].theta)
+    learner = scene.make_learner(options)
+    history: list[Iteration] = []
+    while not learner.done:
+        it = learner.step()
+        history.append(it)
+        if on_iteration is not None:
+            on_iteration(it)
+    controller = scene.template.build(history[-1].theta)
     partition = None
-    for partition in iter_initial_set(scene.problem, controller, scene.partition_options, verify_options):
+    for partition in iter_initial_set(scene.problem, controller, scene.partition_options, learner.verify_options):
         if on_partition is not None:
             on_partition(partition)
     assert partition is not None
     sim = simulate(scene.problem, controller, n=n_simulations, seed=options.seed)
-    return LearnResult(scene, options, history, partition, sim, time.perf_counter() - t0, hybrid)
+    return LearnResult(
+        scene, options, history, partition, sim, time.perf_counter() - t0, scene.problem.horizon, learner.report(), learner
+    )
 
 
-def result_json(r: LearnResult) -> dict:
-    """The ``vitl learn --out`` document."""
-    final = r.final
-    out = {
-        "scene": r.scene.name,
-        "metric": r.options.metric,
-        "seed": r.options.seed,
-        "horizon": r.scene.problem.horizon,
-        "iterations": final.index,
-        "verdict": final.verdict.kind,
-        "reason": final.verdict.reason,
-        "theta": final.theta.tolist(),
-        "controller": r.controller.to_json(),
-        "x_i": [[b.lo.tolist(), b.hi.tolist()] for b in r.partition.proved],
-        "x_i_fraction": r.partition.proved_fraction,
-        "partition": [c.to_json() for c in r.partition.cells],
-        "safe_rate": r.simulation.safe_rate,
-        "goal_rate": r.simulation.goal_rate,
-        "simulations": int(r.simulation.safe.size),
-        "history": [it.to_json() for it in r.history],
-        "flowpipe": final.reach.to_json(),
-        "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(r.options).items()},
-        "time_s": r.time_s,
-    }
-    if r.hybrid is not None:
-        out["hybrid"] = r.hybrid.to_json()
-    return out
+def _plain(d: dict) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+def _int(v, what: str, least: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < least:
+        raise ResultError(f"'{what}' must be an integer >= {least}, got {v!r}")
+    return v
+
+
+def _iteration(h: object, k: int) -> Iteration:
+    if not isinstance(h, dict) or "theta" not in h:
+        raise ResultError(f"history record {k} must be an object with 'theta'")
+    verdict = h.get("verdict")
+    if verdict is not None and verdict not in VERDICTS:
+        raise ResultError(f"history record {k}: unknown verdict {verdict!r}")
+    metrics = h.get("metrics") or {}
+    if not isinstance(metrics, dict):
+        raise ResultError(f"history record {k}: 'metrics' must be an object")
+    try:
+        theta = np.asarray(h["theta"], dtype=float).reshape(-1)
+        values = {str(a): float(b) for a, b in metrics.items()}
+    except (TypeError, ValueError) as exc:
+        raise ResultError(f"history record {k}: {exc}") from exc
+    return Iteration(
+        _int(h.get("iteration", k), "iteration", 0), theta, values, None, float(h.get("time_s", 0.0)),
+        restarted=bool(h.get("restarted", False)), verdict_name=verdict,
+    )
+
+
+def _cell(c: object) -> Cell:
+    if not isinstance(c, dict) or not {"lo", "hi", "verdict"} <= set(c) or c["verdict"] not in VERDICTS:
+        raise ResultError("each partition cell needs 'lo', 'hi' and a verdict")
+    try:
+        return Cell(Box(c["lo"], c["hi"]), c["verdict"], _int(c.get("depth", 0), "depth", 0))
+    except ValueError as exc:
+        raise ResultError(f"partition cell: {exc}") from exc

@@ -1,8 +1,11 @@
 """Scenes: a reach-avoid problem with its controller template and tuned defaults.
 
-A scene is a small declarative module (DESIGN.md principle 8) that defines
-``make_scene() -> Scene``.  :func:`load_scene_file` loads a user's scene file with
-errors that name the file and the problem.
+A scene is a small declarative module (docs/design.md, "Scenes") that defines
+``make_scene() -> Scene``.  A scene owns what is particular to it: its learning
+defaults, its verifier settings, where learning starts (``initial_theta``), how it is
+learned (:meth:`Scene.make_learner`, which a hybrid scene overrides) and its
+baselines' settings (``ddpg``).  :func:`load_scene_file` loads a user's scene file
+with errors that name the file and the problem.
 """
 
 from __future__ import annotations
@@ -13,9 +16,11 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .learn import LearnOptions, PartitionOptions
+import numpy as np
+
+from .learn import Learner, LearnOptions, PartitionOptions
 from .problem import ReachAvoidProblem
-from .reach import AffineReachOptions
+from .reach import AffineReachOptions, ReachOptions
 
 __all__ = ["Scene", "SceneError", "load_scene_file"]
 
@@ -29,6 +34,10 @@ class Scene:
     """Everything ``vitl`` needs to learn and verify one benchmark.
 
     ``learn_defaults`` maps a metric name to the scene's tuned :class:`LearnOptions`.
+    ``initial_theta``: where learning starts (e.g. a shipped network's weights); None
+    draws ``U[0, 1]^d`` from the seed (the paper's initialisation).
+    ``ddpg``: the DDPG baseline's reward, threshold and output bound for this scene
+    (:class:`engine.baselines.ddpg.DDPGTask`); None: the generic reward.
     """
 
     name: str
@@ -36,10 +45,12 @@ class Scene:
     problem: ReachAvoidProblem
     template: object
     learn_defaults: dict[str, LearnOptions] = field(default_factory=dict)
-    verify_options: AffineReachOptions = AffineReachOptions()
+    verify_options: ReachOptions = AffineReachOptions()
     partition_options: PartitionOptions = PartitionOptions()
     description: str = ""
     default_metric: str = "geometric"
+    initial_theta: tuple[float, ...] | None = None
+    ddpg: object | None = None
 
     def __post_init__(self):
         if self.template.n != self.problem.system.n:
@@ -47,6 +58,28 @@ class Scene:
                 f"scene {self.name!r}: controller template takes {self.template.n} states, "
                 f"the plant has {self.problem.system.n}"
             )
+        if self.initial_theta is not None:
+            theta = np.asarray(self.initial_theta, dtype=float).reshape(-1)
+            if theta.size != self.template.size or not np.all(np.isfinite(theta)):
+                raise SceneError(
+                    f"scene {self.name!r}: initial_theta must be {self.template.size} finite numbers, got {theta.size}"
+                )
+            object.__setattr__(self, "initial_theta", tuple(theta.tolist()))
+
+    def make_learner(self, options: LearnOptions, verify_options: ReachOptions | None = None, problem: ReachAvoidProblem | None = None):
+        """The stepper that learns this scene: Algorithm 1 (:class:`engine.learn.Learner`) from ``initial_theta``.
+
+        ``problem`` replaces the scene's (e.g. another horizon), ``verify_options`` its verifier
+        settings.  The stepper has ``step()``, ``done``, ``theta``, ``options``,
+        ``verify_options`` and ``report()``; a scene learned another way overrides this.
+        """
+        return Learner(
+            problem or self.problem,
+            self.template,
+            options,
+            theta0=self.initial_theta,
+            verify_options=verify_options or self.verify_options,
+        )
 
     def learn_options(self, metric: str | None = None, **overrides) -> LearnOptions:
         """The scene's defaults for ``metric`` with ``overrides`` applied (unknown keys rejected)."""

@@ -21,7 +21,7 @@ from .system import AffineForm, System
 
 Array = NDArray[np.float64]
 
-__all__ = ["Trajectories", "SimulationResult", "rollout", "simulate", "check_trajectories", "first_entry"]
+__all__ = ["Trajectories", "SimulationResult", "SimulationSummary", "rollout", "simulate", "check_trajectories", "first_entry"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,8 +48,24 @@ class SimulationResult:
     goal: NDArray[np.bool_]
     trajectories: Trajectories
 
+    @property
+    def n(self) -> int:
+        return int(self.safe.size)
+
     def to_json(self) -> dict:
-        return {"safe_rate": self.safe_rate, "goal_rate": self.goal_rate, "n": int(self.safe.size)}
+        return {"safe_rate": self.safe_rate, "goal_rate": self.goal_rate, "n": self.n}
+
+
+@dataclass(frozen=True)
+class SimulationSummary:
+    """The rates of ``n`` simulations as a result document records them (no trajectories)."""
+
+    safe_rate: float
+    goal_rate: float
+    n: int
+
+    def to_json(self) -> dict:
+        return {"safe_rate": self.safe_rate, "goal_rate": self.goal_rate, "n": self.n}
 
 
 @lru_cache(maxsize=64)

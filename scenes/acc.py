@@ -11,8 +11,9 @@ needs a measure on it); goal [145, 155] x [39.5, 40.5].  Controller template
 u = theta_1 s + theta_2 v, theta initialised from U[0, 1]^2 as in the paper.
 
 Horizon: 120 periods (12 s).  The paper's 50 steps cannot be met by this template
-(REFERENCE.md: no u = theta_1 s + theta_2 v brings even the centre of X_0 into the
-goal within 50 steps without entering s <= 120, and all of X_0 needs about 96).
+(docs/paper.md, "ACC horizon": no u = theta_1 s + theta_2 v brings even the centre
+of X_0 into the goal within 50 steps without entering s <= 120, and all of X_0
+needs about 96).
 With 120 the proved controllers form a band around the line of controllers whose
 equilibrium s* = (8 - 40 theta_2) / theta_1 lies in [145, 155], the paper's
 learned 0.868 s - 3.035 v among them (goal reached at step 103).  Every figure
@@ -21,6 +22,9 @@ this scene reports is for exactly this horizon.
 
 from __future__ import annotations
 
+import numpy as np
+
+from engine.baselines.ddpg import DDPGTask
 from engine.controllers import AffineTemplate
 from engine.learn import LearnOptions
 from engine.problem import ReachAvoidProblem
@@ -63,6 +67,22 @@ def make_problem(horizon: int = HORIZON) -> ReachAvoidProblem:
     )
 
 
+def reward(x_next):
+    """The paper's DDPG reward: ``-100`` if ``s <= 120`` (X_u), else ``20 - 0.25|s - 150| - 0.75|v - 40|``."""
+    x = np.asarray(x_next, dtype=float)
+    s, v = x[..., 0], x[..., 1]
+    return np.where(s <= 120.0, -100.0, 20.0 - 0.25 * np.abs(s - 150.0) - 0.75 * np.abs(v - 40.0))
+
+
+# The paper's threshold on the mean return of the last 100 episodes; |u| <= 60.  Braking
+# bounds it from below: from the corner (122, 52) of X_0 a constant u = -25 still
+# crosses s = 120 (about -28 is the least that stops in time), and the paper's learned
+# 0.868 s - 3.035 v commands u in [-51.5, 8.5] along its runs from X_0 to the goal.  60
+# holds that range with tanh unsaturated (|tanh| <= 0.86) and the equilibrium input
+# u* = 0.2 * 40 = 8 well inside.
+DDPG = DDPGTask(reward=reward, penalty=-100.0, threshold=1250.0, u_bound=60.0)
+
+
 def make_scene() -> Scene:
     return Scene(
         name="acc",
@@ -76,4 +96,5 @@ def make_scene() -> Scene:
             ),
         },
         description=__doc__.split("\n\n")[0],
+        ddpg=DDPG,
     )

@@ -40,4 +40,5 @@ def make_scene() -> HybridScene:
         partition_options=PartitionOptions(max_depth=4),
         description=__doc__.split("\n\n")[0],
         hybrid=HYBRID,
+        ddpg=acc.ddpg,
     )

@@ -10,36 +10,19 @@ abstraction (degree [2, 2] by default, the paper's "tight" setting).
 
 Learning defaults: the paper's step lengths (geometric 5 for d_u, 1 for d_g;
 Wasserstein 1 and 1, here 1 and 2) and perturbation widths (0.2 safety, 0.1 goal),
-with changes measured to matter (seeds 0-4 or 0-9 of each metric; see
-benchmarks/bench_oscillator.py --learn):
-
-* perturbations are +-r (SPSA signs) rather than U[-r, r], whose near-zero
-  components blow the estimate up, and one update is capped at 0.3 (uncapped, the
-  first updates throw theta to |theta| ~ 30 where both ReLUs are dead);
-* safety is the constraint of the paper's problem (``safety="until-safe"``): once
-  the flowpipe is proved to avoid X_u, only the goal is followed.  Following the
-  ever-growing d_u as well balanced the goal term short of containment (geometric
-  seeds hovered at d_g ~ -0.003 for 300 iterations);
-* a network whose ReLUs are all off over the flowpipe is redrawn (``restart``):
-  such a theta has no gradient (one Wasserstein seed sat there for 75 iterations),
-  and so is one whose goal score has not improved for 40 iterations (a seed of each
-  metric stalled pressed against X_u with the goal on its far side);
-* the geometric goal overlap is a fraction of the last set (``geometric_goal=
-  "fraction"``): the paper's area is at most |X_last| ~ 1e-4 here, so its gradient
-  moved theta by ~1e-3 an iteration once the set met the goal;
-* (geometric) at a proved-safe theta the two verifications of the skipped safety
-  probe go to a second goal probe (``reuse_safety_probe``): the same four perturbed
-  verifications an iteration as the paper's, half the variance of the goal
-  gradient.  Five seeds: 117 -> 76 iterations on average.  The Wasserstein metric
-  did worse with it (seeds 0-3: 224, 40, 224, 38 against 83, 87, 157, 65), so it
-  keeps one probe;
-* (Wasserstein) goal step length 2 instead of the paper's 1, and a 0.4 cap.  Ten
-  seeds (0-9), mean iterations: paper's 1 / 0.3 cap 126.7, 2 / 0.3 98.0,
-  2 / 0.4 92.5 (seeds 0-4: 51.2, 5-9: 133.8); every one of the 30 runs proved.
+with ±r sign perturbations, a cap on one update (0.3; Wasserstein 0.4), safety as
+the constraint of the paper's problem (``safety="until-safe"``), a fresh theta when
+every hidden unit is off over the flowpipe or the goal score stalls for 40
+iterations (``restart``), and for the geometric metric the goal overlap as a
+fraction of the last set and a second goal probe at a proved-safe theta.  Why each,
+with the measurements: docs/benchmarks.md, "Oscillator learning defaults".
 """
 
 from __future__ import annotations
 
+import numpy as np
+
+from engine.baselines.ddpg import DDPGTask
 from engine.controllers import MLPTemplate
 from engine.learn import LearnOptions
 from engine.problem import ReachAvoidProblem
@@ -76,6 +59,18 @@ _SEARCH = {"safety": "until-safe", "restart": True, "patience": 40}
 TEMPLATE = MLPTemplate(sizes=(2, 2, 1), activations=("relu", "tanh"), bias=False)
 
 
+def reward(x_next):
+    """The paper's DDPG reward: ``-50`` in X_u = [-0.3, -0.25] x [0.2, 0.35], else ``5 - 10|x1| - 10|x2|``."""
+    x = np.asarray(x_next, dtype=float)
+    x1, x2 = x[..., 0], x[..., 1]
+    unsafe = (x1 >= -0.3) & (x1 <= -0.25) & (x2 >= 0.2) & (x2 <= 0.35)
+    return np.where(unsafe, -50.0, 5.0 - 10.0 * np.abs(x1) - 10.0 * np.abs(x2))
+
+
+# The paper's threshold; its network ends in tanh, so |u| < 1.
+DDPG = DDPGTask(reward=reward, penalty=-50.0, threshold=750.0, u_bound=1.0)
+
+
 def make_scene() -> Scene:
     return Scene(
         name="oscillator",
@@ -95,4 +90,5 @@ def make_scene() -> Scene:
         },
         verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32),
         description=__doc__.split("\n\n")[0],
+        ddpg=DDPG,
     )

@@ -10,7 +10,7 @@ steer around, so that the problem is a reach-avoid one like the paper's.
 Controller: a 2-8-1 network (tanh hidden layer, linear output, with biases) shipped
 in ``reachnn1_controller.json`` beside this file; ``scripts/train_reachnn1.py``
 makes it (seeded Adam on closed-loop rollouts from X_0 towards the goal's centre,
-see that script).  Learning in the loop starts from those weights.
+see that script).  Learning in the loop starts from those weights (``initial_theta``).
 """
 
 from __future__ import annotations
@@ -66,4 +66,5 @@ def make_scene() -> Scene:
         # |u| reaches ~3.6: four sub-steps a period keep the Picard remainder contracting
         verify_options=TaylorReachOptions(order=4, substeps=4, bernstein_degree=2, bernstein_grid=32),
         description=__doc__.split("\n\n")[0],
+        initial_theta=tuple(TEMPLATE.theta_of(shipped_controller())),
     )

@@ -7,21 +7,20 @@ import numpy as np
 import pytest
 
 from engine.baselines.ddpg import (
-    THRESHOLDS,
-    U_BOUNDS,
     DDPGOptions,
-    acc_reward,
+    DDPGTask,
     evaluate_policy,
     generic_reward,
     make_actor,
-    oscillator_reward,
     plant_step,
     train_ddpg,
 )
+from scenes.acc import reward as acc_reward
+from scenes.oscillator import reward as oscillator_reward
 from engine.controllers import MLPController, controller_from_json
-from engine.reach import VERDICTS, verify
+from engine.reach import REACH_AVOID, UNKNOWN, UNSAFE, verify
 from engine.sets import Box
-from engine.simulate import rollout, simulate
+from engine.simulate import first_entry, rollout, simulate
 
 # 30 episodes of 100 steps, learning rates 3e-3 (the paper's 1e-3 needs several
 # times the budget): 2,800 updates, about 5 s.  Checked on seeds 0-7: every one ends
@@ -43,7 +42,7 @@ def test_ddpg_learns_on_acc(acc, trained):
     assert trained.episodes == 30 and len(trained.episode_rewards) == 30
     assert trained.steps == 3000
     assert trained.updates == 3000 - opts.warmup
-    assert trained.u_bound == U_BOUNDS["acc"] and trained.threshold == THRESHOLDS["acc"]
+    assert trained.u_bound == acc.ddpg.u_bound == 60.0 and trained.threshold == acc.ddpg.threshold == 1250.0
     assert not trained.converged  # the paper's criterion needs 100 episodes
     js = json.loads(json.dumps(trained.to_json()))
     assert js["controller"]["type"] == "mlp" and len(js["episode_rewards"]) == 30
@@ -61,20 +60,36 @@ def test_controller_equals_actor(trained):
     np.testing.assert_allclose(actor(x), ref, rtol=0, atol=0)
     assert [a for _, _, a in ctrl.layers] == ["tanh", "tanh", "linear"]  # 10 hidden, tanh, scale
     assert ctrl.layers[0][0].shape == (10, 2)
-    np.testing.assert_array_equal(ctrl.layers[-1][0], [[U_BOUNDS["acc"]]])
-    assert np.all(np.abs(ctrl(x)) < U_BOUNDS["acc"])
+    np.testing.assert_array_equal(ctrl.layers[-1][0], [[60.0]])
+    assert np.all(np.abs(ctrl(x)) < 60.0)
     again = controller_from_json(ctrl.to_json())
     assert isinstance(again, MLPController)
     np.testing.assert_array_equal(again(x), ctrl(x))
 
 
 def test_trained_controller_verifies_and_simulates(acc, trained):
-    fp = verify(acc.problem, trained.controller, acc.verify_options)  # full 120-step horizon
-    assert fp.verdict.kind in VERDICTS
-    assert len(fp.flowpipe.time_point_sets) >= 1
-    sim = simulate(acc.problem, trained.controller, n=20, seed=0)
-    assert 0.0 <= sim.safe_rate <= 1.0 and 0.0 <= sim.goal_rate <= 1.0
-    assert sim.safe.shape == (20,)
+    """The real verifier and simulator judge the DDPG actor: its flowpipe holds every simulated
+    state (dense in time), the verdict agrees with the simulations, and a counterexample is real."""
+    res = verify(acc.problem, trained.controller, acc.verify_options)  # full 120-step horizon
+    fp = res.flowpipe
+    sim = simulate(acc.problem, trained.controller, n=40, seed=0)
+    traj = sim.trajectories
+    S = traj.substeps
+    assert 1 <= fp.horizon <= acc.problem.horizon  # the Taylor-model sets may stop early (too wide)
+    for k in range(fp.horizon):
+        pts = traj.states[:, k * S : (k + 1) * S + 1].reshape(-1, 2)
+        assert fp.time_interval_sets[k].contains_points(pts, tol=1e-6).all(), k
+    assert fp.time_point_sets[-1].contains_points(traj.samples[:, fp.horizon], tol=1e-6).all()
+    if res.verdict.kind == REACH_AVOID:
+        assert sim.safe_rate == 1.0 and sim.goal_rate == 1.0
+    elif res.verdict.kind == UNSAFE:
+        x0 = res.verdict.counterexample
+        assert acc.problem.x0.contains_points(x0[None])[0]
+        assert first_entry(acc.problem, trained.controller, x0[None], acc.problem.horizon) is not None
+    else:
+        assert res.verdict.kind == UNKNOWN and res.verdict.reason
+    # the rates are what the recorded trajectories show
+    assert sim.safe_rate == float(np.mean(~acc.problem.unsafe.contains_points(traj.states).any(axis=1)))
 
 
 def test_paper_rewards():
@@ -83,7 +98,10 @@ def test_paper_rewards():
     assert acc_reward(np.array([150.0, 40.0])) == 20.0  # a single state
     y = np.array([[0.0, 0.0], [0.1, -0.2], [-0.5, 0.5], [-0.27, 0.3], [-0.3, 0.35]])
     np.testing.assert_allclose(oscillator_reward(y), [5.0, 2.0, -5.0, -50.0, -50.0])
-    assert THRESHOLDS == {"acc": 1250.0, "oscillator": 750.0}
+    from scenes import get_scene
+
+    assert (get_scene("acc").ddpg.threshold, get_scene("oscillator").ddpg.threshold) == (1250.0, 750.0)
+    assert get_scene("acc").ddpg.penalty == -100.0 and get_scene("oscillator").ddpg.penalty == -50.0
 
 
 def test_generic_reward_and_threshold():
@@ -95,9 +113,13 @@ def test_generic_reward_and_threshold():
     np.testing.assert_allclose(r(np.array([[0.1, 0.0], [0.3, 0.0], [0.1, 2.0], [-0.27, 0.3]])),
                                [0.0, -1.0, -1.0, -50.0])
     opts = DDPGOptions()
-    assert opts.resolved_threshold("reachnn1") is None and opts.resolved_threshold("acc") == 1250.0
-    assert opts.resolved_u_bound("reachnn1") == 1.0 and opts.resolved_u_bound("oscillator") == 1.0
-    assert DDPGOptions(threshold=None).resolved_threshold("acc") is None
+    plain, acc_task = get_scene("reachnn1").ddpg or DDPGTask(), get_scene("acc").ddpg
+    assert opts.resolved_threshold(plain) is None and opts.resolved_threshold(acc_task) == 1250.0
+    assert opts.resolved_u_bound(plain) == 1.0 and opts.resolved_u_bound(get_scene("oscillator").ddpg) == 1.0
+    assert DDPGOptions(threshold=None).resolved_threshold(acc_task) is None
+    assert DDPGOptions(u_bound=5.0).resolved_u_bound(acc_task) == 5.0
+    with pytest.raises(ValueError, match="penalty"):
+        DDPGTask(penalty=1.0)
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ from PIL import Image
 
 from engine.executors import InlineExecutor, PoolExecutor, make_executor
 from engine.experiment import Budget, ExperimentError, load_records, plan, run_sweep, summarize
+from scenes import get_scene
 from vitl_viz.cli import main
 
 SMALL = Budget(max_iter=60, n_simulations=100)
@@ -81,7 +82,7 @@ def test_bad_sweeps_are_rejected(tmp_path, capsys):
 
 def test_resume_after_an_interruption_gives_the_same_table(tmp_path):
     specs = plan("acc", ["ours-g", "lqr"], 2, SMALL)
-    whole = run_sweep(specs, tmp_path / "whole")
+    whole = run_sweep(specs, tmp_path / "whole", get_scene)
 
     class Killed(Exception):
         pass
@@ -91,32 +92,32 @@ def test_resume_after_an_interruption_gives_the_same_table(tmp_path):
             raise Killed
 
     with pytest.raises(Killed):
-        run_sweep(specs, tmp_path / "cut", on_event=kill_after_two)
+        run_sweep(specs, tmp_path / "cut", get_scene, on_event=kill_after_two)
     assert len(load_records(tmp_path / "cut", specs)) == 2
     (tmp_path / "cut" / "runs" / "lqr-seed1.json").write_text('{"spec": ')  # half-written by the kill: redone
     with pytest.raises(ExperimentError, match="--resume"):
-        run_sweep(specs, tmp_path / "cut")
+        run_sweep(specs, tmp_path / "cut", get_scene)
     events = []
-    resumed = run_sweep(specs, tmp_path / "cut", resume=True, on_event=lambda k, s, r: events.append((k, s.key)))
+    resumed = run_sweep(specs, tmp_path / "cut", get_scene, resume=True, on_event=lambda k, s, r: events.append((k, s.key)))
     assert [k for k, _ in events].count("skipped") == 2 and [k for k, _ in events].count("done") == 2
     assert _numbers(resumed) == _numbers(whole)
     assert (tmp_path / "cut" / "results.md").read_text() == (tmp_path / "whole" / "results.md").read_text()
     assert (tmp_path / "cut" / "results.csv").read_text() == (tmp_path / "whole" / "results.csv").read_text()
     # resuming with another budget is refused rather than mixing settings
     with pytest.raises(ExperimentError, match="other settings"):
-        run_sweep(plan("acc", ["ours-g", "lqr"], 2, Budget(max_iter=5, n_simulations=100)), tmp_path / "cut", resume=True)
+        run_sweep(plan("acc", ["ours-g", "lqr"], 2, Budget(max_iter=5, n_simulations=100)), tmp_path / "cut", get_scene, resume=True)
 
 
 def test_pool_and_dask_give_the_same_results_as_inline(tmp_path):
     distributed = pytest.importorskip("distributed")
     specs = plan("acc", ["ours-g", "lqr"], 2, SMALL)
-    inline = run_sweep(specs, tmp_path / "inline", InlineExecutor())
+    inline = run_sweep(specs, tmp_path / "inline", get_scene, InlineExecutor())
     with PoolExecutor(2) as pool:
-        pooled = run_sweep(specs, tmp_path / "pool", pool)
+        pooled = run_sweep(specs, tmp_path / "pool", get_scene, pool)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         with make_executor(scheduler=cluster.scheduler_address) as dask:
             assert dask.workers == 2
-            dasked = run_sweep(specs, tmp_path / "dask", dask)
+            dasked = run_sweep(specs, tmp_path / "dask", get_scene, dask)
     assert _numbers(pooled) == _numbers(inline)
     assert _numbers(dasked) == _numbers(inline)
     assert summarize(dasked) == summarize(inline)
@@ -134,7 +135,7 @@ def test_ddpg_rows_come_from_the_real_verifier(tmp_path):
     from scenes import get_scene
 
     budget = Budget(ddpg_episodes=3, n_simulations=50, baseline_depth=1)
-    (rec,) = run_sweep(plan("acc", ["ddpg"], 1, budget), tmp_path)
+    (rec,) = run_sweep(plan("acc", ["ddpg"], 1, budget), tmp_path, get_scene)
     assert rec["iterations"] == 3 and rec["curve"]["x"] == "episode" and len(rec["curve"]["series"]["reward"]) == 3
     scene = get_scene("acc")
     ctrl = controller_from_json(rec["controller"])

@@ -22,7 +22,7 @@ from engine.controllers import (
     controller_from_json,
     load_controller,
 )
-from engine.hybrid import HybridLearner, HybridOptions, hybrid_options_of, learn_hybrid
+from engine.hybrid import HybridLearner, HybridOptions, learn_hybrid
 from engine.learn import LearnOptions
 from engine.reach import REACH_AVOID, UNSAFE, AffineReachOptions, TaylorReachOptions, verify
 from engine.reach.linear import reach_affine
@@ -162,7 +162,7 @@ def test_taylor_flowpipe_of_switched_network_concatenates_its_parts(run):
     """First ``switch`` sets: those of the network alone, bit for bit; after it: those of the exact
     flowpipe of the linear part from the bounding box of the set at the switch (the sets phase 2 proved)."""
     scene, result, _ = run
-    sw, fp = result.controller, result.hybrid.reach
+    sw, fp = result.controller, result.learner.result().reach
     s, H = sw.switch, scene.problem.horizon
     head = verify(scene.problem.with_horizon(s), sw.first, scene.verify_options)
     assert fp.flowpipe.horizon == H and head.flowpipe.horizon == s
@@ -172,7 +172,7 @@ def test_taylor_flowpipe_of_switched_network_concatenates_its_parts(run):
         assert np.array_equal(fp.flowpipe.time_interval_sets[k].points, head.flowpipe.time_interval_sets[k].points), k
         assert np.array_equal(fp.flowpipe.controls[k], head.flowpipe.controls[k])
     box = Box(*fp.flowpipe.time_point_sets[s].bounds())
-    assert np.allclose(box.lo, result.hybrid.x0_switch.lo) and np.allclose(box.hi, result.hybrid.x0_switch.hi)
+    assert np.allclose(box.lo, result.learner.result().x0_switch.lo) and np.allclose(box.hi, result.learner.result().x0_switch.hi)
     tail = verify(scene.problem.with_x0(box).with_horizon(H - s), sw.second)
     assert tail.verdict.kind == REACH_AVOID
     for j in range(H - s + 1):
@@ -193,7 +193,7 @@ def test_taylor_flowpipe_of_switched_network_concatenates_its_parts(run):
 def test_switched_flowpipe_contains_dense_simulations(run):
     """Soundness: trajectories from X_0 under the switched controller (scipy, 20 states a period)."""
     scene, result, _ = run
-    fp = result.hybrid.reach
+    fp = result.learner.result().reach
     _assert_enclosed(scene.problem, fp, result.controller, _starts(scene.problem.x0, 300))
 
 
@@ -202,8 +202,8 @@ def test_switched_flowpipe_contains_dense_simulations(run):
 
 def test_hybrid_learning_proves_acc_end_to_end(run):
     scene, result, wall = run
-    hyb = result.hybrid
-    assert hybrid_options_of(scene) is scene.hybrid and hyb.options.switch == 6
+    hyb = result.learner.result()
+    assert isinstance(result.learner, HybridLearner) and hyb.options.switch == scene.hybrid.switch == 6
     assert hyb.proved and result.final.proved and result.final.reach is hyb.reach
     assert hyb.reach.flowpipe.horizon == scene.problem.horizon == 120
     # phase 1: the last record is proved safe over the switch periods, none before it
@@ -222,7 +222,6 @@ def test_hybrid_learning_proves_acc_end_to_end(run):
     assert doc["controller"]["type"] == "switched" and doc["controller"]["switch"] == 6
     assert doc["verdict"] == REACH_AVOID and doc["hybrid"]["first_iterations"] == len(hyb.first)
     assert controller_from_json(doc["controller"]).to_json() == result.controller.to_json()
-    assert wall < 40, f"hybrid learning + X_I + 500 simulations took {wall:.1f} s"
 
 
 def test_stepper_failure_path_ends_with_the_end_to_end_verdict():

@@ -239,6 +239,7 @@ def cmd_experiment(args) -> int:
     scene = _scene(args.scene)
     from engine.executors import make_executor
     from engine.experiment import Budget, ExperimentError, markdown_table, plan, run_sweep, summarize
+    from scenes import get_scene
 
     from .figures import write_figures
 
@@ -265,7 +266,7 @@ def cmd_experiment(args) -> int:
 
     try:
         with executor:
-            records = run_sweep(specs, out, executor, resume=args.resume, on_event=on_event)
+            records = run_sweep(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
     except ExperimentError as exc:
         raise BadInput(str(exc)) from exc
     figures = write_figures(scene, records, out)

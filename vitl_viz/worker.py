@@ -14,15 +14,14 @@ import queue
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 
-from engine.controllers import ControllerError, controller_from_json
-from engine.hybrid import make_learner
+from engine.controllers import ControllerError
 from engine.learn import Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
-from engine.pipeline import LearnResult, result_json
+from engine.pipeline import LearnResult
 from engine.reach import verify
 from engine.scene import Scene, SceneError
 from engine.simulate import SimulationResult, simulate
@@ -145,7 +144,7 @@ class Worker(threading.Thread):
     # ------------------------------------------------------------- helpers
     def _new_learner(self) -> None:
         s = self.state
-        self._learner = make_learner(s.scene, s.problem, s.options, s.verify_options)
+        self._learner = s.scene.make_learner(s.options, s.verify_options, s.problem)
 
     def _controller(self):
         cur = self.state.current
@@ -294,10 +293,23 @@ class Worker(threading.Thread):
         if not s.history:
             return
         index = int(np.clip(index, 0, len(s.history) - 1))
+        record = self._verified(index)
         with self.lock:
             s.shown = index
-        self.listener.on_show(s, s.history[index])
+        self.listener.on_show(s, record)
         self.listener.on_status(s)
+
+    def _verified(self, index: int) -> Iteration:
+        """History record ``index`` with its verification: a record read from a file has none, so
+        its theta is verified now (once; the record is replaced), and what is drawn is its own."""
+        s = self.state
+        record = s.history[index]
+        if record.reach is None:
+            res = verify(s.problem, s.scene.template.build(record.theta), s.verify_options)
+            record = replace(record, reach=res)
+            with self.lock:
+                s.history[index] = record
+        return record
 
     def _cmd_reset_view(self, dims: tuple[int, int] | None = None) -> None:
         self.listener.on_redraw(self.state, dims)
@@ -333,54 +345,40 @@ class Worker(threading.Thread):
         if s.simulation is None or s.simulation.safe.size < 500:
             self._cmd_simulate(n=500)
         history = s.history[: (s.shown + 1) if s.shown >= 0 else len(s.history)]
-        res = LearnResult(s.scene, s.options, history, s.partition, s.simulation, _elapsed(s))
-        doc = result_json(res)
-        doc["horizon"] = s.horizon
+        doc = LearnResult(s.scene, s.options, history, s.partition, s.simulation, _elapsed(s), s.horizon).to_json()
         self.listener.on_export(s, client, json.dumps(doc, indent=1).encode())
 
     def _cmd_load(self, name: str, content: bytes) -> None:
-        """Show a saved ``vitl learn --out`` result: re-verify its controller on its scene."""
+        """Show a saved ``vitl learn --out`` result: its history, the final controller re-verified on its scene."""
         s = self.state
         try:
             doc = json.loads(content.decode("utf-8"))
-            if not isinstance(doc, dict):
-                raise ValueError("not a JSON object")
-            missing = [k for k in ("scene", "controller", "history") if k not in doc]
-            if missing:
-                raise ValueError(f"missing keys {missing}: not a vitl result file")
+            if not isinstance(doc, dict) or "scene" not in doc:
+                raise ValueError("not a vitl result file (no 'scene')")
             scene = get_scene(self.sources.get(str(doc["scene"]), str(doc["scene"])))
-            ctrl = controller_from_json(doc["controller"])
-            horizon = int(doc.get("horizon", scene.problem.horizon))
-            problem = scene.problem.with_horizon(horizon)
-            fp = verify(problem, ctrl, scene.verify_options)
-            theta = np.asarray(doc.get("theta") or scene.template.theta_of(ctrl), dtype=float)
-            hist = [
-                Iteration(int(h["iteration"]), np.asarray(h["theta"], dtype=float), dict(h["metrics"]), fp, float(h.get("time_s", 0)))
-                for h in doc["history"][:-1]
-            ]
-            metric = doc.get("metric") if doc.get("metric") in ("geometric", "wasserstein") else scene.default_metric
-            last_vals = doc["history"][-1]["metrics"] if doc["history"] else scene.learn_options(metric).make_metric(problem).evaluate(fp)
-            hist.append(Iteration(len(hist), theta, dict(last_vals), fp, 0.0))
+            result = LearnResult.from_json(doc, scene)
         except (UnicodeDecodeError, json.JSONDecodeError, ValueError, KeyError, TypeError, SceneError, ControllerError) as exc:
             self.listener.on_message(s, "Cannot load result", f"{name}: {exc}", "error")
             return
+        final = result.final
         with self.lock:
-            s.scene, s.horizon = scene, horizon
+            s.scene, s.horizon = scene, result.horizon
             s.verify_options = scene.verify_options
-            s.options = scene.learn_options(metric)
-            s.history = hist
+            s.options = result.options
+            s.history = list(result.history)
             s.partition = None
             s.simulation = None
             s.pending = {}
             s.shown = -1
             s.loaded_from = name
-            s.status = PROVED if fp.proved else STOPPED
+            s.status = PROVED if final.proved else STOPPED
             self._new_learner()
             self._learner.done = True
         self.listener.on_reset(s)
-        for record in hist:
-            self.listener.on_iteration(s, record)
-        self.listener.on_message(s, "Loaded", f"{name}: {fp.verdict.kind} ({fp.verdict.reason})", "success" if fp.proved else "info")
+        self.listener.on_iteration(s, final)
+        self.listener.on_message(
+            s, "Loaded", f"{name}: {final.verdict.kind} ({final.verdict.reason})", "success" if final.proved else "info"
+        )
         self.listener.on_status(s)
 
 

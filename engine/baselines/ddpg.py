@@ -9,12 +9,12 @@ by Polyak averaging (``tau``).  Exploration: uniform random actions for ``warmup
 steps, then Gaussian noise on the actor's output.
 
 The paper's settings (appendix): episodes of 200 steps from a random state of X_0;
-ACC rewards ``-100`` in X_u (``s <= 120``), else ``20 - 0.25|s - 150| - 0.75|v - 40|``,
-oscillator ``-50`` in X_u, else ``5 - 10|x1| - 10|x2|``; training has converged when
-the mean return over the last 100 episodes reaches 1250 (ACC) or 750 (oscillator)
-and the last episode ends in the goal.  The ACC actor has one hidden layer of 10
-neurons.  Any other scene gets :func:`generic_reward` and no threshold (only the
-episode budget stops it).
+training has converged when the mean return over the last 100 episodes reaches a
+threshold and the last episode ends in the goal.  The ACC actor has one hidden layer
+of 10 neurons.  A scene states its reward, penalty, threshold and output bound as a
+:class:`DDPGTask` (``Scene.ddpg``; the paper's ACC and oscillator rewards are in
+``scenes/acc.py`` and ``scenes/oscillator.py``); a scene without one gets
+:func:`generic_reward` and no threshold (only the episode budget stops it).
 
 Implementation choices that the paper leaves open, all documented in
 :class:`DDPGOptions`: states enter both networks normalised by the window of X_0
@@ -46,12 +46,7 @@ from ..system import FLOAT_OPS, System
 Array = NDArray[np.float64]
 
 __all__ = [
-    "REWARDS",
-    "PENALTIES",
-    "THRESHOLDS",
-    "U_BOUNDS",
-    "acc_reward",
-    "oscillator_reward",
+    "DDPGTask",
     "generic_reward",
     "reward_for",
     "plant_step",
@@ -64,51 +59,39 @@ __all__ = [
 ]
 
 
-# --------------------------------------------------------------------------- rewards (paper, appendix)
+# --------------------------------------------------------------------------- what a scene says
 
-
-def acc_reward(x_next: ArrayLike) -> Array:
-    """ACC: ``-100`` if ``s <= 120`` (X_u), else ``20 - 0.25|s - 150| - 0.75|v - 40|``."""
-    x = np.asarray(x_next, dtype=float)
-    s, v = x[..., 0], x[..., 1]
-    return np.where(s <= 120.0, -100.0, 20.0 - 0.25 * np.abs(s - 150.0) - 0.75 * np.abs(v - 40.0))
-
-
-def oscillator_reward(x_next: ArrayLike) -> Array:
-    """Oscillator: ``-50`` in X_u = [-0.3, -0.25] x [0.2, 0.35], else ``5 - 10|x1| - 10|x2|``."""
-    x = np.asarray(x_next, dtype=float)
-    x1, x2 = x[..., 0], x[..., 1]
-    unsafe = (x1 >= -0.3) & (x1 <= -0.25) & (x2 >= 0.2) & (x2 <= 0.35)
-    return np.where(unsafe, -50.0, 5.0 - 10.0 * np.abs(x1) - 10.0 * np.abs(x2))
-
-
-REWARDS: dict[str, Callable[[ArrayLike], Array]] = {"acc": acc_reward, "oscillator": oscillator_reward}
-"""The paper's reward functions ``reward(x_next)`` (vectorised over leading axes) by scene name."""
-
-PENALTIES: dict[str, float] = {"acc": -100.0, "oscillator": -50.0}
-"""The reward in X_u by scene name; :func:`generic_reward` uses ``GENERIC_PENALTY``."""
 
 GENERIC_PENALTY = -50.0
 
-THRESHOLDS: dict[str, float] = {"acc": 1250.0, "oscillator": 750.0}
-"""The paper's convergence thresholds on the mean return of the last 100 episodes."""
 
-U_BOUNDS: dict[str, float] = {
-    # ACC: |u| <= 60.  Braking is what bounds it from below: from the corner (122, 52)
-    # of X_0 a constant u = -25 still crosses s = 120 (about -28 is the least that
-    # stops in time), and the paper's learned 0.868 s - 3.035 v commands u in
-    # [-51.5, 8.5] along its runs from X_0 to the goal (LQR: [-8.9, 9.0], but it is
-    # unsafe).  60 holds that range with tanh unsaturated (|tanh| <= 0.86) and the
-    # equilibrium input u* = 0.2 * 40 = 8 well inside.
-    "acc": 60.0,
-    # Oscillator: the paper's network ends in tanh, so |u| < 1.
-    "oscillator": 1.0,
-}
-"""Default actor output bound ``u_bound`` by scene name (1.0 for any other scene)."""
+@dataclass(frozen=True)
+class DDPGTask:
+    """A scene's DDPG settings (``Scene.ddpg``); the paper's ACC and oscillator ones live in their scenes.
+
+    reward: ``reward(x_next)`` vectorised over leading axes; None: :func:`generic_reward`.
+    penalty: the reward in X_u (what a blown-up state is charged per step left).
+    threshold: the convergence threshold on the mean return of the last episodes
+        (paper: 1250 for ACC, 750 for the oscillator); None: only the budget stops training.
+    u_bound: the actor's output bound, ``u = u_bound tanh(.)``.
+    """
+
+    reward: Callable[[ArrayLike], Array] | None = None
+    penalty: float = GENERIC_PENALTY
+    threshold: float | None = None
+    u_bound: float = 1.0
+
+    def __post_init__(self):
+        if not (_is_real(self.penalty) and self.penalty < 0):
+            raise ValueError(f"penalty must be a finite number < 0, got {self.penalty!r}")
+        if self.threshold is not None and not _is_real(self.threshold):
+            raise ValueError(f"threshold must be a finite number or None, got {self.threshold!r}")
+        if not (_is_real(self.u_bound) and self.u_bound > 0):
+            raise ValueError(f"u_bound must be a finite number > 0, got {self.u_bound!r}")
 
 
 def generic_reward(problem: ReachAvoidProblem) -> Callable[[ArrayLike], Array]:
-    """Reward for a scene without a paper reward: ``-50`` in X_u, else ``-|(x - c) / w|``.
+    """Reward for a scene without its own: ``-50`` in X_u, else ``-|(x - c) / w|``.
 
     ``c`` is the centre of the goal's bounding box and ``w`` its widths, so the
     reward is the Euclidean distance to the goal centre in units of the goal's size
@@ -126,10 +109,10 @@ def generic_reward(problem: ReachAvoidProblem) -> Callable[[ArrayLike], Array]:
     return reward
 
 
-def reward_for(name: str | None, problem: ReachAvoidProblem) -> tuple[Callable[[ArrayLike], Array], float]:
-    """``(reward, penalty)`` for scene ``name``: the paper's, else :func:`generic_reward`."""
-    if name in REWARDS:
-        return REWARDS[name], PENALTIES[name]
+def reward_for(task: DDPGTask, problem: ReachAvoidProblem) -> tuple[Callable[[ArrayLike], Array], float]:
+    """``(reward, penalty)`` of ``task``: its own reward, else :func:`generic_reward`."""
+    if task.reward is not None:
+        return task.reward, task.penalty
     return generic_reward(problem), GENERIC_PENALTY
 
 
@@ -209,10 +192,10 @@ class DDPGOptions:
     warmup: environment steps with uniform random actions before learning starts.
     updates_per_step: gradient updates per environment step after the warm-up.
     u_bound: the actor's output bound, ``u = u_bound tanh(.)``; None: the scene's
-        entry of :data:`U_BOUNDS` (1.0 for other scenes).
+        (:attr:`DDPGTask.u_bound`).
     threshold: stop once the mean return of the last ``window`` episodes reaches it and
-        the last episode ends in the goal; ``"auto"``: the paper's value
-        (:data:`THRESHOLDS`, None for other scenes); None: run the whole budget.
+        the last episode ends in the goal; ``"auto"``: the scene's
+        (:attr:`DDPGTask.threshold`); None: run the whole budget.
     reward_scale: the critic learns from ``reward * reward_scale`` (returns are reported
         unscaled); None: ``1 / |penalty|``, which keeps Q near 1-10.
     normalize: feed both networks ``(x - c) / w`` for the window of X_0 and the goal.
@@ -298,12 +281,12 @@ class DDPGOptions:
             raise TypeError(f"unknown DDPG option(s): {', '.join(sorted(unknown))}")
         return replace(self, **changes)
 
-    def resolved_u_bound(self, name: str | None) -> float:
-        return float(self.u_bound) if self.u_bound is not None else U_BOUNDS.get(name, 1.0)
+    def resolved_u_bound(self, task: DDPGTask) -> float:
+        return float(self.u_bound) if self.u_bound is not None else float(task.u_bound)
 
-    def resolved_threshold(self, name: str | None) -> float | None:
+    def resolved_threshold(self, task: DDPGTask) -> float | None:
         if self.threshold == _AUTO:
-            return THRESHOLDS.get(name)
+            return task.threshold
         return None if self.threshold is None else float(self.threshold)
 
 
@@ -382,26 +365,28 @@ class DDPGActor:
 def make_actor(scene, options: DDPGOptions | None = None) -> DDPGActor:
     """The untrained actor :func:`train_ddpg` starts from for this scene, options and seed."""
     options = options or DDPGOptions()
-    name, problem = _resolve(scene)
+    name, problem, task = _resolve(scene)
     torch = _torch()
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
-        return _new_actor(name, problem, options)
+        return _new_actor(task, problem, options)
 
 
-def _new_actor(name, problem, options) -> DDPGActor:
+def _new_actor(task: DDPGTask, problem, options) -> DDPGActor:
     n, m = problem.system.n, problem.system.m
     c, w = _window(problem) if options.normalize else (np.zeros(n), np.ones(n))
-    return DDPGActor(n, m, options.actor_hidden, options.actor_activation, options.resolved_u_bound(name), c, w)
+    return DDPGActor(n, m, options.actor_hidden, options.actor_activation, options.resolved_u_bound(task), c, w)
 
 
-def _resolve(scene) -> tuple[str | None, ReachAvoidProblem]:
+def _resolve(scene) -> tuple[str | None, ReachAvoidProblem, DDPGTask]:
+    """Name, problem and DDPG settings of a :class:`engine.scene.Scene` (or of a bare problem)."""
+    from ..scene import Scene
+
     if isinstance(scene, ReachAvoidProblem):
-        return None, scene
-    problem = getattr(scene, "problem", None)
-    if not isinstance(problem, ReachAvoidProblem):
+        return None, scene, DDPGTask()
+    if not isinstance(scene, Scene):
         raise TypeError(f"expected a Scene or a ReachAvoidProblem, got {type(scene).__name__}")
-    return getattr(scene, "name", None), problem
+    return scene.name, scene.problem, scene.ddpg or DDPGTask()
 
 
 # --------------------------------------------------------------------------- result
@@ -505,9 +490,9 @@ def train_ddpg(
     """
     torch = _torch()
     options = options or DDPGOptions()
-    name, problem = _resolve(scene)
-    reward, penalty = reward_for(name, problem)
-    threshold = options.resolved_threshold(name)
+    name, problem, task = _resolve(scene)
+    reward, penalty = reward_for(task, problem)
+    threshold = options.resolved_threshold(task)
     scale = options.reward_scale if options.reward_scale is not None else 1.0 / abs(penalty)
     system = problem.system
     n, m = system.n, system.m
@@ -519,7 +504,7 @@ def train_ddpg(
         torch.set_num_threads(1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(options.seed)
-            actor = _new_actor(name, problem, options)
+            actor = _new_actor(task, problem, options)
             u_bound = actor.u_bound
             critic = _mlp((n + m, *options.critic_hidden, 1), "relu", None)
             actor_t, critic_t = copy.deepcopy(actor.net), copy.deepcopy(critic)
@@ -621,8 +606,8 @@ def evaluate_policy(
         policy = policy.controller
     if n_episodes < 1 or episode_steps < 1:
         raise ValueError("need at least one episode of at least one step")
-    name, problem = _resolve(scene)
-    reward, penalty = reward_for(name, problem)
+    _, problem, task = _resolve(scene)
+    reward, penalty = reward_for(task, problem)
     step = plant_step(problem.system, substeps)
     x = _sample_set(problem.x0, np.random.default_rng(seed), n_episodes)
     alive = np.ones(n_episodes, dtype=bool)
