@@ -8,13 +8,20 @@ controller are free: the ACC template ``kappa(s, v) = theta_1 s + theta_2 v`` is
 Controllers may change with the control period: ``controller.at(k)`` is the
 stationary controller used in period ``k`` (itself, except for a
 :class:`SwitchedController`); verifiers and rollouts ask for it period by period.
+
+What every controller provides is the :class:`Controller` protocol (and every
+template the :class:`Template` protocol): capabilities are stated (``is_affine``,
+``is_network``), not guessed.  Controller JSON is read through one registry of
+readers keyed by ``"type"`` (:data:`JSON_READERS`), strictly: unknown keys,
+booleans and non-numbers are errors that name what is wrong.  Controller *files* in
+every format go through :func:`load_controller` (:mod:`engine.formats`).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -22,6 +29,8 @@ from numpy.typing import ArrayLike, NDArray
 Array = NDArray[np.float64]
 
 __all__ = [
+    "Controller",
+    "Template",
     "ControllerError",
     "LinearController",
     "AffineTemplate",
@@ -32,6 +41,8 @@ __all__ = [
     "ACTIVATIONS",
     "controller_at",
     "controller_from_json",
+    "JSON_READERS",
+    "register_json_reader",
     "load_controller",
 ]
 
@@ -46,6 +57,59 @@ ACTIVATIONS = {
 
 class ControllerError(ValueError):
     """A controller or parameter vector is malformed."""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What every controller provides.
+
+    ``n`` states in, ``m`` inputs out; ``at(k)`` is the stationary controller of period
+    ``k``; calling it maps states (..., n) to inputs (..., m); ``is_affine`` says the exact
+    affine verifier may take it (``u = K x + b`` in every period), ``is_network`` that it
+    has network layers (the Bernstein degree applies); ``to_json`` is its JSON object and
+    ``describe`` a one-line human form.
+    """
+
+    @property
+    def n(self) -> int: ...
+
+    @property
+    def m(self) -> int: ...
+
+    @property
+    def is_affine(self) -> bool: ...
+
+    @property
+    def is_network(self) -> bool: ...
+
+    def at(self, k: int) -> "Controller": ...
+
+    def __call__(self, x: ArrayLike) -> Array: ...
+
+    def to_json(self) -> dict: ...
+
+    def describe(self, names: tuple[str, ...] = ()) -> str: ...
+
+
+@runtime_checkable
+class Template(Protocol):
+    """``theta -> controller``: the free parameters of a family of controllers (``size`` of them)."""
+
+    @property
+    def n(self) -> int: ...
+
+    @property
+    def m(self) -> int: ...
+
+    @property
+    def size(self) -> int: ...
+
+    @property
+    def is_network(self) -> bool: ...
+
+    def build(self, theta: ArrayLike) -> Controller: ...
+
+    def theta_of(self, controller: Controller) -> Array: ...
 
 
 def _finite_array(x, what: str) -> Array:
@@ -83,9 +147,8 @@ class LinearController:
     def m(self) -> int:
         return self.K.shape[0]
 
-    @property
-    def is_affine(self) -> bool:
-        return True
+    is_affine = True
+    is_network = False
 
     def at(self, k: int) -> "LinearController":
         """The controller of period ``k``: this one (stationary)."""
@@ -118,6 +181,7 @@ class AffineTemplate:
     n: int
     m: int = 1
     bias: bool = False
+    is_network = False
 
     @property
     def size(self) -> int:
@@ -181,6 +245,7 @@ class MLPController:
         return self.layers[-1][0].shape[0]
 
     is_affine = False
+    is_network = True
 
     def at(self, k: int) -> "MLPController":
         """The controller of period ``k``: this one (stationary)."""
@@ -233,11 +298,15 @@ class MLPController:
         return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
 
     def describe(self, names: tuple[str, ...] = ()) -> str:
-        """Human form, e.g. ``2-2-1 network (relu, tanh), 6 weights and biases``."""
+        """Human form, e.g. ``2-2-1 network (relu, tanh), 6 weights, no biases``.
+
+        Biases are counted in the layers that have a nonzero one (a zero bias is no bias)."""
         sizes = [self.n] + [W.shape[0] for W, _, _ in self.layers]
-        count = sum(W.size + b.size for W, b, _ in self.layers)
+        weights = sum(W.size for W, _, _ in self.layers)
+        biases = sum(b.size for _, b, _ in self.layers if np.any(b != 0))
         acts = ", ".join(a for _, _, a in self.layers)
-        return f"{'-'.join(map(str, sizes))} network ({acts}), {count} weights and biases"
+        tail = f"{weights} weights and {biases} biases" if biases else f"{weights} weights, no biases"
+        return f"{'-'.join(map(str, sizes))} network ({acts}), {tail}"
 
     def to_json(self) -> dict:
         return {
@@ -385,7 +454,7 @@ class SwitchedController:
 
     def __init__(self, first, second, switch: int):
         for part, what in ((first, "first"), (second, "second")):
-            if not callable(part) or not hasattr(part, "n") or not hasattr(part, "m"):
+            if not isinstance(part, Controller):
                 raise ControllerError(f"the {what} part of a switched controller must be a controller")
         if (first.n, first.m) != (second.n, second.m):
             raise ControllerError(
@@ -405,7 +474,11 @@ class SwitchedController:
 
     @property
     def is_affine(self) -> bool:
-        return bool(getattr(self.first, "is_affine", False) and getattr(self.second, "is_affine", False))
+        return bool(self.first.is_affine and self.second.is_affine)
+
+    @property
+    def is_network(self) -> bool:
+        return bool(self.first.is_network or self.second.is_network)
 
     def at(self, k: int) -> object:
         """The stationary controller of period ``k``."""
@@ -456,7 +529,7 @@ class SwitchedTemplate:
 
     @property
     def is_network(self) -> bool:
-        return bool(getattr(self.first, "is_network", False) or getattr(self.second, "is_network", False))
+        return bool(self.first.is_network or self.second.is_network)
 
     @property
     def size(self) -> int:
@@ -479,49 +552,86 @@ class SwitchedTemplate:
         return np.concatenate([self.first.theta_of(controller.first), self.second.theta_of(controller.second)])
 
 
-def controller_from_json(obj: object) -> LinearController | MLPController | SwitchedController:
+def _numbers(x, what: str):
+    """``x`` (nested lists of JSON numbers) unchanged; booleans, strings and nulls are errors."""
+    if isinstance(x, list):
+        return [_numbers(v, what) for v in x]
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise ControllerError(f"{what} must be numbers, got {x!r}")
+    return x
+
+
+def _keys(obj: dict, what: str, required: set[str], allowed: set[str]) -> None:
+    """Reject missing and unknown keys of a controller object; ``"note"`` (free text: where it came from) is always allowed."""
+    allowed = allowed | {"note"}
+    if not isinstance(obj.get("note", ""), str):
+        raise ControllerError(f"{what}: 'note' must be text")
+    missing = sorted(required - set(obj))
+    if missing:
+        raise ControllerError(f"{what} needs {', '.join(repr(k) for k in missing)}")
+    unknown = sorted(set(obj) - allowed, key=str)
+    if unknown:
+        raise ControllerError(
+            f"{what}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)} "
+            f"(allowed: {', '.join(sorted(allowed))})"
+        )
+
+
+def _linear_from_json(obj: dict) -> LinearController:
+    _keys(obj, "a linear controller", {"K"}, {"type", "K", "b"})
+    b = obj.get("b")
+    return LinearController(_numbers(obj["K"], "controller gain K"), None if b is None else _numbers(b, "controller offset b"))
+
+
+def _mlp_from_json(obj: dict) -> MLPController:
+    _keys(obj, "an mlp controller", {"layers"}, {"type", "layers"})
+    layers = obj["layers"]
+    if not isinstance(layers, list) or not layers:
+        raise ControllerError("an mlp controller needs a non-empty 'layers' list")
+    out = []
+    for k, L in enumerate(layers):
+        if not isinstance(L, dict):
+            raise ControllerError(f"mlp layer {k} must be an object with 'W' (and optionally 'b', 'activation')")
+        _keys(L, f"mlp layer {k}", {"W"}, {"W", "b", "activation"})
+        act = L.get("activation", "linear")
+        if not isinstance(act, str):
+            raise ControllerError(f"mlp layer {k}: 'activation' must be one name ({', '.join(ACTIVATIONS)}), got {act!r}")
+        b = L.get("b")
+        out.append((_numbers(L["W"], f"layer {k} weights"), None if b is None else _numbers(b, f"layer {k} bias"), act))
+    return MLPController(out)
+
+
+def _switched_from_json(obj: dict) -> SwitchedController:
+    _keys(obj, "a switched controller", {"switch", "first", "second"}, {"type", "switch", "first", "second"})
+    return SwitchedController(controller_from_json(obj["first"]), controller_from_json(obj["second"]), obj["switch"])
+
+
+JSON_READERS: dict[str, Callable[[dict], Controller]] = {
+    "linear": _linear_from_json,
+    "mlp": _mlp_from_json,
+    "switched": _switched_from_json,
+}
+"""Controller JSON ``"type"`` -> reader; :func:`register_json_reader` adds one."""
+
+
+def register_json_reader(kind: str, reader: Callable[[dict], Controller]) -> None:
+    """Make ``{"type": kind, ...}`` readable by :func:`controller_from_json`."""
+    JSON_READERS[kind] = reader
+
+
+def controller_from_json(obj: object) -> Controller:
     """Build a controller from its JSON object (``{"type": "linear", "K": ..., "b": ...}``)."""
     if not isinstance(obj, dict):
         raise ControllerError("a controller must be a JSON object with a 'type' key")
     kind = obj.get("type")
-    if kind == "linear":
-        if "K" not in obj:
-            raise ControllerError("a linear controller needs 'K'")
-        unknown = set(obj) - {"type", "K", "b"}
-        if unknown:
-            raise ControllerError(f"unknown keys in linear controller: {sorted(unknown)}")
-        return LinearController(obj["K"], obj.get("b"))
-    if kind == "mlp":
-        layers = obj.get("layers")
-        if not isinstance(layers, list) or not layers:
-            raise ControllerError("an mlp controller needs a non-empty 'layers' list")
-        try:
-            return MLPController([(L["W"], L.get("b"), L.get("activation", "linear")) for L in layers])
-        except (KeyError, TypeError) as exc:
-            raise ControllerError("each mlp layer needs 'W' (and optionally 'b', 'activation')") from exc
-    if kind == "switched":
-        missing = {"switch", "first", "second"} - set(obj)
-        if missing:
-            raise ControllerError(f"a switched controller needs {sorted(missing)}")
-        unknown = set(obj) - {"type", "switch", "first", "second"}
-        if unknown:
-            raise ControllerError(f"unknown keys in switched controller: {sorted(unknown)}")
-        return SwitchedController(controller_from_json(obj["first"]), controller_from_json(obj["second"]), obj["switch"])
-    raise ControllerError(f"unknown controller type {kind!r} (known: 'linear', 'mlp', 'switched')")
+    reader = JSON_READERS.get(kind) if isinstance(kind, str) else None
+    if reader is None:
+        raise ControllerError(f"unknown controller type {kind!r} (known: {', '.join(repr(k) for k in JSON_READERS)})")
+    return reader(obj)
 
 
-def load_controller(path: str | Path) -> LinearController | MLPController | SwitchedController:
-    """Read a controller JSON file; also accepts a ``vitl learn --out`` result file."""
-    p = Path(path)
-    try:
-        obj = json.loads(p.read_text())
-    except OSError as exc:
-        raise ControllerError(f"cannot read controller file {p}: {exc.strerror}") from exc
-    except json.JSONDecodeError as exc:
-        raise ControllerError(f"controller file {p} is not valid JSON: {exc.msg} (line {exc.lineno})") from exc
-    if isinstance(obj, dict) and "controller" in obj and "type" not in obj:
-        obj = obj["controller"]
-    try:
-        return controller_from_json(obj)
-    except ControllerError as exc:
-        raise ControllerError(f"controller file {p}: {exc}") from exc
+def load_controller(path: str | Path) -> Controller:
+    """Read a controller file in any format :mod:`engine.formats` knows (JSON, also a result file)."""
+    from .formats import read_controller
+
+    return read_controller(path)

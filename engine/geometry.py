@@ -1,4 +1,4 @@
-"""Geometry for drawing: 2-D polygons of sets and flowpipes (DESIGN.md principle 9).
+"""Geometry for drawing: 2-D polygons of sets and flowpipes (docs/design.md, principle 9).
 
 The viewer turns these vertex arrays into scene nodes and holds no set math of its
 own.  Sets of more than two dimensions are drawn as projections onto a chosen pair

@@ -1,6 +1,6 @@
 """Verification-in-the-loop learning (paper, Algorithm 1) and the X_I search (Algorithm 2).
 
-Algorithm 1 is an iterator of :class:`Iteration` records (DESIGN.md principle 7):
+Algorithm 1 is an iterator of :class:`Iteration` records (docs/design.md, principle 7):
 each record holds ``theta``, the flowpipe of ``theta`` with its verdict, the metric
 values and the wall time.  Iteration ``i`` verifies ``theta_i``; unless that proves
 reach-avoid it draws ``p ~ U[-r, r]^d`` and verifies ``theta_i +- p``, estimates the
@@ -30,8 +30,9 @@ from typing import Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from .metrics import GOAL_MEASURES, METRICS, make_metric
+from .metrics import GOAL_MEASURES, METRICS
 from .problem import ReachAvoidProblem
+from .controllers import MLPController
 from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, ReachResult, Verdict, verify
 from .sets import Box, intersects
 
@@ -145,9 +146,7 @@ class LearnOptions:
 
     def make_metric(self, problem: ReachAvoidProblem):
         """The metric these options describe, on ``problem``."""
-        if self.metric == "wasserstein":
-            return make_metric("wasserstein", problem, n_samples=self.wasserstein_samples, cost=self.wasserstein_cost)
-        return make_metric("geometric", problem, goal=self.geometric_goal)
+        return METRICS[self.metric].from_options(problem, self)
 
     def replace(self, **changes) -> "LearnOptions":
         """A copy with ``changes``; unknown names are rejected."""
@@ -286,7 +285,7 @@ class Learner:
         """A network whose hidden units are all off over the box of every reachable state:
         its output is constant there, and stays so for small changes of theta (zero
         gradient; shown by interval propagation, :meth:`MLPController.lipschitz`)."""
-        if not hasattr(ctrl, "lipschitz") or not hasattr(ctrl, "layers"):
+        if not isinstance(ctrl, MLPController):
             return False
         bounds = [s.bounds() for s in (res.flowpipe.time_interval_sets or res.flowpipe.time_point_sets)]
         lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
@@ -328,7 +327,7 @@ class Learner:
         if res.proved or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(res)):
             self.done = True
             return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0)
-        w_u, w_g = (1.0, o.lam) if o.metric == "geometric" else (o.lam, 1.0)
+        w_u, w_g = self._metric.weights(o.lam)
         if o.safety == "until-safe" and res.safe_over(self.problem.horizon):
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0

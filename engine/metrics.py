@@ -38,7 +38,6 @@ from .sets import HalfSpace, distance, hulls_2d, intersection_volume, intersects
 
 __all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein"]
 
-METRICS = ("geometric", "wasserstein")
 GOAL_MEASURES = ("area", "fraction")
 
 
@@ -131,6 +130,16 @@ class GeometricMetric:
         if self.goal not in GOAL_MEASURES:
             raise ValueError(f"unknown goal measure {self.goal!r} (choose from {', '.join(GOAL_MEASURES)})")
 
+    @classmethod
+    def from_options(cls, problem: ReachAvoidProblem, options) -> "GeometricMetric":
+        """The metric a :class:`engine.learn.LearnOptions` describes (its ``geometric_goal``)."""
+        return cls(problem, goal=options.geometric_goal)
+
+    @staticmethod
+    def weights(lam: float) -> tuple[float, float]:
+        """Weights of the safety and goal scores in the objective ``d_u + lambda d_g``."""
+        return 1.0, lam
+
     def evaluate(self, result: ReachResult) -> dict[str, float]:
         return geometric_distances(self.problem, result.flowpipe, self.goal)
 
@@ -159,6 +168,16 @@ class WassersteinMetric:
         object.__setattr__(self, "_goal", self.problem.goal.sample(self.n_samples, seed=self.seed + 1))
         object.__setattr__(self, "_unsafe", self.problem.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2))
 
+    @classmethod
+    def from_options(cls, problem: ReachAvoidProblem, options) -> "WassersteinMetric":
+        """The metric a :class:`engine.learn.LearnOptions` describes (its sample count and ground cost)."""
+        return cls(problem, n_samples=options.wasserstein_samples, cost=options.wasserstein_cost)
+
+    @staticmethod
+    def weights(lam: float) -> tuple[float, float]:
+        """Weights of the safety and goal scores: the objective ``W(r, g) - lambda W(r, u)`` is minimised."""
+        return lam, 1.0
+
     def evaluate(self, result: ReachResult) -> dict[str, float]:
         r = result.push(self._x0)  # (steps, N, n)
         w_g = wasserstein(r[-1], self._goal, self.cost)
@@ -176,10 +195,12 @@ class WassersteinMetric:
         return values["W_u"], -values["W_g"]
 
 
+METRICS: dict[str, type] = {"geometric": GeometricMetric, "wasserstein": WassersteinMetric}
+"""Metric name -> class: the one list the CLI's choices, the viewer's dropdown and the learner read."""
+
+
 def make_metric(name: str, problem: ReachAvoidProblem, **kwargs):
-    """``"geometric"`` or ``"wasserstein"`` (kwargs go to the metric's class)."""
-    if name == "geometric":
-        return GeometricMetric(problem, **kwargs)
-    if name == "wasserstein":
-        return WassersteinMetric(problem, **kwargs)
-    raise ValueError(f"unknown metric {name!r} (choose from {', '.join(METRICS)})")
+    """The metric called ``name`` (a key of :data:`METRICS`; kwargs go to its class)."""
+    if name not in METRICS:
+        raise ValueError(f"unknown metric {name!r} (choose from {', '.join(METRICS)})")
+    return METRICS[name](problem, **kwargs)

@@ -1,7 +1,7 @@
 """Reach-avoid problems: a plant, its sets and a horizon (problem data only).
 
 Algorithm settings live elsewhere (:mod:`engine.reach`, :mod:`engine.learn`);
-DESIGN.md principle 4.
+docs/design.md, principle 4.
 """
 
 from __future__ import annotations

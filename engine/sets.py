@@ -1,6 +1,6 @@
 """Sets in R^n: boxes, half-spaces and convex polytopes.
 
-A set knows nothing of dynamics (DESIGN.md principle 1).  Three kinds cover
+A set knows nothing of dynamics (docs/design.md, principle 1).  Three kinds cover
 every scene so far:
 
 * :class:`Box`        ``{x : lo <= x <= hi}``

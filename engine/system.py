@@ -2,7 +2,7 @@
 
 A plant is ``x' = f(x, u)`` with the control held constant over each period
 ``[k delta, (k+1) delta]``.  ``f`` is written once against a numeric namespace
-``ops`` (DESIGN.md principle 2): :data:`FLOAT_OPS` evaluates it on numpy arrays
+``ops`` (docs/design.md, principle 2): :data:`FLOAT_OPS` evaluates it on numpy arrays
 (simulation); the verifiers pass their own number types.  A plant that is affine,
 ``x' = A x + B u + c``, says so with :class:`AffineForm`; the exact verifier uses
 it, everything else uses ``f``.

@@ -119,7 +119,7 @@ def test_bad_input_is_one_line_exit_2(capsys, argv, needle):
         ('{"type": "mlp", "layers": []}', "non-empty 'layers'"),
         ('{"type": "polynomial"}', "unknown controller type"),
         ('[1, 2]', "JSON object"),
-        ('{"type": "linear", "K": [[1, 2]], "bias": [0]}', "unknown keys"),
+        ('{"type": "linear", "K": [[1, 2]], "bias": [0]}', "unknown key 'bias' (allowed: K, b, note, type)"),
     ],
 )
 def test_malformed_controller_files(capsys, tmp_path, content, needle):

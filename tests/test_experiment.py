@@ -19,13 +19,17 @@ SMALL = Budget(max_iter=60, n_simulations=100)
 
 
 def _numbers(records):
-    """What must not depend on where a run ran: everything but wall times."""
-    out = []
-    for r in records:
-        r = dict(r)
-        r.pop("time_s")
-        out.append(json.dumps(r, sort_keys=True))
-    return out
+    """What must not depend on where a run ran: everything but wall times (a record's and its iterations')."""
+
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k != "time_s"}
+        if isinstance(x, list):
+            return [strip(v) for v in x]
+        return x
+
+    assert all("time_s" in r for r in records)
+    return [json.dumps(strip(r), sort_keys=True) for r in records]
 
 
 def test_cli_experiment_end_to_end(tmp_path, capsys):

@@ -1,6 +1,6 @@
 """The vitl viewer: a viser app that animates verification-in-the-loop learning live.
 
-Layout follows viser's examples (DESIGN.md principle 10): a typed :func:`main`, GUI
+Layout follows viser's examples (docs/design.md, principle 10): a typed :func:`main`, GUI
 handles named ``gui_*``, scene nodes named by path (``/sets/unsafe``,
 ``/flowpipe/step_007``), callbacks that only post commands to the
 :class:`~vitl_viz.worker.Worker`, scene updates batched in ``server.atomic()`` and
@@ -24,6 +24,7 @@ import viser.uplot
 
 from engine.geometry import clip_polygons, flowpipe_polygons, polygon, scene_window
 from engine.learn import Iteration, Partition
+from engine.metrics import METRICS
 from engine.reach import REACH_AVOID, UNSAFE
 from engine.simulate import SimulationResult
 
@@ -78,7 +79,7 @@ class ViewerApp:
             self.gui_horizon = g.add_slider("Horizon", min=1, max=400, step=1, initial_value=st.horizon)
             self.gui_dims = g.add_dropdown("Projection", self._dim_options(st), initial_value=self._dim_options(st)[0])
         with g.add_folder("Learning"):
-            self.gui_metric = g.add_dropdown("Metric", ("geometric", "wasserstein"), initial_value=st.options.metric)
+            self.gui_metric = g.add_dropdown("Metric", tuple(METRICS), initial_value=st.options.metric)
             self.gui_alpha = g.add_number("Step α (safety)", initial_value=st.options.alpha, min=0.0, step=1e-5)
             self.gui_beta = g.add_number("Step β (goal)", initial_value=st.options.beta, min=0.0, step=1e-5)
             self.gui_lam = g.add_number("Weight λ", initial_value=st.options.lam, min=0.0, step=0.1)
@@ -416,7 +417,7 @@ class ViewerApp:
                 self.gui_max_step.value = o.max_step or 0.0
                 self.gui_max_iter.value = o.max_iter
                 self.gui_seed.value = o.seed
-                network = getattr(st.scene.template, "is_network", False)
+                network = st.scene.template.is_network
                 self.gui_degree.disabled = not network
                 if network:
                     deg = getattr(st.verify_options, "bernstein_degree", 2)

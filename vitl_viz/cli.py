@@ -296,6 +296,8 @@ def _check_writable(path: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from engine.metrics import METRICS
+
     p = _Parser(prog="vitl", description="Verification-in-the-loop control learning.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -309,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("learn", help="learn a controller (Algorithm 1), then search X_I (Algorithm 2)")
     sp.add_argument("scene", help="scene name or path to a scene .py file")
-    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.add_argument("--metric", choices=list(METRICS), default=None)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-iter", type=int, default=None)
     sp.add_argument("--out", help="write the result JSON here")
@@ -332,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scene", default="acc")
     sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
     sp.add_argument("--port", type=int, default=8080)
-    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.add_argument("--metric", choices=list(METRICS), default=None)
     sp.set_defaults(func=cmd_viz)
 
     sp = sub.add_parser("experiment", help="every method for every seed: the paper's table and figures")

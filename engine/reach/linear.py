@@ -171,7 +171,7 @@ def _period_controllers(controller, H: int):
     which = np.empty(H, dtype=int)
     for k in range(H):
         ck = controller_at(controller, k)
-        if not getattr(ck, "is_affine", False):
+        if not ck.is_affine:
             raise ValueError(f"reach_affine needs an affine controller in every period (period {k} is not)")
         j = next((i for i, p in enumerate(parts) if p is ck), None)
         if j is None:

@@ -2,7 +2,7 @@
 
 The state at a sampling instant is a Taylor model ``x(xi) = p(xi) + I`` over the
 normalised initial set ``xi in [-1, 1]^n`` (``x0 = c + r * xi``).  Each control
-period (DESIGN.md principle 6):
+period (docs/design.md, principle 6):
 
 1. the control is a TM ``u(xi)`` of the period's controller ``controller.at(k)``
    (a switched controller changes here): ``K x + b`` for an affine controller, else
@@ -81,7 +81,7 @@ class _Diverged(Exception):
 
 def _control(controller, x: TM, options: TaylorReachOptions) -> TM:
     """The control TM (shape (m,)) for a state TM x (shape (n,))."""
-    if getattr(controller, "is_affine", False):
+    if controller.is_affine:
         K, b = controller.K, controller.b
         rows = []
         for i in range(K.shape[0]):

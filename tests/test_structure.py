@@ -1,0 +1,211 @@
+"""The structure the rest relies on: scenes own their learner and settings, one metric list,
+one result document both ways, stated controller capabilities, one reader registry."""
+
+from __future__ import annotations
+
+import ast
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.controllers import (
+    AffineTemplate,
+    Controller,
+    ControllerError,
+    LinearController,
+    MLPController,
+    MLPTemplate,
+    SwitchedController,
+    SwitchedTemplate,
+    Template,
+    controller_from_json,
+    load_controller,
+    register_json_reader,
+    JSON_READERS,
+)
+from engine.formats import FORMATS, read_controller, write_controller
+from engine.hybrid import HybridLearner
+from engine.learn import Learner
+from engine.metrics import METRICS
+from engine.pipeline import LearnResult, ResultError, run_learning
+from engine.reach import REACH_AVOID, Verdict, verify
+from engine.scene import Scene, SceneError
+from scenes import get_scene
+from vitl_viz.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_engine_imports_no_scene_and_no_viewer():
+    """The engine is handed scenes; it never finds them, and it never draws."""
+    for path in (ROOT / "engine").rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] not in ("scenes", "vitl_viz", "viser"), f"{path.name} imports {name}"
+
+
+def test_scene_learner_starts_from_the_scenes_initial_theta():
+    sc = get_scene("reachnn1")
+    shipped = load_controller(ROOT / "scenes" / "reachnn1_controller.json")
+    learner = sc.make_learner(sc.learn_options())
+    assert isinstance(learner, Learner)
+    np.testing.assert_array_equal(learner.theta, sc.template.theta_of(shipped))
+    rec = learner.step()  # the shipped network is proved: learning ends at once
+    assert rec.proved and learner.done and rec.index == 0
+    # a scene without one draws U[0, 1]^d from the seed
+    acc = get_scene("acc")
+    t = acc.make_learner(acc.learn_options(seed=3)).theta
+    np.testing.assert_array_equal(t, np.random.default_rng(3).uniform(0.0, 1.0, 2))
+
+
+def test_scene_rejects_an_initial_theta_of_the_wrong_size():
+    acc = get_scene("acc")
+    with pytest.raises(SceneError, match="initial_theta must be 2 finite numbers"):
+        Scene("x", "x", acc.problem, acc.template, initial_theta=(1.0, 2.0, 3.0))
+    with pytest.raises(SceneError, match="finite"):
+        Scene("x", "x", acc.problem, acc.template, initial_theta=(1.0, float("nan")))
+
+
+def test_hybrid_scene_makes_the_two_phase_learner():
+    sc = get_scene("acc-hybrid")
+    learner = sc.make_learner(sc.learn_options(seed=1))
+    assert isinstance(learner, HybridLearner) and learner.phase == "first"
+    assert learner.theta.size == sc.template.size
+    assert Learner.report(get_scene("acc").make_learner(get_scene("acc").learn_options())) == {}
+
+
+def test_one_metric_list_feeds_the_cli_and_the_learner(capsys):
+    assert list(METRICS) == ["geometric", "wasserstein"]
+    code = main(["learn", "acc", "--metric", "nope", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and all(name in err for name in METRICS)
+    acc = get_scene("acc")
+    for name, cls in METRICS.items():
+        opts = acc.learn_options(name)
+        metric = opts.make_metric(acc.problem)
+        assert isinstance(metric, cls) and metric.name == name
+        res = verify(acc.problem, acc.template.build([0.65, -2.2]))
+        values = metric.evaluate(res)
+        assert set(values) == set(metric.keys) and all(np.isfinite(v) for v in values.values())
+        w_u, w_g = metric.weights(3.0)
+        assert 3.0 in (w_u, w_g) and 1.0 in (w_u, w_g)
+    assert METRICS["geometric"].weights(3.0) == (1.0, 3.0) and METRICS["wasserstein"].weights(3.0) == (3.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def acc_result():
+    acc = get_scene("acc")
+    return run_learning(acc, acc.learn_options("geometric", seed=1), n_simulations=50)
+
+
+def test_result_document_round_trips(acc_result):
+    acc = acc_result.scene
+    doc = json.loads(json.dumps(acc_result.to_json()))
+    back = LearnResult.from_json(doc, acc)
+    assert back.to_json() == doc  # the final theta re-verified gives the same flowpipe and verdict
+    assert back.final.proved and back.final.reach is not None
+    assert all(it.reach is None for it in back.history[:-1])  # not re-verified: no flowpipe to show
+    assert [it.verdict_kind for it in back.history] == [it.verdict.kind for it in acc_result.history]
+    assert back.partition.proved_fraction == acc_result.partition.proved_fraction
+    assert back.simulation.n == 50 and back.simulation.safe_rate == acc_result.simulation.safe_rate
+    # the same document through the CLI's loader: its controller
+    assert controller_from_json(doc["controller"]).to_json() == acc_result.controller.to_json()
+
+
+def test_result_document_refuses_another_scene_and_a_forged_controller(acc_result):
+    doc = json.loads(json.dumps(acc_result.to_json()))
+    with pytest.raises(ResultError, match="learned on scene 'acc', not 'oscillator'"):
+        LearnResult.from_json(doc, get_scene("oscillator"))
+    doc["controller"]["K"] = [[1.0, -3.0]]
+    with pytest.raises(ResultError, match="not the controller that 'theta' builds"):
+        LearnResult.from_json(doc, acc_result.scene)
+    with pytest.raises(ResultError, match="missing keys"):
+        LearnResult.from_json({"scene": "acc"}, acc_result.scene)
+
+
+def test_controllers_and_templates_state_their_capabilities():
+    lin = LinearController([[1.0, 2.0]])
+    net = MLPTemplate((2, 3, 1), ("relu", "tanh")).build(np.zeros(13))
+    sw = SwitchedController(net, lin, 4)
+    for c, affine, network in ((lin, True, False), (net, False, True), (sw, False, True), (SwitchedController(lin, lin, 2), True, False)):
+        assert isinstance(c, Controller) and (c.is_affine, c.is_network) == (affine, network)
+    for t, network in ((AffineTemplate(2), False), (MLPTemplate((2, 3, 1), ("relu", "tanh")), True),
+                       (SwitchedTemplate(MLPTemplate((2, 3, 1), ("relu", "tanh")), AffineTemplate(2), 4), True)):
+        assert isinstance(t, Template) and t.is_network == network
+    with pytest.raises(ControllerError, match="must be a controller"):
+        SwitchedController(lambda x: x, lin, 2)
+
+
+def test_json_readers_are_a_registry():
+    assert set(JSON_READERS) >= {"linear", "mlp", "switched"}
+    register_json_reader("gain", lambda obj: LinearController([[obj["k"], 0.0]]))
+    try:
+        c = controller_from_json({"type": "gain", "k": 2.5})
+        np.testing.assert_array_equal(c.K, [[2.5, 0.0]])
+    finally:
+        del JSON_READERS["gain"]
+    with pytest.raises(ControllerError, match="unknown controller type 'gain'"):
+        controller_from_json({"type": "gain", "k": 2.5})
+
+
+@pytest.mark.parametrize(
+    "doc, message",
+    [
+        ({"type": "mlp", "layers": [{"W": [[1.0, 2.0]], "bias": [1.0]}]}, "mlp layer 0: unknown key 'bias' (allowed: W, activation, b, note)"),
+        ({"type": "linear", "K": [[1.0, 2.0]], "offset": [0.0]}, "unknown key 'offset'"),
+        ({"type": "switched", "switch": 2, "first": {"type": "linear", "K": [[1, 2]]}, "second": {"type": "linear", "K": [[1, 2]]}, "at": 3}, "unknown key 'at'"),
+        ({"type": "linear", "K": [[True, False]]}, "controller gain K must be numbers, got True"),
+        ({"type": "linear", "K": [["1", 2]]}, "must be numbers, got '1'"),
+        ({"type": "mlp", "layers": [{"W": [[1.0, 2.0]], "b": [False]}]}, "layer 0 bias must be numbers"),
+        ({"type": "mlp", "layers": [{"W": [[1.0, 2.0]], "activation": ["relu"]}]}, "'activation' must be one name"),
+        ({"type": "mlp", "layers": [[[1.0, 2.0]]]}, "mlp layer 0 must be an object"),
+        ({"type": "mlp", "layers": [{"b": [1.0]}]}, "mlp layer 0 needs 'W'"),
+        ({"type": "linear", "K": [[1.0, 2.0]], "note": 5}, "'note' must be text"),
+    ],
+)
+def test_controller_json_is_strict(doc, message):
+    with pytest.raises(ControllerError) as exc:
+        controller_from_json(doc)
+    assert message in str(exc.value)
+
+
+def test_network_description_counts_what_it_has():
+    assert MLPTemplate((2, 2, 1), ("relu", "tanh"), bias=False).build(np.ones(6)).describe() == "2-2-1 network (relu, tanh), 6 weights, no biases"
+    assert MLPTemplate((2, 2, 1), ("relu", "tanh")).build(np.ones(9)).describe() == "2-2-1 network (relu, tanh), 6 weights and 3 biases"
+
+
+def test_controller_files_through_the_format_registry(tmp_path, acc_result):
+    assert "json" in FORMATS
+    net = MLPTemplate((2, 3, 1), ("relu", "tanh")).build(np.linspace(-1, 1, 13))
+    write_controller(net, tmp_path / "net.json")
+    back = read_controller(tmp_path / "net.json")
+    x = np.random.default_rng(0).normal(size=(20, 2))
+    np.testing.assert_array_equal(back(x), net(x))
+    (tmp_path / "noext").write_text(json.dumps(net.to_json()))  # no extension: sniffed as JSON
+    np.testing.assert_array_equal(read_controller(tmp_path / "noext")(x), net(x))
+    (tmp_path / "result.json").write_text(json.dumps(acc_result.to_json()))  # a result file: its controller
+    assert load_controller(tmp_path / "result.json").to_json() == acc_result.controller.to_json()
+    with pytest.raises(ControllerError, match="cannot tell the format"):
+        write_controller(net, tmp_path / "net.xyz")
+    with pytest.raises(ControllerError, match="is a folder"):
+        read_controller(tmp_path)
+    (tmp_path / "deep.json").write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(ControllerError, match="nests too deeply"):
+        read_controller(tmp_path / "deep.json")
+
+
+def test_a_verdict_is_not_a_string():
+    v = Verdict(REACH_AVOID, "proved")
+    assert v.kind == REACH_AVOID and v.proved
+    with pytest.raises(TypeError, match="verdict.kind"):
+        _ = v == REACH_AVOID
+    with pytest.raises(ValueError, match="unknown verdict"):
+        Verdict("safe", "")
