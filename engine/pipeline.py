@@ -116,6 +116,9 @@ class LearnResult:
             ctrl = controller_from_json(doc["controller"])
         except ControllerError as exc:
             raise ResultError(f"its controller: {exc}") from exc
+        n, m = scene.problem.system.n, scene.problem.system.m
+        if (ctrl.n, ctrl.m) != (n, m):
+            raise ResultError(f"its controller maps {ctrl.n} states to {ctrl.m} inputs; scene {scene.name!r} has {n} states and {m} inputs")
         horizon = _int(doc.get("horizon", scene.problem.horizon), "horizon", 1)
         known = {f.name for f in fields(LearnOptions)}
         opts = {k: tuple(v) if isinstance(v, list) else v for k, v in (doc.get("options") or {}).items() if k in known}

@@ -10,12 +10,8 @@ over the remaining 114 periods (exact affine verifier, the ACC scene's learning
 settings); the result counts only when the switched controller is proved
 reach-avoid end to end over all 120 periods from X_0.
 
-Horizon: 6 + 114 = 120 periods, the ACC scene's.  The network brakes hard (u ~ -40)
-from X_0, leaving X_0' (about 4.5 m x 5.5 m/s) at v ~ 20-28 m/s, well below the lead's
-40, from which the linear controller must still settle s and v into the goal.
-Measured (geometric metric, seeds 0-4, phase 2 capped at 200 iterations): the paper's
-6 + 50 proves no seed, 6 + 70 one, 6 + 90 three; 6 + 114 proves every seed of 0-9
-with either metric (phase 1: 13-42 iterations, phase 2: 18-171, 3-14 s a run).
+Horizon: 6 + 114 = 120 periods, the ACC scene's (why not the paper's 6 + 50:
+docs/benchmarks.md, "Hybrid ACC horizon").
 """
 
 from __future__ import annotations

@@ -84,7 +84,7 @@ def test_switched_controller_json_round_trip_and_periods(tmp_path):
         ({"type": "switched", "switch": 0, "first": {"type": "linear", "K": [[1, 0]]}, "second": {"type": "linear", "K": [[1, 0]]}}, ">= 1"),
         ({"type": "switched", "switch": 2.5, "first": {"type": "linear", "K": [[1, 0]]}, "second": {"type": "linear", "K": [[1, 0]]}}, "integer"),
         ({"type": "switched", "switch": 2, "first": {"type": "linear", "K": [[1, 0]]}, "second": {"type": "linear", "K": [[1, 0, 0]]}}, "disagree"),
-        ({"type": "switched", "switch": 2, "first": {"type": "linear", "K": [[1, 0]]}, "second": {"type": "linear", "K": [[1, 0]]}, "extra": 1}, "unknown keys"),
+        ({"type": "switched", "switch": 2, "first": {"type": "linear", "K": [[1, 0]]}, "second": {"type": "linear", "K": [[1, 0]]}, "extra": 1}, "unknown key 'extra'"),
     ],
 )
 def test_malformed_switched_json(doc, needle):

@@ -90,7 +90,9 @@ def test_patience_counts_iterations_without_goal_progress(osc):
     """Progress resets the count; 1 % short of the best for `patience` iterations restarts."""
     learner = Learner(osc.problem, osc.template, osc.learn_options("wasserstein", patience=3), verify_options=osc.verify_options)
     scores = iter([-1.0, -0.5, -0.499, -0.498, -0.497, -0.2])
-    learner._metric = type("M", (), {"scores": lambda self, v: (0.0, next(scores)), "evaluate": lambda self, fp: {}})()
+    learner._metric = type(
+        "M", (), {"scores": lambda self, v: (0.0, next(scores)), "evaluate": lambda self, fp: {}, "weights": lambda self, lam: (lam, 1.0)}
+    )()
     learner._constant_control = lambda theta, fp: False
     learner._probe = lambda r, w: (np.full(6, 0.1), (0.0, 0.0), (0.0, 0.0), False)
     restarted = [learner.step().restarted for _ in range(6)]

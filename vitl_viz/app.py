@@ -327,7 +327,7 @@ class ViewerApp:
             with self.server.atomic():
                 for h in self._flow_handles[a:b]:
                     h.visible = True
-            if not self.worker._queue.empty():
+            if self.worker.has_pending():
                 with self.server.atomic():
                     for h in self._flow_handles[b:H]:
                         h.visible = True

@@ -98,6 +98,10 @@ class Worker(threading.Thread):
         """Queue a command; returns at once (GUI callbacks call only this)."""
         self._queue.put((command, kwargs))
 
+    def has_pending(self) -> bool:
+        """Whether a command waits in the queue (an animation stops early for it)."""
+        return not self._queue.empty()
+
     def stop(self, timeout: float = 5.0) -> None:
         self._quit.set()
         self._queue.put(("quit", {}))
@@ -353,8 +357,10 @@ class Worker(threading.Thread):
         s = self.state
         try:
             doc = json.loads(content.decode("utf-8"))
-            if not isinstance(doc, dict) or "scene" not in doc:
-                raise ValueError("not a vitl result file (no 'scene')")
+            if not isinstance(doc, dict):
+                raise ValueError("not a JSON object")
+            if "scene" not in doc:
+                raise ValueError("missing keys ['scene']: not a vitl result file")
             scene = get_scene(self.sources.get(str(doc["scene"]), str(doc["scene"])))
             result = LearnResult.from_json(doc, scene)
         except (UnicodeDecodeError, json.JSONDecodeError, ValueError, KeyError, TypeError, SceneError, ControllerError) as exc:
