@@ -6,8 +6,10 @@ period (DESIGN.md principle 6):
 
 1. the control is a TM ``u(xi)`` of the period's controller ``controller.at(k)``
    (a switched controller changes here): ``K x + b`` for an affine controller, else
-   the Bernstein approximation ``B(x(xi)) + [-eps, eps]`` of the controller on the
-   box enclosing the current set (:mod:`engine.bernstein`);
+   the options' network abstraction (:mod:`engine.abstraction`): by default the
+   state's model pushed through the network layer by layer, or the global
+   Bernstein approximation ``B(x(xi)) + [-eps, eps]`` of the controller on the box
+   enclosing the current set (:mod:`engine.bernstein`);
 2. per sub-step of length ``h``, Picard iteration builds the flow polynomial
    ``q(xi, tau) = x(xi) + int_0^tau f(q, u)`` (``order`` iterations reach the order
    in ``tau``); then a remainder ``J`` with ``P(q + J) - q ⊆ J`` is found by
@@ -30,7 +32,7 @@ from numpy.typing import NDArray
 
 from ..arith.interval import Interval
 from ..arith.taylor import TM, TM_OPS, space
-from ..bernstein import bernstein_approx
+from ..abstraction import ABSTRACTIONS, network_abstraction
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
@@ -48,7 +50,12 @@ class TaylorReachOptions:
 
     order: truncation order of the models (in xi and tau together).
     substeps: integration sub-steps per control period.
-    bernstein_degree: degree per state of the controller's Bernstein approximation.
+    network_abstraction: how a non-affine controller becomes a TM: ``"layerwise"``
+        (layer by layer, :class:`engine.abstraction.LayerwiseAbstraction`),
+        ``"bernstein"`` (one global Bernstein polynomial), or any object with
+        ``abstract(controller, x) -> TM``.
+    activation_degree: degree of each activation's polynomial (layerwise).
+    bernstein_degree: degree per state of the controller's global Bernstein approximation.
     bernstein_grid: grid points per axis for its sampled error.
     refine: extra Picard applications to shrink a validated remainder.
     max_widen: attempts to find a contracting remainder before giving up.
@@ -62,6 +69,8 @@ class TaylorReachOptions:
 
     order: int = 4
     substeps: int = 1
+    network_abstraction: object = "layerwise"
+    activation_degree: int = 3
     bernstein_degree: int | tuple[int, ...] = 2
     bernstein_grid: int = 32
     refine: int = 1
@@ -73,6 +82,15 @@ class TaylorReachOptions:
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
             raise ValueError("order and substeps must be >= 1")
+        if self.network_abstraction not in ABSTRACTIONS and not callable(getattr(self.network_abstraction, "abstract", None)):
+            raise ValueError(
+                f"unknown network abstraction {self.network_abstraction!r} "
+                f"(known: {', '.join(ABSTRACTIONS)}, or an object with abstract(controller, tm))"
+            )
+
+    def abstraction(self):
+        """The network abstraction these options select."""
+        return network_abstraction(self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree)
 
 
 class _Diverged(Exception):
@@ -90,10 +108,7 @@ def _control(controller, x: TM, options: TaylorReachOptions) -> TM:
                 acc = acc + x[j] * float(K[i, j])
             rows.append(acc + float(b[i]))
         return TM.stack(rows)
-    box = x.range()
-    approx = bernstein_approx(controller, box.lo, box.hi, options.bernstein_degree, options.bernstein_grid)
-    u = approx.compose(x)
-    return TM(u.space, u.c, u.rem + Interval(-approx.eps, approx.eps))
+    return options.abstraction().abstract(controller, x)
 
 
 def _picard(f, x0: TM, u: TM, order: int) -> TM:

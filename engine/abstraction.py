@@ -1,0 +1,303 @@
+"""Network abstractions: a controller's output as a Taylor model of the state's.
+
+A network abstraction is an object with one method,
+``abstract(controller, x: TM) -> TM``: given the state's Taylor model ``x(xi)``
+(shape (n,)) it returns a model ``u(xi)`` (shape (m,)) with
+``controller(x) in u(xi)`` for every point of the model's domain and every
+member of ``x``'s remainder.  The Taylor verifier
+(:mod:`engine.reach.taylor`) only calls that method, so a new abstraction needs
+no change there.
+
+:class:`LayerwiseAbstraction` (the default for networks) pushes ``x`` through the
+network layer by layer, as POLAR does:
+
+* an affine layer ``W z + b`` is exact Taylor-model arithmetic (the rounding of
+  every coefficient goes into the remainder);
+* an activation ``sigma`` on a neuron whose input model ``y`` ranges over
+  ``[l, u]`` is replaced by a univariate polynomial ``p`` in ``s = (y - c) / r``
+  (``c, r`` the range's centre and radius) with a remainder ``[e_lo, e_hi]``, such
+  that ``sigma(y) - p(s) in [e_lo, e_hi]`` for all ``y in [l, u]``; the neuron's
+  output model is ``p(s(xi)) + [e_lo, e_hi]`` (Horner in Taylor-model arithmetic,
+  its truncation going soundly into the remainder).
+
+Polynomials for smooth activations (tanh, sigmoid): three candidates of degree
+``d``, and per neuron the one with the narrowest remainder: the Bernstein
+polynomial of ``sigma`` on ``[l, u]``, the Taylor polynomial about ``c`` and the
+interpolant at the Chebyshev nodes (near-minimax).  Their remainders all come from
+one rigorous 1-D bound: with ``e = sigma - p`` sampled on ``G`` points of spacing
+``delta``, on every cell between two samples ``e`` differs from the chord through
+its end values by at most ``sup |e''| delta^2 / 8``, so
+
+    e in [min_g e_g - E2 delta^2 / 8,  max_g e_g + E2 delta^2 / 8],
+    E2 = sup |sigma''| + r^-2 sum_k k (k - 1) |a_k|
+
+(``|s| <= 1``; ``sup |tanh''| = 4 / (3 sqrt 3)``, ``sup |sigmoid''| = 1 / (6 sqrt 3)``),
+widened by a few ulps of the floating-point evaluations.
+
+ReLU: exact when ``[l, u]`` has one sign (the identity or zero).  Otherwise the
+degree-``d`` Bernstein polynomial ``BP`` of ReLU on ``[l, u]``: ReLU is convex and
+nondecreasing, so ``BP >= ReLU`` and ``BP`` is nondecreasing; ``BP - ReLU`` is
+``BP <= BP(0)`` on ``[l, 0]`` and the convex ``BP(y) - y`` on ``[0, u]``, whose
+end values are ``BP(0)`` and ``0`` (Bernstein interpolates the end points).  Hence
+``ReLU in BP - BP(0) / 2 + [-BP(0) / 2, BP(0) / 2]``, the tight form.
+
+:class:`BernsteinAbstraction` is the global one of :mod:`engine.bernstein` (one
+Bernstein polynomial of the whole controller over the box around the set, with a
+sampled error bound): exponential in the state dimension, kept selectable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb, factorial
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .arith.interval import Interval
+from .arith.taylor import TM, _derivative_polys
+
+Array = NDArray[np.float64]
+EPS = np.finfo(float).eps
+
+__all__ = [
+    "NetworkAbstraction",
+    "LayerwiseAbstraction",
+    "BernsteinAbstraction",
+    "ABSTRACTIONS",
+    "network_abstraction",
+    "activation_polynomial",
+]
+
+# sup |sigma'''| over the reals, rounded up
+_THIRD_DERIVATIVE = {"tanh": 2.0000001, "sigmoid": 0.12500001}
+
+
+class NetworkAbstraction:
+    """Protocol: ``abstract(controller, x) -> TM`` encloses ``controller(x)`` (see the module docstring)."""
+
+    def abstract(self, controller, x: TM) -> TM:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+def _sigmoid(z: Array) -> Array:
+    e = np.exp(-np.abs(z))
+    return np.where(z >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
+
+
+_SMOOTH = {"tanh": np.tanh, "sigmoid": _sigmoid}
+
+
+def _centered_bernstein(d: int) -> Array:
+    """T with b_{k,d}((1 + s) / 2) = sum_j T[k, j] s^j (Bernstein basis in the centred s in [-1, 1])."""
+    from numpy.polynomial import polynomial as P
+
+    T = np.zeros((d + 1, d + 1))
+    for k in range(d + 1):
+        poly = np.array([comb(d, k)], dtype=float)
+        for _ in range(k):
+            poly = P.polymul(poly, [0.5, 0.5])
+        for _ in range(d - k):
+            poly = P.polymul(poly, [0.5, -0.5])
+        T[k, : len(poly)] = poly
+    return T
+
+
+def _polyval(a: Array, s: Array) -> Array:
+    """``sum_k a[..., k] s^k`` for coefficient rows ``a`` (W, d+1) at points ``s`` (W, G)."""
+    acc = np.repeat(a[:, -1:], s.shape[1], axis=1)
+    for k in range(a.shape[1] - 2, -1, -1):
+        acc = acc * s + a[:, k : k + 1]
+    return acc
+
+
+def _sampled_bound(f, kind: str, a: Array, c: Array, r: Array, grid: int) -> tuple[Array, Array]:
+    """Rigorous ``[e_lo, e_hi]`` of ``e(y) = f(y) - p((y - c) / r)`` on ``[c - r, c + r]`` (module docstring).
+
+    On the cell ``[y_g, y_{g+1}]`` (length ``<= delta``) ``e`` lies within
+    ``E2_g delta^2 / 8`` of its chord, with ``E2_g = max(|e''(y_g)|, |e''(y_{g+1})|) +
+    (sup |f'''| + sup |p'''|) delta`` bounding ``|e''|`` on the cell (mean value theorem
+    on ``e''``).  ``sup |tanh'''| = 2``, ``sup |sigmoid'''| = 1/8``; ``|p'''| <= r^-3 sum
+    k (k-1) (k-2) |a_k|`` for ``|s| <= 1``.
+    """
+    d = a.shape[1] - 1
+    t = np.linspace(-1.0, 1.0, grid)
+    y = c[:, None] + r[:, None] * t[None, :]
+    y[:, 0], y[:, -1] = c - r, c + r
+    inv = 1.0 / r
+    s = (y - c[:, None]) * inv[:, None]
+    fy = f(y)
+    e = fy - _polyval(a, s)
+    k = np.arange(d + 1)
+    # e'' at the samples: f'' = P_2(f), p'' = r^-2 sum k (k-1) a_k s^(k-2)
+    f2 = np.polyval(_derivative_polys(kind, 2)[2], fy)
+    a2 = (a * (k * (k - 1))[None, :])[:, 2:] if d >= 2 else np.zeros((len(a), 1))
+    p2 = _polyval(a2, s) * (inv**2)[:, None]
+    e2 = np.abs(f2 - p2) * (1 + 1e-6) + 16 * EPS * (np.abs(f2) + np.abs(p2))
+    p3 = (np.abs(a) * (k * (k - 1) * (k - 2))[None, :]).sum(axis=1) * inv**3 * 1.01
+    delta = (2.0 * r / (grid - 1)) * (1 + 1e-9)
+    cell_e2 = np.maximum(e2[:, :-1], e2[:, 1:]) + ((_THIRD_DERIVATIVE[kind] + p3) * delta)[:, None]
+    curv = cell_e2 * (delta**2 / 8.0)[:, None]
+    lo_cell = np.minimum(e[:, :-1], e[:, 1:]) - curv
+    hi_cell = np.maximum(e[:, :-1], e[:, 1:]) + curv
+    # evaluation error: f a few ulps, Horner (d + 2) ulps of sum |a_k|, the rounding of s times |p'|
+    absa = np.abs(a).sum(axis=1)
+    slack = 8 * EPS * (1 + np.abs(fy).max(axis=1)) + (2 * d + 6) * EPS * absa + 4 * EPS * (np.abs(a) * k[None, :]).sum(axis=1)
+    return lo_cell.min(axis=1) - slack, hi_cell.max(axis=1) + slack
+
+
+def activation_polynomial(kind: str, lo: Array, hi: Array, degree: int, grid: int = 513):
+    """Per neuron: ``(a, c, r, e_lo, e_hi)`` with ``sigma(y) - sum_k a_k ((y - c) / r)^k in [e_lo, e_hi]`` on ``[lo, hi]``.
+
+    ``a`` has shape (W, degree + 1); the candidate with the narrowest remainder
+    is chosen per neuron (module docstring).  ``kind``: ``tanh``, ``sigmoid`` or
+    ``relu`` (mixed-sign ranges only: the tight Bernstein form).
+    """
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    c = 0.5 * (lo + hi)
+    r = np.maximum(0.5 * (hi - lo), 1e-12 * (1.0 + np.abs(c)))
+    r = np.maximum(r, np.maximum(hi - c, c - lo)) * (1 + 4 * EPS)
+    d = int(degree)
+    T = _centered_bernstein(d)
+    nodes = c[:, None] + r[:, None] * (np.arange(d + 1) / d * 2.0 - 1.0)[None, :]
+    if kind == "relu":
+        bern = np.maximum(nodes, 0.0)
+        a = bern @ T  # BP in s
+        s0 = -c / r  # the kink's s
+        bp0 = np.maximum(_polyval(a, s0[:, None])[:, 0], 0.0)
+        half = 0.5 * bp0
+        a[:, 0] -= half
+        # rounding: of the nodes, of the basis change, of evaluating BP(0), of the shift
+        slack = 16 * (d + 2) * EPS * (bern.sum(axis=1) + np.abs(a).sum(axis=1) + np.abs(c) + r)
+        return a, c, r, -half - slack, half + slack
+    f = _SMOOTH[kind]
+    cands = []
+    # Bernstein on [c - r, c + r]
+    cands.append(f(nodes) @ T)
+    # Taylor about c: a_k = f^(k)(c) r^k / k!
+    polys = _derivative_polys(kind, d)
+    fc = f(c)
+    cands.append(np.stack([np.polyval(polys[k], fc) * r**k / factorial(k) for k in range(d + 1)], axis=1))
+    # interpolation at the Chebyshev nodes
+    cheb = np.cos((2 * np.arange(d + 1) + 1) * np.pi / (2 * (d + 1)))
+    V = np.vander(cheb, d + 1, increasing=True)
+    vals = f(c[:, None] + r[:, None] * cheb[None, :])
+    cands.append(np.linalg.solve(V, vals.T).T)
+    best = None
+    for a in cands:
+        elo, ehi = _sampled_bound(f, kind, a, c, r, grid)
+        if best is None:
+            best = [a, elo, ehi]
+            continue
+        better = (ehi - elo) < (best[2] - best[1])
+        best[0] = np.where(better[:, None], a, best[0])
+        best[1] = np.where(better, elo, best[1])
+        best[2] = np.where(better, ehi, best[2])
+    a, elo, ehi = best
+    return a, c, r, elo, ehi
+
+
+def _affine_tm(W: Array, b: Array, z: TM) -> TM:
+    """``W z + b`` for a TM vector ``z`` (exact up to rounding, which goes into the remainder)."""
+    n_in = W.shape[1]
+    absW = np.abs(W)
+    c = W @ z.c
+    c[:, 0] += b
+    rm = z.rem.mid
+    rr = np.maximum(z.rem.hi - rm, rm - z.rem.lo)
+    cm = W @ rm + b * 0.0
+    cr = absW @ rr
+    g = (n_in + 3) * EPS * 1.01
+    err = g * (absW @ np.abs(z.c)).sum(axis=-1) + 2 * EPS * np.abs(c[:, 0])  # coefficient rounding, |monomial| <= 1
+    err = err + g * (absW @ np.abs(rm) + cr) + EPS * np.abs(cm)
+    return TM(z.space, c, Interval._raw(cm - cr - err, cm + cr + err))
+
+
+def _select(z: TM, idx: Array) -> TM:
+    return TM(z.space, z.c[idx], Interval._raw(z.rem.lo[idx], z.rem.hi[idx]))
+
+
+@dataclass(frozen=True)
+class LayerwiseAbstraction(NetworkAbstraction):
+    """Layer-by-layer Taylor-model abstraction (module docstring).
+
+    degree: degree of each activation's polynomial (capped at the model's order).
+    grid: samples of the 1-D error bound.
+    """
+
+    degree: int = 3
+    grid: int = 513
+
+    def __post_init__(self):
+        if self.degree < 1 or self.grid < 3:
+            raise ValueError("the activation degree must be >= 1 and the grid >= 3 points")
+
+    def activation(self, act: str, y: TM) -> TM:
+        """``act(y)`` for a TM vector ``y`` (one neuron per entry)."""
+        if act == "linear":
+            return y
+        sp = y.space
+        rng = y.range()
+        lo, hi = rng.lo, rng.hi
+        W = y.shape[0]
+        c_out = np.zeros((W, sp.M))
+        rlo, rhi = np.zeros(W), np.zeros(W)
+        if act == "relu":
+            on = lo >= 0
+            c_out[on] = y.c[on]
+            rlo[on], rhi[on] = y.rem.lo[on], y.rem.hi[on]
+            todo = np.flatnonzero((lo < 0) & (hi > 0))  # hi <= 0: identically zero
+        else:
+            todo = np.arange(W)
+        if todo.size:
+            d = max(1, min(self.degree, sp.order))
+            a, c, r, elo, ehi = activation_polynomial(act, lo[todo], hi[todo], d, self.grid)
+            ys = _select(y, todo)
+            s = (ys - c) * (1.0 / r)
+            acc = sp.constant(a[:, d])
+            for k in range(d - 1, -1, -1):
+                acc = acc * s + a[:, k]
+            c_out[todo] = acc.c
+            rem = acc.rem + Interval._raw(elo, ehi)
+            rlo[todo], rhi[todo] = rem.lo, rem.hi
+        return TM(sp, c_out, Interval._raw(rlo, rhi))
+
+    def abstract(self, controller, x: TM) -> TM:
+        layers = getattr(controller, "layers", None)
+        if layers is None:  # not a network: the global abstraction
+            return BernsteinAbstraction().abstract(controller, x)
+        z = x
+        for W, b, act in layers:
+            z = self.activation(act, _affine_tm(W, b, z))
+        return z
+
+
+@dataclass(frozen=True)
+class BernsteinAbstraction(NetworkAbstraction):
+    """The global Bernstein abstraction on the box enclosing ``x`` (:mod:`engine.bernstein`)."""
+
+    degree: int | tuple[int, ...] = 2
+    grid: int = 32
+
+    def abstract(self, controller, x: TM) -> TM:
+        from .bernstein import bernstein_approx
+
+        box = x.range()
+        approx = bernstein_approx(controller, box.lo, box.hi, self.degree, self.grid)
+        u = approx.compose(x)
+        return TM(u.space, u.c, u.rem + Interval(-approx.eps, approx.eps))
+
+
+ABSTRACTIONS = ("layerwise", "bernstein")
+
+
+def network_abstraction(spec, bernstein_degree=2, bernstein_grid=32, activation_degree=3) -> NetworkAbstraction:
+    """The abstraction named by ``spec`` (``"layerwise"`` | ``"bernstein"``), or ``spec`` itself if it has ``abstract``."""
+    if spec == "layerwise":
+        return LayerwiseAbstraction(degree=activation_degree)
+    if spec == "bernstein":
+        return BernsteinAbstraction(bernstein_degree, bernstein_grid)
+    if callable(getattr(spec, "abstract", None)):
+        return spec
+    raise ValueError(f"unknown network abstraction {spec!r} (known: {', '.join(ABSTRACTIONS)}, or an object with abstract())")
