@@ -29,6 +29,8 @@ class Scene:
     """Everything ``vitl`` needs to learn and verify one benchmark.
 
     ``learn_defaults`` maps a metric name to the scene's tuned :class:`LearnOptions`.
+    ``controller``, when set, is the scene's shipped controller: what ``vitl verify``
+    checks when it is given none.
     """
 
     name: str
@@ -40,6 +42,7 @@ class Scene:
     partition_options: PartitionOptions = PartitionOptions()
     description: str = ""
     default_metric: str = "geometric"
+    controller: object | None = None
 
     def __post_init__(self):
         if self.template.n != self.problem.system.n:

@@ -21,7 +21,7 @@ from .system import AffineForm, System
 
 Array = NDArray[np.float64]
 
-__all__ = ["Trajectories", "SimulationResult", "rollout", "simulate", "check_trajectories", "first_entry"]
+__all__ = ["Trajectories", "SimulationResult", "rollout", "simulate", "check_trajectories", "first_entry", "goal_miss"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,15 +142,46 @@ def first_entry(problem: ReachAvoidProblem, controller, x0s: ArrayLike, periods:
     return x0s[i], float(traj.times[np.argmax(inside[i])])
 
 
+def goal_miss(problem: ReachAvoidProblem, controller, x0s: ArrayLike, method: str = "auto"):
+    """The run from ``x0s`` farthest outside the goal at every instant of ``problem.goal_steps()``, or None.
+
+    Dense rollouts (40 states a period, tight tolerances); a run counts when, at
+    every allowed sampling instant, it is outside the goal by more than 1e-9 of the
+    state's scale (so integration error cannot fake it).  Returns ``(x0, t, x_t)``
+    with ``t`` the allowed instant where the run is nearest the goal.
+    """
+    x0s = np.array(x0s, dtype=float, ndmin=2)
+    steps = list(problem.goal_steps())
+    traj = rollout(problem.system, controller, x0s, steps[-1], substeps=40, method=method, rtol=1e-11, atol=1e-12)
+    A, b = problem.goal.halfspaces()
+    at = traj.samples[:, steps]  # (N, S, n)
+    depth = (at @ A.T - b).max(axis=2)  # > 0: outside
+    margin = 1e-9 * (1.0 + np.abs(at).max(axis=2))
+    finite = np.all(np.isfinite(at), axis=(1, 2))
+    miss = np.all(depth > margin, axis=1) & finite
+    if not miss.any():
+        return None
+    score = np.where(miss, depth.min(axis=1), -np.inf)
+    i = int(np.argmax(score))
+    j = int(np.argmin(depth[i]))
+    return x0s[i], float(steps[j] * problem.system.period), at[i, j]
+
+
 def check_trajectories(problem: ReachAvoidProblem, traj: Trajectories) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Per run: (never in the unsafe set at any recorded time, in the goal at some recorded time).
 
+    Without an unsafe set every finite run is safe.  A goal restricted to sampling
+    instants (``problem.goal_at`` other than ``"any-step"``) is checked at those.
     A run whose states overflow (a diverging closed loop) counts as neither: nothing
     can be said of it after that.
     """
     finite = np.all(np.isfinite(traj.states), axis=(1, 2))
-    safe = ~np.any(problem.unsafe.contains_points(traj.states), axis=1) & finite
-    goal = np.any(problem.goal.contains_points(traj.states), axis=1) & finite
+    safe = finite if problem.unsafe is None else ~np.any(problem.unsafe.contains_points(traj.states), axis=1) & finite
+    if problem.goal_at == "any-step":
+        goal = np.any(problem.goal.contains_points(traj.states), axis=1) & finite
+    else:
+        steps = [k for k in problem.goal_steps() if k < traj.samples.shape[1]]
+        goal = np.any(problem.goal.contains_points(traj.samples[:, steps]), axis=1) & finite
     return safe, goal
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 
 from engine.scene import Scene, SceneError, load_scene_file
+from scenes.reachnn import CASES as REACHNN_CASES
 
 REGISTRY: dict[str, str] = {
     "acc": "scenes.acc",
@@ -16,7 +17,8 @@ REGISTRY: dict[str, str] = {
     "oscillator": "scenes.oscillator",
     "reachnn1": "scenes.reachnn1",
 }
-"""Scene name -> module defining ``make_scene()``."""
+REGISTRY.update({f"reachnn-{case}": f"scenes.reachnn:{case}" for case in REACHNN_CASES})
+"""Scene name -> module defining ``make_scene()`` (``module:arg``: ``make_scene(arg)``, one per generated case)."""
 
 __all__ = ["REGISTRY", "get_scene", "list_scenes"]
 
@@ -27,7 +29,9 @@ def get_scene(name: str) -> Scene:
         return load_scene_file(name)
     if name not in REGISTRY:
         raise SceneError(f"unknown scene {name!r} (known: {', '.join(sorted(REGISTRY))}; or give a path to a .py file)")
-    return importlib.import_module(REGISTRY[name]).make_scene()
+    module, _, arg = REGISTRY[name].partition(":")
+    make = importlib.import_module(module).make_scene
+    return make(arg) if arg else make()
 
 
 def list_scenes() -> list[Scene]:

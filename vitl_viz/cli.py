@@ -55,12 +55,14 @@ def _parse_theta(text: str, size: int) -> np.ndarray:
 def _controller(args, scene):
     from engine.controllers import ControllerError, load_controller
 
+    if args.theta is None and args.controller is None and getattr(scene, "controller", None) is not None:
+        return scene.controller  # the scene's shipped controller
     if (args.theta is None) == (args.controller is None):
         raise BadInput("give exactly one of --theta a,b,... or --controller FILE.json")
     try:
         if args.theta is not None:
             return scene.template.build(_parse_theta(args.theta, scene.template.size))
-        ctrl = load_controller(args.controller)
+        ctrl = _load_controller_file(args.controller, load_controller)
     except ControllerError as exc:
         raise BadInput(str(exc)) from exc
     if ctrl.n != scene.problem.system.n or ctrl.m != scene.problem.system.m:
@@ -69,6 +71,23 @@ def _controller(args, scene):
             f"{scene.problem.system.n} states and {scene.problem.system.m} inputs"
         )
     return ctrl
+
+
+def _load_controller_file(path: str, load_json):
+    """A controller file: the format registry's reader when there is one, else POLAR text (sniffed) or JSON."""
+    import engine.formats as formats
+
+    read = getattr(formats, "read_controller", None)
+    if read is not None:
+        return read(path)
+    from engine.formats.polar import FORMAT
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError:
+        head = b""  # the JSON reader says why
+    return FORMAT.read(path) if FORMAT.sniff(head) else load_json(path)
 
 
 def _problem(args, scene):
@@ -105,12 +124,37 @@ def cmd_verify(args) -> int:
     problem = _problem(args, scene)
     from engine.reach import verify
 
+    import time
+
+    t0 = time.perf_counter()
     fp = verify(problem, ctrl, scene.verify_options)
+    elapsed = time.perf_counter() - t0
     if args.json:
-        print(json.dumps(fp.to_json()))
+        print(json.dumps({**fp.to_json(), "proved": fp.proved, "violated": fp.violated, "time_s": elapsed}))
     else:
         print(f"{fp.verdict}: {fp.reason}")
     return EXIT_OK if fp.proved else EXIT_NOT_PROVED
+
+
+def cmd_bench(args) -> int:
+    from vitl_viz.bench import markdown_table, run_reachnn, select_cases, write_tables
+
+    try:
+        cases = select_cases(args.only)
+    except ValueError as exc:
+        raise BadInput(str(exc)) from exc
+    out = None
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise BadInput(f"--out {out} exists and is not a folder")
+    rows = run_reachnn(cases, progress=sys.stderr)
+    print(markdown_table(rows))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_tables(rows, out)
+        print(f"wrote {out / 'reachnn.md'} and {out / 'reachnn.csv'}", file=sys.stderr)
+    return EXIT_OK
 
 
 def cmd_simulate(args) -> int:
@@ -347,6 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--ddpg-episodes", type=int, default=None, help="DDPG episode budget (default: its own)")
     sp.add_argument("--simulations", type=int, default=500, help="simulations per run for the rates (default 500)")
     sp.set_defaults(func=cmd_experiment)
+
+    sp = sub.add_parser("bench", help="benchmark tables: `vitl bench reachnn` (verdicts, times, final boxes, POLAR-Express beside)")
+    sp.add_argument("suite", choices=["reachnn"])
+    sp.add_argument("--only", help="comma-separated cases or prefixes, e.g. b1,b6-relu (default: all 24)")
+    sp.add_argument("--out", help="write reachnn.md and reachnn.csv into this folder")
+    sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (nonlinear plants: linearised at the goal)")
     sp.add_argument("scene")

@@ -1,8 +1,9 @@
 """Reachability front door: ``verify(problem, controller)`` picks the verifier.
 
 Affine plant with an affine controller: the exact affine verifier
-(:mod:`engine.reach.linear`); anything else, or :class:`TaylorReachOptions` asked
-for explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).
+(:mod:`engine.reach.linear`); anything else, a problem without an unsafe set or
+with a goal restricted in time, or :class:`TaylorReachOptions` asked for
+explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).
 
 Both take the controller of each period from ``controller.at(k)``: a switched
 controller (:class:`engine.controllers.SwitchedController`) gets one flowpipe over
@@ -13,7 +14,7 @@ for all of it.  It is affine, and goes to the exact verifier, only when both par
 from __future__ import annotations
 
 from .linear import AffineReachOptions, reach_affine
-from .result import REACH_AVOID, UNKNOWN, UNSAFE, VERDICTS, Flowpipe
+from .result import REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe
 from .taylor import TaylorReachOptions, reach_taylor
 
 __all__ = [
@@ -22,6 +23,8 @@ __all__ = [
     "TaylorReachOptions",
     "Flowpipe",
     "REACH_AVOID",
+    "REACHED",
+    "VIOLATED",
     "UNSAFE",
     "UNKNOWN",
     "VERDICTS",
@@ -40,6 +43,8 @@ def verify(problem, controller, options: AffineReachOptions | TaylorReachOptions
         )
     if isinstance(options, TaylorReachOptions):
         return reach_taylor(problem, controller, options)
+    if problem.unsafe is None or problem.goal_at != "any-step":  # other property kinds: Taylor models
+        return reach_taylor(problem, controller, TaylorReachOptions())
     if problem.system.affine is not None and getattr(controller, "is_affine", False):
         return reach_affine(problem, controller, options or AffineReachOptions())
     return reach_taylor(problem, controller, TaylorReachOptions())

@@ -14,9 +14,25 @@ Array = NDArray[np.float64]
 REACH_AVOID = "reach-avoid"
 UNSAFE = "unsafe"
 UNKNOWN = "unknown"
-VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN)
+# problems without an unsafe set (a goal only): proved / a confirmed counterexample
+REACHED = "reached"
+VIOLATED = "violated"
+VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN, REACHED, VIOLATED)
+PROVED_VERDICTS = (REACH_AVOID, REACHED)
+VIOLATED_VERDICTS = (UNSAFE, VIOLATED)
 
-__all__ = ["Flowpipe", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS", "decide", "poly_images"]
+__all__ = [
+    "Flowpipe",
+    "REACH_AVOID",
+    "UNSAFE",
+    "UNKNOWN",
+    "REACHED",
+    "VIOLATED",
+    "VERDICTS",
+    "decide",
+    "decide_problem",
+    "poly_images",
+]
 
 
 def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, find_counterexample, stop_reason: str = ""):
@@ -47,6 +63,36 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
     if computed < horizon:
         return UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {horizon}", None
     return UNKNOWN, f"safe over {horizon} periods, but no time-point set lies inside the goal", None
+
+
+def decide_problem(problem, computed: int, unsafe_step, goal_step, find_counterexample, find_goal_counterexample, stop_reason: str = ""):
+    """:func:`decide` for any property kind of ``problem`` (:class:`engine.problem.ReachAvoidProblem`).
+
+    Reach-avoid problems: :func:`decide`, verdict words as before.  Problems without
+    an unsafe set: ``reached`` when every state is in the goal at an allowed instant
+    (``goal_step``), else ``violated`` when ``find_goal_counterexample()`` returns a
+    simulated run ``(x0, t, x_t)`` that is outside the goal at every allowed instant,
+    else ``unknown``.
+    """
+    period, H = problem.system.period, problem.horizon
+    if problem.unsafe is not None:
+        return decide(period, H, computed, unsafe_step, goal_step, find_counterexample, stop_reason)
+    steps = problem.goal_steps()
+    when = "after the last period" if (steps.start == steps.stop - 1 == H) else f"at step {goal_step}"
+    if goal_step is not None and computed == H:
+        return REACHED, (
+            f"proved: every state is in the goal {when} (step {goal_step}, t = {goal_step * period:.4g})"
+        ), None
+    found = find_goal_counterexample() if find_goal_counterexample is not None else None
+    if found is not None:
+        x0, t, xt = found
+        return VIOLATED, (
+            f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
+            f"is outside the goal at t = {t:.4g} (x = {np.array2string(np.asarray(xt), precision=6)})"
+        ), np.asarray(x0)
+    if computed < H:
+        return UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {H}", None
+    return UNKNOWN, "no time-point set at an allowed instant lies inside the goal; no counterexample found", None
 
 
 def poly_images(points: Array, x0_center: Array, x0_radius: Array, poly: Array, exps: Array, reframes: dict) -> Array:
@@ -115,7 +161,13 @@ class Flowpipe:
 
     @property
     def proved(self) -> bool:
-        return self.verdict == REACH_AVOID
+        """The property is proved (``reach-avoid``, or ``reached`` for a goal-only problem)."""
+        return self.verdict in PROVED_VERDICTS
+
+    @property
+    def violated(self) -> bool:
+        """A simulated counterexample confirms the property fails (``unsafe`` or ``violated``)."""
+        return self.verdict in VIOLATED_VERDICTS
 
     def safe_over(self, horizon: int) -> bool:
         """Proved safe for ``horizon`` periods: all of them enclosed, none meeting X_u."""

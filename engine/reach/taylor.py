@@ -25,6 +25,7 @@ the rest; both are enclosures, so the check may use either.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +37,8 @@ from ..abstraction import ABSTRACTIONS, network_abstraction
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
-from ..simulate import first_entry
-from .result import Flowpipe, decide, poly_images
+from ..simulate import first_entry, goal_miss
+from .result import Flowpipe, decide_problem, poly_images
 
 Array = NDArray[np.float64]
 
@@ -217,6 +218,7 @@ def _reframe(x: TM, tol: float):
 
 def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> Flowpipe:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
+    t_start = time.perf_counter()
     system = problem.system
     n, H, S, K = system.n, problem.horizon, options.substeps, options.order
     h = system.period / S
@@ -267,24 +269,32 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
     Hc = len(interval_sets)
-    meets = np.array([intersects(s, problem.unsafe) for s in interval_sets], dtype=bool)
+    if problem.unsafe is None:
+        meets = np.zeros(Hc, dtype=bool)
+    else:
+        meets = np.array([intersects(s, problem.unsafe) for s in interval_sets], dtype=bool)
     unsafe_step = int(np.argmax(meets)) if meets.any() else None
     # the enclosures' vertices are float sums: keep a relative margin to the goal's faces
     goal_step = next(
-        (k for k, s in enumerate(point_sets) if contains(problem.goal, s, margin=1e-10 * (1 + np.abs(s.points).max()))),
+        (
+            k
+            for k in problem.goal_steps()
+            if k < len(point_sets)
+            and contains(problem.goal, point_sets[k], margin=1e-10 * (1 + np.abs(point_sets[k].points).max()))
+        ),
         None,
     )
     # polynomial of each time-point model in its own frame; at a reframe the model
     # *before* it maps the previous frame's xi to the state, which the new frame takes over
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
     frames = {k: (v[0], v[1]) for k, v in reframes.items()}
-    verdict, reason, cex = decide(
-        system.period,
-        H,
+    verdict, reason, cex = decide_problem(
+        problem,
         Hc,
         unsafe_step,
         goal_step,
         lambda: _counterexample(problem, controller, x0, sp, coeffs, frames, unsafe_step) if options.counterexample else None,
+        (lambda: _goal_counterexample(problem, controller, x0, sp, coeffs, frames)) if options.counterexample else None,
         reason,
     )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
@@ -303,7 +313,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         poly_exps=sp.exps,
         x0_center=x0.center,
         x0_radius=x0.radius,
-        info={"order": K, "substeps": S, "reframes": frames},
+        info={"order": K, "substeps": S, "reframes": frames, "time_s": time.perf_counter() - t_start},
     )
 
 
@@ -318,3 +328,19 @@ def _counterexample(problem, controller, x0: Box, sp, coeffs: Array, reframes: d
         depth = (images[k] @ A.T - b).max(axis=1)
         cands.append(samples[np.argsort(depth)[:4]])
     return first_entry(problem, controller, np.vstack(cands), min(problem.horizon, unsafe_step + 2), method="scipy")
+
+
+def _goal_counterexample(problem, controller, x0: Box, sp, coeffs: Array, reframes: dict):
+    """A run outside the goal at every allowed instant: corners, centre, samples, the worst by the flowpipe's map first."""
+    samples = x0.sample(1024, seed=7)
+    first = [x0.vertices(), x0.center[None]]
+    steps = [k for k in problem.goal_steps() if k < len(coeffs)]
+    if steps:  # the samples whose polynomial images stay farthest outside the goal
+        images = poly_images(samples, x0.center, x0.radius, coeffs, sp.exps, reframes)
+        A, b = problem.goal.halfspaces()
+        out = np.min([(images[k] @ A.T - b).max(axis=1) for k in steps], axis=0)
+        order = np.argsort(-out)
+        first.append(samples[order[:62]])
+        samples = samples[order[62:]]
+    found = goal_miss(problem, controller, np.vstack(first))
+    return found if found is not None else goal_miss(problem, controller, samples)
