@@ -121,3 +121,21 @@ def test_acc_json_gains_the_new_keys(capsys):
     assert main(["verify", "acc", "--theta", "0.868,-3.035", "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert obj["verdict"] == "reach-avoid" and obj["proved"] is True and obj["violated"] is False and obj["time_s"] > 0
+
+
+def test_bench_reachnn_table(capsys, tmp_path):
+    import csv
+
+    from vitl_viz.cli import main
+
+    out = tmp_path / "bench"
+    assert main(["bench", "reachnn", "--only", "b2-relu,b4", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "| b2-relu | reached |" in cap.out and "| b4-sigmoid | violated |" in cap.out and "**sum**" in cap.out
+    assert "5/5 done" in cap.err and "reachnn-b4-tanh ..." in cap.err
+    rows = list(csv.DictReader(open(out / "reachnn.csv")))
+    assert [r["case"] for r in rows] == ["b2-relu", "b4-relu", "b4-sigmoid", "b4-tanh", "b4-relu_tanh"]
+    assert rows[0]["polar_time_s"] == "0.15" and float(rows[0]["time_s"]) > 0 and 0 < float(rows[0]["width_x0"]) < 0.4
+    assert (out / "reachnn.md").read_text().startswith("| case |")
+    assert main(["bench", "reachnn", "--only", "b9"]) == 2
+    assert "no ReachNN case matches 'b9'" in capsys.readouterr().err

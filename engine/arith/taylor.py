@@ -77,7 +77,16 @@ class TMSpace:
         S = np.zeros((len(target), self.M))
         S[np.arange(len(target)), target] = 1.0
         self.scatter = S
+        import scipy.sparse
+
+        self.scatter_t = scipy.sparse.csr_matrix(S.T)  # (M, kept pairs): the same sums, sparse
         self.terms_per_coeff = int(np.bincount(target, minlength=self.M).max())
+        # truncated products by degree class: the monomials are sorted by degree, so
+        # sum_{deg i + deg j > order} |a_i| mag_i |b_j| mag_j = sum_{d + e > order} A_d B_e
+        # with A_d the sum of |a_i| mag_i over the monomials of degree d
+        self.deg_starts = np.concatenate([[0], np.flatnonzero(np.diff(deg)) + 1])
+        dd = np.arange(order + 1)
+        self.trunc_mask = (dd[:, None] + dd[None, :] > order).astype(float)
         # Linear monomials of each xi.
         self.linear = np.array([self.index[tuple(np.eye(nv, dtype=int)[v])] for v in range(n_xi)], dtype=int)
         if h is not None:
@@ -243,9 +252,16 @@ class TM:
             return TM(sp, c, self.rem * k + _sym(err))
         a, b = self.c, other.c
         prod = a[..., sp.pI] * b[..., sp.pJ]
-        c = prod @ sp.scatter
-        trunc = _sum_abs(a[..., sp.tI] * b[..., sp.tJ] * sp.t_mag) if sp.tI.size else np.zeros(c.shape[:-1])
-        err = (sp.terms_per_coeff + 2) * EPS * _sum_abs(prod) * 1.01 + trunc * (1 + 4 * EPS)
+        lead = prod.shape[:-1]
+        c = np.asarray(sp.scatter_t @ prod.reshape(-1, prod.shape[-1]).T).T.reshape(lead + (sp.M,))
+        if sp.tI.size:
+            A = np.add.reduceat(np.abs(a) * sp.mono_mag, sp.deg_starts, axis=-1)
+            B = np.add.reduceat(np.abs(b) * sp.mono_mag, sp.deg_starts, axis=-1)
+            A, B = np.broadcast_arrays(A, B)
+            trunc = np.einsum("...d,de,...e->...", A, sp.trunc_mask, B)
+        else:
+            trunc = np.zeros(lead)
+        err = (sp.terms_per_coeff + 2) * EPS * _sum_abs(prod) * 1.01 + trunc * (1 + 4 * (sp.M + 2) * EPS)
         ra, rb = self.poly_range(), other.poly_range()
         rem = ra * other.rem + self.rem * rb + self.rem * other.rem + _sym(err)
         return TM(sp, c, rem)
