@@ -289,3 +289,29 @@ def test_reachnn1_layerwise_proves_and_encloses():
     assert sc.verify_options.network_abstraction == "layerwise"
     assert fp.proved, fp.reason
     _assert_enclosed(sc.problem, fp, ctrl, _starts(sc.problem.x0, 600, seed=6))
+
+
+def test_cell_enclosures_contain_the_polynomial_image():
+    """The subdivided box and polygon of a strongly nonlinear model contain its image, and are tighter."""
+    from engine.reach.taylor import _enclosure, _subdivided_box
+
+    rng = np.random.default_rng(4)
+    for with_time in (False, True):
+        sp = space(2, 4, 0.2 if with_time else None)
+        v = sp.variables()
+        x = v * np.array([0.3, 0.2]) + np.array([0.5, -0.1])
+        x = x + (v[0] * v[1]) * 0.2 + (v[0] * v[0] * v[0]) * 0.1
+        if with_time:
+            x = x + sp.time() * np.array([1.0, -2.0]) + (sp.time() * v[0]) * 0.5
+        x = TM(sp, x.c, x.rem + Interval(np.full(2, -1e-4), np.full(2, 2e-4)))
+        z = rng.uniform(-1, 1, (20000, sp.n_vars))
+        if with_time:
+            z[:, -1] = rng.uniform(0, 0.2, 20000)
+        img = x.eval_poly(z) + x.rem.lo + rng.uniform(0, 1, (20000, 2)) * (x.rem.hi - x.rem.lo)
+        lo, hi = _subdivided_box(x, with_time, 4)
+        assert np.all(img >= lo) and np.all(img <= hi)
+        r = x.range()
+        assert np.all(hi - lo <= r.hi - r.lo + 1e-12) and np.any(hi - lo < r.hi - r.lo - 1e-2)
+        poly = _enclosure(x, with_time, cells=4)
+        assert poly.contains_points(img, tol=1e-12).all()
+        assert poly.volume < _enclosure(x, with_time, cells=1).volume

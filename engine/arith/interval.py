@@ -94,7 +94,7 @@ class Interval:
         return Interval(np.minimum(self.lo, other.lo), np.maximum(self.hi, other.hi))
 
     def __getitem__(self, idx) -> "Interval":
-        return Interval(self.lo[idx], self.hi[idx])
+        return Interval._raw(self.lo[idx], self.hi[idx])
 
     def __repr__(self) -> str:
         return f"Interval({self.lo.tolist()}, {self.hi.tolist()})"

@@ -41,6 +41,7 @@ from ..simulate import first_entry, goal_miss
 from .result import Flowpipe, decide_problem, poly_images
 
 Array = NDArray[np.float64]
+EPS = np.finfo(float).eps
 
 __all__ = ["TaylorReachOptions", "reach_taylor"]
 
@@ -66,6 +67,8 @@ class TaylorReachOptions:
         fraction of the linear extent, replace the model by an enclosing
         parallelotope aligned with its linear part (zero remainder).  This stops the
         wrapping effect of interval remainders over long horizons; ``None`` never.
+    enclosure_cells: the sets are bounded cell by cell, this many cells per axis of
+        the model's domain (at most 64 cells in all; 1: one parallelotope and box).
     """
 
     order: int = 4
@@ -79,6 +82,7 @@ class TaylorReachOptions:
     counterexample: bool = True
     blowup: float = 1e3
     reinit: float | None = 1e-3
+    enclosure_cells: int = 1
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
@@ -150,8 +154,104 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
 
 
-def _enclosure(t: TM, with_time: bool) -> Polytope:
-    """Polytope enclosure of a TM vector: parallelotope of its linear part ⊕ box, clipped by its range."""
+def _shift_matrix(order: int, c: Array, r: Array) -> Array:
+    """S[cell, j, k]: the coefficient of eta^k in (c + r eta)^j (binomial), per cell."""
+    from math import comb
+
+    j = np.arange(order + 1)
+    S = np.zeros((len(c), order + 1, order + 1))
+    for jj in j:
+        for kk in range(jj + 1):
+            S[:, jj, kk] = comb(jj, kk) * c ** (jj - kk) * r**kk
+    return S
+
+
+def _cell_models(t: TM, with_time: bool, k: int):
+    """The polynomial of ``t`` re-expanded on each of ``k^vars`` cells of its domain.
+
+    A cell is ``z_v = c_v + r_v eta_v`` with ``eta in [-1, 1]^vars`` (xi: ``[-1, 1]``
+    cut in ``k``; tau: ``[0, h]`` cut in ``k``).  The coefficients in ``eta`` come
+    from one binomial shift per variable on the dense coefficient tensor.  Returns
+    ``(const (C, n), lin (C, n, vars), rest_lo, rest_hi (C, n))``, where ``rest`` bounds
+    the terms of degree >= 2 over ``eta in [-1, 1]^vars`` plus the rounding of the
+    shift (bounded by ``gamma`` times the same shift applied to ``|coefficients|``);
+    the model's remainder is not included.
+    """
+    sp = t.space
+    nv, K, n = sp.n_vars, sp.order, t.shape[0]
+    dense = np.zeros((n,) + (K + 1,) * nv)
+    dense[(slice(None),) + tuple(sp.exps.T)] = t.c
+    absd = np.abs(dense)
+    cells = np.stack(np.meshgrid(*[np.arange(k)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
+    C = len(cells)
+    q = np.broadcast_to(dense, (C,) + dense.shape).copy()
+    qa = np.broadcast_to(absd, (C,) + dense.shape).copy()
+    for v in range(nv):
+        if with_time and v == nv - 1:
+            c = sp.h * (2 * cells[:, v] + 1) / (2 * k)
+            r = np.full(C, sp.h / (2 * k))
+        else:
+            c = -1.0 + (2 * cells[:, v] + 1) / k
+            r = np.full(C, 1.0 / k)
+        S = _shift_matrix(K, c, r)
+        ax = 2 + v  # (cell, out, var0, var1, ...)
+        q = _apply_shift(q, S, ax)
+        qa = _apply_shift(qa, np.abs(S), ax)
+    flat = q.reshape(C, n, -1)
+    flat_abs = qa.reshape(C, n, -1)
+    exps = np.stack(np.meshgrid(*[np.arange(K + 1)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
+    deg = exps.sum(axis=1)
+    const = flat[:, :, 0]
+    lin_idx = [int(np.ravel_multi_index(tuple(np.eye(nv, dtype=int)[v]), (K + 1,) * nv)) for v in range(nv)]
+    lin = flat[:, :, lin_idx]
+    high = deg >= 2
+    even = np.all(exps % 2 == 0, axis=1)
+    mlo = np.where(even, 0.0, -1.0)[high]
+    qh = flat[:, :, high]
+    rest_lo = np.minimum(qh * mlo, qh).sum(axis=-1)
+    rest_hi = np.maximum(qh * mlo, qh).sum(axis=-1)
+    err = (nv * (K + 2) + 4) * EPS * flat_abs.sum(axis=-1) * 1.01
+    return const, lin, rest_lo - err, rest_hi + err
+
+
+def _apply_shift(q: Array, S: Array, ax: int) -> Array:
+    """Contract axis ``ax`` of ``q`` (cell first) with the per-cell shift ``S[cell, j, k]`` (j -> k)."""
+    qm = np.moveaxis(q, ax, -1)  # (C, ..., j)
+    out = np.einsum("c...j,cjk->c...k", qm, S)
+    return np.moveaxis(out, -1, ax)
+
+
+def _subdivided_box(t: TM, with_time: bool, k: int):
+    """A box enclosing ``t`` over its domain: the hull of the per-cell interval bounds (tighter than ``t.range()``)."""
+    const, lin, rlo, rhi = _cell_models(t, with_time, k)
+    g = np.abs(lin).sum(axis=-1)
+    lo = (const - g + rlo).min(axis=0) + t.rem.lo
+    hi = (const + g + rhi).max(axis=0) + t.rem.hi
+    slack = 4 * EPS * (np.abs(lo) + np.abs(hi))
+    return lo - slack, hi + slack
+
+
+def _subdivided_points(t: TM, with_time: bool, k: int) -> Array:
+    """Points whose convex hull encloses ``t``: per cell, the corners of its parallelotope plus the box of the rest."""
+    const, lin, rlo, rhi = _cell_models(t, with_time, k)
+    C, n, nv = lin.shape
+    signs = cube_corners(nv)
+    box = np.where(cube_corners(n)[None, :, :] > 0, (rhi + t.rem.hi)[:, None, :], (rlo + t.rem.lo)[:, None, :])  # (C, 2^n, n)
+    par = const[:, None, :] + np.einsum("sv,cnv->csn", signs, lin)  # (C, 2^nv, n)
+    pts = (par[:, :, None, :] + box[:, None, :, :]).reshape(-1, n)
+    mag = np.abs(pts).max(axis=0)
+    return pts, 8 * EPS * (mag + 1.0)
+
+
+def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
+    """Polytope enclosure of a TM vector: parallelotope of its linear part ⊕ box, clipped by its range.
+
+    ``cells > 1``: the domain is cut into ``k^vars`` cells (``k <= cells``, at most 64
+    cells) and the model re-expanded on each (:func:`_cell_models`); the box is then
+    the hull of the cells' interval bounds, and in 2-D the polygon the hull of the
+    cells' parallelotope-plus-box corners.  Both are enclosures, tighter where the
+    model's nonlinear terms are large (the single parallelotope bounds them by a box).
+    """
     sp = t.space
     n = t.shape[0]
     lin_idx = list(sp.linear) + ([sp.index[tuple(np.eye(sp.n_vars, dtype=int)[-1])]] if with_time else [])
@@ -165,16 +265,26 @@ def _enclosure(t: TM, with_time: bool) -> Polytope:
     pts = centre + signs @ G.T
     pts = (pts[:, None, :] + box_pts[None, :, :]).reshape(-1, n)
     rng = t.range()
+    lo, hi = rng.lo, rng.hi
+    k = 1
+    if cells > 1:
+        k = max(1, min(cells, int(np.floor(64 ** (1.0 / sp.n_vars) + 1e-9))))
+    if k > 1:
+        slo, shi = _subdivided_box(t, with_time, k)
+        lo, hi = np.maximum(lo, slo), np.minimum(hi, shi)
+        if n == 2:
+            pts, slack = _subdivided_points(t, with_time, k)
+            pts = (pts[:, None, :] + np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * slack).reshape(-1, 2)
     if n == 2:
         from ..geometry import clip_polygons, hull_polygons
 
-        clipped = clip_polygons(hull_polygons([pts]), (rng.lo, rng.hi))[0]
+        clipped = clip_polygons(hull_polygons([pts]), (lo, hi))[0]
         if len(clipped) >= 3 and Polytope(clipped).volume > 0:
             return Polytope(clipped)
-        return Box(rng.lo, rng.hi).to_polytope()
+        return Box(lo, hi).to_polytope()
     # n-D: keep the parallelotope points, each clipped into the box (still an enclosure:
     # the clipped hull contains the intersection)
-    return Polytope(np.clip(pts, rng.lo, rng.hi))
+    return Polytope(np.clip(pts, lo, hi))
 
 
 def _reframe(x: TM, tol: float):
@@ -250,7 +360,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                 q = _picard(f, X0, U, K + 1)
                 J = _validate(f, X0, U, q, options)
                 flow = TM(spt, q.c, J)
-                period_sets.append(_enclosure(flow, with_time=True))
+                period_sets.append(_enclosure(flow, with_time=True, cells=options.enclosure_cells))
                 xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp)
             x = xs
             if options.reinit is not None:
@@ -265,7 +375,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             pts = np.concatenate([s.points for s in period_sets])
             interval_sets.append(Polytope(pts) if S > 1 else period_sets[0])
             point_tms.append(x)
-            point_sets.append(_enclosure(x, with_time=False))
+            point_sets.append(_enclosure(x, with_time=False, cells=options.enclosure_cells))
     except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
     Hc = len(interval_sets)
