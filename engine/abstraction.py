@@ -146,7 +146,7 @@ def _sampled_bound(f, kind: str, a: Array, c: Array, r: Array, grid: int) -> tup
     return lo_cell.min(axis=1) - slack, hi_cell.max(axis=1) + slack
 
 
-def activation_polynomial(kind: str, lo: Array, hi: Array, degree: int, grid: int = 513):
+def activation_polynomial(kind: str, lo: Array, hi: Array, degree: int, grid: int = 257):
     """Per neuron: ``(a, c, r, e_lo, e_hi)`` with ``sigma(y) - sum_k a_k ((y - c) / r)^k in [e_lo, e_hi]`` on ``[lo, hi]``.
 
     ``a`` has shape (W, degree + 1); the candidate with the narrowest remainder
@@ -227,7 +227,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
     """
 
     degree: int = 3
-    grid: int = 513
+    grid: int = 257
 
     def __post_init__(self):
         if self.degree < 1 or self.grid < 3:
