@@ -14,8 +14,10 @@ after the last period; there is no unsafe set (``goal_at="last-step"``,
     #5  x0' = x2^3 - x1,  x1' = x2,  x2' = u
     #6  TORA: x0' = x1,  x1' = -x0 + 0.1 sin(x2),  x2' = x3,  x3' = u
 
-Verifier settings per benchmark start from POLAR's (Taylor order, Bernstein order
-= our activation degree, integration step = period / substeps).
+Verifier settings per benchmark (Taylor order, sub-steps a period, activation
+degree): the cheapest of a sweep over orders 2-4, 1-5 sub-steps and degrees 2-3
+that proves all of the benchmark's provable cases (``/tmp`` sweep of this branch,
+recorded in the report), POLAR's own where no cheaper one did.
 """
 
 from __future__ import annotations
@@ -101,12 +103,12 @@ class Benchmark:
 
 _ACTS = ("relu", "sigmoid", "tanh", "relu_tanh")
 BENCHMARKS = {
-    1: Benchmark(1, 2, _d1, ([0.8, 0.5], [0.9, 0.6]), 0.2, 35, ((0.0, 0.2), (0.05, 0.3)), _ACTS, 4, 2, 3),
-    2: Benchmark(2, 2, _d2, ([0.7, 0.7], [0.9, 0.9]), 0.2, 10, ((-0.3, 0.1), (-0.35, 0.5)), _ACTS, 4, 2, 3),
+    1: Benchmark(1, 2, _d1, ([0.8, 0.5], [0.9, 0.6]), 0.2, 35, ((0.0, 0.2), (0.05, 0.3)), _ACTS, 4, 2, 2),
+    2: Benchmark(2, 2, _d2, ([0.7, 0.7], [0.9, 0.9]), 0.2, 10, ((-0.3, 0.1), (-0.35, 0.5)), _ACTS, 4, 1, 2),
     3: Benchmark(3, 2, _d3, ([0.8, 0.4], [0.9, 0.5]), 0.1, 60, ((0.2, 0.3), (-0.3, -0.05)), ("relu", "sigmoid", "tanh", "relu_sigmoid"), 3, 2, 3),
-    4: Benchmark(4, 3, _d4, ([0.25, 0.08, 0.25], [0.27, 0.1, 0.27]), 0.1, 10, ((-0.2, -0.1), (0.0, 0.05)), _ACTS, 3, 2, 3),
-    5: Benchmark(5, 3, _d5, ([0.38, 0.45, 0.25], [0.4, 0.47, 0.27]), 0.2, 10, ((-0.43, -0.15), (0.05, 0.22)), _ACTS, 3, 4, 3),
-    6: Benchmark(6, 4, _d6, ([-0.77, -0.45, 0.51, -0.3], [-0.75, -0.43, 0.53, -0.28]), 0.5, 10, ((-0.1, 0.2), (-0.9, -0.6)), _ACTS, 3, 5, 3),
+    4: Benchmark(4, 3, _d4, ([0.25, 0.08, 0.25], [0.27, 0.1, 0.27]), 0.1, 10, ((-0.2, -0.1), (0.0, 0.05)), _ACTS, 2, 1, 2),
+    5: Benchmark(5, 3, _d5, ([0.38, 0.45, 0.25], [0.4, 0.47, 0.27]), 0.2, 10, ((-0.43, -0.15), (0.05, 0.22)), _ACTS, 2, 1, 3),
+    6: Benchmark(6, 4, _d6, ([-0.77, -0.45, 0.51, -0.3], [-0.75, -0.43, 0.53, -0.28]), 0.5, 10, ((-0.1, 0.2), (-0.9, -0.6)), _ACTS, 4, 1, 3),
 }
 
 CASES = tuple(f"b{b.number}-{act}" for b in BENCHMARKS.values() for act in b.activations)
