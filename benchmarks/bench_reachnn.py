@@ -62,10 +62,10 @@ def reachnn(repeats: int) -> None:
         t, fp = best_time(lambda: verify(sc.problem, sc.controller, sc.verify_options), repeats)
         total += t
         pv, pt, sound = POLAR_EXPRESS[case]
-        w = np.ptp(fp.last.points, axis=0)[:2]
+        w = np.ptp(fp.flowpipe.last.points, axis=0)[:2]
         if t > pt:
             worse.append(case)
-        print(f"{case:<18} {fp.verdict:<9} {t:7.2f}s {pt:7.2f}s {t / pt:6.2f}  {w[0]:.4g}, {w[1]:.4g}{'':<10} {pv}{'' if sound else ' (not sound)'}")
+        print(f"{case:<18} {fp.verdict.kind:<9} {t:7.2f}s {pt:7.2f}s {t / pt:6.2f}  {w[0]:.4g}, {w[1]:.4g}{'':<10} {pv}{'' if sound else ' (not sound)'}")
     print(f"sum of 24: {total:.2f} s   (target <= 30 s: {total / 30:.2f} of target; POLAR-Express {sum(v[1] for v in POLAR_EXPRESS.values()):.2f} s)")
     print(f"slower than POLAR-Express: {len(worse)} of 24 ({', '.join(worse) or 'none'})")
 
@@ -86,7 +86,7 @@ def oscillator(repeats: int) -> None:
     for name, o in settings.items():
         o = replace(o, counterexample=False)
         t, fp = best_time(lambda: verify(p, PAPER_NET, o), repeats)
-        r = np.ptp(fp.last.points, axis=0) / hull
+        r = np.ptp(fp.flowpipe.last.points, axis=0) / hull
         print(f"  {name:<42} x1 {r[0]:5.3f}x (target 1.2: {r[0] / 1.2:4.2f})  x2 {r[1]:5.3f}x (target 1.06: {r[1] / 1.06:4.2f})"
               f"  {t * 1e3:7.1f} ms (target 150 ms: {t / 0.15:4.2f})")
 
@@ -94,7 +94,7 @@ def oscillator(repeats: int) -> None:
 def tora(repeats: int) -> None:
     sc = get_scene("reachnn-b6-relu")
     t, fp = best_time(lambda: verify(sc.problem, sc.controller, sc.verify_options), repeats)
-    print(f"\nTORA (#6) relu, 10 periods: {t:.3f} s (target 0.3 s: {t / 0.3:.2f})  {fp.verdict}")
+    print(f"\nTORA (#6) relu, 10 periods: {t:.3f} s (target 0.3 s: {t / 0.3:.2f})  {fp.verdict.kind}")
     rng = np.random.default_rng(0)
     sizes = (4, 100, 100, 100, 1)
     layers = [(rng.normal(0, 1 / np.sqrt(i), (o, i)), rng.normal(0, 0.05, o), "relu" if k < 3 else "linear")
@@ -103,7 +103,7 @@ def tora(repeats: int) -> None:
     p = sc.problem.with_horizon(3)
     o = replace(sc.verify_options, counterexample=False)
     t, fp = best_time(lambda: verify(p, big, o), repeats)
-    print(f"TORA dynamics, 4-100-100-100-1 ReLU (random, seed 0): {t / 3:.3f} s a period over {fp.horizon} periods (target 0.5 s: {t / 3 / 0.5:.2f})")
+    print(f"TORA dynamics, 4-100-100-100-1 ReLU (random, seed 0): {t / 3:.3f} s a period over {fp.flowpipe.horizon} periods (target 0.5 s: {t / 3 / 0.5:.2f})")
 
 
 def scaling() -> None:

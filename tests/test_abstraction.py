@@ -226,7 +226,7 @@ def test_abstraction_selection():
     from scenes.oscillator import TEMPLATE, make_problem
 
     fp = verify(make_problem(3), TEMPLATE.build(np.zeros(6)), TaylorReachOptions(network_abstraction=Constant(), counterexample=False))
-    assert Constant.calls == 3 and fp.horizon == 3
+    assert Constant.calls == 3 and fp.flowpipe.horizon == 3
 
 
 # ------------------------------------------------------------- closed loops
@@ -242,14 +242,14 @@ def _starts(box, n, seed):
 def _assert_enclosed(problem, fp, ctrl, x0s, substeps=25):
     from engine.simulate import rollout
 
-    H = fp.horizon
+    H = fp.flowpipe.horizon
     traj = rollout(problem.system, ctrl, x0s, H, substeps=substeps, method="scipy", rtol=1e-10, atol=1e-12)
     for k in range(H):
         seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
-        inside = fp.time_interval_sets[k].contains_points(seg, tol=1e-7)
+        inside = fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7)
         assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
     for k in range(H + 1):
-        assert fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=1e-7).all(), k
+        assert fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=1e-7).all(), k
 
 
 PAPER_NET = MLPController(
@@ -262,10 +262,10 @@ def test_oscillator_paper_network_layerwise_enclosed_and_tighter():
 
     problem = make_problem()
     fp = verify(problem, PAPER_NET, TaylorReachOptions(counterexample=False))
-    assert fp.horizon == 15
+    assert fp.flowpipe.horizon == 15
     _assert_enclosed(problem, fp, PAPER_NET, _starts(problem.x0, 600, seed=3))
     old = verify(problem, PAPER_NET, TaylorReachOptions(network_abstraction="bernstein", counterexample=False))
-    assert np.ptp(fp.last.points, axis=0)[0] < np.ptp(old.last.points, axis=0)[0]
+    assert np.ptp(fp.flowpipe.last.points, axis=0)[0] < np.ptp(old.flowpipe.last.points, axis=0)[0]
 
 
 @pytest.mark.parametrize("acts", [("relu", "relu", "tanh"), ("sigmoid", "sigmoid", "linear")])
@@ -276,7 +276,7 @@ def test_oscillator_random_20_20_networks_layerwise_enclosed(acts):
     rng = np.random.default_rng(len(acts[0]))
     ctrl = _net(rng, (2, 20, 20, 1), acts)
     fp = verify(problem, ctrl, TaylorReachOptions(counterexample=False))
-    assert fp.horizon >= 1
+    assert fp.flowpipe.horizon >= 1
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 600, seed=9))
 
 
@@ -287,7 +287,7 @@ def test_reachnn1_layerwise_proves_and_encloses():
     ctrl = shipped_controller()
     fp = verify(sc.problem, ctrl, sc.verify_options)
     assert sc.verify_options.network_abstraction == "layerwise"
-    assert fp.proved, fp.reason
+    assert fp.proved, fp.verdict.reason
     _assert_enclosed(sc.problem, fp, ctrl, _starts(sc.problem.x0, 600, seed=6))
 
 

@@ -33,7 +33,7 @@ def _problem(n, dynamics, x0_lo, x0_hi, period, horizon=1):
 
 
 def _bounds(fp, k):
-    pts = fp.time_point_sets[k].points
+    pts = fp.flowpipe.time_point_sets[k].points
     return pts.min(axis=0), pts.max(axis=0)
 
 
@@ -54,7 +54,7 @@ def test_triple_integrator_encloses_the_cubic(order):
     # every state of the period is in the time-interval set
     t = np.linspace(0, 0.5, 51)
     curve = np.column_stack([t**3 / 6, t**2 / 2, t])
-    assert fp.time_interval_sets[0].contains_points(curve, tol=1e-12).all()
+    assert fp.flowpipe.time_interval_sets[0].contains_points(curve, tol=1e-12).all()
 
 
 def test_triple_integrator_order_2_over_two_periods():
@@ -76,7 +76,7 @@ def test_constant_input_double_integrator(order):
     for k in range(4):
         t = 0.4 * k
         exact = np.column_stack([corners[:, 0] + corners[:, 1] * t + 0.35 * t * t, corners[:, 1] + 0.7 * t])
-        assert fp.time_point_sets[k].contains_points(exact, tol=1e-12).all(), (order, k)
+        assert fp.flowpipe.time_point_sets[k].contains_points(exact, tol=1e-12).all(), (order, k)
     lo, hi = _bounds(fp, 3)
     assert np.all(hi - lo < np.array([0.1 + 0.1 * 1.2, 0.1]) * 1.05)  # the exact set's widths, near enough
 
@@ -101,7 +101,7 @@ def test_harmonic_oscillator_cos_sin(order):
     curve = np.column_stack([np.cos(t), -np.sin(t)])
     for k in range(2):
         seg = curve[k * 50 : (k + 1) * 50 + 1]
-        assert fp.time_interval_sets[k].contains_points(seg, tol=1e-12).all()
+        assert fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-12).all()
     lo, hi = _bounds(fp, 2)
     assert lo[0] <= math.cos(1.0) <= hi[0] and lo[1] <= -math.sin(1.0) <= hi[1]
 

@@ -46,24 +46,24 @@ def test_case_verdict_and_enclosure(case):
     p, ctrl = sc.problem, sc.controller
     fp = verify(p, ctrl, sc.verify_options)
     want = VIOLATED if case in VIOLATED_CASES else REACHED
-    assert fp.verdict == want, fp.reason
-    assert fp.horizon == p.horizon
+    assert fp.verdict.kind == want, fp.verdict.reason
+    assert fp.flowpipe.horizon == p.horizon
     x0s = _starts(p.x0, 500, seed=len(case))
     sub = 20
     traj = rollout(p.system, ctrl, x0s, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
     for k in range(p.horizon):
         seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
-        inside = fp.time_interval_sets[k].contains_points(seg, tol=1e-7)
+        inside = fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7)
         assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
     for k in (0, p.horizon // 2, p.horizon):
-        assert fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=1e-7).all(), k
+        assert fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=1e-7).all(), k
     ends = traj.samples[:, -1]
     if want == REACHED:
         assert p.goal.contains_points(ends).all()
     else:
-        assert fp.violated and fp.counterexample is not None
-        assert p.x0.contains_points(fp.counterexample[None])[0]
-        again = rollout(p.system, ctrl, fp.counterexample[None], p.horizon, substeps=50, method="scipy", rtol=1e-12, atol=1e-13)
+        assert fp.violated and fp.verdict.counterexample is not None
+        assert p.x0.contains_points(fp.verdict.counterexample[None])[0]
+        again = rollout(p.system, ctrl, fp.verdict.counterexample[None], p.horizon, substeps=50, method="scipy", rtol=1e-12, atol=1e-13)
         assert not p.goal.contains_points(again.samples[:, -1])[0]
 
 
@@ -90,7 +90,7 @@ def test_time_window_goal_is_checked_at_its_instants():
     p = sc.problem
     early = ReachAvoidProblem(p.system, p.x0, None, p.goal, p.horizon, goal_at=(0, 1))
     fp = verify(early, sc.controller, sc.verify_options)
-    assert fp.verdict == VIOLATED and fp.goal_step is None
+    assert fp.verdict.kind == VIOLATED and fp.verdict.goal_step is None
 
 
 def test_cli_verifies_the_shipped_network(capsys):

@@ -55,12 +55,12 @@ def run_case(case: str) -> dict:
     t0 = time.perf_counter()
     fp = verify(sc.problem, sc.controller, sc.verify_options)
     dt = time.perf_counter() - t0
-    done = fp.horizon == sc.problem.horizon
-    w = np.ptp(fp.last.points, axis=0) if done else np.full(sc.problem.system.n, np.nan)
+    done = fp.flowpipe.horizon == sc.problem.horizon
+    w = np.ptp(fp.flowpipe.last.points, axis=0) if done else np.full(sc.problem.system.n, np.nan)
     pv, pt, sound = POLAR_EXPRESS[case]
     return {
         "case": case,
-        "verdict": fp.verdict,
+        "verdict": fp.verdict.kind,
         "time_s": dt,
         "width_x0": float(w[0]),
         "width_x1": float(w[1]),

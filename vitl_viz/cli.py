@@ -62,7 +62,7 @@ def _controller(args, scene):
     try:
         if args.theta is not None:
             return scene.template.build(_parse_theta(args.theta, scene.template.size))
-        ctrl = _load_controller_file(args.controller, load_controller)
+        ctrl = load_controller(args.controller)
     except ControllerError as exc:
         raise BadInput(str(exc)) from exc
     if ctrl.n != scene.problem.system.n or ctrl.m != scene.problem.system.m:
@@ -71,23 +71,6 @@ def _controller(args, scene):
             f"{scene.problem.system.n} states and {scene.problem.system.m} inputs"
         )
     return ctrl
-
-
-def _load_controller_file(path: str, load_json):
-    """A controller file: the format registry's reader when there is one, else POLAR text (sniffed) or JSON."""
-    import engine.formats as formats
-
-    read = getattr(formats, "read_controller", None)
-    if read is not None:
-        return read(path)
-    from engine.formats.polar import FORMAT
-
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(512)
-    except OSError:
-        head = b""  # the JSON reader says why
-    return FORMAT.read(path) if FORMAT.sniff(head) else load_json(path)
 
 
 def _problem(args, scene):
@@ -127,13 +110,13 @@ def cmd_verify(args) -> int:
     import time
 
     t0 = time.perf_counter()
-    fp = verify(problem, ctrl, scene.verify_options)
+    res = verify(problem, ctrl, scene.verify_options)
     elapsed = time.perf_counter() - t0
     if args.json:
-        print(json.dumps({**fp.to_json(), "proved": fp.proved, "violated": fp.violated, "time_s": elapsed}))
+        print(json.dumps({**res.to_json(), "proved": res.proved, "violated": res.violated, "time_s": elapsed}))
     else:
-        print(f"{fp.verdict}: {fp.reason}")
-    return EXIT_OK if fp.proved else EXIT_NOT_PROVED
+        print(f"{res.verdict.kind}: {res.verdict.reason}")
+    return EXIT_OK if res.proved else EXIT_NOT_PROVED
 
 
 def cmd_bench(args) -> int:
@@ -201,7 +184,7 @@ def cmd_learn(args) -> int:
     def on_iteration(it):
         if not quiet:
             theta = ", ".join(f"{t:.4f}" for t in it.theta)
-            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
+            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
 
     def on_partition(part):
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
@@ -209,14 +192,14 @@ def cmd_learn(args) -> int:
 
     result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
     final = result.final
-    print(f"{final.verdict}: {final.flowpipe.reason}")
+    print(f"{final.verdict.kind}: {final.verdict.reason}")
     print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
     row = (
         f"ours ({options.metric})",
         final.index if final.proved else f"> {final.index}",
         _pct(result.simulation.safe_rate),
         _pct(result.simulation.goal_rate),
-        final.verdict,
+        final.verdict.kind,
         f"{result.partition.proved_fraction:.3f}",
         f"{result.time_s:.2f} s",
     )
@@ -235,12 +218,12 @@ def cmd_lqr(args) -> int:
     from engine.simulate import simulate
 
     ctrl = lqr_controller(scene.problem)
-    fp = verify(scene.problem, ctrl, scene.verify_options)
+    res = verify(scene.problem, ctrl, scene.verify_options)
     sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
     part = search_initial_set(scene.problem, ctrl, scene.partition_options, scene.verify_options)
     print(f"controller: {ctrl.describe(scene.problem.system.state_names)}")
-    print(f"{fp.verdict}: {fp.reason}")
-    print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), fp.verdict, f"{part.proved_fraction:.3f}", "-")]))
+    print(f"{res.verdict.kind}: {res.verdict.reason}")
+    print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), res.verdict.kind, f"{part.proved_fraction:.3f}", "-")]))
     if args.out is not None:
         _check_writable(args.out)
         Path(args.out).write_text(json.dumps(ctrl.to_json()))
@@ -283,6 +266,7 @@ def cmd_experiment(args) -> int:
     scene = _scene(args.scene)
     from engine.executors import make_executor
     from engine.experiment import Budget, ExperimentError, markdown_table, plan, run_sweep, summarize
+    from scenes import get_scene
 
     from .figures import write_figures
 
@@ -309,7 +293,7 @@ def cmd_experiment(args) -> int:
 
     try:
         with executor:
-            records = run_sweep(specs, out, executor, resume=args.resume, on_event=on_event)
+            records = run_sweep(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
     except ExperimentError as exc:
         raise BadInput(str(exc)) from exc
     figures = write_figures(scene, records, out)
@@ -339,6 +323,8 @@ def _check_writable(path: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from engine.metrics import METRICS
+
     p = _Parser(prog="vitl", description="Verification-in-the-loop control learning.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -352,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("learn", help="learn a controller (Algorithm 1), then search X_I (Algorithm 2)")
     sp.add_argument("scene", help="scene name or path to a scene .py file")
-    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.add_argument("--metric", choices=list(METRICS), default=None)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-iter", type=int, default=None)
     sp.add_argument("--out", help="write the result JSON here")
@@ -375,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scene", default="acc")
     sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
     sp.add_argument("--port", type=int, default=8080)
-    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.add_argument("--metric", choices=list(METRICS), default=None)
     sp.set_defaults(func=cmd_viz)
 
     sp = sub.add_parser("experiment", help="every method for every seed: the paper's table and figures")
