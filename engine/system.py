@@ -12,13 +12,39 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from types import SimpleNamespace
-from typing import Callable
+from typing import Any, Callable, Iterable, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
 Array = NDArray[np.float64]
+
+@runtime_checkable
+class Ops(Protocol):
+    """The contract a dynamics function is written against: elementwise functions and ``stack``.
+
+    Every number type a verifier evaluates ``f`` on offers all of these: numpy arrays
+    (:data:`FLOAT_OPS`), Taylor models (:data:`engine.arith.taylor.TM_OPS`).
+    Arithmetic (``+ - * /``, integer powers) comes from the numbers themselves.
+    ``stack(items)`` builds the state derivative from its components (last axis).
+    """
+
+    def sin(self, x: Any) -> Any: ...
+
+    def cos(self, x: Any) -> Any: ...
+
+    def exp(self, x: Any) -> Any: ...
+
+    def tanh(self, x: Any) -> Any: ...
+
+    def sqrt(self, x: Any) -> Any: ...
+
+    def stack(self, items: Iterable[Any]) -> Any: ...
+
+
+OPS_NAMES = ("sin", "cos", "exp", "tanh", "sqrt", "stack")
+"""The names of :class:`Ops`."""
 
 FLOAT_OPS = SimpleNamespace(
     sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt, stack=lambda items: np.stack(list(items), axis=-1)

@@ -143,3 +143,30 @@ def test_ops_of_the_taylor_verifier_match_floats():
         poly = out.eval_poly(xi)
         assert np.all(val >= poly + out.rem.lo - 1e-15) and np.all(val <= poly + out.rem.hi + 1e-15), name
     assert isinstance(v.range(), Interval)
+
+
+def test_every_float_op_exists_on_taylor_models_and_meets_the_protocol():
+    from engine.system import FLOAT_OPS, OPS_NAMES, Ops
+
+    assert isinstance(FLOAT_OPS, Ops) and isinstance(TM_OPS, Ops)
+    for name in OPS_NAMES:
+        assert callable(getattr(FLOAT_OPS, name)) and callable(getattr(TM_OPS, name)), name
+    assert set(vars(FLOAT_OPS)) <= set(OPS_NAMES)
+
+
+@pytest.mark.parametrize("order", [1, 2, 4, 6])
+def test_tm_sqrt_encloses_and_matches_the_series(order):
+    sp = space(2, order)
+    v = sp.variables()
+    x = v[0] * 0.3 + v[1] * 0.1 + 1.2  # range [0.8, 1.6]
+    y = x.sqrt()
+    z = np.random.default_rng(0).uniform(-1, 1, (5000, 2))
+    z = np.vstack([z, [[1, 1], [-1, -1], [1, -1], [-1, 1]]])
+    f = np.sqrt(1.2 + 0.3 * z[:, 0] + 0.1 * z[:, 1])
+    p = y.eval_poly(z)
+    assert np.all(f >= p + y.rem.lo) and np.all(f <= p + y.rem.hi)
+    # the linear coefficients are d sqrt at 1.2 times the radii
+    assert np.allclose(y.linear_part(), [0.3 / (2 * math.sqrt(1.2)), 0.1 / (2 * math.sqrt(1.2))], rtol=1e-12)
+    assert y.rem.hi - y.rem.lo < 0.5 ** order
+    with pytest.raises(ValueError, match="reaches 0"):
+        (v[0] * 2.0).sqrt()

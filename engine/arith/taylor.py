@@ -405,6 +405,21 @@ class TM:
         lag = _interval_polyval(polys[-1], self.range().sigmoid())
         return self._series(derivs, lag)
 
+    def sqrt(self) -> "TM":
+        """``sqrt`` of a model whose range is positive: d^k sqrt(y) = (1/2)(1/2 - 1)...(1/2 - k + 1) y^(1/2 - k)."""
+        r = self.range()
+        if np.any(r.lo <= 0):
+            raise ValueError("Taylor-model sqrt of a model whose range reaches 0 or below")
+        K = self.space.order
+        c0 = self.constant_term()
+        falling = [1.0]
+        for k in range(K + 1):
+            falling.append(falling[-1] * (0.5 - k))
+        derivs = [falling[k] * c0 ** (0.5 - k) for k in range(K + 1)]
+        # f^(K+1)(y) = falling[K+1] sqrt(y) / y^(K+1) on the range
+        lag = Interval(falling[K + 1]) * r.sqrt() * (r ** (K + 1)).reciprocal()
+        return self._series(derivs, lag)
+
     def reciprocal(self) -> "TM":
         r = self.range()
         if np.any((r.lo <= 0) & (r.hi >= 0)):
@@ -439,7 +454,7 @@ def _interval_polyval(p: Array, x: Interval) -> Interval:
 
 
 class _TMOps:
-    """The ``ops`` namespace for dynamics functions evaluated on Taylor models."""
+    """The ``ops`` namespace (:class:`engine.system.Ops`) for dynamics functions evaluated on Taylor models."""
 
     @staticmethod
     def sin(x):
@@ -456,6 +471,10 @@ class _TMOps:
     @staticmethod
     def tanh(x):
         return x.tanh()
+
+    @staticmethod
+    def sqrt(x):
+        return x.sqrt()
 
     @staticmethod
     def stack(items):
