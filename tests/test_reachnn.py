@@ -139,3 +139,27 @@ def test_bench_reachnn_table(capsys, tmp_path):
     assert (out / "reachnn.md").read_text().startswith("| case |")
     assert main(["bench", "reachnn", "--only", "b9"]) == 2
     assert "no ReachNN case matches 'b9'" in capsys.readouterr().err
+
+
+def test_options_select_their_backend():
+    """verify() asks options.reach(problem, controller): any object with it is a backend."""
+    from engine.controllers import LinearController
+    from engine.reach import AffinePointMap, AffineReachOptions, PolynomialPointMap, TaylorReachOptions
+
+    acc = get_scene("acc")
+    lin = LinearController([[0.868, -3.035]])
+    assert isinstance(AffineReachOptions().reach(acc.problem, lin).point_map, AffinePointMap)
+    assert isinstance(verify(acc.problem, lin).point_map, AffinePointMap)
+    sc = get_scene("reachnn-b2-relu")
+    # affine options on a network / goal-only problem: Taylor models take it
+    assert isinstance(AffineReachOptions().reach(sc.problem, sc.controller).point_map, PolynomialPointMap)
+
+    class Recording:
+        calls = []
+
+        def reach(self, problem, controller):
+            Recording.calls.append(problem.horizon)
+            return TaylorReachOptions(order=4, counterexample=False).reach(problem, controller)
+
+    res = verify(sc.problem.with_horizon(3), sc.controller, Recording())
+    assert Recording.calls == [3] and res.flowpipe.horizon == 3

@@ -43,7 +43,10 @@ __all__ = [
 
 
 def verify(problem, controller, options: ReachOptions | None = None) -> ReachResult:
-    """Over-approximate the closed loop's reachable sets and decide reach-avoid.
+    """Over-approximate the closed loop's reachable sets and decide the problem's property.
+
+    ``options.reach(problem, controller)`` does the work: any object with that method
+    selects its own backend, so a new verifier needs no change here.
 
     Returns a :class:`ReachResult` whose ``verdict.kind`` is ``reach-avoid`` only when proved.
     """
@@ -52,10 +55,6 @@ def verify(problem, controller, options: ReachOptions | None = None) -> ReachRes
         raise ValueError(
             f"controller maps {controller.n} states to {controller.m} inputs; the plant has {n} states and {m} inputs"
         )
-    if isinstance(options, TaylorReachOptions):
-        return reach_taylor(problem, controller, options)
-    if problem.unsafe is None or problem.goal_at != "any-step":  # other property kinds: Taylor models
-        return reach_taylor(problem, controller, TaylorReachOptions())
-    if problem.system.affine is not None and controller.is_affine:
-        return reach_affine(problem, controller, options or AffineReachOptions())
-    return reach_taylor(problem, controller, TaylorReachOptions())
+    # the options pick their backend (each options type's ``reach``); the default is the
+    # affine one's, which hands anything not affine to Taylor models
+    return (options if options is not None else AffineReachOptions()).reach(problem, controller)

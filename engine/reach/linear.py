@@ -75,6 +75,15 @@ class AffineReachOptions:
         if not self.rounding >= 0:
             raise ValueError("rounding must be >= 0")
 
+    def reach(self, problem: ReachAvoidProblem, controller) -> ReachResult:
+        """The result for ``problem``: exact when plant and controller are affine and the property is
+        reach-avoid with the goal at any step; anything else goes to Taylor models at their defaults."""
+        if problem.system.affine is not None and controller.is_affine and problem.unsafe is not None and problem.goal_at == "any-step":
+            return reach_affine(problem, controller, self)
+        from .taylor import TaylorReachOptions
+
+        return TaylorReachOptions().reach(problem, controller)
+
 
 def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOptions = AffineReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under the affine ``controller`` (exact up to rounding)."""

@@ -93,6 +93,10 @@ class TaylorReachOptions:
                 f"(known: {', '.join(ABSTRACTIONS)}, or an object with abstract(controller, tm))"
             )
 
+    def reach(self, problem: ReachAvoidProblem, controller) -> "ReachResult":
+        """The Taylor-model result for ``problem`` (:func:`reach_taylor` with these settings)."""
+        return reach_taylor(problem, controller, self)
+
     def abstraction(self):
         """The network abstraction these options select."""
         return network_abstraction(self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree)
