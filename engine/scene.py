@@ -38,6 +38,8 @@ class Scene:
     draws ``U[0, 1]^d`` from the seed (the paper's initialisation).
     ``ddpg``: the DDPG baseline's reward, threshold and output bound for this scene
     (:class:`engine.baselines.ddpg.DDPGTask`); None: the generic reward.
+    ``controller``, when set, is the scene's shipped controller: what ``vitl verify``
+    checks when it is given none.
     """
 
     name: str
@@ -51,6 +53,7 @@ class Scene:
     default_metric: str = "geometric"
     initial_theta: tuple[float, ...] | None = None
     ddpg: object | None = None
+    controller: object | None = None
 
     def __post_init__(self):
         if self.template.n != self.problem.system.n:

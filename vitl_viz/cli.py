@@ -55,6 +55,8 @@ def _parse_theta(text: str, size: int) -> np.ndarray:
 def _controller(args, scene):
     from engine.controllers import ControllerError, load_controller
 
+    if args.theta is None and args.controller is None and getattr(scene, "controller", None) is not None:
+        return scene.controller  # the scene's shipped controller
     if (args.theta is None) == (args.controller is None):
         raise BadInput("give exactly one of --theta a,b,... or --controller FILE.json")
     try:
@@ -105,12 +107,37 @@ def cmd_verify(args) -> int:
     problem = _problem(args, scene)
     from engine.reach import verify
 
+    import time
+
+    t0 = time.perf_counter()
     res = verify(problem, ctrl, scene.verify_options)
+    elapsed = time.perf_counter() - t0
     if args.json:
-        print(json.dumps(res.to_json()))
+        print(json.dumps({**res.to_json(), "proved": res.proved, "violated": res.violated, "time_s": elapsed}))
     else:
         print(f"{res.verdict.kind}: {res.verdict.reason}")
     return EXIT_OK if res.proved else EXIT_NOT_PROVED
+
+
+def cmd_bench(args) -> int:
+    from vitl_viz.bench import markdown_table, run_reachnn, select_cases, write_tables
+
+    try:
+        cases = select_cases(args.only)
+    except ValueError as exc:
+        raise BadInput(str(exc)) from exc
+    out = None
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise BadInput(f"--out {out} exists and is not a folder")
+    rows = run_reachnn(cases, progress=sys.stderr)
+    print(markdown_table(rows))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_tables(rows, out)
+        print(f"wrote {out / 'reachnn.md'} and {out / 'reachnn.csv'}", file=sys.stderr)
+    return EXIT_OK
 
 
 def cmd_simulate(args) -> int:
@@ -350,6 +377,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--ddpg-episodes", type=int, default=None, help="DDPG episode budget (default: its own)")
     sp.add_argument("--simulations", type=int, default=500, help="simulations per run for the rates (default 500)")
     sp.set_defaults(func=cmd_experiment)
+
+    sp = sub.add_parser("bench", help="benchmark tables: `vitl bench reachnn` (verdicts, times, final boxes, POLAR-Express beside)")
+    sp.add_argument("suite", choices=["reachnn"])
+    sp.add_argument("--only", help="comma-separated cases or prefixes, e.g. b1,b6-relu (default: all 24)")
+    sp.add_argument("--out", help="write reachnn.md and reachnn.csv into this folder")
+    sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (nonlinear plants: linearised at the goal)")
     sp.add_argument("scene")

@@ -1,8 +1,9 @@
 """Reachability front door: ``verify(problem, controller)`` picks the verifier.
 
 Affine plant with an affine controller: the exact affine verifier
-(:mod:`engine.reach.linear`); anything else, or :class:`TaylorReachOptions` asked
-for explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).  Either returns
+(:mod:`engine.reach.linear`); anything else, a problem without an unsafe set or
+with a goal restricted in time, or :class:`TaylorReachOptions` asked for
+explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).  Either returns
 a :class:`ReachResult`: the :class:`Flowpipe` (sets), the :class:`Verdict` and the
 backend's point map.
 
@@ -15,7 +16,7 @@ for all of it.  It is affine, and goes to the exact verifier, only when both par
 from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
-from .result import REACH_AVOID, UNKNOWN, UNSAFE, VERDICTS, Flowpipe, PointMap, ReachResult, Verdict
+from .result import REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
 ReachOptions = AffineReachOptions | TaylorReachOptions
@@ -33,6 +34,8 @@ __all__ = [
     "PolynomialPointMap",
     "ReachResult",
     "REACH_AVOID",
+    "REACHED",
+    "VIOLATED",
     "UNSAFE",
     "UNKNOWN",
     "VERDICTS",
@@ -40,7 +43,10 @@ __all__ = [
 
 
 def verify(problem, controller, options: ReachOptions | None = None) -> ReachResult:
-    """Over-approximate the closed loop's reachable sets and decide reach-avoid.
+    """Over-approximate the closed loop's reachable sets and decide the problem's property.
+
+    ``options.reach(problem, controller)`` does the work: any object with that method
+    selects its own backend, so a new verifier needs no change here.
 
     Returns a :class:`ReachResult` whose ``verdict.kind`` is ``reach-avoid`` only when proved.
     """
@@ -49,8 +55,6 @@ def verify(problem, controller, options: ReachOptions | None = None) -> ReachRes
         raise ValueError(
             f"controller maps {controller.n} states to {controller.m} inputs; the plant has {n} states and {m} inputs"
         )
-    if isinstance(options, TaylorReachOptions):
-        return reach_taylor(problem, controller, options)
-    if problem.system.affine is not None and controller.is_affine:
-        return reach_affine(problem, controller, options or AffineReachOptions())
-    return reach_taylor(problem, controller, TaylorReachOptions())
+    # the options pick their backend (each options type's ``reach``); the default is the
+    # affine one's, which hands anything not affine to Taylor models
+    return (options if options is not None else AffineReachOptions()).reach(problem, controller)

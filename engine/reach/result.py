@@ -26,9 +26,27 @@ Array = NDArray[np.float64]
 REACH_AVOID = "reach-avoid"
 UNSAFE = "unsafe"
 UNKNOWN = "unknown"
-VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN)
+# problems without an unsafe set (a goal only): proved / a confirmed counterexample
+REACHED = "reached"
+VIOLATED = "violated"
+VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN, REACHED, VIOLATED)
+PROVED_VERDICTS = (REACH_AVOID, REACHED)
+VIOLATED_VERDICTS = (UNSAFE, VIOLATED)
 
-__all__ = ["Flowpipe", "Verdict", "PointMap", "ReachResult", "REACH_AVOID", "UNSAFE", "UNKNOWN", "VERDICTS", "decide"]
+__all__ = [
+    "Flowpipe",
+    "Verdict",
+    "PointMap",
+    "ReachResult",
+    "REACH_AVOID",
+    "UNSAFE",
+    "UNKNOWN",
+    "REACHED",
+    "VIOLATED",
+    "VERDICTS",
+    "decide",
+    "decide_problem",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,8 +89,10 @@ class Flowpipe:
 class Verdict:
     """The decision on a flowpipe: ``kind`` is ``reach-avoid`` (proved), ``unsafe`` or ``unknown``.
 
-    ``unsafe`` comes with ``counterexample``, an initial state whose densely simulated
-    trajectory enters X_u.  ``goal_step`` is the first sampling instant whose set lies
+    For a problem without an unsafe set the words are ``reached`` (proved),
+    ``violated`` (a simulated run misses the goal at every allowed instant) or
+    ``unknown``.  ``unsafe`` comes with ``counterexample``, an initial state whose
+    densely simulated trajectory enters X_u (``violated``: whose run misses the goal).  ``goal_step`` is the first sampling instant whose set lies
     inside X_g; ``unsafe_step`` the first period whose time-interval set meets X_u.
     """
 
@@ -95,7 +115,13 @@ class Verdict:
 
     @property
     def proved(self) -> bool:
-        return self.kind == REACH_AVOID
+        """The property is proved (``reach-avoid``, or ``reached`` for a goal-only problem)."""
+        return self.kind in PROVED_VERDICTS
+
+    @property
+    def violated(self) -> bool:
+        """A simulated counterexample confirms the property fails (``unsafe`` or ``violated``)."""
+        return self.kind in VIOLATED_VERDICTS
 
     def to_json(self) -> dict:
         return {
@@ -131,6 +157,10 @@ class ReachResult:
     @property
     def proved(self) -> bool:
         return self.verdict.proved
+
+    @property
+    def violated(self) -> bool:
+        return self.verdict.violated
 
     def safe_over(self, horizon: int) -> bool:
         """Proved safe for ``horizon`` periods: all of them enclosed, none meeting X_u."""
@@ -176,3 +206,32 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
     if computed < horizon:
         return Verdict(UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {horizon}", **steps)
     return Verdict(UNKNOWN, f"safe over {horizon} periods, but no time-point set lies inside the goal", **steps)
+
+
+def decide_problem(problem, computed: int, unsafe_step, goal_step, find_counterexample, find_goal_counterexample, stop_reason: str = "") -> Verdict:
+    """:func:`decide` for any property kind of ``problem`` (:class:`engine.problem.ReachAvoidProblem`).
+
+    Reach-avoid problems: :func:`decide`, verdict words as before.  Problems without
+    an unsafe set: ``reached`` when every state is in the goal at an allowed instant
+    (``goal_step``), else ``violated`` when ``find_goal_counterexample()`` returns a
+    simulated run ``(x0, t, x_t)`` that is outside the goal at every allowed instant,
+    else ``unknown``.
+    """
+    period, H = problem.system.period, problem.horizon
+    if problem.unsafe is not None:
+        return decide(period, H, computed, unsafe_step, goal_step, find_counterexample, stop_reason)
+    steps = problem.goal_steps()
+    when = "after the last period" if (steps.start == steps.stop - 1 == H) else f"at step {goal_step}"
+    if goal_step is not None and computed == H:
+        return Verdict(REACHED, f"proved: every state is in the goal {when} (step {goal_step}, t = {goal_step * period:.4g})",
+                       goal_step=goal_step)
+    found = find_goal_counterexample() if find_goal_counterexample is not None else None
+    if found is not None:
+        x0, t, xt = found
+        return Verdict(VIOLATED, (
+            f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
+            f"is outside the goal at t = {t:.4g} (x = {np.array2string(np.asarray(xt), precision=6)})"
+        ), np.asarray(x0), goal_step=goal_step)
+    if computed < H:
+        return Verdict(UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {H}", goal_step=goal_step)
+    return Verdict(UNKNOWN, "no time-point set at an allowed instant lies inside the goal; no counterexample found", goal_step=goal_step)

@@ -6,8 +6,10 @@ period (docs/design.md, principle 6):
 
 1. the control is a TM ``u(xi)`` of the period's controller ``controller.at(k)``
    (a switched controller changes here): ``K x + b`` for an affine controller, else
-   the Bernstein approximation ``B(x(xi)) + [-eps, eps]`` of the controller on the
-   box enclosing the current set (:mod:`engine.bernstein`);
+   the options' network abstraction (:mod:`engine.abstraction`): by default the
+   state's model pushed through the network layer by layer, or the global
+   Bernstein approximation ``B(x(xi)) + [-eps, eps]`` of the controller on the box
+   enclosing the current set (:mod:`engine.bernstein`);
 2. per sub-step of length ``h``, Picard iteration builds the flow polynomial
    ``q(xi, tau) = x(xi) + int_0^tau f(q, u)`` (``order`` iterations reach the order
    in ``tau``); then a remainder ``J`` with ``P(q + J) - q ⊆ J`` is found by
@@ -23,6 +25,7 @@ the rest; both are enclosures, so the check may use either.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,14 +33,15 @@ from numpy.typing import NDArray
 
 from ..arith.interval import Interval
 from ..arith.taylor import TM, TM_OPS, space
-from ..bernstein import bernstein_approx
+from ..abstraction import ABSTRACTIONS, network_abstraction
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
-from ..simulate import first_entry
-from .result import Flowpipe, ReachResult, decide
+from ..simulate import first_entry, goal_miss
+from .result import Flowpipe, ReachResult, decide_problem
 
 Array = NDArray[np.float64]
+EPS = np.finfo(float).eps
 
 __all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor"]
 
@@ -48,7 +52,12 @@ class TaylorReachOptions:
 
     order: truncation order of the models (in xi and tau together).
     substeps: integration sub-steps per control period.
-    bernstein_degree: degree per state of the controller's Bernstein approximation.
+    network_abstraction: how a non-affine controller becomes a TM: ``"layerwise"``
+        (layer by layer, :class:`engine.abstraction.LayerwiseAbstraction`),
+        ``"bernstein"`` (one global Bernstein polynomial), or any object with
+        ``abstract(controller, x) -> TM``.
+    activation_degree: degree of each activation's polynomial (layerwise).
+    bernstein_degree: degree per state of the controller's global Bernstein approximation.
     bernstein_grid: grid points per axis for its sampled error.
     refine: extra Picard applications to shrink a validated remainder.
     max_widen: attempts to find a contracting remainder before giving up.
@@ -58,10 +67,14 @@ class TaylorReachOptions:
         fraction of the linear extent, replace the model by an enclosing
         parallelotope aligned with its linear part (zero remainder).  This stops the
         wrapping effect of interval remainders over long horizons; ``None`` never.
+    enclosure_cells: the sets are bounded cell by cell, this many cells per axis of
+        the model's domain (at most 64 cells in all; 1: one parallelotope and box).
     """
 
     order: int = 4
     substeps: int = 1
+    network_abstraction: object = "layerwise"
+    activation_degree: int = 3
     bernstein_degree: int | tuple[int, ...] = 2
     bernstein_grid: int = 32
     refine: int = 1
@@ -69,10 +82,24 @@ class TaylorReachOptions:
     counterexample: bool = True
     blowup: float = 1e3
     reinit: float | None = 1e-3
+    enclosure_cells: int = 1
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
             raise ValueError("order and substeps must be >= 1")
+        if self.network_abstraction not in ABSTRACTIONS and not callable(getattr(self.network_abstraction, "abstract", None)):
+            raise ValueError(
+                f"unknown network abstraction {self.network_abstraction!r} "
+                f"(known: {', '.join(ABSTRACTIONS)}, or an object with abstract(controller, tm))"
+            )
+
+    def reach(self, problem: ReachAvoidProblem, controller) -> "ReachResult":
+        """The Taylor-model result for ``problem`` (:func:`reach_taylor` with these settings)."""
+        return reach_taylor(problem, controller, self)
+
+    def abstraction(self):
+        """The network abstraction these options select."""
+        return network_abstraction(self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree)
 
 
 class _Diverged(Exception):
@@ -90,10 +117,7 @@ def _control(controller, x: TM, options: TaylorReachOptions) -> TM:
                 acc = acc + x[j] * float(K[i, j])
             rows.append(acc + float(b[i]))
         return TM.stack(rows)
-    box = x.range()
-    approx = bernstein_approx(controller, box.lo, box.hi, options.bernstein_degree, options.bernstein_grid)
-    u = approx.compose(x)
-    return TM(u.space, u.c, u.rem + Interval(-approx.eps, approx.eps))
+    return options.abstraction().abstract(controller, x)
 
 
 def _picard(f, x0: TM, u: TM, order: int) -> TM:
@@ -134,8 +158,104 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
 
 
-def _enclosure(t: TM, with_time: bool) -> Polytope:
-    """Polytope enclosure of a TM vector: parallelotope of its linear part ⊕ box, clipped by its range."""
+def _shift_matrix(order: int, c: Array, r: Array) -> Array:
+    """S[cell, j, k]: the coefficient of eta^k in (c + r eta)^j (binomial), per cell."""
+    from math import comb
+
+    j = np.arange(order + 1)
+    S = np.zeros((len(c), order + 1, order + 1))
+    for jj in j:
+        for kk in range(jj + 1):
+            S[:, jj, kk] = comb(jj, kk) * c ** (jj - kk) * r**kk
+    return S
+
+
+def _cell_models(t: TM, with_time: bool, k: int):
+    """The polynomial of ``t`` re-expanded on each of ``k^vars`` cells of its domain.
+
+    A cell is ``z_v = c_v + r_v eta_v`` with ``eta in [-1, 1]^vars`` (xi: ``[-1, 1]``
+    cut in ``k``; tau: ``[0, h]`` cut in ``k``).  The coefficients in ``eta`` come
+    from one binomial shift per variable on the dense coefficient tensor.  Returns
+    ``(const (C, n), lin (C, n, vars), rest_lo, rest_hi (C, n))``, where ``rest`` bounds
+    the terms of degree >= 2 over ``eta in [-1, 1]^vars`` plus the rounding of the
+    shift (bounded by ``gamma`` times the same shift applied to ``|coefficients|``);
+    the model's remainder is not included.
+    """
+    sp = t.space
+    nv, K, n = sp.n_vars, sp.order, t.shape[0]
+    dense = np.zeros((n,) + (K + 1,) * nv)
+    dense[(slice(None),) + tuple(sp.exps.T)] = t.c
+    absd = np.abs(dense)
+    cells = np.stack(np.meshgrid(*[np.arange(k)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
+    C = len(cells)
+    q = np.broadcast_to(dense, (C,) + dense.shape).copy()
+    qa = np.broadcast_to(absd, (C,) + dense.shape).copy()
+    for v in range(nv):
+        if with_time and v == nv - 1:
+            c = sp.h * (2 * cells[:, v] + 1) / (2 * k)
+            r = np.full(C, sp.h / (2 * k))
+        else:
+            c = -1.0 + (2 * cells[:, v] + 1) / k
+            r = np.full(C, 1.0 / k)
+        S = _shift_matrix(K, c, r)
+        ax = 2 + v  # (cell, out, var0, var1, ...)
+        q = _apply_shift(q, S, ax)
+        qa = _apply_shift(qa, np.abs(S), ax)
+    flat = q.reshape(C, n, -1)
+    flat_abs = qa.reshape(C, n, -1)
+    exps = np.stack(np.meshgrid(*[np.arange(K + 1)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
+    deg = exps.sum(axis=1)
+    const = flat[:, :, 0]
+    lin_idx = [int(np.ravel_multi_index(tuple(np.eye(nv, dtype=int)[v]), (K + 1,) * nv)) for v in range(nv)]
+    lin = flat[:, :, lin_idx]
+    high = deg >= 2
+    even = np.all(exps % 2 == 0, axis=1)
+    mlo = np.where(even, 0.0, -1.0)[high]
+    qh = flat[:, :, high]
+    rest_lo = np.minimum(qh * mlo, qh).sum(axis=-1)
+    rest_hi = np.maximum(qh * mlo, qh).sum(axis=-1)
+    err = (nv * (K + 2) + 4) * EPS * flat_abs.sum(axis=-1) * 1.01
+    return const, lin, rest_lo - err, rest_hi + err
+
+
+def _apply_shift(q: Array, S: Array, ax: int) -> Array:
+    """Contract axis ``ax`` of ``q`` (cell first) with the per-cell shift ``S[cell, j, k]`` (j -> k)."""
+    qm = np.moveaxis(q, ax, -1)  # (C, ..., j)
+    out = np.einsum("c...j,cjk->c...k", qm, S)
+    return np.moveaxis(out, -1, ax)
+
+
+def _subdivided_box(t: TM, with_time: bool, k: int):
+    """A box enclosing ``t`` over its domain: the hull of the per-cell interval bounds (tighter than ``t.range()``)."""
+    const, lin, rlo, rhi = _cell_models(t, with_time, k)
+    g = np.abs(lin).sum(axis=-1)
+    lo = (const - g + rlo).min(axis=0) + t.rem.lo
+    hi = (const + g + rhi).max(axis=0) + t.rem.hi
+    slack = 4 * EPS * (np.abs(lo) + np.abs(hi))
+    return lo - slack, hi + slack
+
+
+def _subdivided_points(t: TM, with_time: bool, k: int) -> Array:
+    """Points whose convex hull encloses ``t``: per cell, the corners of its parallelotope plus the box of the rest."""
+    const, lin, rlo, rhi = _cell_models(t, with_time, k)
+    C, n, nv = lin.shape
+    signs = cube_corners(nv)
+    box = np.where(cube_corners(n)[None, :, :] > 0, (rhi + t.rem.hi)[:, None, :], (rlo + t.rem.lo)[:, None, :])  # (C, 2^n, n)
+    par = const[:, None, :] + np.einsum("sv,cnv->csn", signs, lin)  # (C, 2^nv, n)
+    pts = (par[:, :, None, :] + box[:, None, :, :]).reshape(-1, n)
+    mag = np.abs(pts).max(axis=0)
+    return pts, 8 * EPS * (mag + 1.0)
+
+
+def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
+    """Polytope enclosure of a TM vector: parallelotope of its linear part ⊕ box, clipped by its range.
+
+    ``cells > 1``: the domain is cut into ``k^vars`` cells (``k <= cells``, at most 64
+    cells) and the model re-expanded on each (:func:`_cell_models`); the box is then
+    the hull of the cells' interval bounds, and in 2-D the polygon the hull of the
+    cells' parallelotope-plus-box corners.  Both are enclosures, tighter where the
+    model's nonlinear terms are large (the single parallelotope bounds them by a box).
+    """
     sp = t.space
     n = t.shape[0]
     lin_idx = list(sp.linear) + ([sp.index[tuple(np.eye(sp.n_vars, dtype=int)[-1])]] if with_time else [])
@@ -149,16 +269,26 @@ def _enclosure(t: TM, with_time: bool) -> Polytope:
     pts = centre + signs @ G.T
     pts = (pts[:, None, :] + box_pts[None, :, :]).reshape(-1, n)
     rng = t.range()
+    lo, hi = rng.lo, rng.hi
+    k = 1
+    if cells > 1:
+        k = max(1, min(cells, int(np.floor(64 ** (1.0 / sp.n_vars) + 1e-9))))
+    if k > 1:
+        slo, shi = _subdivided_box(t, with_time, k)
+        lo, hi = np.maximum(lo, slo), np.minimum(hi, shi)
+        if n == 2:
+            pts, slack = _subdivided_points(t, with_time, k)
+            pts = (pts[:, None, :] + np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * slack).reshape(-1, 2)
     if n == 2:
         from ..geometry import clip_polygons, hull_polygons
 
-        clipped = clip_polygons(hull_polygons([pts]), (rng.lo, rng.hi))[0]
+        clipped = clip_polygons(hull_polygons([pts]), (lo, hi))[0]
         if len(clipped) >= 3 and Polytope(clipped).volume > 0:
             return Polytope(clipped)
-        return Box(rng.lo, rng.hi).to_polytope()
+        return Box(lo, hi).to_polytope()
     # n-D: keep the parallelotope points, each clipped into the box (still an enclosure:
     # the clipped hull contains the intersection)
-    return Polytope(np.clip(pts, rng.lo, rng.hi))
+    return Polytope(np.clip(pts, lo, hi))
 
 
 def _reframe(x: TM, tol: float):
@@ -202,6 +332,7 @@ def _reframe(x: TM, tol: float):
 
 def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
+    t_start = time.perf_counter()
     system = problem.system
     n, H, S, K = system.n, problem.horizon, options.substeps, options.order
     h = system.period / S
@@ -233,7 +364,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                 q = _picard(f, X0, U, K + 1)
                 J = _validate(f, X0, U, q, options)
                 flow = TM(spt, q.c, J)
-                period_sets.append(_enclosure(flow, with_time=True))
+                period_sets.append(_enclosure(flow, with_time=True, cells=options.enclosure_cells))
                 xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp)
             x = xs
             if options.reinit is not None:
@@ -248,15 +379,23 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             pts = np.concatenate([s.points for s in period_sets])
             interval_sets.append(Polytope(pts) if S > 1 else period_sets[0])
             point_tms.append(x)
-            point_sets.append(_enclosure(x, with_time=False))
+            point_sets.append(_enclosure(x, with_time=False, cells=options.enclosure_cells))
     except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
     Hc = len(interval_sets)
-    meets = np.array([intersects(s, problem.unsafe) for s in interval_sets], dtype=bool)
+    if problem.unsafe is None:
+        meets = np.zeros(Hc, dtype=bool)
+    else:
+        meets = np.array([intersects(s, problem.unsafe) for s in interval_sets], dtype=bool)
     unsafe_step = int(np.argmax(meets)) if meets.any() else None
     # the enclosures' vertices are float sums: keep a relative margin to the goal's faces
     goal_step = next(
-        (k for k, s in enumerate(point_sets) if contains(problem.goal, s, margin=1e-10 * (1 + np.abs(s.points).max()))),
+        (
+            k
+            for k in problem.goal_steps()
+            if k < len(point_sets)
+            and contains(problem.goal, point_sets[k], margin=1e-10 * (1 + np.abs(point_sets[k].points).max()))
+        ),
         None,
     )
     # polynomial of each time-point model in its own frame; at a reframe the model
@@ -264,18 +403,18 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
     frames = {k: (v[0], v[1]) for k, v in reframes.items()}
     point_map = PolynomialPointMap(coeffs, sp.exps, x0.center, x0.radius, frames)
-    verdict = decide(
-        system.period,
-        H,
+    verdict = decide_problem(
+        problem,
         Hc,
         unsafe_step,
         goal_step,
         lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
+        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
         reason,
     )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
     flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
-    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S})
+    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,3 +458,19 @@ def _counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap,
         depth = (images[k] @ A.T - b).max(axis=1)
         cands.append(samples[np.argsort(depth)[:4]])
     return first_entry(problem, controller, np.vstack(cands), min(problem.horizon, unsafe_step + 2), method="scipy")
+
+
+def _goal_counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap):
+    """A run outside the goal at every allowed instant: corners, centre, samples, the worst by the flowpipe's map first."""
+    samples = x0.sample(1024, seed=7)
+    first = [x0.vertices(), x0.center[None]]
+    steps = [k for k in problem.goal_steps() if k < len(point_map.poly)]
+    if steps:  # the samples whose polynomial images stay farthest outside the goal
+        images = point_map.push(samples)
+        A, b = problem.goal.halfspaces()
+        out = np.min([(images[k] @ A.T - b).max(axis=1) for k in steps], axis=0)
+        order = np.argsort(-out)
+        first.append(samples[order[:62]])
+        samples = samples[order[62:]]
+    found = goal_miss(problem, controller, np.vstack(first))
+    return found if found is not None else goal_miss(problem, controller, samples)
