@@ -286,6 +286,22 @@ def cmd_viz(args) -> int:
     return EXIT_OK
 
 
+def cmd_convert(args) -> int:
+    from engine.controllers import ControllerError
+    from engine.formats import read_controller, write_controller
+
+    _check_writable(args.out)
+    try:
+        ctrl = read_controller(args.input, args.from_format)
+        fmt = write_controller(ctrl, args.out, args.to_format)
+    except ControllerError as exc:
+        raise BadInput(str(exc)) from exc
+    except OSError as exc:
+        raise BadInput(f"cannot write {args.out}: {exc.strerror}") from exc
+    print(f"wrote {args.out} ({fmt.name}): {ctrl.describe()}")
+    return EXIT_OK
+
+
 def _check_writable(path: str) -> None:
     parent = Path(path).resolve().parent
     if not parent.is_dir():
@@ -306,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
     def controller_args(sp):
         sp.add_argument("scene", help="scene name (see `vitl scenes`) or path to a scene .py file")
         sp.add_argument("--theta", help="controller parameters, comma-separated (the scene's template)")
-        sp.add_argument("--controller", help="controller JSON file ({'type': 'linear', 'K': ..., 'b': ...}) or a learn result")
+        sp.add_argument("--controller", help="controller file: JSON ({'type': 'linear', 'K': ..., 'b': ...}) or a learn result, ONNX, .nnet, ...")
         sp.add_argument("--horizon", type=int, help="number of control periods (default: the scene's)")
 
     sp = sub.add_parser("learn", help="learn a controller (Algorithm 1), then search X_I (Algorithm 2)")
@@ -350,6 +366,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--ddpg-episodes", type=int, default=None, help="DDPG episode budget (default: its own)")
     sp.add_argument("--simulations", type=int, default=500, help="simulations per run for the rates (default 500)")
     sp.set_defaults(func=cmd_experiment)
+
+    from engine.formats import FORMATS
+
+    sp = sub.add_parser("convert", help="convert a controller file between formats (" + ", ".join(FORMATS) + ")")
+    sp.add_argument("input", help="controller file (format from its extension, else its first bytes)")
+    sp.add_argument("out", help="file to write (format from its extension)")
+    sp.add_argument("--from", dest="from_format", choices=list(FORMATS), help="format of the input")
+    sp.add_argument("--to", dest="to_format", choices=list(FORMATS), help="format to write")
+    sp.set_defaults(func=cmd_convert)
 
     sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (nonlinear plants: linearised at the goal)")
     sp.add_argument("scene")

@@ -123,6 +123,8 @@ def write_controller(controller: Controller, path: str | Path, fmt: str | None =
     """Write ``controller`` to ``path`` in format ``fmt``, else the one its extension names; returns the format."""
     p = Path(path)
     chosen = format_named(fmt) if fmt is not None else _by_extension(p, "write")
+    if chosen is None and _by_extension(p, "read") is not None:
+        chosen = _by_extension(p, "read")  # a read-only format: said so below
     if chosen is None:
         writable = [f"{f.name} ({', '.join(f.extensions)})" for f in FORMATS.values() if f.write is not None]
         raise ControllerError(f"cannot tell the format of {p} from its extension; writable: {', '.join(writable)}")

@@ -1,0 +1,401 @@
+"""ONNX controllers: feed-forward networks read into, and written from, :class:`MLPController`.
+
+Reading walks the graph from its single input to its single output, nodes in
+topological order.  Every tensor is either a *constant* (an initializer, a ``Constant``
+node, or an operator applied to constants, folded with numpy) or the *signal*: the
+network applied to the input so far, held as the layers finished so far plus a pending
+affine map ``z = A h + c`` of ``h``, the output of the last activation (or the input).
+Affine operators compose into the pending map (``k`` a constant broadcast to the
+signal's shape, ``diag(k)`` the elementwise product):
+
+* ``Gemm``: ``Y = alpha op(X) op(B) + beta C`` with the signal as ``X`` (``transA = 0``):
+  ``(A, c) <- (alpha op(B)^T A, alpha op(B)^T c + beta C)``, ``op(B) = B^T`` when ``transB``;
+* ``MatMul`` by a matrix ``W``: ``(A, c) <- (W^T A, W^T c)``;
+* ``Add`` / ``Sub`` of ``k``: ``c <- c + k`` / ``c - k``; ``k - z``: ``(A, c) <- (-A, k - c)``;
+* ``Mul`` / ``Div`` by ``k``: ``(A, c) <- (diag(k) A, k c)`` / ``(diag(1/k) A, c / k)``;
+* ``Conv`` whose kernel covers its whole input (one group, no padding, no dilation) is
+  the dense layer ``W = kernel.reshape(out, -1)`` on the input flattened in C order
+  (how MATLAB exports fully connected layers, e.g. TORA's and the Unicycle's networks);
+  any other convolution is refused.
+
+``Flatten`` / ``Reshape`` / ``Identity`` change the shape only.  An activation (``Relu``,
+``Tanh``, ``Sigmoid``) closes the pending map into one layer ``(A, c, activation)``; at
+the output a pending map that is not the identity becomes a last linear layer.  So input
+normalisation, output scaling and consecutive affine maps become part of the adjacent
+layer: the same real function (the folded products are float64 sums of products of the
+file's weights: rounding of order 1e-16 relative, far below float32 precision).  Any
+other operator, a branching graph or a convolution that is not dense is one
+:class:`ControllerError` naming the operator and the node.
+
+Writing: one ``Gemm`` (``transB = 1``, ``W`` of shape (out, in)) per layer followed by
+its activation node, weights stored as float64 so that reading gives back the same
+numbers exactly; input ``x`` of shape (N, n), output ``u`` of shape (N, m).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..controllers import Controller, ControllerError, LinearController, MLPController
+from . import ControllerFormat
+
+_ACTIVATIONS = {"Relu": "relu", "Tanh": "tanh", "Sigmoid": "sigmoid"}
+_ONNX_OF = {"relu": "Relu", "tanh": "Tanh", "sigmoid": "Sigmoid"}
+_SHAPE_OPS = ("Identity", "Flatten", "Reshape")
+_AFFINE_OPS = ("Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Conv")
+WRITE_OPSET = 13
+
+
+class _Signal:
+    """The network applied to the input so far: finished ``layers``, a pending affine map ``(A, c)``, and its shape.
+
+    ``shape`` is the per-sample shape (without the batch axis when ``batched``)."""
+
+    def __init__(self, shape: tuple[int, ...], batched: bool):
+        self.shape, self.batched = shape, batched
+        self.layers: list = []
+        self.A = np.eye(self.n)
+        self.c = np.zeros(self.n)
+        self.pending = False
+
+    @property
+    def n(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+    @property
+    def full_shape(self) -> tuple[int, ...]:
+        """The tensor's shape with batch size 1."""
+        return ((1,) if self.batched else ()) + self.shape
+
+    def affine(self, M: np.ndarray, d: np.ndarray, shape: tuple[int, ...]) -> None:
+        """``z <- M z + d``, the result of per-sample shape ``shape``."""
+        self.A, self.c = M @ self.A, M @ self.c + d
+        self.shape, self.pending = shape, True
+
+    def scale(self, k: np.ndarray) -> None:
+        """``z <- diag(k) z``."""
+        self.A, self.c, self.pending = k[:, None] * self.A, k * self.c, True
+
+    def divide(self, k: np.ndarray) -> None:
+        """``z <- diag(1/k) z`` (divided, not multiplied by a rounded reciprocal)."""
+        self.A, self.c, self.pending = self.A / k[:, None], self.c / k, True
+
+    def shift(self, d: np.ndarray, sign: float = 1.0) -> None:
+        """``z <- sign z + d``."""
+        if sign < 0:
+            self.A, self.c = -self.A, -self.c
+        self.c, self.pending = self.c + d, True
+
+    def activate(self, act: str) -> None:
+        self.layers.append((self.A, self.c, act))
+        self.A, self.c, self.pending = np.eye(self.n), np.zeros(self.n), False
+
+    def controller(self) -> MLPController:
+        if self.pending or not self.layers:
+            self.activate("linear")
+        return MLPController(self.layers)
+
+
+def _attrs(node) -> dict:
+    from onnx import helper
+
+    return {a.name: helper.get_attribute_value(a) for a in node.attribute}
+
+
+def _node_name(node) -> str:
+    return f"{node.op_type} node {node.name or '(unnamed)'!r}"
+
+
+def _constant_of(node) -> np.ndarray:
+    from onnx import numpy_helper
+
+    a = _attrs(node)
+    if "value" in a:
+        return numpy_helper.to_array(a["value"])
+    for key in ("value_float", "value_floats", "value_int", "value_ints"):
+        if key in a:
+            return np.asarray(a[key])
+    raise ControllerError(f"{_node_name(node)} holds no numeric value (attributes: {', '.join(a) or 'none'})")
+
+
+def _fold(node, args: list, attrs: dict) -> np.ndarray:
+    """``node`` applied to constants ``args`` (numpy)."""
+    op = node.op_type
+    if op == "Identity":
+        return args[0]
+    if op in ("Add", "Sub", "Mul", "Div", "MatMul"):
+        a, b = (np.asarray(x, dtype=float) for x in args)
+        return {"Add": np.add, "Sub": np.subtract, "Mul": np.multiply, "Div": np.divide, "MatMul": np.matmul}[op](a, b)
+    if op == "Reshape":
+        return np.reshape(args[0], _resolve_reshape(np.shape(args[0]), args[1], attrs, node))
+    if op == "Flatten":
+        x = np.asarray(args[0])
+        axis = attrs.get("axis", 1) % max(x.ndim, 1)
+        return x.reshape(int(np.prod(x.shape[:axis], dtype=np.int64)), -1)
+    if op in _ACTIVATIONS:
+        from ..controllers import ACTIVATIONS
+
+        return ACTIVATIONS[_ACTIVATIONS[op]][0](np.asarray(args[0], dtype=float))
+    raise ControllerError(f"unsupported operator {op!r} ({_node_name(node)}) in a controller network")
+
+
+def _resolve_reshape(shape: tuple, target, attrs: dict, node) -> tuple[int, ...]:
+    """The shape ``Reshape`` makes of ``shape``: 0 copies a dimension (unless ``allowzero``), -1 is inferred."""
+    t = [int(v) for v in np.asarray(target).reshape(-1)]
+    out = [shape[i] if v == 0 and not attrs.get("allowzero", 0) and i < len(shape) else v for i, v in enumerate(t)]
+    total = int(np.prod(shape, dtype=np.int64))
+    if out.count(-1) > 1 or any(v < -1 for v in out):
+        raise ControllerError(f"{_node_name(node)}: bad target shape {t}")
+    if -1 in out:
+        rest = int(np.prod([v for v in out if v != -1], dtype=np.int64))
+        if rest == 0 or total % rest:
+            raise ControllerError(f"{_node_name(node)} cannot reshape {list(shape)} to {t}")
+        out[out.index(-1)] = total // rest
+    if int(np.prod(out, dtype=np.int64)) != total:
+        raise ControllerError(f"{_node_name(node)} cannot reshape {list(shape)} to {t}")
+    return tuple(out)
+
+
+def _broadcast(k: np.ndarray, sig: _Signal, node, attrs: dict) -> np.ndarray:
+    """Constant ``k`` broadcast to the signal's shape, flattened (an error if it would change the signal's shape)."""
+    k = np.asarray(k, dtype=float)
+    full = sig.full_shape
+    if attrs.get("broadcast") and "axis" in attrs and k.ndim:  # opset < 7: align k at ``axis``
+        k = k.reshape(k.shape + (1,) * (len(full) - int(attrs["axis"]) % len(full) - k.ndim))
+    try:
+        ok = np.broadcast_shapes(full, k.shape) == full
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ControllerError(f"{_node_name(node)}: a constant of shape {list(k.shape)} does not fit the values of shape {list(full)}")
+    return np.broadcast_to(k, full).reshape(-1).copy()
+
+
+def _flat_last(sig: _Signal, node) -> None:
+    if any(d != 1 for d in sig.shape[:-1]):
+        raise ControllerError(f"{_node_name(node)} multiplies values of shape {list(sig.full_shape)}: not a dense layer")
+
+
+def _apply(node, sig: _Signal, args: list, where: int, attrs: dict) -> None:
+    """Apply ``node`` to the signal (its input number ``where``); ``args`` holds the constant inputs (``None`` at ``where``)."""
+    op = node.op_type
+    name = _node_name(node)
+    if op in _ACTIVATIONS:
+        sig.activate(_ACTIVATIONS[op])
+    elif op == "Identity":
+        pass
+    elif op == "Flatten":
+        full = sig.full_shape
+        axis = int(attrs.get("axis", 1))
+        axis = axis + len(full) if axis < 0 else axis
+        if int(np.prod(full[:axis], dtype=np.int64)) != 1:
+            raise ControllerError(f"{name} with axis {axis} mixes the values of shape {list(full)} into the batch")
+        sig.shape, sig.batched = (sig.n,), True
+    elif op == "Reshape":
+        out = _resolve_reshape(sig.full_shape, args[1], attrs, node)
+        sig.batched = len(out) > 1 and out[0] == 1
+        sig.shape = out[1:] if sig.batched else out
+    elif op in ("Add", "Sub") and where in (0, 1):
+        k = _broadcast(args[1 - where], sig, node, attrs)
+        if op == "Add":
+            sig.shift(k)
+        elif where == 0:
+            sig.shift(-k)
+        else:
+            sig.shift(k, sign=-1.0)
+    elif op == "Mul":
+        sig.scale(_broadcast(args[1 - where], sig, node, attrs))
+    elif op == "Div" and where == 0:
+        k = _broadcast(args[1], sig, node, attrs)
+        if np.any(k == 0):
+            raise ControllerError(f"{name} divides by zero")
+        sig.divide(k)
+    elif op == "Div":
+        raise ControllerError(f"{name} divides a constant by the network's values: not an affine map")
+    elif op == "MatMul" and where == 0:
+        W = np.asarray(args[1], dtype=float)
+        if W.ndim != 2 or W.shape[0] != sig.shape[-1]:
+            raise ControllerError(f"{name}: a {list(W.shape)} matrix cannot multiply values of shape {list(sig.full_shape)}")
+        _flat_last(sig, node)
+        sig.affine(W.T, np.zeros(W.shape[1]), sig.shape[:-1] + (W.shape[1],))
+    elif op == "MatMul":
+        raise ControllerError(f"{name} multiplies a constant by the network's values from the left: not a dense layer")
+    elif op == "Gemm":
+        if where != 0 or attrs.get("transA", 0):
+            raise ControllerError(f"{name} does not take the network's values as its first, untransposed operand")
+        B = np.asarray(args[1], dtype=float)
+        B = B.T if attrs.get("transB", 0) else B
+        if B.ndim != 2 or B.shape[0] != sig.n:
+            raise ControllerError(f"{name}: a {list(B.shape)} matrix cannot multiply {sig.n} values")
+        alpha, beta = float(attrs.get("alpha", 1.0)), float(attrs.get("beta", 1.0))
+        k = B.shape[1]
+        C = np.zeros(k) if len(args) < 3 or args[2] is None else np.asarray(args[2], dtype=float)
+        try:
+            C = np.broadcast_to(C, (1, k)).reshape(-1)
+        except ValueError:
+            raise ControllerError(f"{name}: a bias of shape {list(C.shape)} does not fit {k} outputs") from None
+        sig.affine(alpha * B.T, beta * C, (k,))
+        sig.batched = True
+    elif op == "Conv" and where == 0:
+        _dense_conv(node, sig, args, attrs)
+    else:
+        raise ControllerError(f"{name} applies its operator to the network's values in a way that is not read")
+
+
+def _dense_conv(node, sig: _Signal, args: list, attrs: dict) -> None:
+    """A convolution whose kernel covers the whole input: the dense layer of the flattened kernel."""
+    name = _node_name(node)
+    K = np.asarray(args[1], dtype=float)
+    spatial = sig.shape[1:]
+    dense = (
+        K.ndim == len(sig.shape) + 1
+        and K.shape[1] == sig.shape[0]
+        and tuple(K.shape[2:]) == tuple(spatial)
+        and int(attrs.get("group", 1)) == 1
+        and not any(attrs.get("pads", ()))
+        and all(d == 1 for d in attrs.get("dilations", ()))
+        and attrs.get("auto_pad", b"NOTSET") in (b"NOTSET", b"VALID", "NOTSET", "VALID")
+    )
+    if not dense:
+        raise ControllerError(
+            f"unsupported operator 'Conv' ({name}): a kernel of shape {list(K.shape)} over values of shape "
+            f"{list(sig.full_shape)} is a convolution, not a dense layer"
+        )
+    out = K.shape[0]
+    b = np.zeros(out) if len(args) < 3 or args[2] is None else np.asarray(args[2], dtype=float).reshape(-1)
+    sig.affine(K.reshape(out, -1), b, (out,) + (1,) * len(spatial))
+
+
+def _input_shape(value_info) -> tuple[tuple[int, ...], bool]:
+    t = value_info.type.tensor_type
+    dims = [d.dim_value if d.HasField("dim_value") else None for d in t.shape.dim]
+    if not dims:
+        raise ControllerError(f"the input {value_info.name!r} has no shape")
+    batched = len(dims) > 1
+    shape = dims[1:] if batched else dims
+    if any(d is None or d < 1 for d in shape):
+        raise ControllerError(f"the input {value_info.name!r} has an unknown size ({dims})")
+    return tuple(shape), batched
+
+
+def _topological(nodes, available: set[str]) -> list:
+    """``nodes`` ordered so that each comes after the producers of its inputs."""
+    done = set(available)
+    order, rest = [], list(nodes)
+    while rest:
+        ready = [nd for nd in rest if all(i == "" or i in done for i in nd.input)]
+        if not ready:
+            nd = rest[0]
+            missing = next(i for i in nd.input if i and i not in done)
+            raise ControllerError(f"{_node_name(nd)} reads tensor {missing!r}, which nothing before it produces")
+        for nd in ready:
+            done.update(nd.output)
+        order += ready
+        rest = [nd for nd in rest if all(nd is not r for r in ready)]
+    return order
+
+
+def controller_from_model(model) -> MLPController:
+    """The :class:`MLPController` an ONNX ``ModelProto`` computes (see the module docstring)."""
+    from onnx import numpy_helper
+
+    g = model.graph
+    consts: dict[str, np.ndarray] = {t.name: numpy_helper.to_array(t) for t in g.initializer}
+    inputs = [v for v in g.input if v.name not in consts]
+    if len(inputs) != 1 or len(g.output) != 1:
+        raise ControllerError(
+            f"a controller network has one input and one output; this graph has {len(inputs)} and {len(g.output)}"
+        )
+    x = inputs[0]
+    shape, batched = _input_shape(x)
+    sig = _Signal(shape, batched)
+    live = x.name  # the tensor that holds the signal
+    for node in _topological(g.node, set(consts) | {x.name}):
+        if node.domain not in ("", "ai.onnx"):
+            raise ControllerError(f"unsupported operator {node.op_type!r} of domain {node.domain!r} ({_node_name(node)})")
+        attrs = _attrs(node)
+        if node.op_type == "Constant":
+            consts[node.output[0]] = _constant_of(node)
+            continue
+        ins = list(node.input)
+        where = [i for i, name in enumerate(ins) if name and name not in consts]
+        if not where:
+            consts[node.output[0]] = _fold(node, [consts.get(n) for n in ins], attrs)
+            continue
+        for i in where:
+            if ins[i] != live:
+                raise ControllerError(
+                    f"{_node_name(node)} reads {ins[i]!r}, an earlier value of the network: the graph branches (only chains of layers are read)"
+                )
+        if len(where) > 1:
+            raise ControllerError(f"{_node_name(node)} combines the network's values with themselves: not a chain of layers")
+        if node.op_type not in _ACTIVATIONS and node.op_type not in _SHAPE_OPS and node.op_type not in _AFFINE_OPS:
+            raise ControllerError(f"unsupported operator {node.op_type!r} ({_node_name(node)}) in a controller network")
+        _apply(node, sig, [None if i == where[0] else consts.get(n) for i, n in enumerate(ins)], where[0], attrs)
+        live = node.output[0]
+    if g.output[0].name != live:
+        raise ControllerError(f"the graph's output {g.output[0].name!r} is not the end of the chain from its input")
+    return sig.controller()
+
+
+def read(path: Path) -> MLPController:
+    import onnx
+
+    try:
+        model = onnx.load(str(path))
+    except Exception as exc:  # protobuf's DecodeError, external-data errors, ...
+        raise ControllerError(f"not a readable ONNX model ({type(exc).__name__}: {exc})".replace("\n", " ")) from exc
+    if not model.graph.node and not model.graph.input:
+        raise ControllerError("not an ONNX model with a graph (no nodes, no inputs)")
+    return controller_from_model(model)
+
+
+def _layers_of(controller: Controller) -> list:
+    if isinstance(controller, LinearController):
+        return [(controller.K, controller.b, "linear")]
+    if isinstance(controller, MLPController):
+        return list(controller.layers)
+    raise ControllerError(
+        f"the onnx format holds one network; a {type(controller).__name__} cannot be written (write it as JSON)"
+    )
+
+
+def model_of(controller: Controller):
+    """The ONNX ``ModelProto`` of a network (or affine) controller: Gemm + activation nodes, float64 weights."""
+    from onnx import TensorProto, checker, helper, numpy_helper
+
+    layers = _layers_of(controller)
+    nodes, inits = [], []
+    h = "x"
+    for k, (W, b, act) in enumerate(layers):
+        inits += [numpy_helper.from_array(np.asarray(W, dtype=np.float64), f"W{k}"),
+                  numpy_helper.from_array(np.asarray(b, dtype=np.float64), f"b{k}")]
+        last = k == len(layers) - 1
+        z = "u" if last and act == "linear" else f"z{k}"
+        nodes.append(helper.make_node("Gemm", [h, f"W{k}", f"b{k}"], [z], name=f"layer{k}", transB=1))
+        h = z
+        if act != "linear":
+            h = "u" if last else f"h{k}"
+            nodes.append(helper.make_node(_ONNX_OF[act], [z], [h], name=f"{act}{k}"))
+    graph = helper.make_graph(
+        nodes, "vitl_controller",
+        [helper.make_tensor_value_info("x", TensorProto.DOUBLE, ["N", controller.n])],
+        [helper.make_tensor_value_info("u", TensorProto.DOUBLE, ["N", controller.m])],
+        initializer=inits,
+    )
+    model = helper.make_model(graph, producer_name="vitl", opset_imports=[helper.make_opsetid("", WRITE_OPSET)])
+    model.ir_version = 7  # readable by runtimes a few years old
+    model.doc_string = controller.describe()
+    checker.check_model(model)
+    return model
+
+
+def write(controller: Controller, path: Path) -> None:
+    import onnx
+
+    onnx.save(model_of(controller), str(path))
+
+
+FORMAT = ControllerFormat("onnx", (".onnx",), read, write, sniff=None)
