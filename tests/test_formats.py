@@ -328,7 +328,7 @@ def test_nnet_malformed_files_are_one_clear_error(tmp_path):
     rng = np.random.default_rng(0)
     layers = [(rng.normal(size=(4, 2)), rng.normal(size=4)), (rng.normal(size=(1, 4)), rng.normal(size=1))]
     norm = (np.zeros(2), np.ones(2), np.zeros(3), np.ones(3))
-    with pytest.raises(ControllerError, match="line 4 .*layer sizes.*disagree"):
+    with pytest.raises(ControllerError, match="line 4 .*layer sizes.*disagree with the 2 inputs"):
         read_controller(write_nnet(tmp_path / "a.nnet", layers, *norm, sizes_line="3,4,1"))
     good = write_nnet(tmp_path / "c.nnet", layers, *norm).read_text().splitlines()
     assert good[9].count(",") == 1  # the first weight row (2 inputs)

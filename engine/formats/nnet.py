@@ -24,11 +24,12 @@ Both affine maps fold exactly into the first and last layers:
 combine linearly into the first layer.  A normalisation line holding the single value 0
 where n (or n + 1) values belong is the placeholder of writers that have no normalisation
 (ControllerFormats.jl writes five such lines, and the ARCH-COMP files have them): no clip,
-mean 0, range 1.
+mean 0, range 1; so are minima and maxima that are all 0 (a clip of every input to 0).
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ def _numbers(line: str, where: str) -> list[float]:
 
 def _sizes(line: str, where: str) -> list[int]:
     vals = _numbers(line, where)
-    if any(v != int(v) or v < 1 for v in vals):
+    if any(not math.isfinite(v) or v != int(v) or v < 1 for v in vals):
         raise ControllerError(f"{where}: sizes must be positive integers, got {line.strip()[:60]!r}")
     return [int(v) for v in vals]
 
@@ -85,21 +86,21 @@ def read(path: Path) -> MLPController:
     head = _sizes(ln, where)
     if len(head) != 4:
         raise ControllerError(f"{where} must hold 4 numbers, got {len(head)}")
-    L, n, m, widest = head
+    L, n, m, _widest = head  # the largest layer size is informational
     ln, where = take("the layer sizes")
     sizes = _sizes(ln, where)
     if len(sizes) < L + 1:
         raise ControllerError(f"{where} has {len(sizes)} sizes; {L} layers need {L + 1}")
     sizes = sizes[: L + 1]
-    if sizes[0] != n or sizes[-1] != m or max(sizes) != widest:
-        raise ControllerError(
-            f"{where}: sizes {sizes} disagree with {n} inputs, {m} outputs and largest layer {widest} of the line before"
-        )
+    if sizes[0] != n or sizes[-1] != m:
+        raise ControllerError(f"{where}: sizes {sizes} disagree with the {n} inputs and {m} outputs of the line before")
     take("the unused flag")
     lo = _normalisation(*take("the input minima"), n)
     hi = _normalisation(*take("the input maxima"), n)
     mu = _normalisation(*take("the means"), n + 1)
     r = _normalisation(*take("the ranges"), n + 1)
+    if lo is not None and hi is not None and not lo.any() and not hi.any():
+        lo = hi = None  # clipping every input to 0 is the placeholder too (one input: "0" fits either reading)
     if (lo is None) != (hi is None):
         raise ControllerError("give both the input minima and maxima, or neither")
     if lo is not None and np.any(lo > hi):

@@ -182,6 +182,8 @@ def _apply(node, sig: _Signal, args: list, where: int, attrs: dict) -> None:
     """Apply ``node`` to the signal (its input number ``where``); ``args`` holds the constant inputs (``None`` at ``where``)."""
     op = node.op_type
     name = _node_name(node)
+    if (op in _ACTIVATIONS or op in _SHAPE_OPS) and where != 0:
+        raise ControllerError(f"{name} takes the network's values as its input {where}, not its data")
     if op in _ACTIVATIONS:
         sig.activate(_ACTIVATIONS[op])
     elif op == "Identity":
