@@ -201,13 +201,42 @@ def test_onnx_operators_that_are_not_a_dense_chain_are_refused(tmp_path):
                      helper.make_node("Softmax", ["z"], ["y"], name="probs")], "'Softmax'.*'probs'"),
         "branch": ([helper.make_node("Relu", ["x"], ["h"], name="r"),
                     helper.make_node("Add", ["x", "h"], ["y"], name="residual")], "Add node 'residual'.*branches"),
-        "transA": ([helper.make_node("Gemm", ["x", "W"], ["y"], name="g", transA=1)], "Gemm node 'g'.*untransposed"),
+        "transA": ([helper.make_node("Gemm", ["x", "W"], ["y"], name="g", transA=1)], "Gemm node 'g' \\(transA=1.*not a dense"),
+        "left": ([helper.make_node("MatMul", ["W", "x"], ["y"], name="wx")], "MatMul node 'wx'.*not a dense layer"),
         "const_div": ([helper.make_node("Div", ["W", "x"], ["y"], name="inv")], "Div node 'inv'.*not an affine"),
     }
     for key, (nodes, pattern) in cases.items():
         path = _save(_model(nodes, {"W": W}, 2, 2), tmp_path / f"{key}.onnx")
         with pytest.raises(ControllerError, match=pattern):
             read_controller(path)
+
+
+def test_gemm_and_matmul_on_a_column_and_transposed(tmp_path):
+    """transA / transB: the network's values as a column (3, 1) on either side of Gemm and MatMul."""
+    rng = np.random.default_rng(8)
+    W1, b1 = rng.normal(size=(4, 3)), rng.normal(size=(4, 1))
+    W2, W3, b3 = rng.normal(size=(4, 5)), rng.normal(size=(2, 5)), rng.normal(size=(1, 2))
+    nodes = [
+        helper.make_node("Gemm", ["W1", "x", "b1"], ["z1"], name="col", alpha=2.0),       # (4,3)(3,1) + (4,1)
+        helper.make_node("Tanh", ["z1"], ["h1"], name="t1"),
+        helper.make_node("Gemm", ["h1", "W2"], ["z2"], name="rowT", transA=1),            # (1,4)(4,5)
+        helper.make_node("Relu", ["z2"], ["h2"], name="r2"),
+        helper.make_node("Gemm", ["h2", "W3", "b3"], ["z3"], name="rowTB", transB=1, beta=-1.0),  # (1,5)(5,2)
+        helper.make_node("Transpose", ["z3"], ["y"], name="tr"),
+    ]
+    model = _model(nodes[:-1], {"W1": W1, "b1": b1, "W2": W2, "W3": W3, "b3": b3}, 3, 2, in_dims=[3, 1], out_dims=[1, 2])
+    model.graph.output[0].name = "z3"
+    ctrl = read_controller(_save(model, tmp_path / "col.onnx"))
+    assert ctrl.describe().startswith("3-4-5-2 network (tanh, relu, linear)")
+    X = rng.uniform(-2, 2, (50, 3))
+    np.testing.assert_allclose(ctrl(X), reference(model, X), rtol=1e-12, atol=1e-12)
+    # W x with the values a column
+    model = _model([helper.make_node("MatMul", ["W1", "x"], ["y"], name="wx")], {"W1": W1}, 3, 4, in_dims=[3, 1], out_dims=[4, 1])
+    ctrl = read_controller(_save(model, tmp_path / "wx.onnx"))
+    np.testing.assert_allclose(ctrl(X), reference(model, X), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ControllerError, match="'Transpose' \\(Transpose node 'tr'\\)"):
+        bad = _model(nodes, {"W1": W1, "b1": b1, "W2": W2, "W3": W3, "b3": b3}, 3, 2, in_dims=[3, 1], out_dims=[2, 1])
+        read_controller(_save(bad, tmp_path / "tr.onnx"))
 
 
 def conv_model():

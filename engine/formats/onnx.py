@@ -8,9 +8,11 @@ affine map ``z = A h + c`` of ``h``, the output of the last activation (or the i
 Affine operators compose into the pending map (``k`` a constant broadcast to the
 signal's shape, ``diag(k)`` the elementwise product):
 
-* ``Gemm``: ``Y = alpha op(X) op(B) + beta C`` with the signal as ``X`` (``transA = 0``):
-  ``(A, c) <- (alpha op(B)^T A, alpha op(B)^T c + beta C)``, ``op(B) = B^T`` when ``transB``;
-* ``MatMul`` by a matrix ``W``: ``(A, c) <- (W^T A, W^T c)``;
+* ``Gemm``: ``Y = alpha op(X) op(B) + beta C`` with the signal a row ``op(X)`` (``op`` the
+  transpose when ``transA`` / ``transB`` says so): ``(A, c) <- (alpha M A, alpha M c + beta C)``
+  with ``M = op(B)^T``; likewise ``alpha op(W) op(X) + beta C`` with the signal a column
+  ``op(X)``, ``M = op(W)``;
+* ``MatMul`` ``x W`` (the signal a row) or ``W x`` (a column): ``M = W^T`` or ``W``;
 * ``Add`` / ``Sub`` of ``k``: ``c <- c + k`` / ``c - k``; ``k - z``: ``(A, c) <- (-A, k - c)``;
 * ``Mul`` / ``Div`` by ``k``: ``(A, c) <- (diag(k) A, k c)`` / ``(diag(1/k) A, c / k)``;
 * ``Conv`` whose kernel covers its whole input (one group, no padding, no dilation) is
@@ -18,7 +20,8 @@ signal's shape, ``diag(k)`` the elementwise product):
   (how MATLAB exports fully connected layers, e.g. TORA's and the Unicycle's networks);
   any other convolution is refused.
 
-``Flatten`` / ``Reshape`` / ``Identity`` change the shape only.  An activation (``Relu``,
+``Flatten`` / ``Reshape`` / ``Identity`` change the shape only.  The signal's shape is
+the tensor's for one sample (a symbolic batch dimension is 1), its entries in C order.  An activation (``Relu``,
 ``Tanh``, ``Sigmoid``) closes the pending map into one layer ``(A, c, activation)``; at
 the output a pending map that is not the identity becomes a last linear layer.  So input
 normalisation, output scaling and consecutive affine maps become part of the adjacent
@@ -51,10 +54,11 @@ WRITE_OPSET = 13
 class _Signal:
     """The network applied to the input so far: finished ``layers``, a pending affine map ``(A, c)``, and its shape.
 
-    ``shape`` is the per-sample shape (without the batch axis when ``batched``)."""
+    ``shape`` is the tensor's shape for one sample (batch dimensions of size 1); its
+    ``n`` entries, in C order, are the values the layers act on."""
 
-    def __init__(self, shape: tuple[int, ...], batched: bool):
-        self.shape, self.batched = shape, batched
+    def __init__(self, shape: tuple[int, ...]):
+        self.shape = shape
         self.layers: list = []
         self.A = np.eye(self.n)
         self.c = np.zeros(self.n)
@@ -63,11 +67,6 @@ class _Signal:
     @property
     def n(self) -> int:
         return int(np.prod(self.shape, dtype=np.int64))
-
-    @property
-    def full_shape(self) -> tuple[int, ...]:
-        """The tensor's shape with batch size 1."""
-        return ((1,) if self.batched else ()) + self.shape
 
     def affine(self, M: np.ndarray, d: np.ndarray, shape: tuple[int, ...]) -> None:
         """``z <- M z + d``, the result of per-sample shape ``shape``."""
@@ -161,7 +160,7 @@ def _resolve_reshape(shape: tuple, target, attrs: dict, node) -> tuple[int, ...]
 def _broadcast(k: np.ndarray, sig: _Signal, node, attrs: dict) -> np.ndarray:
     """Constant ``k`` broadcast to the signal's shape, flattened (an error if it would change the signal's shape)."""
     k = np.asarray(k, dtype=float)
-    full = sig.full_shape
+    full = sig.shape
     if attrs.get("broadcast") and "axis" in attrs and k.ndim:  # opset < 7: align k at ``axis``
         k = k.reshape(k.shape + (1,) * (len(full) - int(attrs["axis"]) % len(full) - k.ndim))
     try:
@@ -173,9 +172,14 @@ def _broadcast(k: np.ndarray, sig: _Signal, node, attrs: dict) -> np.ndarray:
     return np.broadcast_to(k, full).reshape(-1).copy()
 
 
-def _flat_last(sig: _Signal, node) -> None:
-    if any(d != 1 for d in sig.shape[:-1]):
-        raise ControllerError(f"{_node_name(node)} multiplies values of shape {list(sig.full_shape)}: not a dense layer")
+def _row(shape: tuple[int, ...]) -> bool:
+    """Whether a tensor of this shape is one row of values (every dimension but the last is 1)."""
+    return len(shape) >= 1 and all(d == 1 for d in shape[:-1])
+
+
+def _column(shape: tuple[int, ...]) -> bool:
+    """Whether a tensor of this shape is one column of values (a vector, or (n, 1))."""
+    return len(shape) == 1 or (len(shape) == 2 and shape[1] == 1)
 
 
 def _apply(node, sig: _Signal, args: list, where: int, attrs: dict) -> None:
@@ -189,16 +193,11 @@ def _apply(node, sig: _Signal, args: list, where: int, attrs: dict) -> None:
     elif op == "Identity":
         pass
     elif op == "Flatten":
-        full = sig.full_shape
         axis = int(attrs.get("axis", 1))
-        axis = axis + len(full) if axis < 0 else axis
-        if int(np.prod(full[:axis], dtype=np.int64)) != 1:
-            raise ControllerError(f"{name} with axis {axis} mixes the values of shape {list(full)} into the batch")
-        sig.shape, sig.batched = (sig.n,), True
+        axis = axis + len(sig.shape) if axis < 0 else axis
+        sig.shape = (int(np.prod(sig.shape[:axis], dtype=np.int64)), int(np.prod(sig.shape[axis:], dtype=np.int64)))
     elif op == "Reshape":
-        out = _resolve_reshape(sig.full_shape, args[1], attrs, node)
-        sig.batched = len(out) > 1 and out[0] == 1
-        sig.shape = out[1:] if sig.batched else out
+        sig.shape = _resolve_reshape(sig.shape, args[1], attrs, node)
     elif op in ("Add", "Sub") and where in (0, 1):
         k = _broadcast(args[1 - where], sig, node, attrs)
         if op == "Add":
@@ -216,44 +215,65 @@ def _apply(node, sig: _Signal, args: list, where: int, attrs: dict) -> None:
         sig.divide(k)
     elif op == "Div":
         raise ControllerError(f"{name} divides a constant by the network's values: not an affine map")
-    elif op == "MatMul" and where == 0:
-        W = np.asarray(args[1], dtype=float)
-        if W.ndim != 2 or W.shape[0] != sig.shape[-1]:
-            raise ControllerError(f"{name}: a {list(W.shape)} matrix cannot multiply values of shape {list(sig.full_shape)}")
-        _flat_last(sig, node)
-        sig.affine(W.T, np.zeros(W.shape[1]), sig.shape[:-1] + (W.shape[1],))
     elif op == "MatMul":
-        raise ControllerError(f"{name} multiplies a constant by the network's values from the left: not a dense layer")
+        W = np.asarray(args[1 - where], dtype=float)
+        if where == 0 and W.ndim == 2 and W.shape[0] == sig.shape[-1] and _row(sig.shape):  # x W
+            sig.affine(W.T, np.zeros(W.shape[1]), sig.shape[:-1] + (W.shape[1],))
+        elif where == 1 and W.ndim == 2 and W.shape[1] == sig.shape[0] and _column(sig.shape):  # W x
+            sig.affine(W, np.zeros(W.shape[0]), (W.shape[0],) + sig.shape[1:])
+        else:
+            raise ControllerError(f"{name}: a {list(W.shape)} matrix times values of shape {list(sig.shape)} is not a dense layer")
     elif op == "Gemm":
-        if where != 0 or attrs.get("transA", 0):
-            raise ControllerError(f"{name} does not take the network's values as its first, untransposed operand")
-        B = np.asarray(args[1], dtype=float)
-        B = B.T if attrs.get("transB", 0) else B
-        if B.ndim != 2 or B.shape[0] != sig.n:
-            raise ControllerError(f"{name}: a {list(B.shape)} matrix cannot multiply {sig.n} values")
-        alpha, beta = float(attrs.get("alpha", 1.0)), float(attrs.get("beta", 1.0))
-        k = B.shape[1]
-        C = np.zeros(k) if len(args) < 3 or args[2] is None else np.asarray(args[2], dtype=float)
-        try:
-            C = np.broadcast_to(C, (1, k)).reshape(-1)
-        except ValueError:
-            raise ControllerError(f"{name}: a bias of shape {list(C.shape)} does not fit {k} outputs") from None
-        sig.affine(alpha * B.T, beta * C, (k,))
-        sig.batched = True
+        _gemm(node, sig, args, where, attrs)
     elif op == "Conv" and where == 0:
         _dense_conv(node, sig, args, attrs)
     else:
         raise ControllerError(f"{name} applies its operator to the network's values in a way that is not read")
 
 
+def _gemm(node, sig: _Signal, args: list, where: int, attrs: dict) -> None:
+    """``Y = alpha op(A) op(B) + beta C`` with the signal a row (as ``A``) or a column (as ``B``)."""
+    name = _node_name(node)
+    alpha, beta = float(attrs.get("alpha", 1.0)), float(attrs.get("beta", 1.0))
+    tA, tB = bool(attrs.get("transA", 0)), bool(attrs.get("transB", 0))
+    shape = sig.shape
+    if where == 0:  # op(A) must be a row (1, n); MATLAB's exports hand Gemm a (1, 1, 1, n) tensor: also a row
+        row = (shape[::-1] if tA else shape) if len(shape) == 2 else (shape if not tA else ())
+        B = np.asarray(args[1], dtype=float)
+        M = (B.T if tB else B).T  # (k, n)
+        out = (1, M.shape[0]) if M.ndim == 2 else None
+    elif where == 1:  # op(B) must be a column (n, 1)
+        col = (shape[::-1] if tB else shape) if len(shape) == 2 else ()
+        A = np.asarray(args[0], dtype=float)
+        M = A.T if tA else A  # (k, n)
+        out = (M.shape[0], 1) if M.ndim == 2 else None
+    else:
+        raise ControllerError(f"{name} takes the network's values as its bias C: not a dense layer")
+    fits = out is not None and M.shape[1] == sig.n and (_row(row) if where == 0 else len(col) == 2 and col[1] == 1)
+    if not fits:
+        raise ControllerError(
+            f"{name} (transA={int(tA)}, transB={int(tB)}) with values of shape {list(shape)} as its "
+            f"{'first' if where == 0 else 'second'} operand and a {list(M.shape)} constant is not a dense layer"
+        )
+    k = M.shape[0]
+    C = np.zeros(out) if len(args) < 3 or args[2] is None else np.asarray(args[2], dtype=float)
+    try:
+        C = np.broadcast_to(C, out).reshape(-1)
+    except ValueError:
+        raise ControllerError(f"{name}: a bias of shape {list(C.shape)} does not fit the {k} outputs") from None
+    sig.affine(alpha * M, beta * C, out)
+
+
 def _dense_conv(node, sig: _Signal, args: list, attrs: dict) -> None:
     """A convolution whose kernel covers the whole input: the dense layer of the flattened kernel."""
     name = _node_name(node)
     K = np.asarray(args[1], dtype=float)
-    spatial = sig.shape[1:]
+    spatial = sig.shape[2:]
     dense = (
-        K.ndim == len(sig.shape) + 1
-        and K.shape[1] == sig.shape[0]
+        len(sig.shape) >= 3
+        and sig.shape[0] == 1
+        and K.ndim == len(sig.shape)
+        and K.shape[1] == sig.shape[1]
         and tuple(K.shape[2:]) == tuple(spatial)
         and int(attrs.get("group", 1)) == 1
         and not any(attrs.get("pads", ()))
@@ -263,23 +283,24 @@ def _dense_conv(node, sig: _Signal, args: list, attrs: dict) -> None:
     if not dense:
         raise ControllerError(
             f"unsupported operator 'Conv' ({name}): a kernel of shape {list(K.shape)} over values of shape "
-            f"{list(sig.full_shape)} is a convolution, not a dense layer"
+            f"{list(sig.shape)} is a convolution, not a dense layer"
         )
     out = K.shape[0]
     b = np.zeros(out) if len(args) < 3 or args[2] is None else np.asarray(args[2], dtype=float).reshape(-1)
-    sig.affine(K.reshape(out, -1), b, (out,) + (1,) * len(spatial))
+    sig.affine(K.reshape(out, -1), b, (1, out) + (1,) * len(spatial))
 
 
-def _input_shape(value_info) -> tuple[tuple[int, ...], bool]:
+def _input_shape(value_info) -> tuple[int, ...]:
+    """The input's shape for one sample: a symbolic first (batch) dimension is 1; every other size must be known."""
     t = value_info.type.tensor_type
     dims = [d.dim_value if d.HasField("dim_value") else None for d in t.shape.dim]
     if not dims:
         raise ControllerError(f"the input {value_info.name!r} has no shape")
-    batched = len(dims) > 1
-    shape = dims[1:] if batched else dims
-    if any(d is None or d < 1 for d in shape):
+    if dims[0] is None and len(dims) > 1:
+        dims[0] = 1
+    if any(d is None or d < 1 for d in dims):
         raise ControllerError(f"the input {value_info.name!r} has an unknown size ({dims})")
-    return tuple(shape), batched
+    return tuple(dims)
 
 
 def _topological(nodes, available: set[str]) -> list:
@@ -311,8 +332,7 @@ def controller_from_model(model) -> MLPController:
             f"a controller network has one input and one output; this graph has {len(inputs)} and {len(g.output)}"
         )
     x = inputs[0]
-    shape, batched = _input_shape(x)
-    sig = _Signal(shape, batched)
+    sig = _Signal(_input_shape(x))
     live = x.name  # the tensor that holds the signal
     for node in _topological(g.node, set(consts) | {x.name}):
         if node.domain not in ("", "ai.onnx"):
