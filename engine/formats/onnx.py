@@ -161,7 +161,7 @@ def _broadcast(k: np.ndarray, sig: _Signal, node, attrs: dict) -> np.ndarray:
     """Constant ``k`` broadcast to the signal's shape, flattened (an error if it would change the signal's shape)."""
     k = np.asarray(k, dtype=float)
     full = sig.shape
-    if attrs.get("broadcast") and "axis" in attrs and k.ndim:  # opset < 7: align k at ``axis``
+    if attrs.get("broadcast") and "axis" in attrs and k.ndim and full:  # opset < 7: align k at ``axis``
         k = k.reshape(k.shape + (1,) * (len(full) - int(attrs["axis"]) % len(full) - k.ndim))
     try:
         ok = np.broadcast_shapes(full, k.shape) == full
