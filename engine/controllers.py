@@ -229,6 +229,8 @@ class MLPController:
                 z = pre
             layer = dmax[:, None] * np.abs(W)
             J = layer if J is None else layer @ J
+        if not np.all(np.isfinite(J)):  # overflowing weights: no finite bound (and no SVD of inf)
+            return float("inf")
         local = float(np.linalg.norm(J, 2)) * (1 + 1e-9) + 1e-300
         return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
 
@@ -519,6 +521,8 @@ def load_controller(path: str | Path) -> LinearController | MLPController | Swit
         raise ControllerError(f"cannot read controller file {p}: {exc.strerror}") from exc
     except json.JSONDecodeError as exc:
         raise ControllerError(f"controller file {p} is not valid JSON: {exc.msg} (line {exc.lineno})") from exc
+    except RecursionError as exc:
+        raise ControllerError(f"controller file {p} is nested too deeply to read") from exc
     if isinstance(obj, dict) and "controller" in obj and "type" not in obj:
         obj = obj["controller"]
     try:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from .sets import AnySet, Box, HalfSpace, Polytope
 from .system import System
 
@@ -47,6 +49,8 @@ class ReachAvoidProblem:
             raise ProblemError("the initial set X_0 is flat (zero volume)")
         if not self.goal.bounded:
             raise ProblemError("the goal set must be bounded")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
+            raise ProblemError(f"horizon must be a whole number of periods, got {self.horizon!r}")
         if self.horizon < 1:
             raise ProblemError(f"horizon must be at least 1 period, got {self.horizon}")
         if self.unsafe_bounded is None:

@@ -48,8 +48,14 @@ class SimulationResult:
     goal: NDArray[np.bool_]
     trajectories: Trajectories
 
+    @property
+    def diverged(self) -> NDArray[np.bool_]:
+        """Per run: some recorded state is not finite (the closed loop blew up; neither safe nor goal)."""
+        return ~np.all(np.isfinite(self.trajectories.states), axis=(1, 2))
+
     def to_json(self) -> dict:
-        return {"safe_rate": self.safe_rate, "goal_rate": self.goal_rate, "n": int(self.safe.size)}
+        return {"safe_rate": self.safe_rate, "goal_rate": self.goal_rate, "n": int(self.safe.size),
+                "diverged": int(self.diverged.sum())}
 
 
 @lru_cache(maxsize=64)
@@ -109,22 +115,65 @@ def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
     else:
-        from scipy.integrate import solve_ivp
-
         t_eval = system.period / substeps * np.arange(1, substeps + 1)
         t_eval[-1] = system.period
+        alive = np.all(np.isfinite(x), axis=1)
         for k in range(horizon):
-            u = controller_at(controller, k)(x)
-
-            def rhs(_t, y, u=u):
-                return system.f(y.reshape(N, n), u).reshape(-1)
-
-            sol = solve_ivp(rhs, (0.0, system.period), x.reshape(-1), t_eval=t_eval, rtol=rtol, atol=atol)
-            if not sol.success:
-                raise RuntimeError(f"integration failed in period {k}: {sol.message}")
-            seg = sol.y.T.reshape(substeps, N, n).transpose(1, 0, 2)
+            seg = np.full((N, substeps, n), np.nan)
+            idx = np.flatnonzero(alive)
+            if idx.size:
+                u = np.asarray(controller_at(controller, k)(x[idx]), dtype=float).reshape(idx.size, -1)
+                idx = idx[np.all(np.isfinite(u), axis=1)]  # a non-finite control: the run diverged
+                u = u[np.all(np.isfinite(u), axis=1)]
+            if idx.size:
+                seg[idx] = _period_scipy(system, x[idx], u, t_eval, rtol, atol)
             out[:, k * substeps + 1 : (k + 1) * substeps + 1] = seg
             x = seg[:, -1]
+            alive = np.all(np.isfinite(x), axis=1)
+
+
+BLOWUP = 1e9
+"""A state beyond this magnitude counts as escaped to infinity (the run diverged), as in the affine verifier."""
+
+
+class _NotFinite(Exception):
+    pass
+
+
+def _period_scipy(system, x, u, t_eval, rtol, atol) -> Array:
+    """States of the runs ``x`` (N, n) at ``t_eval`` under the held controls ``u``, (N, S, n).
+
+    All runs are one stacked ODE.  When it cannot be integrated (a run escapes to
+    infinity within the period, i.e. beyond :data:`BLOWUP`, or its derivative is not
+    finite: scipy would loop on NaN forever), each run is integrated alone; a run that
+    fails keeps the states it reached and NaN after them (it diverged, see
+    :func:`check_trajectories`).
+    """
+    from scipy.integrate import solve_ivp
+
+    N, n = x.shape
+
+    def solve(x, u):
+        def rhs(_t, y):
+            dy = system.f(y.reshape(len(x), n), u).reshape(-1)
+            if not (np.all(np.isfinite(dy)) and np.abs(y).max(initial=0.0) <= BLOWUP):
+                raise _NotFinite
+            return dy
+
+        try:
+            sol = solve_ivp(rhs, (0.0, t_eval[-1]), x.reshape(-1), t_eval=t_eval, rtol=rtol, atol=atol)
+        except _NotFinite:
+            return None, False
+        seg = np.full((len(x), len(t_eval), n), np.nan)
+        seg[:, : sol.y.shape[1]] = sol.y.T.reshape(-1, len(x), n).transpose(1, 0, 2)
+        return seg, sol.success
+
+    seg, ok = solve(x, u)
+    if ok:
+        return seg
+    if N == 1:
+        return seg if seg is not None else np.full((1, len(t_eval), n), np.nan)
+    return np.concatenate([_period_scipy(system, x[i : i + 1], u[i : i + 1], t_eval, rtol, atol) for i in range(N)])
 
 
 def first_entry(problem: ReachAvoidProblem, controller, x0s: ArrayLike, periods: int, method: str = "auto"):

@@ -10,6 +10,7 @@ it, everything else uses ``f``.
 
 from __future__ import annotations
 
+import traceback
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Callable
@@ -26,6 +27,25 @@ FLOAT_OPS = SimpleNamespace(
 """Numeric namespace for float evaluation of a dynamics function."""
 
 Dynamics = Callable[[Array, Array, SimpleNamespace], Array]
+
+
+class DynamicsError(ValueError):
+    """The plant's dynamics function raised, or returned the wrong shape: an error in the scene.
+
+    The message names the file and line of the scene's code where it happened.
+    """
+
+
+def _where(fn, exc: BaseException) -> str:
+    """``file, line N`` of the deepest frame of ``exc`` in the file that defines ``fn`` (else the deepest frame)."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    home = getattr(getattr(fn, "__code__", None), "co_filename", None)
+    mine = [f for f in frames if f.filename == home] or frames[-1:]
+    return f"{mine[-1].filename}, line {mine[-1].lineno}" if mine else "the dynamics function"
+
+
+def _ops_names(ops) -> str:
+    return ", ".join(sorted(k for k in dir(ops) if not k.startswith("_")))
 
 
 @dataclass(frozen=True)
@@ -76,8 +96,14 @@ class System:
     state_units: tuple[str, ...] = field(default=())
 
     def __post_init__(self):
-        if self.period <= 0:
-            raise ValueError("control period must be positive")
+        for name in ("n", "m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"the plant's {name} must be a whole number >= 1, got {v!r}")
+        if isinstance(self.period, bool) or not isinstance(self.period, (int, float, np.number)) or not (
+            np.isfinite(self.period) and self.period > 0
+        ):
+            raise ValueError(f"control period must be a finite number > 0, got {self.period!r}")
         if not self.state_names:
             object.__setattr__(self, "state_names", tuple(f"x{i + 1}" for i in range(self.n)))
         if not self.state_units:
@@ -85,7 +111,33 @@ class System:
 
     def f(self, x: Array, u: Array) -> Array:
         """Float evaluation of the dynamics."""
-        return self.dynamics(np.asarray(x, dtype=float), np.asarray(u, dtype=float), FLOAT_OPS)
+        return self.rhs(np.asarray(x, dtype=float), np.asarray(u, dtype=float), FLOAT_OPS)
+
+    def rhs(self, x, u, ops):
+        """``dynamics(x, u, ops)`` for any number type, checked: the result has ``x``'s shape.
+
+        An exception raised by the scene's code (other than an arithmetic one of the
+        verifier's own number types, e.g. a Taylor-model division by a range that
+        contains 0, which ends that flowpipe) becomes a :class:`DynamicsError` naming the
+        scene's file and line.
+        """
+        try:
+            dx = self.dynamics(x, u, ops)
+        except Exception as exc:
+            if isinstance(exc, ArithmeticError) and ops is not FLOAT_OPS:
+                raise
+            hint = ""
+            if ops is not FLOAT_OPS and isinstance(exc, (TypeError, AttributeError)):
+                hint = (f" (the verifier evaluates the dynamics on Taylor models: use arithmetic and "
+                        f"ops.{_ops_names(ops).replace(', ', ', ops.')} only, not numpy functions)")
+            raise DynamicsError(f"the dynamics raised {type(exc).__name__}: {exc} at {_where(self.dynamics, exc)}{hint}") from exc
+        shape = tuple(getattr(dx, "shape", ()))
+        if shape != tuple(getattr(x, "shape", ())):
+            raise DynamicsError(
+                f"the dynamics must return {self.n} derivatives (shape {tuple(getattr(x, 'shape', ()))}) for "
+                f"{self.n} states, got shape {shape}"
+            )
+        return dx
 
     @property
     def labels(self) -> tuple[str, ...]:

@@ -58,7 +58,7 @@ def test_controller_file_and_learn_result_file(capsys, tmp_path):
     code, out, _ = run(capsys, "verify", "acc", "--controller", str(f))
     assert code == 0
     code, out, _ = run(capsys, "simulate", "acc", "--controller", str(f), "--n", "200", "--json")
-    assert code == 0 and json.loads(out) == {"safe_rate": 1.0, "goal_rate": 1.0, "n": 200}
+    assert code == 0 and json.loads(out) == {"safe_rate": 1.0, "goal_rate": 1.0, "n": 200, "diverged": 0}
 
 
 def test_learn_writes_result_json(capsys, tmp_path):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -39,12 +40,16 @@ def _scene(name: str):
         raise BadInput(str(exc)) from exc
 
 
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|nan)", re.IGNORECASE)
+"""A plain decimal number (no Python-only spellings such as ``1_0``); inf/nan parse, and are refused later."""
+
+
 def _parse_theta(text: str, size: int) -> np.ndarray:
     parts = [p for p in text.replace(" ", "").split(",") if p != ""]
-    try:
-        theta = np.array([float(p) for p in parts])
-    except ValueError as exc:
-        raise BadInput(f"--theta must be comma-separated numbers, got {text!r}") from exc
+    bad = [p for p in parts if not _NUMBER.fullmatch(p)]
+    if bad:
+        raise BadInput(f"--theta must be comma-separated numbers, got {bad[0]!r} in {text!r}")
+    theta = np.array([float(p) for p in parts])
     if theta.size != size:
         raise BadInput(f"--theta needs {size} numbers for this scene's controller, got {theta.size}")
     if not np.all(np.isfinite(theta)):
@@ -356,9 +361,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _join_option_values(argv: list[str]) -> list[str]:
+    """``--theta -1,2`` as ``--theta=-1,2``: argparse takes a value that starts with '-' for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--theta" and i + 1 < len(argv) and argv[i + 1].startswith("-") and not argv[i + 1].startswith("--"):
+            out.append(f"--theta={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
         return args.func(args)
     except BadInput as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)

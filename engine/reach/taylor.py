@@ -47,7 +47,9 @@ class TaylorReachOptions:
     """Settings of the Taylor-model verifier.
 
     order: truncation order of the models (in xi and tau together).
-    substeps: integration sub-steps per control period.
+    substeps: integration sub-steps per control period; at least ``ceil(period / max_step)``
+        are taken (a model's time variable ranges over ``[0, h]``, which needs ``h <= 1``;
+        a scene with a 2 s period validated no remainder at ``h = 1`` and did at 0.5).
     bernstein_degree: degree per state of the controller's Bernstein approximation.
     bernstein_grid: grid points per axis for its sampled error.
     refine: extra Picard applications to shrink a validated remainder.
@@ -69,10 +71,13 @@ class TaylorReachOptions:
     counterexample: bool = True
     blowup: float = 1e3
     reinit: float | None = 1e-3
+    max_step: float = 0.5
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
             raise ValueError("order and substeps must be >= 1")
+        if not 0 < self.max_step <= 1:
+            raise ValueError("max_step must be in (0, 1]")
 
 
 class _Diverged(Exception):
@@ -203,7 +208,8 @@ def _reframe(x: TM, tol: float):
 def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> Flowpipe:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
     system = problem.system
-    n, H, S, K = system.n, problem.horizon, options.substeps, options.order
+    n, H, K = system.n, problem.horizon, options.order
+    S = max(options.substeps, int(np.ceil(system.period / options.max_step)))
     h = system.period / S
     x0 = problem.x0 if isinstance(problem.x0, Box) else Box(*problem.x0.bounds())
     sp = space(n, K)
@@ -212,7 +218,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     x = sp.variables() * x0.radius + x0.center  # x(xi) = c + r xi
 
     def f(state: TM, u: TM) -> TM:
-        return system.dynamics(state, u, TM_OPS)
+        return system.rhs(state, u, TM_OPS)
 
     point_tms = [x]
     point_sets = [Polytope(x0.vertices()) if isinstance(problem.x0, Box) else problem.x0]
@@ -224,6 +230,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         for k in range(H):
             u = _control(controller_at(controller, k), x, options)
             ur = u.range()
+            if not np.all(np.isfinite(ur.lo) & np.isfinite(ur.hi)):
+                raise _Diverged("the control is not finite on the state set (the controller overflows)")
             controls.append(np.stack([ur.lo, ur.hi], axis=-1))
             period_sets = []
             xs = x
@@ -293,13 +301,16 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
 
 
 def _counterexample(problem, controller, x0: Box, sp, coeffs: Array, reframes: dict, unsafe_step: int):
-    """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy."""
+    """Candidates: corners, centre and, for every period from the first flagged one on, the
+    samples whose images go deepest into X_u; confirmed by a scipy simulation over the whole
+    horizon (a trajectory may enter X_u periods after the first flagged set; simulating is cheap)."""
     unsafe = problem.unsafe
     samples = x0.sample(256, seed=7)
     images = poly_images(samples, x0.center, x0.radius, coeffs, sp.exps, reframes)
     cands = [x0.vertices(), x0.center[None]]
     A, b = unsafe.halfspaces()
-    for k in range(unsafe_step, min(unsafe_step + 2, len(coeffs))):
+    for k in range(unsafe_step or 0, len(coeffs)):
         depth = (images[k] @ A.T - b).max(axis=1)
         cands.append(samples[np.argsort(depth)[:4]])
-    return first_entry(problem, controller, np.vstack(cands), min(problem.horizon, unsafe_step + 2), method="scipy")
+    cands = np.unique(np.vstack(cands), axis=0)
+    return first_entry(problem, controller, cands, problem.horizon, method="scipy")
