@@ -97,6 +97,8 @@ class DaskExecutor(Executor):
             self._client = Client(address, timeout=timeout)
         except (OSError, TimeoutError) as exc:
             raise ConnectionError(f"no Dask scheduler answered at {address}: {exc}") from exc
+        except (ValueError, TypeError) as exc:  # not an address at all, e.g. no port
+            raise ConnectionError(f"--scheduler {address!r} is not a scheduler address such as tcp://host:8786: {exc}") from exc
         self.address = address
         self.workers = max(1, sum(w.get("nthreads", 1) for w in self._client.scheduler_info()["workers"].values()))
 

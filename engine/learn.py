@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from .metrics import GOAL_MEASURES, METRICS, make_metric
 from .problem import ReachAvoidProblem
-from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, verify
+from .reach import REACH_AVOID, UNKNOWN, AffineReachOptions, Flowpipe, verify
 from .sets import Box, intersects
 
 Array = NDArray[np.float64]
@@ -421,9 +421,17 @@ class Partition:
 
 
 def _verify_cell(job) -> tuple[str, str]:
-    """One cell of the X_I search (module level, so that process pools and Dask can run it)."""
+    """One cell of the X_I search (module level, so that process pools and Dask can run it).
+
+    A numerical failure in one cell (an integration or a linear-algebra routine that does
+    not converge) makes that cell unknown, which is always sound; it does not end the
+    search.  An error in the scene itself (:class:`engine.system.DynamicsError`) does.
+    """
     problem, controller, box, verify_options = job
-    fp = verify(problem.with_x0(box), controller, verify_options)
+    try:
+        fp = verify(problem.with_x0(box), controller, verify_options)
+    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        return UNKNOWN, f"the verification of this cell failed: {type(exc).__name__}: {exc}"
     return fp.verdict, fp.reason
 
 

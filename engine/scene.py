@@ -68,16 +68,40 @@ def load_scene_file(path: str | Path) -> Scene:
     try:
         sys.modules[mod_name] = module
         spec.loader.exec_module(module)
+    except SyntaxError as exc:  # the line is the user's, not the loader's
+        raise SceneError(f"scene file {p}, line {exc.lineno}: SyntaxError: {exc.msg}") from exc
     except Exception as exc:  # the user's code: report, never crash
-        where = traceback.extract_tb(exc.__traceback__)[-1]
-        raise SceneError(f"scene file {p} failed to load: {type(exc).__name__}: {exc} (line {where.lineno})") from exc
+        raise SceneError(f"scene file {p}{_user_line(p, exc)} failed to load: {type(exc).__name__}: {exc}") from exc
     make = getattr(module, "make_scene", None)
     if not callable(make):
         raise SceneError(f"scene file {p} defines no make_scene() function")
     try:
         scene = make()
     except Exception as exc:
-        raise SceneError(f"scene file {p}: make_scene() failed: {type(exc).__name__}: {exc}") from exc
+        raise SceneError(f"scene file {p}{_user_line(p, exc)}: make_scene() failed: {type(exc).__name__}: {exc}") from exc
     if not isinstance(scene, Scene):
         raise SceneError(f"scene file {p}: make_scene() returned {type(scene).__name__}, not a Scene")
+    _check_dynamics(p, scene)
     return scene
+
+
+def _user_line(path: Path, exc: BaseException) -> str:
+    """``, line N`` of the deepest frame of ``exc`` in the scene file (empty when there is none)."""
+    home = str(path.resolve())
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if str(Path(f.filename).resolve()) == home]
+    return f", line {frames[-1].lineno}" if frames else ""
+
+
+def _check_dynamics(path: Path, scene: Scene) -> None:
+    """Evaluate the dynamics once on floats, at the centre of X_0 with zero control, so that a
+    function that raises or returns the wrong number of derivatives is reported at load time."""
+    import numpy as np
+
+    from .system import DynamicsError
+
+    system = scene.problem.system
+    lo, hi = scene.problem.x0.bounds()
+    try:
+        system.f((0.5 * (lo + hi))[None, :], np.zeros((1, system.m)))
+    except DynamicsError as exc:
+        raise SceneError(f"scene file {path}: {exc}") from exc

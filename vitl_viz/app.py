@@ -554,9 +554,14 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
     try:  # Ctrl-C may come at any point from here on, even before the URL is printed
         app = ViewerApp(server, scene, metric)
         real_port = server.get_port()
-        shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        print(f"vitl viewer for scene {scene!r}: http://{shown_host}:{real_port}", flush=True)
-        if real_port != port:
+        if host in ("0.0.0.0", "", "::"):  # say what was bound: every interface, reachable here on loopback
+            print(f"vitl viewer for scene {scene!r}: listening on every interface, port {real_port}: "
+                  f"http://127.0.0.1:{real_port} from this machine", flush=True)
+        else:
+            print(f"vitl viewer for scene {scene!r}: http://{host}:{real_port}", flush=True)
+        if port == 0:
+            print(f"(port 0: the system chose {real_port})", flush=True)
+        elif real_port != port:
             print(f"(port {port} was busy; using {real_port})", flush=True)
         while True:
             time.sleep(0.5)

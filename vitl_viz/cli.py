@@ -11,6 +11,7 @@ import json
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,13 @@ def _controller(args, scene):
         ctrl = load_controller(args.controller)
     except ControllerError as exc:
         raise BadInput(str(exc)) from exc
+    learned_on = _result_scene(args.controller)
+    if learned_on is not None and learned_on != scene.name:
+        raise BadInput(
+            f"{args.controller} is a result learned on scene {learned_on!r}, not {scene.name!r} "
+            "(its controller was proved for that scene; give its 'controller' object in a file of its own "
+            "to use it here)"
+        )
     if ctrl.n != scene.problem.system.n or ctrl.m != scene.problem.system.m:
         raise BadInput(
             f"controller maps {ctrl.n} states to {ctrl.m} inputs; scene {scene.name!r} has "
@@ -76,12 +84,59 @@ def _controller(args, scene):
     return ctrl
 
 
+MAX_HORIZON = 100_000
+"""Most control periods a command takes (``verify acc --horizon 100000`` takes ~4 s and
+~0.4 GB; ten times that ran for minutes and took gigabytes)."""
+
+MAX_TRAJECTORY_BYTES = 2 * 1024**3
+"""Most memory ``simulate`` may hold for its recorded states (N runs x 20 per period)."""
+
+
 def _problem(args, scene):
-    if getattr(args, "horizon", None) is None:
+    horizon = getattr(args, "horizon", None)
+    if horizon is None:
+        _check_horizon(scene.problem.horizon)
         return scene.problem
-    if args.horizon < 1:
-        raise BadInput(f"--horizon must be at least 1, got {args.horizon}")
-    return scene.problem.with_horizon(args.horizon)
+    if horizon < 1:
+        raise BadInput(f"--horizon must be at least 1, got {horizon}")
+    _check_horizon(horizon)
+    return scene.problem.with_horizon(horizon)
+
+
+def _check_horizon(horizon: int) -> None:
+    if horizon > MAX_HORIZON:
+        raise BadInput(f"a horizon of {horizon} periods is beyond the limit of {MAX_HORIZON:,}")
+
+
+def _check_seed(seed: int) -> None:
+    if not 0 <= seed < 2**32:
+        raise BadInput(f"--seed must be in 0..{2**32 - 1}, got {seed}")
+
+
+def _check_learnable(scene) -> None:
+    """What makes learning pointless is said before any of it is done."""
+    from engine.sets import Box, contains
+
+    p = scene.problem
+    _check_horizon(p.horizon)
+    if isinstance(p.x0, Box) and not p.x0.volume > 0:
+        raise BadInput(
+            f"scene {scene.name!r}: X_0 is flat (zero volume): the X_I search measures the proved part of its "
+            "volume; give X_0 a positive width in every state"
+        )
+    if contains(p.unsafe, p.x0):
+        raise BadInput(f"scene {scene.name!r}: X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help")
+
+
+def _result_scene(path: str) -> str | None:
+    """The scene a ``vitl learn --out`` result file names (None for a plain controller file)."""
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (OSError, ValueError, RecursionError):
+        return None
+    if isinstance(obj, dict) and "controller" in obj and "type" not in obj and isinstance(obj.get("scene"), str):
+        return obj["scene"]
+    return None
 
 
 def _fmt_values(values: dict[str, float]) -> str:
@@ -124,13 +179,23 @@ def cmd_simulate(args) -> int:
     problem = _problem(args, scene)
     if args.n < 1:
         raise BadInput(f"--n must be at least 1, got {args.n}")
+    _check_seed(args.seed)
+    substeps = 20
+    per_run = (problem.horizon * substeps + 1) * problem.system.n * 8
+    if args.n * per_run > MAX_TRAJECTORY_BYTES:
+        raise BadInput(
+            f"--n {args.n} over {problem.horizon} periods would hold {args.n * per_run / 1024**3:.1f} GiB of states; "
+            f"the limit is {MAX_TRAJECTORY_BYTES / 1024**3:.0f} GiB (at most --n {MAX_TRAJECTORY_BYTES // per_run} here)"
+        )
     from engine.simulate import simulate
 
-    res = simulate(problem, ctrl, n=args.n, seed=args.seed)
+    res = simulate(problem, ctrl, n=args.n, seed=args.seed, substeps=substeps)
     if args.json:
         print(json.dumps(res.to_json()))
     else:
-        print(f"{args.n} simulations, horizon {problem.horizon}: safe rate {_pct(res.safe_rate)}, goal rate {_pct(res.goal_rate)}")
+        diverged = int(res.diverged.sum())
+        note = f" ({diverged} diverged: their states stopped being finite)" if diverged else ""
+        print(f"{args.n} simulations, horizon {problem.horizon}: safe rate {_pct(res.safe_rate)}, goal rate {_pct(res.goal_rate)}{note}")
     return EXIT_OK
 
 
@@ -143,6 +208,7 @@ def _summary_table(rows: list[tuple]) -> str:
 
 def cmd_learn(args) -> int:
     scene = _scene(args.scene)
+    _check_seed(args.seed)
     overrides = {"seed": args.seed}
     if args.max_iter is not None:
         if args.max_iter < 0:
@@ -152,14 +218,17 @@ def cmd_learn(args) -> int:
         options = scene.learn_options(args.metric, **overrides)
     except (ValueError, TypeError) as exc:
         raise BadInput(str(exc)) from exc
+    _check_learnable(scene)
     if args.out is not None:
-        _check_writable(args.out)
+        _check_writable(args.out, args.force)
     from engine.pipeline import run_learning
 
     quiet = args.quiet
     print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, seed {options.seed}, horizon {scene.problem.horizon}")
+    history = []
 
     def on_iteration(it):
+        history.append(it)
         if not quiet:
             theta = ", ".join(f"{t:.4f}" for t in it.theta)
             print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
@@ -168,7 +237,14 @@ def cmd_learn(args) -> int:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
         print(f"X_I search: depth {part.depth}, {len(part.cells)} cells ({counts}), proved fraction {part.proved_fraction:.3f}", flush=True)
 
-    result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
+    try:
+        result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
+    except BaseException as exc:
+        # whatever stopped the run (an error, Ctrl-C), the iterations done so far are not lost
+        if args.out is not None and history:
+            where, _ = _write_result(args.out, _partial_result(scene, options, history, exc))
+            print(f"vitl: the run stopped after {len(history)} iterations; what it had is in {where}", file=sys.stderr)
+        raise
     final = result.final
     print(f"{final.verdict}: {final.flowpipe.reason}")
     print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
@@ -183,9 +259,52 @@ def cmd_learn(args) -> int:
     )
     print(_summary_table([row]))
     if args.out is not None:
-        Path(args.out).write_text(json.dumps(result.to_json(), indent=1))
+        where, why = _write_result(args.out, result.to_json())
+        if why is not None:
+            raise BadInput(f"cannot write {args.out} ({why}); the result was written to {where} instead")
         print(f"wrote {args.out}")
     return EXIT_OK if final.proved else EXIT_NOT_PROVED
+
+
+def _partial_result(scene, options, history, exc: BaseException) -> dict:
+    """What a run that stopped early had: its iterations, the last theta and why it stopped."""
+    last = history[-1]
+    return {
+        "scene": scene.name,
+        "metric": options.metric,
+        "seed": options.seed,
+        "horizon": scene.problem.horizon,
+        "complete": False,
+        "error": "interrupted" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}",
+        "iterations": last.index,
+        "verdict": last.verdict,
+        "reason": last.flowpipe.reason,
+        "theta": last.theta.tolist(),
+        "history": [it.to_json() for it in history],
+    }
+
+
+def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
+    """Write ``obj`` as JSON to ``path``; when that fails, to a fresh file next to it or in the
+    temporary folder.  Returns where it went and, when that is not ``path``, why ``path`` failed."""
+    import tempfile
+
+    text = json.dumps(obj, indent=1)
+    try:
+        Path(path).write_text(text)
+        return path, None
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+    stem = Path(path).name or "result"
+    for folder in (Path(path).resolve().parent, Path(tempfile.gettempdir())):
+        try:
+            fd, name = tempfile.mkstemp(prefix=f"{stem}.", suffix=".json", dir=folder)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            return name, why
+        except OSError:
+            continue
+    raise BadInput(f"cannot write {path} ({why}), nor a file next to it or in {tempfile.gettempdir()}")
 
 
 def cmd_lqr(args) -> int:
@@ -195,6 +314,10 @@ def cmd_lqr(args) -> int:
     from engine.reach import verify
     from engine.simulate import simulate
 
+    _check_seed(args.seed)
+    _check_learnable(scene)
+    if args.out is not None:
+        _check_writable(args.out, args.force)
     ctrl = lqr_controller(scene.problem)
     fp = verify(scene.problem, ctrl, scene.verify_options)
     sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
@@ -203,8 +326,9 @@ def cmd_lqr(args) -> int:
     print(f"{fp.verdict}: {fp.reason}")
     print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), fp.verdict, f"{part.proved_fraction:.3f}", "-")]))
     if args.out is not None:
-        _check_writable(args.out)
-        Path(args.out).write_text(json.dumps(ctrl.to_json()))
+        where, why = _write_result(args.out, ctrl.to_json())
+        if why is not None:
+            raise BadInput(f"cannot write {args.out} ({why}); the controller was written to {where} instead")
         print(f"wrote {args.out}")
     return EXIT_OK
 
@@ -247,6 +371,7 @@ def cmd_experiment(args) -> int:
 
     from .figures import write_figures
 
+    _check_learnable(scene)
     scene_ref = args.scene if scene.name == args.scene else str(Path(args.scene).resolve())
     try:
         budget = Budget(max_iter=args.max_iter, ddpg_episodes=args.ddpg_episodes, n_simulations=args.simulations)
@@ -281,19 +406,72 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_viz(args) -> int:
-    _scene(args.scene)  # a bad scene is bad input, before any server starts
     if not 0 <= args.port <= 65535:
         raise BadInput(f"--port must be in 0..65535, got {args.port}")
+    _check_bindable(args.host, args.port)
+    _scene(args.scene)  # a bad scene is bad input, before any server starts
     from .app import main as viewer_main
 
     viewer_main(scene=args.scene, host=args.host, port=args.port, metric=args.metric)
     return EXIT_OK
 
 
-def _check_writable(path: str) -> None:
-    parent = Path(path).resolve().parent
+def _check_bindable(host: str, port: int, timeout: float = 1.0) -> None:
+    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds.
+
+    The server would otherwise retry port after port on it forever.  The name is resolved
+    in a helper thread (a DNS lookup may take long), then a socket is bound to each
+    address it gives; a busy port is fine (the viewer takes the next free one).
+    """
+    import errno
+    import socket
+    import threading
+
+    found: dict = {}
+
+    def resolve():
+        try:
+            found["infos"] = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        except (socket.gaierror, UnicodeError, OSError) as exc:
+            found["error"] = getattr(exc, "strerror", None) or str(exc)
+
+    worker = threading.Thread(target=resolve, daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        raise BadInput(f"--host {host!r}: no answer resolving it within {timeout:g} s")
+    if "error" in found:
+        raise BadInput(f"--host {host!r} is not an address of this machine: {found['error']}")
+    for family, kind, proto, _, addr in found["infos"]:
+        with socket.socket(family, kind, proto) as sock:
+            try:
+                sock.bind(addr)
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    raise BadInput(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
+
+
+def _check_writable(path: str, force: bool = False) -> None:
+    """Refuse an output file that cannot be written, before any work is done (and an
+    existing one unless ``force``): by creating it and removing it again."""
+    p = Path(path)
+    if p.is_dir():
+        raise BadInput(f"--out {path} is a folder; give a file name")
+    parent = p.resolve().parent
     if not parent.is_dir():
         raise BadInput(f"cannot write {path}: folder {parent} does not exist")
+    if p.exists():
+        if not force:
+            raise BadInput(f"--out {path} exists; add --force to overwrite it")
+        if not os.access(p, os.W_OK):
+            raise BadInput(f"cannot write {path}: permission denied")
+        return
+    try:
+        with open(p, "x"):
+            pass
+        p.unlink()
+    except OSError as exc:
+        raise BadInput(f"cannot write {path}: {exc.strerror or exc}") from exc
 
 
 # ---------------------------------------------------------------------- main
@@ -317,6 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-iter", type=int, default=None)
     sp.add_argument("--out", help="write the result JSON here")
+    sp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     sp.add_argument("--quiet", action="store_true", help="no per-iteration lines")
     sp.set_defaults(func=cmd_learn)
 
@@ -357,6 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scene")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--out", help="write the LQR controller JSON here")
+    sp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     sp.set_defaults(func=cmd_lqr)
     return p
 
@@ -375,10 +555,16 @@ def _join_option_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from engine.system import DynamicsError
+
     try:
         args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
-        return args.func(args)
-    except BadInput as exc:
+        # non-finite numbers are handled where they arise (diverged runs, stopped flowpipes):
+        # numpy's overflow warnings would only bury the one line that says so
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return args.func(args)
+    except (BadInput, DynamicsError) as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -27,8 +27,10 @@ The time-interval set of period ``k`` is therefore enclosed by
     T_k = conv{ M(tau_j) X_k + m(tau_j) : j = 0..S }  +  [-E_k, E_k]
 
 which is what this module returns.  Floating point: every set is widened by
-``rho_k = rounding * (1 + max |x|)`` in the checks (about 10^4 times the rounding
-error of the vertex recursion), so that a proof survives rounding.
+``rho_k = rounding * (1 + max |x|)`` (about 10^4 times the rounding error of the
+vertex recursion), in the checks and in the sets returned: a time-point set is the
+hull of the boxes ``P_k,v + [-rho_k, rho_k]^n`` around its vertex images, so that a
+proof survives rounding and a state simulated in floating point lies inside.
 """
 
 from __future__ import annotations
@@ -128,7 +130,11 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     tube_pts = Q.reshape(H, (S + 1) * V, 1, n) + corners[None, None] * r[:, None, None, :]
     tube_pts = tube_pts.reshape(H, (S + 1) * V * len(corners), n)
 
-    time_point_sets = [Polytope(P[k]) for k in range(H + 1)]
+    # outward rounding: the vertex images are float sums, so each time-point set is the hull
+    # of its vertices' boxes of radius rho_k (the margin the goal check uses too); a state
+    # simulated in floating point then lies inside, also where the set has become thin
+    pt_pts = (P[:, :, None, :] + corners[None, None] * rho_pt[:, None, None, None]).reshape(H + 1, -1, n)
+    time_point_sets = [Polytope(pt_pts[k]) for k in range(H + 1)]
     time_interval_sets = [Polytope(tube_pts[k]) for k in range(H)]
     controls = np.stack([U.min(axis=1, initial=np.inf), U.max(axis=1, initial=-np.inf)], axis=-1)  # (H, m, 2)
 
