@@ -136,8 +136,34 @@ BLOWUP = 1e9
 """A state beyond this magnitude counts as escaped to infinity (the run diverged), as in the affine verifier."""
 
 
-class _NotFinite(Exception):
-    pass
+class _Stop(Exception):
+    def __init__(self, why: str):
+        self.why = why
+
+
+def _solve(system, x, u, t_eval, rtol, atol):
+    """One stacked ``solve_ivp`` over a period: ``(states (N, S, n) or None, status)``.
+
+    status: ``"ok"``; ``"failed"`` (scipy gave up, the states it reached are kept, NaN
+    after them); ``"escaped"`` (a state beyond :data:`BLOWUP` or a derivative that is not
+    finite: scipy would loop on NaN forever).
+    """
+    from scipy.integrate import solve_ivp
+
+    N, n = x.shape
+    def rhs(_t, y):
+        dy = system.f(y.reshape(N, n), u).reshape(-1)
+        if not (np.all(np.isfinite(dy)) and np.abs(y).max(initial=0.0) <= BLOWUP):
+            raise _Stop("escaped")
+        return dy
+
+    try:
+        sol = solve_ivp(rhs, (0.0, t_eval[-1]), x.reshape(-1), t_eval=t_eval, rtol=rtol, atol=atol)
+    except _Stop as stop:
+        return None, stop.why
+    seg = np.full((N, len(t_eval), n), np.nan)
+    seg[:, : sol.y.shape[1]] = sol.y.T.reshape(-1, N, n).transpose(1, 0, 2)
+    return seg, "ok" if sol.success else "failed"
 
 
 def _period_scipy(system, x, u, t_eval, rtol, atol) -> Array:
@@ -145,35 +171,26 @@ def _period_scipy(system, x, u, t_eval, rtol, atol) -> Array:
 
     All runs are one stacked ODE.  When it cannot be integrated (a run escapes to
     infinity within the period, i.e. beyond :data:`BLOWUP`, or its derivative is not
-    finite: scipy would loop on NaN forever), each run is integrated alone; a run that
-    fails keeps the states it reached and NaN after them (it diverged, see
-    :func:`check_trajectories`).
+    finite), each run is first integrated loosely (``rtol = 1e-3``: an escape takes
+    ~25x fewer steps than at 1e-10) to see whether it escapes; the others are integrated
+    again at the given tolerances.  A run that escapes gets NaN for the whole period (it
+    diverged: neither safe nor goal-reaching, see :func:`check_trajectories`; nothing
+    is claimed of it, so nothing loosely computed is kept); one on which scipy gives up
+    keeps the states it reached.
     """
-    from scipy.integrate import solve_ivp
-
     N, n = x.shape
-
-    def solve(x, u):
-        def rhs(_t, y):
-            dy = system.f(y.reshape(len(x), n), u).reshape(-1)
-            if not (np.all(np.isfinite(dy)) and np.abs(y).max(initial=0.0) <= BLOWUP):
-                raise _NotFinite
-            return dy
-
-        try:
-            sol = solve_ivp(rhs, (0.0, t_eval[-1]), x.reshape(-1), t_eval=t_eval, rtol=rtol, atol=atol)
-        except _NotFinite:
-            return None, False
-        seg = np.full((len(x), len(t_eval), n), np.nan)
-        seg[:, : sol.y.shape[1]] = sol.y.T.reshape(-1, len(x), n).transpose(1, 0, 2)
-        return seg, sol.success
-
-    seg, ok = solve(x, u)
-    if ok:
-        return seg
-    if N == 1:
-        return seg if seg is not None else np.full((1, len(t_eval), n), np.nan)
-    return np.concatenate([_period_scipy(system, x[i : i + 1], u[i : i + 1], t_eval, rtol, atol) for i in range(N)])
+    seg, status = _solve(system, x, u, t_eval, rtol, atol)
+    if status == "ok" or N == 1:
+        return seg if seg is not None else np.full((N, len(t_eval), n), np.nan)
+    out = np.full((N, len(t_eval), n), np.nan)
+    escapes = np.array([_solve(system, x[i : i + 1], u[i : i + 1], t_eval, 1e-3, 1e-3)[1] == "escaped" for i in range(N)])
+    rest = np.flatnonzero(~escapes)
+    if 0 < rest.size < N:
+        out[rest] = _period_scipy(system, x[rest], u[rest], t_eval, rtol, atol)
+    elif rest.size == N:  # none escapes loosely, yet together they failed: one by one, accurately
+        for i in range(N):
+            out[i] = _period_scipy(system, x[i : i + 1], u[i : i + 1], t_eval, rtol, atol)[0]
+    return out
 
 
 def first_entry(problem: ReachAvoidProblem, controller, x0s: ArrayLike, periods: int, method: str = "auto"):

@@ -113,19 +113,20 @@ def _check_seed(seed: int) -> None:
         raise BadInput(f"--seed must be in 0..{2**32 - 1}, got {seed}")
 
 
-def _check_learnable(scene) -> None:
-    """What makes learning pointless is said before any of it is done."""
+def _check_learnable(scene, ref: str) -> None:
+    """What makes learning pointless is said before any of it is done (``ref``: what the user typed)."""
     from engine.sets import Box, contains
 
     p = scene.problem
+    where = f"scene {scene.name!r}" if ref == scene.name else f"scene file {ref}"
     _check_horizon(p.horizon)
     if isinstance(p.x0, Box) and not p.x0.volume > 0:
         raise BadInput(
-            f"scene {scene.name!r}: X_0 is flat (zero volume): the X_I search measures the proved part of its "
+            f"{where}: X_0 is flat (zero volume): the X_I search measures the proved part of its "
             "volume; give X_0 a positive width in every state"
         )
     if contains(p.unsafe, p.x0):
-        raise BadInput(f"scene {scene.name!r}: X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help")
+        raise BadInput(f"{where}: X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help")
 
 
 def _result_scene(path: str) -> str | None:
@@ -218,7 +219,7 @@ def cmd_learn(args) -> int:
         options = scene.learn_options(args.metric, **overrides)
     except (ValueError, TypeError) as exc:
         raise BadInput(str(exc)) from exc
-    _check_learnable(scene)
+    _check_learnable(scene, args.scene)
     if args.out is not None:
         _check_writable(args.out, args.force)
     from engine.pipeline import run_learning
@@ -315,7 +316,7 @@ def cmd_lqr(args) -> int:
     from engine.simulate import simulate
 
     _check_seed(args.seed)
-    _check_learnable(scene)
+    _check_learnable(scene, args.scene)
     if args.out is not None:
         _check_writable(args.out, args.force)
     ctrl = lqr_controller(scene.problem)
@@ -371,7 +372,7 @@ def cmd_experiment(args) -> int:
 
     from .figures import write_figures
 
-    _check_learnable(scene)
+    _check_learnable(scene, args.scene)
     scene_ref = args.scene if scene.name == args.scene else str(Path(args.scene).resolve())
     try:
         budget = Budget(max_iter=args.max_iter, ddpg_episodes=args.ddpg_episodes, n_simulations=args.simulations)
@@ -408,20 +409,23 @@ def cmd_experiment(args) -> int:
 def cmd_viz(args) -> int:
     if not 0 <= args.port <= 65535:
         raise BadInput(f"--port must be in 0..65535, got {args.port}")
-    _check_bindable(args.host, args.port)
+    port = _check_bindable(args.host, args.port)
     _scene(args.scene)  # a bad scene is bad input, before any server starts
     from .app import main as viewer_main
 
-    viewer_main(scene=args.scene, host=args.host, port=args.port, metric=args.metric)
+    viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
     return EXIT_OK
 
 
-def _check_bindable(host: str, port: int, timeout: float = 1.0) -> None:
-    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds.
+def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
+    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds; the port to use.
 
     The server would otherwise retry port after port on it forever.  The name is resolved
     in a helper thread (a DNS lookup may take long), then a socket is bound to each
-    address it gives; a busy port is fine (the viewer takes the next free one).
+    address it gives; a busy port is fine (the viewer takes the next free one).  Port 0
+    becomes the port the system gives the first address, free on all of them: the
+    server would otherwise get a different one per address (IPv4 and IPv6 for ``''``)
+    and report only one.
     """
     import errno
     import socket
@@ -442,13 +446,29 @@ def _check_bindable(host: str, port: int, timeout: float = 1.0) -> None:
         raise BadInput(f"--host {host!r}: no answer resolving it within {timeout:g} s")
     if "error" in found:
         raise BadInput(f"--host {host!r} is not an address of this machine: {found['error']}")
-    for family, kind, proto, _, addr in found["infos"]:
-        with socket.socket(family, kind, proto) as sock:
-            try:
-                sock.bind(addr)
-            except OSError as exc:
-                if exc.errno != errno.EADDRINUSE:
-                    raise BadInput(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
+    for _ in range(20):
+        chosen, socks = port, []
+        try:
+            for family, kind, proto, _, addr in found["infos"]:
+                sock = socket.socket(family, kind, proto)
+                socks.append(sock)
+                if family == socket.AF_INET6:
+                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+                try:
+                    sock.bind((addr[0], chosen) + tuple(addr[2:]))
+                except OSError as exc:
+                    if exc.errno != errno.EADDRINUSE:
+                        raise BadInput(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
+                    if port == 0:
+                        break  # the port the first address got is taken on another: draw again
+                else:
+                    chosen = chosen or sock.getsockname()[1]
+            else:
+                return chosen
+        finally:
+            for sock in socks:
+                sock.close()
+    return port
 
 
 def _check_writable(path: str, force: bool = False) -> None:

@@ -205,17 +205,16 @@ def _first_goal(goal, P: Array, rho: Array) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def _counterexample(problem, controller, P, unsafe_step: int | None, fine: int = 8, lp_periods: int = 3):
+def _counterexample(problem, controller, P, unsafe_step: int, fine: int = 8):
     """An initial state whose simulated trajectory enters the unsafe set, with the time it does.
 
-    Candidates: along a fine grid in every enclosed period from the first flagged one on
-    (all of them when none is flagged, e.g. a diverging flowpipe), the vertex of ``X_0``
-    whose trajectory goes deepest into the unsafe set; when no vertex goes in and the
-    unsafe set is not a half-space, a linear program over the first ``lp_periods``
-    flagged periods (both exact because the state at a fixed time is affine in the
-    initial state); and the vertices of ``X_0``.  They are then confirmed by an
-    independent dense simulation over the whole horizon (a trajectory may enter
-    periods after the first flagged set; simulating is cheap).
+    Candidates: along a fine grid in each flagged period, the state of ``X_0`` that goes
+    deepest into the unsafe set (a vertex for a half-space, a linear program otherwise,
+    both exact because the state at a fixed time is affine in the initial state).  Each
+    candidate is then confirmed by an independent dense simulation: first of the three
+    periods from the first flagged one; when that finds no entry, the deepest vertex of
+    every later period too, and the vertices of ``X_0``, over the whole horizon (a
+    trajectory may enter X_u periods later; simulating is cheap next to "unknown").
     """
     from scipy.optimize import linprog
 
@@ -226,39 +225,45 @@ def _counterexample(problem, controller, P, unsafe_step: int | None, fine: int =
     A_u, b_u = unsafe.halfspaces()
     A_u = A_u / np.linalg.norm(A_u, axis=1, keepdims=True)
     b_u = b_u / np.linalg.norm(unsafe.halfspaces()[0], axis=1)
-    candidates: list[Array] = []
-    start = unsafe_step or 0
 
-    def fine_points(k):
-        """Points of every vertex trajectory at fine times of period k, (fine+1, V, n)."""
+    def deepest_vertex(k):
+        """Points of every vertex trajectory at fine times of period k, and the deepest vertex's depth."""
         ck = controller_at(controller, k)
         Mf = Phi + Gam @ (system.affine.B @ ck.K)
         mf = Gam @ (system.affine.B @ ck.b + system.affine.c)
-        return np.einsum("jab,vb->jva", Mf, P[k]) + mf[:, None, :]
+        pts = np.einsum("jab,vb->jva", Mf, P[k]) + mf[:, None, :]  # (fine+1, V, n)
+        depth = (pts @ A_u.T - b_u).max(axis=2)  # (fine+1, V): < 0 means inside
+        j, v = np.unravel_index(np.argmin(depth), depth.shape)
+        return pts, v, depth[j, v]
 
-    with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(start, len(P) - 1):
-            depth = (fine_points(k) @ A_u.T - b_u).max(axis=2)  # (fine+1, V): < 0 means inside
-            j, v = np.unravel_index(np.argmin(depth), depth.shape)
-            if depth[j, v] < 0 and not any(np.array_equal(V0[v], c) for c in candidates):
-                candidates.append(V0[v])
-    if not candidates and unsafe_step is not None and not isinstance(unsafe, HalfSpace):
-        for k in range(unsafe_step, min(len(P) - 1, unsafe_step + lp_periods)):
-            pts = fine_points(k)
-            for j in range(fine + 1):
-                # min t  s.t.  A_u (sum_v w_v pts[j, v]) - b_u <= t,  w in the simplex.
-                Vj = pts[j]
-                nv = len(Vj)
-                cobj = np.r_[np.zeros(nv), 1.0]
-                A_ub = np.hstack([A_u @ Vj.T, -np.ones((len(b_u), 1))])
-                res = linprog(
-                    cobj, A_ub=A_ub, b_ub=b_u, A_eq=np.r_[np.ones(nv), 0.0][None], b_eq=[1.0],
-                    bounds=[(0, None)] * nv + [(None, None)], method="highs",
-                )
-                if res.status == 0 and res.x[-1] < 0:
-                    candidates.append(res.x[:nv] @ V0)
-                    break
-            if candidates:
+    candidates: list[Array] = []
+    for k in range(unsafe_step, min(H, unsafe_step + 3)):
+        pts, v, d = deepest_vertex(k)
+        if d < 0:
+            candidates.append(V0[v])
+            break
+        if isinstance(unsafe, HalfSpace):
+            continue
+        for j in range(fine + 1):
+            # min t  s.t.  A_u (sum_v w_v pts[j, v]) - b_u <= t,  w in the simplex.
+            Vj = pts[j]
+            nv = len(Vj)
+            cobj = np.r_[np.zeros(nv), 1.0]
+            A_ub = np.hstack([A_u @ Vj.T, -np.ones((len(b_u), 1))])
+            res = linprog(
+                cobj, A_ub=A_ub, b_ub=b_u, A_eq=np.r_[np.ones(nv), 0.0][None], b_eq=[1.0],
+                bounds=[(0, None)] * nv + [(None, None)], method="highs",
+            )
+            if res.status == 0 and res.x[-1] < 0:
+                candidates.append(res.x[:nv] @ V0)
                 break
-    candidates += list(V0)
-    return first_entry(problem, controller, np.array(candidates), H)
+        if candidates:
+            break
+    short = min(H, unsafe_step + 3)
+    if candidates:
+        found = first_entry(problem, controller, np.array(candidates), short)
+        if found is not None or short >= H:
+            return found
+    with np.errstate(over="ignore", invalid="ignore"):
+        later = [V0[v] for v, d in (deepest_vertex(k)[1:] for k in range(short, len(P) - 1)) if d < 0]
+    return first_entry(problem, controller, np.unique(np.array(candidates + later + list(V0)), axis=0), H)

@@ -24,16 +24,14 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
 
     ``computed`` periods of ``horizon`` were enclosed (fewer when the flowpipe stopped,
     with ``stop_reason``); ``find_counterexample()`` returns ``(x0, t)`` or None and is
-    called when some time-interval set meets the unsafe set or the flowpipe stopped
-    short of the horizon (then nothing is proved, and a simulation may still show a
-    trajectory entering X_u).
+    only called when some time-interval set meets the unsafe set.
     """
     if unsafe_step is None and goal_step is not None and computed == horizon:
         return REACH_AVOID, (
             f"proved: no time-interval set meets the unsafe set over {horizon} periods, "
             f"and every state is in the goal at step {goal_step} (t = {goal_step * period:.4g})"
         ), None
-    if unsafe_step is not None or computed < horizon:
+    if unsafe_step is not None:
         found = find_counterexample()
         if found is not None:
             x0, t_hit = found
@@ -41,7 +39,6 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
                 f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
                 f"enters the unsafe set at t = {t_hit:.4g}"
             ), np.asarray(x0)
-    if unsafe_step is not None:
         return UNKNOWN, (
             f"the time-interval set of period {unsafe_step} "
             f"(t in [{unsafe_step * period:.4g}, {(unsafe_step + 1) * period:.4g}]) "

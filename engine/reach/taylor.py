@@ -301,16 +301,24 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
 
 
 def _counterexample(problem, controller, x0: Box, sp, coeffs: Array, reframes: dict, unsafe_step: int):
-    """Candidates: corners, centre and, for every period from the first flagged one on, the
-    samples whose images go deepest into X_u; confirmed by a scipy simulation over the whole
-    horizon (a trajectory may enter X_u periods after the first flagged set; simulating is cheap)."""
+    """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy.
+
+    First the samples deepest in the first two flagged periods, simulated to two periods
+    past the first; when none enters X_u there, the deepest sample of every period from
+    the first flagged one on, simulated over the whole horizon (a trajectory may enter
+    X_u periods later; a simulation is cheap next to giving up with "unknown").
+    """
     unsafe = problem.unsafe
     samples = x0.sample(256, seed=7)
     images = poly_images(samples, x0.center, x0.radius, coeffs, sp.exps, reframes)
     cands = [x0.vertices(), x0.center[None]]
     A, b = unsafe.halfspaces()
-    for k in range(unsafe_step or 0, len(coeffs)):
-        depth = (images[k] @ A.T - b).max(axis=1)
-        cands.append(samples[np.argsort(depth)[:4]])
-    cands = np.unique(np.vstack(cands), axis=0)
-    return first_entry(problem, controller, cands, problem.horizon, method="scipy")
+    depth = (images[unsafe_step:] @ A.T - b).max(axis=2)  # (periods, samples)
+    for row in depth[:2]:
+        cands.append(samples[np.argsort(row)[:4]])
+    short = min(problem.horizon, unsafe_step + 2)
+    found = first_entry(problem, controller, np.vstack(cands), short, method="scipy")
+    if found is not None or short >= problem.horizon:
+        return found
+    later = np.unique(np.vstack([samples[np.argmin(depth, axis=1)]] + cands), axis=0)
+    return first_entry(problem, controller, later, problem.horizon, method="scipy")

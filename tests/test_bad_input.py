@@ -1,0 +1,297 @@
+"""Bad input as a user types it: ``python -m vitl_viz ...`` in a subprocess, its exit status and stderr.
+
+Every user error gets one line on stderr naming what is wrong and exit status 2;
+nothing hangs (each command runs under a timeout); nothing learned is lost.
+"""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from urllib.request import urlopen
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GOOD = "0.868,-3.035"
+
+
+def vitl(*args, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vitl_viz", *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
+def assert_one_line_error(p: subprocess.CompletedProcess, *needles: str) -> str:
+    assert p.returncode == 2, (p.returncode, p.stdout[-2000:], p.stderr[-2000:])
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vitl: error: "), p.stderr[-3000:]
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+SCENE = '''import numpy as np
+from engine.controllers import AffineTemplate
+from engine.problem import ReachAvoidProblem
+from engine.scene import Scene
+from engine.sets import Box
+from engine.system import System
+
+
+def dyn(x, u, ops):
+{body}
+
+
+def make_scene():
+    system = System(n=2, m=1, period={period}, dynamics=dyn)
+    problem = ReachAvoidProblem(system, x0={x0}, unsafe=Box([0.3, 0.1], [0.5, 0.3]),
+                                goal=Box([-0.2, -0.2], [0.2, 0.2]), horizon={horizon})
+    return Scene(name="test-scene", title="a user's scene", problem=problem, template=AffineTemplate(n=2))
+'''
+DYN_LINE = 10  # the line of the body's first statement in SCENE
+OK_BODY = "    return ops.stack([x[..., 1], -x[..., 0] + u[..., 0]])"
+
+
+def scene_file(tmp_path, name="scene.py", body=OK_BODY, period="0.1", x0="Box([0.8, 0.5], [0.9, 0.6])", horizon="20"):
+    f = tmp_path / name
+    f.write_text(SCENE.format(body=body, period=period, x0=x0, horizon=horizon))
+    assert f.read_text().splitlines()[DYN_LINE - 1].startswith("    ")
+    return str(f)
+
+
+def write(tmp_path, name, obj) -> str:
+    f = tmp_path / name
+    f.write_text(obj if isinstance(obj, str) else json.dumps(obj))
+    return str(f)
+
+
+# ------------------------------------------------------------------------------ hangs
+
+NAN_NET = {"type": "mlp", "layers": [{"W": [[1e300, 0], [1e300, 0]], "activation": "linear"},
+                                     {"W": [[1e300, -1e300]], "activation": "linear"}]}  # -inf + inf = NaN
+
+
+def test_simulate_with_a_nan_controller_returns_and_says_diverged(tmp_path):
+    c = write(tmp_path, "nan.json", NAN_NET)
+    p = vitl("simulate", "oscillator", "--controller", c, "--n", "5", timeout=60)
+    assert p.returncode == 0 and p.stderr == "", p.stderr[-2000:]
+    assert "safe rate 0.0 %" in p.stdout and "5 diverged" in p.stdout
+    p = vitl("simulate", "oscillator", "--controller", c, "--n", "5", "--json", timeout=60)
+    assert json.loads(p.stdout) == {"safe_rate": 0.0, "goal_rate": 0.0, "n": 5, "diverged": 5}
+
+
+def test_simulate_with_nan_dynamics_returns(tmp_path):
+    f = scene_file(tmp_path, body="    return ops.stack([x[..., 1], x[..., 0] * float('nan') + u[..., 0]])")
+    p = vitl("simulate", f, "--theta", "-1,-1", "--n", "4", timeout=60)
+    assert p.returncode == 0 and "4 diverged" in p.stdout, (p.stdout, p.stderr[-2000:])
+
+
+def test_finite_escape_is_diverged_not_an_error():
+    """u = 50 on ReachNN #1: x2' = 50 x2^2 - x1 escapes to infinity within the first period."""
+    theta = ",".join(["0"] * 32 + ["50"])
+    p = vitl("simulate", "reachnn1", "--theta", theta, "--n", "3", timeout=60)
+    assert p.returncode == 0 and "safe rate 0.0 %" in p.stdout and "3 diverged" in p.stdout, p.stderr[-2000:]
+    p = vitl("verify", "reachnn1", "--theta", theta, timeout=60)
+    assert p.returncode == 1 and p.stdout.startswith("unknown: the flowpipe stops after period 0") and p.stderr == ""
+
+
+def test_overflowing_network_is_a_verdict_without_warnings(tmp_path):
+    big = {"type": "mlp", "layers": [{"W": [[1e300, 1e300], [1e300, 1e300]], "activation": "relu"},
+                                     {"W": [[1e300, 1e300]], "activation": "tanh"}]}
+    p = vitl("verify", "oscillator", "--controller", write(tmp_path, "big.json", big))
+    assert p.returncode == 1 and p.stderr == "", p.stderr[-2000:]
+    assert p.stdout.startswith("unknown: the flowpipe stops after period 0") and "not finite" in p.stdout
+
+
+@pytest.mark.parametrize("host,needle", [
+    ("8.8.8.8", "cannot listen on 8.8.8.8"),
+    ("999.1.1.1", "is not an address of this machine"),
+    ("no-such-host.invalid", "is not an address of this machine"),
+])
+def test_viz_with_an_address_that_cannot_be_bound(host, needle):
+    t0 = time.perf_counter()
+    p = vitl("viz", "--host", host, "--port", "18555", timeout=20)
+    elapsed = time.perf_counter() - t0
+    assert_one_line_error(p, f"--host '{host}'", needle)
+    assert elapsed < 5, elapsed  # about 0.7 s, most of it Python's start-up; it used to hang
+
+
+def test_viz_on_every_interface_and_port_0_says_what_was_bound():
+    proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--host", "", "--port", "0"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        m = re.search(r"listening on every interface, port (\d+): http://127\.0\.0\.1:(\d+)", first)
+        assert m and m.group(1) == m.group(2) and int(m.group(1)) > 0, first
+        port = int(m.group(1))  # port 0: one the system chose, free on every address
+        assert b"html" in urlopen(f"http://127.0.0.1:{port}", timeout=10).read().lower()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+
+
+# ---------------------------------------------------------------- sizes beyond what fits
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["verify", "acc", "--theta", GOOD, "--horizon", "1000000", "--json"], "beyond the limit of 100,000"),
+    (["simulate", "acc", "--theta", GOOD, "--horizon", "1000000"], "beyond the limit of 100,000"),
+    (["simulate", "acc", "--theta", GOOD, "--n", "1000000"], "the limit is 2 GiB (at most --n 55900 here)"),  # 2 GiB / (2401 x 2 x 8 B)
+])
+def test_huge_horizons_and_counts_are_refused_with_the_limit(argv, needle):
+    assert_one_line_error(vitl(*argv, timeout=30), needle)
+
+
+# ----------------------------------------------------------------------- nothing lost
+
+
+def test_out_is_checked_before_learning(tmp_path):
+    for out, needle in [(str(tmp_path), "is a folder"), ("/proc/vitl-result.json", "cannot write /proc/vitl-result.json")]:
+        p = vitl("learn", "acc", "--out", out)
+        assert_one_line_error(p, needle)
+        assert "iter " not in p.stdout  # refused before any learning
+    existing = tmp_path / "r.json"
+    existing.write_text("keep me")
+    p = vitl("learn", "acc", "--out", str(existing))
+    assert_one_line_error(p, "exists; add --force to overwrite it")
+    assert existing.read_text() == "keep me"
+    p = vitl("learn", "acc", "--seed", "1", "--quiet", "--out", str(existing), "--force")  # proves in ~2 s
+    assert p.returncode == 0 and json.loads(existing.read_text())["scene"] == "acc"
+
+
+def test_a_result_that_cannot_be_written_goes_somewhere_safe(tmp_path, monkeypatch):
+    """The write after learning fails (here: a folder that vanished): the result goes next to
+    the path, or to the temporary folder, and the caller is told where and why."""
+    import tempfile
+
+    from vitl_viz.cli import _write_result
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    where, why = _write_result(str(tmp_path / "gone" / "r.json"), {"scene": "acc", "theta": [1.0, 2.0]})
+    assert why == "No such file or directory"
+    assert Path(where).parent == tmp_path and Path(where).name.startswith("r.json.")
+    assert json.loads(Path(where).read_text()) == {"scene": "acc", "theta": [1.0, 2.0]}
+    where, why = _write_result(str(tmp_path / "ok.json"), {"a": 1})
+    assert (where, why) == (str(tmp_path / "ok.json"), None)
+
+
+def test_an_interrupted_learn_keeps_its_iterations(tmp_path):
+    out = tmp_path / "r.json"
+    proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "learn", "oscillator", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        while line and not line.startswith("iter    1"):
+            line = proc.stdout.readline()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and f"what it had is in {out}" in err, err[-2000:]
+    r = json.loads(out.read_text())
+    assert r["scene"] == "oscillator" and r["complete"] is False and r["error"] == "interrupted"
+    assert len(r["history"]) >= 2 and r["theta"] == r["history"][-1]["theta"]
+
+
+# ------------------------------------------------------- exit 2 and a sentence for each
+
+
+def test_user_errors_exit_2(tmp_path):
+    cases = [
+        (["learn", "acc", "--seed", "-1"], ["--seed must be in 0..4294967295, got -1"]),
+        (["simulate", "acc", "--theta", GOOD, "--seed", "-1"], ["--seed"]),
+        (["verify", "acc", "--theta", "1_0,2"], ["comma-separated numbers, got '1_0'"]),
+        (["verify", "acc", "--controller", write(tmp_path, "deep.json", "[" * 100_000 + "]" * 100_000)],
+         ["nested too deeply"]),
+        (["experiment", "acc", "--scheduler", "notanaddress", "--seeds", "1", "--methods", "lqr", "--out", str(tmp_path / "e")],
+         ["--scheduler 'notanaddress' is not a scheduler address"]),
+    ]
+    for argv, needles in cases:
+        assert_one_line_error(vitl(*argv, timeout=30), *needles)
+
+
+def test_theta_may_start_with_a_minus_sign():
+    p = vitl("verify", "acc", "--theta", "-1,2")
+    assert p.returncode == 1 and p.stdout.startswith(("unsafe", "unknown")), p.stderr
+    p = vitl("verify", "acc", "--theta", "1e-1,-3e0")
+    assert p.returncode == 1 and p.stderr == ""
+
+
+@pytest.mark.parametrize("kwargs,command,needles", [
+    (dict(horizon="2.5"), "verify", ["horizon must be a whole number of periods, got 2.5"]),
+    (dict(period="float('nan')"), "simulate", ["control period must be a finite number > 0, got nan"]),
+    (dict(body="    return ops.stack([x[..., 1]])"), "simulate", ["must return 2 derivatives", "got shape (1, 1)"]),
+    (dict(body="    raise ValueError('oops')"), "verify", ["ValueError: oops", f"line {DYN_LINE}"]),
+    (dict(body="    return ops.stack([x[..., 1], -np.sin(x[..., 0]) + u[..., 0]])"), "verify",
+     ["the dynamics raised TypeError", f"line {DYN_LINE}", "not numpy functions"]),
+    (dict(body="    return ops.stack([x[..., 1], -ops.sqrt(x[..., 0] + 2) + u[..., 0]])"), "verify",
+     ["no attribute 'sqrt'", f"line {DYN_LINE}", "ops.tanh"]),
+    (dict(x0="Box([0.8, 0.5], [0.8, 0.6])"), "learn", ["X_0 is flat (zero volume)"]),
+    (dict(x0="Box([0.8, 0.5], [0.8, 0.5])"), "learn", ["X_0 is flat (zero volume)"]),
+    (dict(x0="Box([0.35, 0.15], [0.4, 0.2])"), "learn", ["X_0 lies inside the unsafe set X_u", "no controller can help"]),
+])
+def test_scene_file_errors_exit_2(tmp_path, kwargs, command, needles):
+    f = scene_file(tmp_path, **kwargs)
+    argv = [command, f] + (["--theta", "-1,-1"] if command != "learn" else [])
+    p = vitl(*argv, timeout=30)
+    assert_one_line_error(p, f, *needles)
+    assert "iter " not in p.stdout
+
+
+def test_dynamics_that_raise_only_in_the_verifier_are_the_scenes_error(tmp_path):
+    """Floats work (simulate), Taylor models do not: an error in the scene, not an 'unknown' verdict."""
+    body = "    if not isinstance(x, np.ndarray):\n        raise ValueError('oops')\n" + OK_BODY
+    f = scene_file(tmp_path, body=body)
+    assert vitl("simulate", f, "--theta", "-1,-1", "--n", "3").returncode == 0
+    assert_one_line_error(vitl("verify", f, "--theta", "-1,-1"), "the dynamics raised ValueError: oops", f"{f}, line {DYN_LINE + 1}")
+
+
+def test_syntax_error_is_reported_at_the_users_line(tmp_path):
+    f = tmp_path / "broken.py"
+    f.write_text("x = 1\n\ndef make_scene(:\n")
+    line = assert_one_line_error(vitl("verify", str(f), "--theta", "1,2"), f"{f}, line 3: SyntaxError")
+    assert "241" not in line
+
+
+def test_long_periods_get_sub_steps(tmp_path):
+    """A 2 s period: the Taylor-model verifier splits it (it needs steps <= 1) instead of failing."""
+    p = vitl("verify", scene_file(tmp_path, period="2.0"), "--theta", "-1,-1", "--json", timeout=60)
+    assert p.returncode == 1 and p.stderr == "", p.stderr[-2000:]
+    obj = json.loads(p.stdout)
+    assert obj["verdict"] in ("unsafe", "unknown") and len(obj["time_interval_sets"]) >= 1
+    assert "no contracting remainder" not in obj["reason"]
+
+
+def test_a_result_file_is_refused_on_another_scene(tmp_path):
+    out = tmp_path / "acc-result.json"
+    assert vitl("learn", "acc", "--seed", "1", "--quiet", "--out", str(out)).returncode == 0
+    # acc's u = K x fits the oscillator's 2 states and 1 input: only the scene's name tells them apart
+    assert_one_line_error(vitl("verify", "oscillator", "--controller", str(out)), "learned on scene 'acc', not 'oscillator'")
+    assert vitl("verify", "acc", "--controller", str(out)).returncode == 0
+
+
+# -------------------------------------------------- complete where it is cheap
+
+
+def test_counterexample_search_simulates_the_whole_horizon():
+    """ReachNN #1 with the shipped weights perturbed: the first flagged period is 26, and the
+    trajectory that proves the controller unsafe enters X_u after period 28, which the old
+    search (first flagged period + 2) never simulated."""
+    sys.path.insert(0, str(ROOT))
+    from scenes import get_scene
+    from scenes.reachnn1 import PERIOD, shipped_controller
+
+    sc = get_scene("reachnn1")
+    rng = np.random.default_rng(0)
+    rng.standard_normal(33)
+    theta = sc.template.theta_of(shipped_controller()) + 0.6 * rng.standard_normal(33)
+    p = vitl("verify", "reachnn1", "--theta", ",".join(repr(float(t)) for t in theta), "--json", timeout=120)
+    obj = json.loads(p.stdout)
+    assert p.returncode == 1 and obj["verdict"] == "unsafe", obj["reason"]
+    t_hit = float(re.search(r"at t = ([0-9.]+)", obj["reason"]).group(1))
+    assert t_hit > (obj["unsafe_step"] + 2) * PERIOD
+
