@@ -179,7 +179,8 @@ def test_a_result_that_cannot_be_written_goes_somewhere_safe(tmp_path, monkeypat
     assert (where, why) == (str(tmp_path / "ok.json"), None)
 
 
-def test_an_interrupted_learn_keeps_its_iterations(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_learn_keeps_its_iterations(tmp_path, sig):
     out = tmp_path / "r.json"
     proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "learn", "oscillator", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -187,7 +188,7 @@ def test_an_interrupted_learn_keeps_its_iterations(tmp_path):
         line = proc.stdout.readline()
         while line and not line.startswith("iter    1"):
             line = proc.stdout.readline()
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
@@ -295,3 +296,36 @@ def test_counterexample_search_simulates_the_whole_horizon():
     t_hit = float(re.search(r"at t = ([0-9.]+)", obj["reason"]).group(1))
     assert t_hit > (obj["unsafe_step"] + 2) * PERIOD
 
+
+
+def test_a_cell_whose_verification_fails_is_unknown_and_the_search_goes_on():
+    """A numerical failure in one X_I cell (here injected into the counterexample rollout of the
+    cells that start above v = 50) makes that cell unknown; the other cells keep their verdicts."""
+    sys.path.insert(0, str(ROOT))
+    from engine.controllers import LinearController
+    from engine.learn import PartitionOptions, search_initial_set
+    from scenes import get_scene
+
+    class FailsAbove50(LinearController):
+        """u = K x, except that its rollouts fail from initial states above v = 50."""
+
+        period = None
+
+        def at(self, k):
+            c = FailsAbove50(self.K, self.b)
+            object.__setattr__(c, "period", k)
+            return c
+
+        def __call__(self, x):
+            if self.period == 0 and np.any(np.asarray(x)[..., 1] > 50.0):
+                raise RuntimeError("integration failed in period 2")
+            return super().__call__(x)
+
+    sc = get_scene("acc")
+    part = search_initial_set(sc.problem, FailsAbove50([[0.1, 0.0]]), PartitionOptions(max_depth=2), sc.verify_options)
+    assert part.depth == 2 and len(part.cells) == 4  # the last split is along v, at 50
+    for c in part.cells:
+        if c.box.lo[1] >= 50.0:
+            assert c.verdict == "unknown" and "integration failed in period 2" in c.reason
+        else:
+            assert c.box.hi[1] <= 50.0 and c.verdict == "unsafe" and "counterexample" in c.reason

@@ -185,3 +185,22 @@ def test_counterexample_from_the_interior_of_x0():
     assert problem.x0.contains_points(x0[None])[0]
     traj = rollout(sysm, ctrl, x0[None], 30, substeps=200, method="scipy")
     assert unsafe.contains_points(traj.states[0]).any()
+
+
+def test_time_point_sets_hold_float_states_with_no_tolerance(acc):
+    """Outward rounding: states simulated in floating point (a different float path: per-period
+    matrix exponentials instead of the composed maps) lie inside the time-point sets with no
+    allowance at all.  Without the rounding (``rounding=0``) they do not: the sets are float
+    images, and from step ~110 on they are so thin that qhull calls them flat."""
+    ctrl = LinearController([[0.868, -3.035]])
+    x0s = _initial_states(acc.problem.x0, 300, seed=3)
+    traj = rollout(acc.problem.system, ctrl, x0s, acc.problem.horizon, substeps=1, method="exact")
+    outside = {}
+    for rounding in (1e-9, 0.0):
+        fp = _verify(acc.problem, ctrl, rounding=rounding)
+        outside[rounding] = sum(
+            int(np.count_nonzero(~fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=0.0)))
+            for k in range(fp.horizon + 1)
+        )
+    assert outside[1e-9] == 0
+    assert outside[0.0] > 0

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import re
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -238,14 +239,18 @@ def cmd_learn(args) -> int:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
         print(f"X_I search: depth {part.depth}, {len(part.cells)} cells ({counts}), proved fraction {part.proved_fraction:.3f}", flush=True)
 
+    previous = _sigterm_interrupts()
     try:
         result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
     except BaseException as exc:
-        # whatever stopped the run (an error, Ctrl-C), the iterations done so far are not lost
+        # whatever stopped the run (an error, Ctrl-C, SIGTERM), the iterations done so far are not lost
         if args.out is not None and history:
             where, _ = _write_result(args.out, _partial_result(scene, options, history, exc))
             print(f"vitl: the run stopped after {len(history)} iterations; what it had is in {where}", file=sys.stderr)
         raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     final = result.final
     print(f"{final.verdict}: {final.flowpipe.reason}")
     print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
@@ -265,6 +270,19 @@ def cmd_learn(args) -> int:
             raise BadInput(f"cannot write {args.out} ({why}); the result was written to {where} instead")
         print(f"wrote {args.out}")
     return EXIT_OK if final.proved else EXIT_NOT_PROVED
+
+
+def _sigterm_interrupts():
+    """Make SIGTERM stop a run like Ctrl-C (so that what it has is written); the old handler."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _partial_result(scene, options, history, exc: BaseException) -> dict:
