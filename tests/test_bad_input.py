@@ -196,6 +196,7 @@ def test_an_interrupted_learn_keeps_its_iterations(tmp_path, sig):
     r = json.loads(out.read_text())
     assert r["scene"] == "oscillator" and r["complete"] is False and r["error"] == "interrupted"
     assert len(r["history"]) >= 2 and r["theta"] == r["history"][-1]["theta"]
+    assert vitl("verify", "oscillator", "--controller", str(out)).returncode in (0, 1)  # its last controller
 
 
 # ------------------------------------------------------- exit 2 and a sentence for each

@@ -288,7 +288,7 @@ def _sigterm_interrupts():
 def _partial_result(scene, options, history, exc: BaseException) -> dict:
     """What a run that stopped early had: its iterations, the last theta and why it stopped."""
     last = history[-1]
-    return {
+    out = {
         "scene": scene.name,
         "metric": options.metric,
         "seed": options.seed,
@@ -301,6 +301,11 @@ def _partial_result(scene, options, history, exc: BaseException) -> dict:
         "theta": last.theta.tolist(),
         "history": [it.to_json() for it in history],
     }
+    try:  # the last theta's controller, so that `vitl verify --controller` takes the file
+        out["controller"] = scene.template.build(last.theta).to_json()
+    except ValueError:
+        pass
+    return out
 
 
 def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
