@@ -133,7 +133,9 @@ def test_exact_verifier_switches_gain():
     head = reach_affine(problem.with_horizon(30), GOOD)
     for k in range(31):
         assert np.allclose(fp.time_point_sets[k].points, head.time_point_sets[k].points, rtol=0, atol=1e-9)
-    tail = reach_affine(problem.with_x0(Polytope(fp.time_point_sets[30].points)).with_horizon(90), slow)
+    # from the exact image of X_0 at the switch (the set there is rounded outward, and would be again)
+    x30 = Polytope(problem.x0.vertices() @ fp.maps[30].T + fp.offsets[30])
+    tail = reach_affine(problem.with_x0(x30).with_horizon(90), slow)
     for j in range(91):
         a, b = fp.time_point_sets[30 + j], tail.time_point_sets[j]
         assert np.allclose(a.bounds(), b.bounds(), atol=1e-8) and a.volume == pytest.approx(b.volume, rel=1e-9)
