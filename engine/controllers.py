@@ -294,6 +294,8 @@ class MLPController:
                 z = pre
             layer = dmax[:, None] * np.abs(W)
             J = layer if J is None else layer @ J
+        if not np.all(np.isfinite(J)):  # overflowing weights: no finite bound (and no SVD of inf)
+            return float("inf")
         local = float(np.linalg.norm(J, 2)) * (1 + 1e-9) + 1e-300
         return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
 

@@ -198,7 +198,7 @@ def test_controller_files_through_the_format_registry(tmp_path, acc_result):
     with pytest.raises(ControllerError, match="is a folder"):
         read_controller(tmp_path)
     (tmp_path / "deep.json").write_text("[" * 100000 + "]" * 100000)
-    with pytest.raises(ControllerError, match="nests too deeply"):
+    with pytest.raises(ControllerError, match="nested too deeply"):
         read_controller(tmp_path / "deep.json")
 
 

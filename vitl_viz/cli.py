@@ -9,7 +9,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import signal
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -39,12 +42,16 @@ def _scene(name: str):
         raise BadInput(str(exc)) from exc
 
 
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|nan)", re.IGNORECASE)
+"""A plain decimal number (no Python-only spellings such as ``1_0``); inf/nan parse, and are refused later."""
+
+
 def _parse_theta(text: str, size: int) -> np.ndarray:
     parts = [p for p in text.replace(" ", "").split(",") if p != ""]
-    try:
-        theta = np.array([float(p) for p in parts])
-    except ValueError as exc:
-        raise BadInput(f"--theta must be comma-separated numbers, got {text!r}") from exc
+    bad = [p for p in parts if not _NUMBER.fullmatch(p)]
+    if bad:
+        raise BadInput(f"--theta must be comma-separated numbers, got {bad[0]!r} in {text!r}")
+    theta = np.array([float(p) for p in parts])
     if theta.size != size:
         raise BadInput(f"--theta needs {size} numbers for this scene's controller, got {theta.size}")
     if not np.all(np.isfinite(theta)):
@@ -65,6 +72,13 @@ def _controller(args, scene):
         ctrl = load_controller(args.controller)
     except ControllerError as exc:
         raise BadInput(str(exc)) from exc
+    learned_on = _result_scene(args.controller)
+    if learned_on is not None and learned_on != scene.name:
+        raise BadInput(
+            f"{args.controller} is a result learned on scene {learned_on!r}, not {scene.name!r} "
+            "(its controller was proved for that scene; give its 'controller' object in a file of its own "
+            "to use it here)"
+        )
     if ctrl.n != scene.problem.system.n or ctrl.m != scene.problem.system.m:
         raise BadInput(
             f"controller maps {ctrl.n} states to {ctrl.m} inputs; scene {scene.name!r} has "
@@ -73,12 +87,60 @@ def _controller(args, scene):
     return ctrl
 
 
+MAX_HORIZON = 100_000
+"""Most control periods a command takes (``verify acc --horizon 100000`` takes ~4 s and
+~0.4 GB; ten times that ran for minutes and took gigabytes)."""
+
+MAX_TRAJECTORY_BYTES = 2 * 1024**3
+"""Most memory ``simulate`` may hold for its recorded states (N runs x 20 per period)."""
+
+
 def _problem(args, scene):
-    if getattr(args, "horizon", None) is None:
+    horizon = getattr(args, "horizon", None)
+    if horizon is None:
+        _check_horizon(scene.problem.horizon)
         return scene.problem
-    if args.horizon < 1:
-        raise BadInput(f"--horizon must be at least 1, got {args.horizon}")
-    return scene.problem.with_horizon(args.horizon)
+    if horizon < 1:
+        raise BadInput(f"--horizon must be at least 1, got {horizon}")
+    _check_horizon(horizon)
+    return scene.problem.with_horizon(horizon)
+
+
+def _check_horizon(horizon: int) -> None:
+    if horizon > MAX_HORIZON:
+        raise BadInput(f"a horizon of {horizon} periods is beyond the limit of {MAX_HORIZON:,}")
+
+
+def _check_seed(seed: int) -> None:
+    if not 0 <= seed < 2**32:
+        raise BadInput(f"--seed must be in 0..{2**32 - 1}, got {seed}")
+
+
+def _check_learnable(scene, ref: str) -> None:
+    """What makes learning pointless is said before any of it is done (``ref``: what the user typed)."""
+    from engine.sets import Box, contains
+
+    p = scene.problem
+    where = f"scene {scene.name!r}" if ref == scene.name else f"scene file {ref}"
+    _check_horizon(p.horizon)
+    if isinstance(p.x0, Box) and not p.x0.volume > 0:
+        raise BadInput(
+            f"{where}: X_0 is flat (zero volume): the X_I search measures the proved part of its "
+            "volume; give X_0 a positive width in every state"
+        )
+    if contains(p.unsafe, p.x0):
+        raise BadInput(f"{where}: X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help")
+
+
+def _result_scene(path: str) -> str | None:
+    """The scene a ``vitl learn --out`` result file names (None for a plain controller file)."""
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (OSError, ValueError, RecursionError):
+        return None
+    if isinstance(obj, dict) and "controller" in obj and "type" not in obj and isinstance(obj.get("scene"), str):
+        return obj["scene"]
+    return None
 
 
 def _fmt_values(values: dict[str, float]) -> str:
@@ -146,13 +208,23 @@ def cmd_simulate(args) -> int:
     problem = _problem(args, scene)
     if args.n < 1:
         raise BadInput(f"--n must be at least 1, got {args.n}")
+    _check_seed(args.seed)
+    substeps = 20
+    per_run = (problem.horizon * substeps + 1) * problem.system.n * 8
+    if args.n * per_run > MAX_TRAJECTORY_BYTES:
+        raise BadInput(
+            f"--n {args.n} over {problem.horizon} periods would hold {args.n * per_run / 1024**3:.1f} GiB of states; "
+            f"the limit is {MAX_TRAJECTORY_BYTES / 1024**3:.0f} GiB (at most --n {MAX_TRAJECTORY_BYTES // per_run} here)"
+        )
     from engine.simulate import simulate
 
-    res = simulate(problem, ctrl, n=args.n, seed=args.seed)
+    res = simulate(problem, ctrl, n=args.n, seed=args.seed, substeps=substeps)
     if args.json:
         print(json.dumps(res.to_json()))
     else:
-        print(f"{args.n} simulations, horizon {problem.horizon}: safe rate {_pct(res.safe_rate)}, goal rate {_pct(res.goal_rate)}")
+        diverged = int(res.diverged.sum())
+        note = f" ({diverged} diverged: their states stopped being finite)" if diverged else ""
+        print(f"{args.n} simulations, horizon {problem.horizon}: safe rate {_pct(res.safe_rate)}, goal rate {_pct(res.goal_rate)}{note}")
     return EXIT_OK
 
 
@@ -165,6 +237,7 @@ def _summary_table(rows: list[tuple]) -> str:
 
 def cmd_learn(args) -> int:
     scene = _scene(args.scene)
+    _check_seed(args.seed)
     overrides = {"seed": args.seed}
     if args.max_iter is not None:
         if args.max_iter < 0:
@@ -174,14 +247,17 @@ def cmd_learn(args) -> int:
         options = scene.learn_options(args.metric, **overrides)
     except (ValueError, TypeError) as exc:
         raise BadInput(str(exc)) from exc
+    _check_learnable(scene, args.scene)
     if args.out is not None:
-        _check_writable(args.out)
+        _check_writable(args.out, args.force)
     from engine.pipeline import run_learning
 
     quiet = args.quiet
     print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, seed {options.seed}, horizon {scene.problem.horizon}")
+    history = []
 
     def on_iteration(it):
+        history.append(it)
         if not quiet:
             theta = ", ".join(f"{t:.4f}" for t in it.theta)
             print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
@@ -190,7 +266,18 @@ def cmd_learn(args) -> int:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
         print(f"X_I search: depth {part.depth}, {len(part.cells)} cells ({counts}), proved fraction {part.proved_fraction:.3f}", flush=True)
 
-    result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
+    previous = _sigterm_interrupts()
+    try:
+        result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
+    except BaseException as exc:
+        # whatever stopped the run (an error, Ctrl-C, SIGTERM), the iterations done so far are not lost
+        if args.out is not None and history:
+            where, _ = _write_result(args.out, _partial_result(scene, options, history, exc))
+            print(f"vitl: the run stopped after {len(history)} iterations; what it had is in {where}", file=sys.stderr)
+        raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     final = result.final
     print(f"{final.verdict.kind}: {final.verdict.reason}")
     print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
@@ -205,9 +292,59 @@ def cmd_learn(args) -> int:
     )
     print(_summary_table([row]))
     if args.out is not None:
-        Path(args.out).write_text(json.dumps(result.to_json(), indent=1))
+        where, why = _write_result(args.out, result.to_json())
+        if why is not None:
+            raise BadInput(f"cannot write {args.out} ({why}); the result was written to {where} instead")
         print(f"wrote {args.out}")
     return EXIT_OK if final.proved else EXIT_NOT_PROVED
+
+
+def _sigterm_interrupts():
+    """Make SIGTERM stop a run like Ctrl-C (so that what it has is written); the old handler."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
+
+
+def _partial_result(scene, options, history, exc: BaseException) -> dict:
+    """What a run that stopped early had: the result document of its iterations (no X_I search,
+    no simulations; the last theta's controller, so that `vitl verify --controller` takes the
+    file), marked incomplete with why it stopped."""
+    from engine.pipeline import LearnResult
+
+    doc = LearnResult(scene, options, list(history), None, None, sum(it.time_s for it in history), scene.problem.horizon).to_json()
+    doc["complete"] = False
+    doc["error"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+    return doc
+
+
+def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
+    """Write ``obj`` as JSON to ``path``; when that fails, to a fresh file next to it or in the
+    temporary folder.  Returns where it went and, when that is not ``path``, why ``path`` failed."""
+    import tempfile
+
+    text = json.dumps(obj, indent=1)
+    try:
+        Path(path).write_text(text)
+        return path, None
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+    stem = Path(path).name or "result"
+    for folder in (Path(path).resolve().parent, Path(tempfile.gettempdir())):
+        try:
+            fd, name = tempfile.mkstemp(prefix=f"{stem}.", suffix=".json", dir=folder)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            return name, why
+        except OSError:
+            continue
+    raise BadInput(f"cannot write {path} ({why}), nor a file next to it or in {tempfile.gettempdir()}")
 
 
 def cmd_lqr(args) -> int:
@@ -217,6 +354,10 @@ def cmd_lqr(args) -> int:
     from engine.reach import verify
     from engine.simulate import simulate
 
+    _check_seed(args.seed)
+    _check_learnable(scene, args.scene)
+    if args.out is not None:
+        _check_writable(args.out, args.force)
     ctrl = lqr_controller(scene.problem)
     res = verify(scene.problem, ctrl, scene.verify_options)
     sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
@@ -225,8 +366,9 @@ def cmd_lqr(args) -> int:
     print(f"{res.verdict.kind}: {res.verdict.reason}")
     print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), res.verdict.kind, f"{part.proved_fraction:.3f}", "-")]))
     if args.out is not None:
-        _check_writable(args.out)
-        Path(args.out).write_text(json.dumps(ctrl.to_json()))
+        where, why = _write_result(args.out, ctrl.to_json())
+        if why is not None:
+            raise BadInput(f"cannot write {args.out} ({why}); the controller was written to {where} instead")
         print(f"wrote {args.out}")
     return EXIT_OK
 
@@ -270,6 +412,7 @@ def cmd_experiment(args) -> int:
 
     from .figures import write_figures
 
+    _check_learnable(scene, args.scene)
     scene_ref = args.scene if scene.name == args.scene else str(Path(args.scene).resolve())
     try:
         budget = Budget(max_iter=args.max_iter, ddpg_episodes=args.ddpg_episodes, n_simulations=args.simulations)
@@ -304,12 +447,13 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_viz(args) -> int:
-    _scene(args.scene)  # a bad scene is bad input, before any server starts
     if not 0 <= args.port <= 65535:
         raise BadInput(f"--port must be in 0..65535, got {args.port}")
+    port = _check_bindable(args.host, args.port)
+    _scene(args.scene)  # a bad scene is bad input, before any server starts
     from .app import main as viewer_main
 
-    viewer_main(scene=args.scene, host=args.host, port=args.port, metric=args.metric)
+    viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
     return EXIT_OK
 
 
@@ -317,7 +461,7 @@ def cmd_convert(args) -> int:
     from engine.controllers import ControllerError
     from engine.formats import read_controller, write_controller
 
-    _check_writable(args.out)
+    _check_writable(args.out, args.force)
     try:
         ctrl = read_controller(args.input, args.from_format)
         fmt = write_controller(ctrl, args.out, args.to_format)
@@ -329,10 +473,81 @@ def cmd_convert(args) -> int:
     return EXIT_OK
 
 
-def _check_writable(path: str) -> None:
-    parent = Path(path).resolve().parent
+def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
+    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds; the port to use.
+
+    The server would otherwise retry port after port on it forever.  The name is resolved
+    in a helper thread (a DNS lookup may take long), then a socket is bound to each
+    address it gives; a busy port is fine (the viewer takes the next free one).  Port 0
+    becomes the port the system gives the first address, free on all of them: the
+    server would otherwise get a different one per address (IPv4 and IPv6 for ``''``)
+    and report only one.
+    """
+    import errno
+    import socket
+    import threading
+
+    found: dict = {}
+
+    def resolve():
+        try:
+            found["infos"] = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        except (socket.gaierror, UnicodeError, OSError) as exc:
+            found["error"] = getattr(exc, "strerror", None) or str(exc)
+
+    worker = threading.Thread(target=resolve, daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        raise BadInput(f"--host {host!r}: no answer resolving it within {timeout:g} s")
+    if "error" in found:
+        raise BadInput(f"--host {host!r} is not an address of this machine: {found['error']}")
+    for _ in range(20):
+        chosen, socks = port, []
+        try:
+            for family, kind, proto, _, addr in found["infos"]:
+                sock = socket.socket(family, kind, proto)
+                socks.append(sock)
+                if family == socket.AF_INET6:
+                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+                try:
+                    sock.bind((addr[0], chosen) + tuple(addr[2:]))
+                except OSError as exc:
+                    if exc.errno != errno.EADDRINUSE:
+                        raise BadInput(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
+                    if port == 0:
+                        break  # the port the first address got is taken on another: draw again
+                else:
+                    chosen = chosen or sock.getsockname()[1]
+            else:
+                return chosen
+        finally:
+            for sock in socks:
+                sock.close()
+    return port
+
+
+def _check_writable(path: str, force: bool = False) -> None:
+    """Refuse an output file that cannot be written, before any work is done (and an
+    existing one unless ``force``): by creating it and removing it again."""
+    p = Path(path)
+    if p.is_dir():
+        raise BadInput(f"--out {path} is a folder; give a file name")
+    parent = p.resolve().parent
     if not parent.is_dir():
         raise BadInput(f"cannot write {path}: folder {parent} does not exist")
+    if p.exists():
+        if not force:
+            raise BadInput(f"--out {path} exists; add --force to overwrite it")
+        if not os.access(p, os.W_OK):
+            raise BadInput(f"cannot write {path}: permission denied")
+        return
+    try:
+        with open(p, "x"):
+            pass
+        p.unlink()
+    except OSError as exc:
+        raise BadInput(f"cannot write {path}: {exc.strerror or exc}") from exc
 
 
 # ---------------------------------------------------------------------- main
@@ -358,6 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-iter", type=int, default=None)
     sp.add_argument("--out", help="write the result JSON here")
+    sp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     sp.add_argument("--quiet", action="store_true", help="no per-iteration lines")
     sp.set_defaults(func=cmd_learn)
 
@@ -407,21 +623,42 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("out", help="file to write (format from its extension)")
     sp.add_argument("--from", dest="from_format", choices=list(FORMATS), help="format of the input")
     sp.add_argument("--to", dest="to_format", choices=list(FORMATS), help="format to write")
+    sp.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     sp.set_defaults(func=cmd_convert)
 
     sp = sub.add_parser("lqr", help="the LQR baseline: controller, verdict and rates (nonlinear plants: linearised at the goal)")
     sp.add_argument("scene")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--out", help="write the LQR controller JSON here")
+    sp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     sp.set_defaults(func=cmd_lqr)
     return p
 
 
+def _join_option_values(argv: list[str]) -> list[str]:
+    """``--theta -1,2`` as ``--theta=-1,2``: argparse takes a value that starts with '-' for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--theta" and i + 1 < len(argv) and argv[i + 1].startswith("-") and not argv[i + 1].startswith("--"):
+            out.append(f"--theta={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
+    from engine.system import DynamicsError
+
     try:
-        args = build_parser().parse_args(argv)
-        return args.func(args)
-    except BadInput as exc:
+        args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
+        # non-finite numbers are handled where they arise (diverged runs, stopped flowpipes):
+        # numpy's overflow warnings would only bury the one line that says so
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return args.func(args)
+    except (BadInput, DynamicsError) as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

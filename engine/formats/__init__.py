@@ -53,7 +53,7 @@ def _read_json(path: Path) -> Controller:
     except json.JSONDecodeError as exc:
         raise ControllerError(f"controller file {path} is not valid JSON: {exc.msg} (line {exc.lineno})") from exc
     except RecursionError as exc:
-        raise ControllerError(f"controller file {path} nests too deeply to be a controller") from exc
+        raise ControllerError(f"controller file {path} is nested too deeply to read") from exc
     if isinstance(obj, dict) and "controller" in obj and "type" not in obj:
         obj = obj["controller"]  # a `vitl learn --out` result
     return controller_from_json(obj)

@@ -27,8 +27,10 @@ The time-interval set of period ``k`` is therefore enclosed by
     T_k = conv{ M(tau_j) X_k + m(tau_j) : j = 0..S }  +  [-E_k, E_k]
 
 which is what this module returns.  Floating point: every set is widened by
-``rho_k = rounding * (1 + max |x|)`` in the checks (about 10^4 times the rounding
-error of the vertex recursion), so that a proof survives rounding.
+``rho_k = rounding * (1 + max |x|)`` (about 10^4 times the rounding error of the
+vertex recursion), in the checks and in the sets returned: a time-point set is the
+hull of the boxes ``P_k,v + [-rho_k, rho_k]^n`` around its vertex images, so that a
+proof survives rounding and a state simulated in floating point lies inside.
 """
 
 from __future__ import annotations
@@ -137,7 +139,11 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     tube_pts = Q.reshape(H, (S + 1) * V, 1, n) + corners[None, None] * r[:, None, None, :]
     tube_pts = tube_pts.reshape(H, (S + 1) * V * len(corners), n)
 
-    time_point_sets = [Polytope(P[k]) for k in range(H + 1)]
+    # outward rounding: the vertex images are float sums, so each time-point set is the hull
+    # of its vertices' boxes of radius rho_k (the margin the goal check uses too); a state
+    # simulated in floating point then lies inside, also where the set has become thin
+    pt_pts = (P[:, :, None, :] + corners[None, None] * rho_pt[:, None, None, None]).reshape(H + 1, -1, n)
+    time_point_sets = [Polytope(pt_pts[k]) for k in range(H + 1)]
     time_interval_sets = [Polytope(tube_pts[k]) for k in range(H)]
     controls = np.stack([U.min(axis=1, initial=np.inf), U.max(axis=1, initial=-np.inf)], axis=-1)  # (H, m, 2)
 
@@ -217,7 +223,10 @@ def _counterexample(problem, controller, P, unsafe_step: int, fine: int = 8):
     Candidates: along a fine grid in each flagged period, the state of ``X_0`` that goes
     deepest into the unsafe set (a vertex for a half-space, a linear program otherwise,
     both exact because the state at a fixed time is affine in the initial state).  Each
-    candidate is then confirmed by an independent dense simulation.
+    candidate is then confirmed by an independent dense simulation: first of the three
+    periods from the first flagged one; when that finds no entry, the deepest vertex of
+    every later period too, and the vertices of ``X_0``, over the whole horizon (a
+    trajectory may enter X_u periods later; simulating is cheap next to "unknown").
     """
     from scipy.optimize import linprog
 
@@ -228,16 +237,21 @@ def _counterexample(problem, controller, P, unsafe_step: int, fine: int = 8):
     A_u, b_u = unsafe.halfspaces()
     A_u = A_u / np.linalg.norm(A_u, axis=1, keepdims=True)
     b_u = b_u / np.linalg.norm(unsafe.halfspaces()[0], axis=1)
-    candidates: list[Array] = []
-    for k in range(unsafe_step, min(H, unsafe_step + 3)):
+
+    def deepest_vertex(k):
+        """Points of every vertex trajectory at fine times of period k, and the deepest vertex's depth."""
         ck = controller_at(controller, k)
         Mf = Phi + Gam @ (system.affine.B @ ck.K)
         mf = Gam @ (system.affine.B @ ck.b + system.affine.c)
-        # Points of every vertex trajectory at fine times: affine in the vertex weights.
         pts = np.einsum("jab,vb->jva", Mf, P[k]) + mf[:, None, :]  # (fine+1, V, n)
         depth = (pts @ A_u.T - b_u).max(axis=2)  # (fine+1, V): < 0 means inside
         j, v = np.unravel_index(np.argmin(depth), depth.shape)
-        if depth[j, v] < 0:
+        return pts, v, depth[j, v]
+
+    candidates: list[Array] = []
+    for k in range(unsafe_step, min(H, unsafe_step + 3)):
+        pts, v, d = deepest_vertex(k)
+        if d < 0:
             candidates.append(V0[v])
             break
         if isinstance(unsafe, HalfSpace):
@@ -257,6 +271,11 @@ def _counterexample(problem, controller, P, unsafe_step: int, fine: int = 8):
                 break
         if candidates:
             break
-    if not candidates:
-        return None
-    return first_entry(problem, controller, np.array(candidates), min(H, unsafe_step + 3))
+    short = min(H, unsafe_step + 3)
+    if candidates:
+        found = first_entry(problem, controller, np.array(candidates), short)
+        if found is not None or short >= H:
+            return found
+    with np.errstate(over="ignore", invalid="ignore"):
+        later = [V0[v] for v, d in (deepest_vertex(k)[1:] for k in range(short, len(P) - 1)) if d < 0]
+    return first_entry(problem, controller, np.unique(np.array(candidates + later + list(V0)), axis=0), H)

@@ -51,7 +51,9 @@ class TaylorReachOptions:
     """Settings of the Taylor-model verifier.
 
     order: truncation order of the models (in xi and tau together).
-    substeps: integration sub-steps per control period.
+    substeps: integration sub-steps per control period; at least ``ceil(period / max_step)``
+        are taken (a model's time variable ranges over ``[0, h]``, which needs ``h <= 1``;
+        a scene with a 2 s period validated no remainder at ``h = 1`` and did at 0.5).
     network_abstraction: how a non-affine controller becomes a TM: ``"layerwise"``
         (layer by layer, :class:`engine.abstraction.LayerwiseAbstraction`),
         ``"bernstein"`` (one global Bernstein polynomial), or any object with
@@ -83,10 +85,13 @@ class TaylorReachOptions:
     blowup: float = 1e3
     reinit: float | None = 1e-3
     enclosure_cells: int = 1
+    max_step: float = 0.5
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
             raise ValueError("order and substeps must be >= 1")
+        if not 0 < self.max_step <= 1:
+            raise ValueError("max_step must be in (0, 1]")
         if self.network_abstraction not in ABSTRACTIONS and not callable(getattr(self.network_abstraction, "abstract", None)):
             raise ValueError(
                 f"unknown network abstraction {self.network_abstraction!r} "
@@ -334,7 +339,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
     t_start = time.perf_counter()
     system = problem.system
-    n, H, S, K = system.n, problem.horizon, options.substeps, options.order
+    n, H, K = system.n, problem.horizon, options.order
+    S = max(options.substeps, int(np.ceil(system.period / options.max_step)))
     h = system.period / S
     x0 = problem.x0 if isinstance(problem.x0, Box) else Box(*problem.x0.bounds())
     sp = space(n, K)
@@ -343,7 +349,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     x = sp.variables() * x0.radius + x0.center  # x(xi) = c + r xi
 
     def f(state: TM, u: TM) -> TM:
-        return system.dynamics(state, u, TM_OPS)
+        return system.rhs(state, u, TM_OPS)
 
     point_tms = [x]
     point_sets = [Polytope(x0.vertices()) if isinstance(problem.x0, Box) else problem.x0]
@@ -355,6 +361,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         for k in range(H):
             u = _control(controller_at(controller, k), x, options)
             ur = u.range()
+            if not np.all(np.isfinite(ur.lo) & np.isfinite(ur.hi)):
+                raise _Diverged("the control is not finite on the state set (the controller overflows)")
             controls.append(np.stack([ur.lo, ur.hi], axis=-1))
             period_sets = []
             xs = x
@@ -448,16 +456,27 @@ class PolynomialPointMap:
 
 
 def _counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap, unsafe_step: int):
-    """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy."""
+    """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy.
+
+    First the samples deepest in the first two flagged periods, simulated to two periods
+    past the first; when none enters X_u there, the deepest sample of every period from
+    the first flagged one on, simulated over the whole horizon (a trajectory may enter
+    X_u periods later; a simulation is cheap next to giving up with "unknown").
+    """
     unsafe = problem.unsafe
     samples = x0.sample(256, seed=7)
     images = point_map.push(samples)
     cands = [x0.vertices(), x0.center[None]]
     A, b = unsafe.halfspaces()
-    for k in range(unsafe_step, min(unsafe_step + 2, len(images))):
-        depth = (images[k] @ A.T - b).max(axis=1)
-        cands.append(samples[np.argsort(depth)[:4]])
-    return first_entry(problem, controller, np.vstack(cands), min(problem.horizon, unsafe_step + 2), method="scipy")
+    depth = (images[unsafe_step:] @ A.T - b).max(axis=2)  # (periods, samples)
+    for row in depth[:2]:
+        cands.append(samples[np.argsort(row)[:4]])
+    short = min(problem.horizon, unsafe_step + 2)
+    found = first_entry(problem, controller, np.vstack(cands), short, method="scipy")
+    if found is not None or short >= problem.horizon:
+        return found
+    later = np.unique(np.vstack([samples[np.argmin(depth, axis=1)]] + cands), axis=0)
+    return first_entry(problem, controller, later, problem.horizon, method="scipy")
 
 
 def _goal_counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap):
