@@ -153,7 +153,7 @@ class System:
             if isinstance(exc, ArithmeticError) and ops is not FLOAT_OPS:
                 raise
             hint = ""
-            if ops is not FLOAT_OPS and isinstance(exc, (TypeError, AttributeError)):
+            if isinstance(exc, AttributeError) or (ops is not FLOAT_OPS and isinstance(exc, TypeError)):
                 hint = (f" (the verifier evaluates the dynamics on Taylor models: use arithmetic and "
                         f"ops.{_ops_names(ops).replace(', ', ', ops.')} only, not numpy functions)")
             raise DynamicsError(f"the dynamics raised {type(exc).__name__}: {exc} at {_where(self.dynamics, exc)}{hint}") from exc

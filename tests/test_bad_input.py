@@ -230,8 +230,10 @@ def test_theta_may_start_with_a_minus_sign():
     (dict(body="    raise ValueError('oops')"), "verify", ["ValueError: oops", f"line {DYN_LINE}"]),
     (dict(body="    return ops.stack([x[..., 1], -np.sin(x[..., 0]) + u[..., 0]])"), "verify",
      ["the dynamics raised TypeError", f"line {DYN_LINE}", "not numpy functions"]),
-    (dict(body="    return ops.stack([x[..., 1], -ops.sqrt(x[..., 0] + 2) + u[..., 0]])"), "verify",
-     ["no attribute 'sqrt'", f"line {DYN_LINE}", "ops.tanh"]),
+    # every ops function exists for floats and Taylor models alike (sqrt included); one that is
+    # in neither is the user's error, named with the line
+    (dict(body="    return ops.stack([x[..., 1], -ops.cbrt(x[..., 0] + 2) + u[..., 0]])"), "verify",
+     ["no attribute 'cbrt'", f"line {DYN_LINE}", "ops.tanh"]),
     (dict(x0="Box([0.8, 0.5], [0.8, 0.6])"), "learn", ["X_0 is flat (zero volume)"]),
     (dict(x0="Box([0.8, 0.5], [0.8, 0.5])"), "learn", ["X_0 is flat (zero volume)"]),
     (dict(x0="Box([0.35, 0.15], [0.4, 0.2])"), "learn", ["X_0 lies inside the unsafe set X_u", "no controller can help"]),
@@ -280,10 +282,14 @@ def test_a_result_file_is_refused_on_another_scene(tmp_path):
 
 
 def test_counterexample_search_simulates_the_whole_horizon():
-    """ReachNN #1 with the shipped weights perturbed: the first flagged period is 26, and the
-    trajectory that proves the controller unsafe enters X_u after period 28, which the old
-    search (first flagged period + 2) never simulated."""
+    """ReachNN #1 with the shipped weights perturbed: under the global Bernstein abstraction the
+    first flagged period is 26, and the trajectory that proves the controller unsafe enters X_u
+    after period 28, which the old search (first flagged period + 2) never simulated.  (The
+    layer-wise abstraction, the default, flags a later period: the CLI run shows the verdict.)"""
     sys.path.insert(0, str(ROOT))
+    from dataclasses import replace
+
+    from engine.reach import UNSAFE, verify
     from scenes import get_scene
     from scenes.reachnn1 import PERIOD, shipped_controller
 
@@ -291,12 +297,13 @@ def test_counterexample_search_simulates_the_whole_horizon():
     rng = np.random.default_rng(0)
     rng.standard_normal(33)
     theta = sc.template.theta_of(shipped_controller()) + 0.6 * rng.standard_normal(33)
+    res = verify(sc.problem, sc.template.build(theta), replace(sc.verify_options, network_abstraction="bernstein"))
+    assert res.verdict.kind == UNSAFE, res.verdict.reason
+    t_hit = float(re.search(r"at t = ([0-9.]+)", res.verdict.reason).group(1))
+    assert t_hit > (res.verdict.unsafe_step + 2) * PERIOD
     p = vitl("verify", "reachnn1", "--theta", ",".join(repr(float(t)) for t in theta), "--json", timeout=120)
     obj = json.loads(p.stdout)
-    assert p.returncode == 1 and obj["verdict"] == "unsafe", obj["reason"]
-    t_hit = float(re.search(r"at t = ([0-9.]+)", obj["reason"]).group(1))
-    assert t_hit > (obj["unsafe_step"] + 2) * PERIOD
-
+    assert p.returncode == 1 and obj["verdict"] == "unsafe" and obj["violated"] is True, obj["reason"]
 
 
 def test_a_cell_whose_verification_fails_is_unknown_and_the_search_goes_on():
