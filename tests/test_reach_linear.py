@@ -199,8 +199,8 @@ def test_time_point_sets_hold_float_states_with_no_tolerance(acc):
     for rounding in (1e-9, 0.0):
         fp = _verify(acc.problem, ctrl, rounding=rounding)
         outside[rounding] = sum(
-            int(np.count_nonzero(~fp.time_point_sets[k].contains_points(traj.samples[:, k], tol=0.0)))
-            for k in range(fp.horizon + 1)
+            int(np.count_nonzero(~fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=0.0)))
+            for k in range(fp.flowpipe.horizon + 1)
         )
     assert outside[1e-9] == 0
     assert outside[0.0] > 0

@@ -72,8 +72,11 @@ def test_acc_cross_check_contains_exact_sets():
     tm = verify(problem, ctrl, TaylorReachOptions(order=3))
     assert tm.flowpipe.horizon == exact.flowpipe.horizon == 120
     assert tm.verdict.kind == exact.verdict.kind == REACH_AVOID
+    # the exact images of X_0's vertices (the exact verifier's own sets are rounded outward by
+    # ~1e-7 on top, which the Taylor sets need not hold)
+    images = exact.push(problem.x0.vertices())
     for k in range(0, 121):
-        assert tm.flowpipe.time_point_sets[k].contains_points(exact.flowpipe.time_point_sets[k].vertices(), tol=1e-9).all(), k
+        assert tm.flowpipe.time_point_sets[k].contains_points(images[k], tol=1e-9).all(), k
     # nearly as tight: sampling-instant sets within 1 %, period sets within 6 % once past
     # the fast braking transient of the first periods (24 % in period 1 with one sub-step)
     for k in (1, 10, 60, 119):
