@@ -135,7 +135,7 @@ def _sampled_bound(f, kind: str, a: Array, c: Array, r: Array, grid: int) -> tup
     p2 = _polyval(a2, s) * (inv**2)[:, None]
     e2 = np.abs(f2 - p2) * (1 + 1e-6) + 16 * EPS * (np.abs(f2) + np.abs(p2))
     p3 = (np.abs(a) * (k * (k - 1) * (k - 2))[None, :]).sum(axis=1) * inv**3 * 1.01
-    delta = (2.0 * r / (grid - 1)) * (1 + 1e-9)
+    delta = np.diff(y, axis=1).max(axis=1) * (1 + 1e-9)  # the float samples' largest gap
     cell_e2 = np.maximum(e2[:, :-1], e2[:, 1:]) + ((_THIRD_DERIVATIVE[kind] + p3) * delta)[:, None]
     curv = cell_e2 * (delta**2 / 8.0)[:, None]
     lo_cell = np.minimum(e[:, :-1], e[:, 1:]) - curv
@@ -157,7 +157,8 @@ def activation_polynomial(kind: str, lo: Array, hi: Array, degree: int, grid: in
     hi = np.asarray(hi, dtype=float)
     c = 0.5 * (lo + hi)
     r = np.maximum(0.5 * (hi - lo), 1e-12 * (1.0 + np.abs(c)))
-    r = np.maximum(r, np.maximum(hi - c, c - lo)) * (1 + 4 * EPS)
+    # [c - r, c + r] covers [lo, hi] even after rounding the end points
+    r = np.maximum(r, np.maximum(hi - c, c - lo)) * (1 + 4 * EPS) + 4 * EPS * np.abs(c)
     d = int(degree)
     T = _centered_bernstein(d)
     nodes = c[:, None] + r[:, None] * (np.arange(d + 1) / d * 2.0 - 1.0)[None, :]
