@@ -280,7 +280,7 @@ def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
             pts, slack = _subdivided_points(t, with_time, k)
             pts = (pts[:, None, :] + np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * slack).reshape(-1, 2)
     if n == 2:
-        from ..geometry import clip_polygons, hull_polygons
+        from ..polygons import clip_polygons, hull_polygons
 
         clipped = clip_polygons(hull_polygons([pts]), (lo, hi))[0]
         if len(clipped) >= 3 and Polytope(clipped).volume > 0:
