@@ -97,13 +97,16 @@ def tora(repeats: int) -> None:
     print(f"\nTORA (#6) relu, 10 periods: {t:.3f} s (target 0.3 s: {t / 0.3:.2f})  {fp.verdict.kind}")
     rng = np.random.default_rng(0)
     sizes = (4, 100, 100, 100, 1)
-    layers = [(rng.normal(0, 1 / np.sqrt(i), (o, i)), rng.normal(0, 0.05, o), "relu" if k < 3 else "linear")
-              for k, (i, o) in enumerate(zip(sizes[:-1], sizes[1:]))]
+    # He-scaled hidden layers; a small output layer keeps the random loop bounded over the periods
+    layers = [(rng.normal(0, np.sqrt(2 / i), (o, i)), rng.normal(0, 0.05, o), "relu") for i, o in zip(sizes[:-2], sizes[1:-1])]
+    layers.append((rng.normal(0, 0.02, (1, 100)), np.zeros(1), "linear"))
     big = MLPController(layers)
-    p = sc.problem.with_horizon(3)
-    o = replace(sc.verify_options, counterexample=False)
+    p = sc.problem.with_horizon(4)
+    o = replace(sc.verify_options, substeps=5, counterexample=False)  # POLAR's step 0.1
     t, fp = best_time(lambda: verify(p, big, o), repeats)
-    print(f"TORA dynamics, 4-100-100-100-1 ReLU (random, seed 0): {t / 3:.3f} s a period over {fp.flowpipe.horizon} periods (target 0.5 s: {t / 3 / 0.5:.2f})")
+    k = max(fp.flowpipe.horizon, 1)
+    print(f"TORA dynamics, 4-100-100-100-1 ReLU (random, seed 0): {t / k:.3f} s a period over {k} periods "
+          f"(target 0.5 s: {t / k / 0.5:.2f})  {fp.verdict.reason[:60]}")
 
 
 def scaling() -> None:

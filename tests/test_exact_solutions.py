@@ -170,3 +170,36 @@ def test_tm_sqrt_encloses_and_matches_the_series(order):
     assert y.rem.hi - y.rem.lo < 0.5 ** order
     with pytest.raises(ValueError, match="reaches 0"):
         (v[0] * 2.0).sqrt()
+
+
+def test_picard_remainder_found_for_a_chain_fed_by_an_interval_input():
+    """x0' = x1, ..., x3' = u with u only known to lie in [-0.007, 0.007] (an abstraction's remainder):
+    a remainder is found period after period, and the sets enclose the extreme runs."""
+    from engine.arith.taylor import TM
+
+    class Band:
+        def abstract(self, controller, x):
+            return TM(x.space, np.zeros((1, x.space.M)), Interval(np.array([-0.007]), np.array([0.007])))
+
+    chain = lambda x, u, ops: ops.stack([x[..., 1], x[..., 2], x[..., 3], u[..., 0] + x[..., 0] * 0.0])  # noqa: E731
+    p = _problem(4, chain, [-0.01] * 4, [0.01] * 4, 0.5, horizon=3)
+
+    class Net:  # not affine: goes through the abstraction
+        n, m, is_affine, is_network = 4, 1, False, True
+
+        def at(self, k):
+            return self
+
+        def __call__(self, x):
+            return np.zeros((len(x), 1))
+
+    fp = reach_taylor(p, Net(), TaylorReachOptions(order=3, substeps=5, network_abstraction=Band(), counterexample=False))
+    assert fp.flowpipe.horizon == 3, fp.verdict.reason
+    t = np.linspace(0, 1.5, 301)[:, None]
+    for u in (-0.007, 0.007):  # exact runs from the corner (0.01, ..., 0.01) under a constant u
+        x0 = 0.01
+        run = np.hstack([x0 + x0 * t + x0 * t**2 / 2 + x0 * t**3 / 6 + u * t**4 / 24,
+                         x0 + x0 * t + x0 * t**2 / 2 + u * t**3 / 6, x0 + x0 * t + u * t**2 / 2, x0 + u * t])
+        for k in range(3):
+            seg = run[k * 100 : (k + 1) * 100 + 1]
+            assert fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-12).all(), (u, k)

@@ -163,3 +163,27 @@ def test_options_select_their_backend():
 
     res = verify(sc.problem.with_horizon(3), sc.controller, Recording())
     assert Recording.calls == [3] and res.flowpipe.horizon == 3
+
+
+def test_tora_with_a_wide_relu_network_keeps_going_and_encloses():
+    """TORA's dynamics under a 4-100-100-100-1 ReLU network: the Picard remainder search widens each
+    component on its own (widening all together kept x2's remainder at h times x3's and stopped
+    this flowpipe after one period); dense simulations lie in every set."""
+    from dataclasses import replace
+
+    from engine.controllers import MLPController
+
+    sc = get_scene("reachnn-b6-relu")
+    rng = np.random.default_rng(0)
+    sizes = (4, 100, 100, 100)
+    layers = [(rng.normal(0, np.sqrt(2 / i), (o, i)), rng.normal(0, 0.05, o), "relu") for i, o in zip(sizes[:-1], sizes[1:])]
+    layers.append((rng.normal(0, 0.02, (1, 100)), np.zeros(1), "linear"))
+    net = MLPController(layers)
+    p = sc.problem.with_horizon(4)
+    res = verify(p, net, replace(sc.verify_options, substeps=5, counterexample=False))
+    assert res.flowpipe.horizon == 4, res.verdict.reason
+    x0s = _starts(p.x0, 500, seed=3)
+    traj = rollout(p.system, net, x0s, 4, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
+    for k in range(4):
+        seg = traj.states[:, k * 20 : (k + 1) * 20 + 1].reshape(-1, 4)
+        assert res.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7).all(), k

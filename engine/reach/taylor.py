@@ -150,9 +150,13 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
             for _ in range(options.refine):
                 J = picard_rem(J)
             return J
-        U = J.hull(new)  # widen around the hull: twice its radius, same centre
+        # widen the components that do not contract around their hull (twice its radius,
+        # same centre); those already mapped inside stay, so that a component fed by
+        # another's remainder (x' = y) catches up instead of chasing it at a fixed ratio
+        U = J.hull(new)
         r = (U.hi - U.lo) + 1e-12  # twice the hull radius
-        J = Interval(U.mid - r, U.mid + r)
+        inside = new.subset(J)
+        J = Interval(np.where(inside, J.lo, U.mid - r), np.where(inside, J.hi, U.mid + r))
         if np.any(J.width > options.blowup):
             break
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
