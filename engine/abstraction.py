@@ -207,7 +207,7 @@ def _affine_tm(W: Array, b: Array, z: TM) -> TM:
     c[:, 0] += b
     rm = z.rem.mid
     rr = np.maximum(z.rem.hi - rm, rm - z.rem.lo)
-    cm = W @ rm + b * 0.0
+    cm = W @ rm
     cr = absW @ rr
     g = (n_in + 3) * EPS * 1.01
     err = g * (absW @ np.abs(z.c)).sum(axis=-1) + 2 * EPS * np.abs(c[:, 0])  # coefficient rounding, |monomial| <= 1
