@@ -31,7 +31,7 @@ from engine.controllers import MLPTemplate
 from engine.formats.polar import read_polar
 from engine.problem import GOAL_LAST_STEP, ReachAvoidProblem
 from engine.reach import TaylorReachOptions
-from engine.scene import Scene
+from engine.scene import Scene, SceneError
 from engine.sets import Box
 from engine.system import System
 
@@ -130,6 +130,22 @@ def _parse_case(case: str) -> tuple[Benchmark, str]:
     return bench, act
 
 
+@dataclass(frozen=True)
+class ShippedNetworkScene(Scene):
+    """A scene whose point is its shipped network: it has no unsafe set, which learning needs."""
+
+    def _no_learning(self):
+        return SceneError(
+            f"scene {self.name!r} has no unsafe set, which learning needs; verify its shipped network with `vitl verify {self.name}`"
+        )
+
+    def learn_options(self, metric: str | None = None, **overrides):
+        raise self._no_learning()
+
+    def make_learner(self, *args, **kwargs):
+        raise self._no_learning()
+
+
 def make_scene(case: str = "b1-relu") -> Scene:
     """The scene ``reachnn-<case>`` (``case`` like ``b6-relu_tanh``)."""
     bench, act = _parse_case(case)
@@ -138,7 +154,7 @@ def make_scene(case: str = "b1-relu") -> Scene:
     template = MLPTemplate(sizes=sizes, activations=tuple(a for _, _, a in ctrl.layers), bias=True)
     core = ctrl.layers[: len(ctrl.layers) - _fold_layers(ctrl)]
     hidden = "-".join(str(s) for s in (ctrl.n,) + tuple(W.shape[0] for W, _, _ in core))
-    return Scene(
+    return ShippedNetworkScene(
         name=f"reachnn-{case}",
         title=f"ReachNN benchmark #{bench.number} ({hidden} {act} network, shipped)",
         problem=bench.problem(),

@@ -187,3 +187,32 @@ def test_tora_with_a_wide_relu_network_keeps_going_and_encloses():
     for k in range(4):
         seg = traj.states[:, k * 20 : (k + 1) * 20 + 1].reshape(-1, 4)
         assert res.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7).all(), k
+
+
+def test_learning_a_goal_only_scene_is_refused_in_one_line(capsys):
+    from engine.scene import SceneError
+    from vitl_viz.cli import main
+
+    sc = get_scene("reachnn-b2-relu")
+    with pytest.raises(SceneError, match="no unsafe set"):
+        sc.make_learner(None)
+    assert main(["learn", "reachnn-b2-relu"]) == 2
+    err = capsys.readouterr().err
+    assert "no unsafe set, which learning needs" in err and err.count("\n") == 1
+
+
+def test_a_diverging_network_is_unknown_quickly():
+    """Random weights on #2: the flowpipe stops early; no minutes-long search of a stiff loop."""
+    import time
+
+    from engine.controllers import MLPController
+
+    sc = get_scene("reachnn-b2-relu")
+    rng = np.random.default_rng(0)
+    tpl = sc.template
+    net = tpl.build(rng.uniform(0, 1, tpl.size))
+    assert isinstance(net, MLPController)
+    t0 = time.perf_counter()
+    res = verify(sc.problem, net, sc.verify_options)
+    assert time.perf_counter() - t0 < 30
+    assert res.verdict.kind in ("unknown", "violated") and not res.proved

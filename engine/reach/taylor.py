@@ -413,7 +413,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         unsafe_step,
         goal_step,
         lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
-        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
+        # searched only over a complete flowpipe: a diverged one often means a stiff closed
+        # loop, whose tight-tolerance rollouts would take minutes
+        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
         reason,
     )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
