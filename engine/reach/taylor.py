@@ -155,9 +155,13 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
             for _ in range(options.refine):
                 J = picard_rem(J)
             return J
-        U = J.hull(new)  # widen around the hull: twice its radius, same centre
+        # widen the components that do not contract around their hull (twice its radius,
+        # same centre); those already mapped inside stay, so that a component fed by
+        # another's remainder (x' = y) catches up instead of chasing it at a fixed ratio
+        U = J.hull(new)
         r = (U.hi - U.lo) + 1e-12  # twice the hull radius
-        J = Interval(U.mid - r, U.mid + r)
+        inside = new.subset(J)
+        J = Interval(np.where(inside, J.lo, U.mid - r), np.where(inside, J.hi, U.mid + r))
         if np.any(J.width > options.blowup):
             break
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
@@ -285,7 +289,7 @@ def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
             pts, slack = _subdivided_points(t, with_time, k)
             pts = (pts[:, None, :] + np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * slack).reshape(-1, 2)
     if n == 2:
-        from ..geometry import clip_polygons, hull_polygons
+        from ..polygons import clip_polygons, hull_polygons
 
         clipped = clip_polygons(hull_polygons([pts]), (lo, hi))[0]
         if len(clipped) >= 3 and Polytope(clipped).volume > 0:
@@ -417,7 +421,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         unsafe_step,
         goal_step,
         lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
-        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
+        # searched only over a complete flowpipe: a diverged one often means a stiff closed
+        # loop, whose tight-tolerance rollouts would take minutes
+        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
         reason,
     )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
