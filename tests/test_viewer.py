@@ -57,7 +57,7 @@ def click(handle):
 def run_to_end(app, timeout=90):
     click(app.gui_start)
     time.sleep(0.05)
-    assert app.worker.wait_idle(timeout), "worker did not finish"
+    assert app.wait_idle(timeout), "worker did not finish"
 
 
 def test_static_scene(viewer):
@@ -78,77 +78,79 @@ def test_learning_to_a_proof_through_the_gui(viewer):
     assert "reach-avoid" in viewer.gui_status.content and "**Iteration**" in viewer.gui_status.content
     flow = sorted(n for n in node_names(viewer) if n.startswith("/flowpipe/step_"))
     assert len(flow) == st.horizon == 120
-    assert all(h.visible for h in viewer._flow_handles)
+    assert all(h.visible for h in viewer.interval_layer.handles)
     assert viewer.gui_timeline.max == len(st.history) - 1 and viewer.gui_timeline.value == len(st.history) - 1
-    assert len(viewer.gui_curves.data[0]) == len(st.history)
+    curves = viewer.curves[("d_u", "d_g")]
+    assert len(curves.data[0]) == len(st.history) and curves.visible
+    assert [s["label"] for s in curves.series[1:]] == ["d_u (↑ better)", "d_g (↑ better)"]
     assert viewer.gui_progress.value == 100.0
     assert any(m[0] == "Proved" for m in viewer.messages)
     # the drawn polygons are the engine's time-interval sets, mapped to world units
     fp = st.history[-1].flowpipe
     k = 37
-    verts = viewer._flow_handles[k].vertices[:, :2]
+    verts = viewer.interval_layer.handles[k].vertices[:, :2]
     back = verts / viewer.frame.scale + viewer.frame.lo + np.array([viewer.frame.width, viewer.frame.height]) / 2 / viewer.frame.scale
     assert fp.time_interval_sets[k].contains_points(back, tol=1e-3).all()
 
 
 def test_timeline_scrubs_history(viewer):
     run_to_end(viewer)
-    first = viewer._flow_handles[0].vertices.copy()
+    first = viewer.interval_layer.handles[0].vertices.copy()
     viewer.gui_timeline.value = 0
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert viewer.worker.state.shown == 0
-    assert not np.allclose(first, viewer._flow_handles[0].vertices)
+    assert not np.allclose(first, viewer.interval_layer.handles[0].vertices)
     assert "**Iteration** 0 (of" in viewer.gui_status.content
 
 
 def test_step_pause_and_live_hyperparameters(viewer):
     click(viewer.gui_step)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert len(viewer.worker.state.history) == 1 and viewer.worker.state.status == "paused"
     viewer.gui_alpha.value = 5e-5
     viewer.gui_lam.value = 2.0
-    assert viewer.worker.wait_idle(10)
-    assert "applies at the next iteration" in viewer.gui_xi_status.content
+    assert viewer.wait_idle(10)
+    assert "applies at the next iteration" in viewer.gui_ack.content
     click(viewer.gui_step)
-    assert viewer.worker.wait_idle(10)
-    assert viewer.worker._learner.options.alpha == 5e-5 and viewer.worker._learner.options.lam == 2.0
+    assert viewer.wait_idle(10)
+    assert viewer.worker.learner.options.alpha == 5e-5 and viewer.worker.learner.options.lam == 2.0
     assert len(viewer.worker.state.history) == 2
     viewer.gui_metric.value = "wasserstein"
     click(viewer.gui_step)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert set(viewer.worker.state.history[-1].values) == {"W_u", "W_g"}
 
 
 def test_problem_changes_wait_for_reset(viewer):
     viewer.gui_horizon.value = 100
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert "Reset to apply" in viewer.gui_status.content
     click(viewer.gui_start)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert viewer.worker.state.status == "idle" and any(m[0] == "Reset needed" for m in viewer.messages)
     click(viewer.gui_reset)
     click(viewer.gui_step)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     st = viewer.worker.state
     assert st.horizon == 100 and st.history[-1].flowpipe.horizon <= 100
-    assert sum(h.visible for h in viewer._flow_handles) == st.history[-1].flowpipe.horizon
+    assert sum(h.visible for h in viewer.interval_layer.handles) == st.history[-1].flowpipe.horizon
 
 
 def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}, "history": []}
     viewer.worker.post("load", name="late-braking.json", content=json.dumps(doc).encode())
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     viewer.gui_depth.value = 6
     click(viewer.gui_search)
-    assert viewer.worker.wait_idle(30)
+    assert viewer.wait_idle(30)
     part = viewer.worker.state.partition
     counts = part.counts()
     assert counts["reach-avoid"] > 0 and counts.get("unsafe", 0) > 0
     for key, verdict in (("proved", "reach-avoid"), ("unsafe", "unsafe")):
-        node = viewer._partition_nodes[key]
+        node = viewer.cell_nodes[key]
         assert len(node.batched_positions) == counts[verdict]
-    assert tuple(viewer._partition_nodes["proved"].batched_colors[0]) == (40, 170, 80)
-    assert f"{part.proved_fraction:.3f}" in viewer.gui_xi_status.content
+    assert tuple(viewer.cell_nodes["proved"].batched_colors[0]) == (40, 170, 80)
+    assert f"{part.proved_fraction:.3f}" in viewer.gui_xi.content and "X_I for iteration 0" in viewer.gui_xi.content
     assert 0 < part.proved_fraction < 1
 
 
@@ -156,19 +158,19 @@ def test_simulate_draws_trajectories(viewer):
     run_to_end(viewer)
     viewer.gui_sim_n.value = 40
     click(viewer.gui_simulate)
-    assert viewer.worker.wait_idle(30)
+    assert viewer.wait_idle(30)
     sim = viewer.worker.state.simulation
-    assert sim.safe_rate == 1.0 and "safe rate **100.0 %**" in viewer.gui_xi_status.content
-    seg = viewer._sim_nodes["safe"].points
+    assert sim.safe_rate == 1.0 and "safe rate **100.0 %**" in viewer.gui_sim.content
+    seg = viewer.trajectory_nodes["safe"].points
     steps = sim.trajectories.states[:, :: sim.trajectories.substeps // 4].shape[1]
     assert seg.shape == (40 * (steps - 1), 2, 3)
-    assert "unsafe" not in viewer._sim_nodes
+    assert "unsafe" not in viewer.trajectory_nodes
 
 
 def test_export_and_load_round_trip(viewer, tmp_path):
     run_to_end(viewer)
     click(viewer.gui_export)
-    assert viewer.worker.wait_idle(30)
+    assert viewer.wait_idle(30)
     doc = json.loads(viewer.last_export)
     for key in ("scene", "metric", "seed", "iterations", "verdict", "theta", "controller", "x_i", "x_i_fraction",
                 "safe_rate", "goal_rate", "history", "time_s", "flowpipe"):
@@ -182,7 +184,7 @@ def test_export_and_load_round_trip(viewer, tmp_path):
     assert main(["verify", "acc", "--controller", str(f)]) == 0
     click(viewer.gui_reset)
     viewer.worker.post("load", name="r.json", content=viewer.last_export)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     st = viewer.worker.state
     assert st.loaded_from == "r.json" and st.status == "proved"
     assert len(st.history) == len(doc["history"])
@@ -197,13 +199,13 @@ def test_export_and_load_round_trip(viewer, tmp_path):
         (b"[1, 2]", "not a JSON object"),
         (b'{"scene": "acc"}', "missing keys"),
         (b'{"scene": "nope", "controller": {}, "history": []}', "unknown scene"),
-        (b'{"scene": "acc", "controller": {"type": "linear", "K": [[1]]}, "history": []}', "states"),
+        (b'{"scene": "acc", "controller": {"type": "linear", "K": [[1]]}, "history": []}', "gain must be 1 x 2"),
     ],
 )
 def test_corrupt_result_files(viewer, content, needle):
     before = list(viewer.worker.state.history)
     viewer.worker.post("load", name="bad.json", content=content)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     title, body, kind = viewer.messages[-1]
     assert title == "Cannot load result" and kind == "error" and needle in body
     assert viewer.worker.state.history == before and viewer.worker.state.status == "idle"
@@ -211,28 +213,28 @@ def test_corrupt_result_files(viewer, content, needle):
 
 def test_bad_controls_give_messages_not_crashes(viewer):
     viewer.gui_pert.value = 0.0  # p ~ U[-0, 0]: finite differences undefined
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert viewer.messages[-1][0] == "Invalid setting"
     assert float(np.max(viewer.worker.state.options.perturbation)) > 0
     viewer.gui_alpha.value = -1.0
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert viewer.messages[-1][0] == "Invalid setting" and viewer.worker.state.options.alpha > 0
     # Start twice, Reset while running
     viewer.gui_max_iter.value = 400
     viewer.gui_alpha.value = 0.0
     viewer.gui_beta.value = 0.0  # theta never moves: learning runs to max_iter
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     click(viewer.gui_start)
     click(viewer.gui_start)
     time.sleep(0.3)
     assert viewer.worker.state.status == "running"
     assert any(m[0] == "Already running" for m in viewer.messages)
     click(viewer.gui_reset)
-    assert viewer.worker.wait_idle(20)
+    assert viewer.wait_idle(20)
     assert viewer.worker.state.status == "idle" and viewer.worker.state.history == []
     # Export with nothing to export
     click(viewer.gui_export)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert viewer.messages[-1][0] == "Nothing to export"
 
 
@@ -240,16 +242,18 @@ def test_worker_exception_is_shown_and_reset_recovers(viewer, monkeypatch):
     def boom():
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(viewer.worker._learner, "step", boom)
+    monkeypatch.setattr(viewer.worker.learner, "step", boom)
     click(viewer.gui_step)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     st = viewer.worker.state
-    assert st.status == "error" and "solver exploded" in viewer.gui_status.content
-    assert viewer.messages[-1][0] == "Error"
+    # a sentence on the page, the exception itself only in the server's log
+    assert st.status == "error" and "something went wrong in 'step'" in viewer.gui_status.content
+    assert viewer.messages[-1][0] == "Error" and "exploded" not in viewer.messages[-1][1]
+    assert "exploded" not in viewer.gui_status.content and "RuntimeError" not in viewer.gui_status.content
     assert viewer.worker.is_alive()
     click(viewer.gui_reset)
     click(viewer.gui_step)
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     assert viewer.worker.state.status == "paused" and len(viewer.worker.state.history) == 1
 
 
@@ -257,20 +261,20 @@ def test_memory_stays_flat_over_300_iterations(viewer):
     viewer.gui_alpha.value = 0.0
     viewer.gui_beta.value = 0.0
     viewer.gui_max_iter.value = 300
-    assert viewer.worker.wait_idle(10)
+    assert viewer.wait_idle(10)
     for _ in range(10):
         click(viewer.gui_step)
-    assert viewer.worker.wait_idle(30)
+    assert viewer.wait_idle(30)
     after_10 = len(buffer(viewer))
     nodes_10 = len(node_names(viewer))
     click(viewer.gui_start)
     time.sleep(0.1)
-    assert viewer.worker.wait_idle(240)
+    assert viewer.wait_idle(240)
     st = viewer.worker.state
     assert len(st.history) == 301 and st.status == "stopped"
     assert len(node_names(viewer)) == nodes_10
     assert len(buffer(viewer)) <= after_10 + 5
-    assert len(viewer._flow_handles) == 120
+    assert len(viewer.interval_layer.handles) == 120
 
 
 def _interrupt(proc, timeout=20):
@@ -364,19 +368,19 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
         assert app.gui_scene.value == "acc3" and "acc" in app.gui_scene.options
         assert app.gui_dims.options == ("s / v", "s / w", "v / w") and not app.gui_dims.disabled
         click(app.gui_step)
-        assert app.worker.wait_idle(20)
-        assert sum(h.visible for h in app._flow_handles) == app.worker.state.history[-1].flowpipe.horizon
-        before = app._flow_handles[1].vertices.copy()
+        assert app.wait_idle(20)
+        assert sum(h.visible for h in app.interval_layer.handles) == app.worker.state.history[-1].flowpipe.horizon
+        before = app.interval_layer.handles[1].vertices.copy()
         app.gui_dims.value = "v / w"
-        assert app.worker.wait_idle(20)
+        assert app.wait_idle(20)
         assert app.dims == (1, 2)
-        assert not np.allclose(before, app._flow_handles[1].vertices)
+        assert not np.allclose(before, app.interval_layer.handles[1].vertices)
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "v [m/s]" in texts and "w" in texts
         # switching scenes waits for Reset, then loads the registered one
         app.gui_scene.value = "acc"
         click(app.gui_reset)
-        assert app.worker.wait_idle(20)
+        assert app.wait_idle(20)
         assert app.worker.state.scene.name == "acc" and app.dims == (0, 1)
     finally:
         app.close()
@@ -390,11 +394,11 @@ def test_network_scene_enables_the_bernstein_degree():
         assert not app.gui_degree.disabled and app.gui_degree.value == 2
         app.gui_degree.value = 1
         click(app.gui_step)
-        assert app.worker.wait_idle(60)
-        assert app.worker._learner.verify_options.bernstein_degree == 1
+        assert app.wait_idle(60)
+        assert app.worker.learner.verify_options.bernstein_degree == 1
         rec = app.worker.state.history[-1]
         assert rec.flowpipe.poly is not None  # drawn from a Taylor-model flowpipe
-        assert sum(h.visible for h in app._flow_handles) == rec.flowpipe.horizon
+        assert sum(h.visible for h in app.interval_layer.handles) == rec.flowpipe.horizon
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "x1" in texts and "x2" in texts
     finally:
@@ -406,9 +410,9 @@ def test_diverging_flowpipes_are_clipped_to_the_plot(viewer):
     """A diverging iterate's huge sets stay inside the plot frame."""
     doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}, "history": []}
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
-    assert viewer.worker.wait_idle(20)
+    assert viewer.wait_idle(20)
     fr = viewer.frame
-    for h in viewer._flow_handles:
+    for h in viewer.interval_layer.handles:
         if h.visible:
             v = h.vertices[:, :2]
             assert np.all(v >= -np.array([fr.width, fr.height]) / 2 - 1e-5)
@@ -428,7 +432,7 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
         assert last.verdict == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
         assert isinstance(app.worker._controller(), SwitchedController)
         assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
-        assert sum(h.visible for h in app._flow_handles) == 120
+        assert sum(h.visible for h in app.interval_layer.handles) == 120
     finally:
         app.close()
         server.stop()

@@ -58,6 +58,11 @@ class PlotFrame:
         w = np.clip(w, -50 * self.width, 50 * self.width)
         return np.column_stack([w, np.full(len(w), z)]).astype(np.float32)
 
+    def data(self, world_xy: Array) -> Array:
+        """Inverse of :meth:`world` (in the plane): world (k, 2) to data coordinates."""
+        w = np.asarray(world_xy, dtype=float).reshape(-1, 2)
+        return (w + np.array([self.width, self.height]) / 2) / self.scale + self.lo
+
     def world_segments(self, seg: Array, z: float = 0.0) -> NDArray[np.float32]:
         """(k, 2, 2) data segments to (k, 2, 3) world segments."""
         return self.world(seg.reshape(-1, 2), z).reshape(-1, 2, 3)
@@ -87,3 +92,65 @@ def time_colours(n: int) -> NDArray[np.uint8]:
     i = np.minimum(pos.astype(int), len(anchors) - 2)
     f = (pos - i)[:, None]
     return ((1 - f) * anchors[i] + f * anchors[i + 1]).astype(np.uint8)
+
+
+def clip_segments(seg: Array, lo: Array, hi: Array) -> Array:
+    """Segments (k, 2, 2) clipped to the rectangle ``[lo, hi]`` (Liang-Barsky); those wholly
+    outside, or with a non-finite end, are dropped.
+
+    A segment ``p + t d``, ``t in [0, 1]``, is inside where ``lo <= p + t d <= hi``: each of
+    the four inequalities bounds ``t`` from below (entering) or above (leaving).
+    """
+    seg = np.asarray(seg, dtype=float).reshape(-1, 2, 2)
+    seg = seg[np.all(np.isfinite(seg), axis=(1, 2))]
+    p, d = seg[:, 0], seg[:, 1] - seg[:, 0]
+    t0, t1 = np.zeros(len(seg)), np.ones(len(seg))
+    keep = np.ones(len(seg), bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for q, r in ((-d, p - lo), (d, hi - p)):  # q t <= r per axis
+            for ax in range(2):
+                qa, ra = q[:, ax], r[:, ax]
+                par = qa == 0
+                keep &= ~(par & (ra < 0))
+                t = ra / qa
+                t0 = np.where(~par & (qa < 0), np.maximum(t0, t), t0)
+                t1 = np.where(~par & (qa > 0), np.minimum(t1, t), t1)
+    keep &= t0 <= t1
+    p, d, t0, t1 = p[keep], d[keep], t0[keep], t1[keep]
+    return np.stack([p + t0[:, None] * d, p + t1[:, None] * d], axis=1)
+
+
+def in_convex(poly: Array, point: Array, tol: float = 1e-12) -> bool:
+    """Whether ``point`` lies in the convex CCW polygon ``poly`` (edges' cross products >= 0)."""
+    poly = np.asarray(poly, dtype=float)
+    if len(poly) < 3:
+        return False
+    e = np.roll(poly, -1, axis=0) - poly
+    w = np.asarray(point, dtype=float) - poly
+    scale = max(float(np.max(np.abs(e))), 1e-300) ** 2
+    return bool(np.all(e[:, 0] * w[:, 1] - e[:, 1] * w[:, 0] >= -tol * scale))
+
+
+def screen_to_plane(u: float, v: float, position: Array, wxyz: Array, fov: float, aspect: float) -> Array | None:
+    """World point on z = 0 under the screen point ``(u, v)`` (0..1, OpenCV image convention).
+
+    viser's camera looks along its local +z with +y down; a pixel's ray in the camera frame
+    is ``((2u - 1) tan(fov/2) aspect, (2v - 1) tan(fov/2), 1)`` for the vertical ``fov``.
+    """
+    w, x, y, z = (float(c) for c in wxyz)
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+    t = math.tan(fov / 2)
+    d = R @ np.array([(2 * u - 1) * t * aspect, (2 * v - 1) * t, 1.0])
+    o = np.asarray(position, dtype=float)
+    if abs(d[2]) < 1e-12:
+        return None
+    s = -o[2] / d[2]
+    return None if s < 0 else (o + s * d)[:2]
+
+
+def rgb_css(c) -> str:
+    return f"rgb({int(c[0])}, {int(c[1])}, {int(c[2])})"

@@ -4,6 +4,12 @@ GUI callbacks only :meth:`Worker.post` commands; the worker runs learning
 iterations, X_I searches and simulations, and hands each result to the
 :class:`Listener` (the app, which draws it).  All state changes happen under
 ``self.lock``, so several browser tabs see one consistent state.
+
+Everything the viewer shows belongs to one θ, the *shown* one (``State.index``,
+a position in the history).  X_I partitions and simulations are stored per
+history position, so they are drawn only with the θ they were computed for; a
+loaded result's iterations are re-verified when first shown (``flowpipe`` is
+None until then), never drawn with another iteration's flowpipe.
 """
 
 from __future__ import annotations
@@ -11,17 +17,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import queue
+import tempfile
 import threading
 import time
 import traceback
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from engine.controllers import ControllerError, controller_from_json
-from engine.hybrid import make_learner
-from engine.learn import Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
+from engine.controllers import ControllerError, controller_from_json, load_controller
+from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
+from engine.metrics import METRICS
 from engine.pipeline import LearnResult, result_json
 from engine.reach import verify
 from engine.scene import Scene, SceneError
@@ -29,6 +37,26 @@ from engine.simulate import SimulationResult, simulate
 from scenes import REGISTRY, get_scene
 
 IDLE, RUNNING, PAUSED, PROVED, STOPPED, ERROR = "idle", "running", "paused", "proved", "stopped", "error"
+PENDING = "pending"  # an X_I cell of the round being searched, not verified yet
+
+# Commands that stop an X_I search or a lazy verification in progress (they change what
+# is shown or ask the worker to stop); option changes and redraws do not.
+INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "simulate", "export", "cancel"}
+
+# Settings a user edits in a number box, with the sentence shown when one is refused.
+OPTION_LABELS = {
+    "alpha": "Step α",
+    "beta": "Step β",
+    "lam": "Weight λ",
+    "perturbation": "Perturbation range",
+    "max_step": "Max step |Δθ|",
+    "max_iter": "Max iterations",
+    "seed": "Seed",
+}
+
+
+class Cancelled(Exception):
+    """A long computation stopped because the user asked for something else."""
 
 
 class Listener(Protocol):
@@ -44,6 +72,16 @@ class Listener(Protocol):
 
 
 @dataclass
+class XiSearch:
+    """An X_I search of one θ: the latest partition (partial while it runs) and how far it got."""
+
+    partition: Partition
+    state: str = "searching"  # "searching", "done" or "cancelled"
+    cells_done: int = 0
+    cells_round: int = 1
+
+
+@dataclass
 class State:
     """What the viewer shows; mutated by the worker under its lock."""
 
@@ -52,14 +90,16 @@ class State:
     horizon: int
     status: str = IDLE
     history: list[Iteration] = field(default_factory=list)
-    partition: Partition | None = None
-    simulation: SimulationResult | None = None
+    searches: dict[int, XiSearch] = field(default_factory=dict)
+    simulations: dict[int, SimulationResult] = field(default_factory=dict)
     error: str = ""
     pending: dict[str, Any] = field(default_factory=dict)
     shown: int = -1
     loaded_from: str = ""
     started_at: float = 0.0
     verify_options: Any = None
+    busy: str = ""  # what the worker is computing now ("" when nothing), shown in the status
+    phase: str = ""  # the learner's phase, for learners that have phases (hybrid scenes)
 
     def __post_init__(self):
         if self.verify_options is None:
@@ -70,10 +110,47 @@ class State:
         return self.scene.problem.with_horizon(self.horizon)
 
     @property
-    def current(self) -> Iteration | None:
+    def index(self) -> int:
+        """History position of the θ shown (0 before the first iteration: θ_0's record-to-be)."""
         if not self.history:
-            return None
-        return self.history[self.shown if 0 <= self.shown < len(self.history) else -1]
+            return 0
+        return self.shown if 0 <= self.shown < len(self.history) else len(self.history) - 1
+
+    @property
+    def current(self) -> Iteration | None:
+        return self.history[self.index] if self.history else None
+
+    @property
+    def search(self) -> XiSearch | None:
+        """The X_I search of the θ shown, if one was run."""
+        return self.searches.get(self.index)
+
+    @property
+    def partition(self) -> Partition | None:
+        s = self.search
+        return None if s is None else s.partition
+
+    @property
+    def simulation(self) -> SimulationResult | None:
+        return self.simulations.get(self.index)
+
+
+class _CellRunner:
+    """An executor for :func:`engine.learn.iter_initial_set` that runs cells one by one in
+    this thread, reports each finished cell, and stops (:class:`Cancelled`) between cells
+    when the worker is interrupted."""
+
+    def __init__(self, worker: "Worker", on_cell):
+        self.worker = worker
+        self.on_cell = on_cell
+
+    def imap_unordered(self, fn, items):
+        items = list(items)
+        for done, item in enumerate(items):
+            self.worker._check_interrupt()
+            result = fn(item)
+            self.on_cell(items, done + 1, item, result)
+            yield item, result
 
 
 class Worker(threading.Thread):
@@ -89,6 +166,7 @@ class Worker(threading.Thread):
         opts = scene.learn_options(metric)
         self.state = State(scene=scene, options=opts, horizon=scene.problem.horizon)
         self._queue: queue.Queue[tuple[str, dict]] = queue.Queue()
+        self._interrupt = threading.Event()
         self._learner: Learner | None = None
         self._quit = threading.Event()
         self.busy_since: float | None = None
@@ -96,11 +174,26 @@ class Worker(threading.Thread):
 
     # ------------------------------------------------------------- commands
     def post(self, command: str, **kwargs) -> None:
-        """Queue a command; returns at once (GUI callbacks call only this)."""
+        """Queue a command; returns at once (GUI callbacks call only this).
+
+        Commands in :data:`INTERRUPTING` also stop an X_I search in progress (within one
+        cell's verification)."""
+        if command in INTERRUPTING:
+            self._interrupt.set()
         self._queue.put((command, kwargs))
+
+    def has_pending(self) -> bool:
+        """Whether commands wait in the queue (an animation stops early for them)."""
+        return not self._queue.empty()
+
+    @property
+    def learner(self):
+        """The stepper driving the current run (read-only use: tests, benchmarks)."""
+        return self._learner
 
     def stop(self, timeout: float = 5.0) -> None:
         self._quit.set()
+        self._interrupt.set()
         self._queue.put(("quit", {}))
         if self.is_alive():
             self.join(timeout)
@@ -121,36 +214,84 @@ class Worker(threading.Thread):
         while not self._quit.is_set():
             running = self.state.status == RUNNING
             try:
-                cmd, kw = self._queue.get(block=not running, timeout=None)
+                cmd, kw = self._queue.get(block=not running and not self._unverified(), timeout=None)
             except queue.Empty:
                 cmd, kw = None, {}
             self.busy_since = time.perf_counter()
+            if cmd in INTERRUPTING and self._queue.empty():
+                self._interrupt.clear()  # this command is the newest: let it run to the end
             try:
                 if cmd == "quit":
                     return
                 if cmd is not None:
                     getattr(self, f"_cmd_{cmd}")(**kw)
-                if cmd is None and self.state.status == RUNNING:
+                elif self._unverified():
+                    self._fill_current()
+                elif self.state.status == RUNNING:
                     self._advance()
-            except Exception as exc:  # shown to the user; the server keeps serving
+            except Cancelled:
+                pass
+            except Exception:  # shown to the user as a sentence; the details go to the log
+                traceback.print_exc()
                 with self.lock:
                     self.state.status = ERROR
-                    self.state.error = f"{type(exc).__name__}: {exc}"
-                self.listener.on_message(self.state, "Error", f"{self.state.error}. Press Reset to recover.", "error")
+                    self.state.busy = ""
+                    self.state.error = f"something went wrong in '{cmd or 'learning'}' (details in the server's log)"
+                self.listener.on_message(self.state, "Error", f"Internal error: {self.state.error}. Press Reset to recover.", "error")
                 self.listener.on_status(self.state)
-                traceback.print_exc()
             finally:
                 self.busy_since = None
 
     # ------------------------------------------------------------- helpers
+    def _check_interrupt(self) -> None:
+        if self._interrupt.is_set() or self._quit.is_set():
+            raise Cancelled()
+
+    def _set_busy(self, text: str) -> None:
+        with self.lock:
+            self.state.busy = text
+        self.listener.on_status(self.state)
+
     def _new_learner(self) -> None:
         s = self.state
-        self._learner = make_learner(s.scene, s.problem, s.options, s.verify_options)
+        self._learner = _make_learner(s.scene, s.problem, s.options, s.verify_options)
+        s.phase = getattr(self._learner, "phase", "")
 
     def _controller(self):
+        """The controller of the θ shown (the learner's next θ before the first iteration)."""
         cur = self.state.current
         theta = cur.theta if cur is not None else self._learner.theta
         return self.state.scene.template.build(theta)
+
+    def _unverified(self) -> bool:
+        cur = self.state.current
+        return cur is not None and cur.flowpipe is None
+
+    def _verified(self, k: int) -> Iteration:
+        """History record ``k`` with its flowpipe: a loaded record is verified on first use."""
+        s = self.state
+        rec = s.history[k]
+        if rec.flowpipe is None:
+            t0 = time.perf_counter()
+            fp = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
+            values = rec.values or s.options.make_metric(s.problem).evaluate(fp)
+            rec = dataclasses.replace(rec, flowpipe=fp, values=values, time_s=rec.time_s or time.perf_counter() - t0)
+            with self.lock:
+                s.history[k] = rec
+        return rec
+
+    def _fill_current(self) -> None:
+        """Verify the θ shown when it has no flowpipe yet (a loaded result's iteration)."""
+        s = self.state
+        k = s.index
+        self._set_busy(f"verifying θ of iteration {s.history[k].index}…")
+        try:
+            rec = self._verified(k)
+        finally:
+            with self.lock:
+                s.busy = ""
+        self.listener.on_show(s, rec)
+        self.listener.on_status(s)
 
     def _advance(self) -> None:
         s = self.state
@@ -163,6 +304,7 @@ class Worker(threading.Thread):
         with self.lock:
             s.history.append(record)
             s.shown = -1
+            s.phase = getattr(self._learner, "phase", "")
             if self._learner.done:
                 s.status = PROVED if record.proved else STOPPED
         self.listener.on_iteration(s, record)
@@ -199,11 +341,15 @@ class Worker(threading.Thread):
         self.listener.on_status(s)
 
     def _cmd_pause(self) -> None:
+        """Pause learning (an X_I search in progress was already stopped by posting this)."""
         s = self.state
         if s.status == RUNNING:
             with self.lock:
                 s.status = PAUSED
-            self.listener.on_status(s)
+        self.listener.on_status(s)
+
+    def _cmd_cancel(self) -> None:
+        self.listener.on_status(self.state)
 
     def _cmd_step(self) -> None:
         s = self.state
@@ -215,41 +361,63 @@ class Worker(threading.Thread):
         if s.status == RUNNING:
             s.status = PAUSED
 
-    def _cmd_reset(self) -> None:
+    def _cmd_reset(self, defaults: bool = False) -> None:
+        """A new run; ``defaults`` also restores the scene's settings (metric, steps, horizon, verifier)."""
         s = self.state
+        scene_name = s.pending.get("scene")
+        if scene_name is not None and scene_name != s.scene.name:
+            self._set_busy(f"loading scene {scene_name}…")
         with self.lock:
-            if "scene" in s.pending:
-                s.scene = get_scene(self.sources.get(s.pending["scene"], s.pending["scene"]))
-                s.options = s.scene.learn_options(s.options.metric, seed=s.options.seed)
-                s.horizon = s.scene.problem.horizon
-                s.verify_options = s.scene.verify_options
-            if "horizon" in s.pending:
-                s.horizon = int(s.pending["horizon"])
+            try:
+                if scene_name is not None:
+                    s.scene = get_scene(self.sources.get(scene_name, scene_name))
+                    s.options = s.scene.learn_options(s.options.metric, seed=s.options.seed)
+                    s.horizon = s.scene.problem.horizon
+                    s.verify_options = s.scene.verify_options
+                if "horizon" in s.pending:
+                    s.horizon = int(s.pending["horizon"])
+                if defaults:
+                    s.options = s.scene.learn_options()
+                    s.horizon = s.scene.problem.horizon
+                    s.verify_options = s.scene.verify_options
+            finally:
+                s.busy = ""
             s.pending = {}
             s.history = []
-            s.partition = None
-            s.simulation = None
+            s.searches = {}
+            s.simulations = {}
             s.error = ""
             s.status = IDLE
             s.shown = -1
             s.loaded_from = ""
             s.started_at = 0.0
-            self._new_learner()
+        if scene_name is not None:
+            self._set_busy(f"preparing {s.scene.name}…")
+        try:
+            with self.lock:
+                self._new_learner()
+        finally:
+            with self.lock:
+                s.busy = ""
         self.listener.on_reset(s)
         self.listener.on_status(s)
 
+    def _cmd_defaults(self) -> None:
+        self._cmd_reset(defaults=True)
+
     def _cmd_options(self, **changes) -> None:
-        """New hyper-parameters; they take effect at the next iteration."""
+        """New hyper-parameters; they take effect at the next iteration (a seed at Reset)."""
         s = self.state
         base = s.options
         if "metric" in changes and changes["metric"] != s.options.metric:
-            # Step lengths are tuned per metric: take the scene's for the new one.
+            # Step lengths are tuned per metric: take the scene's for the new one (the boxes follow).
             base = s.scene.learn_options(changes["metric"], seed=s.options.seed, max_iter=s.options.max_iter)
             changes = {k: v for k, v in changes.items() if k != "metric"}
         try:
             new = base.replace(**changes)
         except (TypeError, ValueError) as exc:
-            self.listener.on_message(s, "Invalid setting", str(exc), "error")
+            names = ", ".join(OPTION_LABELS.get(k, k) for k in changes)
+            self.listener.on_message(s, "Invalid setting", f"{names} not changed: {exc}.", "error")
             self.listener.on_status(s)
             return
         with self.lock:
@@ -264,10 +432,19 @@ class Worker(threading.Thread):
     def _cmd_verifier(self, **changes) -> None:
         """Verifier settings (the Bernstein degree); they take effect at the next iteration."""
         s = self.state
+        known = {f.name for f in dataclasses.fields(s.verify_options)}
+        unknown = [k for k in changes if k not in known]
+        if unknown:
+            self.listener.on_message(
+                s, "Not available", f"The {s.scene.name} scene's verifier has no {', '.join(unknown)} setting "
+                "(the Bernstein degree is for network controllers).", "warning")
+            self.listener.on_status(s)
+            return
         try:
             new = dataclasses.replace(s.verify_options, **changes)
         except (TypeError, ValueError) as exc:
-            self.listener.on_message(s, "Invalid setting", str(exc), "error")
+            self.listener.on_message(s, "Invalid setting", f"Verifier setting not changed: {exc}.", "error")
+            self.listener.on_status(s)
             return
         with self.lock:
             s.verify_options = new
@@ -296,93 +473,222 @@ class Worker(threading.Thread):
         index = int(np.clip(index, 0, len(s.history) - 1))
         with self.lock:
             s.shown = index
-        self.listener.on_show(s, s.history[index])
+        rec = s.history[index]
+        self.listener.on_show(s, rec)  # hides the old flowpipe at once when rec has none yet
         self.listener.on_status(s)
+        if rec.flowpipe is not None or self.has_pending():
+            return  # a newer command (more scrubbing) comes first; the run loop verifies when idle
+        self._fill_current()
 
     def _cmd_reset_view(self, dims: tuple[int, int] | None = None) -> None:
         self.listener.on_redraw(self.state, dims)
 
+    def _search(self, k: int, opts: PartitionOptions) -> XiSearch:
+        """Algorithm 2 for the θ of history position ``k``, drawn cell by cell; cancellable."""
+        s = self.state
+        ctrl = self._controller()
+        problem = s.problem
+        search = XiSearch(Partition([Cell(problem.x0, PENDING, 0)], problem.x0.volume, 0, 0), cells_round=1)
+        with self.lock:
+            s.searches[k] = search
+        last: Partition | None = None
+
+        def on_cell(items, done, item, result):
+            # the cells proved in earlier rounds, this round's verified cells, the rest pending
+            results[item[0]] = result
+            depth = (last.depth + 1) if last else 0
+            cells = [c for c in (last.cells if last else []) if c.verdict == "reach-avoid"]
+            for key, job in items:
+                r = results.get(key)
+                cells.append(Cell(job[2], PENDING, depth) if r is None else Cell(job[2], r[0], depth, r[1]))
+            part = Partition(cells, problem.x0.volume, depth, (last.verifications if last else 0) + done)
+            with self.lock:
+                search.partition, search.cells_done, search.cells_round = part, done, len(items)
+            self.listener.on_partition(s, part, final=False)
+
+        results: dict[int, tuple[str, str]] = {}
+        runner = _CellRunner(self, on_cell)
+        try:
+            for part in iter_initial_set(problem, ctrl, opts, s.verify_options, executor=runner):
+                self._check_interrupt()
+                last = part
+                results.clear()
+                with self.lock:
+                    search.partition, search.cells_done = part, len(part.cells)
+                self.listener.on_partition(s, part, final=False)
+        except Cancelled:
+            with self.lock:
+                if last is None:
+                    s.searches.pop(k, None)
+                else:
+                    search.partition, search.state = last, "cancelled"
+            if last is not None:
+                self.listener.on_partition(s, last, final=True)
+            self.listener.on_status(s)
+            raise
+        with self.lock:
+            search.partition, search.state = last, "done"
+        self.listener.on_partition(s, last, final=True)
+        self.listener.on_status(s)
+        return search
+
     def _cmd_search_xi(self, max_depth: int | None = None) -> None:
         s = self.state
         opts = PartitionOptions(max_depth=max_depth) if max_depth is not None else s.scene.partition_options
-        ctrl = self._controller()
-        last = None
-        for part in iter_initial_set(s.problem, ctrl, opts, s.verify_options):
-            last = part
-            with self.lock:
-                s.partition = part
-            self.listener.on_partition(s, part, final=False)
-        self.listener.on_partition(s, last, final=True)
-        self.listener.on_status(s)
+        if s.history:
+            self._verified(s.index)
+        self._search(s.index, opts)
 
     def _cmd_simulate(self, n: int = 100) -> None:
         s = self.state
+        k = s.index
         sim = simulate(s.problem, self._controller(), n=int(n), seed=s.options.seed)
         with self.lock:
-            s.simulation = sim
+            s.simulations[k] = sim
         self.listener.on_simulation(s, sim)
         self.listener.on_status(s)
 
     def _cmd_export(self, client: Any = None) -> None:
+        """The ``vitl learn --out`` document of the θ shown: its X_I and simulations are computed
+        for that θ when missing (the history up to it is re-verified where it was loaded)."""
         s = self.state
         if not s.history:
             self.listener.on_message(s, "Nothing to export", "Run at least one iteration first.", "warning")
             return
-        if s.partition is None:
-            self._cmd_search_xi()
-        if s.simulation is None or s.simulation.safe.size < 500:
-            self._cmd_simulate(n=500)
-        history = s.history[: (s.shown + 1) if s.shown >= 0 else len(s.history)]
-        res = LearnResult(s.scene, s.options, history, s.partition, s.simulation, _elapsed(s))
+        k = s.index
+        try:
+            for j in range(k + 1):
+                if s.history[j].flowpipe is None:
+                    self._check_interrupt()
+                    self._set_busy(f"export: verifying iteration {j} of {k}…")
+                    self._verified(j)
+            search = s.searches.get(k)
+            if search is None or search.state != "done":
+                self._set_busy(f"export: searching X_I for iteration {s.history[k].index}…")
+                self._search(k, s.scene.partition_options)
+            sim = s.simulations.get(k)
+            if sim is None or sim.safe.size < 500:
+                self._set_busy(f"export: 500 simulations of iteration {s.history[k].index}…")
+                self._cmd_simulate(n=500)
+        except Cancelled:
+            self.listener.on_message(s, "Export cancelled", "Nothing was written.", "info")
+            raise
+        finally:
+            with self.lock:
+                s.busy = ""
+        history = s.history[: k + 1]
+        res = LearnResult(s.scene, s.options, history, s.searches[k].partition, s.simulations[k], _elapsed(history))
         doc = result_json(res)
         doc["horizon"] = s.horizon
         self.listener.on_export(s, client, json.dumps(doc, indent=1).encode())
+        self.listener.on_status(s)
 
     def _cmd_load(self, name: str, content: bytes) -> None:
-        """Show a saved ``vitl learn --out`` result: re-verify its controller on its scene."""
+        """Show a saved ``vitl learn --out`` result, or a bare controller file (verified on the
+        current scene).  The shown θ is verified now; the others when first shown."""
         s = self.state
+        self._set_busy(f"loading {name}…")
         try:
-            doc = json.loads(content.decode("utf-8"))
-            if not isinstance(doc, dict):
-                raise ValueError("not a JSON object")
-            missing = [k for k in ("scene", "controller", "history") if k not in doc]
-            if missing:
-                raise ValueError(f"missing keys {missing}: not a vitl result file")
-            scene = get_scene(self.sources.get(str(doc["scene"]), str(doc["scene"])))
-            ctrl = controller_from_json(doc["controller"])
-            horizon = int(doc.get("horizon", scene.problem.horizon))
-            problem = scene.problem.with_horizon(horizon)
-            fp = verify(problem, ctrl, scene.verify_options)
-            theta = np.asarray(doc.get("theta") or scene.template.theta_of(ctrl), dtype=float)
-            hist = [
-                Iteration(int(h["iteration"]), np.asarray(h["theta"], dtype=float), dict(h["metrics"]), fp, float(h.get("time_s", 0)))
-                for h in doc["history"][:-1]
-            ]
-            metric = doc.get("metric") if doc.get("metric") in ("geometric", "wasserstein") else scene.default_metric
-            last_vals = doc["history"][-1]["metrics"] if doc["history"] else scene.learn_options(metric).make_metric(problem).evaluate(fp)
-            hist.append(Iteration(len(hist), theta, dict(last_vals), fp, 0.0))
+            loaded = self._parse_upload(name, content)
         except (UnicodeDecodeError, json.JSONDecodeError, ValueError, KeyError, TypeError, SceneError, ControllerError) as exc:
+            with self.lock:
+                s.busy = ""
             self.listener.on_message(s, "Cannot load result", f"{name}: {exc}", "error")
+            self.listener.on_status(s)
             return
+        scene, horizon, metric, hist = loaded
         with self.lock:
             s.scene, s.horizon = scene, horizon
             s.verify_options = scene.verify_options
             s.options = scene.learn_options(metric)
             s.history = hist
-            s.partition = None
-            s.simulation = None
+            s.searches = {}
+            s.simulations = {}
             s.pending = {}
             s.shown = -1
             s.loaded_from = name
-            s.status = PROVED if fp.proved else STOPPED
             self._new_learner()
+        try:
+            self._set_busy(f"verifying θ of iteration {hist[-1].index}…")
+            final = self._verified(len(hist) - 1)
+        finally:
+            with self.lock:
+                s.busy = ""
+        with self.lock:
+            s.status = PROVED if final.proved else STOPPED
             self._learner.done = True
         self.listener.on_reset(s)
-        for record in hist:
-            self.listener.on_iteration(s, record)
+        self.listener.on_iteration(s, final)
+        fp = final.flowpipe
         self.listener.on_message(s, "Loaded", f"{name}: {fp.verdict} ({fp.reason})", "success" if fp.proved else "info")
         self.listener.on_status(s)
 
+    def _parse_upload(self, name: str, content: bytes):
+        """(scene, horizon, metric, history) of an uploaded result or controller file."""
+        s = self.state
+        text = content.decode("utf-8") if name.lower().endswith(".json") else None
+        try:
+            doc = json.loads(text if text is not None else content.decode("utf-8"))
+        except json.JSONDecodeError as exc:
+            if text is not None:
+                raise ValueError(f"not valid JSON: {exc.msg} (line {exc.lineno})") from exc
+            doc = None  # another controller format: load_controller knows it by the file's name
+        except UnicodeDecodeError:
+            doc = None
+        if doc is not None and not isinstance(doc, dict):
+            raise ValueError("not a JSON object")
+        if isinstance(doc, dict) and ("history" in doc or "scene" in doc):
+            missing = [k for k in ("scene", "controller", "history") if k not in doc]
+            if missing:
+                raise ValueError(f"missing keys {missing}: not a vitl result file")
+            if not isinstance(doc["history"], list):
+                raise ValueError("'history' must be a list")
+            scene = get_scene(self.sources.get(str(doc["scene"]), str(doc["scene"])))
+            horizon = int(doc.get("horizon", scene.problem.horizon))
+            metric = doc.get("metric") if doc.get("metric") in METRICS else scene.default_metric
+            final = _theta_in(scene, controller_from_json(doc["controller"]))
+            hist = [
+                Iteration(int(h["iteration"]), np.asarray(h["theta"], dtype=float), dict(h["metrics"]), None, 0.0)
+                for h in doc["history"][:-1]
+            ]
+            values = dict(doc["history"][-1]["metrics"]) if doc["history"] else {}
+            hist.append(Iteration(len(hist) if not doc["history"] else int(doc["history"][-1]["iteration"]), final, values, None, 0.0))
+            return scene, horizon, metric, hist
+        ctrl = self._controller_file(name, content)
+        theta = _theta_in(s.scene, ctrl)
+        fp = verify(s.problem, s.scene.template.build(theta), s.verify_options)
+        values = s.options.make_metric(s.problem).evaluate(fp)
+        return s.scene, s.horizon, s.options.metric, [Iteration(0, theta, values, fp, 0.0)]
 
-def _elapsed(s: State) -> float:
-    return sum(r.time_s for r in s.history)
+    @staticmethod
+    def _controller_file(name: str, content: bytes):
+        """A controller from an uploaded file, read as the CLI's ``--controller`` reads it."""
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / (Path(name).name or "controller.json")
+            p.write_bytes(content)
+            try:
+                return load_controller(p)
+            except ControllerError as exc:
+                raise ControllerError(str(exc).replace(str(p), name)) from exc
+
+
+def _theta_in(scene: Scene, ctrl) -> np.ndarray:
+    """θ of ``ctrl`` in the scene's template; refuses a controller the template cannot rebuild exactly."""
+    try:
+        theta = np.asarray(scene.template.theta_of(ctrl), dtype=float)
+        rebuilt = scene.template.build(theta)
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise ControllerError(f"the controller does not fit scene {scene.name}'s template ({exc})") from exc
+    if json.dumps(rebuilt.to_json()) != json.dumps(ctrl.to_json()):
+        raise ControllerError(f"the controller does not fit scene {scene.name}'s template")
+    return theta
+
+
+def _make_learner(scene: Scene, problem, options: LearnOptions, verify_options):
+    from engine.hybrid import make_learner
+
+    return make_learner(scene, problem, options, verify_options)
+
+
+def _elapsed(history: list[Iteration]) -> float:
+    return sum(r.time_s for r in history)
