@@ -17,6 +17,7 @@ import pytest
 import viser
 from conftest import free_port
 
+from engine.metrics import METRICS
 from engine.reach import REACH_AVOID
 from vitl_viz.app import ViewerApp
 
@@ -47,7 +48,8 @@ def buffer(app):
 
 def node_names(app) -> set[str]:
     """Scene nodes a newly connecting browser would receive."""
-    return {m.name for m in buffer(app).values() if hasattr(m, "name") and isinstance(getattr(m, "name"), str)}
+    return {m.name for m in buffer(app).values()
+            if isinstance(getattr(m, "name", None), str) and not type(m).__name__.startswith("Remove")}
 
 
 def click(handle):
@@ -436,3 +438,307 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
     finally:
         app.close()
         server.stop()
+
+
+# ---------------------------------------------------------------- issue 10: the θ shown
+
+
+def _learn_result(tmp_path) -> Path:
+    from vitl_viz.cli import main
+
+    out = tmp_path / "r.json"
+    assert main(["learn", "acc", "--quiet", "--out", str(out)]) == 0
+    return out
+
+
+def _upload(app, path: Path, name: str | None = None):
+    app.worker.post("load", name=name or path.name, content=path.read_bytes())
+    assert app.wait_idle(60)
+
+
+def _drawn_back(app, k):
+    """Data coordinates of the drawn polygon of period ``k``."""
+    return app.frame.data(app.interval_layer.handles[k].vertices[:, :2])
+
+
+def test_a_loaded_result_shows_the_verdict_and_flowpipe_of_the_iteration_shown(viewer, tmp_path):
+    from engine.reach import verify
+
+    _upload(viewer, _learn_result(tmp_path))
+    st = viewer.worker.state
+    assert st.status == "proved" and "reach-avoid" in viewer.gui_status.content
+    # only the iteration shown was verified: the file is drawn at once, not replayed
+    assert [r.flowpipe is not None for r in st.history].count(True) == 1
+    viewer.gui_timeline.value = 10
+    assert viewer.wait_idle(20)
+    theta = st.history[10].theta
+    fresh = verify(st.problem, st.scene.template.build(theta), st.verify_options)
+    assert fresh.verdict != REACH_AVOID
+    assert f"**Verdict**: {fresh.verdict} — {fresh.reason}" in viewer.gui_status.content
+    assert "reach-avoid" not in viewer.gui_status.content
+    drawn = [k for k in range(fresh.horizon) if np.ptp(_drawn_back(viewer, k), axis=0).max() > 0]  # in the window
+    assert drawn
+    for k in drawn:
+        assert fresh.time_interval_sets[k].contains_points(_drawn_back(viewer, k), tol=1e-3).all()
+    assert sum(h.visible for h in viewer.interval_layer.handles) == fresh.horizon
+
+
+def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_its_own(viewer):
+    from engine.learn import PartitionOptions, search_initial_set
+
+    for _ in range(2):
+        click(viewer.gui_step)
+    assert viewer.wait_idle(20)
+    viewer.gui_depth.value = 3
+    click(viewer.gui_search)
+    viewer.gui_sim_n.value = 20
+    click(viewer.gui_simulate)
+    assert viewer.wait_idle(30)
+    assert viewer.cell_nodes and viewer.trajectory_nodes
+    assert "X_I for iteration 1" in viewer.gui_xi.content and "Simulations of iteration 1" in viewer.gui_sim.content
+    click(viewer.gui_step)  # a new θ: its overlays are not the old ones
+    assert viewer.wait_idle(20)
+    assert not viewer.cell_nodes and not viewer.trajectory_nodes
+    assert not any(n.startswith(("/partition/", "/simulation/")) for n in node_names(viewer))
+    assert "No X_I search for iteration 2" in viewer.gui_xi.content
+    viewer.gui_timeline.value = 1  # back to the θ they were computed for
+    assert viewer.wait_idle(20)
+    assert viewer.cell_nodes and viewer.trajectory_nodes and "X_I for iteration 1" in viewer.gui_xi.content
+    viewer.gui_timeline.value = 2
+    assert viewer.wait_idle(20)
+    click(viewer.gui_export)  # exports iteration 2: its own X_I, searched now
+    assert viewer.wait_idle(60)
+    doc = json.loads(viewer.last_export)
+    st = viewer.worker.state
+    assert doc["iterations"] == 2 and doc["theta"] == st.history[2].theta.tolist()
+    part = search_initial_set(st.problem, st.scene.template.build(st.history[2].theta), st.scene.partition_options, st.verify_options)
+    assert doc["x_i_fraction"] == part.proved_fraction and len(doc["partition"]) == len(part.cells)
+    assert doc["simulations"] == 500
+
+
+def test_trajectories_are_clipped_to_the_plot(viewer):
+    doc = {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}  # a bare controller file: diverges
+    viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
+    assert viewer.wait_idle(20)
+    viewer.gui_sim_n.value = 30
+    click(viewer.gui_simulate)
+    assert viewer.wait_idle(30)
+    fr = viewer.frame
+    half = np.array([fr.width, fr.height]) / 2 + 1e-5
+    nodes = list(viewer.trajectory_nodes.values())
+    assert nodes and sum(len(n.points) for n in nodes) > 0
+    for n in nodes:
+        assert np.all(np.abs(n.points[:, :, :2]) <= half)
+
+
+def test_load_a_bare_controller_file_verifies_it_on_the_current_scene():
+    from engine.reach import verify
+    from scenes import get_scene
+    from scenes.reachnn1 import WEIGHTS, shipped_controller
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "reachnn1", animate_s=0.0)
+    try:
+        _upload(app, WEIGHTS)
+        sc = get_scene("reachnn1")
+        fp = verify(sc.problem, shipped_controller(), sc.verify_options)
+        st = app.worker.state
+        assert st.loaded_from == WEIGHTS.name and st.history[-1].verdict == fp.verdict
+        assert f"**Verdict**: {fp.verdict}" in app.gui_status.content
+        assert not any(m[0] == "Cannot load result" for m in getattr(app, "messages", []))
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_number_boxes_apply_when_the_edit_is_finished(viewer):
+    posted = []
+    post = viewer.worker.post
+    viewer.worker.post = lambda cmd, **kw: (posted.append((cmd, kw)), post(cmd, **kw))
+    for text in ("0", "0.", "0.5"):  # typing 0.5 sends 0, 0 and 0.5
+        viewer.gui_pert.value = float(text)
+    for text in ("0", "0.0", "0.00", "0.001"):
+        viewer.gui_alpha.value = float(text)
+    assert "applying when you stop typing" in viewer.gui_ack.content  # acknowledged at once
+    assert viewer.wait_idle(10)
+    assert posted == [("options", {"perturbation": 0.5}), ("options", {"alpha": 0.001})]
+    assert not any(m[0] == "Invalid setting" for m in viewer.messages)
+    o = viewer.worker.learner.options
+    assert o.perturbation == 0.5 and o.alpha == 0.001
+    # a value that stays invalid is refused with a sentence, and the box shows the value in use
+    viewer.gui_pert.value = 0.0
+    assert viewer.wait_idle(10)
+    title, body, _ = viewer.messages[-1]
+    assert title == "Invalid setting" and body.startswith("Perturbation range not changed: perturbation must be > 0")
+    assert viewer.gui_pert.value == 0.5
+
+
+def test_disabled_bernstein_degree_changes_nothing_and_errors_are_sentences(viewer):
+    assert viewer.gui_degree.disabled
+    viewer.gui_degree.value = 3  # what typing into the greyed-out box does
+    assert viewer.wait_idle(10)
+    assert viewer.gui_degree.value == 2 and not viewer.messages
+    viewer.worker.post("verifier", bernstein_degree=3)  # even if a command got through
+    assert viewer.wait_idle(10)
+    title, body, _ = viewer.messages[-1]
+    assert title == "Not available" and "bernstein_degree" in body and "unexpected keyword" not in body
+
+
+def test_switching_metric_shows_the_new_step_lengths(viewer):
+    w = viewer.worker.state.scene.learn_options("wasserstein")
+    viewer.gui_metric.value = "wasserstein"
+    assert viewer.wait_idle(10)
+    assert (viewer.gui_alpha.value, viewer.gui_beta.value, viewer.gui_lam.value) == (w.alpha, w.beta, w.lam)
+    assert viewer.worker.learner.options.alpha == w.alpha
+    assert viewer.gui_metric.options == METRICS
+
+
+def test_seed_says_reset_and_reset_can_restore_the_scene_defaults(viewer):
+    viewer.gui_seed.value = 3
+    assert viewer.wait_idle(10)
+    assert "Seed = 3: press Reset to apply" in viewer.gui_ack.content
+    viewer.gui_lam.value = 7.0
+    assert viewer.wait_idle(10)
+    assert "**Reset to apply**: seed = 3" in viewer.gui_status.content
+    click(viewer.gui_reset)
+    assert viewer.wait_idle(10)
+    assert viewer.worker.state.options.seed == 3 and viewer.worker.state.options.lam == 7.0
+    click(viewer.gui_defaults)
+    assert viewer.wait_idle(10)
+    d = viewer.worker.state.scene.learn_options()
+    assert viewer.worker.state.options == d and viewer.gui_lam.value == d.lam and viewer.gui_seed.value == d.seed
+
+
+def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
+    doc = {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}  # late braking: mixed cells, a long search
+    viewer.worker.post("load", name="late-braking.json", content=json.dumps(doc).encode())
+    assert viewer.wait_idle(10)
+    viewer.gui_depth.value = 12
+    click(viewer.gui_search)
+    seen_pending = False
+    t0 = time.time()
+    while time.time() - t0 < 20:
+        s = viewer.worker.state.search
+        seen_pending |= "pending" in viewer.cell_nodes
+        if s is not None and s.partition.depth >= 5 and seen_pending:
+            break
+        time.sleep(0.02)
+    assert seen_pending and "searching…" in viewer.gui_xi.content and not viewer.gui_pause.disabled
+    click(viewer.gui_pause)
+    t_pause = time.time()
+    while not viewer.worker.idle() and time.time() - t_pause < 5:
+        time.sleep(0.01)
+    stopped = time.time() - t_pause
+    assert viewer.wait_idle(5)
+    s = viewer.worker.state.search
+    assert s.state == "cancelled" and s.partition.depth < 12 and stopped < 2.0  # ~one cell's verification
+    assert "cancelled after round" in viewer.gui_xi.content and "pending" not in viewer.cell_nodes
+
+
+def test_busy_feedback_while_switching_scene(viewer):
+    seen = []
+    on_status = viewer.on_status
+    viewer.on_status = lambda st: (seen.append(st.busy), on_status(st))
+    viewer.gui_scene.value = "reachnn1"
+    click(viewer.gui_reset)
+    assert viewer.wait_idle(60)
+    assert "loading scene reachnn1…" in seen
+    assert viewer.worker.state.scene.name == "reachnn1" and "**Busy**" not in viewer.gui_status.content
+
+
+# ---------------------------------------------------------------- issue 10: a plot people read
+
+
+def test_legend_names_every_colour_and_the_time_scale(viewer):
+    text = viewer.gui_legend.content
+    for item in ("unsafe X_u", "goal X_g", "initial X_0", "X_I cell proved", "unknown", "trajectory", "linear-gradient", "120 (12 s)"):
+        assert item in text, item
+
+
+def test_click_reports_the_period_and_the_cell_under_the_cursor(viewer):
+    run_to_end(viewer)
+    click(viewer.gui_search)
+    assert viewer.wait_idle(30)
+    fp = viewer.worker.state.history[-1].flowpipe
+    k = 3
+    centre = fp.time_interval_sets[k].points.mean(axis=0)
+    text = viewer.pick(centre)
+    assert f"**Period {k}**" in text or "sets here" in text
+    assert f"[{k * fp.period:.4g}," in text or "sets here" in text and "meets X_u: no" in text
+    x0 = viewer.worker.state.problem.x0
+    text = viewer.pick(x0.lo + 0.25 * (x0.hi - x0.lo))
+    assert "**X_I cell**" in text and "reach-avoid" in text
+    assert "nothing drawn here" in viewer.pick(viewer.frame.hi - 1e-3 * (viewer.frame.hi - viewer.frame.lo))
+
+
+def test_navigation_zoom_fit_and_zoom_to_x0(viewer):
+    from vitl_viz.plot import screen_to_plane
+
+    # the screen's centre is the point the camera looks at (viser's camera: +z forward, +y down)
+    w = screen_to_plane(0.5, 0.5, (0.3, -0.05, 3.3), (0.0, 1.0, 0.0, 0.0), 0.7, 1.5)
+    assert np.allclose(w, [0.3, -0.05])
+    top = screen_to_plane(0.5, 0.0, (0.3, -0.05, 3.3), (0.0, 1.0, 0.0, 0.0), 0.7, 1.5)
+    assert top[1] > 0.5  # up on the screen is +y in the plot
+    doc = {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}  # diverges far out of the window
+    viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
+    assert viewer.wait_idle(20)
+    assert "leave the window" in viewer.gui_view.content
+    lo0 = viewer.frame.lo.copy()
+    click(viewer.gui_fit)
+    assert viewer.wait_idle(10)
+    assert np.all(viewer.frame.lo <= lo0) and np.any(viewer.frame.lo < lo0)
+    viewer.zoom_to([125, 40], [135, 50])
+    assert viewer.wait_idle(10)
+    texts = {m.props.text for m in buffer(viewer).values() if type(m).__name__ == "LabelMessage"}
+    assert {"126", "130", "134"} <= texts  # new ticks for the new window
+    click(viewer.gui_zoom_x0)
+    assert viewer.wait_idle(10)
+    x0 = viewer.worker.state.problem.x0
+    assert np.all(viewer.frame.lo < x0.lo) and np.all(x0.hi < viewer.frame.hi)
+    assert np.all((x0.hi - x0.lo) / (viewer.frame.hi - viewer.frame.lo) > 0.8)  # X_0 fills the plot
+    kinds = {type(m).__name__ for m in buffer(viewer).values()}
+    assert "ScenePointerEnableMessage" in kinds  # drags select a box instead of rotating the camera
+
+
+def test_layer_toggles_and_time_point_sets(viewer):
+    click(viewer.gui_step)
+    assert viewer.wait_idle(10)
+    H = viewer.worker.state.history[-1].flowpipe.horizon
+    assert sum(h.visible for h in viewer.point_layer.handles) == 0
+    viewer.gui_show_point.value = True
+    assert viewer.wait_idle(10)
+    assert sum(h.visible for h in viewer.point_layer.handles) == H + 1
+    viewer.gui_show_interval.value = False
+    assert viewer.wait_idle(10)
+    assert sum(h.visible for h in viewer.interval_layer.handles) == 0
+    viewer.gui_show_interval.value = True
+    viewer.gui_sim_n.value = 5
+    click(viewer.gui_simulate)
+    assert viewer.wait_idle(10)
+    viewer.gui_show_traj.value = False
+    assert all(not h.visible for h in viewer.trajectory_nodes.values())
+    assert sum(h.visible for h in viewer.interval_layer.handles) == H
+
+
+def test_status_panel_summarises_theta_and_separates_results(viewer):
+    text = ViewerApp.theta_text(np.arange(33.0))
+    assert "33 entries" in text and f"{np.linalg.norm(np.arange(33.0)):.4g}" in text and "32" in text and "17" not in text
+    assert "17" in ViewerApp.theta_text(np.arange(33.0), whole=True)
+    click(viewer.gui_step)
+    assert viewer.wait_idle(10)
+    viewer.gui_theta_all.value = True
+    assert viewer.wait_idle(10)
+    assert "**θ** (2)" in viewer.gui_theta.content
+    assert "No X_I search" in viewer.gui_xi.content and "No simulations" in viewer.gui_sim.content
+
+
+def test_cli_viz_port_0_and_help_defaults():
+    p = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--port", "0"], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert re.search(r"http://127\.0\.0\.1:\d+", p.stdout.readline())
+    finally:
+        out, err = _interrupt(p)
+    assert "was busy" not in out
+    h = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--help"], cwd=ROOT, capture_output=True, text=True)
+    assert "default: 8080" in h.stdout and "default: acc" in h.stdout

@@ -328,10 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser("viz", help="the browser viewer: watch learning live, tweak it, inspect X_I")
-    sp.add_argument("--scene", default="acc")
+    sp.add_argument("--scene", default="acc", help="scene name or path to a scene .py file (default: %(default)s)")
     sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
-    sp.add_argument("--port", type=int, default=8080)
-    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None)
+    sp.add_argument("--port", type=int, default=8080, help="port (default: %(default)s; the next free one when busy, 0: any)")
+    sp.add_argument("--metric", choices=["geometric", "wasserstein"], default=None, help="default: the scene's")
     sp.set_defaults(func=cmd_viz)
 
     sp = sub.add_parser("experiment", help="every method for every seed: the paper's table and figures")

@@ -41,7 +41,7 @@ PENDING = "pending"  # an X_I cell of the round being searched, not verified yet
 
 # Commands that stop an X_I search or a lazy verification in progress (they change what
 # is shown or ask the worker to stop); option changes and redraws do not.
-INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "simulate", "export", "cancel"}
+INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "cancel"}
 
 # Settings a user edits in a number box, with the sentence shown when one is refused.
 OPTION_LABELS = {
