@@ -94,3 +94,78 @@ def test_start_to_proof_in_a_real_browser(served):
             print(f"start to proof in the browser: {elapsed:.1f} s; flowpipe pixels {before} -> {after}")
         finally:
             browser.close()
+
+
+def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_path, capsys):
+    """Load result -> scrub to an early iteration -> the page's verdict is `vitl verify` of that θ;
+    a second tab does not replay the upload's notification; a drag zooms the plot, never rotates it."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    import json
+
+    from playwright.sync_api import sync_playwright
+
+    from vitl_viz.cli import main as cli
+
+    app, port = served
+    result = tmp_path / "r.json"
+    assert cli(["learn", "acc", "--quiet", "--out", str(result)]) == 0
+    doc = json.loads(result.read_text())
+    last = doc["history"][-1]["iteration"]
+    capsys.readouterr()
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{port}")
+            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            with page.expect_file_chooser() as fc:
+                page.get_by_role("button", name="Load result").click()
+            fc.value.set_files(str(result))
+            page.get_by_text("Loaded from r.json").first.wait_for(timeout=30000)
+            page.get_by_text("reach-avoid — proved").first.wait_for(timeout=30000)
+            thumb = page.locator(f'[role=slider][aria-valuemax="{last}"]')
+            thumb.focus()
+            thumb.press("Home")
+            for _ in range(10):
+                thumb.press("ArrowRight")
+            page.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
+            page.get_by_text("Verdict: ").first.wait_for(timeout=30000)
+            page.wait_for_function("() => !document.body.innerText.includes('verifying this θ')", timeout=30000)
+            shown = page.get_by_text("Verdict: ").first.inner_text()
+            theta = doc["history"][10]["theta"]
+            assert cli(["verify", "acc", "--theta", ",".join(repr(t) for t in theta)]) != 0
+            fresh = capsys.readouterr().out
+            verdict = shown.split("Verdict: ", 1)[1].split(" — ", 1)[0].strip()
+            assert verdict in ("unsafe", "unknown") and fresh.lstrip().startswith(verdict), (shown, fresh)
+            assert app.worker.state.current.theta.tolist() == theta
+            page.screenshot(path=str(ARTIFACTS / "viewer_scrubbed.png"))
+            # a new tab: no 'Uploading undefined' notification
+            other = browser.new_page(viewport={"width": 1400, "height": 900})
+            other.goto(f"http://127.0.0.1:{port}")
+            other.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
+            other.wait_for_timeout(1000)
+            assert "Uploading" not in other.inner_text("body")
+            # a drag over the plot selects a box to zoom to; the camera does not rotate
+            before = {cid: c.camera.wxyz.copy() for cid, c in app.server.get_clients().items()}
+            lo0 = app.frame.lo.copy()
+            page.mouse.move(350, 300)
+            page.mouse.down()
+            page.mouse.move(450, 380, steps=8)
+            page.mouse.up()
+            t0 = time.time()
+            while np.allclose(app.frame.lo, lo0) and time.time() - t0 < 10:
+                time.sleep(0.05)
+            assert not np.allclose(app.frame.lo, lo0), "the drag did not zoom"
+            for cid, c in app.server.get_clients().items():
+                assert np.allclose(c.camera.wxyz, before[cid], atol=1e-6), (before[cid], c.camera.wxyz)  # not rotated
+            # viser's arrow keys rotate its camera (the slider's key presses above did): the plot stays flat
+            page.mouse.click(700, 820)
+            page.keyboard.down("ArrowUp")
+            page.wait_for_timeout(400)
+            page.keyboard.up("ArrowUp")
+            page.wait_for_timeout(1000)
+            for c in app.server.get_clients().values():
+                assert np.allclose(np.abs(c.camera.wxyz), [0, 1, 0, 0], atol=1e-3), c.camera.wxyz  # looking straight down
+        finally:
+            browser.close()

@@ -422,12 +422,16 @@ def test_diverging_flowpipes_are_clipped_to_the_plot(viewer):
 
 
 def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
-    """acc-hybrid in the viewer: both phases run through the same Start button."""
+    """acc-hybrid in the viewer, Wasserstein metric: both phases run through the same Start button,
+    and the curves show what each phase records (phase 1 d_u/d_g, phase 2 W_u/W_g), labelled."""
     from engine.controllers import SwitchedController
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = ViewerApp(server, "acc-hybrid", animate_s=0.0)
+    app = ViewerApp(server, "acc-hybrid", metric="wasserstein", animate_s=0.0)
     try:
+        phases = []
+        on_status = app.on_status
+        app.on_status = lambda st: (phases.append(st.phase), on_status(st))
         run_to_end(app, timeout=120)
         st = app.worker.state
         last = st.history[-1]
@@ -435,6 +439,14 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
         assert isinstance(app.worker._controller(), SwitchedController)
         assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
         assert sum(h.visible for h in app.interval_layer.handles) == 120
+        assert {"first", "second"} <= set(phases) and "phase: done" in app.gui_status.content
+        groups = {keys: h for keys, h in app.curves.items() if h.visible}
+        recorded = {tuple(r.values) for r in st.history}
+        assert set(groups) == recorded and ("W_u", "W_g") in groups
+        for keys, h in groups.items():
+            assert len(h.data) == 1 + len(keys) and len(h.data[0]) == sum(tuple(r.values) == keys for r in st.history)
+            assert all(np.isfinite(y).all() for y in h.data[1:])
+        assert [s["label"] for s in groups[("W_u", "W_g")].series[1:]] == ["W_u (↑ better)", "W_g (↓ better)"]
     finally:
         app.close()
         server.stop()

@@ -303,12 +303,20 @@ class ViewerApp:
         with self.gui_result_folder:
             h = self.server.gui.add_upload_button("Load result", hint="a vitl result or a controller file")
 
+        def renew() -> None:
+            if self._closed.is_set():
+                return
+            h.remove()
+            self.gui_load = self._add_upload()
+
         @h.on_upload
         def _(ev) -> None:
             f = h.value
             self.worker.post("load", name=f.name, content=f.content)
-            h.remove()
-            self.gui_load = self._add_upload()
+            # later, so that the uploading tab's own notification completes first
+            t = threading.Timer(1.5, renew)
+            t.daemon = True
+            t.start()
 
         return h
 
@@ -430,10 +438,28 @@ class ViewerApp:
         def _(client: viser.ClientHandle) -> None:
             self._home_camera(client)
 
+            @client.camera.on_update
+            def _(cam) -> None:
+                self._keep_flat(cam)
+
     @staticmethod
     def _home_camera(client) -> None:
         client.camera.position, client.camera.look_at = CAMERA
         client.camera.up_direction = (0.0, 1.0, 0.0)
+
+    @staticmethod
+    def _keep_flat(cam) -> None:
+        """The plot is 2-D: a camera turned off the straight-down view (viser's arrow keys
+        rotate it) is put back above the point it looks at, at the same distance."""
+        w, x, y, z = (float(c) for c in cam.wxyz)
+        forward_z = 1 - 2 * (x * x + y * y)  # z component of the camera's +z axis in the world
+        if forward_z < -0.99999:
+            return
+        look = np.asarray(cam.look_at, dtype=float)
+        dist = max(float(np.linalg.norm(np.asarray(cam.position) - look)), 1e-3)
+        cam.position = (look[0], look[1], dist)
+        cam.look_at = (look[0], look[1], 0.0)
+        cam.up_direction = (0.0, 1.0, 0.0)
 
     # ======================================================== navigation
     def _data_at(self, client, u: float, v: float) -> np.ndarray | None:
