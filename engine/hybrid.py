@@ -11,9 +11,10 @@ with the scene's own learning settings.  The two make a
 over the whole horizon from the original ``X_0``: only that verdict counts.
 
 :class:`HybridLearner` is the stepper (the interface of :class:`engine.learn.Learner`);
-:func:`learn_hybrid` runs it to the end.  A scene asks for hybrid learning by being a
-:class:`HybridScene` (a :class:`engine.scene.Scene` with a ``hybrid`` setting), which
-:func:`engine.pipeline.run_learning` recognises through :func:`hybrid_options_of`.
+:func:`learn_hybrid` runs it to the end.  A :class:`HybridScene` (a
+:class:`engine.scene.Scene` with a ``hybrid`` setting) is learned this way: its
+:meth:`HybridScene.make_learner` returns a :class:`HybridLearner`, which
+:func:`engine.pipeline.run_learning` and the viewer drive like any learner.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from numpy.typing import NDArray
 from .controllers import ACTIVATIONS, MLPTemplate, SwitchedController, SwitchedTemplate
 from .learn import Iteration, Learner, LearnOptions
 from .problem import ReachAvoidProblem
-from .reach import REACH_AVOID, AffineReachOptions, Flowpipe, TaylorReachOptions, verify
+from .reach import AffineReachOptions, Flowpipe, ReachResult, TaylorReachOptions, verify
 from .scene import Scene
 from .sets import Box
 
@@ -40,8 +41,6 @@ __all__ = [
     "HybridLearner",
     "HybridScene",
     "learn_hybrid",
-    "hybrid_options_of",
-    "make_learner",
 ]
 
 PHASES = ("first", "second", "end-to-end", "done")
@@ -131,13 +130,15 @@ class HybridOptions:
 class HybridScene(Scene):
     """A :class:`Scene` learned in two phases (``hybrid``); its ``template`` is the switched one."""
 
-    hybrid: HybridOptions | None = None
+    hybrid: HybridOptions = HybridOptions()
 
-
-def hybrid_options_of(scene) -> HybridOptions | None:
-    """The scene's hybrid settings, or None for an ordinary scene."""
-    h = getattr(scene, "hybrid", None)
-    return h if isinstance(h, HybridOptions) else None
+    def make_learner(self, options: LearnOptions, verify_options=None, problem: ReachAvoidProblem | None = None):
+        """A :class:`HybridLearner`: ``options`` are phase 2's (their seed seeds both phases);
+        Taylor-model ``verify_options`` replace phase 1's and the end-to-end check's."""
+        hybrid = self.hybrid
+        if isinstance(verify_options, TaylorReachOptions):
+            hybrid = replace(hybrid, verify=verify_options)
+        return HybridLearner(problem or self.problem, self.template, options, hybrid.for_run(options))
 
 
 def _second_template(template, hybrid: HybridOptions):
@@ -154,8 +155,8 @@ class HybridResult:
     """Outcome of :func:`learn_hybrid`.
 
     ``first`` / ``second`` are the two phases' records (their own problems and
-    ``theta``), ``final`` the end-to-end record (switched ``theta``), ``flowpipe`` its
-    flowpipe over the whole horizon from ``X_0``; ``x0_switch`` is phase 2's ``X_0'``
+    ``theta``), ``final`` the end-to-end record (switched ``theta``), ``reach`` its
+    verification over the whole horizon from ``X_0``; ``x0_switch`` is phase 2's ``X_0'``
     (None when phase 1 did not prove safety).  ``history`` holds every record in step
     order with the switched ``theta``.
     """
@@ -165,7 +166,7 @@ class HybridResult:
     second: list[Iteration]
     history: list[Iteration]
     controller: SwitchedController
-    flowpipe: Flowpipe
+    reach: ReachResult
     x0_switch: Box | None
     time_s: float
 
@@ -175,7 +176,7 @@ class HybridResult:
 
     @property
     def proved(self) -> bool:
-        return self.flowpipe.verdict == REACH_AVOID
+        return self.reach.proved
 
     @property
     def first_safe(self) -> bool:
@@ -189,10 +190,10 @@ class HybridResult:
             "first_iterations": len(self.first),
             "first_safe": self.first_safe,
             "second_iterations": len(self.second),
-            "second_verdict": self.second[-1].verdict if self.second else None,
+            "second_verdict": self.second[-1].verdict.kind if self.second else None,
             "x0_switch": None if self.x0_switch is None else [self.x0_switch.lo.tolist(), self.x0_switch.hi.tolist()],
-            "verdict": self.flowpipe.verdict,
-            "reason": self.flowpipe.reason,
+            "verdict": self.reach.verdict.kind,
+            "reason": self.reach.verdict.reason,
             "time_s": self.time_s,
         }
 
@@ -235,7 +236,7 @@ class HybridLearner:
         self.second_records: list[Iteration] = []
         self.history: list[Iteration] = []
         self.x0_switch: Box | None = None
-        self.final_flowpipe: Flowpipe | None = None
+        self.final_reach: ReachResult | None = None
 
     # Learner's interface -------------------------------------------------
     @property
@@ -285,13 +286,12 @@ class HybridLearner:
         if self.phase == "first":
             rec = self._first.step()
             self.first_records.append(rec)
-            fp = rec.flowpipe
-            safe = fp.safe_over(self.hybrid.switch)
+            safe = rec.reach.safe_over(self.hybrid.switch)
             if safe or self._first.done:
                 self._first.done = True
                 self._theta1 = rec.theta.copy()
                 if safe:
-                    self._start_second(fp)
+                    self._start_second(rec.flowpipe)
                 else:
                     self.phase = "end-to-end"
             return self._record(rec, np.concatenate([rec.theta, self._theta2]))
@@ -318,12 +318,16 @@ class HybridLearner:
     def _end_to_end(self) -> Iteration:
         t0 = time.perf_counter()
         theta = self.theta
-        fp = verify(self.problem, self.template.build(theta), self.hybrid.verify)
-        values = self._options.make_metric(self.problem).evaluate(fp)
-        self.final_flowpipe = fp
+        res = verify(self.problem, self.template.build(theta), self.hybrid.verify)
+        values = self._options.make_metric(self.problem).evaluate(res)
+        self.final_reach = res
         self.phase = "done"
         self.done = True
-        return self._record(Iteration(0, theta, values, fp, time.perf_counter() - t0), theta)
+        return self._record(Iteration(0, theta, values, res, time.perf_counter() - t0), theta)
+
+    def report(self) -> dict:
+        """What the result document adds for a hybrid run (``"hybrid"``: both phases and the switch)."""
+        return {"hybrid": self.result().to_json()} if self.done else {}
 
     def result(self, time_s: float = float("nan")) -> HybridResult:
         """The :class:`HybridResult` once :attr:`done`."""
@@ -335,7 +339,7 @@ class HybridLearner:
             second=list(self.second_records),
             history=list(self.history),
             controller=self.template.build(self.history[-1].theta),
-            flowpipe=self.final_flowpipe,
+            reach=self.final_reach,
             x0_switch=self.x0_switch,
             time_s=time_s,
         )
@@ -351,7 +355,7 @@ def learn_hybrid(
     ``options`` default to the scene's hybrid settings (or :class:`HybridOptions`);
     phase 2 takes ``options.second`` or else the scene's default learning settings.
     """
-    options = options or hybrid_options_of(scene) or HybridOptions()
+    options = options or HybridOptions()
     t0 = time.perf_counter()
     learner = HybridLearner(scene.problem, scene.template, options.second or scene.learn_options(), options)
     while not learner.done:
@@ -359,14 +363,4 @@ def learn_hybrid(
         if on_iteration is not None:
             on_iteration(rec)
     return learner.result(time.perf_counter() - t0)
-
-
-def make_learner(scene: Scene, problem: ReachAvoidProblem, options: LearnOptions, verify_options=None):
-    """The stepper a viewer should drive: a :class:`HybridLearner` for a hybrid scene, else a Learner."""
-    hybrid = hybrid_options_of(scene)
-    if hybrid is None:
-        return Learner(problem, scene.template, options, verify_options=verify_options)
-    if isinstance(verify_options, TaylorReachOptions):
-        hybrid = replace(hybrid, verify=verify_options)
-    return HybridLearner(problem, scene.template, options, hybrid.for_run(options))
 

@@ -18,7 +18,7 @@ import viser
 from conftest import free_port
 
 from engine.metrics import METRICS
-from engine.reach import REACH_AVOID
+from engine.reach import REACH_AVOID, PolynomialPointMap
 from vitl_viz.app import ViewerApp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,7 +76,7 @@ def test_static_scene(viewer):
 def test_learning_to_a_proof_through_the_gui(viewer):
     run_to_end(viewer)
     st = viewer.worker.state
-    assert st.status == "proved" and st.history[-1].verdict == REACH_AVOID
+    assert st.status == "proved" and st.history[-1].verdict.kind == REACH_AVOID
     assert "reach-avoid" in viewer.gui_status.content and "**Iteration**" in viewer.gui_status.content
     flow = sorted(n for n in node_names(viewer) if n.startswith("/flowpipe/step_"))
     assert len(flow) == st.horizon == 120
@@ -88,11 +88,11 @@ def test_learning_to_a_proof_through_the_gui(viewer):
     assert viewer.gui_progress.value == 100.0
     assert any(m[0] == "Proved" for m in viewer.messages)
     # the drawn polygons are the engine's time-interval sets, mapped to world units
-    fp = st.history[-1].flowpipe
+    fp = st.history[-1].reach
     k = 37
     verts = viewer.interval_layer.handles[k].vertices[:, :2]
     back = verts / viewer.frame.scale + viewer.frame.lo + np.array([viewer.frame.width, viewer.frame.height]) / 2 / viewer.frame.scale
-    assert fp.time_interval_sets[k].contains_points(back, tol=1e-3).all()
+    assert fp.flowpipe.time_interval_sets[k].contains_points(back, tol=1e-3).all()
 
 
 def test_timeline_scrubs_history(viewer):
@@ -399,7 +399,7 @@ def test_network_scene_enables_the_bernstein_degree():
         assert app.wait_idle(60)
         assert app.worker.learner.verify_options.bernstein_degree == 1
         rec = app.worker.state.history[-1]
-        assert rec.flowpipe.poly is not None  # drawn from a Taylor-model flowpipe
+        assert isinstance(rec.reach.point_map, PolynomialPointMap)  # drawn from a Taylor-model flowpipe
         assert sum(h.visible for h in app.interval_layer.handles) == rec.flowpipe.horizon
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "x1" in texts and "x2" in texts
@@ -435,7 +435,7 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
         run_to_end(app, timeout=120)
         st = app.worker.state
         last = st.history[-1]
-        assert last.verdict == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
+        assert last.verdict.kind == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
         assert isinstance(app.worker._controller(), SwitchedController)
         assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
         assert sum(h.visible for h in app.interval_layer.handles) == 120
@@ -485,14 +485,14 @@ def test_a_loaded_result_shows_the_verdict_and_flowpipe_of_the_iteration_shown(v
     assert viewer.wait_idle(20)
     theta = st.history[10].theta
     fresh = verify(st.problem, st.scene.template.build(theta), st.verify_options)
-    assert fresh.verdict != REACH_AVOID
-    assert f"**Verdict**: {fresh.verdict} — {fresh.reason}" in viewer.gui_status.content
+    assert fresh.verdict.kind != REACH_AVOID
+    assert f"**Verdict**: {fresh.verdict.kind} — {fresh.verdict.reason}" in viewer.gui_status.content
     assert "reach-avoid" not in viewer.gui_status.content
-    drawn = [k for k in range(fresh.horizon) if np.ptp(_drawn_back(viewer, k), axis=0).max() > 0]  # in the window
+    drawn = [k for k in range(fresh.flowpipe.horizon) if np.ptp(_drawn_back(viewer, k), axis=0).max() > 0]  # in the window
     assert drawn
     for k in drawn:
-        assert fresh.time_interval_sets[k].contains_points(_drawn_back(viewer, k), tol=1e-3).all()
-    assert sum(h.visible for h in viewer.interval_layer.handles) == fresh.horizon
+        assert fresh.flowpipe.time_interval_sets[k].contains_points(_drawn_back(viewer, k), tol=1e-3).all()
+    assert sum(h.visible for h in viewer.interval_layer.handles) == fresh.flowpipe.horizon
 
 
 def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_its_own(viewer):
@@ -555,9 +555,15 @@ def test_load_a_bare_controller_file_verifies_it_on_the_current_scene():
         sc = get_scene("reachnn1")
         fp = verify(sc.problem, shipped_controller(), sc.verify_options)
         st = app.worker.state
-        assert st.loaded_from == WEIGHTS.name and st.history[-1].verdict == fp.verdict
-        assert f"**Verdict**: {fp.verdict}" in app.gui_status.content
-        assert not any(m[0] == "Cannot load result" for m in getattr(app, "messages", []))
+        assert st.loaded_from == WEIGHTS.name and st.history[-1].verdict.kind == fp.verdict.kind
+        assert f"**Verdict**: {fp.verdict.kind}" in app.gui_status.content
+        # learning starts from the scene's initial θ, the shipped network, and proves it at once
+        click(app.gui_reset)
+        click(app.gui_step)
+        assert app.wait_idle(60)
+        first = app.worker.state.history[0]
+        assert np.array_equal(first.theta, sc.template.theta_of(shipped_controller()))
+        assert first.verdict.kind == fp.verdict.kind == REACH_AVOID and app.worker.state.status == "proved"
     finally:
         app.close()
         server.stop()

@@ -926,7 +926,7 @@ class ViewerApp:
         if cur.flowpipe is None:
             lines.append("**Verdict**: verifying this θ…")
         else:
-            lines.append(f"**Verdict**: {cur.verdict} — {cur.flowpipe.reason}")
+            lines.append(f"**Verdict**: {cur.verdict.kind} — {cur.verdict.reason}")
             lines.append(f"**Time per iteration**: {1e3 * cur.time_s:.1f} ms")
         return "  \n".join(lines)
 

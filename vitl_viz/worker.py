@@ -8,8 +8,9 @@ iterations, X_I searches and simulations, and hands each result to the
 Everything the viewer shows belongs to one θ, the *shown* one (``State.index``,
 a position in the history).  X_I partitions and simulations are stored per
 history position, so they are drawn only with the θ they were computed for; a
-loaded result's iterations are re-verified when first shown (``flowpipe`` is
-None until then), never drawn with another iteration's flowpipe.
+loaded result's iterations are re-verified when first shown (``reach`` is None
+until then), never drawn with another iteration's flowpipe, and its X_I and rates
+(claims about the file's run) are recomputed on request rather than shown.
 """
 
 from __future__ import annotations
@@ -27,10 +28,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from engine.controllers import ControllerError, controller_from_json, load_controller
+from engine.controllers import ControllerError, load_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.metrics import METRICS
-from engine.pipeline import LearnResult, result_json
+from engine.pipeline import LearnResult
 from engine.reach import verify
 from engine.scene import Scene, SceneError
 from engine.simulate import SimulationResult, simulate
@@ -254,7 +255,7 @@ class Worker(threading.Thread):
 
     def _new_learner(self) -> None:
         s = self.state
-        self._learner = _make_learner(s.scene, s.problem, s.options, s.verify_options)
+        self._learner = s.scene.make_learner(s.options, s.verify_options, s.problem)
         s.phase = getattr(self._learner, "phase", "")
 
     def _controller(self):
@@ -265,17 +266,17 @@ class Worker(threading.Thread):
 
     def _unverified(self) -> bool:
         cur = self.state.current
-        return cur is not None and cur.flowpipe is None
+        return cur is not None and cur.reach is None
 
     def _verified(self, k: int) -> Iteration:
         """History record ``k`` with its flowpipe: a loaded record is verified on first use."""
         s = self.state
         rec = s.history[k]
-        if rec.flowpipe is None:
+        if rec.reach is None:
             t0 = time.perf_counter()
-            fp = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
-            values = rec.values or s.options.make_metric(s.problem).evaluate(fp)
-            rec = dataclasses.replace(rec, flowpipe=fp, values=values, time_s=rec.time_s or time.perf_counter() - t0)
+            res = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
+            values = rec.values or s.options.make_metric(s.problem).evaluate(res)
+            rec = dataclasses.replace(rec, reach=res, values=values, time_s=rec.time_s or time.perf_counter() - t0)
             with self.lock:
                 s.history[k] = rec
         return rec
@@ -313,7 +314,7 @@ class Worker(threading.Thread):
                 self.listener.on_message(s, "Proved", f"reach-avoid proved after {record.index} iterations.", "success")
             else:
                 self.listener.on_message(
-                    s, "Stopped without a proof", f"{record.index} iterations: {record.flowpipe.reason}", "warning"
+                    s, "Stopped without a proof", f"{record.index} iterations: {record.verdict.reason}", "warning"
                 )
         self.listener.on_status(s)
 
@@ -577,9 +578,7 @@ class Worker(threading.Thread):
             with self.lock:
                 s.busy = ""
         history = s.history[: k + 1]
-        res = LearnResult(s.scene, s.options, history, s.searches[k].partition, s.simulations[k], _elapsed(history))
-        doc = result_json(res)
-        doc["horizon"] = s.horizon
+        doc = LearnResult(s.scene, s.options, history, s.searches[k].partition, s.simulations[k], _elapsed(history), s.horizon).to_json()
         self.listener.on_export(s, client, json.dumps(doc, indent=1).encode())
         self.listener.on_status(s)
 
@@ -596,11 +595,11 @@ class Worker(threading.Thread):
             self.listener.on_message(s, "Cannot load result", f"{name}: {exc}", "error")
             self.listener.on_status(s)
             return
-        scene, horizon, metric, hist = loaded
+        scene, horizon, options, hist = loaded
         with self.lock:
             s.scene, s.horizon = scene, horizon
             s.verify_options = scene.verify_options
-            s.options = scene.learn_options(metric)
+            s.options = options
             s.history = hist
             s.searches = {}
             s.simulations = {}
@@ -619,12 +618,12 @@ class Worker(threading.Thread):
             self._learner.done = True
         self.listener.on_reset(s)
         self.listener.on_iteration(s, final)
-        fp = final.flowpipe
-        self.listener.on_message(s, "Loaded", f"{name}: {fp.verdict} ({fp.reason})", "success" if fp.proved else "info")
+        v = final.verdict
+        self.listener.on_message(s, "Loaded", f"{name}: {v.kind} ({v.reason})", "success" if final.proved else "info")
         self.listener.on_status(s)
 
     def _parse_upload(self, name: str, content: bytes):
-        """(scene, horizon, metric, history) of an uploaded result or controller file."""
+        """(scene, horizon, options, history) of an uploaded result or controller file."""
         s = self.state
         text = content.decode("utf-8") if name.lower().endswith(".json") else None
         try:
@@ -638,27 +637,19 @@ class Worker(threading.Thread):
         if doc is not None and not isinstance(doc, dict):
             raise ValueError("not a JSON object")
         if isinstance(doc, dict) and ("history" in doc or "scene" in doc):
-            missing = [k for k in ("scene", "controller", "history") if k not in doc]
-            if missing:
-                raise ValueError(f"missing keys {missing}: not a vitl result file")
-            if not isinstance(doc["history"], list):
-                raise ValueError("'history' must be a list")
+            if "scene" not in doc:
+                raise ValueError("missing keys ['scene']: not a vitl result document")
             scene = get_scene(self.sources.get(str(doc["scene"]), str(doc["scene"])))
-            horizon = int(doc.get("horizon", scene.problem.horizon))
-            metric = doc.get("metric") if doc.get("metric") in METRICS else scene.default_metric
-            final = _theta_in(scene, controller_from_json(doc["controller"]))
-            hist = [
-                Iteration(int(h["iteration"]), np.asarray(h["theta"], dtype=float), dict(h["metrics"]), None, 0.0)
-                for h in doc["history"][:-1]
-            ]
-            values = dict(doc["history"][-1]["metrics"]) if doc["history"] else {}
-            hist.append(Iteration(len(hist) if not doc["history"] else int(doc["history"][-1]["iteration"]), final, values, None, 0.0))
-            return scene, horizon, metric, hist
+            # the shown (last) θ is verified by the caller, with the status saying so; the
+            # document's X_I and rates are claims about the file's run: recomputed on request
+            result = LearnResult.from_json(doc, scene, reverify=False)
+            hist = [dataclasses.replace(r, reach=None) for r in result.history]
+            return scene, result.horizon, result.options, hist
         ctrl = self._controller_file(name, content)
         theta = _theta_in(s.scene, ctrl)
-        fp = verify(s.problem, s.scene.template.build(theta), s.verify_options)
-        values = s.options.make_metric(s.problem).evaluate(fp)
-        return s.scene, s.horizon, s.options.metric, [Iteration(0, theta, values, fp, 0.0)]
+        res = verify(s.problem, s.scene.template.build(theta), s.verify_options)
+        values = s.options.make_metric(s.problem).evaluate(res)
+        return s.scene, s.horizon, s.options, [Iteration(0, theta, values, res, 0.0)]
 
     @staticmethod
     def _controller_file(name: str, content: bytes):
@@ -682,12 +673,6 @@ def _theta_in(scene: Scene, ctrl) -> np.ndarray:
     if json.dumps(rebuilt.to_json()) != json.dumps(ctrl.to_json()):
         raise ControllerError(f"the controller does not fit scene {scene.name}'s template")
     return theta
-
-
-def _make_learner(scene: Scene, problem, options: LearnOptions, verify_options):
-    from engine.hybrid import make_learner
-
-    return make_learner(scene, problem, options, verify_options)
 
 
 def _elapsed(history: list[Iteration]) -> float:
