@@ -8,8 +8,17 @@
    browser is already open, as a user's would be).
 2. GUI round trip while the solver is busy: type a new λ into the page and wait
    for the acknowledgement to appear in the page, with learning running; target
-   <= 100 ms.
-3. drawing cost per iteration against that iteration's verification time, ACC.
+   <= 100 ms.  Also: the time until the value is applied (the number box waits
+   ``DEBOUNCE_S`` after the last keystroke, so that typing 0.5 never applies 0).
+3. an ACC learning run to a proof in the viewer (Start clicked in the page,
+   Animation 0, the page open and rendering) divided by the same learning run
+   without a viewer (the scene's learner stepped to its proof, which is what
+   ``vitl learn acc`` runs before its X_I search and simulations); runs alternate,
+   medians; target <= 1.5.  ``vitl learn acc``'s whole wall time is printed too.
+4. Pause to a stopped X_I search: a depth-12 search on ACC under a late-braking
+   controller (thousands of cells) started from the page, Pause clicked in the
+   page once it runs; the time until the worker is idle, and until the page says
+   it was cancelled; target <= 0.5 s.
 
 The browser renders with SwiftShader on the same 2 cores as the solver, so these
 figures are pessimistic for a machine with a GPU.
@@ -92,8 +101,8 @@ def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], int]:
         times = []
         for k in range(repeats):
             value = f"{1.0 + 0.1 * (k + 1):.1f}"  # the input rounds to its step, 0.1
-            box.fill(value)
             t0 = time.perf_counter()
+            box.fill(value)  # the page sends the value as it is typed
             box.press("Enter")
             page.get_by_text(f"Weight λ = {float(value)}").first.wait_for(timeout=10000)
             times.append(time.perf_counter() - t0)
@@ -106,31 +115,128 @@ def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], int]:
         server.stop()
 
 
-def draw_cost(repeats: int) -> tuple[float, float]:
+def learning_ratio(browser, repeats: int) -> tuple[list[float], list[float], list[float]]:
     import viser
 
-    from engine.controllers import LinearController
-    from engine.learn import Iteration
-    from engine.reach import verify
+    from scenes import get_scene
+    from vitl_viz.app import ViewerApp
+
+    viewer_t, bare_t, cli_t = [], [], []
+    for _ in range(repeats):
+        server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+        app = ViewerApp(server, "acc", animate_s=0.0)
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        try:
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            page.wait_for_timeout(1000)
+            t0 = time.perf_counter()
+            page.get_by_role("button", name="Start").click()
+            while app.worker.state.status != "proved":
+                if time.perf_counter() - t0 > 300:
+                    raise RuntimeError("the viewer did not prove ACC within 300 s")
+                time.sleep(0.005)
+            viewer_t.append(time.perf_counter() - t0)
+            n_viewer = len(app.worker.state.history)
+        finally:
+            page.close()
+            app.close()
+            server.stop()
+        scene = get_scene("acc")
+        t0 = time.perf_counter()
+        learner = scene.make_learner(scene.learn_options())
+        n = 0
+        while not learner.done:
+            learner.step()
+            n += 1
+        bare_t.append(time.perf_counter() - t0)
+        assert n == n_viewer, (n, n_viewer)  # the same run
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "vitl_viz", "learn", "acc", "--quiet"], cwd=ROOT, check=True, capture_output=True)
+        cli_t.append(time.perf_counter() - t0)
+    return viewer_t, bare_t, cli_t
+
+
+def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float], list[float]]:
+    import json
+
+    import viser
+
     from vitl_viz.app import ViewerApp
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     app = ViewerApp(server, "acc", animate_s=0.0)
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    idle, shown, received = [], [], []
+    post, arrived = app.worker.post, {}
+
+    def timed_post(cmd, **kw):  # when the server got the click
+        arrived.setdefault(cmd, time.perf_counter())
+        post(cmd, **kw)
+
+    app.worker.post = timed_post
     try:
-        sc = app.worker.state.scene
-        ctrls = [LinearController([[0.8 + 0.005 * i, -3.0]]) for i in range(repeats)]
-        t_verify = []
-        recs = []
-        for c in ctrls:
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        page.get_by_role("button", name="Start").wait_for(timeout=30000)
+        late = {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}
+        app.worker.post("load", name="late-braking.json", content=json.dumps(late).encode())
+        assert app.wait_idle(30)
+        app.gui_depth.value = 12
+        for _ in range(repeats):
+            page.get_by_role("button", name="Search X_I").click()
+            t_start = time.perf_counter()
+            while app.worker.state.search is None or app.worker.state.search.partition.depth < 4:
+                if time.perf_counter() - t_start > 30:
+                    raise RuntimeError("the search did not start")
+                time.sleep(0.01)
+            page.get_by_text("searching…").first.wait_for(timeout=10000)
+            arrived.clear()
             t0 = time.perf_counter()
-            fp = verify(sc.problem, c)
-            t_verify.append(time.perf_counter() - t0)
-            recs.append(Iteration(0, np.zeros(2), {}, fp, 0.0))
-        app.draw_times.clear()
-        for r in recs:
-            app._draw_flowpipe(r)
-        return statistics.median(app.draw_times), statistics.median(t_verify)
+            page.get_by_role("button", name="Pause").click()
+            while not app.worker.idle() or "pause" not in arrived:
+                time.sleep(0.002)
+            t1 = time.perf_counter()
+            idle.append(t1 - t0)
+            received.append(t1 - arrived["pause"])
+            page.get_by_text("cancelled after round").first.wait_for(timeout=10000)
+            shown.append(time.perf_counter() - t0)
+            assert app.worker.state.search.state == "cancelled"
     finally:
+        page.close()
+        app.close()
+        server.stop()
+    return idle, shown, received
+
+
+def round_trip_applied(browser, repeats: int) -> list[float]:
+    """Typing a λ to the worker using it (the debounce included), learning running."""
+    import viser
+
+    from vitl_viz.app import ViewerApp
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "acc", animate_s=0.0)
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    try:
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        page.get_by_role("button", name="Start").wait_for(timeout=30000)
+        app.worker.post("options", alpha=0.0, beta=0.0, max_iter=100000)
+        app.worker.post("start")
+        time.sleep(1.0)
+        box = page.get_by_label("Weight λ")
+        times = []
+        for k in range(repeats):
+            value = 3.0 + 0.1 * (k + 1)
+            box.fill(f"{value:.1f}")
+            t0 = time.perf_counter()
+            while abs(app.worker.learner.options.lam - value) > 1e-9:
+                if time.perf_counter() - t0 > 10:
+                    raise RuntimeError("λ was not applied")
+                time.sleep(0.002)
+            times.append(time.perf_counter() - t0)
+        return times
+    finally:
+        page.close()
         app.close()
         server.stop()
 
@@ -149,12 +255,21 @@ def main() -> None:
         try:
             first = launch_to_first_draw(browser, args.repeats)
             rt, busy = round_trip_while_busy(browser, 4 * args.repeats)
+            applied = round_trip_applied(browser, args.repeats)
+            v, bare, cli = learning_ratio(browser, 3)
+            idle, shown, received = pause_stops_search(browser, args.repeats)
         finally:
             browser.close()
-    draw, ver = draw_cost(30)
-    print(f"launch to first full draw      median {statistics.median(first):6.2f} s     target <= 3 s   ({statistics.median(first) / 3:.2f} of target)  runs {[round(t, 2) for t in first]}")
-    print(f"GUI round trip, solver busy    median {1e3 * statistics.median(rt):6.1f} ms    target <= 100 ms ({statistics.median(rt) / 0.1:.2f} of target)  max {1e3 * max(rt):.0f} ms, {busy} iterations ran meanwhile")
-    print(f"draw one ACC iteration         median {1e3 * draw:6.2f} ms    one ACC verification {1e3 * ver:.2f} ms (ratio {draw / ver:.1f}; an iteration is 3 verifications + metrics)")
+    from vitl_viz.app import DEBOUNCE_S
+
+    med = statistics.median
+    ratio = med(v) / med(bare)
+    print(f"launch to first full draw      median {med(first):6.2f} s     target <= 3 s   ({med(first) / 3:.2f} of target)  runs {[round(t, 2) for t in first]}")
+    print(f"GUI round trip, solver busy    median {1e3 * med(rt):6.1f} ms    target <= 100 ms ({med(rt) / 0.1:.2f} of target)  max {1e3 * max(rt):.0f} ms, {busy} iterations ran meanwhile")
+    print(f"  typed λ applied (debounced)  median {1e3 * med(applied):6.1f} ms    (debounce {1e3 * DEBOUNCE_S:.0f} ms after the last keystroke)")
+    print(f"ACC to a proof, viewer/engine  ratio  {ratio:6.2f}       target <= 1.5   viewer {med(v):.2f} s, learner alone {med(bare):.2f} s (runs {[round(t, 2) for t in v]} / {[round(t, 2) for t in bare]}); `vitl learn acc` {med(cli):.2f} s whole")
+    print(f"Pause to a stopped X_I search  median {med(idle):6.3f} s     target <= 0.5 s ({med(idle) / 0.5:.2f} of target)  max {max(idle):.3f} s "
+          f"from the click; {med(received):.3f} s from the server receiving it; the page says so after {med(shown):.3f} s")
 
 
 if __name__ == "__main__":

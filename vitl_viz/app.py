@@ -8,8 +8,9 @@ comes from the engine's exports (:mod:`engine.geometry`, flowpipe records).
 
 Drawing runs on its own thread (the *painter*): the worker only notes that
 something changed, and the painter draws the newest state at most
-``1 / MAX_FPS`` times a second, so learning with *Animation* 0 runs at the
-engine's speed however slowly a browser renders.  With an animation, the
+``MAX_FPS`` times a second and for at most ``PAINT_SHARE`` of the time (it
+sleeps in proportion to how long it drew), so learning with *Animation* 0 runs at
+nearly the engine's speed however slowly the page is drawn.  With an animation, the
 worker draws each iteration itself and reveals its periods over that time (the
 animation paces learning, as its label says).
 
@@ -53,6 +54,7 @@ UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5
 AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 MAX_FPS = 20.0
+PAINT_SHARE = 0.2  # the painter sleeps 4x as long as it drew: drawing takes at most a fifth of the time
 DEBOUNCE_S = 0.4  # a number box applies this long after the last keystroke
 CAMERA = ((0.3, -0.05, 3.3), (0.3, -0.05, 0.0))  # position, look-at: the whole plot, panel on the right
 INTERVAL, POINT = "time-interval sets", "time-point sets"
@@ -727,6 +729,7 @@ class ViewerApp:
             self._wake.clear()
             target = self._requested
             self._painting = True
+            t0 = time.perf_counter()
             try:
                 self._sync()
             except Exception:  # drawing must never take the server down
@@ -736,7 +739,8 @@ class ViewerApp:
             finally:
                 self._painting = False
                 self._served = target
-            time.sleep(1.0 / MAX_FPS)
+            # at most MAX_FPS frames, and at most PAINT_SHARE of the time: the solver shares the GIL
+            time.sleep(max(1.0 / MAX_FPS, (time.perf_counter() - t0) * (1 - PAINT_SHARE) / PAINT_SHARE))
 
     def drawn(self) -> bool:
         """Everything requested so far is on screen."""
@@ -1002,6 +1006,8 @@ class ViewerApp:
         for t in list(self._debounce.values()):
             t.cancel()
         self.worker.stop()
+        if self._painter.is_alive():
+            self._painter.join(5.0)
 
 
 def _interrupt(signum, frame):

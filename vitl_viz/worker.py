@@ -166,8 +166,10 @@ class Worker(threading.Thread):
         self.listener = listener
         opts = scene.learn_options(metric)
         self.state = State(scene=scene, options=opts, horizon=scene.problem.horizon)
-        self._queue: queue.Queue[tuple[str, dict]] = queue.Queue()
+        self._queue: queue.Queue[tuple[str, dict, int]] = queue.Queue()
         self._interrupt = threading.Event()
+        self._interrupts = 0  # interrupting commands posted so far
+        self._post_lock = threading.Lock()
         self._learner: Learner | None = None
         self._quit = threading.Event()
         self.busy_since: float | None = None
@@ -179,9 +181,11 @@ class Worker(threading.Thread):
 
         Commands in :data:`INTERRUPTING` also stop an X_I search in progress (within one
         cell's verification)."""
-        if command in INTERRUPTING:
-            self._interrupt.set()
-        self._queue.put((command, kwargs))
+        with self._post_lock:
+            if command in INTERRUPTING:
+                self._interrupts += 1
+                self._interrupt.set()
+            self._queue.put((command, kwargs, self._interrupts))
 
     def has_pending(self) -> bool:
         """Whether commands wait in the queue (an animation stops early for them)."""
@@ -195,7 +199,7 @@ class Worker(threading.Thread):
     def stop(self, timeout: float = 5.0) -> None:
         self._quit.set()
         self._interrupt.set()
-        self._queue.put(("quit", {}))
+        self._queue.put(("quit", {}, -1))
         if self.is_alive():
             self.join(timeout)
 
@@ -215,12 +219,13 @@ class Worker(threading.Thread):
         while not self._quit.is_set():
             running = self.state.status == RUNNING
             try:
-                cmd, kw = self._queue.get(block=not running and not self._unverified(), timeout=None)
+                cmd, kw, seq = self._queue.get(block=not running and not self._unverified(), timeout=None)
             except queue.Empty:
-                cmd, kw = None, {}
+                cmd, kw, seq = None, {}, -1
             self.busy_since = time.perf_counter()
-            if cmd in INTERRUPTING and self._queue.empty():
-                self._interrupt.clear()  # this command is the newest: let it run to the end
+            with self._post_lock:
+                if cmd in INTERRUPTING and seq == self._interrupts:
+                    self._interrupt.clear()  # no interrupting command came after this one: it runs to the end
             try:
                 if cmd == "quit":
                     return
@@ -494,26 +499,28 @@ class Worker(threading.Thread):
             s.searches[k] = search
         last: Partition | None = None
 
+        round_cells: list[Cell] = []
+
         def on_cell(items, done, item, result):
             # the cells proved in earlier rounds, this round's verified cells, the rest pending
-            results[item[0]] = result
             depth = (last.depth + 1) if last else 0
-            cells = [c for c in (last.cells if last else []) if c.verdict == "reach-avoid"]
-            for key, job in items:
-                r = results.get(key)
-                cells.append(Cell(job[2], PENDING, depth) if r is None else Cell(job[2], r[0], depth, r[1]))
-            part = Partition(cells, problem.x0.volume, depth, (last.verifications if last else 0) + done)
+            if done == 1:
+                round_cells[:] = [c for c in (last.cells if last else []) if c.verdict == "reach-avoid"]
+                first = len(round_cells)
+                round_cells.extend(Cell(job[2], PENDING, depth) for _, job in items)
+                offsets[0] = first
+            round_cells[offsets[0] + done - 1] = Cell(item[1][2], result[0], depth, result[1])
+            part = Partition(list(round_cells), problem.x0.volume, depth, (last.verifications if last else 0) + done)
             with self.lock:
                 search.partition, search.cells_done, search.cells_round = part, done, len(items)
             self.listener.on_partition(s, part, final=False)
 
-        results: dict[int, tuple[str, str]] = {}
+        offsets = [0]
         runner = _CellRunner(self, on_cell)
         try:
             for part in iter_initial_set(problem, ctrl, opts, s.verify_options, executor=runner):
                 self._check_interrupt()
                 last = part
-                results.clear()
                 with self.lock:
                     search.partition, search.cells_done = part, len(part.cells)
                 self.listener.on_partition(s, part, final=False)
