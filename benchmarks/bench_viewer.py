@@ -161,6 +161,7 @@ def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float],
     import json
 
     import viser
+    from playwright.sync_api import expect
 
     from vitl_viz.app import ViewerApp
 
@@ -168,13 +169,7 @@ def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float],
     app = ViewerApp(server, "acc", animate_s=0.0)
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     idle, shown, received = [], [], []
-    post, arrived = app.worker.post, {}
-
-    def timed_post(cmd, **kw):  # when the server got the click
-        arrived.setdefault(cmd, time.perf_counter())
-        post(cmd, **kw)
-
-    app.worker.post = timed_post
+    arrived = app.worker.posted_at  # when the server got each command
     try:
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         page.get_by_role("button", name="Start").wait_for(timeout=30000)
@@ -190,10 +185,17 @@ def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float],
                     raise RuntimeError("the search did not start")
                 time.sleep(0.01)
             page.get_by_text("searching…").first.wait_for(timeout=10000)
+            pause = page.get_by_role("button", name="Pause")
+            expect(pause).to_be_enabled(timeout=10000)
+            pause.scroll_into_view_if_needed()
+            box = pause.bounding_box()
             arrived.clear()
             t0 = time.perf_counter()
-            page.get_by_role("button", name="Pause").click()
+            # the mouse, not locator.click(): no waiting for the page to settle first (a user does not)
+            page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
             while not app.worker.idle() or "pause" not in arrived:
+                if time.perf_counter() - t0 > 30:
+                    raise RuntimeError("Pause did not stop the search within 30 s")
                 time.sleep(0.002)
             t1 = time.perf_counter()
             idle.append(t1 - t0)
@@ -244,32 +246,42 @@ def round_trip_applied(browser, repeats: int) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--only", default="first,roundtrip,ratio,pause", help="comma-separated: first, roundtrip, ratio, pause")
     args = ap.parse_args()
+    only = set(args.only.split(","))
     from playwright.sync_api import sync_playwright
+
+    from vitl_viz.app import DEBOUNCE_S
 
     chromium = shutil.which("chromium")
     if chromium is None:
         sys.exit("needs Debian's chromium (apt-get install chromium)")
+    med = statistics.median
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=ARGS)
         try:
-            first = launch_to_first_draw(browser, args.repeats)
-            rt, busy = round_trip_while_busy(browser, 4 * args.repeats)
-            applied = round_trip_applied(browser, args.repeats)
-            v, bare, cli = learning_ratio(browser, 3)
-            idle, shown, received = pause_stops_search(browser, args.repeats)
+            if "first" in only:
+                first = launch_to_first_draw(browser, args.repeats)
+                say(f"launch to first full draw      median {med(first):6.2f} s     target <= 3 s   ({med(first) / 3:.2f} of target)  runs {[round(t, 2) for t in first]}")
+            if "roundtrip" in only:
+                rt, busy = round_trip_while_busy(browser, 4 * args.repeats)
+                say(f"GUI round trip, solver busy    median {1e3 * med(rt):6.1f} ms    target <= 100 ms ({med(rt) / 0.1:.2f} of target)  max {1e3 * max(rt):.0f} ms, {busy} iterations ran meanwhile")
+                applied = round_trip_applied(browser, args.repeats)
+                say(f"  typed λ applied (debounced)  median {1e3 * med(applied):6.1f} ms    (debounce {1e3 * DEBOUNCE_S:.0f} ms after the last keystroke)")
+            if "ratio" in only:
+                v, bare, cli = learning_ratio(browser, 3)
+                say(f"ACC to a proof, viewer/engine  ratio  {med(v) / med(bare):6.2f}       target <= 1.5   viewer {med(v):.2f} s, learner alone {med(bare):.2f} s "
+                    f"(runs {[round(t, 2) for t in v]} / {[round(t, 2) for t in bare]}); `vitl learn acc` {med(cli):.2f} s whole")
+            if "pause" in only:
+                idle, shown, received = pause_stops_search(browser, args.repeats)
+                say(f"Pause to a stopped X_I search  median {med(idle):6.3f} s     target <= 0.5 s ({med(idle) / 0.5:.2f} of target)  max {max(idle):.3f} s "
+                    f"from the click; {med(received):.3f} s from the server receiving it; the page says so after {med(shown):.3f} s")
         finally:
             browser.close()
-    from vitl_viz.app import DEBOUNCE_S
-
-    med = statistics.median
-    ratio = med(v) / med(bare)
-    print(f"launch to first full draw      median {med(first):6.2f} s     target <= 3 s   ({med(first) / 3:.2f} of target)  runs {[round(t, 2) for t in first]}")
-    print(f"GUI round trip, solver busy    median {1e3 * med(rt):6.1f} ms    target <= 100 ms ({med(rt) / 0.1:.2f} of target)  max {1e3 * max(rt):.0f} ms, {busy} iterations ran meanwhile")
-    print(f"  typed λ applied (debounced)  median {1e3 * med(applied):6.1f} ms    (debounce {1e3 * DEBOUNCE_S:.0f} ms after the last keystroke)")
-    print(f"ACC to a proof, viewer/engine  ratio  {ratio:6.2f}       target <= 1.5   viewer {med(v):.2f} s, learner alone {med(bare):.2f} s (runs {[round(t, 2) for t in v]} / {[round(t, 2) for t in bare]}); `vitl learn acc` {med(cli):.2f} s whole")
-    print(f"Pause to a stopped X_I search  median {med(idle):6.3f} s     target <= 0.5 s ({med(idle) / 0.5:.2f} of target)  max {max(idle):.3f} s "
-          f"from the click; {med(received):.3f} s from the server receiving it; the page says so after {med(shown):.3f} s")
 
 
 if __name__ == "__main__":

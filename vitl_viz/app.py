@@ -55,6 +55,8 @@ AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 MAX_FPS = 20.0
 PAINT_SHARE = 0.2  # the painter sleeps 4x as long as it drew: drawing takes at most a fifth of the time
+CELLS_EVERY_S = 0.5  # a running X_I search's cells are redrawn at most this often
+MAX_PAUSE_S = 0.3  # ... but the page is never more than this (plus one frame) behind
 DEBOUNCE_S = 0.4  # a number box applies this long after the last keystroke
 CAMERA = ((0.3, -0.05, 3.3), (0.3, -0.05, 0.0))  # position, look-at: the whole plot, panel on the right
 INTERVAL, POINT = "time-interval sets", "time-point sets"
@@ -177,6 +179,7 @@ class ViewerApp:
         self._requested = 0
         self._served = 0
         self._painting = False
+        self._cells_drawn_at = 0.0
         self._wake = threading.Event()
         self._closed = threading.Event()
         self._directions: dict[str, int] = {}
@@ -250,12 +253,16 @@ class ViewerApp:
             self.flush_edits()
             post(command)
 
-        self.gui_start.on_click(lambda _: run("start"))
+        def searching(_):  # Pause stops the search: enabled now, not when the painter next draws
+            self.gui_pause.disabled = False
+            post("search_xi", max_depth=int(self.gui_depth.value))
+
+        self.gui_start.on_click(lambda _: (setattr(self.gui_pause, "disabled", False), run("start")))
         self.gui_pause.on_click(lambda _: post("pause"))
         self.gui_step.on_click(lambda _: run("step"))
         self.gui_reset.on_click(lambda _: post("reset"))
         self.gui_defaults.on_click(lambda _: post("defaults"))
-        self.gui_search.on_click(lambda _: post("search_xi", max_depth=int(self.gui_depth.value)))
+        self.gui_search.on_click(searching)
         self.gui_simulate.on_click(lambda _: post("simulate", n=int(self.gui_sim_n.value)))
         self.gui_export.on_click(lambda ev: post("export", client=ev.client))
         self.gui_fit.on_click(lambda _: self.fit())
@@ -740,7 +747,7 @@ class ViewerApp:
                 self._painting = False
                 self._served = target
             # at most MAX_FPS frames, and at most PAINT_SHARE of the time: the solver shares the GIL
-            time.sleep(max(1.0 / MAX_FPS, (time.perf_counter() - t0) * (1 - PAINT_SHARE) / PAINT_SHARE))
+            time.sleep(min(MAX_PAUSE_S, max(1.0 / MAX_FPS, (time.perf_counter() - t0) * (1 - PAINT_SHARE) / PAINT_SHARE)))
 
     def drawn(self) -> bool:
         """Everything requested so far is on screen."""
@@ -778,8 +785,13 @@ class ViewerApp:
                 self._draw_flowpipe(rec, reveal)
                 d["record"] = rec
             if d.get("partition", 0) is not part:
-                self._draw_partition(part)
-                d["partition"] = part
+                now = time.perf_counter()
+                if search is not None and search.state == "searching" and now - self._cells_drawn_at < CELLS_EVERY_S:
+                    self._wake.set()  # a running search's cells at most every CELLS_EVERY_S: the page stays responsive
+                else:
+                    self._draw_partition(part)
+                    d["partition"] = part
+                    self._cells_drawn_at = now
             if d.get("sim", 0) is not sim:
                 self._draw_simulation(sim)
                 d["sim"] = sim

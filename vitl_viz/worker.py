@@ -170,6 +170,7 @@ class Worker(threading.Thread):
         self._interrupt = threading.Event()
         self._interrupts = 0  # interrupting commands posted so far
         self._post_lock = threading.Lock()
+        self.posted_at: dict[str, float] = {}  # command -> when it was last posted (benchmarks)
         self._learner: Learner | None = None
         self._quit = threading.Event()
         self.busy_since: float | None = None
@@ -181,6 +182,7 @@ class Worker(threading.Thread):
 
         Commands in :data:`INTERRUPTING` also stop an X_I search in progress (within one
         cell's verification)."""
+        self.posted_at[command] = time.perf_counter()
         with self._post_lock:
             if command in INTERRUPTING:
                 self._interrupts += 1

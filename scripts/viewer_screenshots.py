@@ -1,0 +1,90 @@
+"""The README's viewer screenshots, taken in Debian's headless Chromium (Playwright).
+
+    python scripts/viewer_screenshots.py
+
+docs/screenshot.png: ACC learned to a proof from the Start button, 100 simulations,
+the time-point sets on, the plot's legend and the status panel in view.
+docs/screenshot_xi.png: a late-braking ACC controller loaded as a bare controller
+file, its X_I search (depth 8) in the *Zoom to X_0* view, a cell clicked.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+ARGS = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def collapse(page, *folders: str) -> None:
+    for name in folders:
+        page.get_by_text(name, exact=True).first.click()
+        page.wait_for_timeout(200)
+
+
+def main() -> None:
+    import viser
+    from playwright.sync_api import sync_playwright
+
+    from vitl_viz.app import ViewerApp
+
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        sys.exit("needs Debian's chromium (apt-get install chromium)")
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "acc", animate_s=0.0)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            page.get_by_role("button", name="Start").click()
+            page.get_by_text("reach-avoid — proved").first.wait_for(timeout=120000)
+            app.gui_show_point.value = True
+            app.gui_sim_n.value = 100
+            page.get_by_role("button", name="Simulate").click()
+            page.get_by_text("Simulations of iteration").first.wait_for(timeout=60000)
+            collapse(page, "Problem", "Learning", "Run", "Status")
+            page.wait_for_timeout(2500)
+            page.screenshot(path=str(ROOT / "docs" / "screenshot.png"))
+
+            with tempfile.TemporaryDirectory() as d:
+                f = Path(d) / "late_braking.json"
+                f.write_text(json.dumps({"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}))
+                with page.expect_file_chooser() as fc:
+                    page.get_by_role("button", name="Load result").click()
+                fc.value.set_files(str(f))
+                page.get_by_text("Loaded from late_braking.json").first.wait_for(timeout=30000)
+            app.gui_show_point.value = False
+            page.get_by_role("button", name="Zoom to X_0").click()
+            page.get_by_role("button", name="Search X_I").click()
+            page.get_by_text("— depth 8").first.wait_for(timeout=120000)
+            x0 = app.worker.state.problem.x0
+            app.gui_pick.content = app.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
+            page.wait_for_timeout(2500)
+            page.screenshot(path=str(ROOT / "docs" / "screenshot_xi.png"))
+            browser.close()
+    finally:
+        app.close()
+        server.stop()
+    print("wrote docs/screenshot.png, docs/screenshot_xi.png")
+
+
+if __name__ == "__main__":
+    t0 = time.time()
+    main()
+    print(f"{time.time() - t0:.1f} s")
