@@ -201,7 +201,7 @@ def test_export_and_load_round_trip(viewer, tmp_path):
         (b"[1, 2]", "not a JSON object"),
         (b'{"scene": "acc"}', "missing keys"),
         (b'{"scene": "nope", "controller": {}, "history": []}', "unknown scene"),
-        (b'{"scene": "acc", "controller": {"type": "linear", "K": [[1]]}, "history": []}', "gain must be 1 x 2"),
+        (b'{"scene": "acc", "controller": {"type": "linear", "K": [[1]]}, "history": []}', "2 states"),
     ],
 )
 def test_corrupt_result_files(viewer, content, needle):
@@ -608,7 +608,7 @@ def test_switching_metric_shows_the_new_step_lengths(viewer):
     assert viewer.wait_idle(10)
     assert (viewer.gui_alpha.value, viewer.gui_beta.value, viewer.gui_lam.value) == (w.alpha, w.beta, w.lam)
     assert viewer.worker.learner.options.alpha == w.alpha
-    assert viewer.gui_metric.options == METRICS
+    assert viewer.gui_metric.options == tuple(METRICS)
 
 
 def test_seed_says_reset_and_reset_can_restore_the_scene_defaults(viewer):

@@ -1,10 +1,11 @@
 """The vitl viewer: a viser app that animates verification-in-the-loop learning live.
 
-Layout follows viser's examples: a typed :func:`main`, GUI handles named ``gui_*``,
-scene nodes named by path (``/sets/unsafe``, ``/flowpipe/step_007``), callbacks
-that only post commands to the :class:`~vitl_viz.worker.Worker`, scene updates
-batched in ``server.atomic()`` and handles mutated in place.  Everything drawn
-comes from the engine's exports (:mod:`engine.geometry`, flowpipe records).
+Layout follows viser's examples (docs/design.md, principle 10): a typed
+:func:`main`, GUI handles named ``gui_*``, scene nodes named by path
+(``/sets/unsafe``, ``/flowpipe/step_007``), callbacks that only post commands to
+the :class:`~vitl_viz.worker.Worker`, scene updates batched in
+``server.atomic()`` and handles mutated in place.  Everything drawn comes from the
+engine's exports (:mod:`engine.geometry`, flowpipe records).
 
 Drawing runs on its own thread (the *painter*): the worker only notes that
 something changed, and the painter draws the newest state at most
@@ -201,7 +202,7 @@ class ViewerApp:
             self.gui_horizon = g.add_slider("Horizon", min=1, max=400, step=1, initial_value=st.horizon)
             self.gui_dims = g.add_dropdown("Projection", self._dim_options(st), initial_value=self._dim_options(st)[0])
         with g.add_folder("Learning"):
-            self.gui_metric = g.add_dropdown("Metric", METRICS, initial_value=st.options.metric)
+            self.gui_metric = g.add_dropdown("Metric", tuple(METRICS), initial_value=st.options.metric)
             self.gui_alpha = g.add_number("Step α (safety)", initial_value=st.options.alpha, min=0.0, step=1e-5)
             self.gui_beta = g.add_number("Step β (goal)", initial_value=st.options.beta, min=0.0, step=1e-5)
             self.gui_lam = g.add_number("Weight λ", initial_value=st.options.lam, min=0.0, step=0.1)
@@ -816,7 +817,7 @@ class ViewerApp:
                 handle.value = values[key]
         if self.gui_metric.value != o.metric:
             self.gui_metric.value = o.metric
-        network = bool(getattr(st.scene.template, "is_network", False))
+        network = bool(st.scene.template.is_network)
         if self.gui_degree.disabled == network:
             self.gui_degree.disabled = not network
         deg = getattr(st.verify_options, "bernstein_degree", None)
