@@ -2,10 +2,10 @@
 
     python scripts/viewer_screenshots.py
 
-docs/screenshot.png: ACC learned to a proof from the Start button, 100 simulations,
-the time-point sets on, the plot's legend and the status panel in view.
+docs/screenshot.png: ACC learned to a proof from the Start button, 30 simulations,
+the plot's legend in view.
 docs/screenshot_xi.png: a late-braking ACC controller loaded as a bare controller
-file, its X_I search (depth 8) in the *Zoom to X_0* view, a cell clicked.
+file, its X_I search (the scene's depth) in the *Zoom to X_0* view, a cell picked.
 """
 
 from __future__ import annotations
@@ -27,6 +27,14 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def wait(ready, timeout: float = 180.0) -> None:
+    t0 = time.time()
+    while not ready():
+        if time.time() - t0 > timeout:
+            raise RuntimeError("the viewer did not get there in time")
+        time.sleep(0.1)
 
 
 def collapse(page, *folders: str) -> None:
@@ -54,8 +62,7 @@ def main() -> None:
             page.get_by_role("button", name="Start").wait_for(timeout=30000)
             page.get_by_role("button", name="Start").click()
             page.get_by_text("reach-avoid — proved").first.wait_for(timeout=120000)
-            app.gui_show_point.value = True
-            app.gui_sim_n.value = 100
+            app.gui_sim_n.value = 30
             page.get_by_role("button", name="Simulate").click()
             page.get_by_text("Simulations of iteration").first.wait_for(timeout=60000)
             collapse(page, "Problem", "Learning", "Run", "Status")
@@ -68,11 +75,10 @@ def main() -> None:
                 with page.expect_file_chooser() as fc:
                     page.get_by_role("button", name="Load result").click()
                 fc.value.set_files(str(f))
-                page.get_by_text("Loaded from late_braking.json").first.wait_for(timeout=30000)
-            app.gui_show_point.value = False
+                wait(lambda: app.worker.state.loaded_from == f.name and app.wait_idle(1))
             page.get_by_role("button", name="Zoom to X_0").click()
             page.get_by_role("button", name="Search X_I").click()
-            page.get_by_text("— depth 8").first.wait_for(timeout=120000)
+            wait(lambda: app.worker.state.search is not None and app.worker.state.search.state == "done" and app.wait_idle(1))
             x0 = app.worker.state.problem.x0
             app.gui_pick.content = app.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
             page.wait_for_timeout(2500)
