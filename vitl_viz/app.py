@@ -54,7 +54,7 @@ CELL_COLOUR = {"proved": GREEN, "unsafe": ORANGE, "unknown": GREY, "pending": LI
 UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], dtype=np.float32)
 AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
-MAX_FPS = 20.0
+MAX_FPS = 10.0
 PAINT_SHARE = 0.2  # the painter sleeps 4x as long as it drew: drawing takes at most a fifth of the time
 CELLS_EVERY_S = 0.5  # a running X_I search's cells are redrawn at most this often
 MAX_PAUSE_S = 0.3  # ... but the page is never more than this (plus one frame) behind
@@ -281,6 +281,9 @@ class ViewerApp:
             "alpha": self.gui_alpha, "beta": self.gui_beta, "lam": self.gui_lam, "perturbation": self.gui_pert,
             "max_step": self.gui_max_step, "max_iter": self.gui_max_iter, "seed": self.gui_seed,
         }
+        # what each box last showed that is dealt with (written by us, or applied): a box showing
+        # anything else is being edited, and the painter leaves it alone
+        self._settled = {key: h.value for key, h in self._number_boxes.items()}
         for key, handle in self._number_boxes.items():
             handle.on_update(lambda _, key=key: self._on_number(key))
         self.gui_degree.on_update(self._on_degree)
@@ -376,6 +379,7 @@ class ViewerApp:
     def _apply_value(self, key: str) -> None:
         """Validate the box's value and post it (the worker checks it against the other settings)."""
         v = self._number_boxes[key].value
+        self._settled[key] = v
         try:
             if key in ("max_iter", "seed"):
                 v = int(round(float(v)))
@@ -813,8 +817,9 @@ class ViewerApp:
         values = {"alpha": o.alpha, "beta": o.beta, "lam": o.lam, "perturbation": float(np.max(o.perturbation)),
                   "max_step": o.max_step or 0.0, "max_iter": o.max_iter, "seed": st.pending.get("seed", o.seed)}
         for key, handle in self._number_boxes.items():
-            if key not in self._debounce and handle.value != values[key]:
+            if key not in self._debounce and handle.value != values[key] and handle.value == self._settled[key]:
                 handle.value = values[key]
+                self._settled[key] = handle.value
         if self.gui_metric.value != o.metric:
             self.gui_metric.value = o.metric
         network = bool(st.scene.template.is_network)
