@@ -6,6 +6,11 @@ Geometric (eq. heuristic_safe / heuristic_goal), with ``X_r`` the reachable tube
     d_u = -|X_r ∩ X_u|            if they meet,  else  min |x_r - x_u|^2
     d_g =  |X_last ∩ X_g|         if they meet,  else -min |x_r - x_g|^2
 
+Other property kinds (:func:`_inside_terms`): staying inside ``S`` adds the term
+``s |s|`` with ``s`` the tube's distance to violating ``S`` (negative: how deep it
+leaves), a windowed condition the same over its window's sets; ``d_u`` is the
+smallest term.  Without a goal ``d_g = 0``.
+
 Both are "larger is better": ``d_u > 0`` iff the tube avoids ``X_u``.  The goal term
 is measured on the last time-point set ``X_last``, as the paper's Wasserstein metric
 is: the proof needs a time-point set *inside* ``X_g``, and the whole tube meets the
@@ -77,6 +82,40 @@ def _tube_distance(problem: ReachAvoidProblem, fp: Flowpipe) -> float:
     return float(best)
 
 
+def _signed_square(d: float) -> float:
+    return float(d * abs(d))
+
+
+def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
+    """Safety terms of the other property kinds, each ``s |s|`` of a signed slack ``s``.
+
+    Stay inside ``S``: ``s = min`` over the tube's vertices of ``-outside_depth(S, v)``,
+    the distance to violating ``S`` (exact for boxes and half-spaces; positive iff the
+    tube is inside).  Windowed conditions: the same over the sets of the window's
+    periods and instants, with ``outside_depth`` for ``avoid`` (how far the sets keep
+    out of the region; for an ``avoid`` region that is met, 0, as the overlap's
+    depth is not measured).
+    """
+    from .problem import INSIDE
+    from .simulate import outside_depth
+
+    out = []
+    tube = _tube(fp)
+    if problem.safe is not None:
+        out.append(_signed_square(min(float((-outside_depth(problem.safe, s.points)).min()) for s in tube)))
+    period, H = problem.system.period, problem.horizon
+    for c in problem.conditions:
+        sets = [fp.time_interval_sets[k] for k in c.periods(period, H) if k < len(fp.time_interval_sets)]
+        sets += [fp.time_point_sets[k] for k in c.instants(period, H) if k < len(fp.time_point_sets)]
+        if not sets:
+            continue
+        if c.kind == INSIDE:
+            out.append(_signed_square(min(float((-outside_depth(c.region, s.points)).min()) for s in sets)))
+        else:
+            out.append(_signed_square(max(0.0, min(distance(s, c.region) for s in sets))))
+    return out
+
+
 def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area") -> dict[str, float]:
     """``{"d_u": ..., "d_g": ...}`` as defined in the module docstring.
 
@@ -85,10 +124,16 @@ def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "a
     """
     if goal not in GOAL_MEASURES:
         raise ValueError(f"unknown goal measure {goal!r} (choose from {', '.join(GOAL_MEASURES)})")
-    overlap = _tube_unsafe_overlap(problem, fp)
-    d_u = -overlap if overlap > 0 else _tube_distance(problem, fp) ** 2
+    terms = []
+    if problem.unsafe is not None:
+        overlap = _tube_unsafe_overlap(problem, fp)
+        terms.append(-overlap if overlap > 0 else _tube_distance(problem, fp) ** 2)
+    terms += _inside_terms(problem, fp)
+    d_u = min(terms) if terms else 0.0
     last = fp.last
-    if intersects(last, problem.goal):
+    if problem.goal is None:
+        d_g = 0.0
+    elif intersects(last, problem.goal):
         d_g = intersection_volume(last, problem.goal)
         if goal == "fraction":
             d_g /= max(last.volume, np.finfo(float).tiny) if d_g > 0 else 1.0

@@ -16,12 +16,25 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .controllers import controller_at
-from .problem import ReachAvoidProblem
+from .problem import INSIDE, ReachAvoidProblem
+from .sets import HalfSpace
 from .system import AffineForm, System
 
 Array = NDArray[np.float64]
 
-__all__ = ["Trajectories", "SimulationResult", "SimulationSummary", "rollout", "simulate", "check_trajectories", "first_entry", "goal_miss"]
+__all__ = [
+    "Trajectories",
+    "SimulationResult",
+    "SimulationSummary",
+    "rollout",
+    "simulate",
+    "check_trajectories",
+    "first_entry",
+    "goal_miss",
+    "outside_depth",
+    "property_violations",
+    "property_miss",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,17 +196,100 @@ def goal_miss(problem: ReachAvoidProblem, controller, x0s: ArrayLike, method: st
     return x0s[i], float(steps[j] * problem.system.period), at[i, j]
 
 
+def outside_depth(region, x: ArrayLike) -> Array:
+    """``max_i (a_i . x - b_i)`` over the region's inequalities with unit-norm rows (shape ``x.shape[:-1]``).
+
+    Positive outside (a lower bound on the distance to the region), negative inside
+    (minus the distance to its boundary for a box or a half-space).
+    """
+    A, b = region.halfspaces()
+    if isinstance(region, HalfSpace):
+        norm = np.linalg.norm(region.a)
+        A, b = A / norm, b / norm
+    return (np.asarray(x, dtype=float) @ A.T - b).max(axis=-1)
+
+
+def property_violations(problem: ReachAvoidProblem, traj: Trajectories) -> list:
+    """Per run: the first confirmed violation of any part of ``problem``'s property, or None.
+
+    A run violates a part when some recorded state (at its time ``t``) is, by more
+    than ``1e-9 (1 + |x|)`` (so that integration error cannot fake it): inside the
+    unsafe set; outside the safe set; inside an ``avoid`` condition's region or
+    outside an ``inside`` condition's region at a time of its window; or, at every
+    allowed sampling instant, outside the goal.  Runs that overflow count as no
+    violation (nothing can be said of them).  Each entry is ``(what, t, x_t)``.
+    """
+    X, times = traj.states, traj.times
+    N = X.shape[0]
+    margin = 1e-9 * (1.0 + np.abs(X).max(axis=-1))  # (N, T)
+    finite = np.all(np.isfinite(X), axis=(1, 2))
+    masks: list[tuple[str, NDArray[np.bool_]]] = []
+    with np.errstate(invalid="ignore"):
+        if problem.unsafe is not None:
+            masks.append(("enters the unsafe set", -outside_depth(problem.unsafe, X) > margin))
+        if problem.safe is not None:
+            masks.append(("leaves the safe set", outside_depth(problem.safe, X) > margin))
+        for c in problem.conditions:
+            on = c.active(times)[None, :]
+            d = outside_depth(c.region, X)
+            bad = (d > margin) if c.kind == INSIDE else (-d > margin)
+            masks.append((f"is not {c.describe()}", bad & on))
+    out: list = [None] * N
+    best_t = np.full(N, np.inf)
+    for what, m in masks:
+        hit = m.any(axis=1) & finite
+        for i in np.flatnonzero(hit):
+            j = int(np.argmax(m[i]))
+            if times[j] < best_t[i]:
+                best_t[i] = times[j]
+                out[i] = (what, float(times[j]), X[i, j])
+    steps = [k for k in problem.goal_steps() if k < traj.samples.shape[1]]
+    if steps:
+        at = traj.samples[:, steps]
+        depth = outside_depth(problem.goal, at)  # (N, S)
+        miss = np.all(depth > 1e-9 * (1.0 + np.abs(at).max(axis=2)), axis=1) & finite
+        for i in np.flatnonzero(miss):
+            if out[i] is None:
+                j = int(np.argmin(depth[i]))
+                out[i] = ("misses the goal at every allowed instant, nearest", float(steps[j] * traj.times[traj.substeps]), at[i, j])
+    return out
+
+
+def property_miss(problem: ReachAvoidProblem, controller, x0s: ArrayLike, method: str = "auto"):
+    """The first of ``x0s`` whose dense run (40 states a period, tight tolerances) violates the property.
+
+    Returns ``(x0, what, t, x_t)`` (see :func:`property_violations`) or None: the
+    confirmation of a counterexample for any property kind.
+    """
+    x0s = np.array(x0s, dtype=float, ndmin=2)
+    traj = rollout(problem.system, controller, x0s, problem.horizon, substeps=40, method=method, rtol=1e-10, atol=1e-11)
+    for i, v in enumerate(property_violations(problem, traj)):
+        if v is not None:
+            return (x0s[i],) + v
+    return None
+
+
 def check_trajectories(problem: ReachAvoidProblem, traj: Trajectories) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Per run: (never in the unsafe set at any recorded time, in the goal at some recorded time).
 
-    Without an unsafe set every finite run is safe.  A goal restricted to sampling
+    Without an unsafe set every finite run is safe.  "Safe" covers every safety part
+    of the property (the safe set, windowed conditions); without a goal every finite
+    run counts as reaching it.  A goal restricted to sampling
     instants (``problem.goal_at`` other than ``"any-step"``) is checked at those.
     A run whose states overflow (a diverging closed loop) counts as neither: nothing
     can be said of it after that.
     """
     finite = np.all(np.isfinite(traj.states), axis=(1, 2))
     safe = finite if problem.unsafe is None else ~np.any(problem.unsafe.contains_points(traj.states), axis=1) & finite
-    if problem.goal_at == "any-step":
+    with np.errstate(invalid="ignore"):
+        if problem.safe is not None:
+            safe &= ~np.any(outside_depth(problem.safe, traj.states) > 0, axis=1)
+        for c in problem.conditions:
+            d = outside_depth(c.region, traj.states)
+            safe &= ~np.any(((d > 0) if c.kind == INSIDE else (d <= 0)) & c.active(traj.times)[None, :], axis=1)
+    if problem.goal is None:
+        goal = finite.copy()
+    elif problem.goal_at == "any-step":
         goal = np.any(problem.goal.contains_points(traj.states), axis=1) & finite
     else:
         steps = [k for k in problem.goal_steps() if k < traj.samples.shape[1]]

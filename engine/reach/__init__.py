@@ -16,7 +16,7 @@ for all of it.  It is affine, and goes to the exact verifier, only when both par
 from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
-from .result import REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
+from .result import PROVED, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
 ReachOptions = AffineReachOptions | TaylorReachOptions
@@ -35,6 +35,7 @@ __all__ = [
     "ReachResult",
     "REACH_AVOID",
     "REACHED",
+    "PROVED",
     "VIOLATED",
     "UNSAFE",
     "UNKNOWN",

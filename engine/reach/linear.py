@@ -78,7 +78,7 @@ class AffineReachOptions:
     def reach(self, problem: ReachAvoidProblem, controller) -> ReachResult:
         """The result for ``problem``: exact when plant and controller are affine and the property is
         reach-avoid with the goal at any step; anything else goes to Taylor models at their defaults."""
-        if problem.system.affine is not None and controller.is_affine and problem.unsafe is not None and problem.goal_at == "any-step":
+        if problem.system.affine is not None and controller.is_affine and problem.unsafe is not None and problem.goal_at == "any-step" and problem.classic:
             return reach_affine(problem, controller, self)
         from .taylor import TaylorReachOptions
 

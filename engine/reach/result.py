@@ -29,8 +29,10 @@ UNKNOWN = "unknown"
 # problems without an unsafe set (a goal only): proved / a confirmed counterexample
 REACHED = "reached"
 VIOLATED = "violated"
-VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN, REACHED, VIOLATED)
-PROVED_VERDICTS = (REACH_AVOID, REACHED)
+# any other property kind (stay inside, windowed conditions, conjunctions): proved / violated / unknown
+PROVED = "proved"
+VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN, REACHED, VIOLATED, PROVED)
+PROVED_VERDICTS = (REACH_AVOID, REACHED, PROVED)
 VIOLATED_VERDICTS = (UNSAFE, VIOLATED)
 
 __all__ = [
@@ -43,9 +45,12 @@ __all__ = [
     "UNKNOWN",
     "REACHED",
     "VIOLATED",
+    "PROVED",
     "VERDICTS",
     "decide",
     "decide_problem",
+    "decide_property",
+    "check_parts",
 ]
 
 
@@ -235,3 +240,93 @@ def decide_problem(problem, computed: int, unsafe_step, goal_step, find_countere
     if computed < H:
         return Verdict(UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {H}", goal_step=goal_step)
     return Verdict(UNKNOWN, "no time-point set at an allowed instant lies inside the goal; no counterexample found", goal_step=goal_step)
+
+
+def _margin(s) -> float:
+    """Slack kept to a region's faces: the enclosures' vertices are float sums."""
+    return 1e-10 * (1.0 + float(np.abs(s.points).max()))
+
+
+def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | None, str]]:
+    """Each part of ``problem``'s property checked on the flowpipe's sets (soundly).
+
+    Returns ``(part, step, where)`` per part: ``step`` None when the sets prove it,
+    else the first period (or instant) whose set does not.  The checks, every one an
+    implication from an enclosure to all the states it encloses:
+
+    * avoid ``X_u``: no time-interval set meets ``X_u``;
+    * stay inside ``S``: every time-interval set lies inside ``S`` (its vertices satisfy
+      every inequality of ``S`` with a small slack; ``S`` convex, so the hull does);
+    * windowed condition on ``[t0, t1]``: the time-interval sets of the periods whose
+      interior meets the window and the time-point sets of the instants in it lie
+      inside the region (``inside``) or do not meet it (``avoid``);
+    * goal: some time-point set at an allowed instant lies inside ``X_g``.
+
+    Sets missing because the flowpipe stopped early prove nothing.
+    """
+    from ..problem import INSIDE
+    from ..sets import contains, intersects
+
+    period, H = problem.system.period, problem.horizon
+    Hc = len(interval_sets)
+    out = []
+    if problem.unsafe is not None:
+        k = next((k for k in range(H) if k >= Hc or intersects(interval_sets[k], problem.unsafe)), None)
+        out.append(("avoid", k, "period"))
+    if problem.safe is not None:
+        k = next((k for k in range(H) if k >= Hc or not contains(problem.safe, interval_sets[k], _margin(interval_sets[k]))), None)
+        out.append(("stay-inside", k, "period"))
+    for i, c in enumerate(problem.conditions):
+        def ok(s, c=c):
+            return contains(c.region, s, _margin(s)) if c.kind == INSIDE else not intersects(s, c.region)
+
+        bad_p = next((k for k in c.periods(period, H) if k >= Hc or not ok(interval_sets[k])), None)
+        bad_i = next((k for k in c.instants(period, H) if k >= len(point_sets) or not ok(point_sets[k])), None)
+        if bad_p is not None and (bad_i is None or bad_p < bad_i):
+            out.append((f"condition {i} ({c.describe()})", bad_p, "period"))
+        else:
+            out.append((f"condition {i} ({c.describe()})", bad_i, "instant"))
+    if problem.goal is not None:
+        g = next((k for k in problem.goal_steps() if k < len(point_sets) and contains(problem.goal, point_sets[k], _margin(point_sets[k]))), None)
+        out.append(("goal", None if g is not None else -1, str(g)))
+    return out
+
+
+def decide_property(problem, point_sets, interval_sets, find_counterexample, stop_reason: str = "") -> Verdict:
+    """The verdict for any property kind (:class:`engine.problem.ReachAvoidProblem`, not ``classic``).
+
+    ``proved`` when :func:`check_parts` proves every part over the whole horizon;
+    else ``violated`` when ``find_counterexample()`` returns a densely simulated run
+    ``(x0, what, t, x_t)`` that violates some part (:func:`engine.simulate.property_miss`);
+    else ``unknown`` with the first part the sets do not prove.  ``unsafe_step`` is the
+    first period whose set fails a safety part (the complement of a safe set is
+    unsafe), ``goal_step`` the first allowed instant whose set lies inside the goal.
+    """
+    period, H = problem.system.period, problem.horizon
+    parts = check_parts(problem, point_sets, interval_sets)
+    goal_step = None
+    for name, k, where in parts:
+        if name == "goal" and k is None:
+            goal_step = int(where)
+    fails = [(name, k, where) for name, k, where in parts if k is not None]
+    safety_steps = [k for name, k, where in fails if name != "goal" and where == "period"]
+    steps = {"goal_step": goal_step, "unsafe_step": min(safety_steps) if safety_steps else None}
+    if not fails and len(interval_sets) == H:
+        return Verdict(PROVED, f"proved ({problem.kind}) over {H} periods: every part holds on the flowpipe's sets", **steps)
+    found = find_counterexample() if find_counterexample is not None else None
+    if found is not None:
+        x0, what, t, xt = found
+        return Verdict(VIOLATED, (
+            f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
+            f"{what} at t = {t:.4g} (x = {np.array2string(np.asarray(xt), precision=6)})"
+        ), np.asarray(x0), **steps)
+    if len(interval_sets) < H:
+        return Verdict(UNKNOWN, (stop_reason or f"the flowpipe stops after period {len(interval_sets)} of {H}") + "; no counterexample found", **steps)
+    name, k, where = fails[0]
+    if name == "goal":
+        why = "no time-point set at an allowed instant lies inside the goal"
+    elif where == "period":
+        why = f"the time-interval set of period {k} (t in [{k * period:.4g}, {(k + 1) * period:.4g}]) does not satisfy the {name} part"
+    else:
+        why = f"the time-point set at t = {k * period:.4g} does not satisfy the {name} part"
+    return Verdict(UNKNOWN, why + "; no counterexample found", **steps)

@@ -37,8 +37,8 @@ from ..abstraction import ABSTRACTIONS, network_abstraction
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
-from ..simulate import first_entry, goal_miss
-from .result import Flowpipe, ReachResult, decide_problem
+from ..simulate import first_entry, goal_miss, outside_depth, property_miss
+from .result import Flowpipe, ReachResult, decide_problem, decide_property
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -403,15 +403,22 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
     frames = {k: (v[0], v[1]) for k, v in reframes.items()}
     point_map = PolynomialPointMap(coeffs, sp.exps, x0.center, x0.radius, frames)
-    verdict = decide_problem(
-        problem,
-        Hc,
-        unsafe_step,
-        goal_step,
-        lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
-        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
-        reason,
-    )
+    if not problem.classic:
+        verdict = decide_property(
+            problem, point_sets, interval_sets,
+            (lambda: _property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
+            reason,
+        )
+    else:
+        verdict = decide_problem(
+            problem,
+            Hc,
+            unsafe_step,
+            goal_step,
+            lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
+            (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
+            reason,
+        )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
     flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
     return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
@@ -474,3 +481,34 @@ def _goal_counterexample(problem, controller, x0: Box, point_map: PolynomialPoin
         samples = samples[order[62:]]
     found = goal_miss(problem, controller, np.vstack(first))
     return found if found is not None else goal_miss(problem, controller, samples)
+
+
+def _property_counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap):
+    """A densely simulated run violating some part of the property (:func:`engine.simulate.property_miss`).
+
+    Candidates: corners and centre of X_0 with the 62 samples whose polynomial images
+    (at the sampling instants) go deepest into a violation, then the other samples.
+    """
+    from ..problem import INSIDE
+
+    samples = x0.sample(1024, seed=7)
+    first = [x0.vertices(), x0.center[None]]
+    images = point_map.push(samples)  # (steps, N, n)
+    T = len(images)
+    score = np.full(len(samples), -np.inf)
+    if problem.unsafe is not None:
+        score = np.maximum(score, (-outside_depth(problem.unsafe, images)).max(axis=0))
+    if problem.safe is not None:
+        score = np.maximum(score, outside_depth(problem.safe, images).max(axis=0))
+    for c in problem.conditions:
+        ks = [k for k in c.instants(problem.system.period, problem.horizon) if k < T]
+        if ks:
+            d = outside_depth(c.region, images[ks])
+            score = np.maximum(score, (d if c.kind == INSIDE else -d).max(axis=0))
+    ks = [k for k in problem.goal_steps() if k < T]
+    if ks:
+        score = np.maximum(score, outside_depth(problem.goal, images[ks]).min(axis=0))
+    order = np.argsort(-score)
+    first.append(samples[order[:62]])
+    found = property_miss(problem, controller, np.vstack(first))
+    return found if found is not None else property_miss(problem, controller, samples[order[62:]])

@@ -1,0 +1,142 @@
+"""Property kinds beyond reach-avoid: stay inside a safe set, windowed conditions, conjunctions.
+
+Small hand-made problems with known answers on the rotation x1' = x2, x2' = -x1
+(+ u, u = 0): every run keeps its radius, so which boxes it stays in and when it
+crosses x1 = 0.5 are known in closed form (x(t) = R(t) x0).
+"""
+
+import numpy as np
+import pytest
+
+from engine.controllers import LinearController
+from engine.metrics import geometric_distances
+from engine.problem import AVOID, INSIDE, Condition, ProblemError, ReachAvoidProblem
+from engine.reach import PROVED, UNKNOWN, VIOLATED, TaylorReachOptions, verify
+from engine.sets import Box, HalfSpace
+from engine.simulate import property_miss, rollout, simulate
+from engine.system import System
+
+X0 = Box([0.9, -0.05], [1.0, 0.05])
+CTRL = LinearController([[0.0, 0.0]])
+OPTS = TaylorReachOptions(order=5, substeps=2)
+R_MAX = float(np.hypot(1.0, 0.05))  # the largest radius in X_0
+
+
+def _rot(x, u, ops):
+    return ops.stack([x[..., 1], -x[..., 0] + u[..., 0]])
+
+
+SYSTEM = System(2, 1, 0.25, _rot)
+
+
+def _problem(**kw):
+    kw.setdefault("goal", None)
+    return ReachAvoidProblem(SYSTEM, X0, kw.pop("unsafe", None), horizon=8, **kw)
+
+
+def _exact(x0, t):
+    c, s = np.cos(t), np.sin(t)
+    return np.array([c * x0[0] + s * x0[1], -s * x0[0] + c * x0[1]])
+
+
+def _dense_inside(res, p, n=200):
+    """Dense runs lie in every time-interval set (the enclosure the verdict is read from)."""
+    x0s = np.vstack([p.x0.vertices(), p.x0.sample(n, seed=3)])
+    traj = rollout(p.system, CTRL, x0s, p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
+    for k, s in enumerate(res.flowpipe.time_interval_sets):
+        seg = traj.states[:, k * 20 : (k + 1) * 20 + 1].reshape(-1, 2)
+        assert s.contains_points(seg, tol=1e-8).all(), k
+
+
+def test_stay_inside_proved_violated_unknown():
+    proved = verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, OPTS)
+    assert proved.verdict.kind == PROVED and proved.proved and not proved.violated, proved.verdict.reason
+    _dense_inside(proved, _problem(safe=Box([-1.2, -1.2], [1.2, 1.2])))
+
+    p = _problem(safe=Box([-1.2, -0.5], [1.2, 1.2]))  # every run reaches x2 = -0.85 before t = 1.2
+    bad = verify(p, CTRL, OPTS)
+    assert bad.verdict.kind == VIOLATED and bad.violated, bad.verdict.reason
+    x0 = bad.verdict.counterexample
+    assert X0.contains_points(x0[None]).all()
+    t = np.linspace(0, 2.0, 2001)
+    assert min(_exact(x0, tt)[1] for tt in t) < -0.5  # the closed form confirms it
+    assert "leaves the safe set" in bad.verdict.reason
+
+    # a box the runs never leave (radius <= R_MAX) but which the enclosure cannot fit in
+    tight = verify(_problem(safe=Box([-R_MAX - 2e-4] * 2, [R_MAX + 2e-4] * 2)), CTRL, OPTS)
+    assert tight.verdict.kind == UNKNOWN and "stay-inside" in tight.verdict.reason, tight.verdict.reason
+    assert tight.verdict.unsafe_step == 0
+
+
+def test_half_space_safe_set_and_distance_metric():
+    # x1 <= 1.1 always (a half-space); the tube's distance to violating it is about 1.1 - R_MAX
+    p = _problem(safe=HalfSpace([1.0, 0.0], 1.1))
+    res = verify(p, CTRL, OPTS)
+    assert res.verdict.kind == PROVED
+    d = geometric_distances(p, res.flowpipe)
+    assert d["d_g"] == 0.0
+    slack = np.sqrt(d["d_u"])
+    assert 0.0 < slack <= 1.1 - R_MAX + 1e-9 and slack > 1.1 - R_MAX - 0.02
+    bad = _problem(safe=HalfSpace([1.0, 0.0], 0.95))
+    d_bad = geometric_distances(bad, verify(bad, CTRL, OPTS).flowpipe)
+    assert d_bad["d_u"] < 0  # the tube leaves it: the term says how deep
+
+
+def test_windowed_conditions():
+    inside = Box([0.5, -1.0], [1.1, 1.0])
+    early = verify(_problem(conditions=(Condition(INSIDE, inside, 0.0, 0.5),)), CTRL, OPTS)
+    assert early.verdict.kind == PROVED, early.verdict.reason
+    # x1(t) = cos t x1 + sin t x2 drops below 0.5 before t = 1.1 for every x0
+    late = verify(_problem(conditions=(Condition(INSIDE, inside, 0.5, 2.0),)), CTRL, OPTS)
+    assert late.verdict.kind == VIOLATED, late.verdict.reason
+    x0 = late.verdict.counterexample
+    assert any(_exact(x0, t)[0] < 0.5 for t in np.linspace(0.5, 2.0, 1501))
+    # x1 > 0 for t <= 1 (cos 1 * 0.9 - sin 1 * 0.05 > 0): the region x1 <= 0 is avoided then, not later
+    avoid = Box([-2.0, -2.0], [0.0, 2.0])
+    assert verify(_problem(conditions=(Condition(AVOID, avoid, 0.0, 1.0),)), CTRL, OPTS).verdict.kind == PROVED
+    later = verify(_problem(conditions=(Condition(AVOID, avoid, 1.0, 2.0),)), CTRL, OPTS)
+    assert later.verdict.kind == VIOLATED and "is not outside" in later.verdict.reason
+
+
+def test_window_on_the_grid_checks_the_time_point_set():
+    c = Condition(INSIDE, Box([0, 0], [1, 1]), 0.5, 1.0)
+    assert c.periods(0.25, 8) == [2, 3] and c.instants(0.25, 8) == [2, 3, 4]
+    c2 = Condition(INSIDE, Box([0, 0], [1, 1]), 0.6, 0.6)
+    assert c2.periods(0.25, 8) == [2] and c2.instants(0.25, 8) == []
+
+
+def test_conjunction_and_kind_names():
+    p = _problem(safe=Box([-1.2, -1.2], [1.2, 1.2]), conditions=(Condition(AVOID, Box([-2, -2], [0, 2]), 0.0, 1.0),),
+                 goal=Box([-1.2, -1.2], [0.2, 0.0]), goal_at="last-step")
+    assert p.kind == "stay-inside & window & reach" and not p.classic
+    res = verify(p, CTRL, OPTS)
+    assert res.verdict.kind == PROVED and res.verdict.goal_step == 8
+    # the same with a goal the runs miss: one false part makes the conjunction violated
+    miss = _problem(safe=Box([-1.2, -1.2], [1.2, 1.2]), goal=Box([0.5, -1.2], [1.2, 0.0]), goal_at="last-step")
+    v = verify(miss, CTRL, OPTS)
+    assert v.verdict.kind == VIOLATED and "misses the goal" in v.verdict.reason
+    end = _exact(v.verdict.counterexample, 2.0)
+    assert end[0] < 0.5
+    sim = simulate(miss, CTRL, n=64)
+    assert sim.safe_rate == 1.0 and sim.goal_rate == 0.0
+
+
+def test_property_miss_confirms_only_real_violations():
+    p = _problem(safe=Box([-1.2, -1.2], [1.2, 1.2]))
+    assert property_miss(p, CTRL, X0.sample(50, seed=1)) is None
+    q = _problem(safe=Box([-1.2, -1.2], [0.99, 1.2]))  # the corner (1, 0.05) starts outside
+    found = property_miss(q, CTRL, np.array([[0.9, 0.0], [1.0, 0.05]]))
+    assert found is not None and np.allclose(found[0], [1.0, 0.05]) and found[2] == 0.0
+
+
+def test_bad_property_data():
+    with pytest.raises(ProblemError, match="property is empty"):
+        _problem()
+    with pytest.raises(ProblemError, match="after the horizon"):
+        _problem(conditions=(Condition(INSIDE, Box([0, 0], [1, 1]), 0.5, 3.0),))
+    with pytest.raises(ProblemError, match="start <= end"):
+        Condition(INSIDE, Box([0, 0], [1, 1]), 1.0, 0.5)
+    with pytest.raises(ProblemError, match="kind"):
+        Condition("near", Box([0, 0], [1, 1]), 0.0, 0.5)
+    with pytest.raises(ProblemError, match="3-dimensional"):
+        _problem(safe=Box([0, 0, 0], [1, 1, 1]))
