@@ -40,6 +40,7 @@ class Scene:
     (:class:`engine.baselines.ddpg.DDPGTask`); None: the generic reward.
     ``controller``, when set, is the scene's shipped controller: what ``vitl verify``
     checks when it is given none.
+    ``projection``: the pair of state indices a viewer and figures show first.
     """
 
     name: str
@@ -54,8 +55,13 @@ class Scene:
     initial_theta: tuple[float, ...] | None = None
     ddpg: object | None = None
     controller: object | None = None
+    projection: tuple[int, int] = (0, 1)
 
     def __post_init__(self):
+        n = self.problem.system.n
+        i, j = self.projection
+        if not (0 <= i < n and 0 <= j < n and i != j):
+            raise SceneError(f"scene {self.name!r}: projection must be two different states in 0..{n - 1}, got {self.projection}")
         if self.template.n != self.problem.system.n:
             raise SceneError(
                 f"scene {self.name!r}: controller template takes {self.template.n} states, "

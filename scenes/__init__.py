@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 
 from engine.scene import Scene, SceneError, load_scene_file
+from scenes.arch import NAMES as ARCH_NAMES
 from scenes.reachnn import CASES as REACHNN_CASES
 
 REGISTRY: dict[str, str] = {
@@ -18,6 +19,7 @@ REGISTRY: dict[str, str] = {
     "reachnn1": "scenes.reachnn1",
 }
 REGISTRY.update({f"reachnn-{case}": f"scenes.reachnn:{case}" for case in REACHNN_CASES})
+REGISTRY.update({f"arch-{name}": f"scenes.arch:{name}" for name in ARCH_NAMES})
 """Scene name -> module defining ``make_scene()`` (``module:arg``: ``make_scene(arg)``, one per generated case)."""
 
 __all__ = ["REGISTRY", "get_scene", "list_scenes"]
