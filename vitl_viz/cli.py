@@ -303,6 +303,47 @@ def cmd_experiment(args) -> int:
     return EXIT_OK
 
 
+def cmd_suite(args) -> int:
+    from engine.executors import make_executor
+    from engine.experiment import ExperimentError
+    from engine.suite import markdown_table, plan_suite, run_suite
+    from scenes import get_scene
+    from scenes.arch import INSTANCES
+
+    from .figures import suite_figure
+
+    instances = {f"arch-{name}": inst.known for name, inst in INSTANCES.items()}
+    try:
+        specs = plan_suite(instances, args.only, seed=args.seed, n_falsify=args.falsify)
+    except ExperimentError as exc:
+        raise BadInput(str(exc)) from exc
+    if args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder")
+    try:
+        executor = make_executor(min(args.workers, len(specs)), args.scheduler)
+    except (ConnectionError, RuntimeError) as exc:
+        raise BadInput(str(exc)) from exc
+    print(f"suite {args.suite}: {len(specs)} instances on {executor.describe()}, writing {out}/", file=sys.stderr)
+    bar = Progress(len(specs), "instances")
+
+    def on_event(kind, spec, rec):
+        suite_figure(rec, out / f"{spec.key}.png")
+        bar.advance(("already done: " if kind == "skipped" else "") + f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s")
+
+    try:
+        with executor:
+            records = run_suite(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
+    except ExperimentError as exc:
+        raise BadInput(str(exc)) from exc
+    print(markdown_table(records), end="")
+    print(f"wrote {out / 'suite.md'}, {out / 'suite.csv'}, {len(records)} instance files in {out / 'runs'} and their PNGs",
+          file=sys.stderr)
+    return EXIT_OK
+
+
 def cmd_viz(args) -> int:
     _scene(args.scene)  # a bad scene is bad input, before any server starts
     if not 0 <= args.port <= 65535:
@@ -399,6 +440,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--only", help="comma-separated cases or prefixes, e.g. b1,b6-relu (default: all 24)")
     sp.add_argument("--out", help="write reachnn.md and reachnn.csv into this folder")
     sp.set_defaults(func=cmd_bench)
+
+    sp = sub.add_parser("suite", help="a benchmark suite: `vitl suite arch-comp` (falsify, then verify, every instance)")
+    sp.add_argument("suite", choices=["arch-comp"])
+    sp.add_argument("--only", help="comma-separated instances, e.g. tora,single-pendulum (default: all)")
+    sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1: this process)")
+    sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
+    sp.add_argument("--out", default="suite", help="output folder (default ./suite)")
+    sp.add_argument("--resume", action="store_true", help="keep the finished instances in --out and do the rest")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the falsification's samples")
+    sp.add_argument("--falsify", type=int, default=256, help="simulated runs of the falsification (plus X_0's corners)")
+    sp.set_defaults(func=cmd_suite)
 
     from engine.formats import FORMATS
 

@@ -14,7 +14,7 @@ import numpy as np
 from engine.experiment import METHODS
 from engine.geometry import polygon, scene_window
 
-__all__ = ["write_figures", "learning_curves", "reachable_sets", "partitions"]
+__all__ = ["write_figures", "learning_curves", "reachable_sets", "partitions", "suite_figure"]
 
 COLOURS = {"ours-g": "#1f77b4", "ours-w": "#9467bd", "ddpg": "#ff7f0e", "lqr": "#2ca02c"}
 
@@ -123,7 +123,7 @@ def reachable_sets(scene, records: list[dict], path: Path) -> Path:
     return path
 
 
-VERDICT_COLOURS = {"reach-avoid": "#2ca02c", "unknown": "#bbbbbb", "unsafe": "#ff7f0e"}
+VERDICT_COLOURS = {"reach-avoid": "#2ca02c", "unknown": "#bbbbbb", "unsafe": "#ff7f0e", "proved": "#2ca02c", "violated": "#d62728"}
 
 
 def partitions(scene, records: list[dict], path: Path) -> Path:
@@ -154,3 +154,31 @@ def write_figures(scene, records: list[dict], out_dir: str | Path) -> list[Path]
         paths.append(reachable_sets(scene, records, out / "reachable_sets.png"))
         paths.append(partitions(scene, records, out / "x_i.png"))
     return [p for p in paths if p is not None]
+
+
+def suite_figure(record: dict, path: Path) -> Path:
+    """One suite instance (a record of :func:`engine.suite.run_instance`): the flowpipe's
+    time-interval sets projected on the scene's projection, with the simulated runs."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 4.4))
+    for poly in record.get("interval_sets", []):
+        p = np.asarray(poly)
+        if len(p) >= 3:
+            ax.fill(p[:, 0], p[:, 1], color="#9ecae1", alpha=0.35, lw=0.4, ec="#3182bd")
+        else:
+            ax.plot(p[:, 0], p[:, 1], color="#3182bd", lw=0.8)
+    for run in record.get("runs", []):
+        r = np.asarray(run, dtype=float)
+        ax.plot(r[:, 0], r[:, 1], color="#444444", lw=0.6, alpha=0.7)
+    if record.get("runs"):
+        starts = np.asarray([r[0] for r in record["runs"]], dtype=float)
+        ax.plot(starts[:, 0], starts[:, 1], ".", color="#1f77b4", ms=3, label="X_0 samples")
+    labels = record.get("labels") or ["", ""]
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    colour = VERDICT_COLOURS.get(record["verdict"], "#000000")
+    ax.set_title(f"{record['scene']}: {record['verdict']} ({record['time_s']:.1f} s)", color=colour, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,216 @@
+"""Benchmark suites: every instance falsified by simulation, then verified, as the competition does.
+
+A suite is a list of scene names (``vitl suite arch-comp``: the ARCH-COMP AINNCS set of
+:mod:`scenes.arch`; the scenes are loaded by a function handed in, as in
+:mod:`engine.experiment`, so that ``engine`` does not import ``scenes``).  One instance is one
+job (:func:`run_instance`): first a cheap, seeded falsification (``n_falsify`` Sobol
+points of X_0 plus corners, simulated at 10 states a period; a run that violates the
+property there is re-simulated densely by :func:`engine.simulate.property_miss`, and
+only that confirmation counts), then, if nothing was found, the verifier with the
+scene's settings.  Records are JSON-ready and hold what the figure needs (the
+flowpipe's sets and a few simulated runs projected on the scene's projection), so the
+PNGs are redrawn from a finished folder.
+
+Running a suite reuses :mod:`engine.experiment`'s machinery: the executors, the record
+files written as each job finishes (``DIR/runs/<instance>.json``, written to a
+temporary file and renamed) and :func:`engine.experiment.load_records` to resume.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .executors import Executor, InlineExecutor
+from .experiment import ExperimentError, _run_path, _write_json, load_records
+
+__all__ = ["SuiteSpec", "plan_suite", "falsify", "run_instance", "run_suite", "suite_rows", "markdown_table", "write_tables"]
+
+
+@dataclass(frozen=True)
+class SuiteSpec:
+    """One instance of a suite: its scene, the falsification's seed and number of runs, the known outcome."""
+
+    scene: str
+    seed: int = 0
+    n_falsify: int = 256
+    known: str = ""
+
+    @property
+    def key(self) -> str:
+        return self.scene
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def plan_suite(instances: dict[str, str], only: str | None = None, seed: int = 0, n_falsify: int = 256) -> list[SuiteSpec]:
+    """The specs of ``instances`` (scene name -> known outcome, in table order), or of those named
+    in ``only`` (comma-separated; the ``arch-`` prefix may be left off)."""
+    names = tuple(instances)
+    if only:
+        want = []
+        for part in (p.strip() for p in only.split(",")):
+            if not part:
+                continue
+            full = part if part in names else f"arch-{part}"
+            if full not in names:
+                raise ExperimentError(f"unknown instance {part!r} in --only (known: {', '.join(n.removeprefix('arch-') for n in names)})")
+            want.append(full)
+        names = tuple(n for n in names if n in want)
+    if n_falsify < 1:
+        raise ExperimentError(f"the falsification needs at least one run, got {n_falsify}")
+    return [SuiteSpec(n, seed, n_falsify, instances[n]) for n in names]
+
+
+def _starts(x0, n: int, seed: int) -> np.ndarray:
+    """``n`` Sobol points of X_0 and its corners (all of them up to 256, else 256 chosen by the seed)."""
+    corners = x0.vertices()
+    if len(corners) > 256:
+        corners = corners[np.random.default_rng(seed).choice(len(corners), 256, replace=False)]
+    return np.vstack([corners, x0.center[None], x0.sample(n, seed=seed)])
+
+
+def falsify(problem, controller, n: int = 256, seed: int = 0):
+    """A confirmed counterexample ``(x0, what, t, x_t)`` from a cheap simulation, or None."""
+    from .simulate import property_miss, property_violations, rollout
+
+    x0s = _starts(problem.x0, n, seed)
+    traj = rollout(problem.system, controller, x0s, problem.horizon, substeps=10, method="auto", rtol=1e-8, atol=1e-9)
+    bad = [i for i, v in enumerate(property_violations(problem, traj)) if v is not None]
+    if not bad:
+        return None, traj
+    return property_miss(problem, controller, x0s[bad[:16]]), traj
+
+
+def _project(points: np.ndarray, dims) -> list[list[float]]:
+    """The convex hull of ``points`` projected on ``dims`` (counter-clockwise; a segment or a point when flat)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    p = np.unique(np.round(points[:, list(dims)], 12), axis=0)
+    if len(p) >= 3:
+        try:
+            return p[ConvexHull(p).vertices].tolist()
+        except QhullError:
+            pass
+    return p[[np.argmin(p[:, 0]), np.argmax(p[:, 0])]].tolist()
+
+
+def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
+    """Falsify, then verify, one instance (the scene ``load_scene(spec.scene)``); the record
+    (JSON-ready) with verdict, reason and times."""
+    from .reach import verify
+
+    scene = load_scene(spec.scene)
+    problem, ctrl, dims = scene.problem, scene.controller, scene.projection
+    t0 = time.perf_counter()
+    found, traj = falsify(problem, ctrl, spec.n_falsify, spec.seed)
+    t_fals = time.perf_counter() - t0
+    fp_sets = []
+    if found is not None:
+        x0, what, t, xt = found
+        verdict, reason, t_ver = "violated", (
+            f"falsified by simulation: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
+            f"{what} at t = {t:.4g}"), 0.0
+        counterexample = np.asarray(x0).tolist()
+    else:
+        t1 = time.perf_counter()
+        res = verify(problem, ctrl, scene.verify_options)
+        t_ver = time.perf_counter() - t1
+        verdict = "proved" if res.proved else ("violated" if res.violated else "unknown")
+        reason = res.verdict.reason
+        counterexample = None if res.verdict.counterexample is None else np.asarray(res.verdict.counterexample).tolist()
+        fp_sets = [_project(s.points, dims) for s in res.flowpipe.time_interval_sets]
+    runs = traj.states[:: max(1, len(traj.states) // 24)][:, :, list(dims)]
+
+    return {
+        "spec": spec.to_json(),
+        "scene": scene.name,
+        "title": scene.title,
+        "kind": problem.kind,
+        "verdict": verdict,
+        "reason": reason,
+        "counterexample": counterexample,
+        "time_s": t_fals + t_ver,
+        "falsify_s": t_fals,
+        "verify_s": t_ver,
+        "known": spec.known,
+        "projection": list(dims),
+        "labels": [problem.system.labels[i] for i in dims],
+        "interval_sets": fp_sets,
+        "runs": np.round(runs, 9).tolist(),
+    }
+
+
+def run_suite(
+    specs: list[SuiteSpec],
+    out_dir: str | Path,
+    load_scene: Callable[[str], object],
+    executor: Executor | None = None,
+    resume: bool = False,
+    on_event: Callable[[str, SuiteSpec, dict], None] | None = None,
+) -> list[dict]:
+    """Run ``specs`` (skipping finished ones when ``resume``), writing each record as it finishes,
+    then ``suite.md`` and ``suite.csv``; the records in ``specs`` order."""
+    out = Path(out_dir)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    done = load_records(out, specs)
+    if done and not resume:
+        raise ExperimentError(f"{out} already holds results of this suite; pass --resume to finish it, or use another folder")
+    for spec in specs:
+        if spec.key in done and on_event is not None:
+            on_event("skipped", spec, done[spec.key])
+    todo = [s for s in specs if s.key not in done]
+    for spec, record in (executor or InlineExecutor()).imap_unordered(partial(run_instance, load_scene=load_scene), todo):
+        _write_json(_run_path(out, spec), record)
+        done[spec.key] = record
+        if on_event is not None:
+            on_event("done", spec, record)
+    records = [done[s.key] for s in specs]
+    write_tables(out, records)
+    return records
+
+
+COLUMNS = ("instance", "verdict", "time_s", "known", "falsify_s", "verify_s", "reason")
+
+
+def suite_rows(records: list[dict]) -> list[dict]:
+    """The competition's table: instance, verdict, time (plus the known outcome, the two phases, the reason)."""
+    return [{
+        "instance": r["scene"].removeprefix("arch-"),
+        "verdict": r["verdict"],
+        "time_s": round(r["time_s"], 3),
+        "known": r["known"],
+        "falsify_s": round(r["falsify_s"], 3),
+        "verify_s": round(r["verify_s"], 3),
+        "reason": r["reason"],
+    } for r in records]
+
+
+def markdown_table(records: list[dict]) -> str:
+    rows = suite_rows(records)
+    lines = ["| instance | verdict | time (s) | known outcome | reason |", "|---|---|---:|---|---|"]
+    for r in rows:
+        reason = r["reason"].replace("|", "/")
+        lines.append(f"| {r['instance']} | {r['verdict']} | {r['time_s']:.2f} | {r['known']} | {reason[:160]} |")
+    total = sum(r["time_s"] for r in rows)
+    lines.append(f"\n{sum(r['verdict'] == 'proved' for r in rows)} proved, {sum(r['verdict'] == 'violated' for r in rows)} violated, "
+                 f"{sum(r['verdict'] == 'unknown' for r in rows)} unknown; {total:.1f} s of compute in all")
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(out_dir: str | Path, records: list[dict]) -> tuple[Path, Path]:
+    out = Path(out_dir)
+    md, cs = out / "suite.md", out / "suite.csv"
+    md.write_text(markdown_table(records))
+    with cs.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(suite_rows(records))
+    return md, cs
