@@ -43,7 +43,7 @@ import numpy as np
 from engine.controllers import MLPController, MLPTemplate, load_controller
 from engine.formats.polar import parse_polar
 from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, ReachAvoidProblem
-from engine.reach import TaylorReachOptions
+from engine.reach import SplitReachOptions, TaylorReachOptions
 from engine.scene import Scene
 from engine.sets import Box, HalfSpace
 from engine.system import System
@@ -248,7 +248,7 @@ class Instance:
     safe: object = None
     goal: object = None
     conditions: tuple = ()
-    options: TaylorReachOptions = field(default_factory=TaylorReachOptions)
+    options: object = field(default_factory=TaylorReachOptions)
     source: str = ""
 
     def problem(self) -> ReachAvoidProblem:
@@ -270,7 +270,7 @@ def _instances() -> dict[str, Instance]:
         Instance("single-pendulum", "Single Pendulum", 2, 1, 0.05, 20, _single_pendulum,
                  ([1.0, 0.0], [1.175, 0.2]), _onnx("controller_single_pendulum.onnx"), "violated",
                  conditions=(Condition(INSIDE, _box({0: (0.0, 1.0)}, 2), 0.5, 1.0),),
-                 options=TaylorReachOptions(order=4, substeps=1), source="Single_Pendulum"),
+                 options=SplitReachOptions(TaylorReachOptions(order=4, substeps=1), (2, 2)), source="Single_Pendulum"),
         Instance("tora-relu-tanh", "TORA heterogeneous (ReLU hidden, tanh output)", 4, 1, 0.5, 10, _tora,
                  ([-0.77, -0.45, 0.51, -0.3], [-0.75, -0.43, 0.54, -0.28]),
                  _tora_text("nn_tora_relu_tanh.txt", ("ReLU", "ReLU", "ReLU", "tanh")), "verified",
@@ -305,7 +305,7 @@ def _instances() -> dict[str, Instance]:
         Instance("nav-set", "NAV (set-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-set.onnx"), "verified",
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),
-                 options=TaylorReachOptions(order=3, substeps=1), source="NAV"),
+                 options=SplitReachOptions(TaylorReachOptions(order=3, substeps=1), (2, 2, 1, 1)), source="NAV"),
         Instance("attitude", "Attitude Control (6 states, sigmoid)", 6, 3, 0.1, 30, _attitude,
                  ([-0.45, -0.55, 0.65, -0.75, 0.85, -0.65], [-0.44, -0.54, 0.66, -0.74, 0.86, -0.64]),
                  _onnx("attitude_control_3_64_torch.onnx"), "verified",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
 from .result import PROVED, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
+from .split import SplitReachOptions
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
 ReachOptions = AffineReachOptions | TaylorReachOptions
@@ -27,6 +28,7 @@ __all__ = [
     "ReachOptions",
     "AffineReachOptions",
     "TaylorReachOptions",
+    "SplitReachOptions",
     "Flowpipe",
     "Verdict",
     "PointMap",

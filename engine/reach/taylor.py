@@ -155,6 +155,22 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
         J = Interval(U.mid - r, U.mid + r)
         if np.any(J.width > options.blowup):
             break
+    # Widening every component together fails for chains of integrators (x3' = x4 with
+    # a remainder only on x4: J3 always lags the doubled J4).  Second try: iterate the
+    # operator on its own image, inflated (J <- mid(P J) +- 2 rad(P J) + tiny), which
+    # lets each component settle at its own width.  Any J with P(J) inside J is valid.
+    J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
+    for _ in range(options.max_widen):
+        new = picard_rem(J)
+        if np.all(new.subset(J)):
+            J = new
+            for _ in range(options.refine):
+                J = picard_rem(J)
+            return J
+        r = 2.0 * new.rad + 1e-12 + 1e-9 * np.abs(new.mid)
+        J = Interval(new.mid - r, new.mid + r).hull(J)
+        if np.any(J.width > options.blowup):
+            break
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
 
 
