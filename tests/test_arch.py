@@ -1,0 +1,196 @@
+"""The ARCH-COMP AINNCS scenes: networks against onnx's evaluator, sane simulations, sound flowpipes,
+verdicts that agree with simulation, and `vitl suite arch-comp`.
+
+The small instances are verified here (a few seconds each); the dense simulated runs
+from X_0 (>= 500, corners included, 20 states a period) must lie in every
+time-interval set, and a proof must not meet a simulated violation.
+"""
+
+import json
+
+import numpy as np
+import onnx
+import pytest
+from test_formats import reference  # onnx.reference in float64
+
+from engine.reach import verify
+from engine.simulate import property_violations, rollout
+from scenes import REGISTRY, get_scene
+from scenes.arch import DATA, INSTANCES, NAMES
+from vitl_viz.cli import main
+
+ISSUE_NAMES = {"acc", "airplane", "attitude", "cartpole", "double-pendulum-less", "double-pendulum-more", "nav-point", "nav-set",
+               "quad", "single-pendulum", "tora", "tora-relu-tanh", "tora-sigmoid", "unicycle"}  # docking: not expressible yet
+ONNX_FILES = {
+    "airplane": "airplane_controller.onnx", "attitude": "attitude_control_3_64_torch.onnx", "cartpole": "cartpole_model.onnx",
+    "double-pendulum-less": "controller_double_pendulum_less_robust.onnx",
+    "double-pendulum-more": "controller_double_pendulum_more_robust.onnx", "nav-point": "nn-nav-point.onnx",
+    "nav-set": "nn-nav-set.onnx", "quad": "quad_controller_3_64_torch.onnx", "single-pendulum": "controller_single_pendulum.onnx",
+    "tora": "tora_controllerTora.onnx", "unicycle": "unicycle_controllerB.onnx",
+}
+
+
+def _starts(box, n, seed):
+    corners = box.vertices()
+    if len(corners) > 256:
+        corners = corners[np.random.default_rng(seed).choice(len(corners), 256, replace=False)]
+    return np.vstack([corners, box.center[None], box.sample(n, seed=seed)])
+
+
+def test_every_instance_is_registered_and_loads():
+    assert set(NAMES) == ISSUE_NAMES
+    for name in NAMES:
+        assert f"arch-{name}" in REGISTRY
+        sc = get_scene(f"arch-{name}")
+        p = sc.problem
+        assert sc.controller is not None and (sc.controller.n, sc.controller.m) == (p.system.n, p.system.m)
+        assert len(set(sc.projection)) == 2 and max(sc.projection) < p.system.n
+        assert np.allclose(sc.template.theta_of(sc.controller), sc.initial_theta)
+        assert p.horizon * p.system.period == pytest.approx({"cartpole": 10.0, "acc": 5.0, "unicycle": 10.0, "tora": 20.0,
+                                                              "quad": 5.0, "attitude": 3.0, "nav-point": 6.0, "nav-set": 6.0,
+                                                              "airplane": 2.0, "tora-relu-tanh": 5.0, "tora-sigmoid": 5.0,
+                                                              "single-pendulum": 1.0, "double-pendulum-less": 1.0,
+                                                              "double-pendulum-more": 0.4}[name])
+
+
+@pytest.mark.parametrize("name", sorted(ONNX_FILES))
+def test_network_matches_onnx_reference(name):
+    sc = get_scene(f"arch-{name}")
+    X = _starts(sc.problem.x0, 5, seed=1)[-6:]
+    want = reference(onnx.load(DATA / ONNX_FILES[name]), X)
+    np.testing.assert_allclose(sc.controller(X), want, rtol=1e-9, atol=1e-9)
+
+
+def test_acc_network_reads_the_relative_inputs():
+    sc = get_scene("arch-acc")
+    X = _starts(sc.problem.x0, 5, seed=2)[-6:]
+    Z = np.column_stack([np.full(len(X), 30.0), np.full(len(X), 1.4), X[:, 4], X[:, 0] - X[:, 3], X[:, 1] - X[:, 4]])
+    want = reference(onnx.load(DATA / "acc_controller_5_20.onnx"), Z)
+    np.testing.assert_allclose(sc.controller(X), want, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("name,acts", [("tora-relu-tanh", ("relu", "relu", "relu", "tanh")), ("tora-sigmoid", ("sigmoid",) * 4)])
+def test_tora_text_network_by_hand(name, acts):
+    """The text file's numbers evaluated directly: per neuron its weights then its bias, offset 0, scale 11."""
+    nums = [float(v) for v in (DATA / f"nn_{name.replace('tora-', 'tora_').replace('-', '_')}.txt").read_text().split()]
+    assert nums[:6] == [4, 1, 3, 20, 20, 20]
+    pos, sizes, layers = 6, [4, 20, 20, 20, 1], []
+    for i, o in zip(sizes[:-1], sizes[1:]):
+        block = np.array(nums[pos : pos + o * (i + 1)]).reshape(o, i + 1)
+        layers.append((block[:, :i], block[:, i]))
+        pos += o * (i + 1)
+    offset, scale = nums[pos:]
+    f = {"relu": lambda z: np.maximum(z, 0), "tanh": np.tanh, "sigmoid": lambda z: 1 / (1 + np.exp(-z))}
+    sc = get_scene(f"arch-{name}")
+    X = _starts(sc.problem.x0, 5, seed=3)
+    z = X
+    for (W, b), a in zip(layers, acts):
+        z = f[a](z @ W.T + b)
+    np.testing.assert_allclose(sc.controller(X), scale * (z - offset), rtol=1e-12, atol=1e-12)
+
+
+SANE = {  # (state, lo, hi) that every simulated run keeps: a wrong sign leaves these at once
+    "single-pendulum": [(0, 0.5, 1.2)], "double-pendulum-less": [(0, 0.9, 2.0)], "tora": [(0, -2, 2), (1, -2, 2)],
+    "tora-relu-tanh": [(0, -1, 1), (1, -1, 1)], "unicycle": [(0, 0.3, 9.6), (1, -4.6, 0.3)], "acc": [(5, -3, 1)],
+    "nav-point": [(0, -1, 3.2), (1, -1, 3.2)], "nav-set": [(0, -1, 3.2), (1, -1, 3.2)], "attitude": [(0, -0.5, 0.5)],
+    "cartpole": [(2, -0.2, 0.2)], "quad": [(2, -0.5, 1.5)],
+}
+END = {  # where the runs end (the competition's intent): goal regions and settled states
+    "unicycle": ([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]), "tora-relu-tanh": ([-0.1, -0.9], [0.2, -0.6]),
+    "nav-set": ([-0.5, -0.5], [0.5, 0.5]), "quad": ([-9, -9, 0.94], [9, 9, 1.06]), "cartpole": ([-0.001, -1, -0.001], [0.001, 1, 0.001]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SANE))
+def test_simulated_runs_look_sane(name):
+    sc = get_scene(f"arch-{name}")
+    p = sc.problem
+    traj = rollout(p.system, sc.controller, _starts(p.x0, 40, seed=4), p.horizon, substeps=4, method="scipy", rtol=1e-8, atol=1e-9)
+    assert np.all(np.isfinite(traj.states))
+    for i, lo, hi in SANE[name]:
+        assert lo <= traj.states[:, :, i].min() and traj.states[:, :, i].max() <= hi, (i, traj.states[:, :, i].min(), traj.states[:, :, i].max())
+    if name in END:
+        lo, hi = END[name]
+        end = traj.states[:, -1, : len(lo)]
+        assert np.all((end >= lo) & (end <= hi)), end
+
+
+# the small instances: verified here, with their verdicts under the shipped specifications
+SMALL = {
+    "single-pendulum": "proved",  # the README says violated; see the test below
+    "tora-relu-tanh": "proved",
+    "nav-set": "proved",
+    "attitude": "proved",
+    "double-pendulum-more": "violated",
+}
+
+
+@pytest.mark.parametrize("name", sorted(SMALL))
+def test_small_instance_verdict_and_dense_runs_inside(name):
+    sc = get_scene(f"arch-{name}")
+    p = sc.problem
+    res = verify(p, sc.controller, sc.verify_options)
+    got = "proved" if res.proved else ("violated" if res.violated else "unknown")
+    assert got == SMALL[name], res.verdict.reason
+    x0s = _starts(p.x0, 500, seed=5)
+    sub = 20
+    traj = rollout(p.system, sc.controller, x0s, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
+    fp = res.flowpipe
+    for k in range(fp.horizon):
+        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
+        s = fp.time_interval_sets[k]
+        if p.system.n <= 4:
+            inside = s.contains_points(seg, tol=1e-7)
+        else:  # a 6-D hull has ~10^4 facets: its bounding box (what the box checks of the verdict use)
+            lo, hi = s.bounds()
+            inside = np.all((seg >= lo - 1e-7) & (seg <= hi + 1e-7), axis=1)
+        assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
+    bad = [v for v in property_violations(p, traj) if v is not None]
+    if got == "proved":
+        assert not bad, bad[0]  # nothing proved that simulation violates
+    else:
+        x0 = res.verdict.counterexample
+        assert x0 is not None and p.x0.contains_points(x0[None], tol=1e-12).all()
+        again = rollout(p.system, sc.controller, x0[None], p.horizon, substeps=50, method="scipy", rtol=1e-11, atol=1e-12)
+        assert property_violations(p, again)[0] is not None
+
+
+def test_single_pendulum_margin_under_the_shipped_specification():
+    """The README lists Single_Pendulum as violated; under its specification file (x1 in [0, 1]
+    for t in [0.5, 1], X_0 = [1, 1.175] x [0, 0.2]) the worst corner peaks at x1 = 0.989 in
+    the window, so the proof is right: the margin is what is asserted here."""
+    sc = get_scene("arch-single-pendulum")
+    p = sc.problem
+    traj = rollout(p.system, sc.controller, _starts(p.x0, 500, seed=6), p.horizon, substeps=40, method="scipy", rtol=1e-10, atol=1e-12)
+    on = (traj.times >= 0.5) & (traj.times <= 1.0)
+    peak = traj.states[:, on, 0].max()
+    assert 0.985 < peak < 0.99
+
+
+def test_suite_command(tmp_path, capsys):
+    out = tmp_path / "s"
+    code = main(["suite", "arch-comp", "--only", "tora-relu-tanh,double-pendulum-more", "--out", str(out), "--falsify", "64"])
+    text, err = capsys.readouterr()
+    assert code == 0, err
+    assert "| tora-relu-tanh | proved |" in text and "| double-pendulum-more | violated |" in text
+    rec = json.loads((out / "runs" / "arch-double-pendulum-more.json").read_text())
+    assert rec["verdict"] == "violated" and rec["verify_s"] == 0.0 and "falsified by simulation" in rec["reason"]
+    assert rec["known"] == "violated"
+    proved = json.loads((out / "runs" / "arch-tora-relu-tanh.json").read_text())
+    assert len(proved["interval_sets"]) == 10 and proved["verify_s"] > 0
+    csv_lines = (out / "suite.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("instance,verdict,time_s") and len(csv_lines) == 3
+    assert (out / "arch-tora-relu-tanh.png").stat().st_size > 1000
+    # a second run without --resume refuses; with it, nothing is recomputed
+    assert main(["suite", "arch-comp", "--only", "tora-relu-tanh", "--out", str(out)]) == 2
+    capsys.readouterr()
+    assert main(["suite", "arch-comp", "--only", "tora-relu-tanh,double-pendulum-more", "--out", str(out), "--falsify", "64", "--resume"]) == 0
+    assert "already done" in capsys.readouterr().err
+    assert main(["suite", "arch-comp", "--only", "nope", "--out", str(tmp_path / "t")]) == 2
+    assert "unknown instance 'nope'" in capsys.readouterr().err
+
+
+def test_verify_cli_uses_the_shipped_network(capsys):
+    assert main(["verify", "arch-tora-relu-tanh", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["proved"] is True and doc["violated"] is False and doc["time_s"] > 0 and doc["verdict"] == "reached"
