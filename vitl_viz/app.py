@@ -222,7 +222,7 @@ class ViewerApp:
     # ============================================================ drawing
     def _frame(self, st: State) -> PlotFrame:
         p = st.scene.problem
-        sets = [p.x0, p.goal] + ([p.unsafe_bounded] if p.unsafe_bounded is not None else [])
+        sets = [s for s in (p.x0, p.goal, p.unsafe_bounded) if s is not None]
         lo, hi = scene_window(sets, self.dims)
         return PlotFrame(lo, hi)
 
@@ -247,7 +247,7 @@ class ViewerApp:
         self._static_nodes.append(scene.add_label("/axes/xlabel", names[i], position=fr.world([mid[0], below])[0], anchor="top-center"))
         self._static_nodes.append(scene.add_label("/axes/ylabel", names[j], position=fr.world([left, mid[1]])[0], anchor="center-right"))
         for name, s, colour, z in (("unsafe", p.unsafe, RED, 0.001), ("goal", p.goal, GREEN, 0.0012), ("x0", p.x0, BLUE, 0.0014)):
-            poly = polygon(s, self.dims, window)
+            poly = polygon(s, self.dims, window) if s is not None else ()
             if len(poly) < 3:
                 continue
             self._static_nodes.append(

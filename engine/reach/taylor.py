@@ -137,7 +137,10 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
     n = q.shape[0]
 
     def picard_rem(J: Interval) -> Interval:
-        img = x0 + f(TM(q.space, q.c, J), u).integrate()
+        try:
+            img = x0 + f(TM(q.space, q.c, J), u).integrate()
+        except ZeroDivisionError:  # J so wide that a denominator's range reaches 0: no image
+            return Interval(np.full(n, -np.inf), np.full(n, np.inf))
         diff = TM(q.space, img.c - q.c, img.rem)
         return diff.range()
 
@@ -274,6 +277,9 @@ def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
     """
     sp = t.space
     n = t.shape[0]
+    if n > 8:  # 2^(n+1) parallelotope corners times 2^n box corners is too many points: the range box
+        rng = t.range()
+        return Box(rng.lo, rng.hi).to_polytope()
     lin_idx = list(sp.linear) + ([sp.index[tuple(np.eye(sp.n_vars, dtype=int)[-1])]] if with_time else [])
     G = t.c[:, lin_idx]  # (n, g) generators
     rb = t.range_without(lin_idx)
