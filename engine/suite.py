@@ -128,6 +128,7 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         counterexample = None if res.verdict.counterexample is None else np.asarray(res.verdict.counterexample).tolist()
         fp_sets = [_project(s.points, dims) for s in res.flowpipe.time_interval_sets]
     runs = traj.states[:: max(1, len(traj.states) // 24)][:, :, list(dims)]
+    regions = _regions(problem, dims, runs, fp_sets)
 
     return {
         "spec": spec.to_json(),
@@ -144,8 +145,32 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         "projection": list(dims),
         "labels": [problem.system.labels[i] for i in dims],
         "interval_sets": fp_sets,
+        "regions": regions,
         "runs": np.round(runs, 9).tolist(),
     }
+
+
+def _regions(problem, dims, runs, fp_sets) -> list[list]:
+    """The property's sets projected on ``dims`` and clipped to a window around the runs and the
+    flowpipe: ``[name, polygon]`` pairs (``unsafe``, ``safe``, ``goal``, ``condition k``)."""
+    from .geometry import clip_polygons, polygon
+
+    pts = [np.asarray(runs).reshape(-1, 2)] + [np.asarray(p) for p in fp_sets]
+    pts = np.vstack([p for p in pts if p.size])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.25 * np.maximum(hi - lo, 1e-6)
+    window = (lo - pad, hi + pad)
+    named = [("unsafe", problem.unsafe), ("safe", problem.safe), ("goal", problem.goal)]
+    named += [(f"condition {k} ({c.kind}, t in [{c.start:g}, {c.end:g}])", c.region) for k, c in enumerate(problem.conditions)]
+    out = []
+    for name, region in named:
+        if region is None:
+            continue
+        poly = clip_polygons([polygon(region, tuple(dims), window)], window)[0]
+        if len(poly) >= 3:
+            out.append([name, np.round(poly, 9).tolist()])
+    return out
 
 
 def run_suite(

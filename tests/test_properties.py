@@ -140,3 +140,19 @@ def test_bad_property_data():
         Condition("near", Box([0, 0], [1, 1]), 0.0, 0.5)
     with pytest.raises(ProblemError, match="3-dimensional"):
         _problem(safe=Box([0, 0, 0], [1, 1, 1]))
+
+
+def test_split_options_cover_x0_and_combine_verdicts():
+    from engine.reach import SplitReachOptions
+
+    split = SplitReachOptions(OPTS, (2, 3))
+    cells = split.boxes(X0)
+    assert len(cells) == 6 and sum(c.volume for c in cells) == pytest.approx(X0.volume)
+    assert np.allclose(np.min([c.lo for c in cells], axis=0), X0.lo) and np.allclose(np.max([c.hi for c in cells], axis=0), X0.hi)
+    ok = verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, split)
+    assert ok.verdict.kind == PROVED and "each of the 6 cells" in ok.verdict.reason
+    assert ok.flowpipe.horizon == 8
+    bad = verify(_problem(safe=Box([-1.2, -0.5], [1.2, 1.2])), CTRL, split)
+    assert bad.verdict.kind == VIOLATED and X0.contains_points(bad.verdict.counterexample[None]).all()
+    with pytest.raises(ValueError, match="2-dimensional"):
+        verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, SplitReachOptions(OPTS, (2, 2, 2)))

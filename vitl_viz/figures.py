@@ -167,6 +167,11 @@ def suite_figure(record: dict, path: Path) -> Path:
             ax.fill(p[:, 0], p[:, 1], color="#9ecae1", alpha=0.35, lw=0.4, ec="#3182bd")
         else:
             ax.plot(p[:, 0], p[:, 1], color="#3182bd", lw=0.8)
+    region_style = {"unsafe": ("#d62728", 0.25), "goal": ("#2ca02c", 0.25), "safe": ("#2ca02c", 0.0)}
+    for name, poly in record.get("regions", []):
+        p = np.asarray(poly)
+        colour, alpha = region_style.get(name.split(" ")[0], ("#ff7f0e", 0.12))
+        ax.fill(p[:, 0], p[:, 1], color=colour, alpha=alpha, lw=1.2, ec=colour, ls="--" if alpha == 0 else "-")
     for run in record.get("runs", []):
         r = np.asarray(run, dtype=float)
         ax.plot(r[:, 0], r[:, 1], color="#444444", lw=0.6, alpha=0.7)

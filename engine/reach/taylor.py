@@ -144,10 +144,17 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
         diff = TM(q.space, img.c - q.c, img.rem)
         return diff.range()
 
+    def finite(i: Interval) -> bool:
+        return bool(np.all(np.isfinite(i.lo) & np.isfinite(i.hi)))
+
     R = picard_rem(Interval(np.zeros(n)))
+    if not finite(R):
+        raise _Diverged("no remainder: the flow's image is unbounded (a denominator's range reaches 0)")
     J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
     for _ in range(options.max_widen):
         new = picard_rem(J)
+        if not finite(new):
+            break
         if np.all((new.lo > J.lo) & (new.hi < J.hi)) or np.all(new.subset(J)):
             J = new
             for _ in range(options.refine):
@@ -165,6 +172,8 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
     J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
     for _ in range(options.max_widen):
         new = picard_rem(J)
+        if not finite(new):
+            break
         if np.all(new.subset(J)):
             J = new
             for _ in range(options.refine):
