@@ -14,7 +14,7 @@ import numpy as np
 from .sets import AnySet, Box, HalfSpace, Polytope
 from .system import System
 
-__all__ = ["ReachAvoidProblem", "Condition", "ProblemError", "GOAL_ANY_STEP", "GOAL_LAST_STEP", "INSIDE", "AVOID"]
+__all__ = ["ReachAvoidProblem", "Condition", "Constraint", "ProblemError", "GOAL_ANY_STEP", "GOAL_LAST_STEP", "INSIDE", "AVOID"]
 
 GOAL_ANY_STEP = "any-step"
 GOAL_LAST_STEP = "last-step"
@@ -72,6 +72,25 @@ class Condition:
         return f"{'inside' if self.kind == INSIDE else 'outside'} {_describe_set(self.region)} for t in [{self.start:g}, {self.end:g}]"
 
 
+@dataclass(frozen=True)
+class Constraint:
+    """A nonlinear constraint ``g(x) <= 0`` at all times (Docking's speed limit).
+
+    ``g(x, ops)`` is written like a dynamics function (``x[..., i]``, ``ops.sqrt``...)
+    and returns one value per state.  Simulation evaluates it on floats; the verifier
+    on intervals over the bounding box of each time-interval set (interval arithmetic
+    with outward rounding, :mod:`engine.arith.interval`), which encloses its range
+    there: a box check, sound and coarser than one on the Taylor models.
+    """
+
+    g: object
+    name: str = "g(x) <= 0"
+
+    def __post_init__(self):
+        if not callable(self.g):
+            raise ProblemError("a constraint needs a function g(x, ops)")
+
+
 def _describe_set(s) -> str:
     if isinstance(s, Box):
         return "the box " + " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(s.lo, s.hi))
@@ -92,6 +111,8 @@ class ReachAvoidProblem:
     every time-interval set in ``safe`` (TORA: stay in ``[-2, 2]^4``).
     Windowed conditions: ``conditions`` is a tuple of :class:`Condition`, each an
     inside/avoid condition active for ``t`` in its window only.
+    Nonlinear constraints: ``constraints``, each a :class:`Constraint` ``g(x) <= 0``
+    at all times.
     Goal (``goal=None``: no reach part): ``phi(x0, k * period) in goal`` for every ``x0`` at one sampling instant
     ``k`` of :meth:`goal_steps`, which ``goal_at`` chooses: ``"any-step"`` (some
     instant within the horizon, the paper's problems), ``"last-step"`` (the instant
@@ -111,10 +132,15 @@ class ReachAvoidProblem:
     goal_at: str | tuple[int, int] = GOAL_ANY_STEP
     safe: AnySet | None = None
     conditions: tuple[Condition, ...] = ()
+    constraints: tuple[Constraint, ...] = ()
 
     def __post_init__(self):
         n = self.system.n
         object.__setattr__(self, "conditions", tuple(self.conditions))
+        object.__setattr__(self, "constraints", tuple(self.constraints))
+        for c in self.constraints:
+            if not isinstance(c, Constraint):
+                raise ProblemError(f"constraints must be Constraint objects, got {type(c).__name__}")
         for c in self.conditions:
             if not isinstance(c, Condition):
                 raise ProblemError(f"conditions must be Condition objects, got {type(c).__name__}")
@@ -127,7 +153,7 @@ class ReachAvoidProblem:
                 raise ProblemError(f"condition {i} is {c.region.dim}-dimensional but the plant has {n} states")
             if c.end > self.horizon * self.system.period * (1 + _TIME_TOL):
                 raise ProblemError(f"condition {i} ends at t = {c.end:g}, after the horizon ({self.horizon * self.system.period:g} s)")
-        if self.goal is None and self.unsafe is None and self.safe is None and not self.conditions:
+        if self.goal is None and self.unsafe is None and self.safe is None and not self.conditions and not self.constraints:
             raise ProblemError("the property is empty: give an unsafe set, a safe set, a goal or a windowed condition")
         if isinstance(self.x0, HalfSpace) or not getattr(self.x0, "bounded", False):
             raise ProblemError("the initial set X_0 must be bounded")
@@ -159,7 +185,7 @@ class ReachAvoidProblem:
     @property
     def classic(self) -> bool:
         """Only an unsafe set (or none) and a goal: the paper's kinds, decided with their verdict words."""
-        return self.goal is not None and self.safe is None and not self.conditions
+        return self.goal is not None and self.safe is None and not self.conditions and not self.constraints
 
     @property
     def kind(self) -> str:
@@ -168,7 +194,8 @@ class ReachAvoidProblem:
         if self.classic:
             return "reach-avoid" if self.unsafe is not None else "reach"
         parts = [name for name, present in (("avoid", self.unsafe is not None), ("stay-inside", self.safe is not None),
-                                            ("window", bool(self.conditions)), ("reach", self.goal is not None)) if present]
+                                            ("window", bool(self.conditions)), ("constraint", bool(self.constraints)),
+                                            ("reach", self.goal is not None)) if present]
         return " & ".join(parts)
 
     def goal_steps(self) -> range:

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from .controllers import controller_at
 from .problem import INSIDE, ReachAvoidProblem
 from .sets import HalfSpace
-from .system import AffineForm, System
+from .system import FLOAT_OPS, AffineForm, System
 
 Array = NDArray[np.float64]
 
@@ -229,6 +229,8 @@ def property_violations(problem: ReachAvoidProblem, traj: Trajectories) -> list:
             masks.append(("enters the unsafe set", -outside_depth(problem.unsafe, X) > margin))
         if problem.safe is not None:
             masks.append(("leaves the safe set", outside_depth(problem.safe, X) > margin))
+        for con in problem.constraints:
+            masks.append((f"violates the constraint {con.name}", con.g(X, FLOAT_OPS) > margin))
         for c in problem.conditions:
             on = c.active(times)[None, :]
             d = outside_depth(c.region, X)
@@ -284,6 +286,8 @@ def check_trajectories(problem: ReachAvoidProblem, traj: Trajectories) -> tuple[
     with np.errstate(invalid="ignore"):
         if problem.safe is not None:
             safe &= ~np.any(outside_depth(problem.safe, traj.states) > 0, axis=1)
+        for con in problem.constraints:
+            safe &= ~np.any(con.g(traj.states, FLOAT_OPS) > 0, axis=1)
         for c in problem.conditions:
             d = outside_depth(c.region, traj.states)
             safe &= ~np.any(((d > 0) if c.kind == INSIDE else (d <= 0)) & c.active(traj.times)[None, :], axis=1)

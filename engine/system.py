@@ -51,6 +51,20 @@ FLOAT_OPS = SimpleNamespace(
 )
 """Numeric namespace for float evaluation of a dynamics function."""
 
+def _interval_sqrt(x):
+    """sqrt on the part of ``x`` in its domain: the argument of a well-defined function is >= 0,
+    so a lower bound below 0 (rounding of a sum of squares) is cut at 0, soundly."""
+    from .arith.interval import Interval
+
+    return Interval(np.maximum(x.lo, 0.0), np.maximum(x.hi, 0.0)).sqrt()
+
+
+INTERVAL_OPS = SimpleNamespace(
+    sin=lambda x: x.sin(), cos=lambda x: x.cos(), exp=lambda x: x.exp(), tanh=lambda x: x.tanh(), sqrt=_interval_sqrt,
+    stack=None,
+)
+"""Interval namespace for scalar functions of the state (a constraint's ``g``); no ``stack``."""
+
 Dynamics = Callable[[Array, Array, SimpleNamespace], Array]
 
 

@@ -24,8 +24,12 @@ tora-relu-tanh, -sigm  goal ``x1 in [-0.1, 0.2], x2 in [-0.9, -0.6]`` at t = 5 s
 unicycle               goal box at t = 10 s
 =====================  ===========================================================
 
-Docking's speed limit (a nonlinear constraint) is not expressible by these parts;
-its scene is left out.  Known outcomes (the shared README): Single_Pendulum, both
+and
+
+docking                ``sqrt(x3^2 + x4^2) <= 0.2 + 2 n sqrt(x1^2 + x2^2)`` always (a
+                       :class:`engine.problem.Constraint`, checked on boxes), 40 x 1 s
+
+Known outcomes (the shared README): Single_Pendulum, both
 Double_Pendulum and Airplane are violated; the others listed are verified by the
 best tools.
 
@@ -42,7 +46,7 @@ import numpy as np
 
 from engine.controllers import MLPController, MLPTemplate, load_controller
 from engine.formats.polar import parse_polar
-from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, ReachAvoidProblem
+from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, Constraint, ReachAvoidProblem
 from engine.reach import SplitReachOptions, TaylorReachOptions
 from engine.scene import Scene
 from engine.sets import Box, HalfSpace
@@ -118,6 +122,22 @@ def _cartpole(x, f, ops):
         x[..., 3],
         (0.08 * 0.41 * (9.8 * ops.sin(th) - 2.0 * fo * ops.cos(th)) - 0.0021 * x[..., 3]) / 0.0105,
     ])
+
+
+def _docking(x, F, ops):
+    """Docking/dynamics.m: Clohessy-Wiltshire relative motion, m = 12, n = 0.001027; inputs Fx, Fy."""
+    m, n = 12.0, 0.001027
+    return ops.stack([
+        x[..., 2],
+        x[..., 3],
+        2.0 * n * x[..., 3] + 3.0 * n * n * x[..., 0] + F[..., 0] / m,
+        -2.0 * n * x[..., 2] + F[..., 1] / m,
+    ])
+
+
+def docking_speed_limit(x, ops):
+    """Docking's property as ``g(x) <= 0``: ``|v| - (0.2 + 2 n |r|)`` (speed against distance)."""
+    return ops.sqrt(x[..., 2] ** 2 + x[..., 3] ** 2) - (0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2))
 
 
 def _double_pendulum(x, T, ops):
@@ -248,6 +268,7 @@ class Instance:
     safe: object = None
     goal: object = None
     conditions: tuple = ()
+    constraints: tuple = ()
     options: object = field(default_factory=TaylorReachOptions)
     source: str = ""
 
@@ -262,6 +283,7 @@ class Instance:
             goal_at=GOAL_LAST_STEP,
             safe=self.safe,
             conditions=self.conditions,
+            constraints=self.constraints,
         )
 
 
@@ -315,6 +337,10 @@ def _instances() -> dict[str, Instance]:
                  ([-0.1, -0.05, -0.1, -0.05], [0.1, 0.05, 0.1, 0.05]), _onnx("cartpole_model.onnx"), "open", projection=(0, 2),
                  conditions=(Condition(INSIDE, _box({0: (-0.001, 0.001), 2: (-0.001, 0.001), 3: (-0.001, 0.001)}, 4), 8.0, 10.0),),
                  options=TaylorReachOptions(order=3, substeps=1), source="CartPole"),
+        Instance("docking", "Spacecraft docking (4-256-256-2 tanh)", 4, 2, 1.0, 40, _docking,
+                 ([70.0, 70.0, -0.28, -0.28], [106.0, 106.0, 0.28, 0.28]), _onnx("docking_model.onnx"), "open",
+                 constraints=(Constraint(docking_speed_limit, "sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)"),),
+                 options=TaylorReachOptions(order=3, substeps=2), source="Docking"),
         Instance("quad", "Quadrotor (12 states, sigmoid)", 12, 3, 0.1, 50, _quad,
                  ([-0.4] * 6 + [0.0] * 6, [0.4] * 6 + [0.0] * 6), _onnx("quad_controller_3_64_torch.onnx"), "verified",
                  projection=(2, 5), goal=_box({2: (0.94, 1.06)}, 12),

@@ -20,13 +20,13 @@ from scenes.arch import DATA, INSTANCES, NAMES
 from vitl_viz.cli import main
 
 ISSUE_NAMES = {"acc", "airplane", "attitude", "cartpole", "double-pendulum-less", "double-pendulum-more", "nav-point", "nav-set",
-               "quad", "single-pendulum", "tora", "tora-relu-tanh", "tora-sigmoid", "unicycle"}  # docking: not expressible yet
+               "quad", "single-pendulum", "tora", "tora-relu-tanh", "tora-sigmoid", "unicycle", "docking"}
 ONNX_FILES = {
     "airplane": "airplane_controller.onnx", "attitude": "attitude_control_3_64_torch.onnx", "cartpole": "cartpole_model.onnx",
     "double-pendulum-less": "controller_double_pendulum_less_robust.onnx",
     "double-pendulum-more": "controller_double_pendulum_more_robust.onnx", "nav-point": "nn-nav-point.onnx",
     "nav-set": "nn-nav-set.onnx", "quad": "quad_controller_3_64_torch.onnx", "single-pendulum": "controller_single_pendulum.onnx",
-    "tora": "tora_controllerTora.onnx", "unicycle": "unicycle_controllerB.onnx",
+    "tora": "tora_controllerTora.onnx", "unicycle": "unicycle_controllerB.onnx", "docking": "docking_model.onnx",
 }
 
 
@@ -50,7 +50,7 @@ def test_every_instance_is_registered_and_loads():
                                                               "quad": 5.0, "attitude": 3.0, "nav-point": 6.0, "nav-set": 6.0,
                                                               "airplane": 2.0, "tora-relu-tanh": 5.0, "tora-sigmoid": 5.0,
                                                               "single-pendulum": 1.0, "double-pendulum-less": 1.0,
-                                                              "double-pendulum-more": 0.4}[name])
+                                                              "double-pendulum-more": 0.4, "docking": 40.0}[name])
 
 
 @pytest.mark.parametrize("name", sorted(ONNX_FILES))
@@ -93,7 +93,7 @@ SANE = {  # (state, lo, hi) that every simulated run keeps: a wrong sign leaves 
     "single-pendulum": [(0, 0.5, 1.2)], "double-pendulum-less": [(0, 0.9, 2.0)], "tora": [(0, -2, 2), (1, -2, 2)],
     "tora-relu-tanh": [(0, -1, 1), (1, -1, 1)], "unicycle": [(0, 0.3, 9.6), (1, -4.6, 0.3)], "acc": [(5, -3, 1)],
     "nav-point": [(0, -1, 3.2), (1, -1, 3.2)], "nav-set": [(0, -1, 3.2), (1, -1, 3.2)], "attitude": [(0, -0.5, 0.5)],
-    "cartpole": [(2, -0.2, 0.2)], "quad": [(2, -0.5, 1.5)],
+    "cartpole": [(2, -0.2, 0.2)], "quad": [(2, -0.5, 1.5)], "docking": [(0, 50, 107), (1, 50, 107)],
 }
 END = {  # where the runs end (the competition's intent): goal regions and settled states
     "unicycle": ([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]), "tora-relu-tanh": ([-0.1, -0.9], [0.2, -0.6]),
@@ -153,6 +153,18 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
         assert x0 is not None and p.x0.contains_points(x0[None], tol=1e-12).all()
         again = rollout(p.system, sc.controller, x0[None], p.horizon, substeps=50, method="scipy", rtol=1e-11, atol=1e-12)
         assert property_violations(p, again)[0] is not None
+
+
+def test_docking_speed_limit_on_floats_and_boxes():
+    from engine.arith.interval import Interval
+    from engine.system import FLOAT_OPS, INTERVAL_OPS
+    from scenes.arch import docking_speed_limit
+
+    x = np.array([[70.0, 70.0, -0.28, -0.28], [100.0, 0.0, 0.0, 0.5]])
+    np.testing.assert_allclose(docking_speed_limit(x, FLOAT_OPS),
+                               [np.hypot(0.28, 0.28) - 0.2 - 2 * 0.001027 * np.hypot(70, 70), 0.5 - 0.2 - 0.2054])
+    box = docking_speed_limit(Interval(np.array([70.0, 70, -0.1, -0.1]), np.array([106.0, 106, 0.1, 0.1])), INTERVAL_OPS)
+    assert box.lo <= -0.2 - 2 * 0.001027 * np.hypot(106, 106) and box.hi >= np.hypot(0.1, 0.1) - 0.2 - 2 * 0.001027 * np.hypot(70, 70)
 
 
 def test_single_pendulum_margin_under_the_shipped_specification():

@@ -156,3 +156,19 @@ def test_split_options_cover_x0_and_combine_verdicts():
     assert bad.verdict.kind == VIOLATED and X0.contains_points(bad.verdict.counterexample[None]).all()
     with pytest.raises(ValueError, match="2-dimensional"):
         verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, SplitReachOptions(OPTS, (2, 2, 2)))
+
+
+def test_nonlinear_constraint_checked_on_boxes():
+    from engine.problem import Constraint
+
+    def radius(limit):
+        return Constraint(lambda x, ops: ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2) - limit, f"|x| <= {limit}")
+
+    ok = verify(_problem(constraints=(radius(1.2),)), CTRL, OPTS)
+    assert ok.verdict.kind == PROVED and _problem(constraints=(radius(1.2),)).kind == "constraint"
+    bad = verify(_problem(constraints=(radius(0.95),)), CTRL, OPTS)  # X_0's far corners start outside
+    assert bad.verdict.kind == VIOLATED and "violates the constraint |x| <= 0.95" in bad.verdict.reason
+    assert np.hypot(*bad.verdict.counterexample) > 0.95
+    # the runs keep |x| <= R_MAX, but a box around an arc of the circle reaches past it
+    box = verify(_problem(constraints=(radius(R_MAX + 1e-3),)), CTRL, OPTS)
+    assert box.verdict.kind == UNKNOWN and "constraint 0" in box.verdict.reason

@@ -247,6 +247,16 @@ def _margin(s) -> float:
     return 1e-10 * (1.0 + float(np.abs(s.points).max()))
 
 
+def _constraint_holds(con, s) -> bool:
+    """``g <= 0`` on the bounding box of ``s`` by interval arithmetic (outward rounded)."""
+    from ..arith.interval import Interval
+    from ..system import INTERVAL_OPS
+
+    lo, hi = s.bounds()
+    val = con.g(Interval(lo, hi), INTERVAL_OPS)
+    return bool(np.all(np.asarray(val.hi) <= 0.0))
+
+
 def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | None, str]]:
     """Each part of ``problem``'s property checked on the flowpipe's sets (soundly).
 
@@ -260,6 +270,8 @@ def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | Non
     * windowed condition on ``[t0, t1]``: the time-interval sets of the periods whose
       interior meets the window and the time-point sets of the instants in it lie
       inside the region (``inside``) or do not meet it (``avoid``);
+    * nonlinear constraint ``g <= 0``: its interval extension over the bounding box of
+      every time-interval set is ``<= 0`` (a box check);
     * goal: some time-point set at an allowed instant lies inside ``X_g``.
 
     Sets missing because the flowpipe stopped early prove nothing.
@@ -286,6 +298,9 @@ def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | Non
             out.append((f"condition {i} ({c.describe()})", bad_p, "period"))
         else:
             out.append((f"condition {i} ({c.describe()})", bad_i, "instant"))
+    for i, con in enumerate(problem.constraints):
+        k = next((k for k in range(H) if k >= Hc or not _constraint_holds(con, interval_sets[k])), None)
+        out.append((f"constraint {i} ({con.name})", k, "period"))
     if problem.goal is not None:
         g = next((k for k in problem.goal_steps() if k < len(point_sets) and contains(problem.goal, point_sets[k], _margin(point_sets[k]))), None)
         out.append(("goal", None if g is not None else -1, str(g)))
