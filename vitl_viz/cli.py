@@ -165,6 +165,9 @@ def _summary_table(rows: list[tuple]) -> str:
 
 def cmd_learn(args) -> int:
     scene = _scene(args.scene)
+    if not scene.problem.classic:
+        raise BadInput(f"scene {scene.name!r} has a {scene.problem.kind} property; learning handles reach-avoid and reach "
+                       "properties only so far (verify it with `vitl verify`)")
     overrides = {"seed": args.seed}
     if args.max_iter is not None:
         if args.max_iter < 0:
