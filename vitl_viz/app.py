@@ -579,7 +579,7 @@ class ViewerApp:
     # ============================================================ drawing
     def _scene_window(self, st: State) -> tuple[np.ndarray, np.ndarray]:
         p = st.scene.problem
-        sets = [p.x0, p.goal] + ([p.unsafe_bounded] if p.unsafe_bounded is not None else [])
+        sets = [s for s in (p.x0, p.goal, p.unsafe_bounded) if s is not None]
         return scene_window(sets, self.dims)
 
     def _draw_static(self, st: State) -> None:
@@ -604,6 +604,8 @@ class ViewerApp:
         self._static_nodes.append(scene.add_label("/axes/xlabel", names[i], position=fr.world([mid[0], below])[0], anchor="top-center"))
         self._static_nodes.append(scene.add_label("/axes/ylabel", names[j], position=fr.world([left, mid[1]])[0], anchor="center-right"))
         for name, s, colour, z in (("unsafe", p.unsafe, RED, 0.001), ("goal", p.goal, GREEN, 0.0012), ("x0", p.x0, BLUE, 0.0014)):
+            if s is None:
+                continue
             poly = clip_polygons([polygon(s, self.dims, window)], window)[0]
             if len(poly) < 3:
                 continue

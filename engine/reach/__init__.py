@@ -16,7 +16,8 @@ for all of it.  It is affine, and goes to the exact verifier, only when both par
 from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
-from .result import REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
+from .result import PROVED, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
+from .split import SplitReachOptions
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
 ReachOptions = AffineReachOptions | TaylorReachOptions
@@ -27,6 +28,7 @@ __all__ = [
     "ReachOptions",
     "AffineReachOptions",
     "TaylorReachOptions",
+    "SplitReachOptions",
     "Flowpipe",
     "Verdict",
     "PointMap",
@@ -35,6 +37,7 @@ __all__ = [
     "ReachResult",
     "REACH_AVOID",
     "REACHED",
+    "PROVED",
     "VIOLATED",
     "UNSAFE",
     "UNKNOWN",

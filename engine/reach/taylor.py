@@ -37,8 +37,8 @@ from ..abstraction import ABSTRACTIONS, network_abstraction
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
-from ..simulate import first_entry, goal_miss
-from .result import Flowpipe, ReachResult, decide_problem
+from ..simulate import first_entry, goal_miss, outside_depth, property_miss
+from .result import Flowpipe, ReachResult, decide_problem, decide_property
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -142,14 +142,24 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
     n = q.shape[0]
 
     def picard_rem(J: Interval) -> Interval:
-        img = x0 + f(TM(q.space, q.c, J), u).integrate()
+        try:
+            img = x0 + f(TM(q.space, q.c, J), u).integrate()
+        except ZeroDivisionError:  # J so wide that a denominator's range reaches 0: no image
+            return Interval(np.full(n, -np.inf), np.full(n, np.inf))
         diff = TM(q.space, img.c - q.c, img.rem)
         return diff.range()
 
+    def finite(i: Interval) -> bool:
+        return bool(np.all(np.isfinite(i.lo) & np.isfinite(i.hi)))
+
     R = picard_rem(Interval(np.zeros(n)))
+    if not finite(R):
+        raise _Diverged("no remainder: the flow's image is unbounded (a denominator's range reaches 0)")
     J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
     for _ in range(options.max_widen):
         new = picard_rem(J)
+        if not finite(new):
+            break
         if np.all((new.lo > J.lo) & (new.hi < J.hi)) or np.all(new.subset(J)):
             J = new
             for _ in range(options.refine):
@@ -162,6 +172,24 @@ def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
         r = (U.hi - U.lo) + 1e-12  # twice the hull radius
         inside = new.subset(J)
         J = Interval(np.where(inside, J.lo, U.mid - r), np.where(inside, J.hi, U.mid + r))
+        if np.any(J.width > options.blowup):
+            break
+    # Widening every component together fails for chains of integrators (x3' = x4 with
+    # a remainder only on x4: J3 always lags the doubled J4).  Second try: iterate the
+    # operator on its own image, inflated (J <- mid(P J) +- 2 rad(P J) + tiny), which
+    # lets each component settle at its own width.  Any J with P(J) inside J is valid.
+    J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
+    for _ in range(options.max_widen):
+        new = picard_rem(J)
+        if not finite(new):
+            break
+        if np.all(new.subset(J)):
+            J = new
+            for _ in range(options.refine):
+                J = picard_rem(J)
+            return J
+        r = 2.0 * new.rad + 1e-12 + 1e-9 * np.abs(new.mid)
+        J = Interval(new.mid - r, new.mid + r).hull(J)
         if np.any(J.width > options.blowup):
             break
     raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
@@ -267,6 +295,9 @@ def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
     """
     sp = t.space
     n = t.shape[0]
+    if n > 8:  # 2^(n+1) parallelotope corners times 2^n box corners is too many points: the range box
+        rng = t.range()
+        return Box(rng.lo, rng.hi).to_polytope()
     lin_idx = list(sp.linear) + ([sp.index[tuple(np.eye(sp.n_vars, dtype=int)[-1])]] if with_time else [])
     G = t.c[:, lin_idx]  # (n, g) generators
     rb = t.range_without(lin_idx)
@@ -415,17 +446,24 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
     frames = {k: (v[0], v[1]) for k, v in reframes.items()}
     point_map = PolynomialPointMap(coeffs, sp.exps, x0.center, x0.radius, frames)
-    verdict = decide_problem(
-        problem,
-        Hc,
-        unsafe_step,
-        goal_step,
-        lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
-        # searched only over a complete flowpipe: a diverged one often means a stiff closed
-        # loop, whose tight-tolerance rollouts would take minutes
-        (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
-        reason,
-    )
+    if not problem.classic:
+        verdict = decide_property(
+            problem, point_sets, interval_sets,
+            (lambda: _property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
+            reason,
+        )
+    else:
+        verdict = decide_problem(
+            problem,
+            Hc,
+            unsafe_step,
+            goal_step,
+            lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
+            # searched only over a complete flowpipe: a diverged one often means a stiff closed
+            # loop, whose tight-tolerance rollouts would take minutes
+            (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
+            reason,
+        )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
     flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
     return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
@@ -499,3 +537,38 @@ def _goal_counterexample(problem, controller, x0: Box, point_map: PolynomialPoin
         samples = samples[order[62:]]
     found = goal_miss(problem, controller, np.vstack(first))
     return found if found is not None else goal_miss(problem, controller, samples)
+
+
+def _property_counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap):
+    """A densely simulated run violating some part of the property (:func:`engine.simulate.property_miss`).
+
+    Candidates: corners and centre of X_0 with the 62 samples whose polynomial images
+    (at the sampling instants) go deepest into a violation, then the other samples.
+    """
+    from ..problem import INSIDE
+
+    samples = x0.sample(1024, seed=7)
+    first = [x0.vertices(), x0.center[None]]
+    images = point_map.push(samples)  # (steps, N, n)
+    T = len(images)
+    score = np.full(len(samples), -np.inf)
+    if problem.unsafe is not None:
+        score = np.maximum(score, (-outside_depth(problem.unsafe, images)).max(axis=0))
+    if problem.safe is not None:
+        score = np.maximum(score, outside_depth(problem.safe, images).max(axis=0))
+    for c in problem.conditions:
+        ks = [k for k in c.instants(problem.system.period, problem.horizon) if k < T]
+        if ks:
+            d = outside_depth(c.region, images[ks])
+            score = np.maximum(score, (d if c.kind == INSIDE else -d).max(axis=0))
+    from ..system import FLOAT_OPS
+
+    for con in problem.constraints:
+        score = np.maximum(score, con.g(images, FLOAT_OPS).max(axis=0))
+    ks = [k for k in problem.goal_steps() if k < T]
+    if ks:
+        score = np.maximum(score, outside_depth(problem.goal, images[ks]).min(axis=0))
+    order = np.argsort(-score)
+    first.append(samples[order[:62]])
+    found = property_miss(problem, controller, np.vstack(first))
+    return found if found is not None else property_miss(problem, controller, samples[order[62:]])
