@@ -136,7 +136,7 @@ def test_exact_verifier_switches_gain():
     # from the exact image of X_0 at the switch (the set there is rounded outward, and would be again)
     x30 = Polytope(problem.x0.vertices() @ fp.maps[30].T + fp.offsets[30])
     tail = reach_affine(problem.with_x0(x30).with_horizon(90), slow)
-    for j in range(91):
+    for j in range(1, 91):  # (j = 0: the tail's X_0 is exact, the switched flowpipe's set 30 rounded)
         a, b = fp.time_point_sets[30 + j], tail.time_point_sets[j]
         assert np.allclose(a.bounds(), b.bounds(), atol=1e-8) and a.volume == pytest.approx(b.volume, rel=1e-9)
     # the point map and an exact rollout agree period by period

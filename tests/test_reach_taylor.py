@@ -72,8 +72,9 @@ def test_acc_cross_check_contains_exact_sets():
     tm = verify(problem, ctrl, TaylorReachOptions(order=3))
     assert tm.horizon == exact.horizon == 120
     assert tm.verdict == exact.verdict == REACH_AVOID
+    images = exact.push_all(problem.x0.vertices())  # the exact sets' vertices (the sets are rounded outward)
     for k in range(0, 121):
-        assert tm.time_point_sets[k].contains_points(exact.time_point_sets[k].vertices(), tol=1e-9).all(), k
+        assert tm.time_point_sets[k].contains_points(images[k], tol=1e-9).all(), k
     # nearly as tight: sampling-instant sets within 1 %, period sets within 6 % once past
     # the fast braking transient of the first periods (24 % in period 1 with one sub-step)
     for k in (1, 10, 60, 119):

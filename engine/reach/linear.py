@@ -133,7 +133,9 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     # outward rounding: the vertex images are float sums, so each time-point set is the hull
     # of its vertices' boxes of radius rho_k (the margin the goal check uses too); a state
     # simulated in floating point then lies inside, also where the set has become thin
-    pt_pts = (P[:, :, None, :] + corners[None, None] * rho_pt[:, None, None, None]).reshape(H + 1, -1, n)
+    # (X_0 itself, k = 0, is exact)
+    rho_set = np.r_[0.0, rho_pt[1:]]
+    pt_pts = (P[:, :, None, :] + corners[None, None] * rho_set[:, None, None, None]).reshape(H + 1, -1, n)
     time_point_sets = [Polytope(pt_pts[k]) for k in range(H + 1)]
     time_interval_sets = [Polytope(tube_pts[k]) for k in range(H)]
     controls = np.stack([U.min(axis=1, initial=np.inf), U.max(axis=1, initial=-np.inf)], axis=-1)  # (H, m, 2)
