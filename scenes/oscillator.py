@@ -88,7 +88,10 @@ def make_scene() -> Scene:
                 perturbation_kind="sign", max_step=0.4, max_iter=300, **_SEARCH,
             ),
         },
-        verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32),
+        # the global Bernstein abstraction: the layer-wise one (the default for networks) left
+        # geometric seed 2 unproved after 216 iterations (docs/benchmarks.md, "Oscillator
+        # abstraction"); this network's remainder is ~1e-8 under either
+        verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32, network_abstraction="bernstein"),
         description=__doc__.split("\n\n")[0],
         ddpg=DDPG,
     )

@@ -209,3 +209,12 @@ def test_a_verdict_is_not_a_string():
         _ = v == REACH_AVOID
     with pytest.raises(ValueError, match="unknown verdict"):
         Verdict("safe", "")
+
+
+def test_the_degree_control_changes_the_abstractions_own_degree():
+    from engine.reach import TaylorReachOptions
+
+    assert TaylorReachOptions().degree_setting == "activation_degree"  # layer-wise, the default
+    assert TaylorReachOptions(network_abstraction="bernstein").degree_setting == "bernstein_degree"
+    assert get_scene("oscillator").verify_options.degree_setting == "bernstein_degree"
+    assert get_scene("reachnn1").verify_options.degree_setting == "activation_degree"

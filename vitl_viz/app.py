@@ -413,7 +413,7 @@ class ViewerApp:
             self._request()  # a disabled control changes nothing; the painter puts the value back
             return
         d = int(self.gui_degree.value)
-        self.worker.post("verifier", bernstein_degree=d)
+        self.worker.post("verifier", network_degree=d)
         self._ack(f"Bernstein degree = {d}: applies at the next iteration")
 
     def _on_timeline(self, _) -> None:
@@ -827,7 +827,8 @@ class ViewerApp:
         network = bool(st.scene.template.is_network)
         if self.gui_degree.disabled == network:
             self.gui_degree.disabled = not network
-        deg = getattr(st.verify_options, "bernstein_degree", None)
+        setting = getattr(st.verify_options, "degree_setting", None)
+        deg = None if setting is None else getattr(st.verify_options, setting)
         deg = 2 if deg is None else int(np.max(deg))
         if self.gui_degree.value != deg:
             self.gui_degree.value = deg

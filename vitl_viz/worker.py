@@ -440,6 +440,8 @@ class Worker(threading.Thread):
     def _cmd_verifier(self, **changes) -> None:
         """Verifier settings (the Bernstein degree); they take effect at the next iteration."""
         s = self.state
+        if "network_degree" in changes and hasattr(s.verify_options, "degree_setting"):
+            changes[s.verify_options.degree_setting] = changes.pop("network_degree")
         known = {f.name for f in dataclasses.fields(s.verify_options)}
         unknown = [k for k in changes if k not in known]
         if unknown:

@@ -102,6 +102,13 @@ class TaylorReachOptions:
         """The Taylor-model result for ``problem`` (:func:`reach_taylor` with these settings)."""
         return reach_taylor(problem, controller, self)
 
+    @property
+    def degree_setting(self) -> str:
+        """The name of the setting that is the network abstraction's polynomial degree (what a
+        viewer's degree control changes): each activation's under the layer-wise abstraction,
+        the global Bernstein polynomial's otherwise."""
+        return "activation_degree" if self.network_abstraction == "layerwise" else "bernstein_degree"
+
     def abstraction(self):
         """The network abstraction these options select."""
         return network_abstraction(self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree)
