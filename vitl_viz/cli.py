@@ -409,7 +409,6 @@ def _run_message(rec: dict) -> str:
 
 def cmd_experiment(args) -> int:
     scene = _scene(args.scene)
-    from engine.executors import make_executor
     from engine.experiment import Budget, ExperimentError, markdown_table, plan, run_sweep, summarize
     from scenes import get_scene
 
@@ -422,15 +421,7 @@ def cmd_experiment(args) -> int:
         specs = plan(scene_ref, [m for m in args.methods.split(",") if m], args.seeds, budget)
     except ExperimentError as exc:
         raise BadInput(str(exc)) from exc
-    if args.workers < 1:
-        raise BadInput(f"--workers must be >= 1, got {args.workers}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {out} is a file, not a folder")
-    try:
-        executor = make_executor(min(args.workers, len(specs)), args.scheduler)
-    except (ConnectionError, RuntimeError) as exc:
-        raise BadInput(str(exc)) from exc
+    out, executor = _sweep_setup(args, len(specs))
     print(f"experiment {scene.name}: {len(specs)} runs ({args.methods}; {args.seeds} seeds) on {executor.describe()}, writing {out}/")
     bar = Progress(len(specs), "runs")
 
@@ -449,8 +440,22 @@ def cmd_experiment(args) -> int:
     return EXIT_OK
 
 
-def cmd_suite(args) -> int:
+def _sweep_setup(args, runs: int):
+    """The output folder and the executor of a sweep (``--out``, ``--workers``, ``--scheduler``), checked."""
     from engine.executors import make_executor
+
+    if args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder")
+    try:
+        return out, make_executor(min(args.workers, runs), args.scheduler)
+    except (ConnectionError, RuntimeError) as exc:
+        raise BadInput(str(exc)) from exc
+
+
+def cmd_suite(args) -> int:
     from engine.experiment import ExperimentError
     from engine.suite import markdown_table, plan_suite, run_suite
     from scenes import get_scene
@@ -463,15 +468,7 @@ def cmd_suite(args) -> int:
         specs = plan_suite(instances, args.only, seed=args.seed, n_falsify=args.falsify)
     except ExperimentError as exc:
         raise BadInput(str(exc)) from exc
-    if args.workers < 1:
-        raise BadInput(f"--workers must be >= 1, got {args.workers}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {out} is a file, not a folder")
-    try:
-        executor = make_executor(min(args.workers, len(specs)), args.scheduler)
-    except (ConnectionError, RuntimeError) as exc:
-        raise BadInput(str(exc)) from exc
+    out, executor = _sweep_setup(args, len(specs))
     print(f"suite {args.suite}: {len(specs)} instances on {executor.describe()}, writing {out}/", file=sys.stderr)
     bar = Progress(len(specs), "instances")
 
