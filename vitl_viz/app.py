@@ -818,8 +818,11 @@ class ViewerApp:
         o = st.options
         values = {"alpha": o.alpha, "beta": o.beta, "lam": o.lam, "perturbation": float(np.max(o.perturbation)),
                   "max_step": o.max_step or 0.0, "max_iter": o.max_iter, "seed": st.pending.get("seed", o.seed)}
+        # while a posted value waits in the worker's queue the boxes are left alone: putting the
+        # value still in use back would undo the user's edit (the worker's answer redraws them)
+        waiting = self.worker.has_pending()
         for key, handle in self._number_boxes.items():
-            if key not in self._debounce and handle.value != values[key] and handle.value == self._settled[key]:
+            if not waiting and key not in self._debounce and handle.value != values[key] and handle.value == self._settled[key]:
                 handle.value = values[key]
                 self._settled[key] = handle.value
         if self.gui_metric.value != o.metric:
