@@ -11,6 +11,7 @@ layer-wise default: dense simulated trajectories inside every time-interval set.
 import numpy as np
 import pytest
 from scipy.optimize import minimize, minimize_scalar
+from test_reach_taylor import _assert_enclosed, _starts  # dense simulated runs inside every set
 
 from engine.abstraction import (
     BernsteinAbstraction,
@@ -230,26 +231,6 @@ def test_abstraction_selection():
 
 
 # ------------------------------------------------------------- closed loops
-
-
-def _starts(box, n, seed):
-    rng = np.random.default_rng(seed)
-    corners = box.vertices()
-    mids = 0.5 * (corners + np.roll(corners, 1, axis=0))
-    return np.vstack([corners, mids, box.center[None], box.lo + rng.random((n, box.dim)) * (box.hi - box.lo)])
-
-
-def _assert_enclosed(problem, fp, ctrl, x0s, substeps=25):
-    from engine.simulate import rollout
-
-    H = fp.flowpipe.horizon
-    traj = rollout(problem.system, ctrl, x0s, H, substeps=substeps, method="scipy", rtol=1e-10, atol=1e-12)
-    for k in range(H):
-        seg = traj.states[:, k * substeps : (k + 1) * substeps + 1].reshape(-1, problem.system.n)
-        inside = fp.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7)
-        assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
-    for k in range(H + 1):
-        assert fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=1e-7).all(), k
 
 
 PAPER_NET = MLPController(
