@@ -436,7 +436,7 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
         st = app.worker.state
         last = st.history[-1]
         assert last.verdict.kind == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
-        assert isinstance(app.worker._controller(), SwitchedController)
+        assert isinstance(st.scene.template.build(last.theta), SwitchedController)  # the θ shown is a switched controller
         assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
         assert sum(h.visible for h in app.interval_layer.handles) == 120
         assert {"first", "second"} <= set(phases) and "phase: done" in app.gui_status.content
