@@ -49,13 +49,14 @@ sampled error bound): exponential in the state dimension, kept selectable.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import comb, factorial
+from math import factorial
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .arith.interval import Interval
 from .arith.taylor import TM, _derivative_polys
+from .bernstein import _bernstein_to_centered
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -86,21 +87,6 @@ def _sigmoid(z: Array) -> Array:
 
 
 _SMOOTH = {"tanh": np.tanh, "sigmoid": _sigmoid}
-
-
-def _centered_bernstein(d: int) -> Array:
-    """T with b_{k,d}((1 + s) / 2) = sum_j T[k, j] s^j (Bernstein basis in the centred s in [-1, 1])."""
-    from numpy.polynomial import polynomial as P
-
-    T = np.zeros((d + 1, d + 1))
-    for k in range(d + 1):
-        poly = np.array([comb(d, k)], dtype=float)
-        for _ in range(k):
-            poly = P.polymul(poly, [0.5, 0.5])
-        for _ in range(d - k):
-            poly = P.polymul(poly, [0.5, -0.5])
-        T[k, : len(poly)] = poly
-    return T
 
 
 def _polyval(a: Array, s: Array) -> Array:
@@ -160,7 +146,7 @@ def activation_polynomial(kind: str, lo: Array, hi: Array, degree: int, grid: in
     # [c - r, c + r] covers [lo, hi] even after rounding the end points
     r = np.maximum(r, np.maximum(hi - c, c - lo)) * (1 + 4 * EPS) + 4 * EPS * np.abs(c)
     d = int(degree)
-    T = _centered_bernstein(d)
+    T = _bernstein_to_centered(d)
     nodes = c[:, None] + r[:, None] * (np.arange(d + 1) / d * 2.0 - 1.0)[None, :]
     if kind == "relu":
         bern = np.maximum(nodes, 0.0)
