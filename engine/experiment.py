@@ -45,6 +45,7 @@ __all__ = [
     "run_sweep",
     "load_records",
     "summarize",
+    "write_table",
     "write_tables",
 ]
 
@@ -341,14 +342,19 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_table(stem: str | Path, markdown: str, columns, rows: list[dict]) -> tuple[Path, Path]:
+    """A table as ``stem.md`` (the given Markdown) and ``stem.csv`` (``rows`` over ``columns``;
+    None and missing entries empty, other keys left out).  Sweeps, the suite and the benches use it."""
+    stem = Path(stem)
+    md, csv_path = stem.with_name(stem.name + ".md"), stem.with_name(stem.name + ".csv")
+    md.write_text(markdown)
+    with csv_path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    return md, csv_path
+
+
 def write_tables(out_dir: str | Path, rows: list[dict]) -> tuple[Path, Path]:
     """``results.md`` and ``results.csv`` in ``out_dir``."""
-    out = Path(out_dir)
-    md, csv_path = out / "results.md", out / "results.csv"
-    md.write_text(markdown_table(rows))
-    with csv_path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=TABLE_COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if r[k] is None else r[k]) for k in TABLE_COLUMNS})
-    return md, csv_path
+    return write_table(Path(out_dir) / "results", markdown_table(rows), TABLE_COLUMNS, rows)

@@ -18,7 +18,6 @@ temporary file and renamed) and :func:`engine.experiment.load_records` to resume
 
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -28,7 +27,7 @@ from typing import Callable
 import numpy as np
 
 from .executors import Executor, InlineExecutor
-from .experiment import ExperimentError, _run_path, _write_json, load_records
+from .experiment import ExperimentError, _run_path, _write_json, load_records, write_table
 
 __all__ = ["SuiteSpec", "plan_suite", "falsify", "run_instance", "run_suite", "suite_rows", "markdown_table", "write_tables"]
 
@@ -231,11 +230,5 @@ def markdown_table(records: list[dict]) -> str:
 
 
 def write_tables(out_dir: str | Path, records: list[dict]) -> tuple[Path, Path]:
-    out = Path(out_dir)
-    md, cs = out / "suite.md", out / "suite.csv"
-    md.write_text(markdown_table(records))
-    with cs.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
-        w.writeheader()
-        w.writerows(suite_rows(records))
-    return md, cs
+    """``suite.md`` and ``suite.csv`` in ``out_dir``."""
+    return write_table(Path(out_dir) / "suite", markdown_table(records), COLUMNS, suite_rows(records))

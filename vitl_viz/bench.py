@@ -8,7 +8,6 @@ Taylor-model library are fixed).
 
 from __future__ import annotations
 
-import csv
 import sys
 import time
 from pathlib import Path
@@ -105,9 +104,6 @@ def markdown_table(rows: list[dict]) -> str:
 
 
 def write_tables(rows: list[dict], out: Path) -> None:
-    (out / "reachnn.md").write_text(markdown_table(rows) + "\n")
-    with open(out / "reachnn.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r[k] for k in COLUMNS})
+    from engine.experiment import write_table
+
+    write_table(out / "reachnn", markdown_table(rows) + "\n", COLUMNS, rows)
