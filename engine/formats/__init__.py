@@ -68,16 +68,10 @@ register_format(
 )
 
 _MODULES = ("engine.formats.polar", "engine.formats.onnx", "engine.formats.nnet")
-"""Modules defining one ``FORMAT`` each; those not present (or whose packages are missing) are skipped."""
+"""Modules defining one ``FORMAT`` each (a new format is one more entry)."""
 
 for _name in _MODULES:
-    try:
-        _mod = importlib.import_module(_name)
-    except ModuleNotFoundError as _exc:
-        if _exc.name is not None and _exc.name.startswith("engine.formats"):
-            continue  # not written yet
-        raise
-    register_format(_mod.FORMAT)
+    register_format(importlib.import_module(_name).FORMAT)
 
 
 def format_named(name: str) -> ControllerFormat:
