@@ -13,8 +13,9 @@
 3. an ACC learning run to a proof in the viewer (Start clicked in the page,
    Animation 0, the page open and rendering) divided by the same learning run
    without a viewer (the scene's learner stepped to its proof, which is what
-   ``vitl learn acc`` runs before its X_I search and simulations); runs alternate,
-   medians; target <= 1.5.  ``vitl learn acc``'s whole wall time is printed too.
+   ``vitl learn acc`` runs before its X_I search and simulations), and divided by
+   ``vitl learn acc``'s whole wall time (the issue's measure); runs alternate,
+   medians; target <= 1.5 for both.
 4. Pause to a stopped X_I search: a depth-12 search on ACC under a late-braking
    controller (thousands of cells) started from the page, Pause clicked in the
    page once it runs; the time until the worker is idle, and until the page says
@@ -275,7 +276,9 @@ def main() -> None:
             if "ratio" in only:
                 v, bare, cli = learning_ratio(browser, 3)
                 say(f"ACC to a proof, viewer/engine  ratio  {med(v) / med(bare):6.2f}       target <= 1.5   viewer {med(v):.2f} s, learner alone {med(bare):.2f} s "
-                    f"(runs {[round(t, 2) for t in v]} / {[round(t, 2) for t in bare]}); `vitl learn acc` {med(cli):.2f} s whole")
+                    f"(runs {[round(t, 2) for t in v]} / {[round(t, 2) for t in bare]})")
+                say(f"  viewer / `vitl learn acc`    ratio  {med(v) / med(cli):6.2f}       target <= 1.5   (the issue's measure: the CLI's whole run, "
+                    f"{med(cli):.2f} s, includes its start-up, X_I search and simulations; the ratio above is the stricter one)")
             if "pause" in only:
                 idle, shown, received = pause_stops_search(browser, args.repeats)
                 say(f"Pause to a stopped X_I search  median {med(idle):6.3f} s     target <= 0.5 s ({med(idle) / 0.5:.2f} of target)  max {max(idle):.3f} s "

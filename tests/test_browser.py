@@ -49,7 +49,7 @@ def flowpipe_pixels(png: bytes) -> int:
     from PIL import Image
 
     img = np.asarray(Image.open(BytesIO(png)).convert("RGB"), dtype=np.float32)[::2, :900:2].reshape(-1, 3)
-    cols = time_colours(120)[::4].astype(np.float32)
+    cols = time_colours(121).astype(np.float32)  # the periods of the 120-period horizon
     ref = np.vstack([cols, 0.45 * cols + 0.55 * 255.0])  # opaque, and blended at 45 % over white
     d2 = (img**2).sum(1)[:, None] - 2 * img @ ref.T + (ref**2).sum(1)[None, :]
     return int(np.count_nonzero(d2.min(axis=1) < 12.0**2)) * 4  # 2x2 subsampling

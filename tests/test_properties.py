@@ -158,6 +158,19 @@ def test_split_options_cover_x0_and_combine_verdicts():
         verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, SplitReachOptions(OPTS, (2, 2, 2)))
 
 
+def test_split_options_without_counterexample_search_keep_the_proof_and_skip_the_search():
+    """The learner's perturbed verifications turn the search off with ``replace(options, counterexample=False)``."""
+    from dataclasses import replace
+
+    from engine.reach import SplitReachOptions
+
+    fast = replace(SplitReachOptions(OPTS, (2, 1)), counterexample=False)
+    ok = verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, fast)
+    assert ok.verdict.kind == PROVED
+    bad = verify(_problem(safe=Box([-1.2, -0.5], [1.2, 1.2])), CTRL, fast)
+    assert bad.verdict.kind == UNKNOWN and bad.verdict.counterexample is None  # met, but no search: not "violated"
+
+
 def test_nonlinear_constraint_checked_on_boxes():
     from engine.problem import Constraint
 

@@ -389,6 +389,49 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
         server.stop()
 
 
+def test_a_scene_opens_at_its_own_projection_and_reset_keeps_the_chosen_one():
+    """ARCH-COMP scenes state the projection the competition plots (CartPole: x / theta)."""
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "arch-cartpole", animate_s=0.0)
+    try:
+        assert app.wait_idle(30)
+        scene = app.worker.state.scene
+        names = scene.problem.system.state_names
+        i, j = scene.projection
+        assert (i, j) == (0, 2) and app.dims == (0, 2)
+        assert app.gui_dims.value == f"{names[i]} / {names[j]}" == app.gui_dims.options[0]
+        assert len(app.gui_dims.options) == 6 and len(set(app.gui_dims.options)) == 6  # every pair once
+        other = app.gui_dims.options[1]
+        app.gui_dims.value = other
+        assert app.wait_idle(20)
+        a, b = other.split(" / ")
+        assert app.dims == (names.index(a), names.index(b))
+        click(app.gui_reset)
+        assert app.wait_idle(20)
+        assert app.dims == (names.index(a), names.index(b)) and app.gui_dims.value == other
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_every_arch_comp_scene_opens_in_the_viewer_at_its_projection(viewer):
+    """Switching to each ARCH-COMP scene (Scene, then Reset) draws its sets at its projection, with no error."""
+    from scenes import REGISTRY
+
+    arch = sorted(n for n in REGISTRY if n.startswith("arch-"))
+    assert len(arch) == 15
+    for name in arch:
+        viewer.gui_scene.value = name
+        click(viewer.gui_reset)
+        assert viewer.wait_idle(60), name
+        st = viewer.worker.state
+        assert st.scene.name == name and st.status == "idle", name
+        assert viewer.dims == tuple(st.scene.projection), name
+        assert viewer.gui_horizon.value == st.scene.problem.horizon <= viewer.gui_horizon.max, name
+        assert viewer._static_nodes, name  # the problem's sets are drawn
+    assert not [m for m in viewer.messages if m[2] == "error"]
+
+
 def test_network_scene_enables_the_bernstein_degree():
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     app = ViewerApp(server, "oscillator", animate_s=0.0)
@@ -579,7 +622,8 @@ def test_number_boxes_apply_when_the_edit_is_finished(viewer):
         viewer.gui_alpha.value = float(text)
     assert "applying when you stop typing" in viewer.gui_ack.content  # acknowledged at once
     assert viewer.wait_idle(10)
-    assert posted == [("options", {"perturbation": 0.5}), ("options", {"alpha": 0.001})]
+    # one post a box, with the finished value (the two boxes' timers end within microseconds: either order)
+    assert sorted(posted, key=str) == [("options", {"alpha": 0.001}), ("options", {"perturbation": 0.5})]
     assert not any(m[0] == "Invalid setting" for m in viewer.messages)
     o = viewer.worker.learner.options
     assert o.perturbation == 0.5 and o.alpha == 0.001
@@ -760,3 +804,16 @@ def test_cli_viz_port_0_and_help_defaults():
     assert "was busy" not in out
     h = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--help"], cwd=ROOT, capture_output=True, text=True)
     assert "default: 8080" in h.stdout and "default: acc" in h.stdout
+
+
+def test_time_colours_run_on_a_square_root_scale_from_viridis_start_to_end():
+    """A quarter of the horizon is already half-way through the colour map (the early sets are the large ones)."""
+    from vitl_viz.plot import VIRIDIS, time_colour, time_colours
+
+    cols = time_colours(121).astype(int)
+    assert (cols[0] == VIRIDIS[0]).all() and (cols[-1] == VIRIDIS[-1]).all()
+    assert (cols[30] == VIRIDIS[2]).all()  # k/H = 1/4 -> sqrt = 1/2: the middle anchor
+    assert (time_colour([1 / 16]).astype(int)[0] == VIRIDIS[1]).all()  # sqrt(1/16) = 1/4
+    steps = np.abs(np.diff(cols, axis=0)).sum(axis=1)
+    assert steps[:10].sum() > 3 * steps[-10:].sum()  # more colour change early than late
+    assert len({tuple(c) for c in cols[:12]}) == 12  # the first periods are told apart

@@ -9,7 +9,7 @@ engine's exports (:mod:`engine.geometry`, flowpipe records).
 
 Drawing runs on its own thread (the *painter*): the worker only notes that
 something changed, and the painter draws the newest state at most
-``MAX_FPS`` times a second and for at most ``PAINT_SHARE`` of the time (it
+``MAX_FPS`` times a second (``LIVE_FPS`` while learning runs) and for at most ``PAINT_SHARE`` of the time (it
 sleeps in proportion to how long it drew), so learning with *Animation* 0 runs at
 nearly the engine's speed however slowly the page is drawn.  With an animation, the
 worker draws each iteration itself and reveals its periods over that time (the
@@ -55,6 +55,7 @@ UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5
 AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 MAX_FPS = 10.0
+LIVE_FPS = 4.0  # while learning runs unanimated: every frame is a browser re-render that shares the cores with the solver
 PAINT_SHARE = 0.2  # the painter sleeps 4x as long as it drew: drawing takes at most a fifth of the time
 CELLS_EVERY_S = 0.5  # a running X_I search's cells are redrawn at most this often
 MAX_PAUSE_S = 0.3  # ... but the page is never more than this (plus one frame) behind
@@ -173,7 +174,8 @@ class ViewerApp:
         self._static_nodes: list[Any] = []
         self.cell_nodes: dict[str, Any] = {}
         self.trajectory_nodes: dict[str, Any] = {}
-        self.dims = (0, 1)
+        self.dims = tuple(scene.projection)
+        self._dims_scene: str | None = None  # the scene whose projection self.dims started from
         self.window: tuple[np.ndarray, np.ndarray] | None = None  # None: the scene's window
         self._drawn: dict[str, Any] = {}
         self._debounce: dict[str, threading.Timer] = {}
@@ -199,7 +201,7 @@ class ViewerApp:
         g.configure_theme(control_width="large")
         with g.add_folder("Problem"):
             self.gui_scene = g.add_dropdown("Scene", tuple(sorted(self.worker.sources)), initial_value=st.scene.name)
-            self.gui_horizon = g.add_slider("Horizon", min=1, max=400, step=1, initial_value=st.horizon)
+            self.gui_horizon = g.add_slider("Horizon", min=1, max=self._horizon_max(st), step=1, initial_value=st.horizon)
             self.gui_dims = g.add_dropdown("Projection", self._dim_options(st), initial_value=self._dim_options(st)[0])
         with g.add_folder("Learning"):
             self.gui_metric = g.add_dropdown("Metric", tuple(METRICS), initial_value=st.options.metric)
@@ -433,9 +435,17 @@ class ViewerApp:
         self.gui_ack.content = f"*{text}*"
 
     @staticmethod
+    def _horizon_max(st: State) -> int:
+        """The horizon slider reaches 400 periods, or twice the scene's own (CartPole has 500)."""
+        return max(400, 2 * st.scene.problem.horizon)
+
+    @staticmethod
     def _dim_options(st: State) -> tuple[str, ...]:
+        """Every pair of states, the scene's own projection first (the one its field plots)."""
         names = st.scene.problem.system.state_names
-        return tuple(f"{a} / {b}" for a, b in combinations(names, 2))
+        i, j = st.scene.projection
+        first = f"{names[i]} / {names[j]}"
+        return (first,) + tuple(o for o in (f"{a} / {b}" for a, b in combinations(names, 2)) if o != first)
 
     def _setup_camera(self) -> None:
         # A flat plot needs no image-based lighting; without it the first frame in a
@@ -753,8 +763,10 @@ class ViewerApp:
             finally:
                 self._painting = False
                 self._served = target
-            # at most MAX_FPS frames, and at most PAINT_SHARE of the time: the solver shares the GIL
-            time.sleep(min(MAX_PAUSE_S, max(1.0 / MAX_FPS, (time.perf_counter() - t0) * (1 - PAINT_SHARE) / PAINT_SHARE)))
+            # at most MAX_FPS frames (LIVE_FPS while learning runs), and at most PAINT_SHARE of the
+            # time: the solver shares the GIL with this thread and the cores with the browser
+            fps = LIVE_FPS if self.worker.state.status == RUNNING and self.animate_s == 0 else MAX_FPS
+            time.sleep(min(MAX_PAUSE_S, max(1.0 / fps, (time.perf_counter() - t0) * (1 - PAINT_SHARE) / PAINT_SHARE)))
 
     def drawn(self) -> bool:
         """Everything requested so far is on screen."""
@@ -839,15 +851,19 @@ class ViewerApp:
     # ======================================================= Listener API
     def on_reset(self, st: State) -> None:
         with self._draw_lock:
-            if max(self.dims) >= st.scene.problem.system.n:
-                self.dims = (0, 1)
+            new_scene = st.scene.name != self._dims_scene
+            if new_scene:  # a new scene opens at its projection; a Reset keeps the one chosen
+                self.dims, self._dims_scene = tuple(st.scene.projection), st.scene.name
             self.window = None
             with self._setting_gui():
                 self.gui_scene.value = st.scene.name
+                self.gui_horizon.max = max(self.gui_horizon.max, self._horizon_max(st))
                 self.gui_horizon.value = st.horizon
-                opts = self._dim_options(st)
-                self.gui_dims.options = opts
-                self.gui_dims.disabled = len(opts) == 1
+                if new_scene:
+                    opts = self._dim_options(st)
+                    self.gui_dims.options = opts
+                    self.gui_dims.value = opts[0]
+                    self.gui_dims.disabled = len(opts) == 1
                 self.gui_depth.value = st.scene.partition_options.max_depth
             self.gui_legend.content = self._legend(st)
             self._drawn.clear()
@@ -1007,7 +1023,7 @@ class ViewerApp:
         """Colour key of the plot, with the flowpipe's time scale as a colour bar."""
         H = st.horizon
         period = st.scene.problem.system.period
-        stops = ", ".join(f"{rgb_css(c)} {100 * k / 8:.0f}%" for k, c in enumerate(time_colours(9)))
+        stops = ", ".join(f"{rgb_css(c)} {100 * k / 16:.2f}%" for k, c in enumerate(time_colours(17)))  # linear in time
 
         def chip(c, text):
             return f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{rgb_css(c)};opacity:0.8"></span> {text}'
@@ -1048,7 +1064,8 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
         server = viser.ViserServer(host=host, port=port, label="vitl", verbose=False)
     app = None
     try:  # Ctrl-C may come at any point from here on, even before the URL is printed
-        app = ViewerApp(server, scene, metric)
+        # the URL first: a browser opening it loads the page while the app is built (a page
+        # connecting early gets everything added so far, then the rest as it is added)
         real_port = server.get_port()
         if host in ("0.0.0.0", "", "::"):  # say what was bound: every interface, reachable here on loopback
             print(f"vitl viewer for scene {scene!r}: listening on every interface, port {real_port}: "
@@ -1059,6 +1076,7 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
             print(f"(port 0: the system chose {real_port})", flush=True)
         elif real_port != port:
             print(f"(port {port} was busy; using {real_port})", flush=True)
+        app = ViewerApp(server, scene, metric)
         while True:
             time.sleep(0.5)
     except KeyboardInterrupt:

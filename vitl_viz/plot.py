@@ -84,14 +84,28 @@ class PlotFrame:
         return np.concatenate(segs), labels
 
 
-def time_colours(n: int) -> NDArray[np.uint8]:
-    """``n`` colours from early (deep blue) to late (yellow), viridis-like."""
-    anchors = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=float)
-    t = np.linspace(0, 1, max(n, 1))
-    pos = t * (len(anchors) - 1)
-    i = np.minimum(pos.astype(int), len(anchors) - 2)
+VIRIDIS = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=float)
+
+
+def time_colour(s) -> NDArray[np.uint8]:
+    """Colours for fractions ``s`` in [0, 1] of the horizon, early (deep blue) to late (yellow), viridis-like.
+
+    The colour runs on a square-root scale of time: a flowpipe's early periods are its
+    large, well-separated sets and the late ones shrink into the goal, so a linear
+    scale spent most of its hues on sets a few pixels wide while the visible part of
+    the tube showed one purple (the colour bar in the legend is drawn on a linear time
+    axis with these colours, so it reads true).
+    """
+    t = np.sqrt(np.clip(np.asarray(s, dtype=float).reshape(-1), 0.0, 1.0))
+    pos = t * (len(VIRIDIS) - 1)
+    i = np.minimum(pos.astype(int), len(VIRIDIS) - 2)
     f = (pos - i)[:, None]
-    return ((1 - f) * anchors[i] + f * anchors[i + 1]).astype(np.uint8)
+    return ((1 - f) * VIRIDIS[i] + f * VIRIDIS[i + 1]).astype(np.uint8)
+
+
+def time_colours(n: int) -> NDArray[np.uint8]:
+    """``n`` colours for the periods ``0..n-1`` (:func:`time_colour` of ``k / (n - 1)``)."""
+    return time_colour(np.linspace(0, 1, max(n, 1)))
 
 
 def clip_segments(seg: Array, lo: Array, hi: Array) -> Array:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -32,10 +32,15 @@ __all__ = ["SplitReachOptions"]
 
 @dataclass(frozen=True)
 class SplitReachOptions:
-    """Split X_0 into ``cells`` (one count per state) and verify each cell with ``base``."""
+    """Split X_0 into ``cells`` (one count per state) and verify each cell with ``base``.
+
+    ``counterexample=False`` turns the base verifier's counterexample search off on
+    every cell (what the learner's perturbed verifications ask of any verifier).
+    """
 
     base: object
     cells: tuple[int, ...]
+    counterexample: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "cells", tuple(int(c) for c in self.cells))
@@ -62,9 +67,10 @@ class SplitReachOptions:
         t0 = time.perf_counter()
         if not isinstance(problem.x0, Box):
             raise ValueError("splitting needs a box X_0")
+        base = self.base if self.counterexample else replace(self.base, counterexample=False)
         results = []
         for cell in self.boxes(problem.x0):
-            res = self.base.reach(problem.with_x0(cell), controller)
+            res = base.reach(problem.with_x0(cell), controller)
             results.append(res)
             if res.violated:
                 break  # one confirmed counterexample decides
