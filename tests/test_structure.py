@@ -218,3 +218,34 @@ def test_the_degree_control_changes_the_abstractions_own_degree():
     assert TaylorReachOptions(network_abstraction="bernstein").degree_setting == "bernstein_degree"
     assert get_scene("oscillator").verify_options.degree_setting == "bernstein_degree"
     assert get_scene("reachnn1").verify_options.degree_setting == "activation_degree"
+
+
+@pytest.mark.parametrize("env, expected", [
+    ({}, 1),  # the default: one BLAS thread
+    ({"VITL_BLAS_THREADS": "2"}, 2),
+    ({"OPENBLAS_NUM_THREADS": "2"}, 2),  # the user's own choice is kept
+])
+def test_engine_limits_blas_threads_unless_the_user_chose(env, expected):
+    """numpy imported first (its BLAS already loaded), then the engine: the limit applies at run time."""
+    import os
+    import subprocess
+    import sys
+
+    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS", "VITL_BLAS_THREADS")}
+    code = ("import numpy, engine, threadpoolctl; "
+            "print(max(i['num_threads'] for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas'))")
+    out = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout.strip()) == expected
+
+
+def test_a_bad_blas_thread_count_is_one_clear_error():
+    import os
+    import subprocess
+    import sys
+
+    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", "import engine"], env={**clean, "VITL_BLAS_THREADS": "many"}, capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0 and "VITL_BLAS_THREADS must be a whole number of threads, got 'many'" in out.stderr
+    cli = subprocess.run([sys.executable, "-m", "vitl_viz", "scenes"], env={**clean, "VITL_BLAS_THREADS": "0"}, capture_output=True, text=True, timeout=60)
+    assert cli.returncode == 2 and cli.stderr.strip() == "vitl: error: VITL_BLAS_THREADS must be >= 1, got 0"

@@ -701,7 +701,11 @@ def _join_option_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from engine.system import DynamicsError
+    try:
+        from engine.system import DynamicsError
+    except ValueError as exc:  # the engine's environment settings (VITL_BLAS_THREADS)
+        print(f"vitl: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
     try:
         args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
