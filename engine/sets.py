@@ -24,7 +24,6 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import ConvexHull, QhullError
 
 Array = NDArray[np.float64]
 
@@ -208,7 +207,7 @@ class Polytope:
         for that is enumerated by pypoman (cdd) instead.
         """
         from scipy.optimize import linprog
-        from scipy.spatial import HalfspaceIntersection
+        from scipy.spatial import HalfspaceIntersection, QhullError
 
         A = _finite(A, "H-representation matrix")
         b = _finite(b, "H-representation offsets").reshape(-1)
@@ -253,7 +252,11 @@ class Polytope:
         return self._points.shape[1]
 
     @cached_property
-    def _hull(self) -> ConvexHull | None:
+    def _hull(self):
+        """scipy's ``ConvexHull`` of the points, or None for a flat polytope."""
+        # imported on first use: scipy.spatial costs ~0.4 s, a quarter of the viewer's start-up
+        from scipy.spatial import ConvexHull, QhullError
+
         if self._points.shape[0] <= self.dim:
             return None
         try:
