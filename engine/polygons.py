@@ -14,7 +14,7 @@ from .sets import hulls_2d
 
 Array = NDArray[np.float64]
 
-__all__ = ["hull_polygons", "clip_polygons"]
+__all__ = ["hull_polygons", "clip_polygons", "polygon_area"]
 
 
 def _ccw_rings(geoms, keep_degenerate: bool) -> list[Array]:
@@ -59,3 +59,12 @@ def clip_polygons(polys: list[Array], window: tuple[Array, Array]) -> list[Array
     geoms = hulls_2d([p if len(p) else np.zeros((1, 2)) for p in polys])
     rings = _ccw_rings(shapely.clip_by_rect(geoms, x0, y0, x1, y1), keep_degenerate=False)
     return [r if len(p) else np.zeros((0, 2)) for r, p in zip(rings, polys)]
+
+
+def polygon_area(ring: Array) -> float:
+    """Area of a simple polygon given by its vertices in order (the shoelace formula; 0 below 3 vertices)."""
+    r = np.asarray(ring, dtype=float).reshape(-1, 2)
+    if len(r) < 3:
+        return 0.0
+    x, y = r[:, 0] - r[0, 0], r[:, 1] - r[0, 1]  # about the first vertex: less cancellation far from 0
+    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))

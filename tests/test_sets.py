@@ -140,3 +140,18 @@ def test_batched_hulls_match_qhull():
     assert np.allclose(areas, [Polytope(s).volume for s in sets])
     same = [rng.normal(size=(12, 2)) for _ in range(6)]  # the equal-size fast path
     assert np.allclose(shapely.area(hulls_2d(same)), [Polytope(s).volume for s in same])
+
+
+def test_polygon_area_is_the_shoelace_of_ordered_vertices_and_zero_when_flat():
+    from engine.polygons import clip_polygons, hull_polygons, polygon_area
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        pts = rng.normal(size=(12, 2)) * rng.uniform(0.1, 10) + rng.uniform(-1e3, 1e3, size=2)
+        ring = hull_polygons([pts])[0]
+        assert polygon_area(ring) == pytest.approx(Polytope(pts).volume, rel=1e-9)
+    assert polygon_area(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 3.0]])) == pytest.approx(3.0)
+    assert polygon_area(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]])) == 0.0  # collinear
+    assert polygon_area(np.zeros((0, 2))) == 0.0
+    flat = clip_polygons(hull_polygons([np.array([[0.0, 0.0], [1.0, 1.0]])]), (np.array([-1.0, -1.0]), np.array([2.0, 2.0])))[0]
+    assert polygon_area(flat) == 0.0

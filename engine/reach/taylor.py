@@ -327,10 +327,10 @@ def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
             pts, slack = _subdivided_points(t, with_time, k)
             pts = (pts[:, None, :] + np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * slack).reshape(-1, 2)
     if n == 2:
-        from ..polygons import clip_polygons, hull_polygons
+        from ..polygons import clip_polygons, hull_polygons, polygon_area
 
         clipped = clip_polygons(hull_polygons([pts]), (lo, hi))[0]
-        if len(clipped) >= 3 and Polytope(clipped).volume > 0:
+        if polygon_area(clipped) > 0:  # not flat (the shoelace: a convex hull here cost a tenth of learning)
             return Polytope(clipped)
         return Box(lo, hi).to_polytope()
     # n-D: keep the parallelotope points, each clipped into the box (still an enclosure:
