@@ -422,6 +422,15 @@ class MLPTemplate:
             layers.append((W, b, act))
         return MLPController(layers)
 
+    def layer_slices(self) -> list[slice]:
+        """Per layer (input side first), the slice of theta holding its ``W`` and then its ``b``."""
+        out, k = [], 0
+        for i, o in zip(self.sizes[:-1], self.sizes[1:]):
+            step = o * i + (o if self.bias else 0)
+            out.append(slice(k, k + step))
+            k += step
+        return out
+
     def theta_of(self, controller: MLPController) -> Array:
         parts = []
         for W, b, _ in controller.layers:

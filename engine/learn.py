@@ -33,7 +33,8 @@ from numpy.typing import NDArray
 from .metrics import GOAL_MEASURES, METRICS
 from .problem import ReachAvoidProblem
 from .controllers import MLPController
-from .reach import REACH_AVOID, UNKNOWN, AffineReachOptions, Flowpipe, ReachResult, Verdict, verify
+from .reach import UNKNOWN, AffineReachOptions, Flowpipe, ReachResult, Verdict, verify
+from .reach.result import PROVED_VERDICTS
 from .sets import Box, intersects
 
 Array = NDArray[np.float64]
@@ -97,6 +98,11 @@ class LearnOptions:
     max_step: cap on |delta theta| per update (None: no cap).
     seed: seeds theta's initialisation and the perturbations.
     wasserstein_samples, wasserstein_cost: see :class:`engine.metrics.WassersteinMetric`.
+    train_layers: the layers (numbered from 1, input side first) of a network template whose
+        weights and biases are learned; the others keep their values from theta_0
+        bit for bit (perturbations, gradient estimates, steps and restarts touch only the
+        free parameters).  None: every parameter.  For repairing a large shipped network
+        by its last layer(s).
     """
 
     metric: str = "geometric"
@@ -117,6 +123,7 @@ class LearnOptions:
     wasserstein_samples: int = 64
     wasserstein_cost: str = "euclidean"
     geometric_goal: str = "area"
+    train_layers: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if self.metric not in METRICS:
@@ -143,6 +150,13 @@ class LearnOptions:
             raise ValueError(f"patience must be >= 1 (or None), got {self.patience}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError("max_step must be > 0")
+        if self.train_layers is not None:
+            layers = tuple(self.train_layers)
+            if not layers or any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 for k in layers):
+                raise ValueError(f"train_layers must be layer numbers >= 1 (or None for all), got {list(layers)}")
+            if len(set(layers)) != len(layers):
+                raise ValueError(f"train_layers names a layer twice: {list(layers)}")
+            object.__setattr__(self, "train_layers", tuple(sorted(int(k) for k in layers)))
 
     def make_metric(self, problem: ReachAvoidProblem):
         """The metric these options describe, on ``problem``."""
@@ -189,7 +203,8 @@ class Iteration:
 
     @property
     def proved(self) -> bool:
-        return self.verdict_kind == REACH_AVOID
+        """The property is proved: reach-avoid, reached (a goal only) or proved (the other kinds)."""
+        return self.verdict_kind in PROVED_VERDICTS
 
     def to_json(self) -> dict:
         return {
@@ -203,8 +218,34 @@ class Iteration:
 
 
 def _fast(verify_options):
-    """The perturbed verifications only feed metrics: skip counterexample search there."""
-    return None if verify_options is None else replace(verify_options, counterexample=False)
+    """The perturbed verifications only feed metrics: skip counterexample search there
+    (in the base verifier of a wrapper such as :class:`engine.reach.SplitReachOptions`)."""
+    if verify_options is None:
+        return None
+    names = {f.name for f in fields(verify_options)}
+    if "counterexample" in names:
+        return replace(verify_options, counterexample=False)
+    if "base" in names:
+        return replace(verify_options, base=_fast(verify_options.base))
+    return verify_options
+
+
+def free_parameters(template, layers: tuple[int, ...] | None) -> Array | None:
+    """Indices into theta of the weights and biases of ``layers`` (numbered from 1); None for all.
+
+    Needs a network template (one with ``layer_slices()``); an unknown layer number is a
+    ``ValueError`` naming the layers there are.
+    """
+    if layers is None:
+        return None
+    slices = getattr(template, "layer_slices", None)
+    if slices is None:
+        raise ValueError("training only some layers needs a network controller template (this one has no layers)")
+    parts = slices()
+    bad = [k for k in layers if not 1 <= k <= len(parts)]
+    if bad:
+        raise ValueError(f"layer {bad[0]} does not exist: the network has layers 1..{len(parts)}")
+    return np.concatenate([np.arange(sl.start, sl.stop) for k in layers for sl in [parts[k - 1]]])
 
 
 class Learner:
@@ -255,6 +296,12 @@ class Learner:
         key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal")
         if self._metric is None or old is None or any(getattr(options, k) != getattr(old, k) for k in key):
             self._metric = options.make_metric(self.problem)
+        free = free_parameters(self.template, options.train_layers)
+        mask = np.ones(self.template.size, dtype=bool)
+        if free is not None:
+            mask[:] = False
+            mask[free] = True
+        self._mask = mask
         self._options = options
 
     def _safe_meets_goal(self, res: ReachResult) -> bool:
@@ -262,10 +309,21 @@ class Learner:
         return res.safe_over(self.problem.horizon) and intersects(res.flowpipe.last, self.problem.goal)
 
     def _perturbation(self, radius, d: int) -> Array:
-        r = np.broadcast_to(np.asarray(radius, dtype=float), (d,))
+        """p of length d, zero on the frozen parameters (``train_layers``)."""
+        mask = self._mask
+        r = np.broadcast_to(np.asarray(radius, dtype=float), (d,))[mask]
+        p = np.zeros(d)
         if self._options.perturbation_kind == "sign":
-            return self._rng.choice([-1.0, 1.0], size=d) * r
-        return self._rng.uniform(-1.0, 1.0, d) * r
+            p[mask] = self._rng.choice([-1.0, 1.0], size=r.size) * r
+        else:
+            p[mask] = self._rng.uniform(-1.0, 1.0, r.size) * r
+        return p
+
+    def _slope(self, plus: float, minus: float, p: Array) -> Array:
+        """Central difference ``(plus - minus) / (2 p)`` on the free parameters, 0 on the frozen ones."""
+        g = np.zeros(p.size)
+        g[self._mask] = (plus - minus) / (2 * p[self._mask])
+        return g
 
     def _probe(self, radius, watch: tuple[int, ...]):
         """Scores at theta +- p, and whether they stayed flat.  A flat neighbourhood (e.g.
@@ -293,7 +351,9 @@ class Learner:
 
     def _restart(self, i: int, theta: Array, values, res: ReachResult, t0: float, gradient) -> Iteration:
         record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, gradient, True)
-        self.theta = self._rng.uniform(0.0, 1.0, self.template.size)
+        fresh = theta.copy()
+        fresh[self._mask] = self._rng.uniform(0.0, 1.0, int(self._mask.sum()))
+        self.theta = fresh
         self.index = i + 1
         self._best_goal, self._stalled = -np.inf, 0
         return record
@@ -303,7 +363,7 @@ class Learner:
         grads, flat = [], True
         for _ in range(probes):
             q, plus, minus, flat_q = self._probe(self._options.perturbation_goal, (1,))
-            grads.append((plus[1] - minus[1]) / (2 * q))
+            grads.append(self._slope(plus[1], minus[1], q))
             flat = flat and flat_q
         return np.mean(grads, axis=0), flat
 
@@ -343,9 +403,9 @@ class Learner:
             g_u = np.zeros(d)
         else:
             p, (su_plus, sg_plus), (su_minus, sg_minus), flat_u = self._probe(o.perturbation, (0, 1))
-            g_u = (su_plus - su_minus) / (2 * p)
+            g_u = self._slope(su_plus, su_minus, p)
         if o.perturbation_goal is None:
-            g_g = (sg_plus - sg_minus) / (2 * p)
+            g_g = self._slope(sg_plus, sg_minus, p)
             flat_g = flat_u
         else:
             # with the safety probe skipped, reuse_safety_probe spends its two verifications
@@ -361,7 +421,9 @@ class Learner:
         if o.max_step is not None and norm > o.max_step:
             step *= o.max_step / norm
         record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, {"u": g_u, "g": g_g})
-        self.theta = theta + step
+        new = theta.copy()
+        new[self._mask] = theta[self._mask] + step[self._mask]  # frozen parameters: not even + 0.0
+        self.theta = new
         self.index = i + 1
         return record
 
@@ -420,7 +482,7 @@ class Partition:
 
     @property
     def proved(self) -> list[Box]:
-        return [c.box for c in self.cells if c.verdict == REACH_AVOID]
+        return [c.box for c in self.cells if c.verdict in PROVED_VERDICTS]
 
     @property
     def proved_fraction(self) -> float:
@@ -428,7 +490,7 @@ class Partition:
 
     @property
     def complete(self) -> bool:
-        return all(c.verdict == REACH_AVOID for c in self.cells)
+        return all(c.verdict in PROVED_VERDICTS for c in self.cells)
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -487,7 +549,7 @@ def iter_initial_set(
         for k, box in enumerate(frontier):
             verdict, reason = verdicts[k]
             cell = Cell(box, verdict, depth, reason)
-            (proved if verdict == REACH_AVOID else open_cells).append(cell)
+            (proved if verdict in PROVED_VERDICTS else open_cells).append(cell)
         yield Partition(proved + open_cells, problem.x0.volume, depth, count)
         if not open_cells or depth >= options.max_depth:
             return

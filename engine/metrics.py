@@ -8,8 +8,9 @@ Geometric (eq. heuristic_safe / heuristic_goal), with ``X_r`` the reachable tube
 
 Other property kinds (:func:`_inside_terms`): staying inside ``S`` adds the term
 ``s |s|`` with ``s`` the tube's distance to violating ``S`` (negative: how deep it
-leaves), a windowed condition the same over its window's sets; ``d_u`` is the
-smallest term.  Without a goal ``d_g = 0``.
+leaves), a windowed condition the same over its window's sets, a constraint
+``g(x) <= 0`` the same with ``s = min -g`` over the tube's vertices (in ``g``'s units);
+``d_u`` is the smallest term.  Without a goal ``d_g = 0``.
 
 Both are "larger is better": ``d_u > 0`` iff the tube avoids ``X_u``.  The goal term
 is measured on the last time-point set ``X_last``, as the paper's Wasserstein metric
@@ -28,6 +29,37 @@ fixed quasi-random samples; the minimum over ``k`` skips steps whose lower bound
 ``X_last`` are the images of fixed samples of ``X_0`` under the flowpipe's point map
 (common random numbers), so ``W`` is a deterministic, continuous function of
 ``theta`` and finite differences measure its slope rather than sampling noise.
+
+Wasserstein for the other property kinds (:func:`transport_slack`).  Staying inside a
+closed set ``S`` has no unsafe *distribution* to compare with (the complement of ``S``
+is unbounded); its place is taken by the set of all distributions on the violating
+side.  With ``mu_k`` the uniform measure on the images ``x_1..x_N`` of the fixed
+samples at instant ``k``, and ``P(A)`` the probability measures on ``A``,
+
+    W(mu, P(A)) = inf_{nu in P(A)} W(mu, nu) = (1/N) sum_i c(dist(x_i, A))
+
+(each sample travels to its nearest point of ``A``: that plan is optimal, as any other
+moves some sample farther), with ``c(d) = d`` for the ``euclidean`` ground cost
+(``W_1``) and ``d^2`` for ``sqeuclidean`` (``W_2^2``).  The term is
+
+    w_S(mu_k) =  W(mu_k, P(S^c))   when every sample is in S   (the transport it takes
+                                    to carry the whole reached distribution out of S)
+    w_S(mu_k) = -W(mu_k, P(S))     otherwise                  (minus the transport that
+                                    brings it back inside)
+
+so it has ``W(r, u)``'s sign convention and scale: positive iff every sample is
+inside, larger farther from the boundary, decreasing as the distribution leaves
+(it jumps from the mean depth to about 0 when the first sample crosses, and is
+negative and decreasing from there).  ``S`` the safe set: ``min_k`` over every
+instant; an ``inside`` condition (a set to be in during a time window, Single
+Pendulum's): the same over the instants of its window; an ``avoid`` condition: the
+paper's ``min_k W(r_k, u)`` against uniform samples of its region over the window when
+that is bounded, else ``w`` with the roles of the region and its complement swapped;
+a constraint ``g(x) <= 0``: ``w`` with ``-g(x_i)`` in place of the distance to the
+boundary.  ``W_u`` is the smallest of all safety terms (``W(r, u)`` included); without
+any, ``W_u = 0``; without a goal, ``W_g = 0``.  Distances are exact for boxes and
+half-spaces; outside a general polytope ``max_i (a_i x - b_i) / |a_i|`` (a lower bound)
+stands in for the distance.
 """
 
 from __future__ import annotations
@@ -39,9 +71,10 @@ import numpy as np
 
 from .problem import ReachAvoidProblem
 from .reach.result import Flowpipe, ReachResult
-from .sets import HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
+from .sets import Box, HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
 
-__all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein"]
+__all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein",
+           "transport_slack"]
 
 GOAL_MEASURES = ("area", "fraction")
 
@@ -94,10 +127,12 @@ def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
     tube is inside).  Windowed conditions: the same over the sets of the window's
     periods and instants, with ``outside_depth`` for ``avoid`` (how far the sets keep
     out of the region; for an ``avoid`` region that is met, 0, as the overlap's
-    depth is not measured).
+    depth is not measured).  A constraint ``g(x) <= 0``: ``s = min -g(v)`` over the
+    tube's vertices.
     """
     from .problem import INSIDE
     from .simulate import outside_depth
+    from .system import FLOAT_OPS
 
     out = []
     tube = _tube(fp)
@@ -113,7 +148,53 @@ def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
             out.append(_signed_square(min(float((-outside_depth(c.region, s.points)).min()) for s in sets)))
         else:
             out.append(_signed_square(max(0.0, min(distance(s, c.region) for s in sets))))
+    for con in problem.constraints:
+        with np.errstate(invalid="ignore", over="ignore"):
+            worst = max(float(np.nanmax(con.g(s.points, FLOAT_OPS))) for s in tube)
+        out.append(_signed_square(-worst))
     return out
+
+
+def _distance_to(region, x: np.ndarray) -> np.ndarray:
+    """Per point of ``x`` (N, n): its Euclidean distance to ``region`` (see the module docstring)."""
+    from .simulate import outside_depth
+
+    if isinstance(region, Box):
+        return np.linalg.norm(np.maximum(0.0, np.maximum(region.lo - x, x - region.hi)), axis=-1)
+    return np.maximum(0.0, outside_depth(region, x))
+
+
+def _depth_inside(region, x: np.ndarray) -> np.ndarray:
+    """Per point: its distance to the complement of the convex ``region`` (0 outside it)."""
+    from .simulate import outside_depth
+
+    return np.maximum(0.0, -outside_depth(region, x))
+
+
+def transport_slack(x: np.ndarray, region, cost: str = "euclidean", inside: bool = True) -> float:
+    """``w`` of the module docstring: the signed transport between the uniform measure on the
+    points ``x`` (N, n) and the distributions on the violating side of ``region``.
+
+    ``inside=True``: the points must be in ``region`` (a safe set, an ``inside`` condition);
+    ``False``: they must stay out of it (an ``avoid`` condition).  Positive iff every point
+    is on the right side (strictly: a point on the boundary counts as violating).
+    """
+    if cost not in ("euclidean", "sqeuclidean"):
+        raise ValueError(f"unknown ground cost {cost!r}")
+    out_d, in_d = _distance_to(region, x), _depth_inside(region, x)
+    good, bad = (in_d, out_d) if inside else (out_d, in_d)
+    c = (lambda d: d**2) if cost == "sqeuclidean" else (lambda d: d)
+    if np.any(good <= 0):
+        return -float(np.mean(c(bad)))
+    return float(np.mean(c(good)))
+
+
+def _slack_of_values(slack: np.ndarray, cost: str) -> float:
+    """``w`` for a constraint: ``slack = -g(x_i)`` in place of the signed distance to the boundary."""
+    c = (lambda d: d**2) if cost == "sqeuclidean" else (lambda d: d)
+    if not np.all(slack > 0):
+        return -float(np.mean(c(np.maximum(0.0, np.nan_to_num(-slack, nan=np.inf)))))
+    return float(np.mean(c(slack)))
 
 
 def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area") -> dict[str, float]:
@@ -207,11 +288,16 @@ class WassersteinMetric:
     keys = ("W_u", "W_g")
 
     def __post_init__(self):
-        if self.problem.unsafe_bounded is None:
+        p = self.problem
+        if p.unsafe is not None and p.unsafe_bounded is None:
             raise ValueError("the Wasserstein metric needs a bounded unsafe region (scene.unsafe_bounded)")
-        object.__setattr__(self, "_x0", self.problem.x0.sample(self.n_samples, seed=self.seed))
-        object.__setattr__(self, "_goal", self.problem.goal.sample(self.n_samples, seed=self.seed + 1))
-        object.__setattr__(self, "_unsafe", self.problem.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2))
+        object.__setattr__(self, "_x0", p.x0.sample(self.n_samples, seed=self.seed))
+        object.__setattr__(self, "_goal", None if p.goal is None else p.goal.sample(self.n_samples, seed=self.seed + 1))
+        unsafe = None if p.unsafe_bounded is None else p.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2)
+        object.__setattr__(self, "_unsafe", unsafe)
+        regions = [None if c.kind == "inside" or not c.region.bounded else c.region.sample(self.n_samples, seed=self.seed + 3 + i)
+                   for i, c in enumerate(p.conditions)]
+        object.__setattr__(self, "_regions", regions)
 
     @classmethod
     def from_options(cls, problem: ReachAvoidProblem, options) -> "WassersteinMetric":
@@ -223,18 +309,42 @@ class WassersteinMetric:
         """Weights of the safety and goal scores: the objective ``W(r, g) - lambda W(r, u)`` is minimised."""
         return lam, 1.0
 
-    def evaluate(self, result: ReachResult) -> dict[str, float]:
-        r = result.push(self._x0)  # (steps, N, n)
-        w_g = wasserstein(r[-1], self._goal, self.cost)
-        lower = np.linalg.norm(r.mean(axis=1) - self._unsafe.mean(axis=0), axis=1)
+    def _nearest(self, r: np.ndarray, target: np.ndarray) -> float:
+        """``min_k W(r_k, target)``, skipping the ``k`` whose Jensen lower bound exceeds the best so far."""
+        lower = np.linalg.norm(r.mean(axis=1) - target.mean(axis=0), axis=1)
         if self.cost == "sqeuclidean":
             lower = lower**2
-        w_u = np.inf
+        best = np.inf
         for k in np.argsort(lower):
-            if lower[k] >= w_u:
+            if lower[k] >= best:
                 break
-            w_u = min(w_u, wasserstein(r[k], self._unsafe, self.cost))
-        return {"W_u": float(w_u), "W_g": w_g}
+            best = min(best, wasserstein(r[k], target, self.cost))
+        return float(best)
+
+    def evaluate(self, result: ReachResult) -> dict[str, float]:
+        """``W_u`` (the smallest safety term) and ``W_g``, as the module docstring defines them."""
+        from .system import FLOAT_OPS
+
+        p = self.problem
+        r = result.push(self._x0)  # (steps, N, n)
+        w_g = 0.0 if self._goal is None else wasserstein(r[-1], self._goal, self.cost)
+        terms = []
+        if self._unsafe is not None:
+            terms.append(self._nearest(r, self._unsafe))
+        if p.safe is not None:
+            terms.append(min(transport_slack(rk, p.safe, self.cost) for rk in r))
+        for c, samples in zip(p.conditions, self._regions):
+            ks = [k for k in c.instants(p.system.period, p.horizon) if k < len(r)]
+            if not ks:
+                continue
+            if samples is not None:
+                terms.append(self._nearest(r[ks], samples))
+            else:
+                terms.append(min(transport_slack(r[k], c.region, self.cost, inside=c.kind == "inside") for k in ks))
+        for con in p.constraints:
+            with np.errstate(invalid="ignore", over="ignore"):
+                terms.append(min(_slack_of_values(-con.g(rk, FLOAT_OPS), self.cost) for rk in r))
+        return {"W_u": float(min(terms)) if terms else 0.0, "W_g": w_g}
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:
         return values["W_u"], -values["W_g"]

@@ -64,7 +64,8 @@ class LearnResult:
         Keys: ``scene, metric, seed, horizon, iterations, verdict, reason, theta,
         controller, x_i, x_i_fraction, partition, x_i_verifications, safe_rate,
         goal_rate, simulations, history, flowpipe, options, time_s`` (and the learner's
-        ``extra``, e.g. ``hybrid``).  ``flowpipe`` is the final record's verification
+        ``extra``: ``hybrid`` for a hybrid scene; ``repair`` when learning started from the
+        scene's network, :func:`engine.repair.repair_report`: how far it moved from it).  ``flowpipe`` is the final record's verification
         (:meth:`engine.reach.ReachResult.to_json`).
         """
         final = self.final
@@ -153,7 +154,9 @@ class LearnResult:
         simulation = None
         if doc.get("safe_rate") is not None and doc.get("goal_rate") is not None:
             simulation = SimulationSummary(float(doc["safe_rate"]), float(doc["goal_rate"]), _int(doc.get("simulations", 0), "simulations", 0))
-        extra = {k: doc[k] for k in ("hybrid",) if k in doc}
+        extra = {k: doc[k] for k in ("hybrid", "repair") if k in doc}
+        if "repair" in extra and not isinstance(extra["repair"], dict):
+            raise ResultError("'repair' must be an object")
         return cls(scene, options, history, partition, simulation, float(doc.get("time_s", 0.0)), horizon, extra)
 
 
@@ -168,6 +171,8 @@ def run_learning(
 
     For a hybrid scene ``options`` are phase 2's settings (and ``options.seed`` seeds both
     phases); the history is every step of both phases plus the end-to-end record.
+    A network scene that starts from its own weights (``initial_theta``, e.g. a shipped
+    network) gets the ``repair`` report of how far learning moved it.
     """
     t0 = time.perf_counter()
     learner = scene.make_learner(options)
@@ -177,6 +182,14 @@ def run_learning(
         history.append(it)
         if on_iteration is not None:
             on_iteration(it)
+    learn_s = time.perf_counter() - t0
+    extra = dict(learner.report())
+    if scene.initial_theta is not None and hasattr(scene.template, "layer_slices"):
+        from .repair import repair_report
+
+        extra["repair"] = repair_report(scene.template, np.asarray(scene.initial_theta), history[-1].theta, scene.problem.x0,
+                                        iterations=history[-1].index, time_s=learn_s, layers=options.train_layers,
+                                        proved=history[-1].proved)
     controller = scene.template.build(history[-1].theta)
     partition = None
     for partition in iter_initial_set(scene.problem, controller, scene.partition_options, learner.verify_options):
@@ -185,7 +198,7 @@ def run_learning(
     assert partition is not None
     sim = simulate(scene.problem, controller, n=n_simulations, seed=options.seed)
     return LearnResult(
-        scene, options, history, partition, sim, time.perf_counter() - t0, scene.problem.horizon, learner.report(), learner
+        scene, options, history, partition, sim, time.perf_counter() - t0, scene.problem.horizon, extra, learner
     )
 
 

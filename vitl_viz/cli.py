@@ -238,16 +238,16 @@ def _summary_table(rows: list[tuple]) -> str:
 def cmd_learn(args) -> int:
     scene = _scene(args.scene)
     _check_seed(args.seed)
-    if not scene.problem.classic:
-        raise BadInput(f"scene {scene.name!r} has a {scene.problem.kind} property; learning handles reach-avoid and reach "
-                       "properties only so far (verify it with `vitl verify`)")
     overrides = {"seed": args.seed}
+    if args.train_layers is not None:
+        overrides["train_layers"] = _train_layers(scene, args.train_layers)
     if args.max_iter is not None:
         if args.max_iter < 0:
             raise BadInput(f"--max-iter must be >= 0, got {args.max_iter}")
         overrides["max_iter"] = args.max_iter
     try:
         options = scene.learn_options(args.metric, **overrides)
+        options.make_metric(scene.problem)
     except (ValueError, TypeError) as exc:
         raise BadInput(str(exc)) from exc
     _check_learnable(scene, args.scene)
@@ -262,8 +262,7 @@ def cmd_learn(args) -> int:
     def on_iteration(it):
         history.append(it)
         if not quiet:
-            theta = ", ".join(f"{t:.4f}" for t in it.theta)
-            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  theta=[{theta}]  {1e3 * it.time_s:.1f} ms", flush=True)
+            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  {_fmt_theta(it.theta)}  {1e3 * it.time_s:.1f} ms", flush=True)
 
     def on_partition(part):
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
@@ -294,12 +293,61 @@ def cmd_learn(args) -> int:
         f"{result.time_s:.2f} s",
     )
     print(_summary_table([row]))
+    if "repair" in result.extra:
+        print(_fmt_repair(result.extra["repair"]))
     if args.out is not None:
         where, why = _write_result(args.out, result.to_json())
         if why is not None:
             raise BadInput(f"cannot write {args.out} ({why}); the result was written to {where} instead")
         print(f"wrote {args.out}")
     return EXIT_OK if final.proved else EXIT_NOT_PROVED
+
+
+def _train_layers(scene, text: str) -> tuple[int, ...]:
+    """``--train-layers``: ``last``, ``all`` or comma-separated layer numbers (1 = the input side)."""
+    slices = getattr(scene.template, "layer_slices", None)
+    if slices is None:
+        raise BadInput(f"--train-layers needs a network controller; scene {scene.name!r} learns a {type(scene.template).__name__}")
+    count = len(slices())
+    words = [w.strip() for w in text.split(",")]
+    layers = []
+    for w in words:
+        if w == "last":
+            layers.append(count)
+        elif w == "all":
+            layers.extend(range(1, count + 1))
+        elif w.isdigit() and 1 <= int(w) <= count:
+            layers.append(int(w))
+        else:
+            raise BadInput(f"--train-layers takes 'last', 'all' or layer numbers in 1..{count} (the network has {count} layers), got {text!r}")
+    if len(set(layers)) != len(layers):
+        raise BadInput(f"--train-layers names a layer twice: {text!r}")
+    return tuple(layers)
+
+
+def _fmt_theta(theta) -> str:
+    """theta for a progress line: every entry when there are few, else its size and norm."""
+    if theta.size <= 8:
+        return "theta=[" + ", ".join(f"{t:.4f}" for t in theta) + "]"
+    return f"theta: {theta.size} entries, |theta| = {float(np.linalg.norm(theta)):.6g}"
+
+
+def _fmt_repair(rep: dict) -> str:
+    """The repair report as lines: how far the network moved from the scene's."""
+    def num(v):
+        return "n/a" if v is None else f"{v:.4g}"
+
+    out = rep.get("max_output_change_over_x0") or {}
+    lines = [f"distance from the scene's network: |theta - theta0| / |theta0| = {num(rep.get('theta_relative_change'))}; "
+             f"max |u - u0| over X_0 in [{num(out.get('sampled_lower_bound'))}, {num(out.get('upper_bound'))}] "
+             f"(sampled lower bound over {out.get('samples')} points and the corners, sound upper bound)"]
+    trained = rep.get("trained_layers")
+    for layer in rep.get("layers", []):
+        frozen = trained is not None and layer["layer"] not in trained
+        lines.append(f"  layer {layer['layer']}: relative change {num(layer['relative_change'])} "
+                     f"(weights {num(layer['weights_relative_change'])}, biases {num(layer['biases_relative_change'])})"
+                     + ("  [frozen]" if frozen else ""))
+    return "\n".join(lines)
 
 
 def _sigterm_interrupts():
@@ -616,6 +664,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", help="write the result JSON here")
     sp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     sp.add_argument("--quiet", action="store_true", help="no per-iteration lines")
+    sp.add_argument("--train-layers", default=None, metavar="L",
+                    help="learn only these layers of a network (e.g. 'last' or '2,3'; 1 is the input side); the rest keep their weights")
     sp.set_defaults(func=cmd_learn)
 
     sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")

@@ -80,7 +80,49 @@ class SplitReachOptions:
             meets = np.any([r.flowpipe.meets_unsafe[:steps] for r in results], axis=0)
         fp = Flowpipe(point_sets, interval_sets, ctrl, problem.system.period, meets)
         info = {"cells": len(results), "time_s": time.perf_counter() - t0}
-        return ReachResult(fp, verdict, None, info=info)
+        point_map = None
+        if all(r.point_map is not None for r in results):
+            point_map = SplitPointMap(self, problem, controller, results, steps)
+        return ReachResult(fp, verdict, point_map, info=info)
+
+
+class SplitPointMap:
+    """Points of X_0 moved by the point map of the cell they lie in (the first, on a shared face).
+
+    A cell left unverified (the search stopped at a counterexample) is verified when a
+    point of it is first pushed, without the counterexample search.  Images are kept for
+    the ``steps`` instants every cell's flowpipe reached (the flowpipe's length).
+    """
+
+    def __init__(self, options: SplitReachOptions, problem, controller, results: list[ReachResult], steps: int):
+        self._options, self._problem, self._controller = options, problem, controller
+        self._boxes = options.boxes(problem.x0)
+        self._maps = [r.point_map for r in results] + [None] * (len(self._boxes) - len(results))
+        self._steps = steps
+
+    def _map(self, i: int):
+        if self._maps[i] is None:
+            from dataclasses import fields, replace
+
+            base = self._options.base
+            if "counterexample" in {f.name for f in fields(base)}:
+                base = replace(base, counterexample=False)
+            self._maps[i] = base.reach(self._problem.with_x0(self._boxes[i]), self._controller).point_map
+        return self._maps[i]
+
+    def push(self, points: np.ndarray) -> np.ndarray:
+        """Images at the sampling instants 0..steps, shape (steps + 1, N, n)."""
+        x = np.asarray(points, dtype=float)
+        out = np.empty((self._steps + 1,) + x.shape)
+        todo = np.ones(len(x), dtype=bool)
+        for i, box in enumerate(self._boxes):
+            here = todo & np.all((x >= box.lo) & (x <= box.hi), axis=1)
+            if here.any():
+                out[:, here] = self._map(i).push(x[here])[: self._steps + 1]
+                todo &= ~here
+        if todo.any():
+            raise ValueError("points outside X_0 have no image under the flowpipe's point map")
+        return out
 
 
 def _combine(results: list[ReachResult], total: int) -> Verdict:
