@@ -128,7 +128,7 @@ def _check_learnable(scene, ref: str) -> None:
             f"{where}: X_0 is flat (zero volume): the X_I search measures the proved part of its "
             "volume; give X_0 a positive width in every state"
         )
-    if contains(p.unsafe, p.x0):
+    if p.unsafe is not None and contains(p.unsafe, p.x0):
         raise BadInput(f"{where}: X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help")
 
 
