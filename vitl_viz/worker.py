@@ -318,7 +318,9 @@ class Worker(threading.Thread):
         self.listener.on_iteration(s, record)
         if self._learner.done:
             if record.proved:
-                self.listener.on_message(s, "Proved", f"reach-avoid proved after {record.index} iterations.", "success")
+                kind = getattr(getattr(self._learner, "problem", None), "kind", "")
+                what = "reach-avoid" if record.verdict_kind == "reach-avoid" else f"the property ({kind or record.verdict_kind})"
+                self.listener.on_message(s, "Proved", f"{what} proved after {record.index} iterations.", "success")
             else:
                 self.listener.on_message(
                     s, "Stopped without a proof", f"{record.index} iterations: {record.verdict.reason}", "warning"
