@@ -20,6 +20,7 @@ REGISTRY: dict[str, str] = {
 }
 REGISTRY.update({f"reachnn-{case}": f"scenes.reachnn:{case}" for case in REACHNN_CASES})
 REGISTRY.update({f"arch-{name}": f"scenes.arch:{name}" for name in ARCH_NAMES})
+REGISTRY.update({f"arch-{name}": f"scenes.arch_variants:{name}" for name in ("single-pendulum-wide",)})
 """Scene name -> module defining ``make_scene()`` (``module:arg``: ``make_scene(arg)``, one per generated case)."""
 
 __all__ = ["REGISTRY", "get_scene", "list_scenes"]

@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.controllers import MLPController, MLPTemplate, load_controller
+from engine.learn import LearnOptions
 from engine.formats.polar import parse_polar
 from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, Constraint, ReachAvoidProblem
 from engine.reach import SplitReachOptions, TaylorReachOptions
@@ -358,6 +359,16 @@ NAMES = tuple(INSTANCES)
 """Scene-name suffixes, small instances first."""
 
 
+REPAIR_DEFAULTS = {
+    # repair from the shipped weights: small sign perturbations (SPSA) and a trust region keep the
+    # network near theta_0; d_u = s |s| has a slope that vanishes at the boundary, hence the large alpha
+    "geometric": LearnOptions(alpha=2.0, perturbation=0.01, perturbation_kind="sign", max_step=0.3, max_iter=200),
+    "wasserstein": LearnOptions(metric="wasserstein", alpha=0.5, beta=0.5, perturbation=0.01, perturbation_kind="sign",
+                                max_step=0.3, max_iter=200),
+}
+"""``vitl learn arch-*``: learning starts from the shipped network (``initial_theta``) and repairs it."""
+
+
 def network(name: str):
     """The shipped controller of instance ``name``."""
     return INSTANCES[name].network()
@@ -381,6 +392,7 @@ def make_scene(name: str = "single-pendulum") -> Scene:
         description=f"ARCH-COMP AINNCS {inst.source} under its shipped network: {problem.kind} "
                     f"over {inst.steps} x {inst.period:g} s (known outcome: {inst.known}).",
         initial_theta=tuple(template.theta_of(ctrl)),
+        learn_defaults=REPAIR_DEFAULTS,
         controller=ctrl,
         projection=inst.projection,
     )

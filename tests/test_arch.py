@@ -206,9 +206,3 @@ def test_verify_cli_uses_the_shipped_network(capsys):
     assert main(["verify", "arch-tora-relu-tanh", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["proved"] is True and doc["violated"] is False and doc["time_s"] > 0 and doc["verdict"] == "reached"
-
-
-def test_learning_refuses_the_new_property_kinds_in_one_line(capsys):
-    assert main(["learn", "arch-tora"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "stay-inside property" in err

@@ -236,3 +236,12 @@ def test_wasserstein_metric_on_a_stay_inside_problem_tracks_the_verdict():
     w_bad, w_good = m.evaluate(bad), m.evaluate(good)
     assert w_good["W_u"] > 0 > w_bad["W_u"] and w_good["W_g"] == 0.0
     assert geometric_distances(p, good.flowpipe)["d_u"] > 0 > geometric_distances(p, bad.flowpipe)["d_u"]
+
+
+def test_vitl_learn_runs_on_an_arch_scene_from_its_shipped_network(capsys):
+    # the shipped Single Pendulum network is proved as it is: learning stops at iteration 0, nothing moved
+    code = main(["learn", "arch-single-pendulum", "--quiet"])
+    text, err = capsys.readouterr()
+    assert code == 0, err
+    assert "proved: proved on each of the 4 cells" in text and "| 0 |" in text
+    assert "|theta - theta0| / |theta0| = 0;" in text
