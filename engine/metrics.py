@@ -16,7 +16,9 @@ Both are "larger is better": ``d_u > 0`` iff the tube avoids ``X_u``.  The goal 
 is measured on the last time-point set ``X_last``, as the paper's Wasserstein metric
 is: the proof needs a time-point set *inside* ``X_g``, and the whole tube meets the
 goal as soon as it passes through it, after which its overlap stops pointing
-towards containment.
+towards containment.  A goal restricted in time (``goal_at`` the last instant or a
+window of instants) is measured at those instants instead, the best one counting
+(``max_k d_g(X_k)``, ``min_k W(r_k, g)``; :func:`goal_instants`).
 
 Wasserstein (eq. Wasserstein): ``W(r, g)`` between uniform distributions on
 ``X_last`` and on ``X_g``, and ``W(r, u)`` between the time-point set nearest the
@@ -69,7 +71,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .problem import ReachAvoidProblem
+from .problem import GOAL_ANY_STEP, ReachAvoidProblem
 from .reach.result import Flowpipe, ReachResult
 from .sets import Box, HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
 
@@ -211,16 +213,29 @@ def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "a
         terms.append(-overlap if overlap > 0 else _tube_distance(problem, fp) ** 2)
     terms += _inside_terms(problem, fp)
     d_u = min(terms) if terms else 0.0
-    last = fp.last
-    if problem.goal is None:
-        d_g = 0.0
-    elif intersects(last, problem.goal):
-        d_g = intersection_volume(last, problem.goal)
-        if goal == "fraction":
-            d_g /= max(last.volume, np.finfo(float).tiny) if d_g > 0 else 1.0
-    else:
-        d_g = -distance(last, problem.goal) ** 2
+    d_g = 0.0 if problem.goal is None else max(_goal_term(fp.time_point_sets[k], problem.goal, goal) for k in goal_instants(problem, fp))
     return {"d_u": float(d_u), "d_g": float(d_g)}
+
+
+def goal_instants(problem: ReachAvoidProblem, fp: Flowpipe) -> list[int]:
+    """The sampling instants the goal terms are measured at: the last set for a goal that may be met
+    at any instant (the paper's choice, module docstring); for a goal restricted in time (the last
+    instant, a window of instants) the allowed instants the flowpipe reached, the best one
+    counting; the last set reached when the flowpipe stopped before them."""
+    last = len(fp.time_point_sets) - 1
+    if problem.goal_at == GOAL_ANY_STEP:
+        return [last]
+    ks = [k for k in problem.goal_steps() if k <= last]
+    return ks or [last]
+
+
+def _goal_term(s, goal_set, measure: str) -> float:
+    if intersects(s, goal_set):
+        d = intersection_volume(s, goal_set)
+        if measure == "fraction":
+            d /= max(s.volume, np.finfo(float).tiny) if d > 0 else 1.0
+        return float(d)
+    return -distance(s, goal_set) ** 2
 
 
 def wasserstein(x: np.ndarray, y: np.ndarray, cost: str = "euclidean") -> float:
@@ -327,7 +342,7 @@ class WassersteinMetric:
 
         p = self.problem
         r = result.push(self._x0)  # (steps, N, n)
-        w_g = 0.0 if self._goal is None else wasserstein(r[-1], self._goal, self.cost)
+        w_g = 0.0 if self._goal is None else min(wasserstein(r[k], self._goal, self.cost) for k in goal_instants(p, result.flowpipe) if k < len(r))
         terms = []
         if self._unsafe is not None:
             terms.append(self._nearest(r, self._unsafe))

@@ -43,7 +43,7 @@ def _theta0() -> np.ndarray:
 
 def _problem(**kw) -> ReachAvoidProblem:
     kw.setdefault("safe", SAFE)
-    return ReachAvoidProblem(System(2, 1, 0.2, _plant), Box([0.4, -0.1], [0.5, 0.1]), None, None, horizon=10, **kw)
+    return ReachAvoidProblem(System(2, 1, 0.2, _plant), Box([0.4, -0.1], [0.5, 0.1]), None, kw.pop("goal", None), horizon=10, **kw)
 
 
 def _scene(**kw) -> Scene:
@@ -245,3 +245,24 @@ def test_vitl_learn_runs_on_an_arch_scene_from_its_shipped_network(capsys):
     assert code == 0, err
     assert "proved: proved on each of the 4 cells" in text and "| 0 |" in text
     assert "|theta - theta0| / |theta0| = 0;" in text
+
+
+def test_goal_restricted_in_time_is_measured_at_its_instants():
+    # goal "x in [-0.3, 0.3]^2 at some instant 4..6" under a stabilising network: both metrics measure
+    # the allowed instants, the best one counting, not the last set
+    goal = Box([-0.3, -0.3], [0.3, 0.3])
+    p = _problem(safe=None, goal=goal, goal_at=(4, 6))
+    theta = _theta0()
+    theta[TEMPLATE.layer_slices()[1]][:3] *= -5.0
+    res = verify(p, TEMPLATE.build(theta), OPTS)
+    pts = res.flowpipe.time_point_sets
+    from engine.metrics import _goal_term, goal_instants
+
+    assert goal_instants(p, res.flowpipe) == [4, 5, 6]
+    assert geometric_distances(p, res.flowpipe)["d_g"] == max(_goal_term(pts[k], goal, "area") for k in (4, 5, 6))
+    m = WassersteinMetric(p)
+    r = res.push(m._x0)
+    from engine.metrics import wasserstein
+
+    assert m.evaluate(res)["W_g"] == pytest.approx(min(wasserstein(r[k], m._goal) for k in (4, 5, 6)))
+    assert len(pts) == 11 and m.evaluate(res)["W_g"] != pytest.approx(wasserstein(r[-1], m._goal))  # not the last set's
