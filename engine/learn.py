@@ -89,7 +89,7 @@ class LearnOptions:
     geometric_goal: ``"area"`` (the paper's ``|X_last ∩ X_g|``) or ``"fraction"``
         (``|X_last ∩ X_g| / |X_last|``, which reaches 1 exactly at containment and does
         not shrink with the set; see :func:`engine.metrics.geometric_distances`).
-    stop: ``"proof"`` stops when reach-avoid is proved for all of X_0;
+    stop: ``"proof"`` stops when the property is proved for all of X_0;
         ``"safe-meets-goal"`` is the paper's criterion (Algorithm 1's loop runs while
         the reachable set is not "reach-avoid" in the metrics' sense): stop once
         safety is proved over the whole horizon and the last set meets the goal;
@@ -103,6 +103,9 @@ class LearnOptions:
         bit for bit (perturbations, gradient estimates, steps and restarts touch only the
         free parameters).  None: every parameter.  For repairing a large shipped network
         by its last layer(s).
+    runs_beyond: where the verifier stops before the horizon, measure the rest on this many
+        simulated runs from fixed initial states (and X_0's corners); 0: the enclosed part
+        only (the paper's).  See :mod:`engine.metrics`, "Beyond the flowpipe".
     """
 
     metric: str = "geometric"
@@ -124,6 +127,7 @@ class LearnOptions:
     wasserstein_cost: str = "euclidean"
     geometric_goal: str = "area"
     train_layers: tuple[int, ...] | None = None
+    runs_beyond: int = 0
 
     def __post_init__(self):
         if self.metric not in METRICS:
@@ -150,6 +154,8 @@ class LearnOptions:
             raise ValueError(f"patience must be >= 1 (or None), got {self.patience}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError("max_step must be > 0")
+        if isinstance(self.runs_beyond, bool) or not isinstance(self.runs_beyond, (int, np.integer)) or self.runs_beyond < 0:
+            raise ValueError(f"runs_beyond must be an integer >= 0, got {self.runs_beyond!r}")
         if self.train_layers is not None:
             layers = tuple(self.train_layers)
             if not layers or any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 for k in layers):
@@ -293,7 +299,7 @@ class Learner:
     @options.setter
     def options(self, options: LearnOptions) -> None:
         old = getattr(self, "_options", None)
-        key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal")
+        key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal", "runs_beyond")
         if self._metric is None or old is None or any(getattr(options, k) != getattr(old, k) for k in key):
             self._metric = options.make_metric(self.problem)
         free = free_parameters(self.template, options.train_layers)
@@ -373,7 +379,8 @@ class Learner:
 
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
-        return m.scores(m.evaluate(verify(self.problem, self.template.build(th), self._fast)))
+        ctrl = self.template.build(th)
+        return m.scores(m.evaluate(verify(self.problem, ctrl, self._fast), ctrl))
 
     def step(self) -> Iteration:
         """Verify ``theta``; unless proved (or at ``max_iter``), estimate gradients and update it."""
@@ -383,7 +390,7 @@ class Learner:
         t0 = time.perf_counter()
         ctrl = self.template.build(theta)
         res = verify(self.problem, ctrl, self.verify_options)
-        values = self._metric.evaluate(res)
+        values = self._metric.evaluate(res, ctrl)
         if res.proved or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(res)):
             self.done = True
             return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0)

@@ -62,6 +62,18 @@ boundary.  ``W_u`` is the smallest of all safety terms (``W(r, u)`` included); w
 any, ``W_u = 0``; without a goal, ``W_g = 0``.  Distances are exact for boxes and
 half-spaces; outside a general polytope ``max_i (a_i x - b_i) / |a_i|`` (a lower bound)
 stands in for the distance.
+
+Beyond the flowpipe (``runs_beyond > 0``, both metrics).  When the verifier stops
+before the horizon (the enclosure blew up), both metrics above see only the enclosed
+periods, and a network that violates the property later looks safe to them.  With
+``runs_beyond = N`` the rest of the horizon is measured on the simulated runs from
+fixed initial states (X_0's corners, up to 64, and ``N`` Sobol points; the same
+states at every evaluation, so the terms are continuous in ``theta``): the
+geometric metric adds the terms above with the run states at and after the time the
+flowpipe stops (20 a period) in place of the sets' vertices; the Wasserstein metric
+extends the images of its samples past the last enclosed instant with their
+simulated states.  The true reachable set holds every run, so a negative run term
+is a violation that any enclosure would show.
 """
 
 from __future__ import annotations
@@ -199,11 +211,49 @@ def _slack_of_values(slack: np.ndarray, cost: str) -> float:
     return float(np.mean(c(slack)))
 
 
-def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area") -> dict[str, float]:
+def _run_terms(problem: ReachAvoidProblem, states: np.ndarray, times: np.ndarray) -> list[float]:
+    """The safety terms ``s |s|`` of the run ``states`` (N, T, n) at ``times`` (module docstring, "Beyond")."""
+    from .problem import INSIDE
+    from .simulate import outside_depth
+    from .system import FLOAT_OPS
+
+    out = []
+    with np.errstate(invalid="ignore", over="ignore"):
+        if problem.unsafe is not None:
+            out.append(_signed_square(float(np.nanmin(outside_depth(problem.unsafe, states)))))
+        if problem.safe is not None:
+            out.append(_signed_square(float(np.nanmin(-outside_depth(problem.safe, states)))))
+        for c in problem.conditions:
+            on = c.active(times)
+            if on.any():
+                d = outside_depth(c.region, states[:, on])
+                out.append(_signed_square(float(np.nanmin(-d if c.kind == INSIDE else d))))
+        for con in problem.constraints:
+            out.append(_signed_square(float(np.nanmin(-con.g(states, FLOAT_OPS)))))
+    return out
+
+
+def _runs_from(problem: ReachAvoidProblem, controller, x0s: np.ndarray, substeps: int):
+    """Simulated runs from ``x0s`` over the whole horizon (the trajectories object of :func:`engine.simulate.rollout`)."""
+    from .simulate import rollout
+
+    return rollout(problem.system, controller, x0s, problem.horizon, substeps=substeps)
+
+
+def _fixed_initial_states(problem: ReachAvoidProblem, n: int, seed: int) -> np.ndarray:
+    """X_0's corners (a box of up to 6 states) and ``n`` Sobol points of it."""
+    pts = [problem.x0.sample(n, seed=seed)]
+    if isinstance(problem.x0, Box) and problem.x0.dim <= 6:
+        pts.insert(0, problem.x0.vertices())
+    return np.concatenate(pts)
+
+
+def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area", runs=None) -> dict[str, float]:
     """``{"d_u": ..., "d_g": ...}`` as defined in the module docstring.
 
     ``goal="fraction"`` measures an overlap with the goal as ``|X_last ∩ X_g| / |X_last|``
-    (1 exactly when the last set is inside the goal) instead of the area.
+    (1 exactly when the last set is inside the goal) instead of the area.  ``runs``: simulated
+    trajectories whose states after the flowpipe's end add safety terms ("Beyond").
     """
     if goal not in GOAL_MEASURES:
         raise ValueError(f"unknown goal measure {goal!r} (choose from {', '.join(GOAL_MEASURES)})")
@@ -212,6 +262,9 @@ def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "a
         overlap = _tube_unsafe_overlap(problem, fp)
         terms.append(-overlap if overlap > 0 else _tube_distance(problem, fp) ** 2)
     terms += _inside_terms(problem, fp)
+    if runs is not None and fp.horizon < problem.horizon:
+        after = runs.times >= fp.horizon * problem.system.period - 1e-12
+        terms += _run_terms(problem, runs.states[:, after], runs.times[after])
     d_u = min(terms) if terms else 0.0
     d_g = 0.0 if problem.goal is None else max(_goal_term(fp.time_point_sets[k], problem.goal, goal) for k in goal_instants(problem, fp))
     return {"d_u": float(d_u), "d_g": float(d_g)}
@@ -264,25 +317,32 @@ class GeometricMetric:
 
     problem: ReachAvoidProblem
     goal: str = "area"
+    runs_beyond: int = 0
     name = "geometric"
     keys = ("d_u", "d_g")
 
     def __post_init__(self):
         if self.goal not in GOAL_MEASURES:
             raise ValueError(f"unknown goal measure {self.goal!r} (choose from {', '.join(GOAL_MEASURES)})")
+        if self.runs_beyond:
+            object.__setattr__(self, "_runs_x0", _fixed_initial_states(self.problem, self.runs_beyond, seed=5))
 
     @classmethod
     def from_options(cls, problem: ReachAvoidProblem, options) -> "GeometricMetric":
-        """The metric a :class:`engine.learn.LearnOptions` describes (its ``geometric_goal``)."""
-        return cls(problem, goal=options.geometric_goal)
+        """The metric a :class:`engine.learn.LearnOptions` describes (its ``geometric_goal``, ``runs_beyond``)."""
+        return cls(problem, goal=options.geometric_goal, runs_beyond=getattr(options, "runs_beyond", 0))
 
     @staticmethod
     def weights(lam: float) -> tuple[float, float]:
         """Weights of the safety and goal scores in the objective ``d_u + lambda d_g``."""
         return 1.0, lam
 
-    def evaluate(self, result: ReachResult) -> dict[str, float]:
-        return geometric_distances(self.problem, result.flowpipe, self.goal)
+    def evaluate(self, result: ReachResult, controller=None) -> dict[str, float]:
+        """``d_u, d_g`` of the flowpipe; with ``runs_beyond`` and the ``controller``, also past its end."""
+        runs = None
+        if self.runs_beyond and controller is not None and result.flowpipe.horizon < self.problem.horizon:
+            runs = _runs_from(self.problem, controller, self._runs_x0, 20)
+        return geometric_distances(self.problem, result.flowpipe, self.goal, runs)
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:
         return values["d_u"], values["d_g"]
@@ -299,6 +359,7 @@ class WassersteinMetric:
     n_samples: int = 64
     cost: str = "euclidean"
     seed: int = 0
+    runs_beyond: int = 0
     name = "wasserstein"
     keys = ("W_u", "W_g")
 
@@ -317,7 +378,8 @@ class WassersteinMetric:
     @classmethod
     def from_options(cls, problem: ReachAvoidProblem, options) -> "WassersteinMetric":
         """The metric a :class:`engine.learn.LearnOptions` describes (its sample count and ground cost)."""
-        return cls(problem, n_samples=options.wasserstein_samples, cost=options.wasserstein_cost)
+        return cls(problem, n_samples=options.wasserstein_samples, cost=options.wasserstein_cost,
+                   runs_beyond=getattr(options, "runs_beyond", 0))
 
     @staticmethod
     def weights(lam: float) -> tuple[float, float]:
@@ -336,13 +398,22 @@ class WassersteinMetric:
             best = min(best, wasserstein(r[k], target, self.cost))
         return float(best)
 
-    def evaluate(self, result: ReachResult) -> dict[str, float]:
-        """``W_u`` (the smallest safety term) and ``W_g``, as the module docstring defines them."""
+    def evaluate(self, result: ReachResult, controller=None) -> dict[str, float]:
+        """``W_u`` (the smallest safety term) and ``W_g``, as the module docstring defines them; with
+        ``runs_beyond`` and the ``controller``, the samples' images continue past the flowpipe's end
+        as their simulated states."""
         from .system import FLOAT_OPS
 
         p = self.problem
         r = result.push(self._x0)  # (steps, N, n)
-        w_g = 0.0 if self._goal is None else min(wasserstein(r[k], self._goal, self.cost) for k in goal_instants(p, result.flowpipe) if k < len(r))
+        if self.runs_beyond and controller is not None and len(r) < p.horizon + 1:
+            sim = _runs_from(p, controller, self._x0, 1).samples  # (N, horizon + 1, n)
+            r = np.concatenate([r, np.swapaxes(sim[:, len(r):], 0, 1)])
+        if self._goal is None:
+            w_g = 0.0
+        else:
+            ks = [k for k in p.goal_steps() if k < len(r)] if p.goal_at != GOAL_ANY_STEP else []
+            w_g = min(wasserstein(r[k], self._goal, self.cost) for k in (ks or [len(r) - 1]))
         terms = []
         if self._unsafe is not None:
             terms.append(self._nearest(r, self._unsafe))

@@ -362,9 +362,10 @@ NAMES = tuple(INSTANCES)
 REPAIR_DEFAULTS = {
     # repair from the shipped weights: small sign perturbations (SPSA) and a trust region keep the
     # network near theta_0; d_u = s |s| has a slope that vanishes at the boundary, hence the large alpha
-    "geometric": LearnOptions(alpha=2.0, perturbation=0.01, perturbation_kind="sign", max_step=0.3, max_iter=200),
+    "geometric": LearnOptions(alpha=2.0, perturbation=0.01, perturbation_kind="sign", max_step=0.3, max_iter=200,
+                              runs_beyond=32),
     "wasserstein": LearnOptions(metric="wasserstein", alpha=0.5, beta=0.5, perturbation=0.01, perturbation_kind="sign",
-                                max_step=0.3, max_iter=200),
+                                max_step=0.3, max_iter=200, runs_beyond=32),
 }
 """``vitl learn arch-*``: learning starts from the shipped network (``initial_theta``) and repairs it."""
 

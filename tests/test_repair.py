@@ -266,3 +266,33 @@ def test_goal_restricted_in_time_is_measured_at_its_instants():
 
     assert m.evaluate(res)["W_g"] == pytest.approx(min(wasserstein(r[k], m._goal) for k in (4, 5, 6)))
     assert len(pts) == 11 and m.evaluate(res)["W_g"] != pytest.approx(wasserstein(r[-1], m._goal))  # not the last set's
+
+
+def test_runs_beyond_measure_where_the_flowpipe_stopped():
+    # theta_0's flowpipe cut after 2 periods is still inside the box: the enclosed part alone says "safe";
+    # the fixed runs from X_0 after t = 0.4 leave it (x1 > 1), and runs_beyond makes d_u (and W_u) say so
+    from engine.metrics import GeometricMetric
+    from engine.reach import Flowpipe, ReachResult
+    from engine.simulate import outside_depth
+
+    p, ctrl = _problem(), TEMPLATE.build(_theta0())
+    full = verify(p, ctrl, TaylorReachOptions(order=3, substeps=1, counterexample=False))
+    fp = full.flowpipe
+    cut = Flowpipe(fp.time_point_sets[:3], fp.time_interval_sets[:2], fp.controls[:2], fp.period)
+
+    class CutMap:  # the point map of the cut flowpipe: images at instants 0..2
+        def push(self, x):
+            return full.point_map.push(x)[:3]
+
+    res = ReachResult(cut, full.verdict, CutMap())
+    plain, beyond = GeometricMetric(p), GeometricMetric(p, runs_beyond=16)
+    assert plain.evaluate(res, ctrl)["d_u"] > 0
+    d_u = beyond.evaluate(res, ctrl)["d_u"]
+    runs = rollout(p.system, ctrl, beyond._runs_x0, p.horizon, substeps=20)
+    after = runs.times >= 0.4 - 1e-12
+    depth = float(outside_depth(SAFE, runs.states[:, after]).max())
+    assert depth > 0 and d_u == pytest.approx(-depth * depth)
+    assert len(beyond._runs_x0) == 4 + 16  # the corners and the Sobol points
+    assert beyond.evaluate(res)["d_u"] == plain.evaluate(res)["d_u"]  # no controller, no runs
+    w_plain, w_beyond = WassersteinMetric(p), WassersteinMetric(p, runs_beyond=16)
+    assert w_plain.evaluate(res, ctrl)["W_u"] > 0 > w_beyond.evaluate(res, ctrl)["W_u"]
