@@ -307,7 +307,7 @@ def _train_layers(scene, text: str) -> tuple[int, ...]:
     """``--train-layers``: ``last``, ``all`` or comma-separated layer numbers (1 = the input side)."""
     slices = getattr(scene.template, "layer_slices", None)
     if slices is None:
-        raise BadInput(f"--train-layers needs a network controller; scene {scene.name!r} learns a {type(scene.template).__name__}")
+        raise BadInput(f"--train-layers needs a network controller; scene {scene.name!r} has none (its template is {type(scene.template).__name__})")
     count = len(slices())
     words = [w.strip() for w in text.split(",")]
     layers = []
