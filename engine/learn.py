@@ -380,7 +380,13 @@ class Learner:
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
         ctrl = self.template.build(th)
-        return m.scores(m.evaluate(verify(self.problem, ctrl, self._fast), ctrl))
+        return m.scores(self._evaluate(verify(self.problem, ctrl, self._fast), ctrl))
+
+    def _evaluate(self, res: ReachResult, ctrl) -> dict[str, float]:
+        """The metric's values; a metric measuring runs past the flowpipe (``runs_beyond``) gets the controller."""
+        if getattr(self._metric, "runs_beyond", 0):
+            return self._metric.evaluate(res, ctrl)
+        return self._metric.evaluate(res)
 
     def step(self) -> Iteration:
         """Verify ``theta``; unless proved (or at ``max_iter``), estimate gradients and update it."""
@@ -390,7 +396,7 @@ class Learner:
         t0 = time.perf_counter()
         ctrl = self.template.build(theta)
         res = verify(self.problem, ctrl, self.verify_options)
-        values = self._metric.evaluate(res, ctrl)
+        values = self._evaluate(res, ctrl)
         if res.proved or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(res)):
             self.done = True
             return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0)
