@@ -8,14 +8,17 @@ Geometric (eq. heuristic_safe / heuristic_goal), with ``X_r`` the reachable tube
 
 Other property kinds (:func:`_inside_terms`): staying inside ``S`` adds the term
 ``s |s|`` with ``s`` the tube's distance to violating ``S`` (negative: how deep it
-leaves), a windowed condition the same over its window's sets; ``d_u`` is the
-smallest term.  Without a goal ``d_g = 0``.
+leaves), a windowed condition the same over its window's sets, a constraint
+``g(x) <= 0`` the same with ``s = min -g`` over the tube's vertices (in ``g``'s units);
+``d_u`` is the smallest term.  Without a goal ``d_g = 0``.
 
 Both are "larger is better": ``d_u > 0`` iff the tube avoids ``X_u``.  The goal term
 is measured on the last time-point set ``X_last``, as the paper's Wasserstein metric
 is: the proof needs a time-point set *inside* ``X_g``, and the whole tube meets the
 goal as soon as it passes through it, after which its overlap stops pointing
-towards containment.
+towards containment.  A goal restricted in time (``goal_at`` the last instant or a
+window of instants) is measured at those instants instead, the best one counting
+(``max_k d_g(X_k)``, ``min_k W(r_k, g)``; :func:`goal_instants`).
 
 Wasserstein (eq. Wasserstein): ``W(r, g)`` between uniform distributions on
 ``X_last`` and on ``X_g``, and ``W(r, u)`` between the time-point set nearest the
@@ -28,6 +31,49 @@ fixed quasi-random samples; the minimum over ``k`` skips steps whose lower bound
 ``X_last`` are the images of fixed samples of ``X_0`` under the flowpipe's point map
 (common random numbers), so ``W`` is a deterministic, continuous function of
 ``theta`` and finite differences measure its slope rather than sampling noise.
+
+Wasserstein for the other property kinds (:func:`transport_slack`).  Staying inside a
+closed set ``S`` has no unsafe *distribution* to compare with (the complement of ``S``
+is unbounded); its place is taken by the set of all distributions on the violating
+side.  With ``mu_k`` the uniform measure on the images ``x_1..x_N`` of the fixed
+samples at instant ``k``, and ``P(A)`` the probability measures on ``A``,
+
+    W(mu, P(A)) = inf_{nu in P(A)} W(mu, nu) = (1/N) sum_i c(dist(x_i, A))
+
+(each sample travels to its nearest point of ``A``: that plan is optimal, as any other
+moves some sample farther), with ``c(d) = d`` for the ``euclidean`` ground cost
+(``W_1``) and ``d^2`` for ``sqeuclidean`` (``W_2^2``).  The term is
+
+    w_S(mu_k) =  W(mu_k, P(S^c))   when every sample is in S   (the transport it takes
+                                    to carry the whole reached distribution out of S)
+    w_S(mu_k) = -W(mu_k, P(S))     otherwise                  (minus the transport that
+                                    brings it back inside)
+
+so it has ``W(r, u)``'s sign convention and scale: positive iff every sample is
+inside, larger farther from the boundary, decreasing as the distribution leaves
+(it jumps from the mean depth to about 0 when the first sample crosses, and is
+negative and decreasing from there).  ``S`` the safe set: ``min_k`` over every
+instant; an ``inside`` condition (a set to be in during a time window, Single
+Pendulum's): the same over the instants of its window; an ``avoid`` condition: the
+paper's ``min_k W(r_k, u)`` against uniform samples of its region over the window when
+that is bounded, else ``w`` with the roles of the region and its complement swapped;
+a constraint ``g(x) <= 0``: ``w`` with ``-g(x_i)`` in place of the distance to the
+boundary.  ``W_u`` is the smallest of all safety terms (``W(r, u)`` included); without
+any, ``W_u = 0``; without a goal, ``W_g = 0``.  Distances are exact for boxes and
+half-spaces; outside a general polytope ``max_i (a_i x - b_i) / |a_i|`` (a lower bound)
+stands in for the distance.
+
+Beyond the flowpipe (``runs_beyond > 0``, both metrics).  When the verifier stops
+before the horizon (the enclosure blew up), both metrics above see only the enclosed
+periods, and a network that violates the property later looks safe to them.  With
+``runs_beyond = N`` the rest of the horizon is measured on the simulated runs from
+fixed initial states (X_0's corners, up to 64, and ``N`` Sobol points; the same
+states at every evaluation, so the terms are continuous in ``theta``): the
+geometric metric adds the terms above with the run states at and after the time the
+flowpipe stops (20 a period) in place of the sets' vertices; the Wasserstein metric
+extends the images of its samples past the last enclosed instant with their
+simulated states.  The true reachable set holds every run, so a negative run term
+is a violation that any enclosure would show.
 """
 
 from __future__ import annotations
@@ -37,11 +83,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .problem import ReachAvoidProblem
+from .problem import GOAL_ANY_STEP, ReachAvoidProblem
 from .reach.result import Flowpipe, ReachResult
-from .sets import HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
+from .sets import Box, HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
 
-__all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein"]
+__all__ = ["GeometricMetric", "WassersteinMetric", "make_metric", "METRICS", "geometric_distances", "wasserstein",
+           "transport_slack"]
 
 GOAL_MEASURES = ("area", "fraction")
 
@@ -94,10 +141,12 @@ def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
     tube is inside).  Windowed conditions: the same over the sets of the window's
     periods and instants, with ``outside_depth`` for ``avoid`` (how far the sets keep
     out of the region; for an ``avoid`` region that is met, 0, as the overlap's
-    depth is not measured).
+    depth is not measured).  A constraint ``g(x) <= 0``: ``s = min -g(v)`` over the
+    tube's vertices.
     """
     from .problem import INSIDE
     from .simulate import outside_depth
+    from .system import FLOAT_OPS
 
     out = []
     tube = _tube(fp)
@@ -113,14 +162,98 @@ def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
             out.append(_signed_square(min(float((-outside_depth(c.region, s.points)).min()) for s in sets)))
         else:
             out.append(_signed_square(max(0.0, min(distance(s, c.region) for s in sets))))
+    for con in problem.constraints:
+        with np.errstate(invalid="ignore", over="ignore"):
+            worst = max(float(np.nanmax(con.g(s.points, FLOAT_OPS))) for s in tube)
+        out.append(_signed_square(-worst))
     return out
 
 
-def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area") -> dict[str, float]:
+def _distance_to(region, x: np.ndarray) -> np.ndarray:
+    """Per point of ``x`` (N, n): its Euclidean distance to ``region`` (see the module docstring)."""
+    from .simulate import outside_depth
+
+    if isinstance(region, Box):
+        return np.linalg.norm(np.maximum(0.0, np.maximum(region.lo - x, x - region.hi)), axis=-1)
+    return np.maximum(0.0, outside_depth(region, x))
+
+
+def _depth_inside(region, x: np.ndarray) -> np.ndarray:
+    """Per point: its distance to the complement of the convex ``region`` (0 outside it)."""
+    from .simulate import outside_depth
+
+    return np.maximum(0.0, -outside_depth(region, x))
+
+
+def transport_slack(x: np.ndarray, region, cost: str = "euclidean", inside: bool = True) -> float:
+    """``w`` of the module docstring: the signed transport between the uniform measure on the
+    points ``x`` (N, n) and the distributions on the violating side of ``region``.
+
+    ``inside=True``: the points must be in ``region`` (a safe set, an ``inside`` condition);
+    ``False``: they must stay out of it (an ``avoid`` condition).  Positive iff every point
+    is on the right side (strictly: a point on the boundary counts as violating).
+    """
+    if cost not in ("euclidean", "sqeuclidean"):
+        raise ValueError(f"unknown ground cost {cost!r}")
+    out_d, in_d = _distance_to(region, x), _depth_inside(region, x)
+    good, bad = (in_d, out_d) if inside else (out_d, in_d)
+    c = (lambda d: d**2) if cost == "sqeuclidean" else (lambda d: d)
+    if np.any(good <= 0):
+        return -float(np.mean(c(bad)))
+    return float(np.mean(c(good)))
+
+
+def _slack_of_values(slack: np.ndarray, cost: str) -> float:
+    """``w`` for a constraint: ``slack = -g(x_i)`` in place of the signed distance to the boundary."""
+    c = (lambda d: d**2) if cost == "sqeuclidean" else (lambda d: d)
+    if not np.all(slack > 0):
+        return -float(np.mean(c(np.maximum(0.0, np.nan_to_num(-slack, nan=np.inf)))))
+    return float(np.mean(c(slack)))
+
+
+def _run_terms(problem: ReachAvoidProblem, states: np.ndarray, times: np.ndarray) -> list[float]:
+    """The safety terms ``s |s|`` of the run ``states`` (N, T, n) at ``times`` (module docstring, "Beyond")."""
+    from .problem import INSIDE
+    from .simulate import outside_depth
+    from .system import FLOAT_OPS
+
+    out = []
+    with np.errstate(invalid="ignore", over="ignore"):
+        if problem.unsafe is not None:
+            out.append(_signed_square(float(np.nanmin(outside_depth(problem.unsafe, states)))))
+        if problem.safe is not None:
+            out.append(_signed_square(float(np.nanmin(-outside_depth(problem.safe, states)))))
+        for c in problem.conditions:
+            on = c.active(times)
+            if on.any():
+                d = outside_depth(c.region, states[:, on])
+                out.append(_signed_square(float(np.nanmin(-d if c.kind == INSIDE else d))))
+        for con in problem.constraints:
+            out.append(_signed_square(float(np.nanmin(-con.g(states, FLOAT_OPS)))))
+    return out
+
+
+def _runs_from(problem: ReachAvoidProblem, controller, x0s: np.ndarray, substeps: int):
+    """Simulated runs from ``x0s`` over the whole horizon (the trajectories object of :func:`engine.simulate.rollout`)."""
+    from .simulate import rollout
+
+    return rollout(problem.system, controller, x0s, problem.horizon, substeps=substeps)
+
+
+def _fixed_initial_states(problem: ReachAvoidProblem, n: int, seed: int) -> np.ndarray:
+    """X_0's corners (a box of up to 6 states) and ``n`` Sobol points of it."""
+    pts = [problem.x0.sample(n, seed=seed)]
+    if isinstance(problem.x0, Box) and problem.x0.dim <= 6:
+        pts.insert(0, problem.x0.vertices())
+    return np.concatenate(pts)
+
+
+def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "area", runs=None) -> dict[str, float]:
     """``{"d_u": ..., "d_g": ...}`` as defined in the module docstring.
 
     ``goal="fraction"`` measures an overlap with the goal as ``|X_last ∩ X_g| / |X_last|``
-    (1 exactly when the last set is inside the goal) instead of the area.
+    (1 exactly when the last set is inside the goal) instead of the area.  ``runs``: simulated
+    trajectories whose states after the flowpipe's end add safety terms ("Beyond").
     """
     if goal not in GOAL_MEASURES:
         raise ValueError(f"unknown goal measure {goal!r} (choose from {', '.join(GOAL_MEASURES)})")
@@ -129,17 +262,33 @@ def geometric_distances(problem: ReachAvoidProblem, fp: Flowpipe, goal: str = "a
         overlap = _tube_unsafe_overlap(problem, fp)
         terms.append(-overlap if overlap > 0 else _tube_distance(problem, fp) ** 2)
     terms += _inside_terms(problem, fp)
+    if runs is not None and fp.horizon < problem.horizon:
+        after = runs.times >= fp.horizon * problem.system.period - 1e-12
+        terms += _run_terms(problem, runs.states[:, after], runs.times[after])
     d_u = min(terms) if terms else 0.0
-    last = fp.last
-    if problem.goal is None:
-        d_g = 0.0
-    elif intersects(last, problem.goal):
-        d_g = intersection_volume(last, problem.goal)
-        if goal == "fraction":
-            d_g /= max(last.volume, np.finfo(float).tiny) if d_g > 0 else 1.0
-    else:
-        d_g = -distance(last, problem.goal) ** 2
+    d_g = 0.0 if problem.goal is None else max(_goal_term(fp.time_point_sets[k], problem.goal, goal) for k in goal_instants(problem, fp))
     return {"d_u": float(d_u), "d_g": float(d_g)}
+
+
+def goal_instants(problem: ReachAvoidProblem, fp: Flowpipe) -> list[int]:
+    """The sampling instants the goal terms are measured at: the last set for a goal that may be met
+    at any instant (the paper's choice, module docstring); for a goal restricted in time (the last
+    instant, a window of instants) the allowed instants the flowpipe reached, the best one
+    counting; the last set reached when the flowpipe stopped before them."""
+    last = len(fp.time_point_sets) - 1
+    if problem.goal_at == GOAL_ANY_STEP:
+        return [last]
+    ks = [k for k in problem.goal_steps() if k <= last]
+    return ks or [last]
+
+
+def _goal_term(s, goal_set, measure: str) -> float:
+    if intersects(s, goal_set):
+        d = intersection_volume(s, goal_set)
+        if measure == "fraction":
+            d /= max(s.volume, np.finfo(float).tiny) if d > 0 else 1.0
+        return float(d)
+    return -distance(s, goal_set) ** 2
 
 
 def wasserstein(x: np.ndarray, y: np.ndarray, cost: str = "euclidean") -> float:
@@ -168,25 +317,32 @@ class GeometricMetric:
 
     problem: ReachAvoidProblem
     goal: str = "area"
+    runs_beyond: int = 0
     name = "geometric"
     keys = ("d_u", "d_g")
 
     def __post_init__(self):
         if self.goal not in GOAL_MEASURES:
             raise ValueError(f"unknown goal measure {self.goal!r} (choose from {', '.join(GOAL_MEASURES)})")
+        if self.runs_beyond:
+            object.__setattr__(self, "_runs_x0", _fixed_initial_states(self.problem, self.runs_beyond, seed=5))
 
     @classmethod
     def from_options(cls, problem: ReachAvoidProblem, options) -> "GeometricMetric":
-        """The metric a :class:`engine.learn.LearnOptions` describes (its ``geometric_goal``)."""
-        return cls(problem, goal=options.geometric_goal)
+        """The metric a :class:`engine.learn.LearnOptions` describes (its ``geometric_goal``, ``runs_beyond``)."""
+        return cls(problem, goal=options.geometric_goal, runs_beyond=getattr(options, "runs_beyond", 0))
 
     @staticmethod
     def weights(lam: float) -> tuple[float, float]:
         """Weights of the safety and goal scores in the objective ``d_u + lambda d_g``."""
         return 1.0, lam
 
-    def evaluate(self, result: ReachResult) -> dict[str, float]:
-        return geometric_distances(self.problem, result.flowpipe, self.goal)
+    def evaluate(self, result: ReachResult, controller=None) -> dict[str, float]:
+        """``d_u, d_g`` of the flowpipe; with ``runs_beyond`` and the ``controller``, also past its end."""
+        runs = None
+        if self.runs_beyond and controller is not None and result.flowpipe.horizon < self.problem.horizon:
+            runs = _runs_from(self.problem, controller, self._runs_x0, 20)
+        return geometric_distances(self.problem, result.flowpipe, self.goal, runs)
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:
         return values["d_u"], values["d_g"]
@@ -203,38 +359,78 @@ class WassersteinMetric:
     n_samples: int = 64
     cost: str = "euclidean"
     seed: int = 0
+    runs_beyond: int = 0
     name = "wasserstein"
     keys = ("W_u", "W_g")
 
     def __post_init__(self):
-        if self.problem.unsafe_bounded is None:
+        p = self.problem
+        if p.unsafe is not None and p.unsafe_bounded is None:
             raise ValueError("the Wasserstein metric needs a bounded unsafe region (scene.unsafe_bounded)")
-        object.__setattr__(self, "_x0", self.problem.x0.sample(self.n_samples, seed=self.seed))
-        object.__setattr__(self, "_goal", self.problem.goal.sample(self.n_samples, seed=self.seed + 1))
-        object.__setattr__(self, "_unsafe", self.problem.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2))
+        object.__setattr__(self, "_x0", p.x0.sample(self.n_samples, seed=self.seed))
+        object.__setattr__(self, "_goal", None if p.goal is None else p.goal.sample(self.n_samples, seed=self.seed + 1))
+        unsafe = None if p.unsafe_bounded is None else p.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2)
+        object.__setattr__(self, "_unsafe", unsafe)
+        regions = [None if c.kind == "inside" or not c.region.bounded else c.region.sample(self.n_samples, seed=self.seed + 3 + i)
+                   for i, c in enumerate(p.conditions)]
+        object.__setattr__(self, "_regions", regions)
 
     @classmethod
     def from_options(cls, problem: ReachAvoidProblem, options) -> "WassersteinMetric":
         """The metric a :class:`engine.learn.LearnOptions` describes (its sample count and ground cost)."""
-        return cls(problem, n_samples=options.wasserstein_samples, cost=options.wasserstein_cost)
+        return cls(problem, n_samples=options.wasserstein_samples, cost=options.wasserstein_cost,
+                   runs_beyond=getattr(options, "runs_beyond", 0))
 
     @staticmethod
     def weights(lam: float) -> tuple[float, float]:
         """Weights of the safety and goal scores: the objective ``W(r, g) - lambda W(r, u)`` is minimised."""
         return lam, 1.0
 
-    def evaluate(self, result: ReachResult) -> dict[str, float]:
-        r = result.push(self._x0)  # (steps, N, n)
-        w_g = wasserstein(r[-1], self._goal, self.cost)
-        lower = np.linalg.norm(r.mean(axis=1) - self._unsafe.mean(axis=0), axis=1)
+    def _nearest(self, r: np.ndarray, target: np.ndarray) -> float:
+        """``min_k W(r_k, target)``, skipping the ``k`` whose Jensen lower bound exceeds the best so far."""
+        lower = np.linalg.norm(r.mean(axis=1) - target.mean(axis=0), axis=1)
         if self.cost == "sqeuclidean":
             lower = lower**2
-        w_u = np.inf
+        best = np.inf
         for k in np.argsort(lower):
-            if lower[k] >= w_u:
+            if lower[k] >= best:
                 break
-            w_u = min(w_u, wasserstein(r[k], self._unsafe, self.cost))
-        return {"W_u": float(w_u), "W_g": w_g}
+            best = min(best, wasserstein(r[k], target, self.cost))
+        return float(best)
+
+    def evaluate(self, result: ReachResult, controller=None) -> dict[str, float]:
+        """``W_u`` (the smallest safety term) and ``W_g``, as the module docstring defines them; with
+        ``runs_beyond`` and the ``controller``, the samples' images continue past the flowpipe's end
+        as their simulated states."""
+        from .system import FLOAT_OPS
+
+        p = self.problem
+        r = result.push(self._x0)  # (steps, N, n)
+        if self.runs_beyond and controller is not None and len(r) < p.horizon + 1:
+            sim = _runs_from(p, controller, self._x0, 1).samples  # (N, horizon + 1, n)
+            r = np.concatenate([r, np.swapaxes(sim[:, len(r):], 0, 1)])
+        if self._goal is None:
+            w_g = 0.0
+        else:
+            ks = [k for k in p.goal_steps() if k < len(r)] if p.goal_at != GOAL_ANY_STEP else []
+            w_g = min(wasserstein(r[k], self._goal, self.cost) for k in (ks or [len(r) - 1]))
+        terms = []
+        if self._unsafe is not None:
+            terms.append(self._nearest(r, self._unsafe))
+        if p.safe is not None:
+            terms.append(min(transport_slack(rk, p.safe, self.cost) for rk in r))
+        for c, samples in zip(p.conditions, self._regions):
+            ks = [k for k in c.instants(p.system.period, p.horizon) if k < len(r)]
+            if not ks:
+                continue
+            if samples is not None:
+                terms.append(self._nearest(r[ks], samples))
+            else:
+                terms.append(min(transport_slack(r[k], c.region, self.cost, inside=c.kind == "inside") for k in ks))
+        for con in p.constraints:
+            with np.errstate(invalid="ignore", over="ignore"):
+                terms.append(min(_slack_of_values(-con.g(rk, FLOAT_OPS), self.cost) for rk in r))
+        return {"W_u": float(min(terms)) if terms else 0.0, "W_g": w_g}
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:
         return values["W_u"], -values["W_g"]
