@@ -416,10 +416,10 @@ def test_a_scene_opens_at_its_own_projection_and_reset_keeps_the_chosen_one():
 
 def test_every_arch_comp_scene_opens_in_the_viewer_at_its_projection(viewer):
     """Switching to each ARCH-COMP scene (Scene, then Reset) draws its sets at its projection, with no error."""
-    from scenes import REGISTRY
+    from scenes import ARCH_NAMES, REGISTRY
 
-    arch = sorted(n for n in REGISTRY if n.startswith("arch-"))
-    assert len(arch) == 15
+    arch = sorted(n for n in REGISTRY if n.startswith("arch-"))  # the 15 instances and their variants
+    assert {f"arch-{n}" for n in ARCH_NAMES} <= set(arch) and len(ARCH_NAMES) == 15
     for name in arch:
         viewer.gui_scene.value = name
         click(viewer.gui_reset)
