@@ -41,6 +41,38 @@ nondecreasing, so ``BP >= ReLU`` and ``BP`` is nondecreasing; ``BP - ReLU`` is
 end values are ``BP(0)`` and ``0`` (Bernstein interpolates the end points).  Hence
 ``ReLU in BP - BP(0) / 2 + [-BP(0) / 2, BP(0) / 2]``, the tight form.
 
+Symbolic remainders (``LayerwiseAbstraction(symbolic=True)``): instead of one
+interval per neuron, a layer's value is ``z(xi, e) = p(xi) + L e + rho`` with
+independent symbols ``e_j in [-1, 1]`` (one per remainder that was made a symbol),
+a matrix ``L`` and a small interval ``rho`` (rounding).  The state's remainder and,
+after each activation, every neuron's remainder interval ``[m - w, m + w]`` become
+symbols (``m`` into the constant term, a new column ``w`` of ``L``).
+
+* An affine layer is exact on the symbols: ``W z + b = (W p + b) + (W L) e + W rho``.
+  Boxed remainders would give ``|W| |L| 1`` per neuron at once; the symbols keep the
+  signs, so that ``W3 diag(g2) W2 L1`` cancels where ``|W3| diag(|g2|) |W2| |L1|`` adds.
+* An activation needs the range of its input: ``[l, u] = range(p) + [-|L| 1, |L| 1] +
+  rho`` (the same range as boxed remainders give, so the same polynomial ``q`` and
+  error ``[e_lo, e_hi]``).  With ``S = L e + rho`` and ``s(y) = (y - c) / r``, the mean
+  value theorem gives ``q(s(p + S)) = q(s(p)) + q'(zeta) S / r`` for some ``zeta``
+  between ``s(p)`` and ``s(p + S)``, both in ``D = hull(s(range p), s([l, u]))``.
+  With ``g = q'(D) / r`` (interval Horner) ``= gm + [-gd, gd]``:
+
+      sigma(p + S) in q(s(p)) + gm L e + (gm rho + [-gd, gd] |S|max + [e_lo, e_hi]),
+
+  ``q(s(p))`` in Taylor-model arithmetic on the polynomial alone (its truncation
+  into the interval).  The symbols pass through scaled by ``gm``; only the spread
+  ``gd`` of the slope is boxed.  Where the boxed form (Horner on ``p + [S]``, whose
+  polynomial is the same ``q(s(p))``) has a remainder no wider than this one's
+  interval part alone, the neuron takes it (its symbols are dropped into the
+  interval).  A comparison with the symbolic form's whole width would box too often:
+  the symbols pay off downstream, where they cancel.  A one-signed ReLU passes ``L`` (on) or zeroes it (off).
+* At the network's output the symbols are boxed: ``u = p + (rho + [-|L| 1, |L| 1])``.
+
+Every bound is rounded outward (``gamma`` terms of the sums).  Boxed remainders
+are what ``symbolic=False`` does: ``q`` evaluated by Horner on the whole model
+``p + [l', u']``.
+
 :class:`BernsteinAbstraction` is the global one of :mod:`engine.bernstein` (one
 Bernstein polynomial of the whole controller over the box around the set, with a
 sampled error bound): exponential in the state dimension, kept selectable.
@@ -205,16 +237,82 @@ def _select(z: TM, idx: Array) -> TM:
     return TM(z.space, z.c[idx], Interval._raw(z.rem.lo[idx], z.rem.hi[idx]))
 
 
+def _gamma(k: int) -> float:
+    """Relative error bound of a sum of ``k`` products in floating point (with margin)."""
+    return (k + 3) * EPS * 1.01
+
+
+class _Symbolic:
+    """``tm + L e`` with symbols ``e in [-1, 1]^s`` (shape of ``tm``: (W,), ``L``: (W, s))."""
+
+    __slots__ = ("tm", "L")
+
+    def __init__(self, tm: TM, L: Array):
+        self.tm, self.L = tm, L
+
+    @staticmethod
+    def of(x: TM) -> "_Symbolic":
+        """The state: its remainder ``[lo, hi]`` becomes ``mid + rad e`` (one symbol a component)."""
+        mid, rad = x.rem.mid, x.rem.rad
+        c = x.c.copy()
+        c[..., 0] = c[..., 0] + mid
+        err = 2 * EPS * (np.abs(c[..., 0]) + np.abs(mid))  # the rounding of mid and of the sum
+        keep = rad > 0
+        L = np.diag(rad)[:, keep]
+        return _Symbolic(TM(x.space, c, Interval._raw(-err, err)), L)
+
+    def spread(self) -> Array:
+        """Upper bound of ``|L e|`` per row (``|L| 1`` rounded up)."""
+        if self.L.shape[1] == 0:
+            return np.zeros(self.L.shape[0])
+        return np.abs(self.L).sum(axis=1) * (1 + _gamma(self.L.shape[1]))
+
+    def boxed(self) -> TM:
+        w = self.spread()
+        return TM(self.tm.space, self.tm.c, self.tm.rem + Interval._raw(-w, w))
+
+    def affine(self, W: Array, b: Array) -> "_Symbolic":
+        y = _affine_tm(W, b, self.tm)
+        if self.L.shape[1] == 0:
+            return _Symbolic(y, np.zeros((W.shape[0], 0)))
+        L = W @ self.L
+        err = _gamma(W.shape[1]) * (np.abs(W) @ np.abs(self.L)).sum(axis=1)  # rounding of W L, |e_j| <= 1
+        return _Symbolic(TM(y.space, y.c, y.rem + Interval._raw(-err, err)), L)
+
+    def add_symbols(self) -> "_Symbolic":
+        """Every row's interval remainder ``[m - w, m + w]`` becomes ``m`` in the constant and a new symbol ``w e``."""
+        tm = self.tm
+        mid, rad = tm.rem.mid, tm.rem.rad
+        c = tm.c.copy()
+        c[:, 0] = c[:, 0] + mid
+        err = 2 * EPS * (np.abs(c[:, 0]) + np.abs(mid))
+        keep = np.flatnonzero(rad > 0)
+        new = np.zeros((len(rad), keep.size))
+        new[keep, np.arange(keep.size)] = rad[keep]
+        return _Symbolic(TM(tm.space, c, Interval._raw(-err, err)), np.hstack([self.L, new]))
+
+
+def _interval_horner(a: Array, s: Interval) -> Interval:
+    """``sum_k a[:, k] s^k`` on intervals ``s`` (one per row), outward rounded."""
+    acc = Interval(a[:, -1].copy())
+    for k in range(a.shape[1] - 2, -1, -1):
+        acc = acc * s + a[:, k]
+    return acc
+
+
 @dataclass(frozen=True)
 class LayerwiseAbstraction(NetworkAbstraction):
     """Layer-by-layer Taylor-model abstraction (module docstring).
 
     degree: degree of each activation's polynomial (capped at the model's order).
     grid: samples of the 1-D error bound.
+    symbolic: carry the remainders as symbols through the layers (module docstring),
+        boxed only at the output; ``False``: one interval per neuron, boxed at once.
     """
 
     degree: int = 3
     grid: int = 257
+    symbolic: bool = False
 
     def __post_init__(self):
         if self.degree < 1 or self.grid < 3:
@@ -250,10 +348,78 @@ class LayerwiseAbstraction(NetworkAbstraction):
             rlo[todo], rhi[todo] = rem.lo, rem.hi
         return TM(sp, c_out, Interval._raw(rlo, rhi))
 
+    def activation_symbolic(self, act: str, z: _Symbolic) -> _Symbolic:
+        """``act(z)`` for ``z = p + L e + rho`` (module docstring, symbolic remainders); the
+        result's remainders are made symbols."""
+        if act == "linear":
+            return z
+        y = z.tm
+        sp = y.space
+        spread = z.spread()
+        rng = y.range() + Interval._raw(-spread, spread)
+        lo, hi = rng.lo, rng.hi
+        W = y.shape[0]
+        c_out = np.zeros((W, sp.M))
+        L_out = np.zeros_like(z.L)
+        rlo, rhi = np.zeros(W), np.zeros(W)
+        if act == "relu":
+            on = lo >= 0
+            c_out[on], L_out[on] = y.c[on], z.L[on]
+            rlo[on], rhi[on] = y.rem.lo[on], y.rem.hi[on]
+            todo = np.flatnonzero((lo < 0) & (hi > 0))  # hi <= 0: identically zero
+        else:
+            todo = np.arange(W)
+        if todo.size:
+            d = max(1, min(self.degree, sp.order))
+            a, c, r, elo, ehi = activation_polynomial(act, lo[todo], hi[todo], d, self.grid)
+            ys = _select(y, todo)
+            P = TM(sp, ys.c, Interval(np.zeros(todo.size)))  # the polynomial alone
+            s = (P - c) * (1.0 / r)
+            acc = sp.constant(a[:, d])
+            for k in range(d - 1, -1, -1):
+                acc = acc * s + a[:, k]
+            # slope of q over D = hull(s(range p), s([l, u])), divided by r
+            inv = Interval(r).reciprocal()
+            D = ((P.poly_range() - c) * inv).hull((rng[todo] - c) * inv)
+            dq = Interval(a[:, d]) * float(d)  # q'(s) = sum_k k a_k s^(k-1)
+            for k in range(d - 1, 0, -1):
+                dq = dq * D + Interval(a[:, k]) * float(k)
+            g = dq * inv
+            gm = g.mid
+            gd = np.maximum(g.hi - gm, gm - g.lo) * (1 + 4 * EPS)
+            rho = ys.rem
+            mag_s = (rho.mag + spread[todo]) * (1 + 4 * EPS)
+            L_todo = z.L[todo] * gm[:, None]
+            round_l = 2 * EPS * np.abs(L_todo).sum(axis=1)
+            wobble = gd * mag_s * (1 + 4 * EPS) + round_l
+            rem = acc.rem + rho * gm + Interval._raw(elo - wobble, ehi + wobble)
+            # per neuron, the boxed form where it is narrower (a slope that varies much over a
+            # wide range): Horner on p + [S] has the same polynomial, only its remainder differs
+            sb = (TM(sp, ys.c, rho + Interval._raw(-spread[todo], spread[todo])) - c) * (1.0 / r)
+            accb = sp.constant(a[:, d])
+            for k in range(d - 1, -1, -1):
+                accb = accb * sb + a[:, k]
+            remb = accb.rem + Interval._raw(elo, ehi)
+            boxed = remb.width <= rem.width
+            L_todo[boxed] = 0.0
+            rem = Interval._raw(np.where(boxed, remb.lo, rem.lo), np.where(boxed, remb.hi, rem.hi))
+            c_out[todo], L_out[todo] = acc.c, L_todo
+            rlo[todo], rhi[todo] = rem.lo, rem.hi
+        return _Symbolic(TM(sp, c_out, Interval._raw(rlo, rhi)), L_out).add_symbols()
+
+    def abstract_symbolic(self, controller, x: TM) -> _Symbolic:
+        """The network's output as ``p + L e + rho`` before the symbols are boxed (symbolic remainders)."""
+        z = _Symbolic.of(x)
+        for W, b, act in controller.layers:
+            z = self.activation_symbolic(act, z.affine(W, b))
+        return z
+
     def abstract(self, controller, x: TM) -> TM:
         layers = getattr(controller, "layers", None)
         if layers is None:  # not a network: the global abstraction
             return BernsteinAbstraction().abstract(controller, x)
+        if self.symbolic:
+            return self.abstract_symbolic(controller, x).boxed()
         z = x
         for W, b, act in layers:
             z = self.activation(act, _affine_tm(W, b, z))
@@ -279,10 +445,12 @@ class BernsteinAbstraction(NetworkAbstraction):
 ABSTRACTIONS = ("layerwise", "bernstein")
 
 
-def network_abstraction(spec, bernstein_degree=2, bernstein_grid=32, activation_degree=3) -> NetworkAbstraction:
-    """The abstraction named by ``spec`` (``"layerwise"`` | ``"bernstein"``), or ``spec`` itself if it has ``abstract``."""
+def network_abstraction(spec, bernstein_degree=2, bernstein_grid=32, activation_degree=3, symbolic=False) -> NetworkAbstraction:
+    """The abstraction named by ``spec`` (``"layerwise"`` | ``"bernstein"``), or ``spec`` itself if it has ``abstract``.
+
+    ``symbolic``: the layer-wise abstraction carries its remainders as symbols."""
     if spec == "layerwise":
-        return LayerwiseAbstraction(degree=activation_degree)
+        return LayerwiseAbstraction(degree=activation_degree, symbolic=symbolic)
     if spec == "bernstein":
         return BernsteinAbstraction(bernstein_degree, bernstein_grid)
     if callable(getattr(spec, "abstract", None)):

@@ -71,6 +71,11 @@ class TaylorReachOptions:
         wrapping effect of interval remainders over long horizons; ``None`` never.
     enclosure_cells: the sets are bounded cell by cell, this many cells per axis of
         the model's domain (at most 64 cells in all; 1: one parallelotope and box).
+    symbolic_remainders: the layer-wise abstraction carries the state's and every
+        activation's remainder as symbols through the following layers, boxed at the
+        network's output (:mod:`engine.abstraction`); ``False``: boxed at each neuron.
+    cutoff: coefficients with ``|c| * sup|monomial| < cutoff`` are moved into the remainder
+        (Flow*'s cutoff) after each Picard polynomial and each time-point model; 0: none.
     """
 
     order: int = 4
@@ -86,10 +91,14 @@ class TaylorReachOptions:
     reinit: float | None = 1e-3
     enclosure_cells: int = 1
     max_step: float = 0.5
+    symbolic_remainders: bool = False
+    cutoff: float = 0.0
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
             raise ValueError("order and substeps must be >= 1")
+        if not (np.isfinite(self.cutoff) and self.cutoff >= 0):
+            raise ValueError(f"cutoff must be a finite number >= 0, not {self.cutoff!r}")
         if not 0 < self.max_step <= 1:
             raise ValueError("max_step must be in (0, 1]")
         if self.network_abstraction not in ABSTRACTIONS and not callable(getattr(self.network_abstraction, "abstract", None)):
@@ -111,7 +120,9 @@ class TaylorReachOptions:
 
     def abstraction(self):
         """The network abstraction these options select."""
-        return network_abstraction(self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree)
+        return network_abstraction(
+            self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree, self.symbolic_remainders
+        )
 
 
 class _Diverged(Exception):
