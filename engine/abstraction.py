@@ -41,7 +41,7 @@ nondecreasing, so ``BP >= ReLU`` and ``BP`` is nondecreasing; ``BP - ReLU`` is
 end values are ``BP(0)`` and ``0`` (Bernstein interpolates the end points).  Hence
 ``ReLU in BP - BP(0) / 2 + [-BP(0) / 2, BP(0) / 2]``, the tight form.
 
-Symbolic remainders (``LayerwiseAbstraction(symbolic=True)``): instead of one
+Symbolic remainders (``LayerwiseAbstraction(symbolic=True)``, the default): instead of one
 interval per neuron, a layer's value is ``z(xi, e) = p(xi) + L e + rho`` with
 independent symbols ``e_j in [-1, 1]`` (one per remainder that was made a symbol),
 a matrix ``L`` and a small interval ``rho`` (rounding).  The state's remainder and,
@@ -66,7 +66,13 @@ symbols (``m`` into the constant term, a new column ``w`` of ``L``).
   polynomial is the same ``q(s(p))``) has a remainder no wider than this one's
   interval part alone, the neuron takes it (its symbols are dropped into the
   interval).  A comparison with the symbolic form's whole width would box too often:
-  the symbols pay off downstream, where they cancel.  A one-signed ReLU passes ``L`` (on) or zeroes it (off).
+  the symbols pay off downstream, where they cancel.
+
+Saturation (both forms): tanh and sigmoid are increasing, so ``sigma(y) in [sigma(l),
+sigma(u)]``; a neuron whose remainder (interval and symbols) alone is at least that
+wide (a low-degree polynomial on a wide, saturated range, whose error swamps it)
+becomes that constant interval instead.  Where the remainder is narrower the
+polynomial is kept: it carries the dependence on the state that a constant loses.  A one-signed ReLU passes ``L`` (on) or zeroes it (off).
 * At the network's output the symbols are boxed: ``u = p + (rho + [-|L| 1, |L| 1])``.
 
 Every bound is rounded outward (``gamma`` terms of the sums).  Boxed remainders
@@ -233,6 +239,17 @@ def _affine_tm(W: Array, b: Array, z: TM) -> TM:
     return TM(z.space, c, Interval._raw(cm - cr - err, cm + cr + err))
 
 
+def _constant_rows(c: Array, rlo: Array, rhi: Array, rows: Array, lo: Array, hi: Array) -> None:
+    """Make ``rows`` of a model (coefficients ``c``, remainder ``rlo, rhi``) the constants ``[lo, hi]``."""
+    if rows.size == 0:
+        return
+    mid = 0.5 * (lo + hi)
+    c[rows] = 0.0
+    c[rows, 0] = mid
+    rlo[rows] = (lo - mid) - 2 * EPS * np.abs(mid)
+    rhi[rows] = (hi - mid) + 2 * EPS * np.abs(mid)
+
+
 def _select(z: TM, idx: Array) -> TM:
     return TM(z.space, z.c[idx], Interval._raw(z.rem.lo[idx], z.rem.hi[idx]))
 
@@ -276,7 +293,8 @@ class _Symbolic:
         if self.L.shape[1] == 0:
             return _Symbolic(y, np.zeros((W.shape[0], 0)))
         L = W @ self.L
-        err = _gamma(W.shape[1]) * (np.abs(W) @ np.abs(self.L)).sum(axis=1)  # rounding of W L, |e_j| <= 1
+        # rounding of W L: gamma (|W| |L|) summed over the symbols (|e_j| <= 1) = gamma |W| (|L| 1)
+        err = _gamma(W.shape[1]) * (np.abs(W) @ np.abs(self.L).sum(axis=1)) * (1 + _gamma(self.L.shape[1]))
         return _Symbolic(TM(y.space, y.c, y.rem + Interval._raw(-err, err)), L)
 
     def add_symbols(self) -> "_Symbolic":
@@ -290,6 +308,18 @@ class _Symbolic:
         new = np.zeros((len(rad), keep.size))
         new[keep, np.arange(keep.size)] = rad[keep]
         return _Symbolic(TM(tm.space, c, Interval._raw(-err, err)), np.hstack([self.L, new]))
+
+
+def _saturate(act: str, lo: Array, hi: Array) -> tuple[Array, Array]:
+    """``[sigma(lo), sigma(hi)]``, rounded outward: the range of a monotone activation on ``[lo, hi]``.
+
+    A neuron whose remainder alone is wider than this (a saturated tanh or sigmoid on a
+    wide input range, where a low-degree polynomial overshoots) is replaced by the
+    constant model ``mid + [-half, half]`` of this interval."""
+    f = _SMOOTH[act]
+    flo, fhi = f(lo), f(hi)
+    pad = 4 * EPS * (np.abs(flo) + np.abs(fhi)) + 1e-300
+    return flo - pad, fhi + pad
 
 
 def _interval_horner(a: Array, s: Interval) -> Interval:
@@ -312,7 +342,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
 
     degree: int = 3
     grid: int = 257
-    symbolic: bool = False
+    symbolic: bool = True
 
     def __post_init__(self):
         if self.degree < 1 or self.grid < 3:
@@ -346,6 +376,10 @@ class LayerwiseAbstraction(NetworkAbstraction):
             c_out[todo] = acc.c
             rem = acc.rem + Interval._raw(elo, ehi)
             rlo[todo], rhi[todo] = rem.lo, rem.hi
+            if act in _SMOOTH:
+                slo, shi = _saturate(act, lo[todo], hi[todo])
+                wide = todo[rem.width >= (shi - slo)]
+                _constant_rows(c_out, rlo, rhi, wide, *_saturate(act, lo[wide], hi[wide]))
         return TM(sp, c_out, Interval._raw(rlo, rhi))
 
     def activation_symbolic(self, act: str, z: _Symbolic) -> _Symbolic:
@@ -405,6 +439,11 @@ class LayerwiseAbstraction(NetworkAbstraction):
             rem = Interval._raw(np.where(boxed, remb.lo, rem.lo), np.where(boxed, remb.hi, rem.hi))
             c_out[todo], L_out[todo] = acc.c, L_todo
             rlo[todo], rhi[todo] = rem.lo, rem.hi
+            if act in _SMOOTH:
+                slo, shi = _saturate(act, lo[todo], hi[todo])
+                wide = todo[rem.width + 2.0 * np.abs(L_todo).sum(axis=1) >= (shi - slo)]
+                _constant_rows(c_out, rlo, rhi, wide, *_saturate(act, lo[wide], hi[wide]))
+                L_out[wide] = 0.0
         return _Symbolic(TM(sp, c_out, Interval._raw(rlo, rhi)), L_out).add_symbols()
 
     def abstract_symbolic(self, controller, x: TM) -> _Symbolic:
@@ -445,7 +484,7 @@ class BernsteinAbstraction(NetworkAbstraction):
 ABSTRACTIONS = ("layerwise", "bernstein")
 
 
-def network_abstraction(spec, bernstein_degree=2, bernstein_grid=32, activation_degree=3, symbolic=False) -> NetworkAbstraction:
+def network_abstraction(spec, bernstein_degree=2, bernstein_grid=32, activation_degree=3, symbolic=True) -> NetworkAbstraction:
     """The abstraction named by ``spec`` (``"layerwise"`` | ``"bernstein"``), or ``spec`` itself if it has ``abstract``.
 
     ``symbolic``: the layer-wise abstraction carries its remainders as symbols."""

@@ -210,7 +210,8 @@ def test_layerwise_is_much_tighter_than_bernstein_on_a_relu_tanh_net():
 def test_abstraction_selection():
     assert isinstance(network_abstraction("layerwise"), LayerwiseAbstraction)
     assert isinstance(network_abstraction("bernstein", 3, 16), BernsteinAbstraction)
-    assert TaylorReachOptions().abstraction() == LayerwiseAbstraction(degree=3)
+    assert TaylorReachOptions().abstraction() == LayerwiseAbstraction(degree=3, symbolic=True)
+    assert TaylorReachOptions(symbolic_remainders=False).abstraction() == LayerwiseAbstraction(symbolic=False)
     assert TaylorReachOptions(network_abstraction="bernstein", bernstein_degree=3).abstraction().degree == 3
     with pytest.raises(ValueError, match="unknown network abstraction"):
         TaylorReachOptions(network_abstraction="polar")

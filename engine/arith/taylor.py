@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from itertools import product as iproduct
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,7 +43,7 @@ class TMSpace:
         self.n_xi, self.order, self.h = n_xi, order, h
         nv = n_xi + (1 if h is not None else 0)
         self.n_vars = nv
-        exps = [e for e in iproduct(range(order + 1), repeat=nv) if sum(e) <= order]
+        exps = list(_exponents(nv, order))
         exps.sort(key=lambda e: (sum(e), tuple(-x for x in e)))
         self.exps = np.array(exps, dtype=int).reshape(-1, nv)
         self.M = len(exps)
@@ -63,28 +62,41 @@ class TMSpace:
             cand = np.stack([lo * vlo, lo * vhi, hi * vlo, hi * vhi])
             lo, hi = cand.min(axis=0), cand.max(axis=0)
         self.mono_lo, self.mono_hi = lo, hi
-        # Product tables: kept pairs scatter into the basis, the others are bounded.
+        # Product tables: the kept pairs (deg i + deg j <= order) scatter into the basis, the
+        # others are bounded by degree class (below).  The monomials are sorted by degree, so
+        # the partners of a degree-d monomial are a prefix: those of degree <= order - d.  The
+        # pairs are enumerated that way (never the M x M table: M = 8,568 at 12 states,
+        # order 5 with tau, where only 169,911 pairs are kept).
         deg = self.degree
-        I, J = np.meshgrid(np.arange(self.M), np.arange(self.M), indexing="ij")
-        I, J = I.ravel(), J.ravel()
-        keep = deg[I] + deg[J] <= order
-        self.pI, self.pJ = I[keep], J[keep]
-        self.tI, self.tJ = I[~keep], J[~keep]
+        self.deg_starts = np.concatenate([[0], np.flatnonzero(np.diff(deg)) + 1])
+        upto = np.searchsorted(deg, np.arange(order + 1), side="right")  # monomials of degree <= d
+        pI, pJ = [], []
+        for d in range(order + 1):
+            i = np.flatnonzero(deg == d)
+            jm = upto[order - d]
+            pI.append(np.repeat(i, jm))
+            pJ.append(np.tile(np.arange(jm), i.size))
+        self.pI, self.pJ = np.concatenate(pI), np.concatenate(pJ)
+        self.has_truncation = bool(upto[order] * upto[order] > self.pI.size)
         mag = np.maximum(np.abs(self.mono_lo), np.abs(self.mono_hi))
         self.mono_mag = mag
-        self.t_mag = mag[self.tI] * mag[self.tJ]  # |monomial_i * monomial_j| <= this on the domain
-        target = np.array([self.index[tuple(e)] for e in (self.exps[self.pI] + self.exps[self.pJ])], dtype=int)
-        S = np.zeros((len(target), self.M))
-        S[np.arange(len(target)), target] = 1.0
-        self.scatter = S
+        base = order + 2  # exponent vectors as integers in base order + 2 (sums stay <= order)
+        weights = base ** np.arange(nv)[::-1]
+        keys = self.exps @ weights
+        order_keys = np.argsort(keys)
+        self._keys, self._key_order, self._weights = keys[order_keys], order_keys, weights
+        target = self.lookup((self.exps[self.pI] + self.exps[self.pJ]) @ weights)
+        self.ptarget = target
         import scipy.sparse
 
-        self.scatter_t = scipy.sparse.csr_matrix(S.T)  # (M, kept pairs): the same sums, sparse
+        # (M, kept pairs): the sums of the pairs' products into their monomials
+        self.scatter_t = scipy.sparse.csr_matrix(
+            (np.ones(target.size), (target, np.arange(target.size))), shape=(self.M, target.size)
+        )
         self.terms_per_coeff = int(np.bincount(target, minlength=self.M).max())
-        # truncated products by degree class: the monomials are sorted by degree, so
+        # truncated products by degree class:
         # sum_{deg i + deg j > order} |a_i| mag_i |b_j| mag_j = sum_{d + e > order} A_d B_e
         # with A_d the sum of |a_i| mag_i over the monomials of degree d
-        self.deg_starts = np.concatenate([[0], np.flatnonzero(np.diff(deg)) + 1])
         dd = np.arange(order + 1)
         self.trunc_mask = (dd[:, None] + dd[None, :] > order).astype(float)
         # Linear monomials of each xi.
@@ -101,8 +113,14 @@ class TMSpace:
             base = self.exps.copy()
             base[:, t] = 0
             self.sub_target = np.array([self.index[tuple(e)] for e in base], dtype=int)
-            self.sub_matrix = np.zeros((self.M, self.M))
-            self.sub_matrix[np.arange(self.M), self.sub_target] = 1.0
+            import scipy.sparse
+
+            self.sub_matrix = scipy.sparse.csr_matrix((np.ones(self.M), (np.arange(self.M), self.sub_target)), shape=(self.M, self.M))
+
+    def lookup(self, keys: Array) -> Array:
+        """Basis indices of exponent vectors given as integer keys (``exps @ self._weights``)."""
+        pos = np.searchsorted(self._keys, keys)
+        return self._key_order[pos]
 
     def zero(self, shape: tuple[int, ...] = ()) -> "TM":
         return TM(self, np.zeros(shape + (self.M,)), Interval(np.zeros(shape)))
@@ -131,6 +149,17 @@ class TMSpace:
         """Values of every monomial at points ``z`` (shape (N, n_vars)) -> (N, M)."""
         z = np.asarray(z, dtype=float).reshape(-1, self.n_vars)
         return np.prod(z[:, None, :] ** self.exps[None, :, :], axis=2)
+
+
+def _exponents(nv: int, order: int):
+    """Every exponent vector of ``nv`` variables with total degree <= ``order`` (C(nv + order, order)
+    of them; enumerating all ``(order + 1)^nv`` vectors and filtering took minutes at 13 variables)."""
+    if nv == 0:
+        yield ()
+        return
+    for first in range(order + 1):
+        for rest in _exponents(nv - 1, order - first):
+            yield (first,) + rest
 
 
 @lru_cache(maxsize=32)
@@ -251,10 +280,26 @@ class TM:
             err = EPS * _sum_abs(c)
             return TM(sp, c, self.rem * k + _sym(err))
         a, b = self.c, other.c
-        prod = a[..., sp.pI] * b[..., sp.pJ]
-        lead = prod.shape[:-1]
-        c = np.asarray(sp.scatter_t @ prod.reshape(-1, prod.shape[-1]).T).T.reshape(lead + (sp.M,))
-        if sp.tI.size:
+        # sparse product: only the pairs of monomials present in some row of each factor (a
+        # cutoff model, a 12-state plant whose equations touch few variables); both paths sum
+        # the same products, at most terms_per_coeff of them per coefficient
+        nza = np.any(a != 0, axis=tuple(range(a.ndim - 1))) if a.ndim > 1 else a != 0
+        nzb = np.any(b != 0, axis=tuple(range(b.ndim - 1))) if b.ndim > 1 else b != 0
+        sel = nza[sp.pI] & nzb[sp.pJ]
+        n_sel = int(np.count_nonzero(sel))
+        if n_sel < 0.5 * sel.size:
+            pI, pJ, tgt = sp.pI[sel], sp.pJ[sel], sp.ptarget[sel]
+            prod = a[..., pI] * b[..., pJ]
+            lead = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+            flat = prod.reshape(int(np.prod(lead, dtype=int)), n_sel)
+            rows = flat.shape[0]
+            idx = (np.arange(rows)[:, None] * sp.M + tgt[None, :]).ravel()
+            c = np.bincount(idx, weights=flat.ravel(), minlength=rows * sp.M).reshape(lead + (sp.M,))
+        else:
+            prod = a[..., sp.pI] * b[..., sp.pJ]
+            lead = prod.shape[:-1]
+            c = np.asarray(sp.scatter_t @ prod.reshape(-1, prod.shape[-1]).T).T.reshape(lead + (sp.M,))
+        if sp.has_truncation:
             A = np.add.reduceat(np.abs(a) * sp.mono_mag, sp.deg_starts, axis=-1)
             B = np.add.reduceat(np.abs(b) * sp.mono_mag, sp.deg_starts, axis=-1)
             A, B = np.broadcast_arrays(A, B)
@@ -316,7 +361,8 @@ class TM:
         """Substitute ``tau = value`` (``0 <= value <= h``); the result lives in ``target`` (a space without tau)."""
         sp = self.space
         powers = float(value) ** sp.t_exp
-        c = (self.c * powers) @ sp.sub_matrix
+        scaled = self.c * powers
+        c = np.asarray(scaled.reshape(-1, sp.M) @ sp.sub_matrix).reshape(scaled.shape)
         err = (sp.order + 2) * EPS * _sum_abs(self.c * powers)
         out = TM(sp, c, self.rem + _sym(err))
         return out.drop_time(target) if target is not None else out
@@ -344,6 +390,23 @@ class TM:
         moved = TM(sp, np.where(high, c, 0.0), Interval(np.zeros(self.shape))).poly_range()
         c[..., high] = 0.0
         return TM(sp, c, self.rem + moved)
+
+    def cutoff(self, threshold: float) -> "TM":
+        """Move the negligible terms into the remainder (Flow*'s cutoff).
+
+        A non-constant term ``c_k m_k`` with ``|c_k| sup|m_k| < threshold`` (``sup`` over
+        the domain) is dropped from the polynomial; the interval range of the dropped
+        terms (rounded outward, as :meth:`poly_range`) is added to the remainder, so the
+        model still encloses what it did.  ``threshold <= 0``: the model itself."""
+        if threshold <= 0:
+            return self
+        sp = self.space
+        small = np.abs(self.c) * sp.mono_mag < threshold
+        small[..., 0] = False
+        if not small.any():
+            return self
+        moved = TM(sp, np.where(small, self.c, 0.0), Interval(np.zeros(self.shape))).poly_range()
+        return TM(sp, np.where(small, 0.0, self.c), self.rem + moved)
 
     # ------------------------------------------- elementary functions
     def _series(self, derivs_at_c: list[Array], lagrange: Interval) -> "TM":

@@ -91,7 +91,7 @@ class TaylorReachOptions:
     reinit: float | None = 1e-3
     enclosure_cells: int = 1
     max_step: float = 0.5
-    symbolic_remainders: bool = False
+    symbolic_remainders: bool = True
     cutoff: float = 0.0
 
     def __post_init__(self):
@@ -422,11 +422,13 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             for _ in range(S):
                 X0 = xs.with_time(spt)
                 U = u.with_time(spt)
-                q = _picard(f, X0, U, K + 1)
+                # the cutoff (options.cutoff) on the Picard polynomial needs no remainder: J is
+                # validated for the polynomial as cut; on the time-point model it moves terms there
+                q = _picard(f, X0, U, K + 1).cutoff(options.cutoff)
                 J = _validate(f, X0, U, q, options)
                 flow = TM(spt, q.c, J)
                 period_sets.append(_enclosure(flow, with_time=True, cells=options.enclosure_cells))
-                xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp)
+                xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp).cutoff(options.cutoff)
             x = xs
             if options.reinit is not None:
                 framed = _reframe(x, options.reinit)
