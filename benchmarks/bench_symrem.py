@@ -58,11 +58,21 @@ def best_time(fn, repeats: int):
     return min(times), out
 
 
-VARIANTS = {
-    "boxed": dict(symbolic_remainders=False, cutoff=0.0),
-    "symbolic": dict(symbolic_remainders=True, cutoff=0.0),
-    "symbolic+cutoff": dict(symbolic_remainders=True, cutoff=1e-12),
-}
+def _variant(options: TaylorReachOptions, name: str) -> TaylorReachOptions:
+    """``before``: boxed remainders, no saturation (the abstraction before this work); ``boxed``:
+    boxed with saturation; ``symbolic`` (the default now); ``symbolic+cutoff``: with a 1e-12 cutoff."""
+    if options.network_abstraction != "layerwise" and name != "symbolic+cutoff":
+        return options
+    if name == "before":
+        return replace(options, network_abstraction=LayerwiseAbstraction(options.activation_degree, symbolic=False, saturate=False))
+    if name == "boxed":
+        return replace(options, symbolic_remainders=False)
+    if name == "symbolic":
+        return replace(options, symbolic_remainders=True)
+    return replace(options, symbolic_remainders=True, cutoff=1e-12)
+
+
+VARIANTS = ("before", "boxed", "symbolic", "symbolic+cutoff")
 
 
 def reachnn(repeats: int) -> None:
@@ -74,8 +84,8 @@ def reachnn(repeats: int) -> None:
     for case in CASES:
         sc = get_scene(f"reachnn-{case}")
         row = []
-        for name, kw in VARIANTS.items():
-            o = replace(sc.verify_options, **kw)
+        for name in VARIANTS:
+            o = _variant(sc.verify_options, name)
             t, fp = best_time(lambda: verify(sc.problem, sc.controller, o), repeats)
             totals[name] += t
             w = np.ptp(fp.flowpipe.last.points, axis=0)[:2]
@@ -83,8 +93,7 @@ def reachnn(repeats: int) -> None:
         print(f"{case:<16} " + " | ".join(f"{r:<30}" for r in row), flush=True)
     polar = sum(v[1] for v in POLAR_EXPRESS.values())
     print("sum of 24: " + ", ".join(f"{k} {v:.2f} s" for k, v in totals.items()) + f"  (POLAR-Express {polar:.2f} s)")
-    print(f"ratio symbolic / boxed: {totals['symbolic'] / totals['boxed']:.2f}; "
-          f"symbolic+cutoff / boxed: {totals['symbolic+cutoff'] / totals['boxed']:.2f}")
+    print("time ratios to before: " + ", ".join(f"{k} {v / totals['before']:.2f}" for k, v in totals.items()))
 
 
 def oscillator(repeats: int) -> None:
@@ -95,8 +104,8 @@ def oscillator(repeats: int) -> None:
     hull = np.ptp(end, axis=0)
     print(f"\noscillator, the paper's network (layer-wise), 15 periods: final box / simulated hull")
     for label, base in (("scene settings", TaylorReachOptions()), ("order 4, 2 sub-steps, no reframe", TaylorReachOptions(substeps=2, reinit=None))):
-        for name, kw in VARIANTS.items():
-            o = replace(base, counterexample=False, **kw)
+        for name in VARIANTS:
+            o = replace(_variant(base, name), counterexample=False)
             t, fp = best_time(lambda: verify(p, PAPER_NET, o), repeats)
             r = np.ptp(fp.flowpipe.last.points, axis=0) / hull
             print(f"  {label:<34} {name:<16} x1 {r[0]:.4f}x  x2 {r[1]:.4f}x  {t * 1e3:7.1f} ms")
@@ -184,8 +193,8 @@ def arch(names, max_periods: int | None, time_limit: float) -> None:
         p = sc.problem
         if isinstance(sc.verify_options, SplitReachOptions):  # the first cell of the split, as the verifier does
             p = replace(p, x0=sc.verify_options.boxes(p.x0)[0])
-        for label, sym in (("boxed", False), ("symbolic", True)):
-            o = replace(inner, symbolic_remainders=sym, counterexample=False)
+        for label in ("before", "boxed", "symbolic"):
+            o = replace(_variant(inner, label), counterexample=False)
             t0 = time.perf_counter()
             rows, reason = diagnose(p, sc.controller, o, max_periods, time_limit)
             dt = time.perf_counter() - t0
@@ -208,7 +217,7 @@ def sizes() -> None:
         net = MLPController(layers)
         sp = space(n, 3)
         x = sp.variables() * 0.05 + rng.uniform(-0.5, 0.5, n)
-        tb, ub = best_time(lambda: LayerwiseAbstraction().abstract(net, x), 2)
+        tb, ub = best_time(lambda: LayerwiseAbstraction(symbolic=False).abstract(net, x), 2)
         ts, us = best_time(lambda: LayerwiseAbstraction(symbolic=True).abstract(net, x), 2)
         wb, ws = ub.rem.width[0], us.rem.width[0]
         print(f"{'-'.join(map(str, sizes_)):<26} {act:<8} {wb:10.3g} {ws:10.3g} {ws / wb if wb else 1:6.3f} {tb:8.3f} {ts:8.3f}", flush=True)

@@ -338,11 +338,14 @@ class LayerwiseAbstraction(NetworkAbstraction):
     grid: samples of the 1-D error bound.
     symbolic: carry the remainders as symbols through the layers (module docstring),
         boxed only at the output; ``False``: one interval per neuron, boxed at once.
+    saturate: a tanh or sigmoid neuron whose remainder alone spans its exact range
+        ``[sigma(l), sigma(u)]`` becomes that interval (module docstring).
     """
 
     degree: int = 3
     grid: int = 257
     symbolic: bool = True
+    saturate: bool = True
 
     def __post_init__(self):
         if self.degree < 1 or self.grid < 3:
@@ -376,7 +379,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
             c_out[todo] = acc.c
             rem = acc.rem + Interval._raw(elo, ehi)
             rlo[todo], rhi[todo] = rem.lo, rem.hi
-            if act in _SMOOTH:
+            if self.saturate and act in _SMOOTH:
                 slo, shi = _saturate(act, lo[todo], hi[todo])
                 wide = todo[rem.width >= (shi - slo)]
                 _constant_rows(c_out, rlo, rhi, wide, *_saturate(act, lo[wide], hi[wide]))
@@ -439,7 +442,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
             rem = Interval._raw(np.where(boxed, remb.lo, rem.lo), np.where(boxed, remb.hi, rem.hi))
             c_out[todo], L_out[todo] = acc.c, L_todo
             rlo[todo], rhi[todo] = rem.lo, rem.hi
-            if act in _SMOOTH:
+            if self.saturate and act in _SMOOTH:
                 slo, shi = _saturate(act, lo[todo], hi[todo])
                 wide = todo[rem.width + 2.0 * np.abs(L_todo).sum(axis=1) >= (shi - slo)]
                 _constant_rows(c_out, rlo, rhi, wide, *_saturate(act, lo[wide], hi[wide]))
