@@ -385,9 +385,9 @@ class LayerwiseAbstraction(NetworkAbstraction):
                 _constant_rows(c_out, rlo, rhi, wide, *_saturate(act, lo[wide], hi[wide]))
         return TM(sp, c_out, Interval._raw(rlo, rhi))
 
-    def activation_symbolic(self, act: str, z: _Symbolic) -> _Symbolic:
+    def activation_symbolic(self, act: str, z: _Symbolic, symbols: bool = True) -> _Symbolic:
         """``act(z)`` for ``z = p + L e + rho`` (module docstring, symbolic remainders); the
-        result's remainders are made symbols."""
+        result's remainders are made symbols (``symbols``), or kept as the interval ``rho``."""
         if act == "linear":
             return z
         y = z.tm
@@ -447,13 +447,20 @@ class LayerwiseAbstraction(NetworkAbstraction):
                 wide = todo[rem.width + 2.0 * np.abs(L_todo).sum(axis=1) >= (shi - slo)]
                 _constant_rows(c_out, rlo, rhi, wide, *_saturate(act, lo[wide], hi[wide]))
                 L_out[wide] = 0.0
-        return _Symbolic(TM(sp, c_out, Interval._raw(rlo, rhi)), L_out).add_symbols()
+        out = _Symbolic(TM(sp, c_out, Interval._raw(rlo, rhi)), L_out)
+        return out.add_symbols() if symbols else out
 
     def abstract_symbolic(self, controller, x: TM) -> _Symbolic:
-        """The network's output as ``p + L e + rho`` before the symbols are boxed (symbolic remainders)."""
+        """The network's output as ``p + L e + rho`` before the symbols are boxed (symbolic remainders).
+
+        The last activation's remainders stay intervals: only affine layers follow, which map
+        an interval ``rho`` to ``|W| rad`` whether it is boxed or made symbols, so symbols there
+        would cost a ``W x W`` matrix (500 x 500 on a 4-500-2 network) for nothing."""
         z = _Symbolic.of(x)
-        for W, b, act in controller.layers:
-            z = self.activation_symbolic(act, z.affine(W, b))
+        acts = [act for _, _, act in controller.layers]
+        last = max((i for i, a in enumerate(acts) if a != "linear"), default=-1)
+        for i, (W, b, act) in enumerate(controller.layers):
+            z = self.activation_symbolic(act, z.affine(W, b), symbols=i != last)
         return z
 
     def abstract(self, controller, x: TM) -> TM:

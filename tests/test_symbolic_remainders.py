@@ -147,8 +147,9 @@ def test_defect_c_truncation_of_the_rescaled_model_stays_in_the_symbolic_form():
     W2 = np.array([[1.0, -0.8]])
     ctrl = MLPController([(W1, b1, "tanh"), (W2, np.zeros(1), "linear")])
     sym = LayerwiseAbstraction(degree=2, symbolic=True)
-    z = sym.abstract_symbolic(ctrl, x)
+    z = sym.activation_symbolic("tanh", _Symbolic.of(x).affine(W1, b1)).affine(W2, np.zeros(1))  # the layer's remainder as symbols
     u = z.boxed()
+    assert np.allclose(u.c, sym.abstract(ctrl, x).c) and u.rem.width[0] <= sym.abstract(ctrl, x).rem.width[0] * (1 + 1e-9)
     xi, state = _points(x, rng, 20000)
     val = ctrl(state)[:, 0]
     poly = z.tm.eval_poly(xi)[:, 0]
