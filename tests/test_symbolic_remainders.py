@@ -180,14 +180,12 @@ def test_defect_c_cutoff_moves_the_dropped_terms_into_the_remainder():
     assert np.count_nonzero(y.c) == 2 * 4  # constant and linear terms kept
     z = rng.uniform(-1, 1, (5000, 4))
     z[:, 3] = rng.uniform(0, 0.5, 5000)
-    signs = np.sign(c[:, 4:])  # the point where the small terms add up: every monomial at +-1 with the sign of its term
-    zc = np.array([[1.0, 1.0, 1.0, 0.5]])
-    z = np.vstack([z, zc])
+    z = np.vstack([z, [[1.0, 1.0, 1.0, 0.5], [-1.0, -1.0, -1.0, 0.0]]])
     exact = x.eval_poly(z)
     kept = y.eval_poly(z)
     assert np.all(exact >= kept + y.rem.lo) and np.all(exact <= kept + y.rem.hi)
     lost = (exact > kept + x.rem.hi) | (exact < kept + x.rem.lo)
-    assert lost.any() and signs.size
+    assert lost.mean() > 0.5  # the dropped terms (~1e-5 at a point) dwarf the old remainder (1e-9)
     # threshold 0 is the model itself
     assert x.cutoff(0.0) is x
 

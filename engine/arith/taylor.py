@@ -14,6 +14,14 @@ so that a proof is not broken by rounding.
 
 Elementary functions use the Taylor expansion about the constant term with a
 Lagrange remainder bounded by interval arithmetic.
+
+Scaling with the dimension: the basis (``C(n_vars + order, order)`` monomials,
+2,380 for 12 states and tau at order 4) and the kept pairs of a product are
+enumerated directly, never from all ``(order + 1)^n_vars`` exponent vectors or the
+``M x M`` pair table; a product sums only the pairs of monomials present in each
+factor when fewer than half are (a model after :meth:`TM.cutoff`, a plant whose
+equations touch few variables); :meth:`TM.cutoff` moves negligible terms into the
+remainder (Flow*'s cutoff).
 """
 
 from __future__ import annotations
