@@ -66,7 +66,11 @@ symbols (``m`` into the constant term, a new column ``w`` of ``L``).
   polynomial is the same ``q(s(p))``) has a remainder no wider than this one's
   interval part alone, the neuron takes it (its symbols are dropped into the
   interval).  A comparison with the symbolic form's whole width would box too often:
-  the symbols pay off downstream, where they cancel.
+  the symbols pay off downstream, where they cancel.  A mixed-sign ReLU has a third
+  form, linear: ``relu(y) - lam y in [0, max(-lam l, (1 - lam) u)]`` for any ``lam in
+  [0, 1]`` (``relu - lam y`` is ``-lam y`` on ``[l, 0]`` and ``(1 - lam) y`` on ``[0, u]``),
+  with the chord's ``lam = u / (u - l)``; it passes the symbols scaled by ``lam`` and
+  boxes no slope spread, and is taken where its interval part is the narrower.
 
 Saturation (both forms): tanh and sigmoid are increasing, so ``sigma(y) in [sigma(l),
 sigma(u)]``; a neuron whose remainder (interval and symbols) alone is at least that
@@ -440,7 +444,23 @@ class LayerwiseAbstraction(NetworkAbstraction):
             boxed = remb.width <= rem.width
             L_todo[boxed] = 0.0
             rem = Interval._raw(np.where(boxed, remb.lo, rem.lo), np.where(boxed, remb.hi, rem.hi))
-            c_out[todo], L_out[todo] = acc.c, L_todo
+            poly_c = acc.c
+            if act == "relu":
+                # the linear relaxation relu(y) - lam y in [0, max(-lam l, (1 - lam) u)] on [l, u]
+                # (any lam in [0, 1]; the chord's lam = u / (u - l)): the symbols pass scaled by
+                # lam with nothing boxed; taken where its interval part is the narrower
+                lt, ut = lo[todo], hi[todo]
+                lam = np.clip(ut / (ut - lt), 0.0, 1.0)
+                top = np.maximum(-lam * lt, (1.0 - lam) * ut) * (1 + 4 * EPS)
+                ch = P * lam
+                L_ch = z.L[todo] * lam[:, None]
+                err = 2 * EPS * np.abs(L_ch).sum(axis=1)
+                rem_ch = ch.rem + rho * lam + Interval._raw(-err, top + err)
+                chord = rem_ch.width <= rem.width
+                poly_c = np.where(chord[:, None], ch.c, acc.c)
+                L_todo = np.where(chord[:, None], L_ch, L_todo)
+                rem = Interval._raw(np.where(chord, rem_ch.lo, rem.lo), np.where(chord, rem_ch.hi, rem.hi))
+            c_out[todo], L_out[todo] = poly_c, L_todo
             rlo[todo], rhi[todo] = rem.lo, rem.hi
             if self.saturate and act in _SMOOTH:
                 slo, shi = _saturate(act, lo[todo], hi[todo])
