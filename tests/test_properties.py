@@ -158,7 +158,7 @@ def test_split_options_cover_x0_and_combine_verdicts():
         verify(_problem(safe=Box([-1.2, -1.2], [1.2, 1.2])), CTRL, SplitReachOptions(OPTS, (2, 2, 2)))
 
 
-def test_nonlinear_constraint_checked_on_boxes():
+def test_nonlinear_constraint_checked_on_boxes_and_taylor_models():
     from engine.problem import Constraint
 
     def radius(limit):
@@ -169,6 +169,19 @@ def test_nonlinear_constraint_checked_on_boxes():
     bad = verify(_problem(constraints=(radius(0.95),)), CTRL, OPTS)  # X_0's far corners start outside
     assert bad.verdict.kind == VIOLATED and "violates the constraint |x| <= 0.95" in bad.verdict.reason
     assert np.hypot(*bad.verdict.counterexample) > 0.95
-    # the runs keep |x| <= R_MAX, but a box around an arc of the circle reaches past it
-    box = verify(_problem(constraints=(radius(R_MAX + 1e-3),)), CTRL, OPTS)
-    assert box.verdict.kind == UNKNOWN and "constraint 0" in box.verdict.reason
+    # the runs keep |x| <= R_MAX, but a box around an arc of the circle reaches past it:
+    # the box check fails there, and g on the period's Taylor models proves it
+    from engine.reach.result import _constraint_holds
+
+    p = _problem(constraints=(radius(R_MAX + 1e-3),))
+    res = verify(p, CTRL, OPTS)
+    assert res.verdict.kind == PROVED, res.verdict.reason
+    boxes = [_constraint_holds(p.constraints[0], s) for s in res.flowpipe.time_interval_sets]
+    assert not any(boxes)  # every period's box reaches past R_MAX + 1e-3
+    _dense_inside(res, p)
+    x0s = np.vstack([X0.vertices(), X0.sample(500, seed=8)])
+    traj = rollout(SYSTEM, CTRL, x0s, p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
+    assert np.hypot(traj.states[..., 0], traj.states[..., 1]).max() <= R_MAX + 1e-9  # nothing proved is violated
+    # just inside the largest radius: X_0's far corner starts outside, a confirmed violation
+    tight = verify(_problem(constraints=(radius(R_MAX - 1e-4),)), CTRL, OPTS)
+    assert tight.verdict.kind == VIOLATED and np.hypot(*tight.verdict.counterexample) > R_MAX - 1e-4

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
 from .result import PROVED, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
-from .split import SplitReachOptions
+from .split import AdaptiveSplitOptions, SplitReachOptions
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
 ReachOptions = AffineReachOptions | TaylorReachOptions
@@ -29,6 +29,7 @@ __all__ = [
     "AffineReachOptions",
     "TaylorReachOptions",
     "SplitReachOptions",
+    "AdaptiveSplitOptions",
     "Flowpipe",
     "Verdict",
     "PointMap",

@@ -247,17 +247,44 @@ def _margin(s) -> float:
     return 1e-10 * (1.0 + float(np.abs(s.points).max()))
 
 
-def _constraint_holds(con, s) -> bool:
-    """``g <= 0`` on the bounding box of ``s`` by interval arithmetic (outward rounded)."""
+def _constraint_holds(con, s, models=None) -> bool:
+    """``g <= 0`` over a time-interval set: on its bounding box, else on its Taylor models.
+
+    Box check: ``g``'s interval extension (outward rounded) over the bounding box of
+    ``s`` encloses ``g``'s range on every state of ``s``.  Model check (when the
+    verifier hands the period's flow models ``x(xi, tau)``, one per sub-step, which
+    together enclose every state of the period): ``g`` evaluated in Taylor-model
+    arithmetic gives a model ``g(x(xi, tau)) in p_g(xi, tau) + I_g`` for every point
+    of the domain and every member of the remainder, so the interval bound of
+    ``p_g + I_g`` over the domain encloses ``g`` on every state the period can reach;
+    it keeps the dependence between the states (Docking's speed against its
+    distance), which the box loses.  Either bound ``<= 0`` proves the part; a model
+    that ``g`` cannot be evaluated on (a ``sqrt`` or divisor whose argument's range
+    reaches 0) proves nothing.
+    """
     from ..arith.interval import Interval
     from ..system import INTERVAL_OPS
 
     lo, hi = s.bounds()
     val = con.g(Interval(lo, hi), INTERVAL_OPS)
-    return bool(np.all(np.asarray(val.hi) <= 0.0))
+    if bool(np.all(np.asarray(val.hi) <= 0.0)):
+        return True
+    return bool(models) and all(_constraint_holds_on_model(con, tm) for tm in models)
 
 
-def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | None, str]]:
+def _constraint_holds_on_model(con, tm) -> bool:
+    """``g <= 0`` over the whole domain of the Taylor model ``tm`` (see :func:`_constraint_holds`)."""
+    from ..arith.taylor import TM_OPS
+
+    try:
+        with np.errstate(over="raise", invalid="raise"):
+            val = con.g(tm, TM_OPS).range()
+    except (ValueError, ZeroDivisionError, FloatingPointError):
+        return False
+    return bool(np.all(np.isfinite(val.hi)) and np.all(val.hi <= 0.0))
+
+
+def check_parts(problem, point_sets, interval_sets, interval_models=None) -> list[tuple[str, int | None, str]]:
     """Each part of ``problem``'s property checked on the flowpipe's sets (soundly).
 
     Returns ``(part, step, where)`` per part: ``step`` None when the sets prove it,
@@ -271,7 +298,9 @@ def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | Non
       interior meets the window and the time-point sets of the instants in it lie
       inside the region (``inside``) or do not meet it (``avoid``);
     * nonlinear constraint ``g <= 0``: its interval extension over the bounding box of
-      every time-interval set is ``<= 0`` (a box check);
+      every time-interval set is ``<= 0`` (a box check), or, where the verifier gives
+      ``interval_models[k]`` (the period's Taylor models), ``g`` in Taylor-model
+      arithmetic on each of them bounds ``<= 0`` (:func:`_constraint_holds`);
     * goal: some time-point set at an allowed instant lies inside ``X_g``.
 
     Sets missing because the flowpipe stopped early prove nothing.
@@ -299,7 +328,8 @@ def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | Non
         else:
             out.append((f"condition {i} ({c.describe()})", bad_i, "instant"))
     for i, con in enumerate(problem.constraints):
-        k = next((k for k in range(H) if k >= Hc or not _constraint_holds(con, interval_sets[k])), None)
+        k = next((k for k in range(H) if k >= Hc or not _constraint_holds(
+            con, interval_sets[k], interval_models[k] if interval_models is not None and k < len(interval_models) else None)), None)
         out.append((f"constraint {i} ({con.name})", k, "period"))
     if problem.goal is not None:
         g = next((k for k in problem.goal_steps() if k < len(point_sets) and contains(problem.goal, point_sets[k], _margin(point_sets[k]))), None)
@@ -307,7 +337,7 @@ def check_parts(problem, point_sets, interval_sets) -> list[tuple[str, int | Non
     return out
 
 
-def decide_property(problem, point_sets, interval_sets, find_counterexample, stop_reason: str = "") -> Verdict:
+def decide_property(problem, point_sets, interval_sets, find_counterexample, stop_reason: str = "", interval_models=None) -> Verdict:
     """The verdict for any property kind (:class:`engine.problem.ReachAvoidProblem`, not ``classic``).
 
     ``proved`` when :func:`check_parts` proves every part over the whole horizon;
@@ -318,7 +348,7 @@ def decide_property(problem, point_sets, interval_sets, find_counterexample, sto
     unsafe), ``goal_step`` the first allowed instant whose set lies inside the goal.
     """
     period, H = problem.system.period, problem.horizon
-    parts = check_parts(problem, point_sets, interval_sets)
+    parts = check_parts(problem, point_sets, interval_sets, interval_models)
     goal_step = None
     for name, k, where in parts:
         if name == "goal" and k is None:

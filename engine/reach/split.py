@@ -14,10 +14,17 @@ The flowpipe returned is the union per step: the hull of all cells' sets, an
 enclosure for drawing (the verdict is read from the cells, never from the hull).  A
 polytope X_0 is split through its bounding box, each cell intersected with nothing:
 so only boxes are accepted.
+
+:class:`AdaptiveSplitOptions` refines only where needed: it starts from a grid,
+bisects each cell that is not proved (along the axis of X_0 the flowpipe is most
+sensitive to), hardest cells first, down to a depth limit, within a cell count and
+a time budget; see its docstring for the soundness argument.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import heapq
 import itertools
 import time
 from dataclasses import dataclass
@@ -27,7 +34,7 @@ import numpy as np
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
-__all__ = ["SplitReachOptions"]
+__all__ = ["SplitReachOptions", "AdaptiveSplitOptions"]
 
 
 @dataclass(frozen=True)
@@ -69,18 +76,197 @@ class SplitReachOptions:
             if res.violated:
                 break  # one confirmed counterexample decides
         verdict = _combine(results, len(self.boxes(problem.x0)))
-        steps = min(r.flowpipe.horizon for r in results)
-        point_sets = [Polytope(np.vstack([r.flowpipe.time_point_sets[k].points for r in results])) for k in range(steps + 1)]
-        interval_sets = [Polytope(np.vstack([r.flowpipe.time_interval_sets[k].points for r in results])) for k in range(steps)]
-        ctrl = np.stack([np.stack([np.min([r.flowpipe.controls[k][:, 0] for r in results], axis=0),
-                                   np.max([r.flowpipe.controls[k][:, 1] for r in results], axis=0)], axis=-1)
-                         for k in range(steps)]) if steps else np.zeros((0, problem.system.m, 2))
-        meets = None
-        if all(r.flowpipe.meets_unsafe is not None for r in results):
-            meets = np.any([r.flowpipe.meets_unsafe[:steps] for r in results], axis=0)
-        fp = Flowpipe(point_sets, interval_sets, ctrl, problem.system.period, meets)
+        fp = _union(results, problem)
         info = {"cells": len(results), "time_s": time.perf_counter() - t0}
         return ReachResult(fp, verdict, None, info=info)
+
+
+@dataclass(frozen=True)
+class AdaptiveSplitOptions:
+    """Verify X_0 by adaptive bisection: split only the cells that are not proved.
+
+    The cells of the grid ``cells`` (one count per state; None: X_0 whole) are verified
+    with ``base``; a cell that is not proved is bisected at its midpoint along one
+    axis and its two halves are queued, at most ``max_depth`` bisections below the
+    grid, at most ``max_cells`` verifications in all, within ``budget_s`` seconds.
+    The queue runs hardest first: a cell whose parent's flowpipe stopped earliest (or
+    failed a part earliest) comes first, so an instance that cannot be proved fails
+    fast.  The axis (``axis="sensitive"``): the one whose unit move from the cell's
+    centre moves the parent's polynomial point map farthest at its last computed
+    instant, each state measured in units of that instant's set width; ``"widest"``:
+    the widest side of the cell relative to X_0's (also the fallback without a
+    point map).
+
+    Soundness:
+
+    * **proved** only when every leaf is proved by ``base`` (a full proof on that
+      cell): bisection at one floating-point midpoint ``m`` gives ``[lo, m]`` and
+      ``[m, hi]``, so the leaves cover X_0 exactly, and each part of the property is
+      a statement about single trajectories (or every trajectory at one instant),
+      which holds on a union when it holds on each member;
+    * **violated** only by a confirmed counterexample: ``base`` runs without its own
+      counterexample search (``counterexample=False`` when it has that setting); a
+      cell that stays unproved at the depth limit (or when the cell count or the
+      budget runs out) has its corners, centre and ``falsify`` samples simulated
+      densely (:func:`engine.simulate.property_miss`), and only such a run counts;
+    * else **unknown**, naming the first cell that failed and why (the search stops
+      there: no later cell can make the whole proved).
+
+    The flowpipe is the per-step hull of the results covering X_0 (proved leaves and
+    the last result of each region not refined further): an enclosure for drawing.
+    """
+
+    base: object
+    cells: tuple[int, ...] | None = None
+    max_depth: int = 6
+    max_cells: int = 512
+    budget_s: float = 60.0
+    axis: str = "sensitive"
+    falsify: int = 32
+
+    def __post_init__(self):
+        if self.cells is not None:
+            object.__setattr__(self, "cells", tuple(int(c) for c in self.cells))
+            if any(c < 1 for c in self.cells):
+                raise ValueError(f"cell counts must be >= 1, got {self.cells}")
+        if not callable(getattr(self.base, "reach", None)):
+            raise ValueError("base must be verifier options (an object with reach(problem, controller))")
+        if self.max_depth < 0 or self.max_cells < 1 or not self.budget_s > 0:
+            raise ValueError("max_depth must be >= 0, max_cells >= 1 and budget_s > 0")
+        if self.axis not in ("sensitive", "widest"):
+            raise ValueError(f"axis must be 'sensitive' or 'widest', got {self.axis!r}")
+
+    def _quiet_base(self):
+        """``base`` without its counterexample search (counterexamples are sought on failed leaves only)."""
+        if dataclasses.is_dataclass(self.base) and any(f.name == "counterexample" for f in dataclasses.fields(self.base)):
+            return dataclasses.replace(self.base, counterexample=False)
+        return self.base
+
+    def reach(self, problem, controller) -> ReachResult:
+        t0 = time.perf_counter()
+        if not isinstance(problem.x0, Box):
+            raise ValueError("splitting needs a box X_0")
+        x0 = problem.x0
+        grid = SplitReachOptions(self.base, self.cells or (1,) * x0.dim).boxes(x0)
+        base = self._quiet_base()
+        tick = itertools.count()
+        # (difficulty, order, depth, cell, parent result): difficulty = the parent's failing step
+        queue = [(0, next(tick), 0, c, None) for c in grid]
+        proved: list[ReachResult] = []
+        leaves: list[tuple[Box, str]] = []  # the proved cells and the failed one (with its verdict)
+        verified = 0
+        failed = None  # (cell, result, why)
+        while queue:
+            _, _, depth, cell, parent = heapq.heappop(queue)
+            res = base.reach(problem.with_x0(cell), controller)
+            verified += 1
+            if res.proved:
+                proved.append(res)
+                leaves.append((cell, res.verdict.kind))
+                continue
+            if res.violated:  # a base without the setting found a confirmed counterexample itself
+                failed = (cell, res, "")
+                break
+            out_of = ("the depth limit" if depth >= self.max_depth else "the cell count" if verified + len(queue) + 2 > self.max_cells
+                      else "the time budget" if time.perf_counter() - t0 > self.budget_s else None)
+            if out_of is not None:
+                failed = (cell, res, out_of)
+                break
+            i = self._axis(cell, x0, res)
+            mid = 0.5 * (cell.lo[i] + cell.hi[i])
+            if not cell.lo[i] < mid < cell.hi[i]:
+                failed = (cell, res, "a cell too thin to bisect")
+                break
+            lo_hi, hi_lo = cell.hi.copy(), cell.lo.copy()
+            lo_hi[i], hi_lo[i] = mid, mid
+            difficulty = _difficulty(res)
+            for child in (Box(cell.lo, lo_hi), Box(hi_lo, cell.hi)):
+                heapq.heappush(queue, (difficulty, next(tick), depth + 1, child, res))
+        cover = proved + ([] if failed is None else [failed[1]]) + [q[4] for q in queue if q[4] is not None]
+        cover = list({id(r): r for r in cover}.values())
+        fp = _union(cover, problem)
+        if failed is not None:
+            leaves.append((failed[0], failed[1].verdict.kind))
+        info = {"cells": verified, "proved_cells": len(proved), "leaves": leaves, "time_s": time.perf_counter() - t0}
+        if failed is None:
+            goal = [r.verdict.goal_step for r in proved if r.verdict.goal_step is not None]
+            verdict = Verdict(proved[0].verdict.kind, f"proved on each of the {len(proved)} cells of an adaptive split of X_0 "
+                              f"({verified} verified): {proved[0].verdict.reason}", goal_step=max(goal) if goal else None)
+            return ReachResult(fp, verdict, None, info=info)
+        cell, res, out_of = failed
+        if res.violated:
+            v = res.verdict
+            return ReachResult(fp, Verdict(v.kind, f"in the cell {_describe(cell)}: {v.reason}", v.counterexample,
+                                           v.goal_step, v.unsafe_step), None, info=info)
+        found = self._falsify(problem, controller, cell)
+        if found is not None:
+            x0c, what, t, xt = found
+            kind = "unsafe" if problem.classic and problem.unsafe is not None else "violated"
+            return ReachResult(fp, Verdict(kind, (
+                f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0c), precision=6)} {what} at t = {t:.4g} "
+                f"(x = {np.array2string(np.asarray(xt), precision=6)})"), np.asarray(x0c),
+                unsafe_step=res.verdict.unsafe_step), None, info=info)
+        return ReachResult(fp, Verdict("unknown", (
+            f"the cell {_describe(cell)} is not proved at {out_of} ({verified} cells verified, {len(proved)} proved): "
+            f"{res.verdict.reason.removesuffix('; no counterexample found')}; no counterexample found"), unsafe_step=res.verdict.unsafe_step), None, info=info)
+
+    def _axis(self, cell: Box, x0: Box, res: ReachResult) -> int:
+        """The axis to bisect ``cell`` along (see the class docstring)."""
+        rel = (cell.hi - cell.lo) / np.where(x0.hi > x0.lo, x0.hi - x0.lo, 1.0)
+        splittable = cell.hi > cell.lo
+        if self.axis == "sensitive" and res.point_map is not None:
+            k = min(res.flowpipe.horizon, len(res.flowpipe.time_point_sets) - 1)
+            lo, hi = res.flowpipe.time_point_sets[k].bounds()
+            scale = np.maximum(hi - lo, 1e-12)
+            c, r = cell.center, cell.radius
+            probes = np.vstack([c + s * r[i] * np.eye(len(c))[i] for i in range(len(c)) for s in (-1.0, 1.0)])
+            try:
+                images = res.point_map.push(probes)
+                img = images[min(k, len(images) - 1)]
+            except (ValueError, FloatingPointError):
+                img = None
+            if img is not None and np.all(np.isfinite(img)):
+                move = np.linalg.norm((img[1::2] - img[0::2]) / scale, axis=1)
+                move = np.where(splittable, move, -1.0)
+                if move.max() > 0:
+                    return int(np.argmax(move))
+        return int(np.argmax(np.where(splittable, rel, -1.0)))
+
+    def _falsify(self, problem, controller, cell: Box):
+        """A densely simulated run from ``cell`` (corners, centre, ``falsify`` samples) that violates the property, or None."""
+        from ..simulate import property_miss
+
+        corners = cell.vertices()
+        if len(corners) > 64:
+            corners = corners[np.random.default_rng(0).choice(len(corners), 64, replace=False)]
+        starts = np.vstack([corners, cell.center[None]] + ([cell.sample(self.falsify, seed=0)] if self.falsify else []))
+        return property_miss(problem.with_x0(cell), controller, starts)
+
+
+def _difficulty(res: ReachResult) -> int:
+    """The earliest step at which ``res`` fails (its flowpipe's length or the first failing period)."""
+    k = res.flowpipe.horizon
+    if res.verdict.unsafe_step is not None:
+        k = min(k, res.verdict.unsafe_step)
+    return int(k)
+
+
+def _describe(cell: Box) -> str:
+    return " x ".join(f"[{a:.6g}, {b:.6g}]" for a, b in zip(cell.lo, cell.hi))
+
+
+def _union(results: list[ReachResult], problem) -> Flowpipe:
+    """The cells' flowpipes joined per step (the hull of their sets; as long as the shortest)."""
+    steps = min(r.flowpipe.horizon for r in results)
+    point_sets = [Polytope(np.vstack([r.flowpipe.time_point_sets[k].points for r in results])) for k in range(steps + 1)]
+    interval_sets = [Polytope(np.vstack([r.flowpipe.time_interval_sets[k].points for r in results])) for k in range(steps)]
+    ctrl = np.stack([np.stack([np.min([r.flowpipe.controls[k][:, 0] for r in results], axis=0),
+                               np.max([r.flowpipe.controls[k][:, 1] for r in results], axis=0)], axis=-1)
+                     for k in range(steps)]) if steps else np.zeros((0, problem.system.m, 2))
+    meets = None
+    if all(r.flowpipe.meets_unsafe is not None for r in results):
+        meets = np.any([r.flowpipe.meets_unsafe[:steps] for r in results], axis=0)
+    return Flowpipe(point_sets, interval_sets, ctrl, problem.system.period, meets)
 
 
 def _combine(results: list[ReachResult], total: int) -> Verdict:

@@ -396,6 +396,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     point_tms = [x]
     point_sets = [Polytope(x0.vertices()) if isinstance(problem.x0, Box) else problem.x0]
     interval_sets: list[Polytope] = []
+    interval_models: list[list[TM]] = []  # per period, its sub-steps' flow models (for constraint checks)
     reframes: dict[int, tuple] = {}
     controls = []
     reason = ""
@@ -406,7 +407,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             if not np.all(np.isfinite(ur.lo) & np.isfinite(ur.hi)):
                 raise _Diverged("the control is not finite on the state set (the controller overflows)")
             controls.append(np.stack([ur.lo, ur.hi], axis=-1))
-            period_sets = []
+            period_sets, flows = [], []
             xs = x
             for _ in range(S):
                 X0 = xs.with_time(spt)
@@ -414,6 +415,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                 q = _picard(f, X0, U, K + 1)
                 J = _validate(f, X0, U, q, options)
                 flow = TM(spt, q.c, J)
+                flows.append(flow)
                 period_sets.append(_enclosure(flow, with_time=True, cells=options.enclosure_cells))
                 xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp)
             x = xs
@@ -428,6 +430,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                 raise _Diverged(f"the state set exceeds width {options.blowup:g}")
             pts = np.concatenate([s.points for s in period_sets])
             interval_sets.append(Polytope(pts) if S > 1 else period_sets[0])
+            interval_models.append(flows)
             point_tms.append(x)
             point_sets.append(_enclosure(x, with_time=False, cells=options.enclosure_cells))
     except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
@@ -458,6 +461,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             problem, point_sets, interval_sets,
             (lambda: _property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
             reason,
+            interval_models=interval_models,
         )
     else:
         verdict = decide_problem(
