@@ -212,3 +212,25 @@ def test_learning_refuses_the_new_property_kinds_in_one_line(capsys):
     assert main(["learn", "arch-tora"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "stay-inside property" in err
+
+
+def test_suite_table_is_the_same_inline_on_two_workers_and_on_dask(tmp_path, capsys):
+    """The suite's verdicts and reasons do not depend on where the jobs run (times do)."""
+    distributed = pytest.importorskip("distributed")
+    only = ["--only", "tora-relu-tanh,double-pendulum-more", "--falsify", "64"]
+
+    def table(folder):
+        import csv
+
+        with open(folder / "suite.csv", newline="") as fh:
+            return [(r["instance"], r["verdict"], r["known"], r["reason"]) for r in csv.DictReader(fh)]
+
+    assert main(["suite", "arch-comp", *only, "--out", str(tmp_path / "inline")]) == 0
+    assert main(["suite", "arch-comp", *only, "--workers", "2", "--out", str(tmp_path / "pool")]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        assert main(["suite", "arch-comp", *only, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "dask")]) == 0
+    err = capsys.readouterr().err
+    assert "2 local processes" in err and "Dask cluster at" in err
+    inline = table(tmp_path / "inline")
+    assert [r[:2] for r in inline] == [("tora-relu-tanh", "proved"), ("double-pendulum-more", "violated")]
+    assert table(tmp_path / "pool") == inline and table(tmp_path / "dask") == inline
