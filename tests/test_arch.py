@@ -119,6 +119,7 @@ def test_simulated_runs_look_sane(name):
 SMALL = {
     "single-pendulum": "proved",  # the README says violated; see the test below
     "tora-relu-tanh": "proved",
+    "tora-sigmoid": "proved",  # 16 sub-steps a period (at 1 the remainders widen the set past the goal)
     "nav-set": "proved",
     "attitude": "proved",
     "double-pendulum-more": "violated",
@@ -153,6 +154,30 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
         assert x0 is not None and p.x0.contains_points(x0[None], tol=1e-12).all()
         again = rollout(p.system, sc.controller, x0[None], p.horizon, substeps=50, method="scipy", rtol=1e-11, atol=1e-12)
         assert property_violations(p, again)[0] is not None
+
+
+def test_unicycle_cell_of_the_adaptive_split_is_proved_and_encloses_dense_runs():
+    """The unicycle's full proof (an adaptive split of X_0, ~15-25 cells) is left to
+    benchmarks/bench_arch.py; here one leaf cell of that split, over the whole horizon."""
+    from engine.sets import Box
+
+    sc = get_scene("arch-unicycle")
+    opts = sc.verify_options
+    assert type(opts).__name__ == "AdaptiveSplitOptions"
+    x0 = sc.problem.x0
+    cell = Box(x0.lo + (x0.hi - x0.lo) * np.array([0.0, 0.25, 0.0, 0.5]), x0.lo + (x0.hi - x0.lo) * np.array([1.0, 0.5, 1.0, 1.0]))
+    p = sc.problem.with_x0(cell)
+    whole = verify(sc.problem, sc.controller, opts.base)
+    assert not whole.proved and whole.flowpipe.horizon < p.horizon  # X_0 whole: the flowpipe stops
+    res = verify(p, sc.controller, opts.base)
+    assert res.proved, res.verdict.reason
+    x0s = _starts(cell, 500, seed=9)
+    sub = 20
+    traj = rollout(p.system, sc.controller, x0s, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
+    for k in range(p.horizon):
+        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
+        assert res.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7).all(), k
+    assert all(v is None for v in property_violations(p, traj))
 
 
 def test_docking_speed_limit_on_floats_and_boxes():
