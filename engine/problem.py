@@ -78,17 +78,27 @@ class Constraint:
 
     ``g(x, ops)`` is written like a dynamics function (``x[..., i]``, ``ops.sqrt``...)
     and returns one value per state.  Simulation evaluates it on floats; the verifier
-    on intervals over the bounding box of each time-interval set (interval arithmetic
-    with outward rounding, :mod:`engine.arith.interval`), which encloses its range
-    there: a box check, sound and coarser than one on the Taylor models.
+    first on intervals over the bounding box of each time-interval set (interval
+    arithmetic with outward rounding, :mod:`engine.arith.interval`), which encloses
+    its range there, and where that fails on the period's Taylor models (``g`` in
+    Taylor-model arithmetic, then its range bound: it keeps the dependence between
+    the states that the box loses; :func:`engine.reach.result._constraint_holds`).
+
+    ``g_models`` (optional) is a form with the same sign as ``g`` at every state, used
+    on Taylor models in place of ``g`` where ``g``'s own form cannot be expanded
+    (``sqrt`` of a model whose range reaches 0: Docking's speed ``|v|`` with ``v``
+    around 0, compared squared).  The scene states why the signs agree.
     """
 
     g: object
     name: str = "g(x) <= 0"
+    g_models: object = None
 
     def __post_init__(self):
         if not callable(self.g):
             raise ProblemError("a constraint needs a function g(x, ops)")
+        if self.g_models is not None and not callable(self.g_models):
+            raise ProblemError("g_models must be a function g(x, ops) (or None)")
 
 
 def _describe_set(s) -> str:

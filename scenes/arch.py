@@ -27,7 +27,8 @@ unicycle               goal box at t = 10 s
 and
 
 docking                ``sqrt(x3^2 + x4^2) <= 0.2 + 2 n sqrt(x1^2 + x2^2)`` always (a
-                       :class:`engine.problem.Constraint`, checked on boxes), 40 x 1 s
+                       :class:`engine.problem.Constraint`, checked on each period's box,
+                       else on its Taylor models in the squared form), 40 x 1 s
 
 Known outcomes (the shared README): Single_Pendulum, both
 Double_Pendulum and Airplane are violated; the others listed are verified by the
@@ -138,6 +139,18 @@ def _docking(x, F, ops):
 def docking_speed_limit(x, ops):
     """Docking's property as ``g(x) <= 0``: ``|v| - (0.2 + 2 n |r|)`` (speed against distance)."""
     return ops.sqrt(x[..., 2] ** 2 + x[..., 3] ** 2) - (0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2))
+
+
+def docking_speed_limit_squared(x, ops):
+    """The same sign as :func:`docking_speed_limit` at every state: ``|v|^2 - (0.2 + 2 n |r|)^2``.
+
+    With ``a = |v| >= 0`` and ``b = 0.2 + 2 n |r| > 0``, ``a <= b`` iff ``a^2 <= b^2``, and
+    ``a^2 - b^2 = (a - b)(a + b)`` has the sign of ``a - b`` (``a + b > 0``).  Taylor
+    models need it: ``sqrt(x3^2 + x4^2)`` cannot be expanded where the speed reaches 0;
+    ``|r|`` (70 m and more) can.
+    """
+    limit = 0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
+    return x[..., 2] ** 2 + x[..., 3] ** 2 - limit * limit
 
 
 def _double_pendulum(x, T, ops):
@@ -340,7 +353,8 @@ def _instances() -> dict[str, Instance]:
                  options=TaylorReachOptions(order=3, substeps=1), source="CartPole"),
         Instance("docking", "Spacecraft docking (4-256-256-2 tanh)", 4, 2, 1.0, 40, _docking,
                  ([70.0, 70.0, -0.28, -0.28], [106.0, 106.0, 0.28, 0.28]), _onnx("docking_model.onnx"), "open",
-                 constraints=(Constraint(docking_speed_limit, "sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)"),),
+                 constraints=(Constraint(docking_speed_limit, "sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)",
+                                          g_models=docking_speed_limit_squared),),
                  options=TaylorReachOptions(order=3, substeps=2), source="Docking"),
         Instance("quad", "Quadrotor (12 states, sigmoid)", 12, 3, 0.1, 50, _quad,
                  ([-0.4] * 6 + [0.0] * 6, [0.4] * 6 + [0.0] * 6), _onnx("quad_controller_3_64_torch.onnx"), "verified",

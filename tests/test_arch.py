@@ -192,6 +192,39 @@ def test_docking_speed_limit_on_floats_and_boxes():
     assert box.lo <= -0.2 - 2 * 0.001027 * np.hypot(106, 106) and box.hi >= np.hypot(0.1, 0.1) - 0.2 - 2 * 0.001027 * np.hypot(70, 70)
 
 
+def test_docking_squared_form_has_the_same_sign_and_expands_on_taylor_models():
+    from engine.arith.taylor import space
+    from engine.problem import Constraint
+    from engine.reach.result import _constraint_holds, _constraint_holds_on_model
+    from engine.sets import Box
+    from engine.system import FLOAT_OPS
+    from scenes.arch import docking_speed_limit, docking_speed_limit_squared
+
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(-120, 120, (20000, 2)), rng.uniform(-0.6, 0.6, (20000, 2))])
+    g, g2 = docking_speed_limit(x, FLOAT_OPS), docking_speed_limit_squared(x, FLOAT_OPS)
+    assert np.all(np.sign(g) == np.sign(g2)) and (g > 0).any() and (g < 0).any()
+    con = get_scene("arch-docking").problem.constraints[0]
+    assert con.g_models is docking_speed_limit_squared
+    # a model of a box whose speeds surround 0: the sqrt form cannot be expanded there, the squared one is,
+    # (on a model of a box it proves what the box check proves)
+    box = Box([95.0, 95.0, -0.1, -0.1], [100.0, 100.0, 0.1, 0.1])
+    tm = space(4, 3).variables() * box.radius + box.center
+    assert not _constraint_holds_on_model(Constraint(docking_speed_limit), tm)
+    assert _constraint_holds_on_model(con, tm) and _constraint_holds(con, box.to_polytope())
+    # speed tied to distance (v = 0.33 + 0.002 (x1 - 75), x1 in [60, 90], x2 = 0): the limit
+    # 0.2 + 2n x1 stays above it, but the box pairs the largest speed with the smallest distance
+    sp = space(1, 3)
+    xi = sp.variables()[0]
+    line = type(tm).stack([xi * 15.0 + 75.0, sp.constant(np.zeros(1))[0], xi * 0.03 + 0.33, sp.constant(np.zeros(1))[0]])
+    assert _constraint_holds_on_model(con, line)
+    lo, hi = line.range().lo, line.range().hi
+    assert not _constraint_holds(con, Box(lo, hi).to_polytope())
+    s = np.linspace(-1, 1, 2001)
+    pts = np.column_stack([75 + 15 * s, 0 * s, 0.33 + 0.03 * s, 0 * s])
+    assert docking_speed_limit(pts, FLOAT_OPS).max() < 0
+
+
 def test_single_pendulum_margin_under_the_shipped_specification():
     """The README lists Single_Pendulum as violated; under its specification file (x1 in [0, 1]
     for t in [0.5, 1], X_0 = [1, 1.175] x [0, 0.2]) the worst corner peaks at x1 = 0.989 in

@@ -258,7 +258,8 @@ def _constraint_holds(con, s, models=None) -> bool:
     of the domain and every member of the remainder, so the interval bound of
     ``p_g + I_g`` over the domain encloses ``g`` on every state the period can reach;
     it keeps the dependence between the states (Docking's speed against its
-    distance), which the box loses.  Either bound ``<= 0`` proves the part; a model
+    distance), which the box loses (``con.g_models``, a form of the same sign, is
+    used there when given).  Either bound ``<= 0`` proves the part; a model
     that ``g`` cannot be evaluated on (a ``sqrt`` or divisor whose argument's range
     reaches 0) proves nothing.
     """
@@ -278,7 +279,7 @@ def _constraint_holds_on_model(con, tm) -> bool:
 
     try:
         with np.errstate(over="raise", invalid="raise"):
-            val = con.g(tm, TM_OPS).range()
+            val = (con.g_models or con.g)(tm, TM_OPS).range()
     except (ValueError, ZeroDivisionError, FloatingPointError):
         return False
     return bool(np.all(np.isfinite(val.hi)) and np.all(val.hi <= 0.0))
