@@ -53,7 +53,8 @@ def main() -> None:
         t0 = time.perf_counter()
         records = run_suite(specs, Path(tmp), get_scene, ex)
         wall = time.perf_counter() - t0
-    print(f"{'instance':<22} {'verdict':<9} {'known':<9} {'agrees':<7} {'time s':>8} {'target s':>9} {'ratio':>6}")
+    print(f"{'instance':<22} {'verdict':<9} {'known':<9} {'agrees':<7} {'time s':>8} {'target s':>9} {'ratio':>6} "
+          f"{'falsify s':>9} {'verify s':>9}")
     total = 0.0
     for r in records:
         name = r["scene"].removeprefix("arch-")
@@ -62,7 +63,8 @@ def main() -> None:
         target = 5.0 if r["verdict"] == "violated" else TARGETS.get(name)
         ratio = f"{r['time_s'] / target:6.2f}" if target else "     -"
         total += r["time_s"]
-        print(f"{name:<22} {r['verdict']:<9} {known:<9} {str(agrees):<7} {r['time_s']:8.2f} {target or '-':>9} {ratio}")
+        print(f"{name:<22} {r['verdict']:<9} {known:<9} {str(agrees):<7} {r['time_s']:8.2f} {target or '-':>9} {ratio} "
+              f"{r['falsify_s']:9.2f} {r['verify_s']:9.2f}")
     print(f"compute {total:.1f} s in all; wall {wall:.1f} s against 600 s: ratio {wall / 600:.2f}")
 
 
