@@ -82,3 +82,18 @@ def test_adaptive_split_bad_settings():
         AdaptiveSplitOptions(BASE, max_depth=-1)
     with pytest.raises(ValueError, match="base"):
         AdaptiveSplitOptions(object())
+
+
+def test_adaptive_split_reach_avoid_counterexample_enters_the_unsafe_set():
+    """A reach-avoid problem: the rotation carries every start through ``x ~ (0, -R)`` at ``t ~ pi/2``."""
+    from engine.reach import UNSAFE
+    from engine.simulate import first_entry
+
+    p = ReachAvoidProblem(System(2, 1, 0.25, _rot), Box([0.9, -0.05], [1.0, 0.05]), Box([-0.2, -1.2], [0.2, -0.8]),
+                          Box([-2.0, -2.0], [2.0, 2.0]), horizon=8)
+    assert p.classic
+    ctrl = LinearController([[0.0, 0.0]])
+    res = verify(p, ctrl, AdaptiveSplitOptions(TaylorReachOptions(order=5, substeps=2), max_depth=1))
+    assert res.verdict.kind == UNSAFE and "enters the unsafe set" in res.verdict.reason
+    x0 = res.verdict.counterexample
+    assert p.x0.contains_points(x0[None]).all() and first_entry(p, ctrl, x0[None], p.horizon) is not None

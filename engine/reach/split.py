@@ -200,12 +200,11 @@ class AdaptiveSplitOptions:
                                            v.goal_step, v.unsafe_step), None, info=info)
         found = self._falsify(problem, controller, cell)
         if found is not None:
-            x0c, what, t, xt = found
+            x0c, what = found
             kind = "unsafe" if problem.classic and problem.unsafe is not None else "violated"
             return ReachResult(fp, Verdict(kind, (
-                f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0c), precision=6)} {what} at t = {t:.4g} "
-                f"(x = {np.array2string(np.asarray(xt), precision=6)})"), np.asarray(x0c),
-                unsafe_step=res.verdict.unsafe_step), None, info=info)
+                f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0c), precision=6)} {what}"),
+                np.asarray(x0c), unsafe_step=res.verdict.unsafe_step), None, info=info)
         return ReachResult(fp, Verdict("unknown", (
             f"the cell {_describe(cell)} is not proved at {out_of} ({verified} cells verified, {len(proved)} proved): "
             f"{res.verdict.reason.removesuffix('; no counterexample found')}; no counterexample found"), unsafe_step=res.verdict.unsafe_step), None, info=info)
@@ -233,14 +232,22 @@ class AdaptiveSplitOptions:
         return int(np.argmax(np.where(splittable, rel, -1.0)))
 
     def _falsify(self, problem, controller, cell: Box):
-        """A densely simulated run from ``cell`` (corners, centre, ``falsify`` samples) that violates the property, or None."""
-        from ..simulate import property_miss
+        """``(x0, what)``: a densely simulated run from ``cell`` (corners, centre, ``falsify`` samples)
+        that violates the property, or None.  A reach-avoid problem (an unsafe set and a goal,
+        :attr:`engine.problem.ReachAvoidProblem.classic`) counts only an entry into X_u, as
+        :func:`engine.reach.result.decide` does; any other kind any part (:func:`engine.simulate.property_miss`)."""
+        from ..simulate import first_entry, property_miss
 
         corners = cell.vertices()
         if len(corners) > 64:
             corners = corners[np.random.default_rng(0).choice(len(corners), 64, replace=False)]
         starts = np.vstack([corners, cell.center[None]] + ([cell.sample(self.falsify, seed=0)] if self.falsify else []))
-        return property_miss(problem.with_x0(cell), controller, starts)
+        sub = problem.with_x0(cell)
+        if problem.classic and problem.unsafe is not None:
+            hit = first_entry(sub, controller, starts, problem.horizon)
+            return None if hit is None else (hit[0], f"enters the unsafe set at t = {hit[1]:.4g}")
+        hit = property_miss(sub, controller, starts)
+        return None if hit is None else (hit[0], f"{hit[1]} at t = {hit[2]:.4g} (x = {np.array2string(np.asarray(hit[3]), precision=6)})")
 
 
 def _difficulty(res: ReachResult) -> int:
