@@ -182,6 +182,11 @@ def test_nonlinear_constraint_checked_on_boxes_and_taylor_models():
     x0s = np.vstack([X0.vertices(), X0.sample(500, seed=8)])
     traj = rollout(SYSTEM, CTRL, x0s, p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
     assert np.hypot(traj.states[..., 0], traj.states[..., 1]).max() <= R_MAX + 1e-9  # nothing proved is violated
+    # a form of the same sign for the models (|x|^2 - limit^2) proves it as well; a non-function is refused
+    sq = Constraint(radius(R_MAX + 1e-3).g, "squared", g_models=lambda x, ops: x[..., 0] ** 2 + x[..., 1] ** 2 - (R_MAX + 1e-3) ** 2)
+    assert verify(_problem(constraints=(sq,)), CTRL, OPTS).verdict.kind == PROVED
+    with pytest.raises(ProblemError, match="g_models"):
+        Constraint(radius(1.0).g, g_models=1.0)
     # just inside the largest radius: X_0's far corner starts outside, a confirmed violation
     tight = verify(_problem(constraints=(radius(R_MAX - 1e-4),)), CTRL, OPTS)
     assert tight.verdict.kind == VIOLATED and np.hypot(*tight.verdict.counterexample) > R_MAX - 1e-4
