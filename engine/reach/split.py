@@ -108,12 +108,17 @@ class AdaptiveSplitOptions:
       counterexample search (``counterexample=False`` when it has that setting); a
       cell that stays unproved at the depth limit (or when the cell count or the
       budget runs out) has its corners, centre and ``falsify`` samples simulated
-      densely (:func:`engine.simulate.property_miss`), and only such a run counts;
+      densely, and only such a run counts (:func:`engine.simulate.first_entry` into
+      X_u for a reach-avoid problem, as :func:`engine.reach.result.decide` counts it;
+      :func:`engine.simulate.property_miss` for the other kinds);
     * else **unknown**, naming the first cell that failed and why (the search stops
       there: no later cell can make the whole proved).
 
     The flowpipe is the per-step hull of the results covering X_0 (proved leaves and
     the last result of each region not refined further): an enclosure for drawing.
+    When the search stops at a failed cell before some cells of the first grid were
+    verified, those cells have no result and are not in it (the verdict is then
+    unknown or violated, never proved).
     """
 
     base: object
