@@ -315,7 +315,7 @@ def _instances() -> dict[str, Instance]:
                  ([-0.77, -0.45, 0.51, -0.3], [-0.75, -0.43, 0.54, -0.28]),
                  _tora_text("nn_tora_sigmoid.txt", ("sigmoid",) * 4), "verified",
                  goal=_box({0: (-0.1, 0.2), 1: (-0.9, -0.6)}, 4),
-                 options=TaylorReachOptions(order=4, substeps=16, activation_degree=3), source="Tora_Heterogeneous"),
+                 options=TaylorReachOptions(order=4, substeps=4, activation_degree=3, reinit=0.1), source="Tora_Heterogeneous"),
         Instance("tora", "TORA (Benchmark 9, 4-100-100-100-1 ReLU)", 4, 1, 1.0, 20, _tora_shifted,
                  ([0.6, -0.7, -0.4, 0.5], [0.7, -0.6, -0.3, 0.6]), _onnx("tora_controllerTora.onnx"), "verified",
                  safe=Box([-2.0] * 4, [2.0] * 4), options=TaylorReachOptions(order=4, substeps=2), source="Benchmark9-Tora"),

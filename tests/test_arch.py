@@ -119,7 +119,7 @@ def test_simulated_runs_look_sane(name):
 SMALL = {
     "single-pendulum": "proved",  # the README says violated; see the test below
     "tora-relu-tanh": "proved",
-    "tora-sigmoid": "proved",  # 16 sub-steps a period (at 1 the remainders widen the set past the goal)
+    "tora-sigmoid": "proved",  # 4 sub-steps a period, re-framed only past 10 % (at 1 sub-step the set widens past the goal)
     "nav-set": "proved",
     "attitude": "proved",
     "double-pendulum-more": "violated",
