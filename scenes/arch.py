@@ -332,7 +332,7 @@ def _instances() -> dict[str, Instance]:
         Instance("unicycle", "Unicycle (Benchmark 10, 4-500-2 ReLU)", 4, 2, 0.2, 50, _unicycle,
                  ([9.5, -4.5, 2.1, 1.5], [9.55, -4.45, 2.11, 1.51]), _onnx("unicycle_controllerB.onnx"), "verified",
                  goal=Box([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]),
-                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=1), max_depth=8, budget_s=240),
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=1), cells=(1, 4, 1, 2), max_depth=8, budget_s=240),
                  source="Benchmark10-Unicycle"),
         Instance("nav-point", "NAV (point-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-point.onnx"), "verified",
