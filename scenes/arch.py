@@ -27,7 +27,8 @@ unicycle               goal box at t = 10 s
 and
 
 docking                ``sqrt(x3^2 + x4^2) <= 0.2 + 2 n sqrt(x1^2 + x2^2)`` always (a
-                       :class:`engine.problem.Constraint`, checked on boxes), 40 x 1 s
+                       :class:`engine.problem.Constraint`, checked on each period's box,
+                       else on its Taylor models in the squared form), 40 x 1 s
 
 Known outcomes (the shared README): Single_Pendulum, both
 Double_Pendulum and Airplane are violated; the others listed are verified by the
@@ -48,7 +49,7 @@ from engine.controllers import MLPController, MLPTemplate, load_controller
 from engine.learn import LearnOptions
 from engine.formats.polar import parse_polar
 from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, Constraint, ReachAvoidProblem
-from engine.reach import SplitReachOptions, TaylorReachOptions
+from engine.reach import AdaptiveSplitOptions, SplitReachOptions, TaylorReachOptions
 from engine.scene import Scene
 from engine.sets import Box, HalfSpace
 from engine.system import System
@@ -139,6 +140,18 @@ def _docking(x, F, ops):
 def docking_speed_limit(x, ops):
     """Docking's property as ``g(x) <= 0``: ``|v| - (0.2 + 2 n |r|)`` (speed against distance)."""
     return ops.sqrt(x[..., 2] ** 2 + x[..., 3] ** 2) - (0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2))
+
+
+def docking_speed_limit_squared(x, ops):
+    """The same sign as :func:`docking_speed_limit` at every state: ``|v|^2 - (0.2 + 2 n |r|)^2``.
+
+    With ``a = |v| >= 0`` and ``b = 0.2 + 2 n |r| > 0``, ``a <= b`` iff ``a^2 <= b^2``, and
+    ``a^2 - b^2 = (a - b)(a + b)`` has the sign of ``a - b`` (``a + b > 0``).  Taylor
+    models need it: ``sqrt(x3^2 + x4^2)`` cannot be expanded where the speed reaches 0;
+    ``|r|`` (70 m and more) can.
+    """
+    limit = 0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
+    return x[..., 2] ** 2 + x[..., 3] ** 2 - limit * limit
 
 
 def _double_pendulum(x, T, ops):
@@ -303,7 +316,7 @@ def _instances() -> dict[str, Instance]:
                  ([-0.77, -0.45, 0.51, -0.3], [-0.75, -0.43, 0.54, -0.28]),
                  _tora_text("nn_tora_sigmoid.txt", ("sigmoid",) * 4), "verified",
                  goal=_box({0: (-0.1, 0.2), 1: (-0.9, -0.6)}, 4),
-                 options=TaylorReachOptions(order=4, substeps=1, activation_degree=3), source="Tora_Heterogeneous"),
+                 options=TaylorReachOptions(order=4, substeps=4, activation_degree=3, reinit=0.1), source="Tora_Heterogeneous"),
         Instance("tora", "TORA (Benchmark 9, 4-100-100-100-1 ReLU)", 4, 1, 1.0, 20, _tora_shifted,
                  ([0.6, -0.7, -0.4, 0.5], [0.7, -0.6, -0.3, 0.6]), _onnx("tora_controllerTora.onnx"), "verified",
                  safe=Box([-2.0] * 4, [2.0] * 4), options=TaylorReachOptions(order=4, substeps=2), source="Benchmark9-Tora"),
@@ -320,7 +333,8 @@ def _instances() -> dict[str, Instance]:
         Instance("unicycle", "Unicycle (Benchmark 10, 4-500-2 ReLU)", 4, 2, 0.2, 50, _unicycle,
                  ([9.5, -4.5, 2.1, 1.5], [9.55, -4.45, 2.11, 1.51]), _onnx("unicycle_controllerB.onnx"), "verified",
                  goal=Box([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]),
-                 options=TaylorReachOptions(order=3, substeps=1), source="Benchmark10-Unicycle"),
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=1), cells=(1, 4, 1, 2), max_depth=8, budget_s=240),
+                 source="Benchmark10-Unicycle"),
         Instance("nav-point", "NAV (point-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-point.onnx"), "verified",
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),
@@ -340,7 +354,8 @@ def _instances() -> dict[str, Instance]:
                  options=TaylorReachOptions(order=3, substeps=1), source="CartPole"),
         Instance("docking", "Spacecraft docking (4-256-256-2 tanh)", 4, 2, 1.0, 40, _docking,
                  ([70.0, 70.0, -0.28, -0.28], [106.0, 106.0, 0.28, 0.28]), _onnx("docking_model.onnx"), "open",
-                 constraints=(Constraint(docking_speed_limit, "sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)"),),
+                 constraints=(Constraint(docking_speed_limit, "sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)",
+                                          g_models=docking_speed_limit_squared),),
                  options=TaylorReachOptions(order=3, substeps=2), source="Docking"),
         Instance("quad", "Quadrotor (12 states, sigmoid)", 12, 3, 0.1, 50, _quad,
                  ([-0.4] * 6 + [0.0] * 6, [0.4] * 6 + [0.0] * 6), _onnx("quad_controller_3_64_torch.onnx"), "verified",

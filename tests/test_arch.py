@@ -119,6 +119,7 @@ def test_simulated_runs_look_sane(name):
 SMALL = {
     "single-pendulum": "proved",  # the README says violated; see the test below
     "tora-relu-tanh": "proved",
+    "tora-sigmoid": "proved",  # 4 sub-steps a period, re-framed only past 10 % (at 1 sub-step the set widens past the goal)
     "nav-set": "proved",
     "attitude": "proved",
     "double-pendulum-more": "violated",
@@ -155,6 +156,30 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
         assert property_violations(p, again)[0] is not None
 
 
+def test_unicycle_cell_of_the_adaptive_split_is_proved_and_encloses_dense_runs():
+    """The unicycle's full proof (an adaptive split of X_0, ~15-25 cells) is left to
+    benchmarks/bench_arch.py; here one leaf cell of that split, over the whole horizon."""
+    from engine.sets import Box
+
+    sc = get_scene("arch-unicycle")
+    opts = sc.verify_options
+    assert type(opts).__name__ == "AdaptiveSplitOptions"
+    x0 = sc.problem.x0
+    cell = Box(x0.lo + (x0.hi - x0.lo) * np.array([0.0, 0.25, 0.0, 0.5]), x0.lo + (x0.hi - x0.lo) * np.array([1.0, 0.5, 1.0, 1.0]))
+    p = sc.problem.with_x0(cell)
+    whole = verify(sc.problem, sc.controller, opts.base)
+    assert not whole.proved and whole.flowpipe.horizon < p.horizon  # X_0 whole: the flowpipe stops
+    res = verify(p, sc.controller, opts.base)
+    assert res.proved, res.verdict.reason
+    x0s = _starts(cell, 500, seed=9)
+    sub = 20
+    traj = rollout(p.system, sc.controller, x0s, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
+    for k in range(p.horizon):
+        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
+        assert res.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7).all(), k
+    assert all(v is None for v in property_violations(p, traj))
+
+
 def test_docking_speed_limit_on_floats_and_boxes():
     from engine.arith.interval import Interval
     from engine.system import FLOAT_OPS, INTERVAL_OPS
@@ -165,6 +190,39 @@ def test_docking_speed_limit_on_floats_and_boxes():
                                [np.hypot(0.28, 0.28) - 0.2 - 2 * 0.001027 * np.hypot(70, 70), 0.5 - 0.2 - 0.2054])
     box = docking_speed_limit(Interval(np.array([70.0, 70, -0.1, -0.1]), np.array([106.0, 106, 0.1, 0.1])), INTERVAL_OPS)
     assert box.lo <= -0.2 - 2 * 0.001027 * np.hypot(106, 106) and box.hi >= np.hypot(0.1, 0.1) - 0.2 - 2 * 0.001027 * np.hypot(70, 70)
+
+
+def test_docking_squared_form_has_the_same_sign_and_expands_on_taylor_models():
+    from engine.arith.taylor import space
+    from engine.problem import Constraint
+    from engine.reach.result import _constraint_holds, _constraint_holds_on_model
+    from engine.sets import Box
+    from engine.system import FLOAT_OPS
+    from scenes.arch import docking_speed_limit, docking_speed_limit_squared
+
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(-120, 120, (20000, 2)), rng.uniform(-0.6, 0.6, (20000, 2))])
+    g, g2 = docking_speed_limit(x, FLOAT_OPS), docking_speed_limit_squared(x, FLOAT_OPS)
+    assert np.all(np.sign(g) == np.sign(g2)) and (g > 0).any() and (g < 0).any()
+    con = get_scene("arch-docking").problem.constraints[0]
+    assert con.g_models is docking_speed_limit_squared
+    # a model of a box whose speeds surround 0: the sqrt form cannot be expanded there, the squared one is,
+    # (on a model of a box it proves what the box check proves)
+    box = Box([95.0, 95.0, -0.1, -0.1], [100.0, 100.0, 0.1, 0.1])
+    tm = space(4, 3).variables() * box.radius + box.center
+    assert not _constraint_holds_on_model(Constraint(docking_speed_limit), tm)
+    assert _constraint_holds_on_model(con, tm) and _constraint_holds(con, box.to_polytope())
+    # speed tied to distance (v = 0.33 + 0.002 (x1 - 75), x1 in [60, 90], x2 = 0): the limit
+    # 0.2 + 2n x1 stays above it, but the box pairs the largest speed with the smallest distance
+    sp = space(1, 3)
+    xi = sp.variables()[0]
+    line = type(tm).stack([xi * 15.0 + 75.0, sp.constant(np.zeros(1))[0], xi * 0.03 + 0.33, sp.constant(np.zeros(1))[0]])
+    assert _constraint_holds_on_model(con, line)
+    lo, hi = line.range().lo, line.range().hi
+    assert not _constraint_holds(con, Box(lo, hi).to_polytope())
+    s = np.linspace(-1, 1, 2001)
+    pts = np.column_stack([75 + 15 * s, 0 * s, 0.33 + 0.03 * s, 0 * s])
+    assert docking_speed_limit(pts, FLOAT_OPS).max() < 0
 
 
 def test_single_pendulum_margin_under_the_shipped_specification():
@@ -206,3 +264,25 @@ def test_verify_cli_uses_the_shipped_network(capsys):
     assert main(["verify", "arch-tora-relu-tanh", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["proved"] is True and doc["violated"] is False and doc["time_s"] > 0 and doc["verdict"] == "reached"
+
+
+def test_suite_table_is_the_same_inline_on_two_workers_and_on_dask(tmp_path, capsys):
+    """The suite's verdicts and reasons do not depend on where the jobs run (times do)."""
+    distributed = pytest.importorskip("distributed")
+    only = ["--only", "tora-relu-tanh,double-pendulum-more", "--falsify", "64"]
+
+    def table(folder):
+        import csv
+
+        with open(folder / "suite.csv", newline="") as fh:
+            return [(r["instance"], r["verdict"], r["known"], r["reason"]) for r in csv.DictReader(fh)]
+
+    assert main(["suite", "arch-comp", *only, "--out", str(tmp_path / "inline")]) == 0
+    assert main(["suite", "arch-comp", *only, "--workers", "2", "--out", str(tmp_path / "pool")]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        assert main(["suite", "arch-comp", *only, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "dask")]) == 0
+    err = capsys.readouterr().err
+    assert "2 local processes" in err and "Dask cluster at" in err
+    inline = table(tmp_path / "inline")
+    assert [r[:2] for r in inline] == [("tora-relu-tanh", "proved"), ("double-pendulum-more", "violated")]
+    assert table(tmp_path / "pool") == inline and table(tmp_path / "dask") == inline
