@@ -86,7 +86,7 @@ class SplitReachOptions:
         info = {"cells": len(results), "time_s": time.perf_counter() - t0}
         point_map = None
         if all(r.point_map is not None for r in results):
-            point_map = SplitPointMap(self, problem, controller, results, steps)
+            point_map = SplitPointMap(self, problem, controller, results, fp.horizon)
         return ReachResult(fp, verdict, point_map, info=info)
 
 
