@@ -1,8 +1,10 @@
 """Adaptive X_0 splitting (engine.reach.split.AdaptiveSplitOptions): proofs only from proved cells
 that cover X_0, violations only from confirmed runs, unknown at the limits.
 
-The proved case is ARCH-COMP ACC over 8 periods: X_0 whole stops after period 6 (its
-network abstraction widens over the 20 m of x1), a few bisections prove it.
+The proved case is ARCH-COMP ACC over 8 periods with boxed network remainders
+(``symbolic_remainders=False``): X_0 whole stops after period 6 (the abstraction widens
+over the 20 m of x1), a few bisections prove it.  (With symbolic remainders, the
+default, X_0 whole proves it: that verifier needs no split here.)
 """
 
 import numpy as np
@@ -16,7 +18,7 @@ from engine.simulate import property_violations, rollout
 from engine.system import System
 from scenes import get_scene
 
-BASE = TaylorReachOptions(order=3, substeps=1)
+BASE = TaylorReachOptions(order=3, substeps=1, symbolic_remainders=False)
 
 
 def _acc8():
