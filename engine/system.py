@@ -17,7 +17,6 @@ from typing import Any, Callable, Iterable, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
 
 Array = NDArray[np.float64]
 
@@ -115,6 +114,8 @@ class AffineForm:
         aug = np.zeros((2 * n, 2 * n))
         aug[:n, :n] = self.A
         aug[:n, n:] = np.eye(n)
+        from scipy.linalg import expm  # on first use: scipy.linalg is a third of the viewer's import time
+
         E = expm(aug * t)
         return E[:n, :n], E[:n, n:]
 

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
 
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
@@ -127,6 +126,8 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
     Q = np.einsum("kjab,kvb->kjva", M[:H], Pk) + m[:H, :, None, :]  # (H, S+1, V, n)
     U = np.einsum("kvb,kub->kvu", Pk, Kk[:H]) + bk[:H, None, :]  # (H, V, m_u)
     xdot = Q @ A.T + (U @ B.T + c)[:, None]  # x'(tau_j) per vertex
+    from scipy.linalg import expm  # on first use: scipy.linalg is a third of the viewer's import time
+
     growth = np.abs(A) @ expm(np.abs(A) * h) * (1 + 1e-12)
     dmax = np.abs(xdot[:, :-1]).max(axis=2)  # (H, S, n)
     E = (h * h / 8.0) * np.einsum("ab,kjb->kja", growth, dmax).max(axis=1)  # (H, n)
