@@ -58,7 +58,8 @@ class TaylorReachOptions:
         (layer by layer, :class:`engine.abstraction.LayerwiseAbstraction`),
         ``"bernstein"`` (one global Bernstein polynomial), or any object with
         ``abstract(controller, x) -> TM``.
-    activation_degree: degree of each activation's polynomial (layerwise).
+    activation_degree: degree of each activation's polynomial (layerwise); at most ``order``
+        (a higher degree is capped there: the model would truncate its terms anyway).
     bernstein_degree: degree per state of the controller's global Bernstein approximation.
     bernstein_grid: grid points per axis for its sampled error.
     refine: extra Picard applications to shrink a validated remainder.
