@@ -123,7 +123,21 @@ SMALL = {
     "nav-set": "proved",
     "attitude": "proved",
     "double-pendulum-more": "violated",
+    "acc": "proved",  # 6 states: proved since symbolic remainders (the network's wrapping stopped it at period 6)
 }
+
+
+def _assert_inside(p, fp, traj, sub):
+    """Every simulated state of each computed period (``sub`` states a period) lies in its time-interval set."""
+    for k in range(fp.horizon):
+        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
+        s = fp.time_interval_sets[k]
+        if p.system.n <= 4:
+            inside = s.contains_points(seg, tol=1e-7)
+        else:  # a hull in 6 or 12 dimensions has too many facets to build: its bounding box (what the box checks use)
+            lo, hi = s.bounds()
+            inside = np.all((seg >= lo - 1e-7) & (seg <= hi + 1e-7), axis=1)
+        assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
 
 
 @pytest.mark.parametrize("name", sorted(SMALL))
@@ -136,16 +150,7 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
     x0s = _starts(p.x0, 500, seed=5)
     sub = 20
     traj = rollout(p.system, sc.controller, x0s, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
-    fp = res.flowpipe
-    for k in range(fp.horizon):
-        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
-        s = fp.time_interval_sets[k]
-        if p.system.n <= 4:
-            inside = s.contains_points(seg, tol=1e-7)
-        else:  # a 6-D hull has ~10^4 facets: its bounding box (what the box checks of the verdict use)
-            lo, hi = s.bounds()
-            inside = np.all((seg >= lo - 1e-7) & (seg <= hi + 1e-7), axis=1)
-        assert inside.all(), f"period {k}: {np.count_nonzero(~inside)} states outside the time-interval set"
+    _assert_inside(p, res.flowpipe, traj, sub)
     bad = [v for v in property_violations(p, traj) if v is not None]
     if got == "proved":
         assert not bad, bad[0]  # nothing proved that simulation violates
@@ -154,6 +159,29 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
         assert x0 is not None and p.x0.contains_points(x0[None], tol=1e-12).all()
         again = rollout(p.system, sc.controller, x0[None], p.horizon, substeps=50, method="scipy", rtol=1e-11, atol=1e-12)
         assert property_violations(p, again)[0] is not None
+
+
+# the instances left unknown (the flowpipe stops before the horizon, or Docking's
+# constraint is not proved on its sets): whatever the verifier computed must still
+# enclose every run.  (Airplane's flowpipe stops before its first period: the suite's
+# verdict there is simulation's.)
+PARTIAL = ("tora", "double-pendulum-less", "nav-point", "docking", "quad", "cartpole")
+
+
+@pytest.mark.parametrize("name", PARTIAL)
+def test_what_the_verifier_computes_encloses_dense_runs_on_the_other_instances(name):
+    """Not proved (or violated), but sound: 500 runs and X_0's corners, 20 states a period,
+    inside every time-interval set the verifier computed before it stopped."""
+    from dataclasses import replace
+
+    sc = get_scene(f"arch-{name}")
+    p = sc.problem
+    res = verify(p, sc.controller, replace(sc.verify_options, counterexample=False))  # the sets, not the search
+    assert not res.proved and res.flowpipe.horizon >= 1, res.verdict.reason  # what the suite reports
+    corners = p.x0.vertices() if p.system.n <= 6 else p.x0.vertices()[:: 2 ** (p.system.n - 6)]
+    x0s = np.vstack([corners, p.x0.sample(500, seed=13)])
+    traj = rollout(p.system, sc.controller, x0s, res.flowpipe.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
+    _assert_inside(p, res.flowpipe, traj, 20)
 
 
 def test_unicycle_cell_of_the_adaptive_split_is_proved_and_encloses_dense_runs():
