@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from .metrics import GOAL_MEASURES, METRICS
 from .problem import ReachAvoidProblem
 from .controllers import MLPController
-from .reach import UNKNOWN, AffineReachOptions, Flowpipe, ReachResult, Verdict, verify
+from .reach import UNKNOWN, AffineReachOptions, Flowpipe, ReachResult, Verdict, verify, without_counterexample
 from .reach.result import PROVED_VERDICTS
 from .sets import Box, intersects
 
@@ -223,19 +223,6 @@ class Iteration:
         }
 
 
-def _fast(verify_options):
-    """The perturbed verifications only feed metrics: skip counterexample search there
-    (in the base verifier of a wrapper such as :class:`engine.reach.SplitReachOptions`)."""
-    if verify_options is None:
-        return None
-    names = {f.name for f in fields(verify_options)}
-    if "counterexample" in names:
-        return replace(verify_options, counterexample=False)
-    if "base" in names:
-        return replace(verify_options, base=_fast(verify_options.base))
-    return verify_options
-
-
 def free_parameters(template, layers: tuple[int, ...] | None) -> Array | None:
     """Indices into theta of the weights and biases of ``layers`` (numbered from 1); None for all.
 
@@ -290,7 +277,7 @@ class Learner:
     def verify_options(self, value) -> None:
         """Verifier settings (e.g. the Bernstein degree); take effect at the next step."""
         self._verify_options = value
-        self._fast = _fast(value)
+        self._fast = without_counterexample(value)  # the perturbed verifications only feed metrics
 
     @property
     def options(self) -> LearnOptions:

@@ -171,6 +171,16 @@ def test_split_options_without_counterexample_search_keep_the_proof_and_skip_the
     assert bad.verdict.kind == UNKNOWN and bad.verdict.counterexample is None  # met, but no search: not "violated"
 
 
+def test_without_counterexample_reaches_through_wrappers():
+    from engine.reach import AdaptiveSplitOptions, SplitReachOptions, without_counterexample
+
+    assert without_counterexample(OPTS).counterexample is False and OPTS.counterexample is True
+    assert without_counterexample(SplitReachOptions(OPTS, (2, 1))).counterexample is False
+    nested = without_counterexample(AdaptiveSplitOptions(SplitReachOptions(OPTS, (2, 1))))
+    assert nested.base.counterexample is False and nested.base.base.counterexample is True  # the wrapper's own setting
+    assert without_counterexample(None) is None
+
+
 def test_nonlinear_constraint_checked_on_boxes_and_taylor_models():
     from engine.problem import Constraint
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
 from .result import PROVED, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
-from .split import AdaptiveSplitOptions, SplitReachOptions
+from .split import AdaptiveSplitOptions, SplitReachOptions, without_counterexample
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
 ReachOptions = AffineReachOptions | TaylorReachOptions
@@ -30,6 +30,7 @@ __all__ = [
     "TaylorReachOptions",
     "SplitReachOptions",
     "AdaptiveSplitOptions",
+    "without_counterexample",
     "Flowpipe",
     "Verdict",
     "PointMap",

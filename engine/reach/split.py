@@ -34,7 +34,24 @@ import numpy as np
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
-__all__ = ["SplitReachOptions", "AdaptiveSplitOptions"]
+__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample"]
+
+
+def without_counterexample(options):
+    """``options`` with its counterexample search off: its own ``counterexample`` setting,
+    else (a wrapper such as :class:`AdaptiveSplitOptions`) its ``base``'s; other options unchanged.
+
+    What a verification whose verdict only feeds metrics, or is decided elsewhere, asks of
+    any verifier (the learner's perturbed verifications, the split verifiers' cells).
+    """
+    if options is None or not dataclasses.is_dataclass(options):
+        return options
+    names = {f.name for f in dataclasses.fields(options)}
+    if "counterexample" in names:
+        return replace(options, counterexample=False)
+    if "base" in names:
+        return replace(options, base=without_counterexample(options.base))
+    return options
 
 
 @dataclass(frozen=True)
@@ -74,7 +91,7 @@ class SplitReachOptions:
         t0 = time.perf_counter()
         if not isinstance(problem.x0, Box):
             raise ValueError("splitting needs a box X_0")
-        base = self.base if self.counterexample else replace(self.base, counterexample=False)
+        base = self.base if self.counterexample else without_counterexample(self.base)
         results = []
         for cell in self.boxes(problem.x0):
             res = base.reach(problem.with_x0(cell), controller)
@@ -106,11 +123,7 @@ class SplitPointMap:
 
     def _map(self, i: int):
         if self._maps[i] is None:
-            from dataclasses import fields, replace
-
-            base = self._options.base
-            if "counterexample" in {f.name for f in fields(base)}:
-                base = replace(base, counterexample=False)
+            base = without_counterexample(self._options.base)
             self._maps[i] = base.reach(self._problem.with_x0(self._boxes[i]), self._controller).point_map
         return self._maps[i]
 
@@ -189,19 +202,13 @@ class AdaptiveSplitOptions:
         if self.axis not in ("sensitive", "widest"):
             raise ValueError(f"axis must be 'sensitive' or 'widest', got {self.axis!r}")
 
-    def _quiet_base(self):
-        """``base`` without its counterexample search (counterexamples are sought on failed leaves only)."""
-        if dataclasses.is_dataclass(self.base) and any(f.name == "counterexample" for f in dataclasses.fields(self.base)):
-            return dataclasses.replace(self.base, counterexample=False)
-        return self.base
-
     def reach(self, problem, controller) -> ReachResult:
         t0 = time.perf_counter()
         if not isinstance(problem.x0, Box):
             raise ValueError("splitting needs a box X_0")
         x0 = problem.x0
         grid = SplitReachOptions(self.base, self.cells or (1,) * x0.dim).boxes(x0)
-        base = self._quiet_base()
+        base = without_counterexample(self.base)  # counterexamples are sought on failed leaves only
         tick = itertools.count()
         # (difficulty, order, depth, cell, parent result): difficulty = the parent's failing step
         queue = [(0, next(tick), 0, c, None) for c in grid]
