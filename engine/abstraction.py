@@ -326,6 +326,15 @@ def _saturate(act: str, lo: Array, hi: Array) -> tuple[Array, Array]:
     return flo - pad, fhi + pad
 
 
+def _horner(a: Array, s: TM) -> TM:
+    """``sum_k a[:, k] s^k`` in Taylor-model arithmetic (one row of ``a`` per component of ``s``)."""
+    d = a.shape[1] - 1
+    acc = s.space.constant(a[:, d])
+    for k in range(d - 1, -1, -1):
+        acc = acc * s + a[:, k]
+    return acc
+
+
 def _interval_horner(a: Array, s: Interval) -> Interval:
     """``sum_k a[:, k] s^k`` on intervals ``s`` (one per row), outward rounded."""
     acc = Interval(a[:, -1].copy())
@@ -376,10 +385,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
             d = max(1, min(self.degree, sp.order))
             a, c, r, elo, ehi = activation_polynomial(act, lo[todo], hi[todo], d, self.grid)
             ys = _select(y, todo)
-            s = (ys - c) * (1.0 / r)
-            acc = sp.constant(a[:, d])
-            for k in range(d - 1, -1, -1):
-                acc = acc * s + a[:, k]
+            acc = _horner(a, (ys - c) * (1.0 / r))
             c_out[todo] = acc.c
             rem = acc.rem + Interval._raw(elo, ehi)
             rlo[todo], rhi[todo] = rem.lo, rem.hi
@@ -415,10 +421,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
             a, c, r, elo, ehi = activation_polynomial(act, lo[todo], hi[todo], d, self.grid)
             ys = _select(y, todo)
             P = TM(sp, ys.c, Interval(np.zeros(todo.size)))  # the polynomial alone
-            s = (P - c) * (1.0 / r)
-            acc = sp.constant(a[:, d])
-            for k in range(d - 1, -1, -1):
-                acc = acc * s + a[:, k]
+            acc = _horner(a, (P - c) * (1.0 / r))
             # slope of q over D = hull(s(range p), s([l, u])), divided by r
             inv = Interval(r).reciprocal()
             D = ((P.poly_range() - c) * inv).hull((rng[todo] - c) * inv)
@@ -436,10 +439,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
             rem = acc.rem + rho * gm + Interval._raw(elo - wobble, ehi + wobble)
             # per neuron, the boxed form where it is narrower (a slope that varies much over a
             # wide range): Horner on p + [S] has the same polynomial, only its remainder differs
-            sb = (TM(sp, ys.c, rho + Interval._raw(-spread[todo], spread[todo])) - c) * (1.0 / r)
-            accb = sp.constant(a[:, d])
-            for k in range(d - 1, -1, -1):
-                accb = accb * sb + a[:, k]
+            accb = _horner(a, (TM(sp, ys.c, rho + Interval._raw(-spread[todo], spread[todo])) - c) * (1.0 / r))
             remb = accb.rem + Interval._raw(elo, ehi)
             boxed = remb.width <= rem.width
             L_todo[boxed] = 0.0
