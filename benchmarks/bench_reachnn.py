@@ -34,18 +34,17 @@ from engine.controllers import MLPController  # noqa: E402
 from engine.reach import TaylorReachOptions, verify  # noqa: E402
 from engine.simulate import rollout  # noqa: E402
 from scenes import get_scene  # noqa: E402
+from scenes.oscillator import PAPER_NETWORK  # noqa: E402
 from scenes.reachnn import CASES  # noqa: E402
 from vitl_viz.bench import POLAR_EXPRESS  # noqa: E402
 
-PAPER_NET = MLPController(
-    [([[-0.63371481, 1.50678591], [-0.44615674, 1.14919887]], None, "relu"), ([[0.47319613, 1.40928968]], None, "tanh")]
-)
 
 
-def best_time(fn, repeats: int):
-    out = fn()
+def best_time(fn, repeats: int, warmup: bool = True):
+    """The shortest of ``repeats`` timed calls of ``fn`` (after one untimed call, ``warmup``) and the last result."""
+    out = fn() if warmup else None
     times = []
-    for _ in range(repeats):
+    for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
@@ -70,12 +69,17 @@ def reachnn(repeats: int) -> None:
     print(f"slower than POLAR-Express: {len(worse)} of 24 ({', '.join(worse) or 'none'})")
 
 
+def oscillator_hull(p) -> np.ndarray:
+    """Widths of the simulated end states of the paper's network (X_0's corners and 2,000 samples)."""
+    x0s = np.vstack([p.x0.vertices(), p.x0.sample(2000, seed=0)])
+    end = rollout(p.system, PAPER_NETWORK, x0s, p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12).samples[:, -1]
+    return np.ptp(end, axis=0)
+
+
 def oscillator(repeats: int) -> None:
     sc = get_scene("oscillator")
     p = sc.problem
-    x0s = np.vstack([p.x0.vertices(), p.x0.sample(2000, seed=0)])
-    end = rollout(p.system, PAPER_NET, x0s, p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12).samples[:, -1]
-    hull = np.ptp(end, axis=0)
+    hull = oscillator_hull(p)
     print(f"\noscillator, the paper's network, 15 periods; simulated hull widths {hull[0]:.5f}, {hull[1]:.5f}")
     settings = {
         "scene settings": sc.verify_options,
@@ -85,7 +89,7 @@ def oscillator(repeats: int) -> None:
     }
     for name, o in settings.items():
         o = replace(o, counterexample=False)
-        t, fp = best_time(lambda: verify(p, PAPER_NET, o), repeats)
+        t, fp = best_time(lambda: verify(p, PAPER_NETWORK, o), repeats)
         r = np.ptp(fp.flowpipe.last.points, axis=0) / hull
         print(f"  {name:<42} x1 {r[0]:5.3f}x (target 1.2: {r[0] / 1.2:4.2f})  x2 {r[1]:5.3f}x (target 1.06: {r[1] / 1.06:4.2f})"
               f"  {t * 1e3:7.1f} ms (target 150 ms: {t / 0.15:4.2f})")

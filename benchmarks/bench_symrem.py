@@ -36,26 +36,18 @@ from engine.reach.taylor import _control, _Diverged, _picard, _reframe, _validat
 from engine.sets import Box  # noqa: E402
 from engine.simulate import rollout  # noqa: E402
 from scenes import get_scene  # noqa: E402
+from scenes.oscillator import PAPER_NETWORK  # noqa: E402
 from scenes.reachnn import CASES  # noqa: E402
+
+from bench_reachnn import best_time, oscillator_hull  # noqa: E402  (this folder: sys.path[0])
+
 
 ARCH_UNKNOWN = ("tora", "tora-sigmoid", "acc", "unicycle", "quad", "cartpole")
 
-PAPER_NET = MLPController(
-    [([[-0.63371481, 1.50678591], [-0.44615674, 1.14919887]], None, "relu"), ([[0.47319613, 1.40928968]], None, "tanh")]
-)
 
 
 def _taylor(options) -> TaylorReachOptions:
     return options.base if isinstance(options, SplitReachOptions) else options
-
-
-def best_time(fn, repeats: int):
-    out, times = None, []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def _variant(options: TaylorReachOptions, name: str) -> TaylorReachOptions:
@@ -86,7 +78,7 @@ def reachnn(repeats: int) -> None:
         row = []
         for name in VARIANTS:
             o = _variant(sc.verify_options, name)
-            t, fp = best_time(lambda: verify(sc.problem, sc.controller, o), repeats)
+            t, fp = best_time(lambda: verify(sc.problem, sc.controller, o), repeats, warmup=False)
             totals[name] += t
             w = np.ptp(fp.flowpipe.last.points, axis=0)[:2]
             row.append(f"{fp.verdict.kind:<8} {t:6.2f}s {w[0]:.5g}, {w[1]:.5g}")
@@ -99,14 +91,12 @@ def reachnn(repeats: int) -> None:
 def oscillator(repeats: int) -> None:
     sc = get_scene("oscillator")
     p = sc.problem
-    x0s = np.vstack([p.x0.vertices(), p.x0.sample(2000, seed=0)])
-    end = rollout(p.system, PAPER_NET, x0s, p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12).samples[:, -1]
-    hull = np.ptp(end, axis=0)
+    hull = oscillator_hull(p)
     print(f"\noscillator, the paper's network (layer-wise), 15 periods: final box / simulated hull")
     for label, base in (("scene settings", TaylorReachOptions()), ("order 4, 2 sub-steps, no reframe", TaylorReachOptions(substeps=2, reinit=None))):
         for name in VARIANTS:
             o = replace(_variant(base, name), counterexample=False)
-            t, fp = best_time(lambda: verify(p, PAPER_NET, o), repeats)
+            t, fp = best_time(lambda: verify(p, PAPER_NETWORK, o), repeats, warmup=False)
             r = np.ptp(fp.flowpipe.last.points, axis=0) / hull
             print(f"  {label:<34} {name:<16} x1 {r[0]:.4f}x  x2 {r[1]:.4f}x  {t * 1e3:7.1f} ms")
 
@@ -217,8 +207,8 @@ def sizes() -> None:
         net = MLPController(layers)
         sp = space(n, 3)
         x = sp.variables() * 0.05 + rng.uniform(-0.5, 0.5, n)
-        tb, ub = best_time(lambda: LayerwiseAbstraction(symbolic=False).abstract(net, x), 2)
-        ts, us = best_time(lambda: LayerwiseAbstraction(symbolic=True).abstract(net, x), 2)
+        tb, ub = best_time(lambda: LayerwiseAbstraction(symbolic=False).abstract(net, x), 2, warmup=False)
+        ts, us = best_time(lambda: LayerwiseAbstraction(symbolic=True).abstract(net, x), 2, warmup=False)
         wb, ws = ub.rem.width[0], us.rem.width[0]
         print(f"{'-'.join(map(str, sizes_)):<26} {act:<8} {wb:10.3g} {ws:10.3g} {ws / wb if wb else 1:6.3f} {tb:8.3f} {ts:8.3f}", flush=True)
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.baselines.ddpg import DDPGTask
-from engine.controllers import MLPTemplate
+from engine.controllers import MLPController, MLPTemplate
 from engine.learn import LearnOptions
 from engine.problem import ReachAvoidProblem
 from engine.reach import TaylorReachOptions
@@ -57,6 +57,12 @@ def make_problem(horizon: int = HORIZON) -> ReachAvoidProblem:
 _SEARCH = {"safety": "until-safe", "restart": True, "patience": 40}
 
 TEMPLATE = MLPTemplate(sizes=(2, 2, 1), activations=("relu", "tanh"), bias=False)
+
+# The network of the paper's oscillator experiment (W1, w2 as published): what the verifier
+# benchmarks measure tightness on, against simulation and POLAR-Express.
+PAPER_NETWORK = MLPController(
+    [([[-0.63371481, 1.50678591], [-0.44615674, 1.14919887]], None, "relu"), ([[0.47319613, 1.40928968]], None, "tanh")]
+)
 
 
 def reward(x_next):

@@ -23,6 +23,7 @@ from engine.arith.interval import Interval
 from engine.arith.taylor import TM, space
 from engine.controllers import ACTIVATIONS, MLPController
 from engine.reach import TaylorReachOptions, verify
+from scenes.oscillator import PAPER_NETWORK
 
 FUNCS = {"relu": ACTIVATIONS["relu"][0], "tanh": np.tanh, "sigmoid": ACTIVATIONS["sigmoid"][0]}
 
@@ -234,19 +235,16 @@ def test_abstraction_selection():
 # ------------------------------------------------------------- closed loops
 
 
-PAPER_NET = MLPController(
-    [([[-0.63371481, 1.50678591], [-0.44615674, 1.14919887]], None, "relu"), ([[0.47319613, 1.40928968]], None, "tanh")]
-)
 
 
 def test_oscillator_paper_network_layerwise_enclosed_and_tighter():
     from scenes.oscillator import make_problem
 
     problem = make_problem()
-    fp = verify(problem, PAPER_NET, TaylorReachOptions(counterexample=False))
+    fp = verify(problem, PAPER_NETWORK, TaylorReachOptions(counterexample=False))
     assert fp.flowpipe.horizon == 15
-    _assert_enclosed(problem, fp, PAPER_NET, _starts(problem.x0, 600, seed=3))
-    old = verify(problem, PAPER_NET, TaylorReachOptions(network_abstraction="bernstein", counterexample=False))
+    _assert_enclosed(problem, fp, PAPER_NETWORK, _starts(problem.x0, 600, seed=3))
+    old = verify(problem, PAPER_NETWORK, TaylorReachOptions(network_abstraction="bernstein", counterexample=False))
     assert np.ptp(fp.flowpipe.last.points, axis=0)[0] < np.ptp(old.flowpipe.last.points, axis=0)[0]
 
 
