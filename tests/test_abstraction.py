@@ -124,6 +124,26 @@ def _violation(u: TM, ctrl, xi, state):
     return np.maximum(val - (poly + u.rem.hi), (poly + u.rem.lo) - val).max()
 
 
+def _assert_optimised_worst_inside(u: TM, ctrl, x: TM, xi, state, worst: int, rem_points, trial) -> None:
+    """Optimised worst points: from the ``worst`` samples of largest excess over the enclosure
+    ``u``, L-BFGS-B maximises the excess above and below, with the state's remainder at each
+    of ``rem_points``; none may leave the enclosure."""
+    val, poly = ctrl(state), u.eval_poly(xi)
+    excess = np.maximum(val - (poly + u.rem.hi), (poly + u.rem.lo) - val).max(axis=1)
+    n = x.space.n_vars  # the domain of the models
+    for j in np.argsort(excess)[-worst:]:
+        for side in (0, 1):
+            for rem_pt in rem_points:
+
+                def neg(z, side=side, rem_pt=rem_pt):
+                    st = x.eval_poly(z[None])[0] + rem_pt
+                    v, p = ctrl(st[None])[0], u.eval_poly(z[None])[0]
+                    return -((v - (p + u.rem.hi)).max() if side == 0 else ((p + u.rem.lo) - v).max())
+
+                res = minimize(neg, xi[j], bounds=[(-1, 1)] * n, method="L-BFGS-B")
+                assert -res.fun <= 0.0, (trial, side, res.x, -res.fun)
+
+
 NETS = [
     ((2, 20, 20, 1), ("relu", "relu", "relu")),
     ((2, 20, 20, 1), ("relu", "relu", "tanh")),
@@ -145,21 +165,7 @@ def test_layerwise_encloses_networks_dense_and_optimised(sizes, acts, order):
         assert u.shape == (sizes[-1],)
         xi, state = _points(x, rng, 6000)
         assert _violation(u, ctrl, xi, state) <= 0.0
-        # optimised worst points: maximise the excess over the enclosure from the worst samples
-        val, poly = ctrl(state), u.eval_poly(xi)
-        excess = np.maximum(val - (poly + u.rem.hi), (poly + u.rem.lo) - val).max(axis=1)
-        n = sizes[0]
-        rem_mid = x.rem.mid
-        for j in np.argsort(excess)[-4:]:
-            for side in (0, 1):
-
-                def neg(z, side=side):
-                    st = x.eval_poly(z[None])[0] + rem_mid
-                    v, p = ctrl(st[None])[0], u.eval_poly(z[None])[0]
-                    return -((v - (p + u.rem.hi)).max() if side == 0 else ((p + u.rem.lo) - v).max())
-
-                res = minimize(neg, xi[j], bounds=[(-1, 1)] * n, method="L-BFGS-B")
-                assert -res.fun <= 0.0, (trial, side, res.x, -res.fun)
+        _assert_optimised_worst_inside(u, ctrl, x, xi, state, worst=4, rem_points=(x.rem.mid,), trial=trial)
 
 
 def test_layerwise_near_relu_kinks():

@@ -21,8 +21,7 @@ from math import comb
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
-from test_abstraction import NETS, _net, _points, _tm_state, _violation
+from test_abstraction import NETS, _assert_optimised_worst_inside, _net, _points, _tm_state, _violation
 from test_reach_taylor import _starts
 
 from engine.abstraction import LayerwiseAbstraction, network_abstraction
@@ -91,21 +90,8 @@ def test_both_forms_enclose_networks_dense_and_optimised(sizes, acts, order, sym
         assert u.shape == (sizes[-1],)
         xi, state = _points(x, rng, 6000)
         assert _violation(u, ctrl, xi, state) <= 0.0
-        val, poly = ctrl(state), u.eval_poly(xi)
-        excess = np.maximum(val - (poly + u.rem.hi), (poly + u.rem.lo) - val).max(axis=1)
-        n = sizes[0]
-        for j in np.argsort(excess)[-3:]:
-            for side in (0, 1):
-                # the worst remainder corner too: the state's remainder enters through symbols
-                for rem_pt in (x.rem.lo, x.rem.hi):
-
-                    def neg(z, side=side, rem_pt=rem_pt):
-                        st = x.eval_poly(z[None])[0] + rem_pt
-                        v, p = ctrl(st[None])[0], u.eval_poly(z[None])[0]
-                        return -((v - (p + u.rem.hi)).max() if side == 0 else ((p + u.rem.lo) - v).max())
-
-                    res = minimize(neg, xi[j], bounds=[(-1, 1)] * n, method="L-BFGS-B")
-                    assert -res.fun <= 0.0, (trial, side, res.x, -res.fun)
+        # the remainder's corners too: the state's remainder enters through symbols
+        _assert_optimised_worst_inside(u, ctrl, x, xi, state, worst=3, rem_points=(x.rem.lo, x.rem.hi), trial=trial)
 
 
 def test_symbolic_is_tighter_on_deep_networks():
