@@ -28,6 +28,7 @@ figures are pessimistic for a machine with a GPU.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shutil
 import socket
 import statistics
@@ -84,20 +85,36 @@ def launch_to_first_draw(browser, repeats: int) -> list[float]:
     return times
 
 
-def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], int]:
+@contextlib.contextmanager
+def viewer_page(browser, scene: str = "acc"):
+    """An in-process viewer on ``scene`` (Animation 0) and a browser page showing it, ready: ``(app, page)``."""
     import viser
 
     from vitl_viz.app import ViewerApp
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = ViewerApp(server, "acc", animate_s=0.0)
+    app = ViewerApp(server, scene, animate_s=0.0)
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     try:
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         page.get_by_role("button", name="Start").wait_for(timeout=30000)
-        app.worker.post("options", alpha=0.0, beta=0.0, max_iter=100000)  # keeps learning without converging
-        app.worker.post("start")
-        time.sleep(1.0)
+        yield app, page
+    finally:
+        page.close()
+        app.close()
+        server.stop()
+
+
+def learn_without_end(app) -> None:
+    """Start learning that keeps running (no steps, so no proof): the solver stays busy."""
+    app.worker.post("options", alpha=0.0, beta=0.0, max_iter=100000)
+    app.worker.post("start")
+    time.sleep(1.0)
+
+
+def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], int]:
+    with viewer_page(browser) as (app, page):
+        learn_without_end(app)
         box = page.get_by_label("Weight λ")
         times = []
         for k in range(repeats):
@@ -108,28 +125,15 @@ def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], int]:
             page.get_by_text(f"Weight λ = {float(value)}").first.wait_for(timeout=10000)
             times.append(time.perf_counter() - t0)
             assert app.worker.state.status == "running"
-        busy_iterations = len(app.worker.state.history)
-        return times, busy_iterations
-    finally:
-        page.close()
-        app.close()
-        server.stop()
+        return times, len(app.worker.state.history)
 
 
 def learning_ratio(browser, repeats: int) -> tuple[list[float], list[float], list[float]]:
-    import viser
-
     from scenes import get_scene
-    from vitl_viz.app import ViewerApp
 
     viewer_t, bare_t, cli_t = [], [], []
     for _ in range(repeats):
-        server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-        app = ViewerApp(server, "acc", animate_s=0.0)
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
-        try:
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+        with viewer_page(browser) as (app, page):
             page.wait_for_timeout(1000)
             t0 = time.perf_counter()
             page.get_by_role("button", name="Start").click()
@@ -139,10 +143,6 @@ def learning_ratio(browser, repeats: int) -> tuple[list[float], list[float], lis
                 time.sleep(0.005)
             viewer_t.append(time.perf_counter() - t0)
             n_viewer = len(app.worker.state.history)
-        finally:
-            page.close()
-            app.close()
-            server.stop()
         scene = get_scene("acc")
         t0 = time.perf_counter()
         learner = scene.make_learner(scene.learn_options())
@@ -161,19 +161,11 @@ def learning_ratio(browser, repeats: int) -> tuple[list[float], list[float], lis
 def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float], list[float]]:
     import json
 
-    import viser
     from playwright.sync_api import expect
 
-    from vitl_viz.app import ViewerApp
-
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = ViewerApp(server, "acc", animate_s=0.0)
-    page = browser.new_page(viewport={"width": 1400, "height": 900})
     idle, shown, received = [], [], []
-    arrived = app.worker.posted_at  # when the server got each command
-    try:
-        page.goto(f"http://127.0.0.1:{server.get_port()}")
-        page.get_by_role("button", name="Start").wait_for(timeout=30000)
+    with viewer_page(browser) as (app, page):
+        arrived = app.worker.posted_at  # when the server got each command
         late = {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}
         app.worker.post("load", name="late-braking.json", content=json.dumps(late).encode())
         assert app.wait_idle(30)
@@ -204,28 +196,13 @@ def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float],
             page.get_by_text("cancelled after round").first.wait_for(timeout=10000)
             shown.append(time.perf_counter() - t0)
             assert app.worker.state.search.state == "cancelled"
-    finally:
-        page.close()
-        app.close()
-        server.stop()
     return idle, shown, received
 
 
 def round_trip_applied(browser, repeats: int) -> list[float]:
     """Typing a λ to the worker using it (the debounce included), learning running."""
-    import viser
-
-    from vitl_viz.app import ViewerApp
-
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = ViewerApp(server, "acc", animate_s=0.0)
-    page = browser.new_page(viewport={"width": 1400, "height": 900})
-    try:
-        page.goto(f"http://127.0.0.1:{server.get_port()}")
-        page.get_by_role("button", name="Start").wait_for(timeout=30000)
-        app.worker.post("options", alpha=0.0, beta=0.0, max_iter=100000)
-        app.worker.post("start")
-        time.sleep(1.0)
+    with viewer_page(browser) as (app, page):
+        learn_without_end(app)
         box = page.get_by_label("Weight λ")
         times = []
         for k in range(repeats):
@@ -238,10 +215,6 @@ def round_trip_applied(browser, repeats: int) -> list[float]:
                 time.sleep(0.002)
             times.append(time.perf_counter() - t0)
         return times
-    finally:
-        page.close()
-        app.close()
-        server.stop()
 
 
 def main() -> None:
