@@ -16,8 +16,8 @@
    ``vitl learn acc`` runs before its X_I search and simulations), and divided by
    ``vitl learn acc``'s whole wall time (the issue's measure); runs alternate,
    medians; target <= 1.5 for both.
-4. Pause to a stopped X_I search: a depth-12 search on ACC under a late-braking
-   controller (thousands of cells) started from the page, Pause clicked in the
+4. Pause to a stopped X_I search: a depth-8 search on the oscillator's first θ
+   (hundreds of Taylor-model cells) started from the page, Pause clicked in the
    page once it runs; the time until the worker is idle, and until the page says
    it was cancelled; target <= 0.5 s.
 
@@ -159,17 +159,16 @@ def learning_ratio(browser, repeats: int) -> tuple[list[float], list[float], lis
 
 
 def pause_stops_search(browser, repeats: int) -> tuple[list[float], list[float], list[float]]:
-    import json
-
     from playwright.sync_api import expect
 
     idle, shown, received = [], [], []
-    with viewer_page(browser) as (app, page):
+    # the oscillator's first θ: each cell a Taylor-model verification, hundreds of them at depth 8
+    # (ACC's linear cells became fast enough that a depth-12 search could end before the click)
+    with viewer_page(browser, "oscillator") as (app, page):
         arrived = app.worker.posted_at  # when the server got each command
-        late = {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}
-        app.worker.post("load", name="late-braking.json", content=json.dumps(late).encode())
-        assert app.wait_idle(30)
-        app.gui_depth.value = 12
+        app.worker.post("step")
+        assert app.wait_idle(60)
+        app.gui_depth.value = 8
         for _ in range(repeats):
             page.get_by_role("button", name="Search X_I").click()
             t_start = time.perf_counter()
