@@ -6,10 +6,15 @@
    imports included) to the page showing the GUI and the drawn sets (the unsafe
    set's red on the canvas, polled by screenshots of that region); target <= 3 s.  Browser start-up is excluded (the
    browser is already open, as a user's would be).
-2. GUI round trip while the solver is busy: type a new λ into the page and wait
-   for the acknowledgement to appear in the page, with learning running; target
-   <= 100 ms.  Also: the time until the value is applied (the number box waits
-   ``DEBOUNCE_S`` after the last keystroke, so that typing 0.5 never applies 0).
+2. GUI round trip while the solver is busy: a new λ is typed into the page and
+   the acknowledgement appears in it, with learning running; target <= 100 ms.
+   Timed inside the page (``performance.now()`` from the input event to the frame
+   after the acknowledgement enters the DOM), so the figure is the app's: from
+   the page to the server, its callback, and back to the screen.  Also printed:
+   the same edit driven and awaited through Playwright (each ``fill``, ``press``
+   and ``wait_for`` is a DevTools round trip with actionability checks, 30-40 ms
+   of the driver's own), and the time until the value is applied (the number box
+   waits ``DEBOUNCE_S`` after the last keystroke, so that typing 0.5 never applies 0).
 3. an ACC learning run to a proof in the viewer (Start clicked in the page,
    Animation 0, the page open and rendering) divided by the same learning run
    without a viewer (the scene's learner stepped to its proof, which is what
@@ -112,20 +117,42 @@ def learn_without_end(app) -> None:
     time.sleep(1.0)
 
 
-def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], int]:
+# In the page: set the box's value as typing does (React reads the native setter's value on the
+# input event), then wait for the acknowledgement's text in the DOM and for the frame that shows it.
+TYPE_AND_WAIT_JS = """(el, [value, expected]) => new Promise((resolve, reject) => {
+  const shown = () => document.body.textContent.includes(expected);
+  const obs = new MutationObserver(() => {
+    if (shown()) {
+      obs.disconnect();
+      requestAnimationFrame(() => setTimeout(() => resolve(performance.now() - t0), 0));
+    }
+  });
+  obs.observe(document.body, {subtree: true, childList: true, characterData: true});
+  setTimeout(() => { obs.disconnect(); reject(new Error("no acknowledgement within 10 s")); }, 10000);
+  const set = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+  const t0 = performance.now();
+  set.call(el, value);
+  el.dispatchEvent(new Event("input", {bubbles: true}));
+})"""
+
+
+def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], list[float], int]:
+    """In-page and driver-measured round trips of a typed λ, learning running; and the iterations run meanwhile."""
     with viewer_page(browser) as (app, page):
         learn_without_end(app)
         box = page.get_by_label("Weight λ")
-        times = []
+        in_page, driver = [], []
         for k in range(repeats):
             value = f"{1.0 + 0.1 * (k + 1):.1f}"  # the input rounds to its step, 0.1
+            in_page.append(box.evaluate(TYPE_AND_WAIT_JS, [value, f"Weight λ = {float(value)}"]) / 1e3)
+            value = f"{5.0 + 0.1 * (k + 1):.1f}"
             t0 = time.perf_counter()
             box.fill(value)  # the page sends the value as it is typed
             box.press("Enter")
             page.get_by_text(f"Weight λ = {float(value)}").first.wait_for(timeout=10000)
-            times.append(time.perf_counter() - t0)
+            driver.append(time.perf_counter() - t0)
             assert app.worker.state.status == "running"
-        return times, len(app.worker.state.history)
+        return in_page, driver, len(app.worker.state.history)
 
 
 def learning_ratio(browser, repeats: int) -> tuple[list[float], list[float], list[float]]:
@@ -241,8 +268,11 @@ def main() -> None:
                 first = launch_to_first_draw(browser, args.repeats)
                 say(f"launch to first full draw      median {med(first):6.2f} s     target <= 3 s   ({med(first) / 3:.2f} of target)  runs {[round(t, 2) for t in first]}")
             if "roundtrip" in only:
-                rt, busy = round_trip_while_busy(browser, 4 * args.repeats)
-                say(f"GUI round trip, solver busy    median {1e3 * med(rt):6.1f} ms    target <= 100 ms ({med(rt) / 0.1:.2f} of target)  max {1e3 * max(rt):.0f} ms, {busy} iterations ran meanwhile")
+                rt, driver, busy = round_trip_while_busy(browser, 4 * args.repeats)
+                p90 = sorted(rt)[int(0.9 * (len(rt) - 1))]
+                say(f"GUI round trip, solver busy    median {1e3 * med(rt):6.1f} ms    target <= 100 ms ({med(rt) / 0.1:.2f} of target)  "
+                    f"p90 {1e3 * p90:.0f} ms, max {1e3 * max(rt):.0f} ms, {busy} iterations ran meanwhile (timed in the page)")
+                say(f"  through Playwright           median {1e3 * med(driver):6.1f} ms    (fill, Enter and wait_for: the driver's round trips included)")
                 applied = round_trip_applied(browser, args.repeats)
                 say(f"  typed λ applied (debounced)  median {1e3 * med(applied):6.1f} ms    (debounce {1e3 * DEBOUNCE_S:.0f} ms after the last keystroke)")
             if "ratio" in only:

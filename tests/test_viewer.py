@@ -817,3 +817,29 @@ def test_time_colours_run_on_a_square_root_scale_from_viridis_start_to_end():
     steps = np.abs(np.diff(cols, axis=0)).sum(axis=1)
     assert steps[:10].sum() > 3 * steps[-10:].sum()  # more colour change early than late
     assert len({tuple(c) for c in cols[:12]}) == 12  # the first periods are told apart
+
+
+def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewer, monkeypatch):
+    import vitl_viz.app as app_module
+
+    monkeypatch.setattr(app_module, "INPUT_QUIET_S", 2.0)
+    viewer.worker.post("options", alpha=0.0, beta=0.0, max_iter=100000)  # learning that keeps running
+    click(viewer.gui_start)
+    t0 = time.time()
+    while viewer._served < 3:
+        assert time.time() - t0 < 30, "the painter drew nothing while learning ran"
+        time.sleep(0.05)
+    viewer.gui_lam.value = 1.5  # a person types into a box
+    assert "Weight λ = 1.5" in viewer.gui_ack.content  # acknowledged at once
+    time.sleep(0.3)  # a frame that had started may finish
+    served, iterations = viewer._served, len(viewer.worker.state.history)
+    time.sleep(1.0)
+    assert viewer.worker.state.status == "running"
+    assert len(viewer.worker.state.history) > iterations  # learning went on ...
+    assert viewer._served == served  # ... and no live frame was drawn meanwhile
+    t0 = time.time()
+    while viewer._served == served:
+        assert time.time() - t0 < 10, "live frames did not resume after the quiet time"
+        time.sleep(0.05)
+    click(viewer.gui_pause)
+    assert viewer.wait_idle(30)

@@ -11,7 +11,9 @@ Drawing runs on its own thread (the *painter*): the worker only notes that
 something changed, and the painter draws the newest state at most
 ``MAX_FPS`` times a second (``LIVE_FPS`` while learning runs) and for at most ``PAINT_SHARE`` of the time (it
 sleeps in proportion to how long it drew), so learning with *Animation* 0 runs at
-nearly the engine's speed however slowly the page is drawn.  With an animation, the
+nearly the engine's speed however slowly the page is drawn.  After a person changes a
+control while learning runs, live frames wait ``INPUT_QUIET_S``, so that the
+acknowledgement is not queued behind a frame in the page.  With an animation, the
 worker draws each iteration itself and reveals its periods over that time (the
 animation paces learning, as its label says).
 
@@ -60,6 +62,7 @@ PAINT_SHARE = 0.2  # the painter sleeps 4x as long as it drew: drawing takes at 
 CELLS_EVERY_S = 0.5  # a running X_I search's cells are redrawn at most this often
 MAX_PAUSE_S = 0.3  # ... but the page is never more than this (plus one frame) behind
 DEBOUNCE_S = 0.4  # a number box applies this long after the last keystroke
+INPUT_QUIET_S = 0.4  # after a control change, live frames wait this long: the page answers the person first
 CAMERA = ((0.3, -0.05, 3.3), (0.3, -0.05, 0.0))  # position, look-at: the whole plot, panel on the right
 INTERVAL, POINT = "time-interval sets", "time-point sets"
 
@@ -750,6 +753,13 @@ class ViewerApp:
                 return
             if not self._wake.is_set():
                 continue
+            # a person just changed a control while learning runs: hold the live frames so that
+            # the acknowledgement is not queued behind a frame and the browser is free to show it
+            while self.worker.state.status == RUNNING and not self._closed.is_set():
+                hold = self.last_ack[0] + INPUT_QUIET_S - time.perf_counter()
+                if hold <= 0:
+                    break
+                time.sleep(min(hold, 0.05))
             self._wake.clear()
             target = self._requested
             self._painting = True
