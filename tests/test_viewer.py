@@ -843,3 +843,46 @@ def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewe
         time.sleep(0.05)
     click(viewer.gui_pause)
     assert viewer.wait_idle(30)
+
+
+class _SlowAbstraction:
+    """The scene's own network abstraction, 0.25 s slower a period: a cell as slow as a large network's."""
+
+    def __init__(self, base):
+        self.base = base
+
+    def abstract(self, controller, x):
+        time.sleep(0.25)
+        return self.base.abstract(controller, x)
+
+
+def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
+    import dataclasses
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "oscillator", animate_s=0.0)
+    try:
+        app.worker.post("step")
+        assert app.wait_idle(60)
+        st = app.worker.state
+        st.verify_options = dataclasses.replace(st.verify_options, network_abstraction=_SlowAbstraction(st.verify_options.abstraction()))
+        click(app.gui_search)  # the first cell alone: 15 periods, over 3.7 s
+        t0 = time.time()
+        while st.search is None:
+            assert time.time() - t0 < 10, "the search did not start"
+            time.sleep(0.01)
+        time.sleep(0.6)  # well inside the first cell
+        assert st.search.state == "searching" and st.search.cells_done == 0
+        click(app.gui_pause)
+        t_pause = time.time()
+        while not app.worker.idle():
+            assert time.time() - t_pause < 5, "Pause did not stop the search"
+            time.sleep(0.01)
+        stopped = time.time() - t_pause
+        assert stopped < 1.5  # the period being abstracted (0.25 s) and the check after it, not the cell's 3.7 s
+        assert app.wait_idle(5)
+        assert st.search is None or st.search.state == "cancelled"  # no cell finished: nothing is kept
+        assert "pending" not in app.cell_nodes
+    finally:
+        app.close()
+        server.stop()

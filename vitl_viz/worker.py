@@ -28,6 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from engine.cancel import checks
 from engine.controllers import ControllerError, load_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.metrics import METRICS
@@ -139,7 +140,7 @@ class State:
 class _CellRunner:
     """An executor for :func:`engine.learn.iter_initial_set` that runs cells one by one in
     this thread, reports each finished cell, and stops (:class:`Cancelled`) between cells
-    when the worker is interrupted."""
+    when the worker is interrupted (and inside a cell: see :meth:`Worker._search`)."""
 
     def __init__(self, worker: "Worker", on_cell):
         self.worker = worker
@@ -281,7 +282,8 @@ class Worker(threading.Thread):
         rec = s.history[k]
         if rec.reach is None:
             t0 = time.perf_counter()
-            res = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
+            with checks(self._check_interrupt):  # scrubbing on: this θ's verification can wait
+                res = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
             values = rec.values or s.options.make_metric(s.problem).evaluate(res)
             rec = dataclasses.replace(rec, reach=res, values=values, time_s=rec.time_s or time.perf_counter() - t0)
             with self.lock:
@@ -524,12 +526,15 @@ class Worker(threading.Thread):
         offsets = [0]
         runner = _CellRunner(self, on_cell)
         try:
-            for part in iter_initial_set(problem, ctrl, opts, s.verify_options, executor=runner):
-                self._check_interrupt()
-                last = part
-                with self.lock:
-                    search.partition, search.cells_done = part, len(part.cells)
-                self.listener.on_partition(s, part, final=False)
+            # an interrupt also stops a cell's verification at its next control period
+            # (engine.cancel): one cell of a large network can take seconds
+            with checks(self._check_interrupt):
+                for part in iter_initial_set(problem, ctrl, opts, s.verify_options, executor=runner):
+                    self._check_interrupt()
+                    last = part
+                    with self.lock:
+                        search.partition, search.cells_done = part, len(part.cells)
+                    self.listener.on_partition(s, part, final=False)
         except Cancelled:
             with self.lock:
                 if last is None:

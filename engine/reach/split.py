@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..cancel import checkpoint
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
@@ -94,6 +95,7 @@ class SplitReachOptions:
         base = self.base if self.counterexample else without_counterexample(self.base)
         results = []
         for cell in self.boxes(problem.x0):
+            checkpoint()
             res = base.reach(problem.with_x0(cell), controller)
             results.append(res)
             if res.violated:
@@ -218,6 +220,7 @@ class AdaptiveSplitOptions:
         failed = None  # (cell, result, why)
         while queue:
             _, _, depth, cell, parent = heapq.heappop(queue)
+            checkpoint()
             res = base.reach(problem.with_x0(cell), controller)
             verified += 1
             if res.proved:

@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arith.interval import Interval
+from ..cancel import checkpoint
 from ..arith.taylor import TM, TM_OPS, space
 from ..abstraction import ABSTRACTIONS, network_abstraction
 from ..controllers import controller_at
@@ -414,6 +415,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     reason = ""
     try:
         for k in range(H):
+            checkpoint()  # a caller that no longer wants this flowpipe stops it here (engine.cancel)
             u = _control(controller_at(controller, k), x, options)
             ur = u.range()
             if not np.all(np.isfinite(ur.lo) & np.isfinite(ur.hi)):
