@@ -8,35 +8,28 @@ from __future__ import annotations
 
 import importlib
 
-from engine.scene import Scene, SceneError, load_scene_file
-from scenes.arch import NAMES as ARCH_NAMES
-from scenes.reachnn import CASES as REACHNN_CASES
+from scenes.catalog import ARCH_NAMES, REACHNN_CASES, REGISTRY, is_scene_file, unknown_scene
 
-REGISTRY: dict[str, str] = {
-    "acc": "scenes.acc",
-    "acc-hybrid": "scenes.acc_hybrid",
-    "oscillator": "scenes.oscillator",
-    "reachnn1": "scenes.reachnn1",
-}
-REGISTRY.update({f"reachnn-{case}": f"scenes.reachnn:{case}" for case in REACHNN_CASES})
-REGISTRY.update({f"arch-{name}": f"scenes.arch:{name}" for name in ARCH_NAMES})
-REGISTRY.update({f"arch-{name}": f"scenes.arch_variants:{name}" for name in ("single-pendulum-wide",)})
-"""Scene name -> module defining ``make_scene()`` (``module:arg``: ``make_scene(arg)``, one per generated case)."""
-
-__all__ = ["REGISTRY", "get_scene", "list_scenes"]
+__all__ = ["ARCH_NAMES", "REACHNN_CASES", "REGISTRY", "get_scene", "list_scenes"]
 
 
-def get_scene(name: str) -> Scene:
-    """A registered scene by name, or a scene file by path (``*.py``)."""
-    if name.endswith(".py") or "/" in name:
+def get_scene(name: str):
+    """A registered scene by name, or a scene file by path (``*.py``): an :class:`engine.scene.Scene`.
+
+    The engine is imported here, not with the package: ``vitl viz`` reads
+    :data:`REGISTRY` before it starts its server.
+    """
+    from engine.scene import SceneError, load_scene_file
+
+    if is_scene_file(name):
         return load_scene_file(name)
     if name not in REGISTRY:
-        raise SceneError(f"unknown scene {name!r} (known: {', '.join(sorted(REGISTRY))}; or give a path to a .py file)")
+        raise SceneError(unknown_scene(name))
     module, _, arg = REGISTRY[name].partition(":")
     make = importlib.import_module(module).make_scene
     return make(arg) if arg else make()
 
 
-def list_scenes() -> list[Scene]:
+def list_scenes() -> list:
     """Every registered scene, in name order."""
     return [get_scene(n) for n in sorted(REGISTRY)]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import ast
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -249,3 +251,32 @@ def test_a_bad_blas_thread_count_is_one_clear_error():
     assert out.returncode != 0 and "VITL_BLAS_THREADS must be a whole number of threads, got 'many'" in out.stderr
     cli = subprocess.run([sys.executable, "-m", "vitl_viz", "scenes"], env={**clean, "VITL_BLAS_THREADS": "0"}, capture_output=True, text=True, timeout=60)
     assert cli.returncode == 2 and cli.stderr.strip() == "vitl: error: VITL_BLAS_THREADS must be >= 1, got 0"
+
+
+def test_the_catalog_lists_exactly_the_scene_modules_names_and_imports_nothing():
+    import scenes.arch
+    import scenes.arch_variants
+    import scenes.reachnn
+    from scenes import catalog
+
+    assert catalog.ARCH_NAMES == scenes.arch.NAMES
+    assert catalog.REACHNN_CASES == scenes.reachnn.CASES
+    assert catalog.ARCH_VARIANTS == scenes.arch_variants.VARIANTS
+    tree = ast.parse(Path(catalog.__file__).read_text())
+    assert not [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom)) and getattr(n, "module", "") != "__future__"]
+    # a fresh interpreter: `vitl viz` on a registered name imports no engine module before its URL
+    code = ("import sys; import vitl_viz.cli as c; from scenes.catalog import REGISTRY; "
+            "assert 'acc' in REGISTRY; print(sorted(m for m in sys.modules if m.startswith(('engine.', 'scenes.'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == "['scenes.catalog']"
+
+
+def test_viz_checks_a_scene_name_before_its_server_starts_and_the_url_comes_before_the_engine(tmp_path):
+    bad = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--scene", "arch-nope", "--port", "0"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "unknown scene 'arch-nope'" in bad.stderr and "http" not in bad.stdout
+    broken = tmp_path / "broken.py"
+    broken.write_text("raise RuntimeError('no scene here')\n")
+    bad = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--scene", str(broken), "--port", "0"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "no scene here" in bad.stderr and "http" not in bad.stdout

@@ -539,8 +539,15 @@ def cmd_viz(args) -> int:
     if not 0 <= args.port <= 65535:
         raise BadInput(f"--port must be in 0..65535, got {args.port}")
     port = _check_bindable(args.host, args.port)
-    _scene(args.scene)  # a bad scene is bad input, before any server starts
-    from .app import main as viewer_main
+    # a bad scene is bad input, before any server starts; a registered name is checked
+    # against the catalog only, so that the URL comes before the engine is imported
+    from scenes.catalog import REGISTRY, is_scene_file, unknown_scene
+
+    if is_scene_file(args.scene):
+        _scene(args.scene)
+    elif args.scene not in REGISTRY:
+        raise BadInput(unknown_scene(args.scene))
+    from .serve import main as viewer_main
 
     viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
     return EXIT_OK
@@ -642,8 +649,25 @@ def _check_writable(path: str, force: bool = False) -> None:
 # ---------------------------------------------------------------------- main
 
 
+class _MetricNames:
+    """``--metric``'s choices, read from :data:`engine.metrics.METRICS` when argparse first asks
+    (a given ``--metric`` or ``--help``): ``vitl viz`` starts its server before the engine loads.
+    The option needs a ``metavar``: argparse would list the choices in it when the parser is built."""
+
+    def _names(self) -> list[str]:
+        from engine.metrics import METRICS
+
+        return list(METRICS)
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from engine.metrics import METRICS
+    METRIC_NAMES = _MetricNames()
 
     p = _Parser(prog="vitl", description="Verification-in-the-loop control learning.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -658,7 +682,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("learn", help="learn a controller (Algorithm 1), then search X_I (Algorithm 2)")
     sp.add_argument("scene", help="scene name or path to a scene .py file")
-    sp.add_argument("--metric", choices=list(METRICS), default=None)
+    sp.add_argument("--metric", choices=METRIC_NAMES, metavar="NAME", default=None, help="%(choices)s (default: the scene's)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-iter", type=int, default=None)
     sp.add_argument("--out", help="write the result JSON here")
@@ -684,7 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scene", default="acc", help="scene name or path to a scene .py file (default: %(default)s)")
     sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
     sp.add_argument("--port", type=int, default=8080, help="port (default: %(default)s; the next free one when busy, 0: any)")
-    sp.add_argument("--metric", choices=list(METRICS), default=None, help="default: the scene's")
+    sp.add_argument("--metric", choices=METRIC_NAMES, metavar="NAME", default=None, help="%(choices)s (default: the scene's)")
     sp.set_defaults(func=cmd_viz)
 
     sp = sub.add_parser("experiment", help="every method for every seed: the paper's table and figures")
