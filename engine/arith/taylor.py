@@ -228,6 +228,40 @@ class TM:
         """Enclosure of the model over its domain."""
         return self.poly_range() + self.rem
 
+    def tight_range(self, max_cells: int = 64, tol: float = 0.02) -> Interval:
+        """A tighter enclosure of the model over its domain than :meth:`range`: the polynomial
+        bounded cell by cell (branch and bound), plus the remainder.
+
+        :meth:`range` bounds every monomial on its own, so a polynomial whose extremum lies
+        inside the domain (``-(a . xi)^2``: its cross terms each count ``|a_i a_j|``) is
+        overestimated by the size of its nonlinear part.  Here the domain is cut into cells:
+        on a cell ``z_v = m_v + w_v eta_v`` (``eta in [-1, 1]^vars``) the polynomial is
+        re-expanded one variable at a time (``z^j = sum_k C(j, k) m^(j-k) w^k eta^k``) and
+        bounded monomial by monomial (``[0, 1]`` for a monomial whose exponents are all
+        even, ``[-1, 1]`` otherwise), so its nonlinear terms shrink with the cell (by ``2^-d``
+        per halving for degree ``d``).  The cell with the lowest lower (highest upper) bound
+        is halved along the variable with the largest ``sum_k e_kv |c_k|`` until both ends
+        are within ``tol`` of the range's width of a value the polynomial takes (a cell's
+        centre, its constant term), or ``max_cells`` cells are made.  The time variable is
+        first mapped onto ``[-1, 1]`` (``tau = h/2 + h/2 eta``).
+
+        Sound under rounding: each re-expansion's computed coefficients are within
+        ``gamma sum |c_src| |weight|`` (``gamma = (2 order + 8) u``) of the exact ones in
+        total, and a coefficient error ``delta_k`` moves the value on a cell by at most
+        ``|delta_k|`` (``|eta| <= 1``); these bounds add up over a cell's re-expansions.
+        The result is intersected with :meth:`range` (both enclose the model).
+        """
+        sp = self.space
+        flat_c = self.c.reshape(-1, sp.M)
+        lo = np.empty(len(flat_c))
+        hi = np.empty(len(flat_c))
+        for row, c in enumerate(flat_c):
+            lo[row], hi[row] = _branch_and_bound(sp, c, max_cells, tol)
+        poly = Interval._raw(lo.reshape(self.shape), hi.reshape(self.shape))
+        cheap = self.poly_range()
+        poly = Interval._raw(np.maximum(poly.lo, cheap.lo), np.minimum(poly.hi, cheap.hi))
+        return poly + self.rem
+
     def range_without(self, idx) -> Interval:
         """Range of the model with the coefficients ``idx`` (and the constant term) left out."""
         c = self.c.copy()
@@ -417,8 +451,10 @@ class TM:
         return TM(sp, np.where(small, 0.0, self.c), self.rem + moved)
 
     # ------------------------------------------- elementary functions
-    def _series(self, derivs_at_c: list[Array], lagrange: Interval) -> "TM":
-        """``sum_k d_k / k! y^k + lagrange * y^(K+1) / (K+1)!`` with ``y = self - c0``."""
+    def _series(self, derivs_at_c: list[Array], lagrange: Interval, yr: Interval | None = None) -> "TM":
+        """``sum_k d_k / k! y^k + lagrange * y^(K+1) / (K+1)!`` with ``y = self - c0``.
+
+        ``yr``: an enclosure of ``y``'s values (default: the model ``y``'s :meth:`range`)."""
         sp = self.space
         K = sp.order
         c0 = self.constant_term()
@@ -429,7 +465,7 @@ class TM:
         for k in range(1, K + 1):
             power = power * y
             result = result + power * (derivs_at_c[k] / math.factorial(k))
-        yr = y.range()
+        yr = y.range() if yr is None else yr
         tail = lagrange * (yr ** (K + 1)) * Interval(1.0 / math.factorial(K + 1))
         # the derivative values themselves carry a few ulps of error
         mag = yr.mag
@@ -492,17 +528,97 @@ class TM:
         return self._series(derivs, lag)
 
     def reciprocal(self) -> "TM":
+        """``1 / self`` (Taylor series about the constant term ``c0``, Lagrange remainder on the range).
+
+        When :meth:`range` (monomial by monomial) reaches 0, :meth:`tight_range` decides:
+        a model whose value keeps its sign is divided, with that range (hulled with ``c0``,
+        the expansion point) in the Lagrange term and ``range - c0`` as the enclosure of
+        ``y = self - c0`` in the tail.  Otherwise ZeroDivisionError.
+        """
         r = self.range()
-        if np.any((r.lo <= 0) & (r.hi >= 0)):
-            raise ZeroDivisionError("Taylor-model division by a model whose range contains 0")
-        K = self.space.order
+        yr = None
         c0 = self.constant_term()
+        if np.any((r.lo <= 0) & (r.hi >= 0)):
+            r = self.tight_range().hull(Interval(c0))
+            if np.any((r.lo <= 0) & (r.hi >= 0)):
+                raise ZeroDivisionError("Taylor-model division by a model whose range contains 0")
+            # y's values: the model's minus c0, within the EPS |c0| that _series adds to y's remainder
+            yr = (r - c0) + _sym(2 * EPS * np.abs(c0))
+        K = self.space.order
         derivs = [((-1) ** k) * math.factorial(k) / c0 ** (k + 1) for k in range(K + 1)]
         lag = Interval(float((-1) ** (K + 1) * math.factorial(K + 1))) * (r ** (K + 2)).reciprocal()
-        return self._series(derivs, lag)
+        return self._series(derivs, lag, yr)
 
     def __repr__(self) -> str:
         return f"TM(shape={self.shape}, order={self.space.order}, rem={self.rem})"
+
+
+@lru_cache(maxsize=64)
+def _shift_pairs(sp: TMSpace, v: int):
+    """Re-expanding variable ``v`` (``z_v = m + w eta_v``): for every monomial ``e`` and ``k <= e_v``,
+    the source index, the target index (``e`` with ``e_v = k``), ``j = e_v``, ``k`` and ``C(j, k)``."""
+    e = sp.exps
+    src, dst, jj, kk = [], [], [], []
+    for k in range(sp.order + 1):
+        sel = np.flatnonzero(e[:, v] >= k)
+        tgt = e[sel].copy()
+        tgt[:, v] = k
+        src.append(sel)
+        dst.append(sp.lookup(tgt @ sp._weights))
+        jj.append(e[sel, v])
+        kk.append(np.full(sel.size, k))
+    src, dst, jj, kk = (np.concatenate(a) for a in (src, dst, jj, kk))
+    binom = np.array([math.comb(int(a), int(b)) for a, b in zip(jj, kk)], dtype=float)
+    # the monomials whose exponents are all even (and the constant): [0, 1] on [-1, 1]^vars
+    even = np.all(e % 2 == 0, axis=1)
+    return src, dst, (jj - kk).astype(float), kk.astype(float), binom, even
+
+
+def _shift(sp: TMSpace, c: Array, v: int, m: float, w: float) -> tuple[Array, float]:
+    """Coefficients of ``p`` with ``z_v = m + w eta_v`` substituted, and a bound on their rounding (summed)."""
+    src, dst, jmk, kk, binom, _ = _shift_pairs(sp, v)
+    wt = binom * m**jmk * w**kk
+    terms = c[src] * wt
+    out = np.bincount(dst, weights=terms, minlength=sp.M)
+    err = (2 * sp.order + 8) * EPS * float(np.abs(terms).sum()) * 1.01
+    return out, err
+
+
+def _cell_bound(sp: TMSpace, c: Array, err: float) -> tuple[float, float]:
+    """Bounds of ``sum_k c_k eta^e_k`` over ``eta in [-1, 1]^vars``, widened by ``err`` and the sums' rounding."""
+    even = _shift_pairs(sp, 0)[5]
+    rest = c[1:]
+    ev = even[1:]
+    lo = c[0] + np.where(ev, np.minimum(rest, 0.0), -np.abs(rest)).sum()
+    hi = c[0] + np.where(ev, np.maximum(rest, 0.0), np.abs(rest)).sum()
+    slack = (sp.M + 1) * EPS * float(np.abs(c).sum()) + err
+    return lo - slack, hi + slack
+
+
+def _branch_and_bound(sp: TMSpace, c: Array, max_cells: int, tol: float) -> tuple[float, float]:
+    """The polynomial ``c``'s range over ``sp``'s domain, bounded cell by cell (see :meth:`TM.tight_range`)."""
+    err = 0.0
+    if sp.h is not None:  # tau = h/2 + h/2 eta: every variable on [-1, 1]
+        c, err = _shift(sp, c, sp.n_vars - 1, 0.5 * sp.h, 0.5 * sp.h)
+    lo0, hi0 = _cell_bound(sp, c, err)
+    cells = [(c, err, lo0, hi0)]
+    weights = sp.exps.astype(float)
+    while len(cells) < max_cells:
+        los = np.array([x[2] for x in cells])
+        his = np.array([x[3] for x in cells])
+        vals = np.array([x[0][0] for x in cells])
+        L, U = los.min(), his.max()
+        gap_lo, gap_hi = vals.min() - L, U - vals.max()
+        if max(gap_lo, gap_hi) <= tol * max(U - L, 1e-300):
+            break
+        i = int(np.argmin(los)) if gap_lo >= gap_hi else int(np.argmax(his))
+        ci, ei, _, _ = cells.pop(i)
+        v = int(np.argmax(np.abs(ci) @ weights))
+        for m in (-0.5, 0.5):
+            cc, e = _shift(sp, ci, v, m, 0.5)
+            e += ei
+            cells.append((cc, e) + _cell_bound(sp, cc, e))
+    return min(x[2] for x in cells), max(x[3] for x in cells)
 
 
 @lru_cache(maxsize=8)
