@@ -6,7 +6,9 @@ Runs :func:`engine.suite.run_suite` (falsification, then verification) on every
 instance into a temporary folder and prints, per instance, the verdict beside the
 known outcome and its time beside the issue's target where it states one
 (Tora_Heterogeneous <= 1 s, Unicycle <= 10 s, TORA proved <= 60 s, ACC proved
-<= 20 s, violations <= 5 s each), then the total against 10 minutes.  The machine's
+<= 20 s, violations <= 5 s each), then the total against 10 minutes.  ``setup s`` is
+the worker's first import of the libraries (:func:`engine.suite.load_libraries`), not
+part of an instance's time.  The machine's
 2 cores are shared: read the times as upper bounds.  ``--scheduler local`` starts a
 ``dask.distributed.LocalCluster`` of ``--workers`` processes in this process and runs
 the suite on it (an address uses a running cluster); the verdicts must not depend on
@@ -54,7 +56,7 @@ def main() -> None:
         records = run_suite(specs, Path(tmp), get_scene, ex)
         wall = time.perf_counter() - t0
     print(f"{'instance':<22} {'verdict':<9} {'known':<9} {'agrees':<7} {'time s':>8} {'target s':>9} {'ratio':>6} "
-          f"{'falsify s':>9} {'verify s':>9}")
+          f"{'falsify s':>9} {'verify s':>9} {'setup s':>8}")
     total = 0.0
     for r in records:
         name = r["scene"].removeprefix("arch-")
@@ -64,7 +66,7 @@ def main() -> None:
         ratio = f"{r['time_s'] / target:6.2f}" if target else "     -"
         total += r["time_s"]
         print(f"{name:<22} {r['verdict']:<9} {known:<9} {str(agrees):<7} {r['time_s']:8.2f} {target or '-':>9} {ratio} "
-              f"{r['falsify_s']:9.2f} {r['verify_s']:9.2f}")
+              f"{r['falsify_s']:9.2f} {r['verify_s']:9.2f} {r.get('setup_s', 0.0):8.2f}")
     print(f"compute {total:.1f} s in all; wall {wall:.1f} s against 600 s: ratio {wall / 600:.2f}")
 
 

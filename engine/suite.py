@@ -7,7 +7,8 @@ job (:func:`run_instance`): first a cheap, seeded falsification (``n_falsify`` S
 points of X_0 plus corners, simulated at 10 states a period; a run that violates the
 property there is re-simulated densely by :func:`engine.simulate.property_miss`, and
 only that confirmation counts), then, if nothing was found, the verifier with the
-scene's settings.  Records are JSON-ready and hold what the figure needs (the
+scene's settings.  An instance's time is those two phases; the worker's first import of
+the libraries they use is start-up, timed apart (:func:`load_libraries`).  Records are JSON-ready and hold what the figure needs (the
 flowpipe's sets and a few simulated runs projected on the scene's projection), so the
 PNGs are redrawn from a finished folder.
 
@@ -29,7 +30,7 @@ import numpy as np
 from .executors import Executor, InlineExecutor
 from .experiment import ExperimentError, _run_path, _write_json, load_records, write_table
 
-__all__ = ["SuiteSpec", "plan_suite", "falsify", "run_instance", "run_suite", "suite_rows", "markdown_table", "write_tables"]
+__all__ = ["SuiteSpec", "plan_suite", "falsify", "load_libraries", "run_instance", "run_suite", "suite_rows", "markdown_table", "write_tables"]
 
 
 @dataclass(frozen=True)
@@ -101,11 +102,30 @@ def _project(points: np.ndarray, dims) -> list[list[float]]:
     return p[[np.argmin(p[:, 0]), np.argmax(p[:, 0])]].tolist()
 
 
+def load_libraries() -> float:
+    """Import the library modules the falsification and the verifiers call into; the seconds it took.
+
+    A process's first Sobol sample imports all of ``scipy.stats`` (0.4-1 s on the shared
+    machine) and its first rollout ``scipy.integrate`` (about as long): start-up of the
+    worker, not work on the instance that happens to run first there, so
+    :func:`run_instance` does it before its clock starts and records it as ``setup_s``
+    (0 once a worker has them), outside ``time_s``.
+    """
+    import importlib
+
+    t0 = time.perf_counter()
+    for name in ("scipy.stats.qmc", "scipy.integrate", "scipy.linalg", "scipy.sparse", "scipy.spatial"):
+        importlib.import_module(name)
+    return time.perf_counter() - t0
+
+
 def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
     """Falsify, then verify, one instance (the scene ``load_scene(spec.scene)``); the record
-    (JSON-ready) with verdict, reason and times."""
+    (JSON-ready) with verdict, reason and times (the libraries' first import, :func:`load_libraries`,
+    is ``setup_s``, not part of ``time_s``)."""
     from .reach import verify
 
+    setup_s = load_libraries()
     scene = load_scene(spec.scene)
     problem, ctrl, dims = scene.problem, scene.controller, scene.projection
     t0 = time.perf_counter()
@@ -140,6 +160,7 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         "time_s": t_fals + t_ver,
         "falsify_s": t_fals,
         "verify_s": t_ver,
+        "setup_s": setup_s,
         "known": spec.known,
         "projection": list(dims),
         "labels": [problem.system.labels[i] for i in dims],

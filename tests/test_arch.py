@@ -274,6 +274,8 @@ def test_suite_command(tmp_path, capsys):
     rec = json.loads((out / "runs" / "arch-double-pendulum-more.json").read_text())
     assert rec["verdict"] == "violated" and rec["verify_s"] == 0.0 and "falsified by simulation" in rec["reason"]
     assert rec["known"] == "violated"
+    # the libraries' first import is the worker's start-up, timed apart from the instance
+    assert rec["setup_s"] >= 0 and rec["time_s"] == pytest.approx(rec["falsify_s"] + rec["verify_s"])
     proved = json.loads((out / "runs" / "arch-tora-relu-tanh.json").read_text())
     assert len(proved["interval_sets"]) == 10 and proved["verify_s"] > 0
     csv_lines = (out / "suite.csv").read_text().splitlines()
