@@ -164,7 +164,7 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
 # the instances left unknown (the flowpipe stops before the horizon, or Docking's
 # constraint is not proved on its sets): whatever the verifier computed must still
 # enclose every run.  (Airplane's flowpipe stops before its first period: the suite's
-# verdict there is simulation's.)
+# verdict there is simulation's; a cell of it is checked below.)
 PARTIAL = ("tora", "double-pendulum-less", "nav-point", "docking", "quad", "cartpole")
 
 
@@ -182,6 +182,30 @@ def test_what_the_verifier_computes_encloses_dense_runs_on_the_other_instances(n
     x0s = np.vstack([corners, p.x0.sample(500, seed=13)])
     traj = rollout(p.system, sc.controller, x0s, res.flowpipe.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
     _assert_inside(p, res.flowpipe, traj, 20)
+
+
+def test_airplane_cell_flowpipe_encloses_dense_runs():
+    """Airplane's flowpipe on X_0 whole stops before its first period (the control's box is ~20x
+    the simulated spread: 3 ReLU layers over six unit-wide states), so the suite's verdict there
+    is simulation's; even cells of 1/32 of X_0 stop after 2-5 periods.  What the verifier computes
+    on the central such cell (12 states, the plant's trigonometry and its 1 / cos(theta)) must
+    enclose 500 dense runs and 256 of the cell's corners."""
+    from dataclasses import replace
+
+    from engine.sets import Box
+
+    sc = get_scene("arch-airplane")
+    p = sc.problem
+    whole = verify(p, sc.controller, replace(sc.verify_options, counterexample=False))
+    assert whole.flowpipe.horizon == 0
+    w = (p.x0.hi - p.x0.lo) / 32
+    cell = Box(p.x0.center - w / 2, p.x0.center + w / 2)
+    pc = p.with_x0(cell)
+    res = verify(pc, sc.controller, replace(sc.verify_options, counterexample=False))
+    assert not res.proved and res.flowpipe.horizon >= 3, res.verdict.reason
+    traj = rollout(pc.system, sc.controller, _starts(cell, 500, seed=14), res.flowpipe.horizon, substeps=20, method="scipy",
+                   rtol=1e-10, atol=1e-12)
+    _assert_inside(pc, res.flowpipe, traj, 20)
 
 
 def test_unicycle_cell_of_the_adaptive_split_is_proved_and_encloses_dense_runs():
