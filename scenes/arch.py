@@ -155,19 +155,26 @@ def docking_speed_limit_squared(x, ops):
 
 
 def _double_pendulum(x, T, ops):
-    """dynamics_dp.m (m = L = 0.5, c = 0, g = 1): angles x1, x2, angular velocities x3, x4, torques T1, T2."""
+    """dynamics_dp.m (m = L = 0.5, c = 0, g = 1): angles x1, x2, angular velocities x3, x4, torques T1, T2.
+
+    The file divides twice by ``den = cos(d)^2 / 2 - 1`` (``d = x1 - x2``); here ``1 / den`` is
+    computed once and multiplied (one Taylor-model reciprocal a right-hand side instead of two:
+    half the time on Taylor models; on floats the same values to ~1e-14).  ``den`` lies in
+    ``[-1, -0.5]`` for every state, but its model's monomial-by-monomial range can reach 0 on a
+    wide set: :meth:`engine.arith.taylor.TM.reciprocal` then bounds it cell by cell.
+    """
     th1, th2, u1, u2 = (x[..., i] for i in range(4))
     T1, T2 = T[..., 0], T[..., 1]
     d = th1 - th2
     sd, cd = ops.sin(d), ops.cos(d)
     a = -(sd * u2 * u2) / 2.0 + 4.0 * T1 + 2.0 * ops.sin(th1)
     b = sd * u1 * u1 + 8.0 * T2 + 2.0 * ops.sin(th2) - cd * a
-    den = cd * cd / 2.0 - 1.0
+    inv = 1.0 / (cd * cd / 2.0 - 1.0)
     return ops.stack([
         u1,
         u2,
-        4.0 * T1 + 2.0 * ops.sin(th1) - (u2 * u2 * sd) / 2.0 + (cd * b) / (2.0 * den),
-        -b / den,
+        4.0 * T1 + 2.0 * ops.sin(th1) - (u2 * u2 * sd) / 2.0 + (cd * b) * (inv / 2.0),
+        -b * inv,
     ])
 
 

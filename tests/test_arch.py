@@ -184,6 +184,69 @@ def test_what_the_verifier_computes_encloses_dense_runs_on_the_other_instances(n
     _assert_inside(p, res.flowpipe, traj, 20)
 
 
+def test_double_pendulum_dynamics_solve_the_solvers_equations():
+    """The scene's accelerations (one reciprocal of ``den``) equal dynamics_dp.m's two divisions
+    and solve double_pendulum_solver.m's equations ex1 = ex2 = 0 (m = l = 0.5, g = 1, c = 0)."""
+    from engine.system import FLOAT_OPS
+    from scenes.arch import _double_pendulum
+
+    rng = np.random.default_rng(21)
+    x, T = rng.uniform(-3, 3, (500, 4)), rng.uniform(-2, 2, (500, 2))
+    dx = _double_pendulum(x, T, FLOAT_OPS)
+    th1, th2, u1, u2 = x.T
+    T1, T2 = T.T
+    s, c = np.sin(th1 - th2), np.cos(th1 - th2)
+    inner = s * u1**2 + 8 * T2 + 2 * np.sin(th2) - c * (-(s * u2**2) / 2 + 4 * T1 + 2 * np.sin(th1))
+    file3 = 4 * T1 + 2 * np.sin(th1) - (u2**2 * s) / 2 + (c * inner) / (2 * (c**2 / 2 - 1))
+    file4 = -inner / (c**2 / 2 - 1)
+    np.testing.assert_allclose(dx, np.column_stack([u1, u2, file3, file4]), rtol=1e-12, atol=1e-12)
+    m, g, l = 0.5, 1.0, 0.5
+    a1, a2 = dx[:, 2], dx[:, 3]
+    ex1 = 2 * a1 + a2 * np.cos(th2 - th1) - u2**2 * np.sin(th2 - th1) - 2 * g / l * np.sin(th1) - T1 / (m * l**2)
+    ex2 = a1 * np.cos(th2 - th1) + a2 + u1**2 * np.sin(th2 - th1) - g / l * np.sin(th2) - T2 / (m * l**2)
+    np.testing.assert_allclose(ex1, 0, atol=1e-11)
+    np.testing.assert_allclose(ex2, 0, atol=1e-11)
+
+
+@pytest.mark.parametrize("name", ["double-pendulum-less", "double-pendulum-more"])
+def test_double_pendulum_flowpipe_passes_the_division(name, monkeypatch):
+    """On X_0 whole, the second period's denominator model has a monomial-by-monomial range
+    that reaches 0: with that bound alone the flowpipe stops at the division (what it did
+    before TM.tight_range); with the cell-by-cell bound it goes on, and stops later, on the
+    Picard remainder (the control's remainder, amplified by the network and by 16 T2)."""
+    from dataclasses import replace
+
+    from engine.arith.taylor import TM
+
+    sc = get_scene(f"arch-{name}")
+    opts = replace(sc.verify_options, counterexample=False)
+    res = verify(sc.problem, sc.controller, opts)
+    assert "division" not in res.verdict.reason and res.flowpipe.horizon >= 1, res.verdict.reason
+    with monkeypatch.context() as m:
+        m.setattr(TM, "tight_range", lambda self, *a, **k: self.range())
+        old = verify(sc.problem, sc.controller, opts)
+    assert "division by a model whose range contains 0" in old.verdict.reason
+
+
+def test_double_pendulum_more_cell_flowpipe_over_the_horizon_encloses_dense_runs():
+    """The more robust network on the cell [1.25, 1.3]^4 (X_0's top corner): the flowpipe covers
+    all 20 periods; 500 dense runs and the cell's corners lie in every time-interval set, and
+    the verdict agrees with them."""
+    from dataclasses import replace
+
+    from engine.sets import Box
+
+    sc = get_scene("arch-double-pendulum-more")
+    p = sc.problem.with_x0(Box([1.25] * 4, [1.3] * 4))
+    res = verify(p, sc.controller, replace(sc.verify_options, counterexample=False))
+    assert res.flowpipe.horizon == p.horizon, res.verdict.reason
+    traj = rollout(p.system, sc.controller, _starts(p.x0, 500, seed=15), p.horizon, substeps=20, method="scipy",
+                   rtol=1e-10, atol=1e-12)
+    _assert_inside(p, res.flowpipe, traj, 20)
+    bad = [v for v in property_violations(p, traj) if v is not None]
+    assert not (res.proved and bad)
+
+
 def test_airplane_cell_flowpipe_encloses_dense_runs():
     """Airplane's flowpipe on X_0 whole stops before its first period (the control's box is ~20x
     the simulated spread: 3 ReLU layers over six unit-wide states), so the suite's verdict there
