@@ -155,3 +155,12 @@ def test_tight_range_under_rounding_with_a_large_constant():
     r = t.tight_range()
     assert r.lo <= vals.min() and vals.max() <= r.hi
     assert r.hi - r.lo < 1e-4
+
+
+def test_tight_range_of_a_model_with_non_finite_coefficients_claims_nothing():
+    sp = space(2, 3)
+    t = TM(sp, np.array([1.0, np.inf] + [0.0] * (sp.M - 2)), Interval(np.zeros(())))
+    r = t.tight_range()
+    assert not (np.isfinite(r.lo) and np.isfinite(r.hi))
+    with pytest.raises(ZeroDivisionError):
+        t.reciprocal()

@@ -256,7 +256,10 @@ class TM:
         lo = np.empty(len(flat_c))
         hi = np.empty(len(flat_c))
         for row, c in enumerate(flat_c):
-            lo[row], hi[row] = _branch_and_bound(sp, c, max_cells, tol)
+            if np.all(np.isfinite(c)):
+                lo[row], hi[row] = _branch_and_bound(sp, c, max_cells, tol)
+            else:  # nothing to bound: the result is what range() says of it
+                lo[row], hi[row] = -np.inf, np.inf
         poly = Interval._raw(lo.reshape(self.shape), hi.reshape(self.shape))
         cheap = self.poly_range()
         poly = Interval._raw(np.maximum(poly.lo, cheap.lo), np.minimum(poly.hi, cheap.hi))
@@ -540,7 +543,7 @@ class TM:
         c0 = self.constant_term()
         if np.any((r.lo <= 0) & (r.hi >= 0)):
             r = self.tight_range().hull(Interval(c0))
-            if np.any((r.lo <= 0) & (r.hi >= 0)):
+            if np.any(((r.lo <= 0) & (r.hi >= 0)) | ~np.isfinite(r.lo) | ~np.isfinite(r.hi)):
                 raise ZeroDivisionError("Taylor-model division by a model whose range contains 0")
             # y's values: the model's minus c0, within the EPS |c0| that _series adds to y's remainder
             yr = (r - c0) + _sym(2 * EPS * np.abs(c0))
