@@ -144,3 +144,43 @@ def test_tm_vector_shapes_and_ranges():
     assert np.allclose(stacked.linear_part(), [[2, 0], [0, 1]])
     with pytest.raises(ZeroDivisionError):
         v[0].reciprocal()
+
+
+FUNCTIONS = {
+    "exp": np.exp, "sin": np.sin, "cos": np.cos, "tanh": np.tanh,
+    "sigmoid": lambda v: 1.0 / (1.0 + np.exp(-v)), "sqrt": np.sqrt, "reciprocal": lambda v: 1.0 / v,
+}
+
+
+@pytest.mark.parametrize("name", sorted(FUNCTIONS))
+@pytest.mark.parametrize("order", [1, 2, 4])
+@pytest.mark.parametrize("rem", [(1.0, 1.5), (0.3, 0.31), (-0.2, -0.05)])
+def test_functions_of_a_model_whose_remainder_excludes_zero_enclose_every_value(name, order, rem):
+    """The expansion point c0 = p(0) need not be a value of p + r when r excludes 0 (a saturated
+    neuron, a cut-off constant): the Lagrange term must still be bounded where zeta lies.  Before
+    the remainder was centred, exp and tanh of 0 + [1, 1.5] claimed values above e^1 and tanh(1)."""
+    sp = space(2, order)
+    x = sp.variables()
+    p = 0.6 + 0.2 * x[0] - 0.1 * x[0] * x[1] if name in ("sqrt", "reciprocal") else 0.2 * x[0] - 0.1 * x[1] * x[1]
+    f = TM(sp, p.c, Interval(*rem))
+    g = getattr(f, name)()
+    z = np.stack(np.meshgrid(np.linspace(-1, 1, 21), np.linspace(-1, 1, 21)), axis=-1).reshape(-1, 2)
+    pz = p.eval_poly(z)
+    gz = g.eval_poly(z)
+    for r in np.linspace(rem[0], rem[1], 7):
+        true = FUNCTIONS[name](pz + r)
+        assert np.all(gz + g.rem.lo <= true + 1e-12) and np.all(true <= gz + g.rem.hi + 1e-12), (name, r)
+
+
+def test_centring_keeps_the_set_and_puts_the_constant_term_in_the_range():
+    sp = space(2, 3)
+    x = sp.variables()
+    f = TM(sp, (0.5 * x[0] + x[0] * x[1]).c, Interval(2.0, 3.0))
+    c = f.centred()
+    assert c.rem.contains(0.0) and f.range().subset(c.range().hull(f.range()))
+    assert abs(c.constant_term() - 2.5) < 1e-15 and c.rem.lo <= -0.5 and c.rem.hi >= 0.5
+    assert c.range().contains(c.constant_term())
+    z = np.random.default_rng(0).uniform(-1, 1, (500, 2))
+    for r in (2.0, 2.5, 3.0):  # every function of the old model is one of the new
+        v = f.eval_poly(z) + r
+        assert np.all(c.eval_poly(z) + c.rem.lo <= v) and np.all(v <= c.eval_poly(z) + c.rem.hi)

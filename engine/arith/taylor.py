@@ -454,10 +454,32 @@ class TM:
         return TM(sp, np.where(small, 0.0, self.c), self.rem + moved)
 
     # ------------------------------------------- elementary functions
+    def centred(self) -> "TM":
+        """The same set of functions with the remainder's midpoint moved into the constant term.
+
+        The elementary functions expand ``g(p + r)`` about the constant term
+        ``c0 = p(0)`` and bound the Lagrange term ``g^(K+1)(zeta)`` for ``zeta`` between
+        ``c0`` and the model's values, over :meth:`range`.  That needs ``c0`` in the range,
+        which holds when the remainder contains 0 (``p(0)`` lies in ``p``'s range); a
+        remainder such as ``[1, 1.5]`` (a saturated neuron, a cut-off constant) would
+        otherwise leave ``zeta`` outside the interval bounded.  With ``m`` the midpoint,
+        ``p + r = (p + m) + (r - m)``: the new remainder is ``r - m`` rounded outward plus
+        the rounding of ``c0 + m`` (at most ``EPS |c0 + m|``), and it contains 0.
+        """
+        m = self.rem.mid
+        if not np.any(m):
+            return self
+        c = self.c.copy()
+        c[..., 0] = c[..., 0] + m
+        rem = (self.rem - m) + _sym(EPS * np.abs(c[..., 0]))
+        return TM(self.space, c, rem)
+
     def _series(self, derivs_at_c: list[Array], lagrange: Interval, yr: Interval | None = None) -> "TM":
         """``sum_k d_k / k! y^k + lagrange * y^(K+1) / (K+1)!`` with ``y = self - c0``.
 
-        ``yr``: an enclosure of ``y``'s values (default: the model ``y``'s :meth:`range`)."""
+        ``yr``: an enclosure of ``y``'s values (default: the model ``y``'s :meth:`range`).
+        Called on a :meth:`centred` model, so that ``c0`` lies in the range that the
+        callers bound ``lagrange`` over."""
         sp = self.space
         K = sp.order
         c0 = self.constant_term()
@@ -476,11 +498,13 @@ class TM:
         return TM(sp, result.c, result.rem + tail + _sym(coef_err))
 
     def exp(self) -> "TM":
+        self = self.centred()  # the expansion point within the range (see centred)
         K = self.space.order
         e = np.exp(self.constant_term())
         return self._series([e] * (K + 1), self.range().exp())
 
     def sin(self) -> "TM":
+        self = self.centred()  # the expansion point within the range (see centred)
         K = self.space.order
         c0 = self.constant_term()
         cyc = [np.sin(c0), np.cos(c0), -np.sin(c0), -np.cos(c0)]
@@ -489,6 +513,7 @@ class TM:
         return self._series([cyc[k % 4] for k in range(K + 1)], lag)
 
     def cos(self) -> "TM":
+        self = self.centred()  # the expansion point within the range (see centred)
         K = self.space.order
         c0 = self.constant_term()
         cyc = [np.cos(c0), -np.sin(c0), -np.cos(c0), np.sin(c0)]
@@ -497,6 +522,7 @@ class TM:
         return self._series([cyc[k % 4] for k in range(K + 1)], lag)
 
     def tanh(self) -> "TM":
+        self = self.centred()  # the expansion point within the range (see centred)
         # d^k tanh = P_k(tanh), P_0 = t, P_{k+1} = P_k'(t) (1 - t^2)
         polys = _derivative_polys("tanh", self.space.order + 1)
         c0 = self.constant_term()
@@ -506,6 +532,7 @@ class TM:
         return self._series(derivs, lag)
 
     def sigmoid(self) -> "TM":
+        self = self.centred()  # the expansion point within the range (see centred)
         # d^k sigma = Q_k(sigma), Q_0 = s, Q_{k+1} = Q_k'(s) (s - s^2)
         polys = _derivative_polys("sigmoid", self.space.order + 1)
         c0 = self.constant_term()
@@ -517,6 +544,7 @@ class TM:
 
     def sqrt(self) -> "TM":
         """``sqrt`` of a model whose range is positive: d^k sqrt(y) = (1/2)(1/2 - 1)...(1/2 - k + 1) y^(1/2 - k)."""
+        self = self.centred()  # the expansion point within the range (see centred)
         r = self.range()
         if np.any(r.lo <= 0):
             raise ValueError("Taylor-model sqrt of a model whose range reaches 0 or below")
@@ -538,6 +566,7 @@ class TM:
         the expansion point) in the Lagrange term and ``range - c0`` as the enclosure of
         ``y = self - c0`` in the tail.  Otherwise ZeroDivisionError.
         """
+        self = self.centred()  # the expansion point within the range (see centred)
         r = self.range()
         yr = None
         c0 = self.constant_term()
