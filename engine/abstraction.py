@@ -470,18 +470,39 @@ class LayerwiseAbstraction(NetworkAbstraction):
         out = _Symbolic(TM(sp, c_out, Interval._raw(rlo, rhi)), L_out)
         return out.add_symbols() if symbols else out
 
-    def abstract_symbolic(self, controller, x: TM) -> _Symbolic:
+    def abstract_symbolic(self, controller, x: TM, L: Array | None = None) -> _Symbolic:
         """The network's output as ``p + L e + rho`` before the symbols are boxed (symbolic remainders).
 
         The last activation's remainders stay intervals: only affine layers follow, which map
         an interval ``rho`` to ``|W| rad`` whether it is boxed or made symbols, so symbols there
-        would cost a ``W x W`` matrix (500 x 500 on a 4-500-2 network) for nothing."""
+        would cost a ``W x W`` matrix (500 x 500 on a 4-500-2 network) for nothing.
+
+        ``L`` (n, s): the state is ``x + L e`` with the caller's symbols ``e`` (the symbolic flow
+        of :mod:`engine.reach.taylor`); they are the output's first ``s`` symbol columns,
+        followed by those of ``x``'s remainder and of the activations."""
         z = _Symbolic.of(x)
+        if L is not None:
+            z = _Symbolic(z.tm, np.hstack([np.asarray(L, dtype=float), z.L]))
         acts = [act for _, _, act in controller.layers]
         last = max((i for i, a in enumerate(acts) if a != "linear"), default=-1)
         for i, (W, b, act) in enumerate(controller.layers):
             z = self.activation_symbolic(act, z.affine(W, b), symbols=i != last)
         return z
+
+    def abstract_with_symbols(self, controller, x: TM, L: Array) -> tuple[TM, Array]:
+        """``(u, Lu)`` with ``controller(x(xi) + r + L e) in u(xi) + Lu e`` for every ``xi``, every ``r``
+        in ``x``'s remainder and every ``e in [-1, 1]^s`` (``L``: (n, s)): the caller's symbols pass
+        through the layers (module docstring), the others are boxed into ``u``'s remainder.
+        Without symbolic remainders (or not a network) ``L e`` is boxed into ``x`` first and ``Lu = 0``."""
+        L = np.asarray(L, dtype=float)
+        s = L.shape[1]
+        if not self.symbolic or getattr(controller, "layers", None) is None:
+            w = np.abs(L).sum(axis=1) * (1 + _gamma(s))
+            u = self.abstract(controller, TM(x.space, x.c, x.rem + Interval._raw(-w, w)))
+            return u, np.zeros((u.shape[0], s))
+        z = self.abstract_symbolic(controller, x, L)
+        w = np.abs(z.L[:, s:]).sum(axis=1) * (1 + _gamma(z.L.shape[1])) if z.L.shape[1] > s else np.zeros(z.L.shape[0])
+        return TM(z.tm.space, z.tm.c, z.tm.rem + Interval._raw(-w, w)), z.L[:, :s].copy()
 
     def abstract(self, controller, x: TM) -> TM:
         layers = getattr(controller, "layers", None)

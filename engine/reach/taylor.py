@@ -77,6 +77,14 @@ class TaylorReachOptions:
         network's output (:mod:`engine.abstraction`); ``False``: boxed at each neuron.
     cutoff: coefficients with ``|c| * sup|monomial| < cutoff`` are moved into the remainder
         (Flow*'s cutoff) after each Picard polynomial and each time-point model; 0: none.
+    symbolic_flow: carry the remainders across control periods as symbols (the module
+        docstring, "Symbolic flow"): the state is ``x(xi) + L e``; each period's flow remainder
+        and control remainder become new symbols, moved by the flow's rigorous sensitivity
+        matrix (:mod:`engine.reach.sensitivity`) and passed through the network's layers,
+        instead of boxed into the next model or a re-framed parallelotope (``reinit`` is then
+        not used).  ``False``: the remainders stay intervals of the model.
+    max_symbols: under ``symbolic_flow``, at most this many symbols; past it the smallest
+        columns of ``L`` are boxed into the model's remainder (which becomes new symbols).
     """
 
     order: int = 4
@@ -94,10 +102,14 @@ class TaylorReachOptions:
     max_step: float = 0.5
     symbolic_remainders: bool = True
     cutoff: float = 0.0
+    symbolic_flow: bool = False
+    max_symbols: int = 200
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
             raise ValueError("order and substeps must be >= 1")
+        if self.max_symbols < 1:
+            raise ValueError(f"max_symbols must be >= 1, not {self.max_symbols!r}")
         if not (np.isfinite(self.cutoff) and self.cutoff >= 0):
             raise ValueError(f"cutoff must be a finite number >= 0, not {self.cutoff!r}")
         if not 0 < self.max_step <= 1:
@@ -142,6 +154,88 @@ def _control(controller, x: TM, options: TaylorReachOptions) -> TM:
             rows.append(acc + float(b[i]))
         return TM.stack(rows)
     return options.abstraction().abstract(controller, x)
+
+
+def _control_symbolic(controller, x: TM, L: Array, options: TaylorReachOptions) -> tuple[TM, Array]:
+    """``(u, Lu)``: the control encloses ``controller(x(xi) + r + L e)`` as ``u(xi) + Lu e`` (symbolic flow)."""
+    s = L.shape[1]
+    if controller.is_affine:
+        u = _control(controller, x, options)
+        K = np.asarray(controller.K, dtype=float)
+        Lu = K @ L
+        err = _gamma(K.shape[1]) * (np.abs(K) @ np.abs(L).sum(axis=1)) * (1 + _gamma(s))
+        return TM(u.space, u.c, u.rem + Interval._raw(-err, err)), Lu
+    ab = options.abstraction()
+    if callable(getattr(ab, "abstract_with_symbols", None)):
+        return ab.abstract_with_symbols(controller, x, L)
+    w = np.abs(L).sum(axis=1) * (1 + _gamma(s))  # another abstraction: the symbols boxed
+    u = ab.abstract(controller, TM(x.space, x.c, x.rem + Interval._raw(-w, w)))
+    return u, np.zeros((u.shape[0], s))
+
+
+def _gamma(k: int) -> float:
+    """Relative error bound of a sum of ``k`` products in floating point (with margin)."""
+    return (k + 3) * EPS * 1.01
+
+
+def _spread(L: Array) -> Array:
+    """``|L| 1`` rounded up: the box of ``L e`` over ``e in [-1, 1]^s``."""
+    return np.abs(L).sum(axis=1) * (1 + _gamma(L.shape[1]))
+
+
+def _to_symbols(t: TM, L: Array) -> tuple[TM, Array]:
+    """The model's remainder ``[m - w, m + w]`` becomes ``m`` in the constant and new symbols ``w e`` (columns of ``L``)."""
+    mid, rad = t.rem.mid, t.rem.rad
+    c = t.c.copy()
+    c[:, 0] = c[:, 0] + mid
+    err = 2 * EPS * (np.abs(c[:, 0]) + np.abs(mid))
+    keep = np.flatnonzero(rad > 0)
+    new = np.zeros((len(rad), keep.size))
+    new[keep, np.arange(keep.size)] = rad[keep]
+    return TM(t.space, c, Interval._raw(-err, err)), np.hstack([L, new])
+
+
+def _boxed(t: TM, L: Array) -> TM:
+    """``t + L e`` as one model: the symbols boxed into the remainder."""
+    w = _spread(L)
+    return TM(t.space, t.c, t.rem + Interval._raw(-w, w))
+
+
+def _carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
+    """Move the symbols across one sub-step (module docstring, "Symbolic flow").
+
+    ``flow`` encloses the centre trajectories (from the model, under ``u``); the true ones
+    start ``L e`` away under ``u + Lu e``.  Returns ``(D, L_new, extra)``: ``|y - c| <= D``
+    over the sub-step, and at its end ``y - c in L_new e + [-extra, extra]``; None when no
+    a-priori box is found (the caller boxes the symbols).
+    """
+    from .sensitivity import flow_sensitivity, interval_jacobian
+
+    n, s = L.shape
+    Z = np.vstack([L, Lu])
+    if s == 0:
+        return np.zeros(n), L, np.zeros(n)
+    centre = flow.range()
+    sL, sU = _spread(L), _spread(Lu)
+    U = u.range() + Interval._raw(-sU, sU)
+    D = 2.0 * sL + 1e-9 * (np.abs(centre.lo) + np.abs(centre.hi)) + 1e-300
+    for _ in range(8):
+        X = centre + Interval._raw(-D, D)
+        try:
+            Ax, Bu = interval_jacobian(system, X, U)
+        except (ZeroDivisionError, ValueError, FloatingPointError):
+            return None
+        sens = flow_sensitivity(Ax, Bu, h, Z)
+        if sens is None:
+            return None
+        if np.all(sens.D < D):
+            E = sens.E[:n]
+            L_new = E @ Z
+            absZ = np.abs(Z).sum(axis=1)
+            extra = sens.Er[:n] @ absZ + _gamma(Z.shape[0]) * (np.abs(E) @ absZ)
+            return sens.D, L_new, extra * (1 + 4 * EPS)
+        D = np.maximum(2.0 * sens.D, D)
+    return None
 
 
 def _picard(f, x0: TM, u: TM, order: int) -> TM:
@@ -412,41 +506,71 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     reframes: dict[int, tuple] = {}
     controls = []
     reason = ""
+    symbolic = options.symbolic_flow
+    L = np.zeros((n, 0))  # symbolic flow: the state is x(xi) + L e
     try:
         for k in range(H):
-            u = _control(controller_at(controller, k), x, options)
-            ur = u.range()
+            if symbolic:
+                u, Lu = _control_symbolic(controller_at(controller, k), x, L, options)
+                u, Lu = _to_symbols(u, Lu)  # the control's remainder: one new symbol per input
+                L = np.hstack([L, np.zeros((n, Lu.shape[1] - L.shape[1]))])
+                ur = _boxed(u, Lu).range()
+            else:
+                u = _control(controller_at(controller, k), x, options)
+                ur = u.range()
             if not np.all(np.isfinite(ur.lo) & np.isfinite(ur.hi)):
                 raise _Diverged("the control is not finite on the state set (the controller overflows)")
             controls.append(np.stack([ur.lo, ur.hi], axis=-1))
             period_sets, flows = [], []
             xs = x
             for _ in range(S):
-                X0 = xs.with_time(spt)
-                U = u.with_time(spt)
-                # the cutoff (options.cutoff) on the Picard polynomial needs no remainder: J is
-                # validated for the polynomial as cut; on the time-point model it moves terms there
-                q = _picard(f, X0, U, K + 1).cutoff(options.cutoff)
-                J = _validate(f, X0, U, q, options)
-                flow = TM(spt, q.c, J)
-                flows.append(flow)
-                period_sets.append(_enclosure(flow, with_time=True, cells=options.enclosure_cells))
+                while True:
+                    X0 = xs.with_time(spt)
+                    U = u.with_time(spt)
+                    # the cutoff (options.cutoff) on the Picard polynomial needs no remainder: J is
+                    # validated for the polynomial as cut; on the time-point model it moves terms there
+                    q = _picard(f, X0, U, K + 1).cutoff(options.cutoff)
+                    J = _validate(f, X0, U, q, options)
+                    flow = TM(spt, q.c, J)
+                    carried = _carry_symbols(system, flow, u, L, Lu, h) if symbolic else None
+                    if not symbolic or carried is not None:
+                        break
+                    # no a-priori box for the symbols' sensitivity: box them and redo the sub-step
+                    xs, u = _boxed(xs, L), _boxed(u, Lu)
+                    L, Lu = np.zeros((n, 0)), np.zeros((system.m, 0))
+                if symbolic:
+                    D, L, extra = carried
+                    flow_all = TM(spt, flow.c, flow.rem + Interval._raw(-D, D))
+                else:
+                    flow_all = flow
+                flows.append(flow_all)
+                period_sets.append(_enclosure(flow_all, with_time=True, cells=options.enclosure_cells))
                 xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp).cutoff(options.cutoff)
+                if symbolic:
+                    xs = TM(sp, xs.c, xs.rem + Interval._raw(-extra, extra))
             x = xs
-            if options.reinit is not None:
+            if symbolic:
+                if L.shape[1] + n > options.max_symbols:  # box the smallest columns
+                    order_ = np.argsort(np.abs(L).sum(axis=0))
+                    drop = order_[: L.shape[1] + n - options.max_symbols]
+                    x = _boxed(x, L[:, drop])
+                    L = np.delete(L, drop, axis=1)
+                x, L = _to_symbols(x, L)
+            elif options.reinit is not None:
                 framed = _reframe(x, options.reinit)
                 if framed is not None:
                     x_old = x
                     x, A, cnew = framed
                     reframes[k + 1] = (A, cnew, x_old.c)
-            r = x.range()
+            xb = _boxed(x, L) if symbolic else x
+            r = xb.range()
             if not np.all(np.isfinite(r.lo) & np.isfinite(r.hi)) or np.any(r.width > options.blowup):
                 raise _Diverged(f"the state set exceeds width {options.blowup:g}")
             pts = np.concatenate([s.points for s in period_sets])
             interval_sets.append(Polytope(pts) if S > 1 else period_sets[0])
             interval_models.append(flows)
             point_tms.append(x)
-            point_sets.append(_enclosure(x, with_time=False, cells=options.enclosure_cells))
+            point_sets.append(_enclosure(xb, with_time=False, cells=options.enclosure_cells))
     except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
     Hc = len(interval_sets)
