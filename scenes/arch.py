@@ -319,7 +319,11 @@ def _instances() -> dict[str, Instance]:
                  options=TaylorReachOptions(order=4, substeps=4, activation_degree=3, reinit=0.1), source="Tora_Heterogeneous"),
         Instance("tora", "TORA (Benchmark 9, 4-100-100-100-1 ReLU)", 4, 1, 1.0, 20, _tora_shifted,
                  ([0.6, -0.7, -0.4, 0.5], [0.7, -0.6, -0.3, 0.6]), _onnx("tora_controllerTora.onnx"), "verified",
-                 safe=Box([-2.0] * 4, [2.0] * 4), options=TaylorReachOptions(order=4, substeps=2), source="Benchmark9-Tora"),
+                 safe=Box([-2.0] * 4, [2.0] * 4),
+                 # symbolic flow (the default) on two halves of X_0 along x1, four sub-steps a 1 s period;
+                 # an adaptive split in case a half is not proved
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=4, substeps=4, refine=3), cells=(2, 1, 1, 1), max_depth=6, budget_s=60),
+                 source="Benchmark9-Tora"),
         Instance("double-pendulum-less", "Double Pendulum (less robust controller)", 4, 2, 0.05, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_less_robust.onnx"), "violated",
                  safe=Box([-1.7] * 4, [2.0] * 4), options=TaylorReachOptions(order=4, substeps=1), source="Double_Pendulum"),
@@ -333,7 +337,7 @@ def _instances() -> dict[str, Instance]:
         Instance("unicycle", "Unicycle (Benchmark 10, 4-500-2 ReLU)", 4, 2, 0.2, 50, _unicycle,
                  ([9.5, -4.5, 2.1, 1.5], [9.55, -4.45, 2.11, 1.51]), _onnx("unicycle_controllerB.onnx"), "verified",
                  goal=Box([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]),
-                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=1), cells=(1, 4, 1, 2), max_depth=8, budget_s=240),
+                 options=TaylorReachOptions(order=3, substeps=1),  # symbolic flow (the default): X_0 whole, no split
                  source="Benchmark10-Unicycle"),
         Instance("nav-point", "NAV (point-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-point.onnx"), "verified",

@@ -165,7 +165,7 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
 # constraint is not proved on its sets): whatever the verifier computed must still
 # enclose every run.  (Airplane's flowpipe stops before its first period: the suite's
 # verdict there is simulation's.)
-PARTIAL = ("tora", "double-pendulum-less", "nav-point", "docking", "quad", "cartpole")
+PARTIAL = ("double-pendulum-less", "nav-point", "docking", "quad", "cartpole")
 
 
 @pytest.mark.parametrize("name", PARTIAL)
@@ -184,28 +184,43 @@ def test_what_the_verifier_computes_encloses_dense_runs_on_the_other_instances(n
     _assert_inside(p, res.flowpipe, traj, 20)
 
 
-def test_unicycle_cell_of_the_adaptive_split_is_proved_and_encloses_dense_runs():
-    """The unicycle's full proof (an adaptive split of X_0, ~15-25 cells) is left to
-    benchmarks/bench_arch.py; here one leaf cell of that split, over the whole horizon."""
-    from engine.sets import Box
-
+def test_unicycle_is_proved_on_x0_whole_and_encloses_dense_runs():
+    """Benchmark 10 under the symbolic flow (the remainders carried across periods as symbols):
+    X_0 whole, no split (the re-framed flow needed ~20 cells of an adaptive split); 500 runs,
+    X_0's corners and centre, 20 states a period, inside every time-interval set."""
     sc = get_scene("arch-unicycle")
-    opts = sc.verify_options
-    assert type(opts).__name__ == "AdaptiveSplitOptions"
-    x0 = sc.problem.x0
-    cell = Box(x0.lo + (x0.hi - x0.lo) * np.array([0.0, 0.25, 0.0, 0.5]), x0.lo + (x0.hi - x0.lo) * np.array([1.0, 0.5, 1.0, 1.0]))
-    p = sc.problem.with_x0(cell)
-    whole = verify(sc.problem, sc.controller, opts.base)
-    assert not whole.proved and whole.flowpipe.horizon < p.horizon  # X_0 whole: the flowpipe stops
-    res = verify(p, sc.controller, opts.base)
+    p = sc.problem
+    res = verify(p, sc.controller, sc.verify_options)
     assert res.proved, res.verdict.reason
-    x0s = _starts(cell, 500, seed=9)
+    x0s = _starts(p.x0, 500, seed=9)
     sub = 20
     traj = rollout(p.system, sc.controller, x0s, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
-    for k in range(p.horizon):
-        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
-        assert res.flowpipe.time_interval_sets[k].contains_points(seg, tol=1e-7).all(), k
+    _assert_inside(p, res.flowpipe, traj, sub)
     assert all(v is None for v in property_violations(p, traj))
+
+
+def test_tora_benchmark9_is_proved_and_each_cell_encloses_dense_runs():
+    """Benchmark 9 (POLAR's 2022 run: unknown), stay inside [-2, 2]^4 for 20 s: proved by the
+    symbolic flow on the cells of an adaptive split of X_0 (two halves along x1).  Each leaf,
+    verified again alone, holds 250 runs from it with its corners and centre (over 500 from
+    X_0 in all), 20 states a period, in every time-interval set."""
+    from engine.reach import PROVED
+
+    sc = get_scene("arch-tora")
+    p = sc.problem
+    res = verify(p, sc.controller, sc.verify_options)
+    assert res.proved, res.verdict.reason
+    leaves = res.info["leaves"]
+    assert all(kind == PROVED for _, kind in leaves)
+    assert sum(np.prod(c.hi - c.lo) for c, _ in leaves) == pytest.approx(np.prod(p.x0.hi - p.x0.lo), rel=1e-9)
+    sub = 20
+    for i, (cell, _) in enumerate(leaves):
+        q = p.with_x0(cell)
+        r = verify(q, sc.controller, sc.verify_options.base)
+        assert r.proved, r.verdict.reason
+        traj = rollout(q.system, sc.controller, _starts(cell, 250, seed=20 + i), q.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
+        _assert_inside(q, r.flowpipe, traj, sub)
+        assert all(v is None for v in property_violations(q, traj))
 
 
 def test_docking_speed_limit_on_floats_and_boxes():

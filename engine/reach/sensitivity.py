@@ -76,8 +76,8 @@ class _Dual:
     def _lift(other, like: "_Dual") -> "_Dual":
         if isinstance(other, _Dual):
             return other
-        c = Interval(np.asarray(other, dtype=float))
-        return _Dual(c, Interval(np.zeros(like.g.shape)))
+        c = other if isinstance(other, Interval) else Interval(np.asarray(other, dtype=float))
+        return _Dual(c, Interval(np.zeros(c.shape + like.g.shape[-1:])))
 
     def _scale_self(self) -> Interval:
         """``v * g`` (the value scaling its own gradient row by row)."""
@@ -179,6 +179,10 @@ class _DualOps:
     @staticmethod
     def stack(items):
         items = list(items)
+        like = next((i for i in items if isinstance(i, _Dual)), None)
+        if like is None:
+            raise TypeError("no component of the derivative depends on the state or the control")
+        items = [_Dual._lift(i, like) for i in items]
         v = Interval._raw(np.stack([i.v.lo for i in items], axis=-1), np.stack([i.v.hi for i in items], axis=-1))
         # values (..., n); gradients (..., n, p)
         g = Interval._raw(np.stack([i.g.lo for i in items], axis=-2), np.stack([i.g.hi for i in items], axis=-2))

@@ -82,7 +82,9 @@ class TaylorReachOptions:
         and control remainder become new symbols, moved by the flow's rigorous sensitivity
         matrix (:mod:`engine.reach.sensitivity`) and passed through the network's layers,
         instead of boxed into the next model or a re-framed parallelotope (``reinit`` is then
-        not used).  ``False``: the remainders stay intervals of the model.
+        not used).  Only with the layer-wise abstraction's symbolic remainders (with boxed
+        ones the symbols would be boxed at the network's input every period, and the model,
+        never re-framed, widens faster).  ``False``: the remainders stay intervals of the model.
     max_symbols: under ``symbolic_flow``, at most this many symbols; past it the smallest
         columns of ``L`` are boxed into the model's remainder (which becomes new symbols).
     """
@@ -102,7 +104,7 @@ class TaylorReachOptions:
     max_step: float = 0.5
     symbolic_remainders: bool = True
     cutoff: float = 0.0
-    symbolic_flow: bool = False
+    symbolic_flow: bool = True
     max_symbols: int = 200
 
     def __post_init__(self):
@@ -223,8 +225,8 @@ def _carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
         X = centre + Interval._raw(-D, D)
         try:
             Ax, Bu = interval_jacobian(system, X, U)
-        except (ZeroDivisionError, ValueError, FloatingPointError):
-            return None
+        except (ArithmeticError, ValueError, TypeError, AttributeError, IndexError):
+            return None  # not differentiable here, or not in the ops namespace: the symbols are boxed
         sens = flow_sensitivity(Ax, Bu, h, Z)
         if sens is None:
             return None
@@ -506,7 +508,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     reframes: dict[int, tuple] = {}
     controls = []
     reason = ""
-    symbolic = options.symbolic_flow
+    # the symbols pay off only where the network passes them through (boxed at its input, the
+    # polynomial in the first frame widens faster than the re-framed model: ACC's cells stopped)
+    symbolic = options.symbolic_flow and bool(getattr(options.abstraction(), "symbolic", False))
     L = np.zeros((n, 0))  # symbolic flow: the state is x(xi) + L e
     try:
         for k in range(H):

@@ -1,0 +1,221 @@
+"""Symbolic flow (remainders carried across control periods as symbols, issue 11 item 2's missing part).
+
+* the interval Jacobian (forward-mode differentiation on intervals) contains the
+  finite-difference Jacobians at dense points of the box;
+* the flow sensitivity ``Phi(h) in E +- Er`` contains the exact fundamental matrix of
+  constant matrices at the corners of ``[A]`` and of piecewise-constant matrices
+  switching between them (the time-variation term is what admits those), and its
+  ``D`` bounds ``|Phi(tau) Z| 1`` at every ``tau`` of a dense grid;
+* the network passes the caller's symbols: ``controller(x(xi) + r + L e)`` lies in
+  ``u(xi) + Lu e`` at corner, dense and remainder points, for the same ``e``;
+* closed loops: the exact solution of a linear plant under a linear feedback lies in
+  every time-point set and the symbolic flow is tighter than the re-framed one; the
+  boxed fallback (a Jacobian that cannot be bounded) and the symbol cap stay sound on
+  dense runs.  TORA (Benchmark 9) and the Unicycle: tests/test_arch.py.
+"""
+
+import numpy as np
+import pytest
+import scipy.linalg
+from test_abstraction import _net, _points, _tm_state
+from test_reach_taylor import _starts
+
+from engine.abstraction import LayerwiseAbstraction
+from engine.arith.interval import Interval
+from engine.controllers import LinearController
+from engine.problem import ReachAvoidProblem
+from engine.reach import TaylorReachOptions, verify
+from engine.reach.sensitivity import flow_sensitivity, interval_jacobian
+from engine.sets import Box
+from engine.simulate import rollout
+from engine.system import FLOAT_OPS, System
+
+
+def _dyn(x, u, ops):
+    return ops.stack([
+        x[..., 3] * ops.cos(x[..., 2]) + 0.5 * u[..., 0],
+        x[..., 3] * ops.sin(x[..., 2]) / (1.0 + x[..., 0] ** 2),
+        ops.exp(0.3 * x[..., 1]) * u[..., 1] - 2.0,
+        ops.sqrt(x[..., 3]) * ops.tanh(u[..., 0]) - x[..., 0] * x[..., 1],
+    ])
+
+
+def _fd_jacobian(f, x, u, eps=1e-6):
+    n, m = len(x), len(u)
+    cols = []
+    for j in range(n + m):
+        d = np.zeros(n + m)
+        d[j] = eps
+        hi = f((x + d[:n])[None], (u + d[n:])[None], FLOAT_OPS)[0]
+        lo = f((x - d[:n])[None], (u - d[n:])[None], FLOAT_OPS)[0]
+        cols.append((hi - lo) / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
+def test_interval_jacobian_contains_the_jacobian_at_dense_points():
+    system = System(n=4, m=2, period=0.1, dynamics=_dyn)
+    X = Interval(np.array([0.1, -0.2, 1.0, 2.0]), np.array([0.3, 0.1, 1.4, 2.5]))
+    U = Interval(np.array([0.5, -1.0]), np.array([0.7, 1.0]))
+    Ax, Bu = interval_jacobian(system, X, U)
+    lo = np.hstack([Ax.lo, Bu.lo])
+    hi = np.hstack([Ax.hi, Bu.hi])
+    rng = np.random.default_rng(0)
+    corners = np.array(np.meshgrid(*[[0.0, 1.0]] * 6)).reshape(6, -1).T
+    for t in np.vstack([corners, rng.random((300, 6))]):
+        x = X.lo + (X.hi - X.lo) * t[:4]
+        u = U.lo + (U.hi - U.lo) * t[4:]
+        J = _fd_jacobian(_dyn, x, u)
+        assert np.all(J >= lo - 1e-6) and np.all(J <= hi + 1e-6)
+    # and not vacuous: the entry d(x1')/d(x3) = -x4 sin x3 is bounded by its exact range
+    assert -2.5 * np.sin(1.4) - 1e-9 <= Ax.lo[0, 2] and Ax.hi[0, 2] <= -2.0 * np.sin(1.0) + 1e-9
+
+
+def _aug(A, B):
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    return M
+
+
+def test_flow_sensitivity_contains_constant_and_switching_matrices():
+    rng = np.random.default_rng(1)
+    n, m, h = 3, 1, 0.5
+    Am = rng.normal(0, 1, (n, n))
+    Bm = rng.normal(0, 1, (n, m))
+    Ar = 0.05 * np.abs(rng.normal(0, 1, (n, n)))
+    Br = 0.05 * np.abs(rng.normal(0, 1, (n, m)))
+    Z = rng.normal(0, 0.1, (n + m, 5))
+    sens = flow_sensitivity(Interval(Am - Ar, Am + Ar), Interval(Bm - Br, Bm + Br), h, Z)
+    lo, hi = sens.E - sens.Er, sens.E + sens.Er
+    # the midpoint matrix's exponential, to rounding
+    exact = scipy.linalg.expm(_aug(Am, Bm) * h)
+    assert np.all(exact >= lo) and np.all(exact <= hi)
+
+    def pick():
+        s = rng.choice([-1.0, 1.0], (n, n + m))
+        return Am + s[:, :n] * Ar, Bm + s[:, n:] * Br
+
+    taus = np.linspace(0, h, 41)
+    worst_gap = 0.0
+    for trial in range(40):
+        # piecewise constant A(t), switching among corner matrices 1 to 8 times
+        pieces = int(rng.integers(1, 9))
+        cuts = np.sort(rng.uniform(0, h, pieces - 1))
+        edges = np.concatenate([[0.0], cuts, [h]])
+        mats = [_aug(*pick()) for _ in range(pieces)]
+        Phi = np.eye(n + m)
+        for M, a, b in zip(mats, edges[:-1], edges[1:]):
+            Phi = scipy.linalg.expm(M * (b - a)) @ Phi
+        assert np.all(Phi >= lo) and np.all(Phi <= hi), trial
+        worst_gap = max(worst_gap, float(np.max(np.abs(Phi - sens.E) / sens.Er)))
+        # D bounds |Phi(tau) Z e| over the sub-step
+        for tau in taus:
+            P = np.eye(n + m)
+            for M, a, b in zip(mats, edges[:-1], edges[1:]):
+                if tau <= a:
+                    break
+                P = scipy.linalg.expm(M * (min(b, tau) - a)) @ P
+            assert np.all(np.abs(P @ Z).sum(axis=1)[:n] <= sens.D), (trial, tau)
+    # the error term is needed: corner matrices reach a good part of it (a bound that dropped
+    # the time-variation term would exclude them)
+    assert worst_gap > 0.1
+
+
+def test_flow_sensitivity_refuses_a_too_long_step():
+    A = Interval(np.full((2, 2), 40.0))
+    assert flow_sensitivity(A, Interval(np.zeros((2, 1))), 1.0, np.ones((3, 1))) is None
+
+
+@pytest.mark.parametrize("sizes,acts", [((3, 20, 20, 1), ("relu", "relu", "linear")), ((3, 16, 16, 2), ("tanh", "relu", "sigmoid"))])
+def test_network_passes_the_callers_symbols(sizes, acts):
+    rng = np.random.default_rng(5)
+    ctrl = _net(rng, sizes, acts)
+    ab = LayerwiseAbstraction(degree=3)
+    for trial in range(4):
+        x = _tm_state(3, 3, rng)
+        L = rng.normal(0, 0.02, (3, 6))
+        u, Lu = ab.abstract_with_symbols(ctrl, x, L)
+        assert Lu.shape == (sizes[-1], 6)
+        xi, state = _points(x, rng, 300)
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 6)).reshape(6, -1).T
+        es = np.vstack([signs, rng.uniform(-1, 1, (len(xi) - len(signs) if len(xi) > len(signs) else 1, 6))])[: len(xi)]
+        st = state + es @ L.T
+        val = ctrl(st)
+        enc = u.eval_poly(xi) + es @ Lu.T
+        assert np.all(val <= enc + u.rem.hi + 1e-12) and np.all(val >= enc + u.rem.lo - 1e-12), trial
+        # the symbols are used: boxing them (the same e for all points) would be wider
+        assert np.abs(Lu).sum() > 0
+
+
+def _linear_loop():
+    A = np.array([[0.0, 1.0], [-1.0, -0.2]])
+    B = np.array([[0.0], [1.0]])
+    K = np.array([[-0.8, -0.6]])
+    sys_ = System(n=2, m=1, period=0.5, dynamics=lambda x, u, ops: ops.stack([x[..., 1], -x[..., 0] - 0.2 * x[..., 1] + u[..., 0]]))
+    p = ReachAvoidProblem(system=sys_, x0=Box([0.9, -0.1], [1.1, 0.1]), unsafe=Box([5.0, 5.0], [6.0, 6.0]), goal=None, horizon=12)
+    return p, LinearController(K, np.zeros(1)), A, B, K
+
+
+def test_exact_solution_of_a_linear_loop_inside_and_tighter_than_reframing():
+    p, ctrl, A, B, K = _linear_loop()
+    E = scipy.linalg.expm(_aug(A, B) * 0.5)
+    step = E[:2, :2] + E[:2, 2:] @ K  # x_{k+1} = (Phi + Gamma K) x_k under the held control
+    res = {}
+    for sym in (True, False):
+        r = verify(p, ctrl, TaylorReachOptions(order=4, substeps=1, symbolic_flow=sym, counterexample=False))
+        assert r.flowpipe.horizon == p.horizon
+        x = p.x0.vertices()
+        for k in range(p.horizon + 1):
+            assert r.flowpipe.time_point_sets[k].contains_points(x, tol=1e-9).all(), (sym, k)
+            x = x @ step.T
+        res[sym] = np.ptp(r.flowpipe.last.points, axis=0)
+    x = p.x0.vertices()
+    for _ in range(p.horizon):
+        x = x @ step.T
+    exact = np.ptp(x, axis=0)
+    assert np.all(res[True] <= res[False] * (1 + 1e-9))
+    assert np.all(res[True] <= exact * 1.05), (res[True], exact)
+
+
+def _assert_dense_inside(p, ctrl, fp, seed=2, n=500, sub=20):
+    traj = rollout(p.system, ctrl, _starts(p.x0, n, seed), fp.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
+    for k in range(fp.horizon):
+        seg = traj.states[:, k * sub : (k + 1) * sub + 1].reshape(-1, p.system.n)
+        assert fp.time_interval_sets[k].contains_points(seg, tol=1e-7).all(), k
+        assert fp.time_point_sets[k + 1].contains_points(traj.states[:, (k + 1) * sub], tol=1e-7).all(), k
+
+
+def _pendulum_net_problem(dynamics):
+    rng = np.random.default_rng(11)
+    ctrl = _net(rng, (2, 16, 16, 1), ("relu", "relu", "linear"))
+    sys_ = System(n=2, m=1, period=0.1, dynamics=dynamics)
+    p = ReachAvoidProblem(system=sys_, x0=Box([0.4, -0.05], [0.5, 0.05]), unsafe=Box([5.0, 5.0], [6.0, 6.0]), goal=None, horizon=15)
+    return p, ctrl
+
+
+def test_symbol_cap_and_dense_runs():
+    p, ctrl = _pendulum_net_problem(lambda x, u, ops: ops.stack([x[..., 1], -ops.sin(x[..., 0]) + 0.3 * u[..., 0]]))
+    wide = verify(p, ctrl, TaylorReachOptions(order=3, counterexample=False))
+    capped = verify(p, ctrl, TaylorReachOptions(order=3, counterexample=False, max_symbols=4))
+    assert wide.flowpipe.horizon == capped.flowpipe.horizon == p.horizon
+    for r in (wide, capped):
+        _assert_dense_inside(p, ctrl, r.flowpipe)
+
+
+def test_refused_sensitivity_falls_back_to_boxes(monkeypatch):
+    """Where no sensitivity is found (a step too long for the series, a Jacobian that cannot be
+    bounded) the symbols are boxed into the model and the sub-step is redone: still sound."""
+    import engine.reach.sensitivity as sens
+
+    p, ctrl = _pendulum_net_problem(lambda x, u, ops: ops.stack([x[..., 1], -ops.sin(x[..., 0]) + 0.3 * u[..., 0]]))
+    calls = []
+    real = sens.flow_sensitivity
+
+    def refuse_odd(*args):
+        calls.append(1)
+        return None if len(calls) % 2 else real(*args)
+
+    monkeypatch.setattr(sens, "flow_sensitivity", refuse_odd)
+    r = verify(p, ctrl, TaylorReachOptions(order=3, counterexample=False))
+    assert r.flowpipe.horizon == p.horizon and len(calls) >= p.horizon
+    _assert_dense_inside(p, ctrl, r.flowpipe)
