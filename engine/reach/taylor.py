@@ -21,6 +21,37 @@ period (docs/design.md, principle 6):
 Sets to draw and to check come from each model as the intersection of its
 interval range (a box) and a parallelotope from its linear part plus a box for
 the rest; both are enclosures, so the check may use either.
+
+Symbolic flow (``symbolic_flow``, the default with the layer-wise abstraction's
+symbolic remainders).  Boxing remainders wraps them: an interval ``J`` of the state
+at an instant is mapped by the next periods' flow, whose rotation (TORA's
+oscillator) turns the box and the next box holds the turned one; re-framing
+(``reinit``) boxes it in a parallelotope instead, which wraps as much (TORA's first
+re-framed set was 2.3 times its model's range).  Instead, the state at a sampling
+instant is ``x(xi) + L e``, with symbols ``e in [-1, 1]^s`` that no model holds:
+
+1. the control: the network takes ``x + L e`` with ``L``'s symbols passed through
+   every layer (:meth:`engine.abstraction.LayerwiseAbstraction.abstract_with_symbols`;
+   an affine controller: ``Lu = K L``): ``u(xi) + Lu e``; its interval remainder
+   becomes one new symbol per input (its midpoint into the constant term);
+2. per sub-step, the *centre* flowpipe ``q + J`` of ``x`` under ``u`` as above (the
+   models' own remainders are rounding only); a true trajectory starts ``d0 = L e``
+   from a centre one under a control ``Lu e`` away, and by the mean value theorem
+   ``(d, du)`` follows ``z' = A~(tau) z`` with ``A~`` in the interval Jacobian of the
+   plant over a box holding both trajectories; :mod:`engine.reach.sensitivity`
+   bounds the fundamental matrix, ``Phi(h) in E +- Er``, and ``|d(tau)| <= D`` (valid
+   once the box it assumed holds the centre flowpipe plus ``D``, checked);
+3. the time-interval set is ``q + J + [-D, D]``; at the sub-step's end the symbols
+   move exactly, ``L <- E[:n] (L; Lu)``, and ``Er |(L; Lu)| 1`` plus rounding goes
+   into the model's remainder;
+4. at the period's end the model's remainder (the flow's ``J``, truncation, the
+   sensitivity's error) becomes ``n`` new symbols; past ``max_symbols`` the smallest
+   columns of ``L`` are boxed first.
+
+Where no sensitivity is found (a Jacobian that cannot be bounded, a step too long
+for the series) the symbols are boxed into the model and the control and the
+sub-step is redone, as without the option.  The time-point sets box ``L e``; the
+models are never re-framed (their polynomial stays in the first frame).
 """
 
 from __future__ import annotations
