@@ -264,8 +264,8 @@ def flow_sensitivity(Ax: Interval, Bu: Interval, h: float, Z: Array) -> Sensitiv
     tail = norm_m ** (N + 1) / factorial(N + 1) / (1.0 - norm_m / (N + 2))
     expabs_m = _exp_abs(np.abs(Am) * h, N)
     gam = 4 * (N + 2) * (p + 2) * EPS
-    varying = h * (expabs_m @ Ar @ _exp_abs(Aabs * h, N))
-    Er = gam * expabs_m + tail + varying
+    varying = h * (expabs_m @ Ar @ _exp_abs(Aabs * h, N)) * (1 + gam)  # nonnegative products, rounded up
+    Er = (gam * expabs_m + tail + varying) * (1 + 4 * EPS)
     # |Phi(tau) Z| over tau in [0, h]: interval evaluation of the polynomial in tau per entry
     plo = cols[0].copy()
     phi = cols[0].copy()
