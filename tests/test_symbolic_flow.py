@@ -8,10 +8,14 @@
   ``D`` bounds ``|Phi(tau) Z| 1`` at every ``tau`` of a dense grid;
 * the network passes the caller's symbols: ``controller(x(xi) + r + L e)`` lies in
   ``u(xi) + Lu e`` at corner, dense and remainder points, for the same ``e``;
+* one sub-step: pairs of runs (centre, and ``L e`` away under a control ``Lu e`` away)
+  differ by at most ``D`` and end within ``L_new e +- extra``, with a sampled excess that
+  a bound without the error term would miss; the first period's time-interval models
+  hold each run pointwise in ``(xi, tau)`` (without ``[-D, D]`` they do not);
 * closed loops: the exact solution of a linear plant under a linear feedback lies in
   every time-point set and the symbolic flow is tighter than the re-framed one; the
-  boxed fallback (a Jacobian that cannot be bounded) and the symbol cap stay sound on
-  dense runs.  TORA (Benchmark 9) and the Unicycle: tests/test_arch.py.
+  boxed fallback (a refused sensitivity) and the symbol cap stay sound on dense runs.
+  TORA (Benchmark 9) and the Unicycle: tests/test_arch.py.
 """
 
 import numpy as np
@@ -219,3 +223,78 @@ def test_refused_sensitivity_falls_back_to_boxes(monkeypatch):
     r = verify(p, ctrl, TaylorReachOptions(order=3, counterexample=False))
     assert r.flowpipe.horizon == p.horizon and len(calls) >= p.horizon
     _assert_dense_inside(p, ctrl, r.flowpipe)
+
+
+def test_first_period_models_hold_each_run_pointwise():
+    """The time-interval models of the first period, as functions of ``(xi, tau)``, hold the run
+    from ``x0 = c + r xi`` under the network's exact control (the symbols' ``[-D, D]`` included:
+    the control's remainder is a symbol, so the centre flowpipe alone follows the control's
+    polynomial, not the network)."""
+    from scipy.integrate import solve_ivp
+
+    rng = np.random.default_rng(4)
+    ctrl = _net(rng, (2, 16, 16, 1), ("relu", "relu", "linear"))
+    sys_ = System(n=2, m=1, period=0.5, dynamics=lambda x, u, ops: ops.stack([x[..., 1], 0.1 * ops.sin(x[..., 0]) + u[..., 0]]))
+    p = ReachAvoidProblem(system=sys_, x0=Box([-0.3, -0.3], [0.3, 0.3]), unsafe=Box([5.0, 5.0], [6.0, 6.0]), goal=None, horizon=1)
+    r = verify(p, ctrl, TaylorReachOptions(order=3, substeps=2, counterexample=False))
+    flows = r.info["interval_models"][0]
+    assert len(flows) == 2
+    h = 0.25
+    corners = np.array([[-1, -1], [-1, 1], [1, -1], [1, 1.0]])
+    xis = np.vstack([corners, rng.uniform(-1, 1, (150, 2))])
+    taus = np.linspace(0, h, 11)
+    worst = 0.0
+    for xi in xis:
+        x0 = p.x0.center + p.x0.radius * xi
+        u = float(np.asarray(ctrl(x0[None])).ravel()[0])
+        sol = solve_ivp(lambda t, x: [x[1], 0.1 * np.sin(x[0]) + u], (0, 2 * h), x0, t_eval=np.concatenate([taus, h + taus[1:]]),
+                        rtol=1e-11, atol=1e-12)
+        for j, flow in enumerate(flows):
+            ys = sol.y.T[j * 10 : j * 10 + 11]
+            z = np.column_stack([np.tile(xi, (11, 1)), taus])
+            model = flow.eval_poly(z)
+            lo, hi = model + flow.rem.lo, model + flow.rem.hi
+            assert np.all(ys >= lo - 1e-9) and np.all(ys <= hi + 1e-9), (xi, j)
+            worst = max(worst, float(np.max(np.maximum(ys - model, model - ys))))
+    # the symbols' part matters here: the runs stray from the polynomial by more than rounding
+    assert worst > 1e-4
+
+
+def test_carried_symbols_hold_pairs_of_runs_and_the_error_term_is_needed():
+    """One sub-step of a nonlinear plant: a centre run from ``x(xi)`` under ``b`` and a true run from
+    ``x(xi) + L e`` under ``b + Lu e`` differ by at most ``D`` at every instant and by
+    ``L_new e +- extra`` at the end; the sampled excess over ``L_new e`` is nonzero (the plant is
+    not linear), so a bound without ``extra`` (the sensitivity's ``Er``) would exclude these runs."""
+    from scipy.integrate import solve_ivp
+
+    from engine.arith.taylor import TM, TM_OPS, space
+    from engine.reach.taylor import _carry_symbols, _picard, _validate
+
+    dyn = lambda x, u, ops: ops.stack([x[..., 1], -ops.sin(2.0 * x[..., 0]) + u[..., 0]])
+    system = System(n=2, m=1, period=0.25, dynamics=dyn)
+    h, K = 0.25, 3
+    sp, spt = space(2, K), space(2, K + 1, h)
+    x = sp.variables() * np.array([0.1, 0.1]) + np.array([0.3, -0.2])
+    u = sp.constant(np.array([0.2]))
+    rng = np.random.default_rng(8)
+    L = rng.normal(0, 0.03, (2, 3))
+    Lu = rng.normal(0, 0.3, (1, 3))
+    f = lambda s, v: system.rhs(s, v, TM_OPS)
+    X0, U = x.with_time(spt), u.with_time(spt)
+    q = _picard(f, X0, U, K + 1)
+    flow = TM(spt, q.c, _validate(f, X0, U, q, TaylorReachOptions(order=K)))
+    D, L_new, extra = _carry_symbols(system, flow, u, L, Lu, h)
+    taus = np.linspace(0, h, 21)
+    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 5)).reshape(5, -1).T
+    excess = 0.0
+    for t in np.vstack([signs, rng.uniform(-1, 1, (100, 5))]):
+        xi, e = t[:2], t[2:]
+        c0 = np.array([0.3, -0.2]) + 0.1 * xi
+        rhs = lambda uu: (lambda _, s: [s[1], -np.sin(2.0 * s[0]) + uu])
+        c = solve_ivp(rhs(0.2), (0, h), c0, t_eval=taus, rtol=1e-12, atol=1e-13).y.T
+        y = solve_ivp(rhs(0.2 + float((Lu @ e)[0])), (0, h), c0 + L @ e, t_eval=taus, rtol=1e-12, atol=1e-13).y.T
+        assert np.all(np.abs(y - c) <= D + 1e-10)
+        gap = np.abs(y[-1] - c[-1] - L_new @ e)
+        assert np.all(gap <= extra + 1e-10), (gap, extra)
+        excess = max(excess, float(gap.max()))
+    assert excess > 1e-6
