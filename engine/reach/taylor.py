@@ -650,8 +650,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
     flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
-    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start,
-                                                                 "interval_models": interval_models})
+    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
 
 
 @dataclass(frozen=True, eq=False)
