@@ -274,8 +274,11 @@ def flow_sensitivity(Ax: Interval, Bu: Interval, h: float, Z: Array) -> Sensitiv
         plo = plo + np.minimum(c, 0.0)
         phi = phi + np.maximum(c, 0.0)
     mag = np.maximum(np.abs(plo), np.abs(phi)).sum(axis=1)
-    absZ = np.abs(Z).sum(axis=1)
-    # the rounding of the products Am^j Z / j!, the series' tail, the time variation of A~
-    extra = gam * (expabs_m @ absZ) + tail * absZ.sum() + varying @ absZ
-    D = (mag * (1 + 4 * (N + 2) * EPS) + extra)[:n] * (1 + 4 * EPS)
+    s = Z.shape[1]
+    absZ = np.abs(Z).sum(axis=1) * (1 + (s + 3) * EPS)
+    # the rounding of the products Am^j Z / j! and of their sums (relative to the sums of
+    # magnitudes, at most e^{|Am| h} |Z| 1: gam covers both), the series' tail, the time
+    # variation of A~; the nonnegative sums rounded up
+    extra = (gam * (expabs_m @ absZ) + tail * absZ.sum() + varying @ absZ) * (1 + 2 * (p + 3) * EPS)
+    D = (mag * (1 + (s + N + 4) * EPS) + extra)[:n] * (1 + 4 * EPS)
     return Sensitivity(E, Er, D)

@@ -264,9 +264,9 @@ def _carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
         if np.all(sens.D < D):
             E = sens.E[:n]
             L_new = E @ Z
-            absZ = np.abs(Z).sum(axis=1)
+            absZ = np.abs(Z).sum(axis=1) * (1 + _gamma(s))  # nonnegative sums, rounded up
             extra = sens.Er[:n] @ absZ + _gamma(Z.shape[0]) * (np.abs(E) @ absZ)
-            return sens.D, L_new, extra * (1 + 4 * EPS)
+            return sens.D, L_new, extra * (1 + _gamma(2 * Z.shape[0]))
         D = np.maximum(2.0 * sens.D, D)
     return None
 
