@@ -307,3 +307,26 @@ def test_carried_symbols_hold_pairs_of_runs_and_the_error_term_is_needed():
         assert np.all(gap <= extra + 1e-10), (gap, extra)
         excess = max(excess, float(gap.max()))
     assert excess > 1e-6
+
+
+def test_every_scenes_dynamics_differentiates_on_intervals():
+    """The symbolic flow needs the plant's interval Jacobian: every registered scene's dynamics
+    gives a finite one over X_0 (and controls in [-0.1, 0.1]) that contains the finite-difference
+    Jacobian at X_0's centre and at two random points (a scene it failed on would be boxed)."""
+    from scenes import REGISTRY, get_scene
+
+    rng = np.random.default_rng(0)
+    for name in sorted(REGISTRY):
+        p = get_scene(name).problem
+        s = p.system
+        lo, hi = p.x0.bounds()
+        X, U = Interval(lo, hi), Interval(np.full(s.m, -0.1), np.full(s.m, 0.1))
+        Ax, Bu = interval_jacobian(s, X, U)
+        J_lo, J_hi = np.hstack([Ax.lo, Bu.lo]), np.hstack([Ax.hi, Bu.hi])
+        assert np.all(np.isfinite(J_lo) & np.isfinite(J_hi)), name
+        for t in (np.full(s.n + s.m, 0.5), rng.random(s.n + s.m), rng.random(s.n + s.m)):
+            x = lo + (hi - lo) * t[: s.n]
+            u = -0.1 + 0.2 * t[s.n :]
+            J = _fd_jacobian(s.dynamics, x, u)
+            tol = 1e-5 * (1 + np.abs(J))
+            assert np.all(J >= J_lo - tol) and np.all(J <= J_hi + tol), name
