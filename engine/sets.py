@@ -352,7 +352,11 @@ class Polytope:
         return {"type": "polytope", "vertices": self.vertices().tolist()}
 
     def __repr__(self) -> str:
-        return f"Polytope({len(self.vertices())} vertices in R^{self.dim})"
+        # no hull for a repr (a failing test's message): in 12-D qhull can take minutes
+        hull = self.__dict__.get("_hull")
+        if hull is not None:
+            return f"Polytope({len(hull.vertices)} vertices in R^{self.dim})"
+        return f"Polytope({len(self._points)} points in R^{self.dim})"
 
 
 def _flat_vertices_2d(pts: Array) -> Array:
