@@ -5,9 +5,17 @@ returns an enclosure of ``{f(x) : x in X}`` for all elements at once.  Rounding:
 each result bound is moved outward by one ulp per elementary operation
 (``np.nextafter``), two for library transcendental functions, so that the
 enclosure survives round-to-nearest.
+
+Scalar intervals (0-d bounds, the remainders of scalar Taylor models) take a fast
+path in Python floats for ``+`` and ``*``: the same IEEE double operations and the
+same ``nextafter`` rounding as the array code (``math.nextafter``), hence the same
+bounds bit for bit, without a numpy call per operation; a product with a NaN
+(``0 * inf``) goes back to the array code.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -29,6 +37,34 @@ def _up(x: Array, n: int = 1) -> Array:
     for _ in range(n):
         x = np.nextafter(x, _INF)
     return x
+
+
+_nextafter = math.nextafter
+
+
+def fadd(al: float, ah: float, bl: float, bh: float) -> tuple[float, float]:
+    """``[al, ah] + [bl, bh]`` on Python floats, rounded outward as :meth:`Interval.__add__`."""
+    return _nextafter(al + bl, -_INF), _nextafter(ah + bh, _INF)
+
+
+def fmul(al: float, ah: float, bl: float, bh: float) -> tuple[float, float] | None:
+    """``[al, ah] * [bl, bh]`` on Python floats, as :meth:`Interval.__mul__`; None when a product is NaN.
+
+    Without NaNs the min and max of the four products are those of the array code
+    (up to the sign of a zero, which the outward rounding erases)."""
+    a, b, c, d = al * bl, al * bh, ah * bl, ah * bh
+    lo, hi = min(a, b, c, d), max(a, b, c, d)
+    if a != a or b != b or c != c or d != d:
+        return None
+    return _nextafter(lo, -_INF), _nextafter(hi, _INF)
+
+
+def fscale(al: float, ah: float, k: float) -> tuple[float, float]:
+    """``[al, ah] * k`` for a float ``k``, as :meth:`Interval.__mul__` with a number (NaNs propagate as there)."""
+    a, b = al * k, ah * k
+    if a != a or b != b:
+        return math.nan, math.nan
+    return _nextafter(min(a, b), -_INF), _nextafter(max(a, b), _INF)
 
 
 class Interval:
@@ -104,6 +140,9 @@ class Interval:
         return Interval._raw(-self.hi, -self.lo)
 
     def __add__(self, other) -> "Interval":
+        if isinstance(other, Interval) and self.lo.ndim == 0 and other.lo.ndim == 0:
+            lo, hi = fadd(float(self.lo), float(self.hi), float(other.lo), float(other.hi))
+            return Interval._raw(np.array(lo), np.array(hi))
         if not isinstance(other, Interval):
             o = np.asarray(other, dtype=float)
             return Interval._raw(_down(self.lo + o), _up(self.hi + o))
@@ -119,6 +158,10 @@ class Interval:
         return self._wrap(other) - self
 
     def __mul__(self, other) -> "Interval":
+        if isinstance(other, Interval) and self.lo.ndim == 0 and other.lo.ndim == 0:
+            r = fmul(float(self.lo), float(self.hi), float(other.lo), float(other.hi))
+            if r is not None:
+                return Interval._raw(np.array(r[0]), np.array(r[1]))
         if not isinstance(other, Interval):
             k = np.asarray(other, dtype=float)
             a, b = self.lo * k, self.hi * k

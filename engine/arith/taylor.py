@@ -32,7 +32,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from .interval import Interval
+from .interval import Interval, fadd, fmul, fscale
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -102,6 +102,15 @@ class TMSpace:
             (np.ones(target.size), (target, np.arange(target.size))), shape=(self.M, target.size)
         )
         self.terms_per_coeff = int(np.bincount(target, minlength=self.M).max())
+        # a product sums every kept pair (np.bincount in pair order, the order of the sparse
+        # matrix) unless the space is large enough for the present-pairs test to pay
+        self.dense_products = target.size <= _DENSE_PAIRS
+        self._scatter_rows: dict[int, Array] = {}
+        # the rounding factors of a product's error bound (see TM.__mul__)
+        self._k_sum = (self.terms_per_coeff + 2) * EPS
+        self._k_trunc = 1 + 4 * (self.M + 2) * EPS
+        self._k_poly = (self.M + 1) * EPS
+        self._embed: dict[TMSpace, Array] = {}  # with_time / drop_time index maps, per target space
         # truncated products by degree class:
         # sum_{deg i + deg j > order} |a_i| mag_i |b_j| mag_j = sum_{d + e > order} A_d B_e
         # with A_d the sum of |a_i| mag_i over the monomials of degree d
@@ -117,6 +126,10 @@ class TMSpace:
             up[:, t] += 1
             self.int_target = np.array([self.index.get(tuple(e), -1) for e in up], dtype=int)
             self.int_mag = float(h) ** up[:, t]  # |tau^(b+1)| <= h^(b+1)
+            ok = self.int_target >= 0
+            self._int_div = (self.t_exp + 1).astype(float)
+            self._int_src, self._int_dst = np.flatnonzero(ok), self.int_target[ok]
+            self._int_cut, self._int_cut_mag = np.flatnonzero(~ok), self.int_mag[~ok]
             # substitution tau = value -> the tau-free monomial
             base = self.exps.copy()
             base[:, t] = 0
@@ -124,6 +137,19 @@ class TMSpace:
             import scipy.sparse
 
             self.sub_matrix = scipy.sparse.csr_matrix((np.ones(self.M), (np.arange(self.M), self.sub_target)), shape=(self.M, self.M))
+
+    def scatter(self, prod: Array, lead: tuple[int, ...]) -> Array:
+        """Coefficients from the products of the kept pairs (last axis, pair order): summed into
+        their monomials in pair order (np.bincount), shape ``lead + (M,)``."""
+        M = self.M
+        if not lead:
+            return np.bincount(self.ptarget, weights=prod, minlength=M)
+        rows = prod.size // self.ptarget.size
+        idx = self._scatter_rows.get(rows)
+        if idx is None:
+            idx = (np.arange(rows)[:, None] * M + self.ptarget[None, :]).ravel()
+            self._scatter_rows[rows] = idx
+        return np.bincount(idx, weights=prod.ravel(), minlength=rows * M).reshape(lead + (M,))
 
     def lookup(self, keys: Array) -> Array:
         """Basis indices of exponent vectors given as integer keys (``exps @ self._weights``)."""
@@ -159,6 +185,11 @@ class TMSpace:
         return np.prod(z[:, None, :] ** self.exps[None, :, :], axis=2)
 
 
+# Products over at most this many kept pairs sum them all (cheaper than finding the pairs
+# present); 462 at 2 states, tau and order 5, 3,003 at 4 states, tau and order 5.
+_DENSE_PAIRS = 1024
+
+
 def _exponents(nv: int, order: int):
     """Every exponent vector of ``nv`` variables with total degree <= ``order`` (C(nv + order, order)
     of them; enumerating all ``(order + 1)^nv`` vectors and filtering took minutes at 13 variables)."""
@@ -185,16 +216,22 @@ def _sym(r: Array) -> Interval:
     return Interval._raw(-r, r)
 
 
+def _iv(bounds: tuple[float, float]) -> Interval:
+    """A scalar interval from float bounds."""
+    return Interval._raw(np.array(bounds[0]), np.array(bounds[1]))
+
+
 class TM:
     """Taylor model ``p(z) + rem`` (see the module docstring)."""
 
-    __slots__ = ("space", "c", "rem")
+    __slots__ = ("space", "c", "rem", "_pr")
     __array_ufunc__ = None  # numpy scalars and arrays defer to our reflected operators
 
     def __init__(self, space: TMSpace, c: Array, rem: Interval):
         self.space = space
         self.c = np.asarray(c, dtype=float)
         self.rem = rem
+        self._pr = None  # poly_range, computed once (a model's coefficients are not changed after use)
 
     # ---------------------------------------------------------------- shape
     @property
@@ -218,11 +255,13 @@ class TM:
     # -------------------------------------------------------- evaluation
     def poly_range(self) -> Interval:
         """Enclosure of the polynomial part over the domain (interval evaluation by monomial)."""
-        sp, c = self.space, self.c
-        a, b = c * sp.mono_lo, c * sp.mono_hi
-        lo, hi = np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
-        slack = (sp.M + 1) * EPS * _sum_abs(c)
-        return Interval._raw(lo - slack, hi + slack)
+        if self._pr is None:
+            sp, c = self.space, self.c
+            a, b = c * sp.mono_lo, c * sp.mono_hi
+            lo, hi = np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
+            slack = sp._k_poly * _sum_abs(c)
+            self._pr = Interval._raw(lo - slack, hi + slack)
+        return self._pr
 
     def range(self) -> Interval:
         """Enclosure of the model over its domain."""
@@ -260,15 +299,24 @@ class TM:
         return TM(self.space, -self.c, -self.rem)
 
     def __add__(self, other) -> "TM":
+        r = self.rem
         if not isinstance(other, (TM, Interval)):
             c = self.c.copy()
             c[..., 0] = c[..., 0] + other
             err = EPS * np.abs(c[..., 0])
-            return TM(self.space, c, self.rem + _sym(err))
+            if c.ndim == 1 and r.lo.ndim == 0:  # a scalar model: the remainder in floats
+                e = float(err)
+                return TM(self.space, c, _iv(fadd(float(r.lo), float(r.hi), -e, e)))
+            return TM(self.space, c, r + _sym(err))
         o = self._coerce(other)
         c = self.c + o.c
         err = EPS * _sum_abs(c)
-        return TM(self.space, c, self.rem + o.rem + _sym(err))
+        q = o.rem
+        if c.ndim == 1 and r.lo.ndim == 0 and q.lo.ndim == 0:
+            e = float(err)
+            lo, hi = fadd(float(r.lo), float(r.hi), float(q.lo), float(q.hi))
+            return TM(self.space, c, _iv(fadd(lo, hi, -e, e)))
+        return TM(self.space, c, r + q + _sym(err))
 
     __radd__ = __add__
 
@@ -279,6 +327,17 @@ class TM:
         return (-self) + other
 
     def __mul__(self, other) -> "TM":
+        """Product: the kept pairs' products summed into their monomials, the truncated pairs
+        and the rounding into the remainder.
+
+        With ``p = a + I`` and ``q = b + J`` (polynomials ``a``, ``b`` over the domain ``D``):
+        ``p q = (a b)_{<= order} + (a b)_{> order} + a J + I b + I J``.  The kept part is
+        computed in floats, each coefficient a sum of at most ``T = terms_per_coeff``
+        products (error ``<= (T + 2) u sum |a_i b_j|`` with ``|monomial| <= 1`` on ``D``); the
+        truncated part is bounded by degree class (``sum_{d + e > order} A_d B_e`` with
+        ``A_d = sum_{deg i = d} |a_i| sup|m_i|``, rounding: ``(1 + 4 (M + 2) u)``); ``a J``
+        and ``I b`` use the interval ranges of ``a`` and ``b``.  A scalar model does the
+        interval part in floats (:func:`engine.arith.interval.fmul`: the same bounds)."""
         sp = self.space
         if isinstance(other, Interval):
             return self._mul_interval(other)
@@ -286,37 +345,57 @@ class TM:
             k = np.asarray(other, dtype=float)
             c = self.c * k[..., None] if k.ndim else self.c * k
             err = EPS * _sum_abs(c)
-            return TM(sp, c, self.rem * k + _sym(err))
+            r = self.rem
+            if k.ndim == 0 and c.ndim == 1 and r.lo.ndim == 0:
+                e = float(err)
+                lo, hi = fscale(float(r.lo), float(r.hi), float(k))
+                return TM(sp, c, _iv(fadd(lo, hi, -e, e)))
+            return TM(sp, c, r * k + _sym(err))
         a, b = self.c, other.c
-        # sparse product: only the pairs of monomials present in some row of each factor (a
-        # cutoff model, a 12-state plant whose equations touch few variables); both paths sum
-        # the same products, at most terms_per_coeff of them per coefficient
-        nza = np.any(a != 0, axis=tuple(range(a.ndim - 1))) if a.ndim > 1 else a != 0
-        nzb = np.any(b != 0, axis=tuple(range(b.ndim - 1))) if b.ndim > 1 else b != 0
-        sel = nza[sp.pI] & nzb[sp.pJ]
-        n_sel = int(np.count_nonzero(sel))
-        if n_sel < 0.5 * sel.size:
-            pI, pJ, tgt = sp.pI[sel], sp.pJ[sel], sp.ptarget[sel]
-            prod = a[..., pI] * b[..., pJ]
-            lead = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
-            flat = prod.reshape(int(np.prod(lead, dtype=int)), n_sel)
-            rows = flat.shape[0]
-            idx = (np.arange(rows)[:, None] * sp.M + tgt[None, :]).ravel()
-            c = np.bincount(idx, weights=flat.ravel(), minlength=rows * sp.M).reshape(lead + (sp.M,))
-        else:
-            prod = a[..., sp.pI] * b[..., sp.pJ]
-            lead = prod.shape[:-1]
-            c = np.asarray(sp.scatter_t @ prod.reshape(-1, prod.shape[-1]).T).T.reshape(lead + (sp.M,))
+        lead = a.shape[:-1] if a.shape == b.shape else np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+        prod = None
+        if not sp.dense_products:
+            # sparse product: only the pairs of monomials present in some row of each factor (a
+            # cutoff model, a 12-state plant whose equations touch few variables); both paths sum
+            # the same products, at most terms_per_coeff of them per coefficient
+            nza = np.any(a != 0, axis=tuple(range(a.ndim - 1))) if a.ndim > 1 else a != 0
+            nzb = np.any(b != 0, axis=tuple(range(b.ndim - 1))) if b.ndim > 1 else b != 0
+            sel = nza[sp.pI] & nzb[sp.pJ]
+            n_sel = int(np.count_nonzero(sel))
+            if n_sel < 0.5 * sel.size:
+                pI, pJ, tgt = sp.pI[sel], sp.pJ[sel], sp.ptarget[sel]
+                prod = a[..., pI] * b[..., pJ]
+                flat = prod.reshape(int(np.prod(lead, dtype=int)), n_sel)
+                rows = flat.shape[0]
+                idx = (np.arange(rows)[:, None] * sp.M + tgt[None, :]).ravel()
+                c = np.bincount(idx, weights=flat.ravel(), minlength=rows * sp.M).reshape(lead + (sp.M,))
+        if prod is None:
+            prod = a.take(sp.pI, axis=-1) * b.take(sp.pJ, axis=-1)
+            c = sp.scatter(prod, lead)
         if sp.has_truncation:
             A = np.add.reduceat(np.abs(a) * sp.mono_mag, sp.deg_starts, axis=-1)
-            B = np.add.reduceat(np.abs(b) * sp.mono_mag, sp.deg_starts, axis=-1)
-            A, B = np.broadcast_arrays(A, B)
+            B = A if other is self else np.add.reduceat(np.abs(b) * sp.mono_mag, sp.deg_starts, axis=-1)
+            if A.shape != B.shape:
+                A, B = np.broadcast_arrays(A, B)
             trunc = np.einsum("...d,de,...e->...", A, sp.trunc_mask, B)
         else:
             trunc = np.zeros(lead)
-        err = (sp.terms_per_coeff + 2) * EPS * _sum_abs(prod) * 1.01 + trunc * (1 + 4 * (sp.M + 2) * EPS)
-        ra, rb = self.poly_range(), other.poly_range()
-        rem = ra * other.rem + self.rem * rb + self.rem * other.rem + _sym(err)
+        err = sp._k_sum * _sum_abs(prod) * 1.01 + trunc * sp._k_trunc
+        ra = self.poly_range()
+        rb = ra if other is self else other.poly_range()
+        I, J = self.rem, other.rem
+        if not lead and I.lo.ndim == 0 and J.lo.ndim == 0:
+            # a J + I b + I J + [-err, err] in floats, in the order of the interval code
+            il, ih, jl, jh = float(I.lo), float(I.hi), float(J.lo), float(J.hi)
+            p1 = fmul(float(ra.lo), float(ra.hi), jl, jh)
+            p2 = fmul(il, ih, float(rb.lo), float(rb.hi))
+            p3 = fmul(il, ih, jl, jh)
+            if p1 is not None and p2 is not None and p3 is not None:
+                e = float(err)
+                lo, hi = fadd(*p1, *p2)
+                lo, hi = fadd(lo, hi, *p3)
+                return TM(sp, c, _iv(fadd(lo, hi, -e, e)))
+        rem = ra * J + I * rb + I * J + _sym(err)
         return TM(sp, c, rem)
 
     __rmul__ = __mul__
@@ -353,17 +432,23 @@ class TM:
     def integrate(self) -> "TM":
         """``z -> int_0^tau g(xi, s) ds`` (needs a time variable)."""
         sp = self.space
-        t = sp.t_exp
-        coef = self.c / (t + 1)
+        coef = self.c / sp._int_div
         c = np.zeros_like(self.c)
-        ok = sp.int_target >= 0
-        c[..., sp.int_target[ok]] += coef[..., ok]
-        trunc = _sum_abs(coef[..., ~ok] * sp.int_mag[~ok]) if (~ok).any() else np.zeros(self.shape)
+        c[..., sp._int_dst] = coef[..., sp._int_src]  # distinct targets: a copy
+        trunc = _sum_abs(coef[..., sp._int_cut] * sp._int_cut_mag) if sp._int_cut.size else np.zeros(self.shape)
         err = 2 * EPS * _sum_abs(coef) + trunc * (1 + 4 * EPS)
         h = sp.h
         r = self.rem
-        rem_int = Interval(np.minimum(0.0, r.lo * h), np.maximum(0.0, r.hi * h)) * Interval(1.0, 1.0 + 4 * EPS)
-        return TM(sp, c, rem_int + _sym(err))
+        # int_0^tau J ds in [min(0, h lo), max(0, h hi)], times [1, 1 + 4u] for the rounding of
+        # h lo, h hi: for lo <= 0 <= hi that product's bounds are lo (1 + 4u) and hi (1 + 4u)
+        lo, hi = np.minimum(0.0, r.lo * h), np.maximum(0.0, r.hi * h)
+        if np.isnan(lo + hi).any():  # a NaN remainder: the interval code's treatment
+            rem_int = Interval(lo, hi) * Interval(1.0, 1.0 + 4 * EPS)
+            return TM(sp, c, rem_int + _sym(err))
+        k = 1.0 + 4 * EPS
+        lo = np.nextafter(np.nextafter(lo * k, -np.inf) - err, -np.inf)
+        hi = np.nextafter(np.nextafter(hi * k, np.inf) + err, np.inf)
+        return TM(sp, c, Interval._raw(lo, hi))
 
     def at_time(self, value: float, target: TMSpace | None = None) -> "TM":
         """Substitute ``tau = value`` (``0 <= value <= h``); the result lives in ``target`` (a space without tau)."""
