@@ -20,6 +20,7 @@ the half-diagonal of a grid cell bounds the error everywhere on ``X``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from itertools import product as iproduct
 from math import comb
 
@@ -31,6 +32,7 @@ Array = NDArray[np.float64]
 __all__ = ["BernsteinApprox", "bernstein_approx"]
 
 
+@lru_cache(maxsize=16)
 def _bernstein_to_centered(d: int) -> Array:
     """T with b_{a,d}((1 + z) / 2) = sum_j T[a, j] z^j (z in [-1, 1]).
 
@@ -48,7 +50,27 @@ def _bernstein_to_centered(d: int) -> Array:
         for _ in range(d - a):
             poly = P.polymul(poly, [0.5, -0.5])
         T[a, : len(poly)] = poly
+    T.flags.writeable = False  # cached: shared by every call
     return T
+
+
+@lru_cache(maxsize=16)
+def _nodes(deg: tuple[int, ...]) -> tuple[Array, tuple[Array, ...]]:
+    """The multi-indices ``a`` of the Bernstein basis (P, n) in ``iproduct`` order, and per axis
+    the binomials ``C(d_i, a_i)`` of each node."""
+    nodes = np.array(list(iproduct(*[range(d + 1) for d in deg])), dtype=int).reshape(-1, len(deg))
+    combs = tuple(np.array([float(comb(d, int(a))) for a in nodes[:, i]]) for i, d in enumerate(deg))
+    for a in (nodes, *combs):
+        a.flags.writeable = False
+    return nodes, combs
+
+
+@lru_cache(maxsize=16)
+def _unit_grid(grid: int, n: int) -> Array:
+    """The ``grid^n`` points of the uniform grid on [0, 1]^n (C order), shape (grid^n, n)."""
+    g = np.stack(np.meshgrid(*[np.linspace(0, 1, grid)] * n, indexing="ij"), axis=-1).reshape(-1, n)
+    g.flags.writeable = False
+    return g
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,14 +96,41 @@ class BernsteinApprox:
 
     def __call__(self, x: Array) -> Array:
         """B(x) for points ``x`` (N, n) -> (N, m)."""
-        y = self.y(np.atleast_2d(x))
-        out = np.zeros((len(y), self.coeffs.shape[0]))
-        for a in iproduct(*[range(d + 1) for d in self.degree]):
-            basis = np.ones(len(y))
-            for i, (ai, di) in enumerate(zip(a, self.degree)):
-                basis = basis * comb(di, ai) * y[:, i] ** ai * (1 - y[:, i]) ** (di - ai)
-            out += basis[:, None] * self.coeffs[(slice(None),) + a][None, :]
-        return out
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        nodes, combs = _nodes(self.degree)
+        # every basis function at once: per axis C(d_i, a_i) y_i^a_i (1 - y_i)^(d_i - a_i),
+        # multiplied in axis order (the powers computed once per axis and exponent); the
+        # points run along the last axis (an (N, 2) array's rows are too short for numpy)
+        basis = np.ones((len(nodes), len(x)))
+        for i, d in enumerate(self.degree):
+            yi = (x[:, i] - self.lo[i]) / (self.hi[i] - self.lo[i])
+            up = np.stack([yi**a for a in range(d + 1)])
+            down = np.stack([(1 - yi) ** (d - a) for a in range(d + 1)])
+            basis = basis * combs[i][:, None] * up[nodes[:, i]] * down[nodes[:, i]]
+        coeffs = self.coeffs.reshape(self.coeffs.shape[0], -1)  # (m, P), nodes in iproduct order
+        out = np.zeros((coeffs.shape[0], len(x)))
+        for k in range(len(nodes)):  # summed in node order
+            out += coeffs[:, k][:, None] * basis[k][None, :]
+        return out.T
+
+    def on_grid(self, axes: list[Array]) -> Array:
+        """B at every point of the tensor grid ``axes[0] x axes[1] x ...`` (C order, as
+        :func:`_unit_grid`), shape (prod len(axes_i), m): the values of :meth:`__call__` at
+        those points, bit for bit (the same operations on each point, each factor of an
+        axis computed once per coordinate instead of once per point)."""
+        nodes, combs = _nodes(self.degree)
+        basis = np.ones((len(nodes), 1))
+        for i, d in enumerate(self.degree):
+            yi = (np.asarray(axes[i], dtype=float) - self.lo[i]) / (self.hi[i] - self.lo[i])
+            up = np.stack([yi**a for a in range(d + 1)])[nodes[:, i]]
+            down = np.stack([(1 - yi) ** (d - a) for a in range(d + 1)])[nodes[:, i]]
+            scaled = basis * combs[i][:, None]
+            basis = ((scaled[:, :, None] * up[:, None, :]) * down[:, None, :]).reshape(len(nodes), -1)
+        coeffs = self.coeffs.reshape(self.coeffs.shape[0], -1)
+        out = np.zeros((coeffs.shape[0], basis.shape[1]))
+        for k in range(len(nodes)):
+            out += coeffs[:, k][:, None] * basis[k][None, :]
+        return out.T
 
     def compose(self, x):
         """B(x) for a Taylor-model state ``x`` (shape (n,)): a TM of shape (m,), without eps."""
@@ -136,9 +185,9 @@ def bernstein_approx(controller, lo: Array, hi: Array, degree: int | tuple[int, 
         power = np.moveaxis(np.tensordot(power, T, axes=([i + 1], [0])), -1, i + 1)
     approx = BernsteinApprox(lo, hi, deg, coeffs, power, np.zeros(m), np.zeros(m), 0.0)
     # sampled error on a grid, then the Lipschitz term for the gaps between grid points
-    g = np.stack(np.meshgrid(*[np.linspace(0, 1, grid)] * n, indexing="ij"), axis=-1).reshape(-1, n)
-    gx = lo + g * width
-    sampled = np.abs(np.asarray(controller(gx), dtype=float).reshape(len(gx), m) - approx(gx)).max(axis=0)
+    gx = lo + _unit_grid(grid, n) * width
+    axes = [lo[i] + np.linspace(0, 1, grid) * width[i] for i in range(n)]  # gx's coordinates, axis by axis
+    sampled = np.abs(np.asarray(controller(gx), dtype=float).reshape(len(gx), m) - approx.on_grid(axes)).max(axis=0)
     try:
         L_kappa = float(controller.lipschitz(lo, hi))  # local bound on the box, when the controller has one
     except TypeError:

@@ -267,10 +267,14 @@ class MLPController:
         bounds every member's.  Slightly inflated for rounding.
         """
         if lo is None:
-            L = 1.0
-            for W, _, act in self.layers:
-                L *= np.linalg.norm(W, 2) * ACTIVATIONS[act][1]
-            return float(L) * (1 + 1e-9)
+            cached = self.__dict__.get("_global_lipschitz")  # the layers do not change
+            if cached is None:
+                L = 1.0
+                for W, _, act in self.layers:
+                    L *= np.linalg.norm(W, 2) * ACTIVATIONS[act][1]
+                cached = float(L) * (1 + 1e-9)
+                object.__setattr__(self, "_global_lipschitz", cached)
+            return cached
         from .arith.interval import Interval
 
         z = Interval(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))

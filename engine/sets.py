@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,7 +46,12 @@ class SetError(ValueError):
 
 
 def cube_corners(n: int) -> Array:
-    """The 2^n corners of [-1, 1]^n, shape (2^n, n)."""
+    """The 2^n corners of [-1, 1]^n, shape (2^n, n) (a fresh array: callers may write to it)."""
+    return _cube_corners(n).copy(order="K")
+
+
+@lru_cache(maxsize=32)
+def _cube_corners(n: int) -> Array:
     return np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
 
 

@@ -138,6 +138,16 @@ class TMSpace:
 
             self.sub_matrix = scipy.sparse.csr_matrix((np.ones(self.M), (np.arange(self.M), self.sub_target)), shape=(self.M, self.M))
 
+    def _embedding(self, other: "TMSpace") -> tuple[Array, Array]:
+        """For a space ``other`` without tau (same xi, order <= this one's): the index here of each
+        of its monomials (times tau^0), and the indices of the other monomials here."""
+        got = self._embed.get(other)
+        if got is None:
+            idx = np.array([self.index[tuple(e) + (0,)] for e in other.exps], dtype=int)
+            got = idx, np.setdiff1d(np.arange(self.M), idx)
+            self._embed[other] = got
+        return got
+
     def scatter(self, prod: Array, lead: tuple[int, ...]) -> Array:
         """Coefficients from the products of the kept pairs (last axis, pair order): summed into
         their monomials in pair order (np.bincount), shape ``lead + (M,)``."""
@@ -250,7 +260,9 @@ class TM:
     @staticmethod
     def stack(items: list["TM"]) -> "TM":
         sp = items[0].space
-        return TM(sp, np.stack([t.c for t in items]), Interval._raw(np.stack([t.rem.lo for t in items]), np.stack([t.rem.hi for t in items])))
+        # np.array of equal-shaped arrays is np.stack without its checks (a ragged list still raises)
+        c = np.array([t.c for t in items], dtype=float)
+        return TM(sp, c, Interval._raw(np.array([t.rem.lo for t in items], dtype=float), np.array([t.rem.hi for t in items], dtype=float)))
 
     # -------------------------------------------------------- evaluation
     def poly_range(self) -> Interval:
@@ -437,18 +449,16 @@ class TM:
         c[..., sp._int_dst] = coef[..., sp._int_src]  # distinct targets: a copy
         trunc = _sum_abs(coef[..., sp._int_cut] * sp._int_cut_mag) if sp._int_cut.size else np.zeros(self.shape)
         err = 2 * EPS * _sum_abs(coef) + trunc * (1 + 4 * EPS)
-        h = sp.h
         r = self.rem
         # int_0^tau J ds in [min(0, h lo), max(0, h hi)], times [1, 1 + 4u] for the rounding of
-        # h lo, h hi: for lo <= 0 <= hi that product's bounds are lo (1 + 4u) and hi (1 + 4u)
-        lo, hi = np.minimum(0.0, r.lo * h), np.maximum(0.0, r.hi * h)
-        if np.isnan(lo + hi).any():  # a NaN remainder: the interval code's treatment
-            rem_int = Interval(lo, hi) * Interval(1.0, 1.0 + 4 * EPS)
+        # h lo, h hi: for lo <= 0 <= hi that product's bounds are lo (1 + 4u) and hi (1 + 4u).
+        # Both bounds in one array as (-lo, hi), rounded up (nextafter is odd: -down(x) = up(-x)).
+        v = np.maximum(0.0, np.array([-r.lo, r.hi]) * sp.h)
+        if np.isnan(v).any():  # a NaN remainder: the interval code's treatment
+            rem_int = Interval(-v[0], v[1]) * Interval(1.0, 1.0 + 4 * EPS)
             return TM(sp, c, rem_int + _sym(err))
-        k = 1.0 + 4 * EPS
-        lo = np.nextafter(np.nextafter(lo * k, -np.inf) - err, -np.inf)
-        hi = np.nextafter(np.nextafter(hi * k, np.inf) + err, np.inf)
-        return TM(sp, c, Interval._raw(lo, hi))
+        v = np.nextafter(np.nextafter(v * (1.0 + 4 * EPS), np.inf) + err, np.inf)
+        return TM(sp, c, Interval._raw(-v[0], v[1]))
 
     def at_time(self, value: float, target: TMSpace | None = None) -> "TM":
         """Substitute ``tau = value`` (``0 <= value <= h``); the result lives in ``target`` (a space without tau)."""
@@ -456,23 +466,22 @@ class TM:
         powers = float(value) ** sp.t_exp
         scaled = self.c * powers
         c = np.asarray(scaled.reshape(-1, sp.M) @ sp.sub_matrix).reshape(scaled.shape)
-        err = (sp.order + 2) * EPS * _sum_abs(self.c * powers)
+        err = (sp.order + 2) * EPS * _sum_abs(scaled)
         out = TM(sp, c, self.rem + _sym(err))
         return out.drop_time(target) if target is not None else out
 
     def drop_time(self, target: TMSpace) -> "TM":
         """Move a tau-free model into ``target`` (same xi variables, no tau, order <= this one's)."""
         sp = self.space
-        idx = [sp.index[tuple(e) + (0,)] for e in target.exps]
-        if np.any(np.abs(np.delete(self.c, idx, axis=-1)) > 0):
+        idx, rest = sp._embedding(target)
+        if np.any(np.abs(self.c[..., rest]) > 0):
             raise ValueError("model still depends on tau")
         return TM(target, self.c[..., idx], self.rem)
 
     def with_time(self, target: TMSpace) -> "TM":
         """Embed a tau-free model into ``target`` (same xi, with tau, order >= this one's)."""
         c = np.zeros(self.shape + (target.M,))
-        for k, e in enumerate(self.space.exps):
-            c[..., target.index[tuple(e) + (0,)]] = self.c[..., k]
+        c[..., target._embedding(self.space)[0]] = self.c
         return TM(target, c, self.rem)
 
     def truncate_remainder_to(self, order: int) -> "TM":
