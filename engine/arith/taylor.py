@@ -95,15 +95,9 @@ class TMSpace:
         self._keys, self._key_order, self._weights = keys[order_keys], order_keys, weights
         target = self.lookup((self.exps[self.pI] + self.exps[self.pJ]) @ weights)
         self.ptarget = target
-        import scipy.sparse
-
-        # (M, kept pairs): the sums of the pairs' products into their monomials
-        self.scatter_t = scipy.sparse.csr_matrix(
-            (np.ones(target.size), (target, np.arange(target.size))), shape=(self.M, target.size)
-        )
         self.terms_per_coeff = int(np.bincount(target, minlength=self.M).max())
-        # a product sums every kept pair (np.bincount in pair order, the order of the sparse
-        # matrix) unless the space is large enough for the present-pairs test to pay
+        # a product sums every kept pair (np.bincount, in pair order) unless the space is large
+        # enough for the test of which pairs are present to pay
         self.dense_products = target.size <= _DENSE_PAIRS
         self._scatter_rows: dict[int, Array] = {}
         # the rounding factors of a product's error bound (see TM.__mul__)
