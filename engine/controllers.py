@@ -300,7 +300,7 @@ class MLPController:
             J = layer if J is None else layer @ J
         if not np.all(np.isfinite(J)):  # overflowing weights: no finite bound (and no SVD of inf)
             return float("inf")
-        local = float(np.linalg.norm(J, 2)) * (1 + 1e-9) + 1e-300
+        local = float(np.linalg.svd(J, compute_uv=False).max()) * (1 + 1e-9) + 1e-300  # np.linalg.norm(J, 2)
         return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
 
     def describe(self, names: tuple[str, ...] = ()) -> str:
@@ -380,7 +380,7 @@ def _interval_affine(W: Array, b: Array, z):
     c = W @ mid + b
     r = np.abs(W) @ np.maximum(rad, z.mid - z.lo)
     slack = 4 * np.finfo(float).eps * (np.abs(W) @ np.abs(mid) + np.abs(b) + r) * W.shape[1]
-    return Interval(c - r - slack, c + r + slack)
+    return Interval._raw(c - r - slack, c + r + slack)  # r, slack >= 0: lo <= hi
 
 
 @dataclass(frozen=True)

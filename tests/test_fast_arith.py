@@ -210,3 +210,20 @@ def test_bernstein_sampled_error_on_the_grid_axes_equals_the_pointwise_evaluatio
         assert np.array_equal(ap.on_grid(axes), ap(gx))
     with pytest.raises(ValueError):  # the cached tables are shared: read-only
         _bernstein_to_centered(2)[0, 0] = 1.0
+
+
+@pytest.mark.parametrize("n, order, h", [s for s in SPACES if s[2] is not None])
+def test_at_time_equals_the_sparse_substitution(n, order, h):
+    """tau = value by np.bincount against the substitution matrix it replaced."""
+    sp = space(n, order, h)
+    sub = scipy.sparse.csr_matrix((np.ones(sp.M), (np.arange(sp.M), sp.sub_target)), shape=(sp.M, sp.M))
+    rng = np.random.default_rng(2)
+    for shape in [(), (2,), (2, 3)]:
+        for value in (0.0, h / 3, h):
+            t = _random_tm(sp, rng, shape)
+            scaled = t.c * float(value) ** sp.t_exp
+            ref = np.asarray(scaled.reshape(-1, sp.M) @ sub).reshape(scaled.shape)
+            err = (sp.order + 2) * EPS * np.abs(scaled).sum(axis=-1)
+            got = t.at_time(value)
+            assert np.array_equal(got.c, ref)
+            _same(got, TM(sp, ref, t.rem + Interval._raw(-err, err)))

@@ -99,7 +99,7 @@ class TMSpace:
         # a product sums every kept pair (np.bincount, in pair order) unless the space is large
         # enough for the test of which pairs are present to pay
         self.dense_products = target.size <= _DENSE_PAIRS
-        self._scatter_rows: dict[int, Array] = {}
+        self._scatter_rows: dict[tuple[int, bool], Array] = {}
         # the rounding factors of a product's error bound (see TM.__mul__)
         self._k_sum = (self.terms_per_coeff + 2) * EPS
         self._k_trunc = 1 + 4 * (self.M + 2) * EPS
@@ -128,9 +128,6 @@ class TMSpace:
             base = self.exps.copy()
             base[:, t] = 0
             self.sub_target = np.array([self.index[tuple(e)] for e in base], dtype=int)
-            import scipy.sparse
-
-            self.sub_matrix = scipy.sparse.csr_matrix((np.ones(self.M), (np.arange(self.M), self.sub_target)), shape=(self.M, self.M))
 
     def _embedding(self, other: "TMSpace") -> tuple[Array, Array]:
         """For a space ``other`` without tau (same xi, order <= this one's): the index here of each
@@ -142,17 +139,19 @@ class TMSpace:
             self._embed[other] = got
         return got
 
-    def scatter(self, prod: Array, lead: tuple[int, ...]) -> Array:
-        """Coefficients from the products of the kept pairs (last axis, pair order): summed into
-        their monomials in pair order (np.bincount), shape ``lead + (M,)``."""
+    def scatter(self, prod: Array, lead: tuple[int, ...], target: Array | None = None) -> Array:
+        """Coefficients from terms (last axis) summed into the monomials ``target`` (default: the
+        kept pairs' products into ``ptarget``), in the terms' order (np.bincount), shape ``lead + (M,)``."""
         M = self.M
+        tgt = self.ptarget if target is None else target
         if not lead:
-            return np.bincount(self.ptarget, weights=prod, minlength=M)
-        rows = prod.size // self.ptarget.size
-        idx = self._scatter_rows.get(rows)
+            return np.bincount(tgt, weights=prod, minlength=M)
+        rows = prod.size // tgt.size
+        key = (rows, target is None)
+        idx = self._scatter_rows.get(key)
         if idx is None:
-            idx = (np.arange(rows)[:, None] * M + self.ptarget[None, :]).ravel()
-            self._scatter_rows[rows] = idx
+            idx = (np.arange(rows)[:, None] * M + tgt[None, :]).ravel()
+            self._scatter_rows[key] = idx
         return np.bincount(idx, weights=prod.ravel(), minlength=rows * M).reshape(lead + (M,))
 
     def lookup(self, keys: Array) -> Array:
@@ -459,7 +458,7 @@ class TM:
         sp = self.space
         powers = float(value) ** sp.t_exp
         scaled = self.c * powers
-        c = np.asarray(scaled.reshape(-1, sp.M) @ sp.sub_matrix).reshape(scaled.shape)
+        c = sp.scatter(scaled, self.shape, sp.sub_target)  # tau^b -> tau^0, summed in monomial order
         err = (sp.order + 2) * EPS * _sum_abs(scaled)
         out = TM(sp, c, self.rem + _sym(err))
         return out.drop_time(target) if target is not None else out
