@@ -67,4 +67,5 @@ def polygon_area(ring: Array) -> float:
     if len(r) < 3:
         return 0.0
     x, y = r[:, 0] - r[0, 0], r[:, 1] - r[0, 1]  # about the first vertex: less cancellation far from 0
-    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    xn, yn = np.concatenate((x[1:], x[:1])), np.concatenate((y[1:], y[:1]))  # np.roll(., -1), without its overhead
+    return float(0.5 * abs(np.dot(x, yn) - np.dot(y, xn)))

@@ -127,7 +127,7 @@ class Interval:
         return (other.lo <= self.lo) & (self.hi <= other.hi)
 
     def hull(self, other: "Interval") -> "Interval":
-        return Interval(np.minimum(self.lo, other.lo), np.maximum(self.hi, other.hi))
+        return Interval._raw(np.minimum(self.lo, other.lo), np.maximum(self.hi, other.hi))  # lo <= hi: no check
 
     def __getitem__(self, idx) -> "Interval":
         return Interval._raw(self.lo[idx], self.hi[idx])

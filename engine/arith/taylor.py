@@ -219,6 +219,9 @@ def _sym(r: Array) -> Interval:
     return Interval._raw(-r, r)
 
 
+_ZERO_REM = Interval._raw(np.zeros(()), np.zeros(()))  # a remainder no one reads (a range of the polynomial only)
+
+
 def _iv(bounds: tuple[float, float]) -> Interval:
     """A scalar interval from float bounds."""
     return Interval._raw(np.array(bounds[0]), np.array(bounds[1]))
@@ -227,7 +230,7 @@ def _iv(bounds: tuple[float, float]) -> Interval:
 class TM:
     """Taylor model ``p(z) + rem`` (see the module docstring)."""
 
-    __slots__ = ("space", "c", "rem", "_pr")
+    __slots__ = ("space", "c", "rem", "_pr", "_dc")
     __array_ufunc__ = None  # numpy scalars and arrays defer to our reflected operators
 
     def __init__(self, space: TMSpace, c: Array, rem: Interval):
@@ -235,6 +238,7 @@ class TM:
         self.c = np.asarray(c, dtype=float)
         self.rem = rem
         self._pr = None  # poly_range, computed once (a model's coefficients are not changed after use)
+        self._dc = None  # the degree-class sums of a product's truncation bound, likewise
 
     # ---------------------------------------------------------------- shape
     @property
@@ -267,6 +271,13 @@ class TM:
             slack = sp._k_poly * _sum_abs(c)
             self._pr = Interval._raw(lo - slack, hi + slack)
         return self._pr
+
+    def _degree_sums(self) -> Array:
+        """``A_d = sum_{deg k = d} |c_k| sup|m_k|`` (shape self.shape + (order + 1,)), computed once."""
+        if self._dc is None:
+            sp = self.space
+            self._dc = np.add.reduceat(np.abs(self.c) * sp.mono_mag, sp.deg_starts, axis=-1)
+        return self._dc
 
     def range(self) -> Interval:
         """Enclosure of the model over its domain."""
@@ -378,8 +389,7 @@ class TM:
             prod = a.take(sp.pI, axis=-1) * b.take(sp.pJ, axis=-1)
             c = sp.scatter(prod, lead)
         if sp.has_truncation:
-            A = np.add.reduceat(np.abs(a) * sp.mono_mag, sp.deg_starts, axis=-1)
-            B = A if other is self else np.add.reduceat(np.abs(b) * sp.mono_mag, sp.deg_starts, axis=-1)
+            A, B = self._degree_sums(), other._degree_sums()
             if A.shape != B.shape:
                 A, B = np.broadcast_arrays(A, B)
             trunc = np.einsum("...d,de,...e->...", A, sp.trunc_mask, B)
@@ -482,7 +492,7 @@ class TM:
         sp = self.space
         high = sp.degree > order
         c = self.c.copy()
-        moved = TM(sp, np.where(high, c, 0.0), Interval(np.zeros(self.shape))).poly_range()
+        moved = TM(sp, np.where(high, c, 0.0), _ZERO_REM).poly_range()
         c[..., high] = 0.0
         return TM(sp, c, self.rem + moved)
 
@@ -500,7 +510,7 @@ class TM:
         small[..., 0] = False
         if not small.any():
             return self
-        moved = TM(sp, np.where(small, self.c, 0.0), Interval(np.zeros(self.shape))).poly_range()
+        moved = TM(sp, np.where(small, self.c, 0.0), _ZERO_REM).poly_range()
         return TM(sp, np.where(small, 0.0, self.c), self.rem + moved)
 
     # ------------------------------------------- elementary functions
