@@ -6,9 +6,10 @@ Targets: one verification (15 steps) <= 150 ms; one learning iteration (theta,
 theta +- p, theta +- q and the metrics) <= 0.5 s.  Reference: the authors'
 Flow* + ReachNN pipeline, 58 s per 15-step query and 120-135 s per iteration.
 ``--learn`` also runs whole ``vitl learn oscillator`` jobs (learning + X_I + 500
-simulations) for seeds 0..N-1 and both metrics: iterations and wall time per run
-(target: under 60 s), against the paper's 65 ± 4 (geometric) and 55 ± 13
-(Wasserstein) iterations.
+simulations) for seeds 0..N-1 and both metrics: iterations and wall time per run,
+against the paper's 65 ± 4 (geometric) and 55 ± 13 (Wasserstein) iterations; per
+metric the median run against the target of issue 11 (to a proof in <= 20 s, the
+median of seeds 0-4) and the median time of one iteration over the runs.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from scenes import get_scene  # noqa: E402
 
 REFERENCE_QUERY_S = 58.0
 REFERENCE_ITERATION_S = 127.5  # middle of 120-135 s
+LEARN_TARGET_S = 20.0  # issue 11: `vitl learn oscillator` to a proof, median of seeds 0-4, each metric
 
 
 def median_time(fn, repeats: int) -> float:
@@ -50,19 +52,22 @@ def learn_runs(sc, seeds: int) -> None:
     from engine.pipeline import run_learning
 
     for metric in ("geometric", "wasserstein"):
-        its, times, proved = [], [], 0
+        its, times, per_it, proved = [], [], [], 0
         for seed in range(seeds):
             r = run_learning(sc, sc.learn_options(metric, seed=seed), n_simulations=500)
             restarts = sum(it.restarted for it in r.history)
             its.append(r.final.index)
             times.append(r.time_s)
+            per_it.append(sum(it.time_s for it in r.history) / len(r.history))
             proved += r.final.proved
             print(f"  {metric:<11} seed {seed}: {r.final.verdict.kind:<11} {r.final.index:4d} iterations "
                   f"({restarts} restarts)  {r.time_s:6.1f} s  safe {100 * r.simulation.safe_rate:.1f} %  "
                   f"goal {100 * r.simulation.goal_rate:.1f} %  X_I {r.partition.proved_fraction:.3f}", flush=True)
         print(f"vitl learn oscillator --metric {metric:<11}: proved {proved}/{seeds}, iterations "
               f"{np.mean(its):.1f} (± {np.std(its, ddof=1) if seeds > 1 else 0.0:.1f}) [paper {PAPER_ITERATIONS[metric]}], "
-              f"median run {statistics.median(times):.1f} s, max {max(times):.1f} s (target < 60 s)", flush=True)
+              f"iterations median {statistics.median(its):.0f}, median run {statistics.median(times):.1f} s "
+              f"({statistics.median(times) / LEARN_TARGET_S:.2f} of the {LEARN_TARGET_S:.0f} s target), max {max(times):.1f} s, "
+              f"median iteration {1e3 * statistics.median(per_it):.0f} ms", flush=True)
 
 
 def main() -> None:

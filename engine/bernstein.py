@@ -66,6 +66,14 @@ def _nodes(deg: tuple[int, ...]) -> tuple[Array, tuple[Array, ...]]:
 
 
 @lru_cache(maxsize=16)
+def _unit_axis(grid: int) -> Array:
+    """``np.linspace(0, 1, grid)``, cached (read-only)."""
+    g = np.linspace(0, 1, grid)
+    g.flags.writeable = False
+    return g
+
+
+@lru_cache(maxsize=16)
 def _unit_grid(grid: int, n: int) -> Array:
     """The ``grid^n`` points of the uniform grid on [0, 1]^n (C order), shape (grid^n, n)."""
     g = np.stack(np.meshgrid(*[np.linspace(0, 1, grid)] * n, indexing="ij"), axis=-1).reshape(-1, n)
@@ -185,8 +193,11 @@ def bernstein_approx(controller, lo: Array, hi: Array, degree: int | tuple[int, 
         power = np.moveaxis(np.tensordot(power, T, axes=([i + 1], [0])), -1, i + 1)
     approx = BernsteinApprox(lo, hi, deg, coeffs, power, np.zeros(m), np.zeros(m), 0.0)
     # sampled error on a grid, then the Lipschitz term for the gaps between grid points
-    gx = lo + _unit_grid(grid, n) * width
-    axes = [lo[i] + np.linspace(0, 1, grid) * width[i] for i in range(n)]  # gx's coordinates, axis by axis
+    axes = [lo[i] + _unit_axis(grid) * width[i] for i in range(n)]  # the grid's coordinates, axis by axis
+    gx = np.empty((grid**n, n))  # lo + _unit_grid(grid, n) * width, a column at a time
+    unit = _unit_grid(grid, n)
+    for i in range(n):
+        gx[:, i] = lo[i] + unit[:, i] * width[i]
     sampled = np.abs(np.asarray(controller(gx), dtype=float).reshape(len(gx), m) - approx.on_grid(axes)).max(axis=0)
     try:
         L_kappa = float(controller.lipschitz(lo, hi))  # local bound on the box, when the controller has one

@@ -372,14 +372,18 @@ class MLPController:
         return cls(layers)
 
 
+_FOUR_EPS = 4 * np.finfo(float).eps
+
+
 def _interval_affine(W: Array, b: Array, z):
     """Enclosure of ``W z + b`` for an interval vector ``z`` (rounded outward)."""
     from .arith.interval import Interval
 
-    mid, rad = z.mid, z.hi - z.mid
+    mid = z.mid
+    aW = np.abs(W)
     c = W @ mid + b
-    r = np.abs(W) @ np.maximum(rad, z.mid - z.lo)
-    slack = 4 * np.finfo(float).eps * (np.abs(W) @ np.abs(mid) + np.abs(b) + r) * W.shape[1]
+    r = aW @ np.maximum(z.hi - mid, mid - z.lo)
+    slack = _FOUR_EPS * (aW @ np.abs(mid) + np.abs(b) + r) * W.shape[1]
     return Interval._raw(c - r - slack, c + r + slack)  # r, slack >= 0: lo <= hi
 
 

@@ -227,3 +227,23 @@ def test_at_time_equals_the_sparse_substitution(n, order, h):
             got = t.at_time(value)
             assert np.array_equal(got.c, ref)
             _same(got, TM(sp, ref, t.rem + Interval._raw(-err, err)))
+
+
+def test_deferred_remainders_equal_the_eager_ones_at_any_depth():
+    """Remainders are computed on first read: a long chain read only at the end (past the
+    deferral limit, no deep recursion) equals the chain read at every step, bit for bit."""
+    import pickle
+
+    sp = space(2, 4, 0.1)
+    rng = np.random.default_rng(4)
+    x, y = _random_tm(sp, rng, (2,)), _random_tm(sp, rng)
+    eager = lazy = x[..., 0]
+    for k in range(300):
+        eager = eager * y * 0.5 - x[..., k % 2] + 0.125
+        assert eager.rem is not None  # read: computed now
+        lazy = lazy * y * 0.5 - x[..., k % 2] + 0.125
+    _same(lazy, eager)
+    s = TM.stack([lazy, eager]).integrate()
+    t = pickle.loads(pickle.dumps(s))  # pickling reads the remainder
+    _same(t, s)
+    assert s[..., 0].rem.lo == s.rem.lo[0] and s[..., 1].rem.hi == s.rem.hi[1]

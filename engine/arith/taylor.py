@@ -22,6 +22,14 @@ enumerated directly, never from all ``(order + 1)^n_vars`` exponent vectors or t
 factor when fewer than half are (a model after :meth:`TM.cutoff`, a plant whose
 equations touch few variables); :meth:`TM.cutoff` moves negligible terms into the
 remainder (Flow*'s cutoff).
+
+Remainders are computed when first read: ``+``, ``-``, ``*``, :meth:`TM.integrate`,
+indexing and :meth:`TM.stack` compute the coefficients at once and leave the
+remainder as a deferred computation (the same operations on the same operands, run
+on the first read of ``rem`` and kept), so a model whose remainder is never read
+(a Picard iterate, whose remainder is dropped) costs no remainder arithmetic.  These
+remainder computations raise nothing; a chain of more than ``_MAX_DEFERRED``
+deferred steps is evaluated at once (no deep recursion on the first read).
 """
 
 from __future__ import annotations
@@ -222,6 +230,35 @@ def _sym(r: Array) -> Interval:
 _ZERO_REM = Interval._raw(np.zeros(()), np.zeros(()))  # a remainder no one reads (a range of the polynomial only)
 
 
+class _Deferred:
+    """A remainder not computed yet: ``fn()`` computes it (once); ``depth`` is the length of the chain."""
+
+    __slots__ = ("fn", "depth", "value")
+
+    def __init__(self, fn, depth: int):
+        self.fn, self.depth, self.value = fn, depth, None
+
+    def force(self) -> Interval:
+        if self.fn is not None:
+            self.value, self.fn = self.fn(), None
+        return self.value
+
+
+_MAX_DEFERRED = 24
+
+
+def _deferred(sp: "TMSpace", c: Array, fn, *operands: "TM") -> "TM":
+    """The model ``c`` + ``fn()``, the remainder computed on first read (at once past _MAX_DEFERRED)."""
+    depth = 1
+    for o in operands:
+        r = o._rem
+        if r.__class__ is _Deferred and r.fn is not None and r.depth >= depth:
+            depth = r.depth + 1
+    if depth > _MAX_DEFERRED:
+        return TM(sp, c, fn())
+    return TM(sp, c, _Deferred(fn, depth))
+
+
 def _iv(bounds: tuple[float, float]) -> Interval:
     """A scalar interval from float bounds."""
     return Interval._raw(np.array(bounds[0]), np.array(bounds[1]))
@@ -230,15 +267,30 @@ def _iv(bounds: tuple[float, float]) -> Interval:
 class TM:
     """Taylor model ``p(z) + rem`` (see the module docstring)."""
 
-    __slots__ = ("space", "c", "rem", "_pr", "_dc")
+    __slots__ = ("space", "c", "_rem", "_pr", "_dc")
     __array_ufunc__ = None  # numpy scalars and arrays defer to our reflected operators
 
     def __init__(self, space: TMSpace, c: Array, rem: Interval):
         self.space = space
         self.c = np.asarray(c, dtype=float)
-        self.rem = rem
+        self._rem = rem  # an Interval, or a _Deferred one (module docstring)
         self._pr = None  # poly_range, computed once (a model's coefficients are not changed after use)
         self._dc = None  # the degree-class sums of a product's truncation bound, likewise
+
+    @property
+    def rem(self) -> Interval:
+        """The remainder interval (computed now if it was deferred)."""
+        r = self._rem
+        if r.__class__ is _Deferred:
+            r = self._rem = r.force()
+        return r
+
+    @rem.setter
+    def rem(self, value: Interval) -> None:
+        self._rem = value
+
+    def __reduce__(self):
+        return (TM, (self.space, self.c, self.rem))
 
     # ---------------------------------------------------------------- shape
     @property
@@ -249,17 +301,24 @@ class TM:
         if isinstance(idx, tuple) and len(idx) and idx[0] is Ellipsis:
             idx = idx[1:] if len(idx) > 1 else ()
             idx = idx[0] if len(idx) == 1 else idx
-        return TM(self.space, self.c[idx], self.rem[idx])
+        if self._rem.__class__ is _Deferred:
+            return _deferred(self.space, self.c[idx], lambda: self.rem[idx], self)
+        return TM(self.space, self.c[idx], self._rem[idx])
 
     def __len__(self) -> int:
         return self.shape[0]
 
     @staticmethod
     def stack(items: list["TM"]) -> "TM":
+        items = list(items)
         sp = items[0].space
         # np.array of equal-shaped arrays is np.stack without its checks (a ragged list still raises)
         c = np.array([t.c for t in items], dtype=float)
-        return TM(sp, c, Interval._raw(np.array([t.rem.lo for t in items], dtype=float), np.array([t.rem.hi for t in items], dtype=float)))
+
+        def rem():
+            return Interval._raw(np.array([t.rem.lo for t in items], dtype=float), np.array([t.rem.hi for t in items], dtype=float))
+
+        return _deferred(sp, c, rem, *items)
 
     # -------------------------------------------------------- evaluation
     def poly_range(self) -> Interval:
@@ -312,27 +371,38 @@ class TM:
         return self.space.constant(other)
 
     def __neg__(self) -> "TM":
-        return TM(self.space, -self.c, -self.rem)
+        if self._rem.__class__ is _Deferred:
+            return _deferred(self.space, -self.c, lambda: -self.rem, self)
+        return TM(self.space, -self.c, -self._rem)
 
     def __add__(self, other) -> "TM":
-        r = self.rem
+        sp = self.space
         if not isinstance(other, (TM, Interval)):
             c = self.c.copy()
             c[..., 0] = c[..., 0] + other
-            err = EPS * np.abs(c[..., 0])
-            if c.ndim == 1 and r.lo.ndim == 0:  # a scalar model: the remainder in floats
-                e = float(err)
-                return TM(self.space, c, _iv(fadd(float(r.lo), float(r.hi), -e, e)))
-            return TM(self.space, c, r + _sym(err))
+
+            def rem():
+                r = self.rem
+                err = EPS * np.abs(c[..., 0])
+                if c.ndim == 1 and r.lo.ndim == 0:  # a scalar model: the remainder in floats
+                    e = float(err)
+                    return _iv(fadd(float(r.lo), float(r.hi), -e, e))
+                return r + _sym(err)
+
+            return _deferred(sp, c, rem, self)
         o = self._coerce(other)
         c = self.c + o.c
-        err = EPS * _sum_abs(c)
-        q = o.rem
-        if c.ndim == 1 and r.lo.ndim == 0 and q.lo.ndim == 0:
-            e = float(err)
-            lo, hi = fadd(float(r.lo), float(r.hi), float(q.lo), float(q.hi))
-            return TM(self.space, c, _iv(fadd(lo, hi, -e, e)))
-        return TM(self.space, c, r + q + _sym(err))
+
+        def rem():
+            r, q = self.rem, o.rem
+            err = EPS * _sum_abs(c)
+            if c.ndim == 1 and r.lo.ndim == 0 and q.lo.ndim == 0:
+                e = float(err)
+                lo, hi = fadd(float(r.lo), float(r.hi), float(q.lo), float(q.hi))
+                return _iv(fadd(lo, hi, -e, e))
+            return r + q + _sym(err)
+
+        return _deferred(sp, c, rem, self, o)
 
     __radd__ = __add__
 
@@ -360,13 +430,17 @@ class TM:
         if not isinstance(other, TM):
             k = np.asarray(other, dtype=float)
             c = self.c * k[..., None] if k.ndim else self.c * k
-            err = EPS * _sum_abs(c)
-            r = self.rem
-            if k.ndim == 0 and c.ndim == 1 and r.lo.ndim == 0:
-                e = float(err)
-                lo, hi = fscale(float(r.lo), float(r.hi), float(k))
-                return TM(sp, c, _iv(fadd(lo, hi, -e, e)))
-            return TM(sp, c, r * k + _sym(err))
+
+            def rem():
+                err = EPS * _sum_abs(c)
+                r = self.rem
+                if k.ndim == 0 and c.ndim == 1 and r.lo.ndim == 0:
+                    e = float(err)
+                    lo, hi = fscale(float(r.lo), float(r.hi), float(k))
+                    return _iv(fadd(lo, hi, -e, e))
+                return r * k + _sym(err)
+
+            return _deferred(sp, c, rem, self)
         a, b = self.c, other.c
         lead = a.shape[:-1] if a.shape == b.shape else np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
         prod = None
@@ -388,6 +462,11 @@ class TM:
         if prod is None:
             prod = a.take(sp.pI, axis=-1) * b.take(sp.pJ, axis=-1)
             c = sp.scatter(prod, lead)
+        return _deferred(sp, c, lambda: self._product_remainder(other, prod, lead), self, other)
+
+    def _product_remainder(self, other: "TM", prod: Array, lead: tuple[int, ...]) -> Interval:
+        """The remainder of ``self * other`` (see :meth:`__mul__`), ``prod`` the kept pairs' products."""
+        sp = self.space
         if sp.has_truncation:
             A, B = self._degree_sums(), other._degree_sums()
             if A.shape != B.shape:
@@ -409,9 +488,8 @@ class TM:
                 e = float(err)
                 lo, hi = fadd(*p1, *p2)
                 lo, hi = fadd(lo, hi, *p3)
-                return TM(sp, c, _iv(fadd(lo, hi, -e, e)))
-        rem = ra * J + I * rb + I * J + _sym(err)
-        return TM(sp, c, rem)
+                return _iv(fadd(lo, hi, -e, e))
+        return ra * J + I * rb + I * J + _sym(err)
 
     __rmul__ = __mul__
 
@@ -450,6 +528,11 @@ class TM:
         coef = self.c / sp._int_div
         c = np.zeros_like(self.c)
         c[..., sp._int_dst] = coef[..., sp._int_src]  # distinct targets: a copy
+        return _deferred(sp, c, lambda: self._integral_remainder(coef), self)
+
+    def _integral_remainder(self, coef: Array) -> Interval:
+        """The remainder of :meth:`integrate` (``coef``: the coefficients divided by the tau exponents + 1)."""
+        sp = self.space
         trunc = _sum_abs(coef[..., sp._int_cut] * sp._int_cut_mag) if sp._int_cut.size else np.zeros(self.shape)
         err = 2 * EPS * _sum_abs(coef) + trunc * (1 + 4 * EPS)
         r = self.rem
@@ -459,9 +542,9 @@ class TM:
         v = np.maximum(0.0, np.array([-r.lo, r.hi]) * sp.h)
         if np.isnan(v).any():  # a NaN remainder: the interval code's treatment
             rem_int = Interval(-v[0], v[1]) * Interval(1.0, 1.0 + 4 * EPS)
-            return TM(sp, c, rem_int + _sym(err))
+            return rem_int + _sym(err)
         v = np.nextafter(np.nextafter(v * (1.0 + 4 * EPS), np.inf) + err, np.inf)
-        return TM(sp, c, Interval._raw(-v[0], v[1]))
+        return Interval._raw(-v[0], v[1])
 
     def at_time(self, value: float, target: TMSpace | None = None) -> "TM":
         """Substitute ``tau = value`` (``0 <= value <= h``); the result lives in ``target`` (a space without tau)."""
@@ -479,13 +562,13 @@ class TM:
         idx, rest = sp._embedding(target)
         if np.any(np.abs(self.c[..., rest]) > 0):
             raise ValueError("model still depends on tau")
-        return TM(target, self.c[..., idx], self.rem)
+        return TM(target, self.c[..., idx], self._rem)
 
     def with_time(self, target: TMSpace) -> "TM":
         """Embed a tau-free model into ``target`` (same xi, with tau, order >= this one's)."""
         c = np.zeros(self.shape + (target.M,))
         c[..., target._embedding(self.space)[0]] = self.c
-        return TM(target, c, self.rem)
+        return TM(target, c, self._rem)
 
     def truncate_remainder_to(self, order: int) -> "TM":
         """Move the terms of degree above ``order`` into the remainder."""
