@@ -23,6 +23,11 @@ def _ccw_rings(geoms, keep_degenerate: bool) -> list[Array]:
     import shapely
 
     n = len(geoms)
+    if n == 1:  # one geometry (a verifier's enclosure): the same rings without the batch bookkeeping
+        coords = shapely.get_coordinates(geoms)
+        if shapely.get_type_id(geoms)[0] == 3:
+            return [coords[:-1] if shapely.is_ccw(shapely.get_exterior_ring(geoms))[0] else coords[:-1][::-1]]
+        return [coords if keep_degenerate else np.zeros((0, 2))]
     is_poly = shapely.get_type_id(geoms) == 3
     ccw = np.ones(n, dtype=bool)
     if is_poly.any():

@@ -247,3 +247,25 @@ def test_deferred_remainders_equal_the_eager_ones_at_any_depth():
     t = pickle.loads(pickle.dumps(s))  # pickling reads the remainder
     _same(t, s)
     assert s[..., 0].rem.lo == s.rem.lo[0] and s[..., 1].rem.hi == s.rem.hi[1]
+
+
+def test_single_polygon_rings_equal_the_batched_ones():
+    """The one-geometry path of the hull/clip rings (a verifier's enclosure) gives the batch's rings."""
+    from engine.polygons import _ccw_rings, clip_polygons, hull_polygons
+    from engine.sets import hulls_2d
+
+    rng = np.random.default_rng(8)
+    for t in range(300):
+        pts = rng.normal(size=(int(rng.integers(1, 20)), 2)) * 10.0 ** rng.integers(-8, 3)
+        if t % 5 == 0:
+            pts[:, 1] = 2 * pts[:, 0]  # flat: a line string
+        if t % 7 == 0:
+            pts[:] = pts[0]  # a point
+        g = hulls_2d([pts])
+        for keep in (True, False):
+            one, batch = _ccw_rings(g, keep)[0], _ccw_rings(np.array([g[0], g[0]], dtype=object), keep)[0]
+            assert one.shape == batch.shape and np.array_equal(one, batch)
+        lo, hi = pts.min(0) - 0.1, pts.max(0) - 0.3 * np.ptp(pts, 0) + 0.01
+        if np.all(hi > lo):
+            one, batch = clip_polygons(hull_polygons([pts]), (lo, hi))[0], clip_polygons(hull_polygons([pts, pts]), (lo, hi))[0]
+            assert one.shape == batch.shape and np.array_equal(one, batch)
