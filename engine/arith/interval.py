@@ -76,8 +76,9 @@ class Interval:
     def __init__(self, lo: ArrayLike, hi: ArrayLike | None = None):
         lo_a = np.asarray(lo, dtype=float)
         hi_a = lo_a if hi is None else np.asarray(hi, dtype=float)
-        lo_a, hi_a = np.broadcast_arrays(lo_a, hi_a)
-        if np.any(lo_a > hi_a):
+        if lo_a.shape != hi_a.shape:
+            lo_a, hi_a = np.broadcast_arrays(lo_a, hi_a)
+        if (lo_a > hi_a).any():
             raise ValueError("interval with lo > hi")
         self.lo = np.array(lo_a)
         self.hi = np.array(hi_a)
