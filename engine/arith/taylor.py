@@ -18,10 +18,11 @@ Lagrange remainder bounded by interval arithmetic.
 Scaling with the dimension: the basis (``C(n_vars + order, order)`` monomials,
 2,380 for 12 states and tau at order 4) and the kept pairs of a product are
 enumerated directly, never from all ``(order + 1)^n_vars`` exponent vectors or the
-``M x M`` pair table; a product sums only the pairs of monomials present in each
-factor when fewer than half are (a model after :meth:`TM.cutoff`, a plant whose
-equations touch few variables); :meth:`TM.cutoff` moves negligible terms into the
-remainder (Flow*'s cutoff).
+``M x M`` pair table; in a space of more than ``_DENSE_PAIRS`` kept pairs a product
+sums only the pairs of monomials present in each factor when fewer than half are (a
+model after :meth:`TM.cutoff`, a plant whose equations touch few variables), in a
+smaller one every pair (finding them costs more than it saves); :meth:`TM.cutoff`
+moves negligible terms into the remainder (Flow*'s cutoff).
 
 Remainders are computed when first read: ``+``, ``-``, ``*``, :meth:`TM.integrate`,
 indexing and :meth:`TM.stack` compute the coefficients at once and leave the
@@ -112,7 +113,7 @@ class TMSpace:
         self._k_sum = (self.terms_per_coeff + 2) * EPS
         self._k_trunc = 1 + 4 * (self.M + 2) * EPS
         self._k_poly = (self.M + 1) * EPS
-        self._embed: dict[TMSpace, Array] = {}  # with_time / drop_time index maps, per target space
+        self._embed: dict[TMSpace, tuple[Array, Array]] = {}  # with_time / drop_time index maps, per space
         # truncated products by degree class:
         # sum_{deg i + deg j > order} |a_i| mag_i |b_j| mag_j = sum_{d + e > order} A_d B_e
         # with A_d the sum of |a_i| mag_i over the monomials of degree d
@@ -239,8 +240,10 @@ class _Deferred:
         self.fn, self.depth, self.value = fn, depth, None
 
     def force(self) -> Interval:
-        if self.fn is not None:
-            self.value, self.fn = self.fn(), None
+        fn = self.fn
+        if fn is not None:  # (two threads may both compute it: the same value)
+            self.value = fn()
+            self.fn = None
         return self.value
 
 
