@@ -267,10 +267,14 @@ class MLPController:
         bounds every member's.  Slightly inflated for rounding.
         """
         if lo is None:
-            L = 1.0
-            for W, _, act in self.layers:
-                L *= np.linalg.norm(W, 2) * ACTIVATIONS[act][1]
-            return float(L) * (1 + 1e-9)
+            cached = self.__dict__.get("_global_lipschitz")  # the layers do not change
+            if cached is None:
+                L = 1.0
+                for W, _, act in self.layers:
+                    L *= np.linalg.norm(W, 2) * ACTIVATIONS[act][1]
+                cached = float(L) * (1 + 1e-9)
+                object.__setattr__(self, "_global_lipschitz", cached)
+            return cached
         from .arith.interval import Interval
 
         z = Interval(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
@@ -296,7 +300,7 @@ class MLPController:
             J = layer if J is None else layer @ J
         if not np.all(np.isfinite(J)):  # overflowing weights: no finite bound (and no SVD of inf)
             return float("inf")
-        local = float(np.linalg.norm(J, 2)) * (1 + 1e-9) + 1e-300
+        local = float(np.linalg.svd(J, compute_uv=False).max()) * (1 + 1e-9) + 1e-300  # np.linalg.norm(J, 2)
         return min(local, self.lipschitz())  # both bound the constant; |J| can exceed prod |W_l|
 
     def describe(self, names: tuple[str, ...] = ()) -> str:
@@ -368,15 +372,19 @@ class MLPController:
         return cls(layers)
 
 
+_FOUR_EPS = 4 * np.finfo(float).eps
+
+
 def _interval_affine(W: Array, b: Array, z):
     """Enclosure of ``W z + b`` for an interval vector ``z`` (rounded outward)."""
     from .arith.interval import Interval
 
-    mid, rad = z.mid, z.hi - z.mid
+    mid = z.mid
+    aW = np.abs(W)
     c = W @ mid + b
-    r = np.abs(W) @ np.maximum(rad, z.mid - z.lo)
-    slack = 4 * np.finfo(float).eps * (np.abs(W) @ np.abs(mid) + np.abs(b) + r) * W.shape[1]
-    return Interval(c - r - slack, c + r + slack)
+    r = aW @ np.maximum(z.hi - mid, mid - z.lo)
+    slack = _FOUR_EPS * (aW @ np.abs(mid) + np.abs(b) + r) * W.shape[1]
+    return Interval._raw(c - r - slack, c + r + slack)  # r, slack >= 0: lo <= hi
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,11 @@ def _ccw_rings(geoms, keep_degenerate: bool) -> list[Array]:
     import shapely
 
     n = len(geoms)
+    if n == 1:  # one geometry (a verifier's enclosure): the same rings without the batch bookkeeping
+        coords = shapely.get_coordinates(geoms)
+        if shapely.get_type_id(geoms)[0] == 3:
+            return [coords[:-1] if shapely.is_ccw(shapely.get_exterior_ring(geoms))[0] else coords[:-1][::-1]]
+        return [coords if keep_degenerate else np.zeros((0, 2))]
     is_poly = shapely.get_type_id(geoms) == 3
     ccw = np.ones(n, dtype=bool)
     if is_poly.any():
@@ -67,4 +72,5 @@ def polygon_area(ring: Array) -> float:
     if len(r) < 3:
         return 0.0
     x, y = r[:, 0] - r[0, 0], r[:, 1] - r[0, 1]  # about the first vertex: less cancellation far from 0
-    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    xn, yn = np.concatenate((x[1:], x[:1])), np.concatenate((y[1:], y[:1]))  # np.roll(., -1), without its overhead
+    return float(0.5 * abs(np.dot(x, yn) - np.dot(y, xn)))

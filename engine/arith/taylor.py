@@ -18,10 +18,19 @@ Lagrange remainder bounded by interval arithmetic.
 Scaling with the dimension: the basis (``C(n_vars + order, order)`` monomials,
 2,380 for 12 states and tau at order 4) and the kept pairs of a product are
 enumerated directly, never from all ``(order + 1)^n_vars`` exponent vectors or the
-``M x M`` pair table; a product sums only the pairs of monomials present in each
-factor when fewer than half are (a model after :meth:`TM.cutoff`, a plant whose
-equations touch few variables); :meth:`TM.cutoff` moves negligible terms into the
-remainder (Flow*'s cutoff).
+``M x M`` pair table; in a space of more than ``_DENSE_PAIRS`` kept pairs a product
+sums only the pairs of monomials present in each factor when fewer than half are (a
+model after :meth:`TM.cutoff`, a plant whose equations touch few variables), in a
+smaller one every pair (finding them costs more than it saves); :meth:`TM.cutoff`
+moves negligible terms into the remainder (Flow*'s cutoff).
+
+Remainders are computed when first read: ``+``, ``-``, ``*``, :meth:`TM.integrate`,
+indexing and :meth:`TM.stack` compute the coefficients at once and leave the
+remainder as a deferred computation (the same operations on the same operands, run
+on the first read of ``rem`` and kept), so a model whose remainder is never read
+(a Picard iterate, whose remainder is dropped) costs no remainder arithmetic.  These
+remainder computations raise nothing; a chain of more than ``_MAX_DEFERRED``
+deferred steps is evaluated at once (no deep recursion on the first read).
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from .interval import Interval
+from .interval import Interval, fadd, fmul, fscale
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -95,13 +104,16 @@ class TMSpace:
         self._keys, self._key_order, self._weights = keys[order_keys], order_keys, weights
         target = self.lookup((self.exps[self.pI] + self.exps[self.pJ]) @ weights)
         self.ptarget = target
-        import scipy.sparse
-
-        # (M, kept pairs): the sums of the pairs' products into their monomials
-        self.scatter_t = scipy.sparse.csr_matrix(
-            (np.ones(target.size), (target, np.arange(target.size))), shape=(self.M, target.size)
-        )
         self.terms_per_coeff = int(np.bincount(target, minlength=self.M).max())
+        # a product sums every kept pair (np.bincount, in pair order) unless the space is large
+        # enough for the test of which pairs are present to pay
+        self.dense_products = target.size <= _DENSE_PAIRS
+        self._scatter_rows: dict[tuple[int, bool], Array] = {}
+        # the rounding factors of a product's error bound (see TM.__mul__)
+        self._k_sum = (self.terms_per_coeff + 2) * EPS
+        self._k_trunc = 1 + 4 * (self.M + 2) * EPS
+        self._k_poly = (self.M + 1) * EPS
+        self._embed: dict[TMSpace, tuple[Array, Array]] = {}  # with_time / drop_time index maps, per space
         # truncated products by degree class:
         # sum_{deg i + deg j > order} |a_i| mag_i |b_j| mag_j = sum_{d + e > order} A_d B_e
         # with A_d the sum of |a_i| mag_i over the monomials of degree d
@@ -117,13 +129,39 @@ class TMSpace:
             up[:, t] += 1
             self.int_target = np.array([self.index.get(tuple(e), -1) for e in up], dtype=int)
             self.int_mag = float(h) ** up[:, t]  # |tau^(b+1)| <= h^(b+1)
+            ok = self.int_target >= 0
+            self._int_div = (self.t_exp + 1).astype(float)
+            self._int_src, self._int_dst = np.flatnonzero(ok), self.int_target[ok]
+            self._int_cut, self._int_cut_mag = np.flatnonzero(~ok), self.int_mag[~ok]
             # substitution tau = value -> the tau-free monomial
             base = self.exps.copy()
             base[:, t] = 0
             self.sub_target = np.array([self.index[tuple(e)] for e in base], dtype=int)
-            import scipy.sparse
 
-            self.sub_matrix = scipy.sparse.csr_matrix((np.ones(self.M), (np.arange(self.M), self.sub_target)), shape=(self.M, self.M))
+    def _embedding(self, other: "TMSpace") -> tuple[Array, Array]:
+        """For a space ``other`` without tau (same xi, order <= this one's): the index here of each
+        of its monomials (times tau^0), and the indices of the other monomials here."""
+        got = self._embed.get(other)
+        if got is None:
+            idx = np.array([self.index[tuple(e) + (0,)] for e in other.exps], dtype=int)
+            got = idx, np.setdiff1d(np.arange(self.M), idx)
+            self._embed[other] = got
+        return got
+
+    def scatter(self, prod: Array, lead: tuple[int, ...], target: Array | None = None) -> Array:
+        """Coefficients from terms (last axis) summed into the monomials ``target`` (default: the
+        kept pairs' products into ``ptarget``), in the terms' order (np.bincount), shape ``lead + (M,)``."""
+        M = self.M
+        tgt = self.ptarget if target is None else target
+        if not lead:
+            return np.bincount(tgt, weights=prod, minlength=M)
+        rows = prod.size // tgt.size
+        key = (rows, target is None)
+        idx = self._scatter_rows.get(key)
+        if idx is None:
+            idx = (np.arange(rows)[:, None] * M + tgt[None, :]).ravel()
+            self._scatter_rows[key] = idx
+        return np.bincount(idx, weights=prod.ravel(), minlength=rows * M).reshape(lead + (M,))
 
     def lookup(self, keys: Array) -> Array:
         """Basis indices of exponent vectors given as integer keys (``exps @ self._weights``)."""
@@ -159,6 +197,11 @@ class TMSpace:
         return np.prod(z[:, None, :] ** self.exps[None, :, :], axis=2)
 
 
+# Products over at most this many kept pairs sum them all (cheaper than finding the pairs
+# present); 462 at 2 states, tau and order 5, 3,003 at 4 states, tau and order 5.
+_DENSE_PAIRS = 1024
+
+
 def _exponents(nv: int, order: int):
     """Every exponent vector of ``nv`` variables with total degree <= ``order`` (C(nv + order, order)
     of them; enumerating all ``(order + 1)^nv`` vectors and filtering took minutes at 13 variables)."""
@@ -185,16 +228,72 @@ def _sym(r: Array) -> Interval:
     return Interval._raw(-r, r)
 
 
+_ZERO_REM = Interval._raw(np.zeros(()), np.zeros(()))  # a remainder no one reads (a range of the polynomial only)
+
+
+class _Deferred:
+    """A remainder not computed yet: ``fn()`` computes it (once); ``depth`` is the length of the chain."""
+
+    __slots__ = ("fn", "depth", "value")
+
+    def __init__(self, fn, depth: int):
+        self.fn, self.depth, self.value = fn, depth, None
+
+    def force(self) -> Interval:
+        fn = self.fn
+        if fn is not None:  # (two threads may both compute it: the same value)
+            self.value = fn()
+            self.fn = None
+        return self.value
+
+
+_MAX_DEFERRED = 24
+
+
+def _deferred(sp: "TMSpace", c: Array, fn, *operands: "TM") -> "TM":
+    """The model ``c`` + ``fn()``, the remainder computed on first read (at once past _MAX_DEFERRED)."""
+    depth = 1
+    for o in operands:
+        r = o._rem
+        if r.__class__ is _Deferred and r.fn is not None and r.depth >= depth:
+            depth = r.depth + 1
+    if depth > _MAX_DEFERRED:
+        return TM(sp, c, fn())
+    return TM(sp, c, _Deferred(fn, depth))
+
+
+def _iv(bounds: tuple[float, float]) -> Interval:
+    """A scalar interval from float bounds."""
+    return Interval._raw(np.array(bounds[0]), np.array(bounds[1]))
+
+
 class TM:
     """Taylor model ``p(z) + rem`` (see the module docstring)."""
 
-    __slots__ = ("space", "c", "rem")
+    __slots__ = ("space", "c", "_rem", "_pr", "_dc")
     __array_ufunc__ = None  # numpy scalars and arrays defer to our reflected operators
 
     def __init__(self, space: TMSpace, c: Array, rem: Interval):
         self.space = space
         self.c = np.asarray(c, dtype=float)
-        self.rem = rem
+        self._rem = rem  # an Interval, or a _Deferred one (module docstring)
+        self._pr = None  # poly_range, computed once (a model's coefficients are not changed after use)
+        self._dc = None  # the degree-class sums of a product's truncation bound, likewise
+
+    @property
+    def rem(self) -> Interval:
+        """The remainder interval (computed now if it was deferred)."""
+        r = self._rem
+        if r.__class__ is _Deferred:
+            r = self._rem = r.force()
+        return r
+
+    @rem.setter
+    def rem(self, value: Interval) -> None:
+        self._rem = value
+
+    def __reduce__(self):
+        return (TM, (self.space, self.c, self.rem))
 
     # ---------------------------------------------------------------- shape
     @property
@@ -205,24 +304,42 @@ class TM:
         if isinstance(idx, tuple) and len(idx) and idx[0] is Ellipsis:
             idx = idx[1:] if len(idx) > 1 else ()
             idx = idx[0] if len(idx) == 1 else idx
-        return TM(self.space, self.c[idx], self.rem[idx])
+        if self._rem.__class__ is _Deferred:
+            return _deferred(self.space, self.c[idx], lambda: self.rem[idx], self)
+        return TM(self.space, self.c[idx], self._rem[idx])
 
     def __len__(self) -> int:
         return self.shape[0]
 
     @staticmethod
     def stack(items: list["TM"]) -> "TM":
+        items = list(items)
         sp = items[0].space
-        return TM(sp, np.stack([t.c for t in items]), Interval._raw(np.stack([t.rem.lo for t in items]), np.stack([t.rem.hi for t in items])))
+        # np.array of equal-shaped arrays is np.stack without its checks (a ragged list still raises)
+        c = np.array([t.c for t in items], dtype=float)
+
+        def rem():
+            return Interval._raw(np.array([t.rem.lo for t in items], dtype=float), np.array([t.rem.hi for t in items], dtype=float))
+
+        return _deferred(sp, c, rem, *items)
 
     # -------------------------------------------------------- evaluation
     def poly_range(self) -> Interval:
         """Enclosure of the polynomial part over the domain (interval evaluation by monomial)."""
-        sp, c = self.space, self.c
-        a, b = c * sp.mono_lo, c * sp.mono_hi
-        lo, hi = np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
-        slack = (sp.M + 1) * EPS * _sum_abs(c)
-        return Interval._raw(lo - slack, hi + slack)
+        if self._pr is None:
+            sp, c = self.space, self.c
+            a, b = c * sp.mono_lo, c * sp.mono_hi
+            lo, hi = np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
+            slack = sp._k_poly * _sum_abs(c)
+            self._pr = Interval._raw(lo - slack, hi + slack)
+        return self._pr
+
+    def _degree_sums(self) -> Array:
+        """``A_d = sum_{deg k = d} |c_k| sup|m_k|`` (shape self.shape + (order + 1,)), computed once."""
+        if self._dc is None:
+            sp = self.space
+            self._dc = np.add.reduceat(np.abs(self.c) * sp.mono_mag, sp.deg_starts, axis=-1)
+        return self._dc
 
     def range(self) -> Interval:
         """Enclosure of the model over its domain."""
@@ -294,18 +411,38 @@ class TM:
         return self.space.constant(other)
 
     def __neg__(self) -> "TM":
-        return TM(self.space, -self.c, -self.rem)
+        if self._rem.__class__ is _Deferred:
+            return _deferred(self.space, -self.c, lambda: -self.rem, self)
+        return TM(self.space, -self.c, -self._rem)
 
     def __add__(self, other) -> "TM":
+        sp = self.space
         if not isinstance(other, (TM, Interval)):
             c = self.c.copy()
             c[..., 0] = c[..., 0] + other
-            err = EPS * np.abs(c[..., 0])
-            return TM(self.space, c, self.rem + _sym(err))
+
+            def rem():
+                r = self.rem
+                err = EPS * np.abs(c[..., 0])
+                if c.ndim == 1 and r.lo.ndim == 0:  # a scalar model: the remainder in floats
+                    e = float(err)
+                    return _iv(fadd(float(r.lo), float(r.hi), -e, e))
+                return r + _sym(err)
+
+            return _deferred(sp, c, rem, self)
         o = self._coerce(other)
         c = self.c + o.c
-        err = EPS * _sum_abs(c)
-        return TM(self.space, c, self.rem + o.rem + _sym(err))
+
+        def rem():
+            r, q = self.rem, o.rem
+            err = EPS * _sum_abs(c)
+            if c.ndim == 1 and r.lo.ndim == 0 and q.lo.ndim == 0:
+                e = float(err)
+                lo, hi = fadd(float(r.lo), float(r.hi), float(q.lo), float(q.hi))
+                return _iv(fadd(lo, hi, -e, e))
+            return r + q + _sym(err)
+
+        return _deferred(sp, c, rem, self, o)
 
     __radd__ = __add__
 
@@ -316,45 +453,83 @@ class TM:
         return (-self) + other
 
     def __mul__(self, other) -> "TM":
+        """Product: the kept pairs' products summed into their monomials, the truncated pairs
+        and the rounding into the remainder.
+
+        With ``p = a + I`` and ``q = b + J`` (polynomials ``a``, ``b`` over the domain ``D``):
+        ``p q = (a b)_{<= order} + (a b)_{> order} + a J + I b + I J``.  The kept part is
+        computed in floats, each coefficient a sum of at most ``T = terms_per_coeff``
+        products (error ``<= (T + 2) u sum |a_i b_j|`` with ``|monomial| <= 1`` on ``D``); the
+        truncated part is bounded by degree class (``sum_{d + e > order} A_d B_e`` with
+        ``A_d = sum_{deg i = d} |a_i| sup|m_i|``, rounding: ``(1 + 4 (M + 2) u)``); ``a J``
+        and ``I b`` use the interval ranges of ``a`` and ``b``.  A scalar model does the
+        interval part in floats (:func:`engine.arith.interval.fmul`: the same bounds)."""
         sp = self.space
         if isinstance(other, Interval):
             return self._mul_interval(other)
         if not isinstance(other, TM):
             k = np.asarray(other, dtype=float)
             c = self.c * k[..., None] if k.ndim else self.c * k
-            err = EPS * _sum_abs(c)
-            return TM(sp, c, self.rem * k + _sym(err))
+
+            def rem():
+                err = EPS * _sum_abs(c)
+                r = self.rem
+                if k.ndim == 0 and c.ndim == 1 and r.lo.ndim == 0:
+                    e = float(err)
+                    lo, hi = fscale(float(r.lo), float(r.hi), float(k))
+                    return _iv(fadd(lo, hi, -e, e))
+                return r * k + _sym(err)
+
+            return _deferred(sp, c, rem, self)
         a, b = self.c, other.c
-        # sparse product: only the pairs of monomials present in some row of each factor (a
-        # cutoff model, a 12-state plant whose equations touch few variables); both paths sum
-        # the same products, at most terms_per_coeff of them per coefficient
-        nza = np.any(a != 0, axis=tuple(range(a.ndim - 1))) if a.ndim > 1 else a != 0
-        nzb = np.any(b != 0, axis=tuple(range(b.ndim - 1))) if b.ndim > 1 else b != 0
-        sel = nza[sp.pI] & nzb[sp.pJ]
-        n_sel = int(np.count_nonzero(sel))
-        if n_sel < 0.5 * sel.size:
-            pI, pJ, tgt = sp.pI[sel], sp.pJ[sel], sp.ptarget[sel]
-            prod = a[..., pI] * b[..., pJ]
-            lead = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
-            flat = prod.reshape(int(np.prod(lead, dtype=int)), n_sel)
-            rows = flat.shape[0]
-            idx = (np.arange(rows)[:, None] * sp.M + tgt[None, :]).ravel()
-            c = np.bincount(idx, weights=flat.ravel(), minlength=rows * sp.M).reshape(lead + (sp.M,))
-        else:
-            prod = a[..., sp.pI] * b[..., sp.pJ]
-            lead = prod.shape[:-1]
-            c = np.asarray(sp.scatter_t @ prod.reshape(-1, prod.shape[-1]).T).T.reshape(lead + (sp.M,))
+        lead = a.shape[:-1] if a.shape == b.shape else np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+        prod = None
+        if not sp.dense_products:
+            # sparse product: only the pairs of monomials present in some row of each factor (a
+            # cutoff model, a 12-state plant whose equations touch few variables); both paths sum
+            # the same products, at most terms_per_coeff of them per coefficient
+            nza = np.any(a != 0, axis=tuple(range(a.ndim - 1))) if a.ndim > 1 else a != 0
+            nzb = np.any(b != 0, axis=tuple(range(b.ndim - 1))) if b.ndim > 1 else b != 0
+            sel = nza[sp.pI] & nzb[sp.pJ]
+            n_sel = int(np.count_nonzero(sel))
+            if n_sel < 0.5 * sel.size:
+                pI, pJ, tgt = sp.pI[sel], sp.pJ[sel], sp.ptarget[sel]
+                prod = a[..., pI] * b[..., pJ]
+                flat = prod.reshape(int(np.prod(lead, dtype=int)), n_sel)
+                rows = flat.shape[0]
+                idx = (np.arange(rows)[:, None] * sp.M + tgt[None, :]).ravel()
+                c = np.bincount(idx, weights=flat.ravel(), minlength=rows * sp.M).reshape(lead + (sp.M,))
+        if prod is None:
+            prod = a.take(sp.pI, axis=-1) * b.take(sp.pJ, axis=-1)
+            c = sp.scatter(prod, lead)
+        return _deferred(sp, c, lambda: self._product_remainder(other, prod, lead), self, other)
+
+    def _product_remainder(self, other: "TM", prod: Array, lead: tuple[int, ...]) -> Interval:
+        """The remainder of ``self * other`` (see :meth:`__mul__`), ``prod`` the kept pairs' products."""
+        sp = self.space
         if sp.has_truncation:
-            A = np.add.reduceat(np.abs(a) * sp.mono_mag, sp.deg_starts, axis=-1)
-            B = np.add.reduceat(np.abs(b) * sp.mono_mag, sp.deg_starts, axis=-1)
-            A, B = np.broadcast_arrays(A, B)
+            A, B = self._degree_sums(), other._degree_sums()
+            if A.shape != B.shape:
+                A, B = np.broadcast_arrays(A, B)
             trunc = np.einsum("...d,de,...e->...", A, sp.trunc_mask, B)
         else:
             trunc = np.zeros(lead)
-        err = (sp.terms_per_coeff + 2) * EPS * _sum_abs(prod) * 1.01 + trunc * (1 + 4 * (sp.M + 2) * EPS)
-        ra, rb = self.poly_range(), other.poly_range()
-        rem = ra * other.rem + self.rem * rb + self.rem * other.rem + _sym(err)
-        return TM(sp, c, rem)
+        err = sp._k_sum * _sum_abs(prod) * 1.01 + trunc * sp._k_trunc
+        ra = self.poly_range()
+        rb = ra if other is self else other.poly_range()
+        I, J = self.rem, other.rem
+        if not lead and I.lo.ndim == 0 and J.lo.ndim == 0:
+            # a J + I b + I J + [-err, err] in floats, in the order of the interval code
+            il, ih, jl, jh = float(I.lo), float(I.hi), float(J.lo), float(J.hi)
+            p1 = fmul(float(ra.lo), float(ra.hi), jl, jh)
+            p2 = fmul(il, ih, float(rb.lo), float(rb.hi))
+            p3 = fmul(il, ih, jl, jh)
+            if p1 is not None and p2 is not None and p3 is not None:
+                e = float(err)
+                lo, hi = fadd(*p1, *p2)
+                lo, hi = fadd(lo, hi, *p3)
+                return _iv(fadd(lo, hi, -e, e))
+        return ra * J + I * rb + I * J + _sym(err)
 
     __rmul__ = __mul__
 
@@ -390,49 +565,57 @@ class TM:
     def integrate(self) -> "TM":
         """``z -> int_0^tau g(xi, s) ds`` (needs a time variable)."""
         sp = self.space
-        t = sp.t_exp
-        coef = self.c / (t + 1)
+        coef = self.c / sp._int_div
         c = np.zeros_like(self.c)
-        ok = sp.int_target >= 0
-        c[..., sp.int_target[ok]] += coef[..., ok]
-        trunc = _sum_abs(coef[..., ~ok] * sp.int_mag[~ok]) if (~ok).any() else np.zeros(self.shape)
+        c[..., sp._int_dst] = coef[..., sp._int_src]  # distinct targets: a copy
+        return _deferred(sp, c, lambda: self._integral_remainder(coef), self)
+
+    def _integral_remainder(self, coef: Array) -> Interval:
+        """The remainder of :meth:`integrate` (``coef``: the coefficients divided by the tau exponents + 1)."""
+        sp = self.space
+        trunc = _sum_abs(coef[..., sp._int_cut] * sp._int_cut_mag) if sp._int_cut.size else np.zeros(self.shape)
         err = 2 * EPS * _sum_abs(coef) + trunc * (1 + 4 * EPS)
-        h = sp.h
         r = self.rem
-        rem_int = Interval(np.minimum(0.0, r.lo * h), np.maximum(0.0, r.hi * h)) * Interval(1.0, 1.0 + 4 * EPS)
-        return TM(sp, c, rem_int + _sym(err))
+        # int_0^tau J ds in [min(0, h lo), max(0, h hi)], times [1, 1 + 4u] for the rounding of
+        # h lo, h hi: for lo <= 0 <= hi that product's bounds are lo (1 + 4u) and hi (1 + 4u).
+        # Both bounds in one array as (-lo, hi), rounded up (nextafter is odd: -down(x) = up(-x)).
+        v = np.maximum(0.0, np.array([-r.lo, r.hi]) * sp.h)
+        if np.isnan(v).any():  # a NaN remainder: the interval code's treatment
+            rem_int = Interval(-v[0], v[1]) * Interval(1.0, 1.0 + 4 * EPS)
+            return rem_int + _sym(err)
+        v = np.nextafter(np.nextafter(v * (1.0 + 4 * EPS), np.inf) + err, np.inf)
+        return Interval._raw(-v[0], v[1])
 
     def at_time(self, value: float, target: TMSpace | None = None) -> "TM":
         """Substitute ``tau = value`` (``0 <= value <= h``); the result lives in ``target`` (a space without tau)."""
         sp = self.space
         powers = float(value) ** sp.t_exp
         scaled = self.c * powers
-        c = np.asarray(scaled.reshape(-1, sp.M) @ sp.sub_matrix).reshape(scaled.shape)
-        err = (sp.order + 2) * EPS * _sum_abs(self.c * powers)
+        c = sp.scatter(scaled, self.shape, sp.sub_target)  # tau^b -> tau^0, summed in monomial order
+        err = (sp.order + 2) * EPS * _sum_abs(scaled)
         out = TM(sp, c, self.rem + _sym(err))
         return out.drop_time(target) if target is not None else out
 
     def drop_time(self, target: TMSpace) -> "TM":
         """Move a tau-free model into ``target`` (same xi variables, no tau, order <= this one's)."""
         sp = self.space
-        idx = [sp.index[tuple(e) + (0,)] for e in target.exps]
-        if np.any(np.abs(np.delete(self.c, idx, axis=-1)) > 0):
+        idx, rest = sp._embedding(target)
+        if np.any(np.abs(self.c[..., rest]) > 0):
             raise ValueError("model still depends on tau")
-        return TM(target, self.c[..., idx], self.rem)
+        return TM(target, self.c[..., idx], self._rem)
 
     def with_time(self, target: TMSpace) -> "TM":
         """Embed a tau-free model into ``target`` (same xi, with tau, order >= this one's)."""
         c = np.zeros(self.shape + (target.M,))
-        for k, e in enumerate(self.space.exps):
-            c[..., target.index[tuple(e) + (0,)]] = self.c[..., k]
-        return TM(target, c, self.rem)
+        c[..., target._embedding(self.space)[0]] = self.c
+        return TM(target, c, self._rem)
 
     def truncate_remainder_to(self, order: int) -> "TM":
         """Move the terms of degree above ``order`` into the remainder."""
         sp = self.space
         high = sp.degree > order
         c = self.c.copy()
-        moved = TM(sp, np.where(high, c, 0.0), Interval(np.zeros(self.shape))).poly_range()
+        moved = TM(sp, np.where(high, c, 0.0), _ZERO_REM).poly_range()
         c[..., high] = 0.0
         return TM(sp, c, self.rem + moved)
 
@@ -450,7 +633,7 @@ class TM:
         small[..., 0] = False
         if not small.any():
             return self
-        moved = TM(sp, np.where(small, self.c, 0.0), Interval(np.zeros(self.shape))).poly_range()
+        moved = TM(sp, np.where(small, self.c, 0.0), _ZERO_REM).poly_range()
         return TM(sp, np.where(small, 0.0, self.c), self.rem + moved)
 
     # ------------------------------------------- elementary functions
