@@ -15,6 +15,7 @@ from test_formats import reference  # onnx.reference in float64
 
 from engine.reach import verify
 from engine.simulate import property_violations, rollout
+from engine.sets import Polytope, intersects
 from scenes import REGISTRY, get_scene
 from scenes.arch import DATA, INSTANCES, NAMES
 from vitl_viz.cli import main
@@ -425,3 +426,36 @@ def test_suite_table_is_the_same_inline_on_two_workers_and_on_dask(tmp_path, cap
     inline = table(tmp_path / "inline")
     assert [r[:2] for r in inline] == [("tora-relu-tanh", "proved"), ("double-pendulum-more", "violated")]
     assert table(tmp_path / "pool") == inline and table(tmp_path / "dask") == inline
+
+
+def test_the_unsafe_check_uses_each_sub_steps_set_and_each_encloses_its_own_runs():
+    """With several sub-steps a period's states lie in the union of the sub-steps' sets (each over
+    its own time interval), which the unsafe check uses instead of their hull: NAV's runs pass
+    0.016 from X_u's corner (2, 1) at t = 2.14 s, turning.  On a cell of X_0 the point-in-set test
+    for every run state is made against the sub-step set of its instant, and a period that meets
+    X_u by the union also meets it by the hull."""
+    from engine.reach import TaylorReachOptions
+    from engine.sets import Box
+
+    sc = get_scene("arch-nav-point")
+    p = sc.problem.with_x0(Box([3.05, 3.05, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]))
+    S, sub = 4, 20
+    res = verify(p, sc.controller, TaylorReachOptions(order=3, substeps=S, counterexample=False))
+    fp, counts = res.flowpipe, res.info["substep_points"]
+    assert fp.horizon >= 12 and all(len(c) == S for c in counts), res.verdict.reason
+    traj = rollout(p.system, sc.controller, _starts(p.x0, 500, seed=16), fp.horizon, substeps=sub, method="scipy",
+                   rtol=1e-10, atol=1e-12)
+    hull_meets = 0
+    for k in range(fp.horizon):
+        pts = fp.time_interval_sets[k].points
+        cuts = np.cumsum([0] + counts[k])
+        sets = [Polytope(pts[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+        for i in range(sub + 1):  # instant i of the period lies in sub-step min(i // 5, 3)'s time interval
+            states = traj.states[:, k * sub + i]
+            inside = sets[min(i * S // sub, S - 1)].contains_points(states, tol=1e-7)
+            assert inside.all(), f"period {k}, instant {i}: {np.count_nonzero(~inside)} states outside their sub-step's set"
+        union = any(intersects(s, p.unsafe) for s in sets)
+        assert union == bool(fp.meets_unsafe[k])
+        hull_meets += intersects(fp.time_interval_sets[k], p.unsafe)
+        assert not union or intersects(fp.time_interval_sets[k], p.unsafe)
+    assert hull_meets >= int(np.count_nonzero(fp.meets_unsafe[: fp.horizon]))

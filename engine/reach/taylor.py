@@ -536,6 +536,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     point_tms = [x]
     point_sets = [Polytope(x0.vertices()) if isinstance(problem.x0, Box) else problem.x0]
     interval_sets: list[Polytope] = []
+    substep_sets: list[list[Polytope]] = []  # per period, its sub-steps' sets (their union is tighter than the hull)
     interval_models: list[list[TM]] = []  # per period, its sub-steps' flow models (for constraint checks)
     reframes: dict[int, tuple] = {}
     controls = []
@@ -605,6 +606,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                 raise _Diverged(f"the state set exceeds width {options.blowup:g}")
             pts = np.concatenate([s.points for s in period_sets])
             interval_sets.append(Polytope(pts) if S > 1 else period_sets[0])
+            substep_sets.append(period_sets)
             interval_models.append(flows)
             point_tms.append(x)
             point_sets.append(_enclosure(xb, with_time=False, cells=options.enclosure_cells))
@@ -614,7 +616,10 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     if problem.unsafe is None:
         meets = np.zeros(Hc, dtype=bool)
     else:
-        meets = np.array([intersects(s, problem.unsafe) for s in interval_sets], dtype=bool)
+        # a period meets X_u when one of its sub-steps' sets does: their union encloses the
+        # period's states (each sub-step's set its own time interval's), and is tighter than
+        # the hull kept for drawing (a path turning around a corner of X_u)
+        meets = np.array([any(intersects(s, problem.unsafe) for s in subs) for subs in substep_sets[:Hc]], dtype=bool)
     unsafe_step = int(np.argmax(meets)) if meets.any() else None
     # the enclosures' vertices are float sums: keep a relative margin to the goal's faces
     goal_step = next(
@@ -652,7 +657,11 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
         )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
     flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
-    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
+    # each period's interval set holds its sub-steps' points in order: these counts split it back
+    # into the sub-steps' sets, the ones the unsafe check used
+    substep_points = [[len(s.points) for s in subs] for subs in substep_sets[:Hc]]
+    return ReachResult(flowpipe, verdict, point_map,
+                       info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start, "substep_points": substep_points})
 
 
 @dataclass(frozen=True, eq=False)
