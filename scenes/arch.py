@@ -349,7 +349,11 @@ def _instances() -> dict[str, Instance]:
         Instance("nav-point", "NAV (point-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-point.onnx"), "verified",
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),
-                 options=TaylorReachOptions(order=3, substeps=1), source="NAV"),
+                 # runs pass 0.016 from X_u's corner (2, 1), turning: two sub-steps (each checked on its own
+                 # set) and cells of X_0 down to 1/8 x 1/8 near that pass (about 90 cells)
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=2), cells=(2, 2, 1, 1), max_depth=10,
+                                              budget_s=300),
+                 source="NAV"),
         Instance("nav-set", "NAV (set-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-set.onnx"), "verified",
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),

@@ -166,7 +166,7 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
 # constraint is not proved on its sets): whatever the verifier computed must still
 # enclose every run.  (Airplane's flowpipe stops before its first period: the suite's
 # verdict there is simulation's; a cell of it is checked below.)
-PARTIAL = ("double-pendulum-less", "nav-point", "docking", "quad", "cartpole")
+PARTIAL = ("double-pendulum-less", "docking", "quad", "cartpole")
 
 
 @pytest.mark.parametrize("name", PARTIAL)
@@ -459,3 +459,20 @@ def test_the_unsafe_check_uses_each_sub_steps_set_and_each_encloses_its_own_runs
         hull_meets += intersects(fp.time_interval_sets[k], p.unsafe)
         assert not union or intersects(fp.time_interval_sets[k], p.unsafe)
     assert hull_meets >= int(np.count_nonzero(fp.meets_unsafe[: fp.horizon]))
+
+
+@pytest.mark.parametrize("lo", [(2.9, 2.9), (3.075, 3.075)])
+def test_nav_point_leaf_cells_are_proved_and_enclose_dense_runs(lo):
+    """NAV (point network) is proved by its adaptive split of X_0 (about 90 cells, 176
+    verifications, 1-2 minutes: benchmarks/bench_arch.py runs it); here two leaf cells of
+    1/8 x 1/8 of X_0, at opposite corners, with the split's base settings over the horizon."""
+    from engine.sets import Box
+
+    sc = get_scene("arch-nav-point")
+    p = sc.problem.with_x0(Box([lo[0], lo[1], 0.0, 0.0], [lo[0] + 0.025, lo[1] + 0.025, 0.0, 0.0]))
+    res = verify(p, sc.controller, sc.verify_options.base)
+    assert res.proved, res.verdict.reason
+    traj = rollout(p.system, sc.controller, _starts(p.x0, 500, seed=17), p.horizon, substeps=20, method="scipy",
+                   rtol=1e-10, atol=1e-12)
+    _assert_inside(p, res.flowpipe, traj, 20)
+    assert not [v for v in property_violations(p, traj) if v is not None]
