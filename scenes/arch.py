@@ -375,7 +375,9 @@ def _instances() -> dict[str, Instance]:
         Instance("quad", "Quadrotor (12 states, sigmoid)", 12, 3, 0.1, 50, _quad,
                  ([-0.4] * 6 + [0.0] * 6, [0.4] * 6 + [0.0] * 6), _onnx("quad_controller_3_64_torch.onnx"), "verified",
                  projection=(2, 5), goal=_box({2: (0.94, 1.06)}, 12),
-                 options=TaylorReachOptions(order=2, substeps=1), source="QUAD"),
+                 # four sub-steps a period under the symbolic flow: the last set's x3 is [0.978, 1.004]
+                 # (simulated [0.987, 0.994]); one or two sub-steps stop at period 16 or 29
+                 options=TaylorReachOptions(order=3, substeps=4), source="QUAD"),
         Instance("airplane", "Airplane (12 states)", 12, 6, 0.1, 20, _airplane,
                  ([0, 0, 0] + [0.0] * 6 + [0, 0, 0], [0, 0, 0] + [1.0] * 6 + [0, 0, 0]), _onnx("airplane_controller.onnx"),
                  "violated", projection=(1, 6), safe=_box({1: (-1.0, 1.0), 6: (-1.0, 1.0), 7: (-1.0, 1.0), 8: (-1.0, 1.0)}, 12),

@@ -166,7 +166,7 @@ def test_small_instance_verdict_and_dense_runs_inside(name):
 # constraint is not proved on its sets): whatever the verifier computed must still
 # enclose every run.  (Airplane's flowpipe stops before its first period: the suite's
 # verdict there is simulation's; a cell of it is checked below.)
-PARTIAL = ("double-pendulum-less", "docking", "quad", "cartpole")
+PARTIAL = ("double-pendulum-less", "docking", "cartpole")
 
 
 @pytest.mark.parametrize("name", PARTIAL)
@@ -476,3 +476,21 @@ def test_nav_point_leaf_cells_are_proved_and_enclose_dense_runs(lo):
                    rtol=1e-10, atol=1e-12)
     _assert_inside(p, res.flowpipe, traj, 20)
     assert not [v for v in property_violations(p, traj) if v is not None]
+
+
+def test_quad_is_proved_and_encloses_dense_runs():
+    """QUAD (12 states, sigmoid network) under the symbolic flow with four sub-steps a period:
+    every state in x3 in [0.94, 1.06] at t = 5 s; 300 runs, 256 of X_0's corners and its centre,
+    20 states a period, inside every time-interval set's box (a 12-D hull has too many facets),
+    and every run ends in the goal."""
+    sc = get_scene("arch-quad")
+    p = sc.problem
+    res = verify(p, sc.controller, sc.verify_options)
+    assert res.proved, res.verdict.reason
+    traj = rollout(p.system, sc.controller, _starts(p.x0, 300, seed=18), p.horizon, substeps=20, method="scipy",
+                   rtol=1e-10, atol=1e-12)
+    _assert_inside(p, res.flowpipe, traj, 20)
+    assert not [v for v in property_violations(p, traj) if v is not None]
+    lo, hi = res.flowpipe.time_point_sets[-1].bounds()
+    end = traj.samples[:, -1]
+    assert np.all((end >= lo - 1e-7) & (end <= hi + 1e-7))
