@@ -263,6 +263,35 @@ def _gamma(k: int) -> float:
     return (k + 3) * EPS * 1.01
 
 
+# ``t + L e`` with symbols ``e in [-1, 1]^s``: the forms the layer-wise abstraction and the
+# Taylor verifier's symbolic flow (engine.reach.taylor) both carry.
+
+
+def symbol_spread(L: Array) -> Array:
+    """``|L| 1`` rounded up: per row, an upper bound of ``|L e|`` over ``e in [-1, 1]^s``."""
+    return np.abs(L).sum(axis=1) * (1 + _gamma(L.shape[1]))
+
+
+def box_symbols(t: TM, L: Array) -> TM:
+    """``t + L e`` as one model: the symbols boxed into the remainder."""
+    w = symbol_spread(L)
+    return TM(t.space, t.c, t.rem + Interval._raw(-w, w))
+
+
+def to_symbols(t: TM, L: Array) -> tuple[TM, Array]:
+    """``t``'s remainder ``[m - w, m + w]`` becomes ``m`` in the constant and new symbols ``w e``
+    (columns appended to ``L``, one per row with ``w > 0``); what is left is the rounding of
+    ``m`` and of the sum."""
+    mid, rad = t.rem.mid, t.rem.rad
+    c = t.c.copy()
+    c[:, 0] = c[:, 0] + mid
+    err = 2 * EPS * (np.abs(c[:, 0]) + np.abs(mid))
+    keep = np.flatnonzero(rad > 0)
+    new = np.zeros((len(rad), keep.size))
+    new[keep, np.arange(keep.size)] = rad[keep]
+    return TM(t.space, c, Interval._raw(-err, err)), np.hstack([L, new])
+
+
 class _Symbolic:
     """``tm + L e`` with symbols ``e in [-1, 1]^s`` (shape of ``tm``: (W,), ``L``: (W, s))."""
 
@@ -274,23 +303,14 @@ class _Symbolic:
     @staticmethod
     def of(x: TM) -> "_Symbolic":
         """The state: its remainder ``[lo, hi]`` becomes ``mid + rad e`` (one symbol a component)."""
-        mid, rad = x.rem.mid, x.rem.rad
-        c = x.c.copy()
-        c[..., 0] = c[..., 0] + mid
-        err = 2 * EPS * (np.abs(c[..., 0]) + np.abs(mid))  # the rounding of mid and of the sum
-        keep = rad > 0
-        L = np.diag(rad)[:, keep]
-        return _Symbolic(TM(x.space, c, Interval._raw(-err, err)), L)
+        return _Symbolic(*to_symbols(x, np.zeros((x.shape[0], 0))))
 
     def spread(self) -> Array:
         """Upper bound of ``|L e|`` per row (``|L| 1`` rounded up)."""
-        if self.L.shape[1] == 0:
-            return np.zeros(self.L.shape[0])
-        return np.abs(self.L).sum(axis=1) * (1 + _gamma(self.L.shape[1]))
+        return symbol_spread(self.L)
 
     def boxed(self) -> TM:
-        w = self.spread()
-        return TM(self.tm.space, self.tm.c, self.tm.rem + Interval._raw(-w, w))
+        return box_symbols(self.tm, self.L)
 
     def affine(self, W: Array, b: Array) -> "_Symbolic":
         y = _affine_tm(W, b, self.tm)
@@ -303,15 +323,7 @@ class _Symbolic:
 
     def add_symbols(self) -> "_Symbolic":
         """Every row's interval remainder ``[m - w, m + w]`` becomes ``m`` in the constant and a new symbol ``w e``."""
-        tm = self.tm
-        mid, rad = tm.rem.mid, tm.rem.rad
-        c = tm.c.copy()
-        c[:, 0] = c[:, 0] + mid
-        err = 2 * EPS * (np.abs(c[:, 0]) + np.abs(mid))
-        keep = np.flatnonzero(rad > 0)
-        new = np.zeros((len(rad), keep.size))
-        new[keep, np.arange(keep.size)] = rad[keep]
-        return _Symbolic(TM(tm.space, c, Interval._raw(-err, err)), np.hstack([self.L, new]))
+        return _Symbolic(*to_symbols(self.tm, self.L))
 
 
 def _saturate(act: str, lo: Array, hi: Array) -> tuple[Array, Array]:
@@ -341,6 +353,22 @@ def _interval_horner(a: Array, s: Interval) -> Interval:
     for k in range(a.shape[1] - 2, -1, -1):
         acc = acc * s + a[:, k]
     return acc
+
+
+def _passed_neurons(act: str, y: TM, lo: Array, hi: Array, c_out: Array, rlo: Array, rhi: Array) -> tuple[Array, Array]:
+    """``(passed, todo)`` for an activation of ``y`` on input ranges ``[lo, hi]``.
+
+    ReLU passes a neuron whose range is ``>= 0`` unchanged (its coefficients and remainder
+    are copied into ``c_out``, ``rlo``, ``rhi``) and is identically 0 where ``hi <= 0``
+    (the outputs stay 0); ``todo`` are the mixed-sign neurons, left to its polynomial.
+    Other activations pass none: every neuron is to do.
+    """
+    if act != "relu":
+        return np.zeros(len(lo), dtype=bool), np.arange(len(lo))
+    on = lo >= 0
+    c_out[on] = y.c[on]
+    rlo[on], rhi[on] = y.rem.lo[on], y.rem.hi[on]
+    return on, np.flatnonzero((lo < 0) & (hi > 0))
 
 
 @dataclass(frozen=True)
@@ -374,13 +402,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
         W = y.shape[0]
         c_out = np.zeros((W, sp.M))
         rlo, rhi = np.zeros(W), np.zeros(W)
-        if act == "relu":
-            on = lo >= 0
-            c_out[on] = y.c[on]
-            rlo[on], rhi[on] = y.rem.lo[on], y.rem.hi[on]
-            todo = np.flatnonzero((lo < 0) & (hi > 0))  # hi <= 0: identically zero
-        else:
-            todo = np.arange(W)
+        _, todo = _passed_neurons(act, y, lo, hi, c_out, rlo, rhi)
         if todo.size:
             d = max(1, min(self.degree, sp.order))
             a, c, r, elo, ehi = activation_polynomial(act, lo[todo], hi[todo], d, self.grid)
@@ -409,13 +431,8 @@ class LayerwiseAbstraction(NetworkAbstraction):
         c_out = np.zeros((W, sp.M))
         L_out = np.zeros_like(z.L)
         rlo, rhi = np.zeros(W), np.zeros(W)
-        if act == "relu":
-            on = lo >= 0
-            c_out[on], L_out[on] = y.c[on], z.L[on]
-            rlo[on], rhi[on] = y.rem.lo[on], y.rem.hi[on]
-            todo = np.flatnonzero((lo < 0) & (hi > 0))  # hi <= 0: identically zero
-        else:
-            todo = np.arange(W)
+        on, todo = _passed_neurons(act, y, lo, hi, c_out, rlo, rhi)
+        L_out[on] = z.L[on]
         if todo.size:
             d = max(1, min(self.degree, sp.order))
             a, c, r, elo, ehi = activation_polynomial(act, lo[todo], hi[todo], d, self.grid)
@@ -497,8 +514,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
         L = np.asarray(L, dtype=float)
         s = L.shape[1]
         if not self.symbolic or getattr(controller, "layers", None) is None:
-            w = np.abs(L).sum(axis=1) * (1 + _gamma(s))
-            u = self.abstract(controller, TM(x.space, x.c, x.rem + Interval._raw(-w, w)))
+            u = self.abstract(controller, box_symbols(x, L))
             return u, np.zeros((u.shape[0], s))
         z = self.abstract_symbolic(controller, x, L)
         w = np.abs(z.L[:, s:]).sum(axis=1) * (1 + _gamma(z.L.shape[1])) if z.L.shape[1] > s else np.zeros(z.L.shape[0])

@@ -46,6 +46,32 @@ class Ops(Protocol):
 OPS_NAMES = ("sin", "cos", "exp", "tanh", "sqrt", "stack")
 """The names of :class:`Ops`."""
 
+
+class MethodOps:
+    """An :class:`Ops` for a number type that offers the elementwise functions as its own
+    methods (``x.sin()``, ...): Taylor models, the sensitivity's interval duals.  A subclass
+    gives ``stack``."""
+
+    @staticmethod
+    def sin(x):
+        return x.sin()
+
+    @staticmethod
+    def cos(x):
+        return x.cos()
+
+    @staticmethod
+    def exp(x):
+        return x.exp()
+
+    @staticmethod
+    def tanh(x):
+        return x.tanh()
+
+    @staticmethod
+    def sqrt(x):
+        return x.sqrt()
+
 FLOAT_OPS = SimpleNamespace(
     sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt, stack=lambda items: np.stack(list(items), axis=-1)
 )

@@ -41,6 +41,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+from ..system import MethodOps
 from .interval import Interval, fadd, fmul, fscale
 
 Array = NDArray[np.float64]
@@ -855,28 +856,8 @@ def _interval_polyval(p: Array, x: Interval) -> Interval:
     return acc
 
 
-class _TMOps:
+class _TMOps(MethodOps):
     """The ``ops`` namespace (:class:`engine.system.Ops`) for dynamics functions evaluated on Taylor models."""
-
-    @staticmethod
-    def sin(x):
-        return x.sin()
-
-    @staticmethod
-    def cos(x):
-        return x.cos()
-
-    @staticmethod
-    def exp(x):
-        return x.exp()
-
-    @staticmethod
-    def tanh(x):
-        return x.tanh()
-
-    @staticmethod
-    def sqrt(x):
-        return x.sqrt()
 
     @staticmethod
     def stack(items):

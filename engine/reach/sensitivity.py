@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arith.interval import Interval
+from ..system import MethodOps
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -153,28 +154,8 @@ class _Dual:
         return self._chain(s, (s * 2.0).reciprocal())
 
 
-class _DualOps:
+class _DualOps(MethodOps):
     """The dynamics' ``ops`` namespace on :class:`_Dual` numbers."""
-
-    @staticmethod
-    def sin(x):
-        return x.sin()
-
-    @staticmethod
-    def cos(x):
-        return x.cos()
-
-    @staticmethod
-    def exp(x):
-        return x.exp()
-
-    @staticmethod
-    def tanh(x):
-        return x.tanh()
-
-    @staticmethod
-    def sqrt(x):
-        return x.sqrt()
 
     @staticmethod
     def stack(items):

@@ -65,7 +65,7 @@ from numpy.typing import NDArray
 from ..arith.interval import Interval
 from ..cancel import checkpoint
 from ..arith.taylor import TM, TM_OPS, space
-from ..abstraction import ABSTRACTIONS, network_abstraction
+from ..abstraction import ABSTRACTIONS, _gamma, box_symbols, network_abstraction, symbol_spread, to_symbols
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, cube_corners, intersects
@@ -202,37 +202,8 @@ def _control_symbolic(controller, x: TM, L: Array, options: TaylorReachOptions) 
     ab = options.abstraction()
     if callable(getattr(ab, "abstract_with_symbols", None)):
         return ab.abstract_with_symbols(controller, x, L)
-    w = np.abs(L).sum(axis=1) * (1 + _gamma(s))  # another abstraction: the symbols boxed
-    u = ab.abstract(controller, TM(x.space, x.c, x.rem + Interval._raw(-w, w)))
+    u = ab.abstract(controller, box_symbols(x, L))  # another abstraction: the symbols boxed
     return u, np.zeros((u.shape[0], s))
-
-
-def _gamma(k: int) -> float:
-    """Relative error bound of a sum of ``k`` products in floating point (with margin)."""
-    return (k + 3) * EPS * 1.01
-
-
-def _spread(L: Array) -> Array:
-    """``|L| 1`` rounded up: the box of ``L e`` over ``e in [-1, 1]^s``."""
-    return np.abs(L).sum(axis=1) * (1 + _gamma(L.shape[1]))
-
-
-def _to_symbols(t: TM, L: Array) -> tuple[TM, Array]:
-    """The model's remainder ``[m - w, m + w]`` becomes ``m`` in the constant and new symbols ``w e`` (columns of ``L``)."""
-    mid, rad = t.rem.mid, t.rem.rad
-    c = t.c.copy()
-    c[:, 0] = c[:, 0] + mid
-    err = 2 * EPS * (np.abs(c[:, 0]) + np.abs(mid))
-    keep = np.flatnonzero(rad > 0)
-    new = np.zeros((len(rad), keep.size))
-    new[keep, np.arange(keep.size)] = rad[keep]
-    return TM(t.space, c, Interval._raw(-err, err)), np.hstack([L, new])
-
-
-def _boxed(t: TM, L: Array) -> TM:
-    """``t + L e`` as one model: the symbols boxed into the remainder."""
-    w = _spread(L)
-    return TM(t.space, t.c, t.rem + Interval._raw(-w, w))
 
 
 def _carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
@@ -250,7 +221,7 @@ def _carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
     if s == 0:
         return np.zeros(n), L, np.zeros(n)
     centre = flow.range()
-    sL, sU = _spread(L), _spread(Lu)
+    sL, sU = symbol_spread(L), symbol_spread(Lu)
     U = u.range() + Interval._raw(-sU, sU)
     D = 2.0 * sL + 1e-9 * (np.abs(centre.lo) + np.abs(centre.hi)) + 1e-300
     for _ in range(8):
@@ -550,9 +521,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             checkpoint()  # a caller that no longer wants this flowpipe stops it here (engine.cancel)
             if symbolic:
                 u, Lu = _control_symbolic(controller_at(controller, k), x, L, options)
-                u, Lu = _to_symbols(u, Lu)  # the control's remainder: one new symbol per input
+                u, Lu = to_symbols(u, Lu)  # the control's remainder: one new symbol per input
                 L = np.hstack([L, np.zeros((n, Lu.shape[1] - L.shape[1]))])
-                ur = _boxed(u, Lu).range()
+                ur = box_symbols(u, Lu).range()
             else:
                 u = _control(controller_at(controller, k), x, options)
                 ur = u.range()
@@ -574,7 +545,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                     if not symbolic or carried is not None:
                         break
                     # no a-priori box for the symbols' sensitivity: box them and redo the sub-step
-                    xs, u = _boxed(xs, L), _boxed(u, Lu)
+                    xs, u = box_symbols(xs, L), box_symbols(u, Lu)
                     L, Lu = np.zeros((n, 0)), np.zeros((system.m, 0))
                 if symbolic:
                     D, L, extra = carried
@@ -591,16 +562,16 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                 if L.shape[1] + n > options.max_symbols:  # box the smallest columns
                     order_ = np.argsort(np.abs(L).sum(axis=0))
                     drop = order_[: L.shape[1] + n - options.max_symbols]
-                    x = _boxed(x, L[:, drop])
+                    x = box_symbols(x, L[:, drop])
                     L = np.delete(L, drop, axis=1)
-                x, L = _to_symbols(x, L)
+                x, L = to_symbols(x, L)
             elif options.reinit is not None:
                 framed = _reframe(x, options.reinit)
                 if framed is not None:
                     x_old = x
                     x, A, cnew = framed
                     reframes[k + 1] = (A, cnew, x_old.c)
-            xb = _boxed(x, L) if symbolic else x
+            xb = box_symbols(x, L) if symbolic else x
             r = xb.range()
             if not np.all(np.isfinite(r.lo) & np.isfinite(r.hi)) or np.any(r.width > options.blowup):
                 raise _Diverged(f"the state set exceeds width {options.blowup:g}")
