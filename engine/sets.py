@@ -5,9 +5,9 @@ every scene so far:
 
 * :class:`Box`        ``{x : lo <= x <= hi}``
 * :class:`HalfSpace`  ``{x : a . x <= b}`` (unbounded; e.g. ACC's ``s <= 120``)
-* :class:`Polytope`   ``conv(V)`` in V-representation, with the H-representation
-  ``{x : A x <= b}`` computed on demand (scipy's Qhull, pypoman for the
-  reverse direction).
+* :class:`Polytope`   ``conv(points)``, with vertices and an H-representation
+  ``{x : A x <= b}`` built on demand by :func:`sound_hull`: both hold every point,
+  flat and nearly flat sets included (Qhull alone drops extreme points of those).
 
 The operations the metrics and verifiers need are free functions so that they
 dispatch on both arguments: :func:`intersects`, :func:`contains`,
@@ -32,6 +32,8 @@ __all__ = [
     "HalfSpace",
     "Polytope",
     "SetError",
+    "Hull",
+    "sound_hull",
     "intersects",
     "intersection",
     "contains",
@@ -197,19 +199,25 @@ class Polytope:
 
     bounded = True
 
-    def __init__(self, points: ArrayLike):
+    def __init__(self, points: ArrayLike, pad: float = 0.0):
         pts = _finite(points, "polytope points")
         if pts.ndim != 2 or pts.shape[0] == 0:
             raise SetError("a polytope needs a non-empty (k, n) array of points")
         self._points = pts
+        self._pad = float(pad)  # how far the hull lies outside the points (from_halfspaces' vertex error)
 
     @classmethod
     def from_halfspaces(cls, A: ArrayLike, b: ArrayLike) -> "Polytope":
-        """Vertex enumeration of ``{x : A x <= b}``.  Raises :class:`SetError` if empty or unbounded.
+        """A polytope holding ``{x : A x <= b}``.  Raises :class:`SetError` if empty or unbounded.
 
-        The Chebyshev centre (a linear program) tells empty from bounded and gives an
-        interior point for scipy's half-space intersection (Qhull); a polytope too thin
-        for that is enumerated by pypoman (cdd) instead.
+        Linear programs bound every coordinate (telling empty and unbounded sets apart)
+        and find the Chebyshev centre.  Around a centre deeper than ``1e-9`` of the set's
+        size, Qhull's half-space intersection gives the vertices; each is off its
+        active inequalities by a residual, which over the smallest singular value of
+        those rows bounds how far it is from the true vertex, and the hull is grown by the
+        worst such distance (:func:`sound_hull`'s ``pad``).  A thin set, or one whose
+        vertices cannot be bounded so, is the box of the coordinate bounds, widened by
+        the linear programs' tolerance.
         """
         from scipy.optimize import linprog
         from scipy.spatial import HalfspaceIntersection, QhullError
@@ -219,6 +227,7 @@ class Polytope:
         if A.ndim != 2 or A.shape[0] != b.size:
             raise SetError("H-representation needs A of shape (k, n) and b of length k")
         n = A.shape[1]
+        lo, hi = np.empty(n), np.empty(n)
         for i in range(n):  # boundedness: every coordinate has a finite max and min
             for sign in (1.0, -1.0):
                 c = np.zeros(n)
@@ -228,6 +237,7 @@ class Polytope:
                     raise SetError("polytope is empty: the inequalities have no common point")
                 if res.status == 3:
                     raise SetError("polytope is unbounded")
+                (hi if sign > 0 else lo)[i] = sign * -res.fun
         norms = np.linalg.norm(A, axis=1)
         # max r  s.t.  A x + r |a_i| <= b
         res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.column_stack([A, norms]), b_ub=b,
@@ -235,64 +245,54 @@ class Polytope:
         if res.status != 0:
             raise SetError("polytope is empty: the inequalities have no common point")
         centre, radius = res.x[:n], res.x[n]
-        scale = 1.0 + np.abs(centre).max()
-        if radius > 1e-9 * scale:
+        size = float(np.max(hi - lo))
+        if radius > 1e-9 * (1.0 + size):
             try:
                 hs = HalfspaceIntersection(np.column_stack([A, -b]), centre)
-                return cls(hs.intersections)
-            except QhullError:
+                V = hs.intersections
+                An, bn = A / norms[:, None], b / norms
+                off = 0.0
+                for v, rows in zip(V, hs.dual_facets):
+                    r = An[rows] @ v - bn[rows]
+                    smin = np.linalg.svd(An[rows], compute_uv=False)[-1] if len(rows) >= n else 0.0
+                    off = max(off, np.inf if smin <= 0 else float(np.linalg.norm(r)) / smin)
+                if off <= _MAX_GROWTH * (1.0 + size):
+                    return cls(V, pad=2.0 * off)
+            except (QhullError, ValueError, np.linalg.LinAlgError):
                 pass
-        import pypoman  # thin or degenerate: exact-ish enumeration by cdd
-
-        try:
-            verts = np.array(pypoman.compute_polytope_vertices(A, b), dtype=float)
-        except RuntimeError:
-            verts = centre[None, :]  # cdd gave up on a numerically flat set: its centre
-        if verts.size == 0:
-            raise SetError("polytope is empty: the inequalities have no common point")
-        return cls(verts)
+        tol = 1e-6 * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))  # the programs' feasibility tolerance, and more
+        return Box(lo - tol, hi + tol).to_polytope()
 
     @property
     def dim(self) -> int:
         return self._points.shape[1]
 
     @cached_property
-    def _hull(self):
-        """scipy's ``ConvexHull`` of the points, or None for a flat polytope."""
-        # imported on first use: scipy.spatial costs ~0.4 s, a quarter of the viewer's start-up
-        from scipy.spatial import ConvexHull, QhullError
-
-        if self._points.shape[0] <= self.dim:
-            return None
-        try:
-            return ConvexHull(self._points)
-        except QhullError:
-            return None  # flat polytope
+    def _hull(self) -> "Hull":
+        """The sound hull of the points (:func:`sound_hull`), built on first use."""
+        return sound_hull(self._points, self._pad)
 
     def vertices(self) -> Array:
-        hull = self._hull
-        if hull is not None:
-            return self._points[hull.vertices]  # CCW in 2-D
-        if self.dim == 2:
-            return _flat_vertices_2d(self._points)
-        return np.unique(self._points, axis=0)
+        """Vertices whose hull holds every point (in 2-D counter-clockwise); see :class:`Hull`."""
+        return self._hull.vertices
 
     @property
     def points(self) -> Array:
         return self._points
 
     @property
+    def flat(self) -> bool:
+        """Whether the points' affine hull is lower-dimensional (to :class:`Hull`'s resolution)."""
+        return self._hull.rank < self.dim
+
+    @property
     def volume(self) -> float:
-        hull = self._hull
-        return float(hull.volume) if hull is not None else 0.0
+        return self._hull.volume
 
     def halfspaces(self) -> tuple[Array, Array]:
-        """``A x <= b`` with unit-norm rows.  Only for full-dimensional polytopes."""
-        hull = self._hull
-        if hull is None:
-            raise SetError("flat polytope has no full-dimensional H-representation")
-        eq = hull.equations
-        return eq[:, :-1], -eq[:, -1]
+        """``A x <= b`` with unit-norm rows, holding every point (a thin slab around a flat polytope)."""
+        h = self._hull
+        return h.A, h.b
 
     def bounds(self) -> tuple[Array, Array]:
         return self._points.min(axis=0), self._points.max(axis=0)
@@ -301,27 +301,10 @@ class Polytope:
         return Box(*self.bounds())
 
     def contains_points(self, x: ArrayLike, tol: float = 1e-12) -> NDArray[np.bool_]:
-        """Points within ``tol`` of the polytope (per inequality; for flat ones, of its affine hull)."""
+        """Points within ``tol`` of every inequality of :meth:`halfspaces`."""
         x = np.asarray(x, dtype=float)
-        if self._hull is not None:
-            A, b = self.halfspaces()
-            return np.all(x @ A.T <= b + tol, axis=-1)
-        # Flat: coordinates in the polytope's affine hull, residual orthogonal to it.
-        c = self._points.mean(axis=0)
-        _, sv, vt = np.linalg.svd(self._points - c, full_matrices=False)
-        basis = vt[sv > 1e-12 * max(1.0, sv.max(initial=0.0))]
-        d = x.reshape(-1, self.dim) - c
-        coords = d @ basis.T
-        resid = np.linalg.norm(d - coords @ basis, axis=1)
-        ok = resid <= tol
-        if basis.shape[0] == 0:
-            return ok.reshape(x.shape[:-1])
-        pc = (self._points - c) @ basis.T
-        if basis.shape[0] == 1:
-            inside = (coords[:, 0] >= pc.min() - tol) & (coords[:, 0] <= pc.max() + tol)
-        else:
-            inside = Polytope(pc).contains_points(coords, tol)
-        return (ok & inside).reshape(x.shape[:-1])
+        A, b = self.halfspaces()
+        return np.all(x @ A.T <= b + tol, axis=-1)
 
     def affine_image(self, M: ArrayLike, m: ArrayLike) -> "Polytope":
         """``{M x + m : x in P}`` (exact: the hull of the vertex images)."""
@@ -343,7 +326,7 @@ class Polytope:
 
             simplices = verts[Delaunay(verts).simplices]
         vols = np.abs(np.linalg.det(simplices[:, 1:] - simplices[:, :1]))
-        if vols.sum() <= 0:
+        if self.flat or vols.sum() <= 0:
             raise SetError("cannot sample uniformly from a flat polytope")
         cum = np.cumsum(vols) / vols.sum()
         u = _sobol(self.dim + 1, n, seed)
@@ -364,23 +347,141 @@ class Polytope:
         return f"Polytope({len(self._points)} points in R^{self.dim})"
 
 
-def _flat_vertices_2d(pts: Array) -> Array:
-    """Extreme points of a flat (segment or point) 2-D point set."""
-    c = pts.mean(axis=0)
-    d = pts - c
-    if np.allclose(d, 0):
-        return pts[:1]
-    axis = d[np.argmax(np.linalg.norm(d, axis=1))]
-    proj = d @ axis
-    return pts[[np.argmin(proj), np.argmax(proj)]]
-
-
 def _sobol(d: int, n: int, seed: int) -> Array:
     """Fixed scrambled Sobol points in [0, 1)^d (first ``n`` of a 2^k sequence)."""
     from scipy.stats import qmc  # imported on first use: scipy.stats costs ~0.3 s to import
 
     m = max(1, math.ceil(math.log2(max(n, 1))))
     return qmc.Sobol(d, scramble=True, seed=seed).random_base2(m)[:n]
+
+
+# --------------------------------------------------------------- sound hulls
+
+_EPS = float(np.finfo(float).eps)
+_THIN = 1e-7  # a direction whose spread is below this fraction of the largest is thin (Qhull is not
+# consistent on sets 1e-9 thick; enclosing such a direction by its extent loses at most that much)
+_MAX_GROWTH = 1e-6  # a hull inflated by more than this fraction of its size is not trusted
+
+
+@dataclass(frozen=True, eq=False)
+class Hull:
+    """A sound convex hull of a finite point set, in both representations.
+
+    ``A x <= b`` holds for every input point (checked in floating point with a bound on
+    the check's own rounding added to ``b``) and the hull of ``vertices`` holds every
+    input point too (its faces lie outward of the points by more than the rounding of
+    its construction).  ``rank`` is the dimension of the points' affine hull as far as
+    it is resolved (spreads below ``1e-7`` of the largest count as thin); thin
+    directions are enclosed by their whole extent plus outward rounding, so a flat or
+    nearly flat set is a thin full-dimensional polytope here, never a dropped vertex.
+    ``volume`` is 0 when ``rank < n``.
+    """
+
+    A: Array
+    b: Array
+    vertices: Array
+    rank: int
+    volume: float
+
+
+def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
+    """The hull of ``points`` that loses none of them (see :class:`Hull`), grown by ``pad``.
+
+    Construction: the points' affine hull is found by an SVD of the centred points;
+    their hull is taken by Qhull in that subspace and *checked*: every point against
+    every facet, and every facet against its own vertices.  The facets then move
+    outward (the vertices are scaled about their mean) by the worst of those residuals
+    plus the rounding of the change of coordinates and ``pad``; where Qhull's facets are
+    not consistent to ``1e-9`` of the set's size, or the move would exceed ``1e-6`` of
+    it, the subspace's bounding box replaces the hull.  Thin directions get their
+    extent plus the same allowance: a box (up to three of them) or a simplex holding
+    that box.  Last, ``b`` is raised to cover every input point and every vertex, plus
+    a bound on the rounding of ``a . x``.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    P = np.unique(_finite(points, "polytope points"), axis=0)
+    m, n = P.shape
+    c = P.mean(axis=0)  # on the points' affine hull (a box's centre need not be)
+    D = P - c
+    size = float(np.abs(D).max())
+    mag = float(np.abs(c).max()) + size
+    # rounding of the change of coordinates and back, with room to spare
+    mu = max(16.0 * (n + 2) * _EPS * mag, 1e-150) + float(pad)  # (a floor whose inverse squares in range)
+    if size > 0.0:
+        _, sv, vt = np.linalg.svd(D if m >= n else np.vstack([D, np.zeros((n - m, n))]), full_matrices=False)
+        k = int(np.count_nonzero(sv > _THIN * sv[0]))
+    else:
+        vt, k = np.eye(n), 0
+    U, W = vt[:k], vt[k:]
+    Y, Z = D @ U.T, D @ W.T
+    # ---- the hull in the k-dimensional subspace: vertices Yv, facets a . y <= beta
+    volume = 0.0
+    if k == 0:
+        Yv, a, beta = np.zeros((1, 0)), np.zeros((0, 0)), np.zeros(0)
+    elif k == 1:
+        lo, hi = float(Y.min()) - mu, float(Y.max()) + mu
+        Yv, a, beta = np.array([[lo], [hi]]), np.array([[-1.0], [1.0]]), np.array([-lo, hi])
+    else:
+        Yv = a = beta = None
+        try:
+            hull = ConvexHull(Y)
+            a, beta = hull.equations[:, :-1], -hull.equations[:, -1]
+            resid = max(float((Y @ a.T - beta).max()),  # a point outside a facet
+                        float(np.abs(np.einsum("fkd,fd->fk", Y[hull.simplices], a) - beta[:, None]).max()))
+            E = Y[hull.vertices]
+            g = E.mean(axis=0)
+            depth = float((beta - a @ g).min())
+            grow = (max(resid, 0.0) + mu) * 4.0 / depth if depth > 0 else np.inf
+            if resid <= 1e-9 * size and grow <= _MAX_GROWTH:
+                Yv = g + (1.0 + grow) * (E - g)
+                beta = a @ g + (1.0 + grow) * (beta - a @ g)
+                volume = float(hull.volume) if k == n else 0.0
+        except (QhullError, ValueError):
+            pass
+        if Yv is None:  # Qhull not to be trusted here: the subspace's bounding box
+            lo, hi = Y.min(axis=0) - mu, Y.max(axis=0) + mu
+            Yv = np.where(cube_corners(k) > 0, hi, lo)
+            a, beta = np.vstack([np.eye(k), -np.eye(k)]), np.concatenate([hi, -lo])
+            volume = float(np.prod(hi - lo)) if k == n else 0.0
+    # ---- thin directions: their extent plus the allowance, inside a simplex
+    # {u >= 0, sum u <= d}, u = (z - zlo) / (zhi - zlo), which holds that box with d + 1
+    # vertices, not 2^d (a segment when d = 1)
+    d = n - k
+    if d:
+        zlo, zhi = Z.min(axis=0) - mu, Z.max(axis=0) + mu
+        w = zhi - zlo
+        T = np.vstack([zlo, zlo + d * np.diag(w)])
+        Ta = np.vstack([-np.eye(d), 1.0 / w])
+        Tb = np.concatenate([-zlo, [d + float(np.sum(zlo / w))]])
+    else:
+        T, Ta, Tb = np.zeros((1, 0)), np.zeros((0, 0)), np.zeros(0)
+    V = (c + Yv @ U)[:, None, :] + (T @ W)[None, :, :]
+    V = V.reshape(-1, n)
+    A = np.vstack([a @ U, Ta @ W])
+    b = np.concatenate([beta, Tb])
+    b = b + A @ c
+    A, b = _cover(A, b, np.vstack([P, V]))
+    if n == 2 and len(V) > 2:  # counter-clockwise
+        ctr = V.mean(axis=0)
+        V = V[np.argsort(np.arctan2(V[:, 1] - ctr[1], V[:, 0] - ctr[0]))]
+    return Hull(A, b, V, k, volume)
+
+
+def _cover(A: Array, b: Array, X: Array) -> tuple[Array, Array]:
+    """Unit rows; each offset raised to the points' worst ``a . x``, plus a bound on that product's rounding."""
+    nrm = np.linalg.norm(A, axis=1)
+    A = A / nrm[:, None]
+    b = b / nrm
+    worst = np.full(len(b), -np.inf)
+    scale = np.zeros(len(b))
+    absA = np.abs(A)
+    for s in range(0, len(X), 4096):  # chunks: a few MB at a time however many facets
+        x = X[s:s + 4096]
+        worst = np.maximum(worst, (x @ A.T).max(axis=0))
+        scale = np.maximum(scale, (np.abs(x) @ absA.T).max(axis=0))
+    slack = 2.0 * (A.shape[1] + 2) * _EPS * (scale + np.abs(b))
+    return A, np.maximum(b, worst) + slack
 
 
 AnySet = Box | HalfSpace | Polytope

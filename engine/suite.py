@@ -90,16 +90,11 @@ def falsify(problem, controller, n: int = 256, seed: int = 0):
 
 
 def _project(points: np.ndarray, dims) -> list[list[float]]:
-    """The convex hull of ``points`` projected on ``dims`` (counter-clockwise; a segment or a point when flat)."""
-    from scipy.spatial import ConvexHull, QhullError
+    """The hull of ``points`` projected on ``dims``, counter-clockwise (:func:`engine.sets.sound_hull`: a
+    flat projection is a thin polygon around its segment or point, never one that drops a point)."""
+    from .sets import sound_hull
 
-    p = np.unique(np.round(points[:, list(dims)], 12), axis=0)
-    if len(p) >= 3:
-        try:
-            return p[ConvexHull(p).vertices].tolist()
-        except QhullError:
-            pass
-    return p[[np.argmin(p[:, 0]), np.argmax(p[:, 0])]].tolist()
+    return sound_hull(points[:, list(dims)]).vertices.tolist()
 
 
 def load_libraries() -> float:

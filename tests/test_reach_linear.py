@@ -190,17 +190,25 @@ def test_counterexample_from_the_interior_of_x0():
 def test_time_point_sets_hold_float_states_with_no_tolerance(acc):
     """Outward rounding: states simulated in floating point (a different float path: per-period
     matrix exponentials instead of the composed maps) lie inside the time-point sets with no
-    allowance at all.  Without the rounding (``rounding=0``) they do not: the sets are float
-    images, and from step ~110 on they are so thin that qhull calls them flat."""
+    allowance at all.  Without the rounding (``rounding=0``) they do not lie in the sets'
+    points: some leave the points' coordinate ranges (an exact comparison, no hull involved;
+    the polytopes' own hulls lie a rounding allowance outside their points, see
+    ``engine.sets.sound_hull``, so they would hide it)."""
     ctrl = LinearController([[0.868, -3.035]])
     x0s = _initial_states(acc.problem.x0, 300, seed=3)
     traj = rollout(acc.problem.system, ctrl, x0s, acc.problem.horizon, substeps=1, method="exact")
-    outside = {}
+    outside, escapes = {}, {}
     for rounding in (1e-9, 0.0):
         fp = _verify(acc.problem, ctrl, rounding=rounding)
+        sets = fp.flowpipe.time_point_sets
         outside[rounding] = sum(
-            int(np.count_nonzero(~fp.flowpipe.time_point_sets[k].contains_points(traj.samples[:, k], tol=0.0)))
+            int(np.count_nonzero(~sets[k].contains_points(traj.samples[:, k], tol=0.0)))
             for k in range(fp.flowpipe.horizon + 1)
         )
-    assert outside[1e-9] == 0
-    assert outside[0.0] > 0
+        escapes[rounding] = sum(
+            int(np.count_nonzero(np.any((traj.samples[:, k] < sets[k].points.min(axis=0))
+                                        | (traj.samples[:, k] > sets[k].points.max(axis=0)), axis=1)))
+            for k in range(fp.flowpipe.horizon + 1)
+        )
+    assert outside[1e-9] == 0 and escapes[1e-9] == 0
+    assert escapes[0.0] > 0
