@@ -424,12 +424,14 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
         Yv, a, beta = np.array([[lo], [hi]]), np.array([[-1.0], [1.0]]), np.array([-lo, hi])
     else:
         Yv = a = beta = None
+        keep = _not_deep_inside(Y, size)
+        Yk = Y[keep]
         try:
-            hull = ConvexHull(Y)
+            hull = ConvexHull(Yk)
             a, beta = hull.equations[:, :-1], -hull.equations[:, -1]
-            resid = max(float((Y @ a.T - beta).max()),  # a point outside a facet
-                        float(np.abs(np.einsum("fkd,fd->fk", Y[hull.simplices], a) - beta[:, None]).max()))
-            E = Y[hull.vertices]
+            resid = max(float((_column_max(Yk, a) - beta).max()),  # a point outside a facet
+                        float(np.abs(np.einsum("fkd,fd->fk", Yk[hull.simplices], a) - beta[:, None]).max()))
+            E = Yk[hull.vertices]
             g = E.mean(axis=0)
             depth = float((beta - a @ g).min())
             grow = (max(resid, 0.0) + mu) * 4.0 / depth if depth > 0 else np.inf
@@ -461,27 +463,68 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     A = np.vstack([a @ U, Ta @ W])
     b = np.concatenate([beta, Tb])
     b = b + A @ c
-    A, b = _cover(A, b, np.vstack([P, V]))
+    A, b = _cover(A, b, np.vstack([P if k < 2 else P[keep], V]))
     if n == 2 and len(V) > 2:  # counter-clockwise
         ctr = V.mean(axis=0)
         V = V[np.argsort(np.arctan2(V[:, 1] - ctr[1], V[:, 0] - ctr[0]))]
     return Hull(A, b, V, k, volume)
 
 
+def _not_deep_inside(Y: Array, size: float) -> NDArray[np.bool_]:
+    """A mask of the points of ``Y`` (m, k) that are not certainly interior (all of them for a small set).
+
+    The points extreme along the axes and along 2^k diagonals (or 64 fixed random
+    directions) are input points, so their hull ``Q`` lies in the points' hull; a point
+    inside ``Q`` by ``1e-9`` of the set's size, well past the rounding of ``Q``'s facets
+    (checked against ``Q``'s own points), is inside the points' hull and can change
+    neither the hull nor any check of it.  What is left goes to Qhull and to every check.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    m, k = Y.shape
+    keep = np.ones(m, bool)
+    if m < 2000:
+        return keep
+    dirs = cube_corners(k) if k <= 6 else np.random.default_rng(0).standard_normal((64, k))
+    dirs = np.vstack([np.eye(k), -np.eye(k), dirs])
+    proj = Y @ dirs.T
+    idx = np.unique(np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)]))
+    if len(idx) <= k:
+        return keep
+    try:
+        q = ConvexHull(Y[idx])
+    except (QhullError, ValueError):
+        return keep
+    a, beta = q.equations[:, :-1], -q.equations[:, -1]
+    margin = 1e-9 * size
+    if float((Y[idx] @ a.T - beta).max()) > 1e-3 * margin:  # Q's facets are not consistent: prune nothing
+        return keep
+    keep = (Y @ a.T - beta).max(axis=1) > -margin
+    keep[idx] = True
+    return keep
+
+
+def _column_max(X: Array, A: Array) -> Array:
+    """``max_j A_i . x_j`` for every row ``A_i`` (in chunks of points: a few MB at a time)."""
+    worst = np.full(len(A), -np.inf)
+    step = max(1, 2 ** 22 // max(len(A), 1))
+    for s in range(0, len(X), step):
+        np.maximum(worst, (X[s:s + step] @ A.T).max(axis=0), out=worst)
+    return worst
+
+
 def _cover(A: Array, b: Array, X: Array) -> tuple[Array, Array]:
-    """Unit rows; each offset raised to the points' worst ``a . x``, plus a bound on that product's rounding."""
+    """Unit rows; each offset raised to the points' worst ``a . x``, plus a bound on that product's rounding.
+
+    The float product ``a . x`` is within ``n u sum_j |a_j x_j| <= n u sqrt(n) max |x|`` of
+    the exact one for a unit row; twice that (and the offset's own rounding) is added.
+    """
     nrm = np.linalg.norm(A, axis=1)
     A = A / nrm[:, None]
     b = b / nrm
-    worst = np.full(len(b), -np.inf)
-    scale = np.zeros(len(b))
-    absA = np.abs(A)
-    for s in range(0, len(X), 4096):  # chunks: a few MB at a time however many facets
-        x = X[s:s + 4096]
-        worst = np.maximum(worst, (x @ A.T).max(axis=0))
-        scale = np.maximum(scale, (np.abs(x) @ absA.T).max(axis=0))
-    slack = 2.0 * (A.shape[1] + 2) * _EPS * (scale + np.abs(b))
-    return A, np.maximum(b, worst) + slack
+    n = A.shape[1]
+    slack = 2.0 * (n + 2) * _EPS * (math.sqrt(n) * float(np.abs(X).max()) + np.abs(b))
+    return A, np.maximum(b, _column_max(X, A)) + slack
 
 
 AnySet = Box | HalfSpace | Polytope

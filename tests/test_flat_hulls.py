@@ -174,3 +174,38 @@ def test_goal_containment_fails_for_a_flat_set_partly_outside():
     # the flat set as the outer one: the end point is in it, a point beside it is not
     assert flat.contains_points(seg, tol=0.0).all()
     assert not flat.contains_points([[0.5, 0.25, -0.4 + 1e-6]], tol=0.0)[0]
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-15, 1e-13, 1e-11, 1e-9])
+def test_the_batched_2d_hulls_lose_no_point_either(noise):
+    """The drawn polygons and the 2-D metrics take hulls from shapely (GEOS, exact orientation
+    tests) rather than from :func:`sound_hull`: nearly collinear clouds lie in them exactly."""
+    import shapely
+
+    from engine.sets import hulls_2d
+
+    rng = np.random.default_rng(int(noise * 1e15) + 3)
+    clouds = []
+    for _ in range(4):
+        s, ang = rng.uniform(-1, 1, 40), rng.uniform(0, np.pi)
+        clouds.append(np.column_stack([s * np.cos(ang), s * np.sin(ang)])
+                      + noise * rng.standard_normal((40, 2)) + rng.uniform(-3, 3, 2))
+    for P, g in zip(clouds, hulls_2d(clouds)):
+        assert in_hull(P, shapely.get_coordinates(g)).all()
+
+
+def test_a_large_cloud_whose_interior_is_pruned_before_qhull():
+    """Above 2,000 points the points deep inside the hull of a few extreme ones skip Qhull and
+    the facet checks; every point is still inside both representations."""
+    from engine.sets import _not_deep_inside
+
+    rng = np.random.default_rng(8)
+    cells = [rng.normal(size=3) * 0.3 + rng.uniform(-0.05, 0.05, (200, 3)) for _ in range(30)]
+    P = np.vstack(cells) + 2.0  # full-dimensional: the pruning sees these coordinates
+    keep = _not_deep_inside(P - P.mean(axis=0), float(np.abs(P - P.mean(axis=0)).max()))
+    assert 0 < keep.sum() < 0.8 * len(P)  # the pruning is at work
+    h = sound_hull(P)
+    assert rows_hold(h.A, h.b, P).all()
+    far = np.argsort(-np.linalg.norm(P - P.mean(axis=0), axis=1))[:40]
+    sample = np.random.default_rng(1).choice(len(P), 20, replace=False)
+    assert in_hull(P[np.r_[far, sample]], h.vertices).all()
