@@ -279,6 +279,9 @@ ARCH_ONNX = {
     "QUAD/model.onnx": "12-64-64-64-3 network (sigmoid, sigmoid, sigmoid, linear)",
     "QUAD/quad_controller_3_64_torch.onnx": "12-64-64-64-3 network (sigmoid, sigmoid, sigmoid, linear)",
     "Single_Pendulum/controller_single_pendulum.onnx": "2-25-25-1 network (relu, relu, linear)",
+    # VCAS: nine advisory networks, one for each previous advisory
+    **{f"VCAS/onnx_networks/VertCAS_noResp_pra0{i}_v9_20HU_200.onnx":
+       "3-20-20-20-20-20-9 network (relu, relu, relu, relu, relu, linear)" for i in range(1, 10)},
 }
 
 needs_arch = pytest.mark.skipif(not ARCH.is_dir(), reason="the shared ARCH-COMP benchmarks are not here")
