@@ -35,6 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from engine.atomic import write_text  # noqa: E402
 from engine.learn import iter_initial_set  # noqa: E402
 from engine.repair import repair_report  # noqa: E402
 from engine.simulate import property_violations, rollout  # noqa: E402
@@ -102,7 +103,7 @@ def main() -> None:
         r = run(case, args.metric, args.budget, args.train_layers, args.partition, args.biases_only)
         results.append(r)
         if args.out is not None:
-            Path(args.out).write_text(json.dumps(results, indent=1))
+            write_text(args.out, json.dumps(results, indent=1))
         out = r["max_output_change_over_x0"]
         print(f"{r['case']}: start {r['start']}, end {r['verdict']} after {r['iterations']} iterations, "
               f"{r['time_s']:.1f} s of learning (target for Single Pendulum: 300 s, ratio {r['time_s'] / 300:.2f})")

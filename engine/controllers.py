@@ -359,7 +359,10 @@ class MLPController:
         """Save as a torch state dict plus the activations (``torch.load`` + :meth:`load_state_dict`)."""
         import torch
 
-        torch.save({"state_dict": self.torch_module().state_dict(), "activations": [a for _, _, a in self.layers]}, path)
+        from .atomic import replacing
+
+        with replacing(path) as tmp:
+            torch.save({"state_dict": self.torch_module().state_dict(), "activations": [a for _, _, a in self.layers]}, tmp)
 
     @classmethod
     def load_state_dict(cls, path) -> "MLPController":

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -33,6 +32,7 @@ from typing import Callable
 
 import numpy as np
 
+from .atomic import replacing, write_text
 from .executors import Executor, InlineExecutor
 
 __all__ = [
@@ -227,14 +227,22 @@ def _run_path(out_dir: Path, spec: RunSpec) -> Path:
 
 
 def _write_json(path: Path, doc: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, path)
+    write_text(path, json.dumps(doc, indent=1))
 
 
-def load_records(out_dir: str | Path, specs: list[RunSpec]) -> dict[str, dict]:
+def load_records(
+    out_dir: str | Path,
+    specs: list,
+    check: Callable[[dict], str | None] | None = None,
+    on_invalid: Callable[[object, Path, str], None] | None = None,
+) -> dict[str, dict]:
     """The finished runs of ``specs`` found in ``out_dir``, by key; a record made with
-    other settings (another scene or budget) is an error, not silently reused."""
+    other settings (another scene or budget) is an error, not silently reused.
+
+    A file that is not a record (unreadable or truncated JSON, not an object, or one that
+    ``check`` refuses: it returns why) is left out, so that it is run again, and
+    ``on_invalid(spec, path, why)`` is told.
+    """
     out: dict[str, dict] = {}
     for spec in specs:
         path = _run_path(Path(out_dir), spec)
@@ -242,14 +250,71 @@ def load_records(out_dir: str | Path, specs: list[RunSpec]) -> dict[str, dict]:
             continue
         try:
             doc = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue  # half-written by a killed sweep: redo it
-        if doc.get("spec") != spec.to_json():
-            raise ExperimentError(
-                f"{path} was made with other settings ({doc.get('spec')}); resume with the same settings or use another folder"
-            )
-        out[spec.key] = doc
+        except (OSError, UnicodeDecodeError, RecursionError, json.JSONDecodeError) as exc:
+            why = f"not readable JSON ({exc.msg if isinstance(exc, json.JSONDecodeError) else type(exc).__name__})"
+        else:
+            if not isinstance(doc, dict):
+                why = f"holds a JSON {type(doc).__name__}, not a record"
+            elif doc.get("spec") != spec.to_json():
+                raise ExperimentError(
+                    f"{path} was made with other settings ({doc.get('spec')}); resume with the same settings or use another folder"
+                )
+            else:
+                why = check(doc) if check is not None else None
+        if why is None:
+            out[spec.key] = doc
+        elif on_invalid is not None:
+            on_invalid(spec, path, why)
     return out
+
+
+def record_problem(doc: dict, fields: dict) -> str | None:
+    """Why ``doc`` is not a record with ``fields`` (name -> a check of the value, which
+    returns a description of what it wants when the value fails), or None."""
+    for name, want in fields.items():
+        if name not in doc:
+            return f"no {name!r}"
+        problem = want(doc[name])
+        if problem is not None:
+            return f"{name!r} is {doc[name]!r}, not {problem}"
+    return None
+
+
+def _is_number(lo: float = -np.inf, hi: float = np.inf, none: bool = False):
+    def check(v):
+        ok = (v is None and none) or (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      and np.isfinite(v) and lo <= v <= hi)
+        return None if ok else f"a finite number in [{lo:g}, {hi:g}]" + (" or null" if none else "")
+    return check
+
+
+def _one_of(*words, none: bool = False):
+    def check(v):
+        return None if v in words or (v is None and none) else "one of " + ", ".join(map(repr, words))
+    return check
+
+
+def _is(kind, what: str, none: bool = False):
+    def check(v):
+        return None if isinstance(v, kind) or (v is None and none) else what
+    return check
+
+
+def check_run(doc: dict) -> str | None:
+    """Why a sweep's run file cannot be reused by ``--resume`` (what the tables and figures read), or None."""
+    from .reach.result import VERDICTS
+
+    return record_problem(doc, {
+        "method": _one_of(*METHODS),
+        "seed": _is(int, "an integer"),
+        "verdict": _one_of(*VERDICTS),
+        "iterations": _is(int, "an integer or null", none=True),
+        "converged": _is(bool, "true, false or null", none=True),
+        "safe_rate": _is_number(0.0, 1.0),
+        "goal_rate": _is_number(0.0, 1.0),
+        "x_i_fraction": _is_number(0.0, 1.0),
+        "time_s": _is_number(0.0),
+    })
 
 
 def run_sweep(
@@ -264,11 +329,14 @@ def run_sweep(
     finishes, then the tables; return the records in ``specs`` order.  ``load_scene``
     turns a spec's scene name into a scene (in whichever process runs it).
 
-    ``on_event(kind, spec, record)`` reports ``"skipped"`` (already done) and ``"done"``.
+    ``on_event(kind, spec, record)`` reports ``"skipped"`` (already done), ``"done"`` and
+    ``"invalid"`` (a run file that is not a record, to be run again: the record is
+    ``{"path": ..., "why": ...}``).
     """
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    done = load_records(out, specs)
+    done = load_records(out, specs, check_run,
+                        None if on_event is None else lambda spec, path, why: on_event("invalid", spec, {"path": str(path), "why": why}))
     if done and not resume:
         raise ExperimentError(f"{out} already holds results of this sweep; pass --resume to finish it, or use another folder")
     todo = [s for s in specs if s.key not in done]
@@ -347,8 +415,8 @@ def write_table(stem: str | Path, markdown: str, columns, rows: list[dict]) -> t
     None and missing entries empty, other keys left out).  Sweeps, the suite and the benches use it."""
     stem = Path(stem)
     md, csv_path = stem.with_name(stem.name + ".md"), stem.with_name(stem.name + ".csv")
-    md.write_text(markdown)
-    with csv_path.open("w", newline="") as fh:
+    write_text(md, markdown)
+    with replacing(csv_path) as tmp, tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)

@@ -112,19 +112,29 @@ def load_scene_file(path: str | Path) -> Scene:
         spec.loader.exec_module(module)
     except SyntaxError as exc:  # the line is the user's, not the loader's
         raise SceneError(f"scene file {p}, line {exc.lineno}: SyntaxError: {exc.msg}") from exc
-    except Exception as exc:  # the user's code: report, never crash
-        raise SceneError(f"scene file {p}{_user_line(p, exc)} failed to load: {type(exc).__name__}: {exc}") from exc
+    except _USER_STOPS as exc:  # the user's code: report, never crash, never exit (with a success status)
+        raise SceneError(f"scene file {p}{_user_line(p, exc)} failed to load: {_what(exc)}") from exc
     make = getattr(module, "make_scene", None)
     if not callable(make):
         raise SceneError(f"scene file {p} defines no make_scene() function")
     try:
         scene = make()
-    except Exception as exc:
-        raise SceneError(f"scene file {p}{_user_line(p, exc)}: make_scene() failed: {type(exc).__name__}: {exc}") from exc
+    except _USER_STOPS as exc:
+        raise SceneError(f"scene file {p}{_user_line(p, exc)}: make_scene() failed: {_what(exc)}") from exc
     if not isinstance(scene, Scene):
         raise SceneError(f"scene file {p}: make_scene() returned {type(scene).__name__}, not a Scene")
     _check_dynamics(p, scene)
     return scene
+
+
+_USER_STOPS = (Exception, SystemExit, KeyboardInterrupt)
+"""What a scene file's code may raise: an error, or ``sys.exit`` / ``KeyboardInterrupt`` of its own."""
+
+
+def _what(exc: BaseException) -> str:
+    if isinstance(exc, SystemExit):
+        return f"it called sys.exit({exc.code!r})"
+    return f"{type(exc).__name__}: {exc}"
 
 
 def _user_line(path: Path, exc: BaseException) -> str:

@@ -200,7 +200,8 @@ def run_suite(
     then ``suite.md`` and ``suite.csv``; the records in ``specs`` order."""
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    done = load_records(out, specs)
+    done = load_records(out, specs, check_instance,
+                        None if on_event is None else lambda spec, path, why: on_event("invalid", spec, {"path": str(path), "why": why}))
     if done and not resume:
         raise ExperimentError(f"{out} already holds results of this suite; pass --resume to finish it, or use another folder")
     for spec in specs:
@@ -215,6 +216,21 @@ def run_suite(
     records = [done[s.key] for s in specs]
     write_tables(out, records)
     return records
+
+
+def check_instance(doc: dict) -> str | None:
+    """Why an instance file cannot be reused by ``--resume`` (what the table and figure read), or None."""
+    from .experiment import _is, _is_number, _one_of, record_problem
+
+    return record_problem(doc, {
+        "scene": _is(str, "a scene name"),
+        "verdict": _one_of("proved", "violated", "unknown"),
+        "reason": _is(str, "a sentence"),
+        "known": _is(str, "a sentence"),
+        "time_s": _is_number(0.0),
+        "falsify_s": _is_number(0.0),
+        "verify_s": _is_number(0.0),
+    })
 
 
 COLUMNS = ("instance", "verdict", "time_s", "known", "falsify_s", "verify_s", "reason")

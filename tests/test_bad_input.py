@@ -110,6 +110,9 @@ def test_overflowing_network_is_a_verdict_without_warnings(tmp_path):
     ("8.8.8.8", "cannot listen on 8.8.8.8"),
     ("999.1.1.1", "is not an address of this machine"),
     ("no-such-host.invalid", "is not an address of this machine"),
+    ("255.255.255.255", "is a broadcast address"),
+    ("224.0.0.1", "is a multicast address"),
+    ("ff02::1", "is a multicast address"),
 ])
 def test_viz_with_an_address_that_cannot_be_bound(host, needle):
     t0 = time.perf_counter()
@@ -337,3 +340,149 @@ def test_a_cell_whose_verification_fails_is_unknown_and_the_search_goes_on():
             assert c.verdict == "unknown" and "integration failed in period 2" in c.reason
         else:
             assert c.box.hi[1] <= 50.0 and c.verdict == "unsafe" and "counterexample" in c.reason
+
+
+# ------------------------------------------------- a scene file cannot fake a success
+
+EXITING = {
+    "load": "import sys\nsys.exit(0)\n",
+    "make_scene": "def make_scene():\n    import sys\n    sys.exit(0)\n",
+    "interrupt": "def make_scene():\n    raise KeyboardInterrupt\n",
+}
+
+
+@pytest.mark.parametrize("how", sorted(EXITING))
+def test_a_scene_file_that_exits_is_an_error_not_a_proof(tmp_path, how):
+    f = write(tmp_path, "sysexit.py", EXITING[how])
+    assert_one_line_error(vitl("verify", f, "--theta", "0,0"), f"scene file {f}")
+    out = tmp_path / "r.json"
+    assert_one_line_error(vitl("learn", f, "--out", str(out)), f"scene file {f}")
+    assert not out.exists()
+
+
+def test_dynamics_that_exit_during_verification_are_an_error(tmp_path):
+    body = ("    import sys\n    if not isinstance(x, np.ndarray):\n        sys.exit(0)\n" + OK_BODY)
+    f = scene_file(tmp_path, body=body)
+    assert_one_line_error(vitl("verify", f, "--theta", "0,0"), f, "sys.exit(0)", "'verify'")
+
+
+# ---------------------------------------------- an interrupted write keeps the old file
+
+
+def test_an_interrupted_write_leaves_the_old_file_and_no_stray_one(tmp_path, monkeypatch):
+    import dataclasses
+
+    from engine.atomic import replacing, write_text
+    from engine.controllers import controller_from_json
+    from engine.formats import FORMATS, write_controller
+
+    target = tmp_path / "net.json"
+    write_text(target, "old contents")
+    ctrl = controller_from_json({"type": "linear", "K": [[1.0, 2.0]]})
+    def dies_half_way(controller, path):
+        Path(path).write_text('{"type": "lin')
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setitem(FORMATS, "json", dataclasses.replace(FORMATS["json"], write=dies_half_way))
+        with pytest.raises(KeyboardInterrupt):
+            write_controller(ctrl, target)
+    assert target.read_text() == "old contents"
+    assert [p.name for p in tmp_path.iterdir()] == ["net.json"]
+    write_controller(ctrl, target)  # and a whole write replaces it, keeping its permissions
+    assert json.loads(target.read_text())["type"] == "linear"
+    target.chmod(0o640)
+    with replacing(target) as tmp:
+        tmp.write_text("new")
+    assert target.read_text() == "new" and (target.stat().st_mode & 0o777) == 0o640
+
+
+def _big_network(tmp_path) -> Path:
+    rng = np.random.default_rng(0)
+    net = {"type": "mlp", "layers": [{"W": rng.normal(size=(600, 2)).tolist(), "b": [0.0] * 600, "activation": "relu"},
+                                     {"W": rng.normal(size=(600, 600)).tolist(), "b": [0.0] * 600, "activation": "relu"},
+                                     {"W": rng.normal(size=(1, 600)).tolist(), "b": [0.0], "activation": "linear"}]}
+    return Path(write(tmp_path, "big.json", net))
+
+
+@pytest.mark.parametrize("delay", [0.5, 0.9, 1.3])
+def test_sigterm_during_convert_keeps_a_whole_file(tmp_path, delay):
+    """Whenever SIGTERM lands (reading, writing, after), the output is the old file or the new
+    one; an interrupted run says so and exits 130.  (The command takes ~1.5 s; one that lands
+    in the interpreter's start-up, before any of vitl runs, ends it by the default action,
+    with nothing written.)"""
+    src = _big_network(tmp_path)
+    out = tmp_path / "o.polar"
+    out.write_text("# the old file\n")
+    proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "convert", str(src), str(out), "--force"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    text = out.read_text()
+    assert proc.returncode in (0, 130, -signal.SIGTERM), err
+    if proc.returncode == 130:
+        assert err.strip() == "vitl: interrupted"
+    if proc.returncode == -signal.SIGTERM:
+        assert err == "" and text == "# the old file\n"
+    if text != "# the old file\n":
+        from engine.formats import read_controller
+
+        assert read_controller(out).describe()  # the whole new file
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.json", "o.polar"]
+
+
+def test_sigterm_stops_a_suite_with_a_message(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "suite", "arch-comp", "--only", "tora,acc",
+                             "--out", str(tmp_path / "s")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()  # "suite arch-comp: 2 instances ...": TORA (seconds) is under way
+    assert line.startswith("suite arch-comp: 2 instances"), line
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert err.strip().splitlines()[-1] == "vitl: interrupted"
+
+
+# ------------------------------------------------------ a resumed folder is checked
+
+
+@pytest.mark.parametrize("contents,why", [
+    ("[]", "holds a JSON list, not a record"),
+    ('{"spec": SPEC, "time_s": "x"}', "no 'scene'"),
+    ("EDIT time_s x", "'time_s' is 'x', not a finite number"),
+    ("EDIT verdict maybe", "'verdict' is 'maybe', not one of"),
+    ('{"spec": ', "not readable JSON"),
+])
+def test_resume_recomputes_a_run_file_that_is_not_a_record(tmp_path, contents, why):
+    out = tmp_path / "s"
+    args = ("suite", "arch-comp", "--only", "acc", "--out", str(out))
+    assert vitl(*args, timeout=120).returncode == 0
+    f = out / "runs" / "arch-acc.json"
+    rec = json.loads(f.read_text())
+    if contents.startswith("EDIT"):
+        _, key, value = contents.split()
+        f.write_text(json.dumps({**rec, key: value}))
+    else:
+        f.write_text(contents.replace("SPEC", json.dumps(rec["spec"])))
+    p = vitl(*args, "--resume", timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert f"{f} is not a finished instance" in p.stderr and why in p.stderr, p.stderr[-2000:]
+    again = json.loads(f.read_text())
+    assert again["verdict"] == rec["verdict"] == "proved" and isinstance(again["time_s"], float)
+    assert "| acc | proved |" in p.stdout and "1 proved, 0 violated, 0 unknown" in p.stdout
+
+
+# ------------------------------------------------------------------ one-line refusals
+
+
+def test_convert_refuses_an_extension_that_contradicts_to(tmp_path):
+    src = write(tmp_path, "lin.json", {"type": "linear", "K": [[1.0, 2.0]]})
+    out = tmp_path / "o.json"
+    assert_one_line_error(vitl("convert", src, str(out), "--to", "onnx"), "json extension '.json'", "--to is onnx", ".onnx")
+    assert not out.exists()
+    assert vitl("convert", src, str(tmp_path / "o.onnx"), "--to", "onnx").returncode == 0
+
+
+@pytest.mark.parametrize("theta,position", [("1,,2", 2), (",1,2", 1), ("1,2,", 3)])
+def test_an_empty_theta_field_is_named(theta, position):
+    assert_one_line_error(vitl("verify", "acc", "--theta", theta), f"empty field at position {position}")

@@ -47,7 +47,10 @@ _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|nan)", re
 
 
 def _parse_theta(text: str, size: int) -> np.ndarray:
-    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    parts = text.replace(" ", "").split(",")
+    empty = [i for i, p in enumerate(parts, 1) if p == ""]
+    if empty:
+        raise BadInput(f"--theta has an empty field at position {empty[0]} in {text!r}")
     bad = [p for p in parts if not _NUMBER.fullmatch(p)]
     if bad:
         raise BadInput(f"--theta must be comma-separated numbers, got {bad[0]!r} in {text!r}")
@@ -274,7 +277,6 @@ def cmd_learn(args) -> int:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
         print(f"X_I search: depth {part.depth}, {len(part.cells)} cells ({counts}), proved fraction {part.proved_fraction:.3f}", flush=True)
 
-    previous = _sigterm_interrupts()
     try:
         result = run_learning(scene, options, on_iteration=on_iteration, on_partition=on_partition)
     except BaseException as exc:
@@ -283,9 +285,6 @@ def cmd_learn(args) -> int:
             where, _ = _write_result(args.out, _partial_result(scene, options, history, exc))
             print(f"vitl: the run stopped after {len(history)} iterations; what it had is in {where}", file=sys.stderr)
         raise
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     final = result.final
     print(f"{final.verdict.kind}: {final.verdict.reason}")
     print(f"controller: {result.controller.describe(scene.problem.system.state_names)}")
@@ -386,9 +385,11 @@ def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
     temporary folder.  Returns where it went and, when that is not ``path``, why ``path`` failed."""
     import tempfile
 
+    from engine.atomic import write_text
+
     text = json.dumps(obj, indent=1)
     try:
-        Path(path).write_text(text)
+        write_text(path, text)
         return path, None
     except OSError as exc:
         why = exc.strerror or str(exc)
@@ -455,6 +456,11 @@ class Progress:
             self.stream.write(line + "\n")
         self.stream.flush()
 
+    def note(self, message: str) -> None:
+        """A line of its own (not a step of the bar)."""
+        self.stream.write(("\r\x1b[2K" if self.tty else "") + f"{self.label}: {message}\n")
+        self.stream.flush()
+
 
 def _run_message(rec: dict) -> str:
     its = "" if rec["iterations"] is None else f", {rec['iterations']} {'episodes' if rec['method'] == 'ddpg' else 'iterations'}"
@@ -480,6 +486,9 @@ def cmd_experiment(args) -> int:
     bar = Progress(len(specs), "runs")
 
     def on_event(kind, spec, rec):
+        if kind == "invalid":
+            bar.note(f"{rec['path']} is not a finished run ({rec['why']}): running it again")
+            return
         bar.advance(("already done: " if kind == "skipped" else "") + _run_message(rec))
 
     try:
@@ -527,6 +536,9 @@ def cmd_suite(args) -> int:
     bar = Progress(len(specs), "instances")
 
     def on_event(kind, spec, rec):
+        if kind == "invalid":
+            bar.note(f"{rec['path']} is not a finished instance ({rec['why']}): running it again")
+            return
         suite_figure(rec, out / f"{spec.key}.png")
         bar.advance(("already done: " if kind == "skipped" else "") + f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s")
 
@@ -564,6 +576,7 @@ def cmd_convert(args) -> int:
     from engine.formats import read_controller, write_controller
 
     _check_writable(args.out, args.force)
+    _check_extension(args.out, args.to_format)
     try:
         ctrl = read_controller(args.input, args.from_format)
         fmt = write_controller(ctrl, args.out, args.to_format)
@@ -573,6 +586,20 @@ def cmd_convert(args) -> int:
         raise BadInput(f"cannot write {args.out}: {exc.strerror}") from exc
     print(f"wrote {args.out} ({fmt.name}): {ctrl.describe()}")
     return EXIT_OK
+
+
+def _check_extension(out: str, to_format: str | None) -> None:
+    """Refuse ``--to FMT`` with an output name whose extension belongs to another format (it
+    would be read back as that one)."""
+    from engine.formats import FORMATS
+
+    if to_format is None:
+        return
+    suffix = Path(out).suffix.lower()
+    owner = next((f for f in FORMATS.values() if suffix in f.extensions), None)
+    if owner is not None and owner.name != to_format:
+        own = ", ".join(FORMATS[to_format].extensions)
+        raise BadInput(f"{out} has the {owner.name} extension {suffix!r} but --to is {to_format}: name it {own}")
 
 
 def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
@@ -604,6 +631,10 @@ def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
         raise BadInput(f"--host {host!r}: no answer resolving it within {timeout:g} s")
     if "error" in found:
         raise BadInput(f"--host {host!r} is not an address of this machine: {found['error']}")
+    for *_, addr in found["infos"]:
+        kind = _not_unicast(addr[0])
+        if kind:
+            raise BadInput(f"--host {host!r} is a {kind} address ({addr[0]}), not an address of this machine to serve on")
     for _ in range(20):
         chosen, socks = port, []
         try:
@@ -627,6 +658,21 @@ def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
             for sock in socks:
                 sock.close()
     return port
+
+
+def _not_unicast(address: str) -> str | None:
+    """``"broadcast"`` or ``"multicast"`` for such an address (a server bound there is reached by nobody), else None."""
+    import ipaddress
+
+    try:
+        ip = ipaddress.ip_address(address.split("%")[0])
+    except ValueError:
+        return None
+    if ip.is_multicast:
+        return "multicast"
+    if ip.version == 4 and ip == ipaddress.IPv4Address("255.255.255.255"):
+        return "broadcast"
+    return None
 
 
 def _check_writable(path: str, force: bool = False) -> None:
@@ -784,6 +830,18 @@ def _join_option_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    previous = _sigterm_interrupts()  # first: SIGTERM stops every command as Ctrl-C does
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # one that landed outside the command (between the handlers)
+        print("vitl: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         from engine.system import DynamicsError
     except ValueError as exc:  # the engine's environment settings (VITL_BLAS_THREADS)
@@ -794,9 +852,13 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
         # non-finite numbers are handled where they arise (diverged runs, stopped flowpipes):
         # numpy's overflow warnings would only bury the one line that says so
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return args.func(args)
+        try:
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return args.func(args)
+        except SystemExit as exc:  # a scene's or controller's own code called sys.exit: never a success
+            where = getattr(args, "scene", None) or getattr(args, "input", None) or "the command"
+            raise BadInput(f"{where}: its code called sys.exit({exc.code!r}) during '{args.command}'") from None
     except (BadInput, DynamicsError) as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

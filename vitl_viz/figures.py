@@ -68,7 +68,7 @@ def learning_curves(records: list[dict], path: Path) -> Path | None:
         ax.set_xlabel(xlabel[method])
         ax.set_ylabel(f"sign·log10(1+|{name}|)" if log else name)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -118,7 +118,7 @@ def reachable_sets(scene, records: list[dict], path: Path) -> Path:
         ax.set_ylabel(names[1])
     axes[0][0].legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -141,7 +141,7 @@ def partitions(scene, records: list[dict], path: Path) -> Path:
         ax.set_ylim(x0.lo[1], x0.hi[1])
         ax.set_title(f"{METHODS.get(method, method)}: X_I {r['x_i_fraction']:.3f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -184,6 +184,14 @@ def suite_figure(record: dict, path: Path) -> Path:
     colour = VERDICT_COLOURS.get(record["verdict"], "#000000")
     ax.set_title(f"{record['scene']}: {record['verdict']} ({record['time_s']:.1f} s)", color=colour, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)
     return path
+
+
+def _save(fig, path) -> None:
+    """``fig`` to ``path`` whole or not at all (the format from the suffix, which the temporary file keeps)."""
+    from engine.atomic import replacing
+
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)

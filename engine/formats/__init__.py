@@ -124,5 +124,8 @@ def write_controller(controller: Controller, path: str | Path, fmt: str | None =
         raise ControllerError(f"cannot tell the format of {p} from its extension; writable: {', '.join(writable)}")
     if chosen.write is None:
         raise ControllerError(f"the {chosen.name} format can be read, not written")
-    chosen.write(controller, p)
+    from ..atomic import replacing
+
+    with replacing(p) as tmp:  # an interrupted write keeps the old file
+        chosen.write(controller, tmp)
     return chosen
