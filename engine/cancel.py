@@ -10,6 +10,11 @@ partial flowpipe or verdict can be mistaken for a finished one.
 
 The check is per thread: work in other threads, and in worker processes, is not
 affected.  Without :func:`checks`, :func:`checkpoint` does nothing.
+
+The same points report progress: a caller that shows it runs the work under
+:func:`reporting`; each checkpoint names where the work is (``period 3 of 20``), inside
+the stages its callers entered with :func:`stage` (``cell 5 of 16``), and the reporter gets
+the whole path (``cell 5 of 16 · period 3 of 20``).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import contextlib
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["checks", "checkpoint"]
+__all__ = ["checks", "checkpoint", "reporting", "stage"]
 
 _local = threading.local()
 
@@ -34,8 +39,43 @@ def checks(check: Callable[[], None]) -> Iterator[None]:
         _local.check = old
 
 
-def checkpoint() -> None:
-    """Call the check installed by :func:`checks` (it raises to cancel), if any."""
+@contextlib.contextmanager
+def reporting(report: Callable[[str], None]) -> Iterator[None]:
+    """Run the body with ``report(where)`` called at every :func:`checkpoint` of this thread."""
+    old = getattr(_local, "report", None)
+    _local.report = report
+    try:
+        yield
+    finally:
+        _local.report = old
+
+
+def _label(what: str, i: int, n: int) -> str:
+    return f"{what} {i} of {n}" if n else (f"{what} {i}" if i else what)
+
+
+@contextlib.contextmanager
+def stage(what: str, i: int = 0, n: int = 0) -> Iterator[None]:
+    """Name a stage of the work (``stage("cell", 5, 16)``) for the checkpoints inside it."""
+    stack = _local.__dict__.setdefault("stages", [])
+    stack.append(_label(what, i, n))
+    try:
+        checkpoint()
+        yield
+    finally:
+        stack.pop()
+
+
+def checkpoint(what: str | None = None, i: int = 0, n: int = 0) -> None:
+    """Call the check installed by :func:`checks` (it raises to cancel), if any; report
+    where the work is (``what i of n`` inside the current stages) to :func:`reporting`'s reporter."""
     check = getattr(_local, "check", None)
     if check is not None:
         check()
+    report = getattr(_local, "report", None)
+    if report is not None:
+        path = list(getattr(_local, "stages", ()))
+        if what is not None:
+            path.append(_label(what, i, n))
+        if path:
+            report(" · ".join(path))

@@ -30,6 +30,7 @@ from typing import Iterator
 import numpy as np
 from numpy.typing import NDArray
 
+from .cancel import stage
 from .metrics import GOAL_MEASURES, METRICS
 from .problem import ReachAvoidProblem
 from .controllers import MLPController
@@ -562,7 +563,10 @@ def iter_initial_set(
         if depth == 0 and root is not None:
             verdicts = {0: (str(root[0]), str(root[1]))}
         elif executor is None or len(jobs) == 1:
-            verdicts = {k: _verify_cell(job) for k, job in jobs}
+            verdicts = {}
+            for k, job in jobs:
+                with stage(f"X_I depth {depth}: cell", k + 1, len(jobs)):
+                    verdicts[k] = _verify_cell(job)
         else:
             verdicts = {item[0]: res for item, res in executor.imap_unordered(_indexed_cell, jobs)}
         count += len(frontier)

@@ -20,8 +20,11 @@ ROOT = Path(__file__).resolve().parents[1]
 GOOD = "0.868,-3.035"
 
 
-def vitl(*args, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vitl_viz", *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+def vitl(*args, timeout: float = 60, env: dict | None = None) -> subprocess.CompletedProcess:
+    import os
+
+    return subprocess.run([sys.executable, "-m", "vitl_viz", *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def assert_one_line_error(p: subprocess.CompletedProcess, *needles: str) -> str:
@@ -486,3 +489,27 @@ def test_convert_refuses_an_extension_that_contradicts_to(tmp_path):
 @pytest.mark.parametrize("theta,position", [("1,,2", 2), (",1,2", 1), ("1,2,", 3)])
 def test_an_empty_theta_field_is_named(theta, position):
     assert_one_line_error(vitl("verify", "acc", "--theta", theta), f"empty field at position {position}")
+
+
+# ------------------------------------------------------------- long work says where it is
+
+
+def test_verify_reports_its_periods_on_stderr():
+    """Every period is a line once the first report is due (VITL_PROGRESS_S=0: at once); stdout
+    is the verdict alone, as without the reports."""
+    p = vitl("verify", "arch-tora-relu-tanh", env={"VITL_PROGRESS_S": "0"})
+    assert p.returncode == 0, p.stderr[-2000:]
+    lines = p.stderr.strip().splitlines()
+    assert [ln.split("  (")[0] for ln in lines] == [f"vitl: period {k} of 10" for k in range(1, 11)]
+    assert p.stdout.startswith("reached: proved")
+    quiet = vitl("verify", "arch-tora-relu-tanh")  # under the default 10 s off a terminal: nothing
+    assert quiet.stderr == "" and quiet.stdout == p.stdout
+
+
+def test_the_xi_search_reports_its_cells_and_is_capped_by_xi_depth():
+    p = vitl("lqr", "oscillator", "--xi-depth", "1", env={"VITL_PROGRESS_S": "0"}, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "vitl: X_I depth 1: cell 2 of 2 · period 15 of 15" in p.stderr
+    assert "X_I depth 2" not in p.stderr
+    assert_one_line_error(vitl("lqr", "oscillator", "--xi-depth", "21"), "--xi-depth must be in 0..20, got 21")
+    assert_one_line_error(vitl("verify", "acc", "--theta", GOOD, env={"VITL_PROGRESS_S": "soon"}), "VITL_PROGRESS_S")

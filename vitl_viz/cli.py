@@ -238,8 +238,19 @@ def _summary_table(rows: list[tuple]) -> str:
     return "\n".join(lines)
 
 
+def _with_xi_depth(scene, depth: int | None):
+    """``scene`` with its X_I search capped at ``depth`` rounds (``--xi-depth``)."""
+    if depth is None:
+        return scene
+    import dataclasses
+
+    if not 0 <= depth <= 20:
+        raise BadInput(f"--xi-depth must be in 0..20, got {depth}")
+    return dataclasses.replace(scene, partition_options=dataclasses.replace(scene.partition_options, max_depth=depth))
+
+
 def cmd_learn(args) -> int:
-    scene = _scene(args.scene)
+    scene = _with_xi_depth(_scene(args.scene), args.xi_depth)
     _check_seed(args.seed)
     overrides = {"seed": args.seed}
     if args.train_layers is not None:
@@ -406,7 +417,7 @@ def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
 
 
 def cmd_lqr(args) -> int:
-    scene = _scene(args.scene)
+    scene = _with_xi_depth(_scene(args.scene), args.xi_depth)
     from engine.baselines.lqr import lqr_controller
     from engine.learn import search_initial_set
     from engine.reach import verify
@@ -460,6 +471,45 @@ class Progress:
         """A line of its own (not a step of the bar)."""
         self.stream.write(("\r\x1b[2K" if self.tty else "") + f"{self.label}: {message}\n")
         self.stream.flush()
+
+
+class StatusLine:
+    """Where long work is (``vitl: cell 5 of 16 · period 3 of 20``), on stderr, from the engine's
+    checkpoints (:func:`engine.cancel.reporting`).  Nothing for work that ends within
+    ``VITL_PROGRESS_S`` seconds (default 3 on a terminal, 10 otherwise); then, on a terminal,
+    one line rewritten at most 5 times a second, else a line every ``VITL_PROGRESS_S`` seconds.
+    What it shows is the work's position only: no verdict depends on it."""
+
+    def __init__(self, stream=None):
+        import time
+
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        every = os.environ.get("VITL_PROGRESS_S")
+        try:
+            self.every = float(every) if every is not None else (3.0 if self.tty else 10.0)
+        except ValueError:
+            raise BadInput(f"VITL_PROGRESS_S must be a number of seconds, got {every!r}") from None
+        self.t0 = time.monotonic()
+        self.next = self.t0 + self.every
+        self.shown = False
+
+    def report(self, where: str) -> None:
+        import time
+
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + (0.2 if self.tty else self.every)
+        line = f"vitl: {where}  ({now - self.t0:.0f} s)"
+        self.stream.write(f"\r\x1b[2K{line}" if self.tty else line + "\n")
+        self.stream.flush()
+        self.shown = True
+
+    def clear(self) -> None:
+        if self.shown and self.tty:
+            self.stream.write("\r\x1b[2K")
+            self.stream.flush()
 
 
 def _run_message(rec: dict) -> str:
@@ -745,6 +795,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "keep their weights (default: the scene's choice)")
     sp.add_argument("--biases-only", action="store_true",
                     help="learn only the biases (of the --train-layers, else of every layer); the weights stay as they are")
+    sp.add_argument("--xi-depth", type=int, default=None, metavar="D",
+                    help="rounds of the X_I search (Algorithm 2), 2^D cells at most (default: the scene's, 8)")
     sp.set_defaults(func=cmd_learn)
 
     sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")
@@ -812,6 +864,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--out", help="write the LQR controller JSON here")
     sp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    sp.add_argument("--xi-depth", type=int, default=None, metavar="D",
+                    help="rounds of the X_I search, 2^D cells at most (default: the scene's, 8)")
     sp.set_defaults(func=cmd_lqr)
     return p
 
@@ -852,13 +906,18 @@ def _main(argv: list[str] | None) -> int:
         args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
         # non-finite numbers are handled where they arise (diverged runs, stopped flowpipes):
         # numpy's overflow warnings would only bury the one line that says so
+        from engine.cancel import reporting
+
+        status = StatusLine()
         try:
-            with np.errstate(all="ignore"), warnings.catch_warnings():
+            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(status.report):
                 warnings.simplefilter("ignore", RuntimeWarning)
                 return args.func(args)
         except SystemExit as exc:  # a scene's or controller's own code called sys.exit: never a success
             where = getattr(args, "scene", None) or getattr(args, "input", None) or "the command"
             raise BadInput(f"{where}: its code called sys.exit({exc.code!r}) during '{args.command}'") from None
+        finally:
+            status.clear()
     except (BadInput, DynamicsError) as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..cancel import checkpoint
+from ..cancel import checkpoint, stage
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
@@ -94,9 +94,10 @@ class SplitReachOptions:
             raise ValueError("splitting needs a box X_0")
         base = self.base if self.counterexample else without_counterexample(self.base)
         results = []
-        for cell in self.boxes(problem.x0):
-            checkpoint()
-            res = base.reach(problem.with_x0(cell), controller)
+        boxes = self.boxes(problem.x0)
+        for i, cell in enumerate(boxes):
+            with stage("cell", i + 1, len(boxes)):
+                res = base.reach(problem.with_x0(cell), controller)
             results.append(res)
             if res.violated:
                 break  # one confirmed counterexample decides
@@ -239,7 +240,8 @@ class AdaptiveSplitOptions:
                 found = self._falsify(problem, controller, x0)
                 if found is not None:
                     return self._violated(problem, found, cover(parent), parent.verdict.unsafe_step, record())
-            res = base.reach(problem.with_x0(cell), controller)
+            with stage(f"cell {verified + 1} (depth {depth}, {len(proved)} proved)"):
+                res = base.reach(problem.with_x0(cell), controller)
             verified += 1
             if res.proved:
                 proved.append(res)

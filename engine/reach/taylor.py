@@ -598,7 +598,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     L = np.zeros((n, 0))  # symbolic flow: the state is x(xi) + L e
     try:
         for k in range(H):
-            checkpoint()  # a caller that no longer wants this flowpipe stops it here (engine.cancel)
+            checkpoint("period", k + 1, H)  # a caller that no longer wants this flowpipe stops it here (engine.cancel)
             if symbolic:
                 u, Lu = _control_symbolic(controller_at(controller, k), x, L, options)
                 u, Lu = to_symbols(u, Lu)  # the control's remainder: one new symbol per input
