@@ -330,7 +330,7 @@ def _instances() -> dict[str, Instance]:
                  safe=Box([-2.0] * 4, [2.0] * 4),
                  # symbolic flow (the default) on two halves of X_0 along x1, four sub-steps a 1 s period;
                  # an adaptive split in case a half is not proved
-                 options=AdaptiveSplitOptions(TaylorReachOptions(order=4, substeps=4, refine=3), cells=(2, 1, 1, 1), max_depth=6, budget_s=60),
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=4, substeps=4, refine=3), cells=(2, 1, 1, 1), max_depth=6),
                  source="Benchmark9-Tora"),
         Instance("double-pendulum-less", "Double Pendulum (less robust controller)", 4, 2, 0.05, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_less_robust.onnx"), "violated",
@@ -338,14 +338,14 @@ def _instances() -> dict[str, Instance]:
                  # X_0 whole stops at period 2-3 (the symbols' growth: the Jacobian's spread over a wide set):
                  # cells of 1/4 to 1/8 of X_0's width prove it (about 170 of them; JuliaReach splits it too)
                  options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=2), cells=(2, 2, 2, 2), max_depth=8,
-                                              max_cells=2048, budget_s=900),
+                                              max_cells=2048),
                  source="Double_Pendulum"),
         Instance("double-pendulum-more", "Double Pendulum (more robust controller)", 4, 2, 0.02, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_more_robust.onnx"), "violated",
                  safe=Box([-1.5] * 4, [1.5] * 4),
                  # the shipped network is violated; a repaired one is proved on cells of 1/2 to 1/8 of X_0's width
                  options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=1, time_pieces=4), cells=(2, 2, 2, 2),
-                                              max_depth=6, max_cells=1024, budget_s=600),
+                                              max_depth=6, max_cells=1024),
                  # the repair learns the two output biases (SPSA along 827 weights finds no descent here)
                  source="Double_Pendulum", repair={"train_layers": (3,), "train_biases": True}),
         Instance("acc", "Adaptive Cruise Control (6 states)", 6, 1, 0.1, 50, _acc,
@@ -362,8 +362,7 @@ def _instances() -> dict[str, Instance]:
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),
                  # runs pass 0.016 from X_u's corner (2, 1), turning: two sub-steps (each checked on its own
                  # set) and cells of X_0 down to 1/8 x 1/8 near that pass (about 90 cells)
-                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=2), cells=(2, 2, 1, 1), max_depth=10,
-                                              budget_s=300),
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=2), cells=(2, 2, 1, 1), max_depth=10),
                  source="NAV"),
         Instance("nav-set", "NAV (set-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-set.onnx"), "verified",

@@ -141,3 +141,20 @@ def test_probe_options_verify_the_first_grid_without_counterexamples():
     p, ctrl = _acc8()
     grid = verify(p, ctrl, probe_options(AdaptiveSplitOptions(BASE, cells=(2, 1, 1, 1, 1, 1))))
     assert grid.info["cells"] == 2 and grid.verdict.reason.startswith("cell 1 of 2")  # the grid once, no bisection
+
+
+def test_the_verdict_does_not_depend_on_the_clock(monkeypatch):
+    """No time limit unless one is set: with the clock jumping an hour at every reading the
+    split still proves; a limit set in seconds is what stops it (unknown, naming the limit)."""
+    import itertools
+
+    import engine.reach.split as split
+
+    p, ctrl = _acc8()
+    clock = itertools.count(0.0, 3600.0)
+    monkeypatch.setattr(split, "time", type("Clock", (), {"perf_counter": staticmethod(lambda: next(clock))}))
+    assert AdaptiveSplitOptions(BASE).budget_s is None
+    res = verify(p, ctrl, AdaptiveSplitOptions(BASE))
+    assert res.proved, res.verdict.reason
+    limited = verify(p, ctrl, AdaptiveSplitOptions(BASE, budget_s=60))
+    assert not limited.proved and "the time limit" in limited.verdict.reason

@@ -18,7 +18,7 @@ so only boxes are accepted.
 :class:`AdaptiveSplitOptions` refines only where needed: it starts from a grid,
 bisects each cell that is not proved (along the axis of X_0 the flowpipe is most
 sensitive to), hardest cells first, down to a depth limit, within a cell count and
-a time budget; see its docstring for the soundness argument.
+a time limit when one is set; see its docstring for the soundness argument.
 """
 
 from __future__ import annotations
@@ -152,7 +152,10 @@ class AdaptiveSplitOptions:
     The cells of the grid ``cells`` (one count per state; None: X_0 whole) are verified
     with ``base``; a cell that is not proved is bisected at its midpoint along one
     axis and its two halves are queued, at most ``max_depth`` bisections below the
-    grid, at most ``max_cells`` verifications in all, within ``budget_s`` seconds.
+    grid, at most ``max_cells`` verifications in all.  ``budget_s`` is a time limit in
+    seconds, None (the default) for none: the limits are counts of work, so that the
+    verdict is the same on a busy machine as on an idle one; only a limit the user sets
+    in seconds can make it depend on the machine's speed (``unknown`` at the limit).
     The queue runs hardest first: a cell whose parent's flowpipe stopped earliest (or
     failed a part earliest) comes first, so an instance that cannot be proved fails
     fast.  The axis (``axis="sensitive"``): the one whose unit move from the cell's
@@ -174,7 +177,7 @@ class AdaptiveSplitOptions:
       ``falsify`` samples are simulated densely before any refinement (a violated
       controller is then found at the cost of the grid, not of a refinement down to the
       depth limit); a cell that stays unproved at the depth limit (or when the cell
-      count or the budget runs out) has its own simulated likewise, and only such a
+      count or a time limit runs out) has its own simulated likewise, and only such a
       run counts (:func:`engine.simulate.first_entry` into
       X_u for a reach-avoid problem, as :func:`engine.reach.result.decide` counts it;
       :func:`engine.simulate.property_miss` for the other kinds);
@@ -192,7 +195,7 @@ class AdaptiveSplitOptions:
     cells: tuple[int, ...] | None = None
     max_depth: int = 6
     max_cells: int = 512
-    budget_s: float = 60.0
+    budget_s: float | None = None
     axis: str = "sensitive"
     falsify: int = 32
 
@@ -203,8 +206,8 @@ class AdaptiveSplitOptions:
                 raise ValueError(f"cell counts must be >= 1, got {self.cells}")
         if not callable(getattr(self.base, "reach", None)):
             raise ValueError("base must be verifier options (an object with reach(problem, controller))")
-        if self.max_depth < 0 or self.max_cells < 1 or not self.budget_s > 0:
-            raise ValueError("max_depth must be >= 0, max_cells >= 1 and budget_s > 0")
+        if self.max_depth < 0 or self.max_cells < 1 or not (self.budget_s is None or self.budget_s > 0):
+            raise ValueError("max_depth must be >= 0, max_cells >= 1 and budget_s > 0 (or None: no time limit)")
         if self.axis not in ("sensitive", "widest"):
             raise ValueError(f"axis must be 'sensitive' or 'widest', got {self.axis!r}")
 
@@ -251,7 +254,8 @@ class AdaptiveSplitOptions:
                 failed = (cell, res, "")
                 break
             out_of = ("the depth limit" if depth >= self.max_depth else "the cell count" if verified + len(queue) + 2 > self.max_cells
-                      else "the time budget" if time.perf_counter() - t0 > self.budget_s else None)
+                      else "the time limit" if self.budget_s is not None and time.perf_counter() - t0 > self.budget_s
+                      else None)
             if out_of is not None:
                 failed = (cell, res, out_of)
                 break
