@@ -34,6 +34,7 @@ __all__ = [
     "SetError",
     "Hull",
     "sound_hull",
+    "support_points",
     "intersects",
     "intersection",
     "contains",
@@ -273,8 +274,15 @@ class Polytope:
         return sound_hull(self._points, self._pad)
 
     def vertices(self) -> Array:
-        """Vertices whose hull holds every point (in 2-D counter-clockwise); see :class:`Hull`."""
+        """Vertices whose hull holds every point (in 2-D counter-clockwise); see :class:`Hull`.
+
+        They may lie a rounding allowance outside the set: a run must start from
+        :meth:`extreme_points` or :attr:`points` instead."""
         return self._hull.vertices
+
+    def extreme_points(self) -> Array:
+        """The given points at the set's corners (members of the set; see :class:`Hull`)."""
+        return self._hull.extreme
 
     @property
     def points(self) -> Array:
@@ -318,8 +326,10 @@ class Polytope:
         from the others (a continuous map from the unit cube, so that sample points
         move smoothly with the vertices).
         """
-        verts = self.vertices()
+        verts = self.extreme_points()
         if self.dim == 2 and len(verts) >= 3:
+            ctr = verts.mean(axis=0)  # counter-clockwise for the fan
+            verts = verts[np.argsort(np.arctan2(verts[:, 1] - ctr[1], verts[:, 0] - ctr[0]))]
             simplices = np.stack([np.repeat(verts[:1], len(verts) - 2, 0), verts[1:-1], verts[2:]], axis=1)
         else:
             from scipy.spatial import Delaunay
@@ -374,7 +384,9 @@ class Hull:
     it is resolved (spreads below ``1e-7`` of the largest count as thin); thin
     directions are enclosed by their whole extent plus outward rounding, so a flat or
     nearly flat set is a thin full-dimensional polytope here, never a dropped vertex.
-    ``volume`` is 0 when ``rank < n``.
+    ``volume`` is 0 when ``rank < n``.  ``extreme`` are input points at the corners
+    Qhull found (all of them where it was not trusted): members of the set, for sampling it
+    and for starting runs in it; ``vertices`` may lie a rounding allowance outside it.
     """
 
     A: Array
@@ -382,6 +394,7 @@ class Hull:
     vertices: Array
     rank: int
     volume: float
+    extreme: Array  # input points at the hull's corners (real members of the set, unlike ``vertices``)
 
 
 def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
@@ -417,11 +430,14 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     Y, Z = D @ U.T, D @ W.T
     # ---- the hull in the k-dimensional subspace: vertices Yv, facets a . y <= beta
     volume = 0.0
+    extreme = P
     if k == 0:
         Yv, a, beta = np.zeros((1, 0)), np.zeros((0, 0)), np.zeros(0)
+        extreme = P[:1]
     elif k == 1:
         lo, hi = float(Y.min()) - mu, float(Y.max()) + mu
         Yv, a, beta = np.array([[lo], [hi]]), np.array([[-1.0], [1.0]]), np.array([-lo, hi])
+        extreme = P[[int(np.argmin(Y)), int(np.argmax(Y))]]
     else:
         Yv = a = beta = None
         keep = _not_deep_inside(Y, size)
@@ -439,6 +455,7 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
                 Yv = g + (1.0 + grow) * (E - g)
                 beta = a @ g + (1.0 + grow) * (beta - a @ g)
                 volume = float(hull.volume) if k == n else 0.0
+                extreme = P[keep][hull.vertices]
         except (QhullError, ValueError):
             pass
         if Yv is None:  # Qhull not to be trusted here: the subspace's bounding box
@@ -467,7 +484,7 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     if n == 2 and len(V) > 2:  # counter-clockwise
         ctr = V.mean(axis=0)
         V = V[np.argsort(np.arctan2(V[:, 1] - ctr[1], V[:, 0] - ctr[0]))]
-    return Hull(A, b, V, k, volume)
+    return Hull(A, b, V, k, volume, extreme)
 
 
 def _not_deep_inside(Y: Array, size: float) -> NDArray[np.bool_]:
@@ -612,8 +629,8 @@ def window(*sets: AnySet) -> tuple[Array, Array]:
 # ------------------------------------------------------------------ binary ops
 
 
-def _support_points(s: AnySet) -> Array:
-    """Points whose hull is ``s`` (cheaper than its vertices for a point-cloud polytope)."""
+def support_points(s: AnySet) -> Array:
+    """Points of ``s`` whose hull is ``s``: a box's corners, a polytope's own points (no hull is built)."""
     return s.points if isinstance(s, Polytope) else s.vertices()
 
 
@@ -624,7 +641,7 @@ def intersects(p: AnySet, q: AnySet) -> bool:
     if not p.bounded:
         p, q = q, p
     if isinstance(q, HalfSpace):
-        return bool(np.min(_support_points(p) @ q.a) <= q.b)
+        return bool(np.min(support_points(p) @ q.a) <= q.b)
     plo, phi = p.bounds()
     qlo, qhi = q.bounds()
     if np.any(plo > qhi) or np.any(qlo > phi):
@@ -642,7 +659,7 @@ def _lp_intersects(p: AnySet, q: AnySet) -> bool:
         p, q = q, p
     from scipy.optimize import linprog
 
-    V = _support_points(p)
+    V = support_points(p)
     A, b = q.halfspaces()
     k = len(V)
     res = linprog(
@@ -665,7 +682,7 @@ def contains(outer: AnySet, inner: AnySet, margin: float = 0.0) -> bool:
     if isinstance(outer, HalfSpace):
         A = A / np.linalg.norm(A)
         b = b / np.linalg.norm(outer.a)
-    V = _support_points(inner)
+    V = support_points(inner)
     return bool(np.all(V @ A.T <= b - margin))
 
 
@@ -702,7 +719,7 @@ def distance(p: AnySet, q: AnySet) -> float:
     if not p.bounded:
         p, q = q, p
     if isinstance(q, HalfSpace):
-        return float(max(0.0, np.min(q.signed_distance(_support_points(p)))))
+        return float(max(0.0, np.min(q.signed_distance(support_points(p)))))
     if isinstance(p, Box) and isinstance(q, Box):
         gap = np.maximum(0.0, np.maximum(p.lo - q.hi, q.lo - p.hi))
         return float(np.linalg.norm(gap))

@@ -209,3 +209,22 @@ def test_a_large_cloud_whose_interior_is_pruned_before_qhull():
     far = np.argsort(-np.linalg.norm(P - P.mean(axis=0), axis=1))[:40]
     sample = np.random.default_rng(1).choice(len(P), 20, replace=False)
     assert in_hull(P[np.r_[far, sample]], h.vertices).all()
+
+
+def test_runs_start_from_members_of_the_set_not_from_the_outward_vertices():
+    """``vertices()`` lie a rounding allowance outside a thin set; ``extreme_points()`` and
+    ``sample()`` (where runs and counterexamples start) are members: given points, and convex
+    combinations of them."""
+    rng = np.random.default_rng(5)
+    P = np.column_stack([rng.uniform(0, 1, 60), 1e-4 * rng.uniform(0, 1, 60)]) + 100.0  # thin, far from 0
+    p = Polytope(P)
+    ext = p.extreme_points()
+    assert all((P == e).all(axis=1).any() for e in ext)
+    assert not in_hull(p.vertices(), P).all()  # the allowance: some vertex is outside the points' hull
+    # the fan's convex combinations of given points: inside their hull (Qhull's facets of the
+    # given points, a set 1e-4 thick, well within its precision) up to the combination's rounding
+    from scipy.spatial import ConvexHull
+
+    eq = ConvexHull(P).equations
+    s = p.sample(200, seed=2)
+    assert np.all(s @ eq[:, :-1].T + eq[:, -1] <= 1e-12)

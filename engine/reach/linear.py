@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
-from ..sets import HalfSpace, Polytope, cube_corners
+from ..sets import HalfSpace, Polytope, cube_corners, support_points
 from ..sets import intersects
 from ..simulate import dense_flow, first_entry
 from .result import Flowpipe, ReachResult, decide
@@ -113,7 +113,7 @@ def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOpt
         for k in range(H):
             L[k + 1] = M[k, -1] @ L[k]
             l[k + 1] = M[k, -1] @ l[k] + m[k, -1]
-        V0 = problem.x0.vertices()  # (V, n)
+        V0 = support_points(problem.x0)  # (V, n): a box's corners, a polytope's own points (exact)
         P = np.einsum("kab,vb->kva", L, V0) + l[:, None, :]  # (H+1, V, n) time-point vertices
         size = np.abs(P).reshape(H + 1, -1).max(axis=1)
     diverged = ~(size <= options.blowup)
@@ -235,7 +235,7 @@ def _counterexample(problem, controller, P, unsafe_step: int, fine: int = 8):
 
     system, unsafe = problem.system, problem.unsafe
     H = problem.horizon
-    V0 = problem.x0.vertices()
+    V0 = support_points(problem.x0)  # states of X_0 (a polytope's hull vertices may lie outside it)
     Phi, Gam = dense_flow(system.affine, system.period, fine)
     A_u, b_u = unsafe.halfspaces()
     A_u = A_u / np.linalg.norm(A_u, axis=1, keepdims=True)
