@@ -14,7 +14,8 @@ template the :class:`Template` protocol): capabilities are stated (``is_affine``
 ``is_network``), not guessed.  Controller JSON is read through one registry of
 readers keyed by ``"type"`` (:data:`JSON_READERS`), strictly: unknown keys,
 booleans and non-numbers are errors that name what is wrong.  Controller *files* in
-every format go through :func:`load_controller` (:mod:`engine.formats`).
+every format are read by :func:`engine.formats.read_controller`, which builds on this module
+(never the other way round).
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ __all__ = [
     "controller_from_json",
     "JSON_READERS",
     "register_json_reader",
-    "load_controller",
 ]
 
 ACTIVATIONS = {
@@ -654,10 +654,3 @@ def controller_from_json(obj: object) -> Controller:
     if reader is None:
         raise ControllerError(f"unknown controller type {kind!r} (known: {', '.join(repr(k) for k in JSON_READERS)})")
     return reader(obj)
-
-
-def load_controller(path: str | Path) -> Controller:
-    """Read a controller file in any format :mod:`engine.formats` knows (JSON, also a result file)."""
-    from .formats import read_controller
-
-    return read_controller(path)

@@ -146,7 +146,7 @@ def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
     """
     from .problem import INSIDE
     from .simulate import outside_depth
-    from .system import FLOAT_OPS
+    from .arith.ops import FLOAT_OPS
 
     out = []
     tube = _tube(fp)
@@ -215,7 +215,7 @@ def _run_terms(problem: ReachAvoidProblem, states: np.ndarray, times: np.ndarray
     """The safety terms ``s |s|`` of the run ``states`` (N, T, n) at ``times`` (module docstring, "Beyond")."""
     from .problem import INSIDE
     from .simulate import outside_depth
-    from .system import FLOAT_OPS
+    from .arith.ops import FLOAT_OPS
 
     out = []
     with np.errstate(invalid="ignore", over="ignore"):
@@ -402,7 +402,7 @@ class WassersteinMetric:
         """``W_u`` (the smallest safety term) and ``W_g``, as the module docstring defines them; with
         ``runs_beyond`` and the ``controller``, the samples' images continue past the flowpipe's end
         as their simulated states."""
-        from .system import FLOAT_OPS
+        from .arith.ops import FLOAT_OPS
 
         p = self.problem
         r = result.push(self._x0)  # (steps, N, n)

@@ -13,83 +13,15 @@ from __future__ import annotations
 import traceback
 from dataclasses import dataclass, field
 from types import SimpleNamespace
-from typing import Any, Callable, Iterable, Protocol, runtime_checkable
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+# the ops namespaces live with the number types; scene authors find them here too
+from .arith.ops import FLOAT_OPS, INTERVAL_OPS, OPS_NAMES, MethodOps, Ops  # noqa: F401
+
 Array = NDArray[np.float64]
-
-@runtime_checkable
-class Ops(Protocol):
-    """The contract a dynamics function is written against: elementwise functions and ``stack``.
-
-    Every number type a verifier evaluates ``f`` on offers all of these: numpy arrays
-    (:data:`FLOAT_OPS`), Taylor models (:data:`engine.arith.taylor.TM_OPS`).
-    Arithmetic (``+ - * /``, integer powers) comes from the numbers themselves.
-    ``stack(items)`` builds the state derivative from its components (last axis).
-    """
-
-    def sin(self, x: Any) -> Any: ...
-
-    def cos(self, x: Any) -> Any: ...
-
-    def exp(self, x: Any) -> Any: ...
-
-    def tanh(self, x: Any) -> Any: ...
-
-    def sqrt(self, x: Any) -> Any: ...
-
-    def stack(self, items: Iterable[Any]) -> Any: ...
-
-
-OPS_NAMES = ("sin", "cos", "exp", "tanh", "sqrt", "stack")
-"""The names of :class:`Ops`."""
-
-
-class MethodOps:
-    """An :class:`Ops` for a number type that offers the elementwise functions as its own
-    methods (``x.sin()``, ...): Taylor models, the sensitivity's interval duals.  A subclass
-    gives ``stack``."""
-
-    @staticmethod
-    def sin(x):
-        return x.sin()
-
-    @staticmethod
-    def cos(x):
-        return x.cos()
-
-    @staticmethod
-    def exp(x):
-        return x.exp()
-
-    @staticmethod
-    def tanh(x):
-        return x.tanh()
-
-    @staticmethod
-    def sqrt(x):
-        return x.sqrt()
-
-FLOAT_OPS = SimpleNamespace(
-    sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt, stack=lambda items: np.stack(list(items), axis=-1)
-)
-"""Numeric namespace for float evaluation of a dynamics function."""
-
-def _interval_sqrt(x):
-    """sqrt on the part of ``x`` in its domain: the argument of a well-defined function is >= 0,
-    so a lower bound below 0 (rounding of a sum of squares) is cut at 0, soundly."""
-    from .arith.interval import Interval
-
-    return Interval(np.maximum(x.lo, 0.0), np.maximum(x.hi, 0.0)).sqrt()
-
-
-INTERVAL_OPS = SimpleNamespace(
-    sin=lambda x: x.sin(), cos=lambda x: x.cos(), exp=lambda x: x.exp(), tanh=lambda x: x.tanh(), sqrt=_interval_sqrt,
-    stack=None,
-)
-"""Interval namespace for scalar functions of the state (a constraint's ``g``); no ``stack``."""
 
 Dynamics = Callable[[Array, Array, SimpleNamespace], Array]
 

@@ -45,7 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.controllers import MLPController, MLPTemplate, load_controller
+from engine.controllers import MLPController, MLPTemplate
+from engine.formats import read_controller
 from engine.learn import LearnOptions
 from engine.formats.polar import parse_polar
 from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, Constraint, ReachAvoidProblem
@@ -234,7 +235,7 @@ def _unicycle(x, u, ops):
 
 def _onnx(name: str):
     def load():
-        return load_controller(DATA / name)
+        return read_controller(DATA / name)
 
     return load
 
@@ -257,7 +258,7 @@ def _acc_network():
     The input map ``z = P x + q`` is folded into the first layer (``W P``, ``W q + b``),
     so the controller reads the plant's six states.
     """
-    net = load_controller(DATA / "acc_controller_5_20.onnx")
+    net = read_controller(DATA / "acc_controller_5_20.onnx")
     P = np.zeros((5, 6))
     q = np.array([30.0, 1.4, 0.0, 0.0, 0.0])
     P[2, 4] = 1.0

@@ -20,8 +20,8 @@ from engine.controllers import (
     SwitchedController,
     SwitchedTemplate,
     controller_from_json,
-    load_controller,
 )
+from engine.formats import read_controller
 from engine.hybrid import HybridLearner, HybridOptions, learn_hybrid
 from engine.learn import LearnOptions
 from engine.reach import REACH_AVOID, UNSAFE, AffineReachOptions, TaylorReachOptions, verify
@@ -65,7 +65,7 @@ def test_switched_controller_json_round_trip_and_periods(tmp_path):
         assert np.allclose(back.at(k)(x), sw.at(k)(x))
     f = tmp_path / "sw.json"
     f.write_text(json.dumps({"controller": sw.to_json(), "verdict": "x"}))  # a learn result file
-    assert load_controller(f).to_json() == sw.to_json()
+    assert read_controller(f).to_json() == sw.to_json()
     assert "from period 6" in sw.describe(("s", "v")) and "u = 0.868 s" in sw.describe(("s", "v"))
     with pytest.raises(TypeError, match="at\\(k\\)"):
         sw(x)

@@ -23,7 +23,6 @@ from engine.controllers import (
     SwitchedTemplate,
     Template,
     controller_from_json,
-    load_controller,
     register_json_reader,
     JSON_READERS,
 )
@@ -56,7 +55,7 @@ def test_engine_imports_no_scene_and_no_viewer():
 
 def test_scene_learner_starts_from_the_scenes_initial_theta():
     sc = get_scene("reachnn1")
-    shipped = load_controller(ROOT / "scenes" / "reachnn1_controller.json")
+    shipped = read_controller(ROOT / "scenes" / "reachnn1_controller.json")
     learner = sc.make_learner(sc.learn_options())
     assert isinstance(learner, Learner)
     np.testing.assert_array_equal(learner.theta, sc.template.theta_of(shipped))
@@ -194,7 +193,7 @@ def test_controller_files_through_the_format_registry(tmp_path, acc_result):
     (tmp_path / "noext").write_text(json.dumps(net.to_json()))  # no extension: sniffed as JSON
     np.testing.assert_array_equal(read_controller(tmp_path / "noext")(x), net(x))
     (tmp_path / "result.json").write_text(json.dumps(acc_result.to_json()))  # a result file: its controller
-    assert load_controller(tmp_path / "result.json").to_json() == acc_result.controller.to_json()
+    assert read_controller(tmp_path / "result.json").to_json() == acc_result.controller.to_json()
     with pytest.raises(ControllerError, match="cannot tell the format"):
         write_controller(net, tmp_path / "net.xyz")
     with pytest.raises(ControllerError, match="is a folder"):
@@ -280,3 +279,53 @@ def test_viz_checks_a_scene_name_before_its_server_starts_and_the_url_comes_befo
     bad = subprocess.run([sys.executable, "-m", "vitl_viz", "viz", "--scene", str(broken), "--port", "0"],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert bad.returncode == 2 and "no scene here" in bad.stderr and "http" not in bad.stdout
+
+
+def _engine_import_graph() -> dict[str, set[str]]:
+    """Module -> the engine modules it imports (at the top or inside functions), from the source."""
+    mods = {}
+    for path in (ROOT / "engine").rglob("*.py"):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {m: set() for m in mods}
+    for m, path in mods.items():
+        pkg = m if path.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = pkg.split(".")[: len(pkg.split(".")) - node.level + 1] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                names = [target] + [f"{target}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            graph[m] |= {t for t in names if t in mods and t != m}
+    return graph
+
+
+def test_engine_modules_import_each_other_without_a_circle():
+    """Lazy imports included: a circle hides which module builds on which (controllers and
+    formats were one, through a five-line load_controller)."""
+    graph = _engine_import_graph()
+    assert "engine.controllers" in graph["engine.formats"] and "engine.arith.interval" in graph["engine.arith.ops"]
+    state: dict[str, int] = {}
+
+    def visit(m, path):
+        state[m] = 1
+        for t in sorted(graph[m]):
+            assert state.get(t) != 1, "import circle: " + " -> ".join(path + [m, t])
+            if t not in state:
+                visit(t, path + [m])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])
+
+
+def test_the_number_types_import_nothing_else_of_the_engine():
+    """engine.arith (intervals, Taylor models, their ops namespaces) is the bottom layer."""
+    graph = _engine_import_graph()
+    for m, targets in graph.items():
+        if m.startswith("engine.arith"):
+            assert all(t.startswith("engine.arith") for t in targets), (m, sorted(targets))

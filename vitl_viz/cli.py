@@ -63,7 +63,8 @@ def _parse_theta(text: str, size: int) -> np.ndarray:
 
 
 def _controller(args, scene):
-    from engine.controllers import ControllerError, load_controller
+    from engine.controllers import ControllerError
+    from engine.formats import read_controller
 
     if args.theta is None and args.controller is None and getattr(scene, "controller", None) is not None:
         return scene.controller  # the scene's shipped controller
@@ -72,7 +73,7 @@ def _controller(args, scene):
     try:
         if args.theta is not None:
             return scene.template.build(_parse_theta(args.theta, scene.template.size))
-        ctrl = load_controller(args.controller)
+        ctrl = read_controller(args.controller)
     except ControllerError as exc:
         raise BadInput(str(exc)) from exc
     learned_on = _result_scene(args.controller)

@@ -29,7 +29,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from engine.cancel import checks
-from engine.controllers import ControllerError, load_controller
+from engine.controllers import ControllerError
+from engine.formats import read_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.metrics import METRICS
 from engine.pipeline import LearnResult
@@ -649,7 +650,7 @@ class Worker(threading.Thread):
         except json.JSONDecodeError as exc:
             if text is not None:
                 raise ValueError(f"not valid JSON: {exc.msg} (line {exc.lineno})") from exc
-            doc = None  # another controller format: load_controller knows it by the file's name
+            doc = None  # another controller format: read_controller knows it by the file's name
         except UnicodeDecodeError:
             doc = None
         if doc is not None and not isinstance(doc, dict):
@@ -676,7 +677,7 @@ class Worker(threading.Thread):
             p = Path(d) / (Path(name).name or "controller.json")
             p.write_bytes(content)
             try:
-                return load_controller(p)
+                return read_controller(p)
             except ControllerError as exc:
                 raise ControllerError(str(exc).replace(str(p), name)) from exc
 

@@ -41,7 +41,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from ..system import MethodOps
+from .ops import MethodOps
 from .interval import Interval, fadd, fmul, fscale
 
 Array = NDArray[np.float64]

@@ -266,7 +266,7 @@ def _constraint_holds(con, s, models=None) -> bool:
     reaches 0) proves nothing.
     """
     from ..arith.interval import Interval
-    from ..system import INTERVAL_OPS
+    from ..arith.ops import INTERVAL_OPS
 
     lo, hi = s.bounds()
     val = con.g(Interval(lo, hi), INTERVAL_OPS)

@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arith.interval import Interval
-from ..system import MethodOps
+from ..arith.ops import MethodOps
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
@@ -148,9 +148,9 @@ class _Dual:
         return self._chain(t, 1.0 - t * t)
 
     def sqrt(self):
-        from ..system import _interval_sqrt
+        from ..arith.ops import interval_sqrt
 
-        s = _interval_sqrt(self.v)
+        s = interval_sqrt(self.v)
         return self._chain(s, (s * 2.0).reciprocal())
 
 

@@ -811,7 +811,7 @@ def _property_counterexample(problem, controller, x0: Box, point_map: Polynomial
         if ks:
             d = outside_depth(c.region, images[ks])
             score = np.maximum(score, (d if c.kind == INSIDE else -d).max(axis=0))
-    from ..system import FLOAT_OPS
+    from ..arith.ops import FLOAT_OPS
 
     for con in problem.constraints:
         score = np.maximum(score, con.g(images, FLOAT_OPS).max(axis=0))
