@@ -64,6 +64,8 @@ def plan_suite(instances: dict[str, str], only: str | None = None, seed: int = 0
                 raise ExperimentError(f"unknown instance {part!r} in --only (known: {', '.join(n.removeprefix('arch-') for n in names)})")
             want.append(full)
         names = tuple(n for n in names if n in want)
+        if not names:
+            raise ExperimentError(f"--only {only!r} names no instance (known: {', '.join(n.removeprefix('arch-') for n in instances)})")
     if n_falsify < 1:
         raise ExperimentError(f"the falsification needs at least one run, got {n_falsify}")
     return [SuiteSpec(n, seed, n_falsify, instances[n]) for n in names]

@@ -513,3 +513,25 @@ def test_the_xi_search_reports_its_cells_and_is_capped_by_xi_depth():
     assert "X_I depth 2" not in p.stderr
     assert_one_line_error(vitl("lqr", "oscillator", "--xi-depth", "21"), "--xi-depth must be in 0..20, got 21")
     assert_one_line_error(vitl("verify", "acc", "--theta", GOOD, env={"VITL_PROGRESS_S": "soon"}), "VITL_PROGRESS_S")
+
+
+@pytest.mark.parametrize("argv,needles", [
+    (["bench", "reachnn", "--only", ",,"], ["--only ',,' names no case"]),
+    (["bench", "reachnn", "--out", "/proc/x", "--only", "b1-relu"], ["cannot create the folder /proc/x"]),
+    (["suite", "arch-comp", "--out", "/proc/x", "--only", "acc"], ["cannot create the folder /proc/x"]),
+    (["experiment", "acc", "--out", "/proc/e06", "--seeds", "1", "--methods", "lqr"], ["cannot create the folder /proc/e06"]),
+    (["suite", "arch-comp", "--only", "acc", "--seed", "-1", "--out", "OUT"], ["--seed must be in 0..4294967295, got -1"]),
+    (["suite", "arch-comp", "--only", ",", "--out", "OUT"], ["--only ',' names no instance"]),
+    (["suite", "arch-comp", "--only", "acc", "--falsify", "1000000000", "--out", "OUT"], ["beyond the limit of 1,000,000"]),
+    (["lqr", "arch-tora"], ["arch-tora: the LQR baseline is taken about the goal's centre", "no bounded goal"]),
+    (["lqr", "arch-docking"], ["arch-docking: the LQR baseline"]),
+    (["convert", "/dev/zero", "TMP/o.json"], ["/dev/zero is not a regular file"]),
+    (["verify", "acc", "--controller", "/dev/zero"], ["/dev/zero is not a regular file"]),
+    (["convert", "HUGE", "TMP/h.json"], ["declare 24,000,000,045 numbers", "cannot hold them"]),
+])
+def test_the_new_commands_refuse_bad_input_in_one_line(tmp_path, argv, needles):
+    """Each was an internal error (exit 3), a MemoryError or a command that never returned."""
+    huge = tmp_path / "huge.nnet"
+    huge.write_text("2,1000000000,1,1000000000,\n1000000000,20,1\n0\n0\n0\n0\n0\n")  # a header claiming 10^9 inputs
+    argv = [a.replace("OUT", str(tmp_path / "out")).replace("TMP", str(tmp_path)).replace("HUGE", str(huge)) for a in argv]
+    assert_one_line_error(vitl(*argv, timeout=60), *needles)

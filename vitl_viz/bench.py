@@ -42,6 +42,8 @@ def select_cases(only: str | None) -> list[str]:
         if not hits:
             raise ValueError(f"--only: no ReachNN case matches {part!r} (cases: {', '.join(CASES)})")
         picked += [c for c in hits if c not in picked]
+    if not picked:
+        raise ValueError(f"--only {only!r} names no case (cases: {', '.join(CASES)})")
     return picked
 
 

@@ -192,15 +192,10 @@ def cmd_bench(args) -> int:
         cases = select_cases(args.only)
     except ValueError as exc:
         raise BadInput(str(exc)) from exc
-    out = None
-    if args.out:
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise BadInput(f"--out {out} exists and is not a folder")
+    out = _out_folder(args.out, "") if args.out else None
     rows = run_reachnn(cases, progress=sys.stderr)
     print(markdown_table(rows))
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         write_tables(rows, out)
         print(f"wrote {out / 'reachnn.md'} and {out / 'reachnn.csv'}", file=sys.stderr)
     return EXIT_OK
@@ -428,7 +423,10 @@ def cmd_lqr(args) -> int:
     _check_learnable(scene, args.scene)
     if args.out is not None:
         _check_writable(args.out, args.force)
-    ctrl = lqr_controller(scene.problem)
+    try:
+        ctrl = lqr_controller(scene.problem)
+    except ValueError as exc:
+        raise BadInput(f"{args.scene}: {exc}") from exc
     res = verify(scene.problem, ctrl, scene.verify_options)
     sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
     part = search_initial_set(scene.problem, ctrl, scene.partition_options, scene.verify_options)
@@ -554,15 +552,32 @@ def cmd_experiment(args) -> int:
     return EXIT_OK
 
 
+def _out_folder(path: str, sub: str = "runs") -> Path:
+    """The ``--out`` folder, created now (with its ``sub`` folder), so that one that cannot be is
+    refused before any work."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder")
+    try:
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"cannot create the folder {out}: {exc.strerror or exc}") from exc
+    return out
+
+
+MAX_FALSIFY = 1_000_000
+"""Falsification runs an instance may ask for (each a dense simulation)."""
+
+
 def _sweep_setup(args, runs: int):
     """The output folder and the executor of a sweep (``--out``, ``--workers``, ``--scheduler``), checked."""
     from engine.executors import make_executor
 
     if args.workers < 1:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {out} is a file, not a folder")
+    if runs < 1:
+        raise BadInput("nothing to run: the selection is empty")
+    out = _out_folder(args.out)
     try:
         return out, make_executor(min(args.workers, runs), args.scheduler)
     except (ConnectionError, RuntimeError) as exc:
@@ -578,6 +593,9 @@ def cmd_suite(args) -> int:
     from .figures import suite_figure
 
     instances = {f"arch-{name}": inst.known for name, inst in INSTANCES.items()}
+    _check_seed(args.seed)
+    if args.falsify > MAX_FALSIFY:
+        raise BadInput(f"--falsify {args.falsify} runs is beyond the limit of {MAX_FALSIFY:,}")
     try:
         specs = plan_suite(instances, args.only, seed=args.seed, n_falsify=args.falsify)
     except ExperimentError as exc:

@@ -40,6 +40,8 @@ def lqr_controller(
     Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
     R = 10.0 * np.eye(m) if R is None else np.atleast_2d(np.asarray(R, dtype=float))
     if target is None:
+        if problem.goal is None or not problem.goal.bounded:
+            raise ValueError("the LQR baseline is taken about the goal's centre, and this problem has no bounded goal set")
         lo, hi = problem.goal.bounds()
         target = 0.5 * (lo + hi)
     x_star = np.asarray(target, dtype=float)

@@ -94,8 +94,11 @@ def read_controller(path: str | Path, fmt: str | None = None) -> Controller:
     p = Path(path)
     if p.is_dir():
         raise ControllerError(f"controller file {p} is a folder")
+    if p.exists() and not p.is_file():  # /dev/zero, a pipe: reading would never end
+        raise ControllerError(f"controller file {p} is not a regular file (a device or a pipe)")
     try:
-        head = p.open("rb").read(4096)
+        with p.open("rb") as fh:
+            head = fh.read(4096)
     except OSError as exc:
         raise ControllerError(f"cannot read controller file {p}: {exc.strerror}") from exc
     if fmt is not None:

@@ -94,6 +94,10 @@ def read(path: Path) -> MLPController:
     sizes = sizes[: L + 1]
     if sizes[0] != n or sizes[-1] != m:
         raise ControllerError(f"{where}: sizes {sizes} disagree with the {n} inputs and {m} outputs of the line before")
+    declared = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:])) + 4 * (n + 1)
+    if declared > len(text) // 2:  # every number takes at least two characters ("0,")
+        raise ControllerError(f"the layer sizes {sizes[:4]}{'...' if len(sizes) > 4 else ''} declare {declared:,} numbers; "
+                              f"the file ({len(text):,} characters) cannot hold them")
     take("the unused flag")
     lo = _normalisation(*take("the input minima"), n)
     hi = _normalisation(*take("the input maxima"), n)
