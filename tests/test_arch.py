@@ -518,6 +518,7 @@ def test_double_pendulum_less_leaf_cells_are_proved_and_enclose_dense_runs(cell)
     _dense_runs_agree(p, sc.controller, res, 500, 18)
 
 
+@pytest.mark.timeout(1800)  # ~2 min idle, its work bounded (10 updates at most): the limit only catches a hang
 def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(tmp_path, capsys):
     """The shipped more robust network is violated (a confirmed run leaves [-1.5, 1.5]^4);
     ``vitl learn`` repairs it in a few updates with the scene's choice of parameters (those of

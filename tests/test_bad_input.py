@@ -449,6 +449,15 @@ def test_sigterm_stops_a_suite_with_a_message(tmp_path):
 # ------------------------------------------------------ a resumed folder is checked
 
 
+@pytest.fixture(scope="module")
+def acc_suite(tmp_path_factory):
+    """One finished ``vitl suite arch-comp --only acc`` folder, copied by each test that spoils it."""
+    out = tmp_path_factory.mktemp("suite") / "s"
+    p = vitl("suite", "arch-comp", "--only", "acc", "--out", str(out), timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return out
+
+
 @pytest.mark.parametrize("contents,why", [
     ("[]", "holds a JSON list, not a record"),
     ('{"spec": SPEC, "time_s": "x"}', "no 'scene'"),
@@ -456,10 +465,11 @@ def test_sigterm_stops_a_suite_with_a_message(tmp_path):
     ("EDIT verdict maybe", "'verdict' is 'maybe', not one of"),
     ('{"spec": ', "not readable JSON"),
 ])
-def test_resume_recomputes_a_run_file_that_is_not_a_record(tmp_path, contents, why):
+def test_resume_recomputes_a_run_file_that_is_not_a_record(tmp_path, acc_suite, contents, why):
+    import shutil
+
     out = tmp_path / "s"
-    args = ("suite", "arch-comp", "--only", "acc", "--out", str(out))
-    assert vitl(*args, timeout=120).returncode == 0
+    shutil.copytree(acc_suite, out)
     f = out / "runs" / "arch-acc.json"
     rec = json.loads(f.read_text())
     if contents.startswith("EDIT"):
@@ -467,7 +477,7 @@ def test_resume_recomputes_a_run_file_that_is_not_a_record(tmp_path, contents, w
         f.write_text(json.dumps({**rec, key: value}))
     else:
         f.write_text(contents.replace("SPEC", json.dumps(rec["spec"])))
-    p = vitl(*args, "--resume", timeout=120)
+    p = vitl("suite", "arch-comp", "--only", "acc", "--out", str(out), "--resume", timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     assert f"{f} is not a finished instance" in p.stderr and why in p.stderr, p.stderr[-2000:]
     again = json.loads(f.read_text())

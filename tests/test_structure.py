@@ -329,3 +329,16 @@ def test_the_number_types_import_nothing_else_of_the_engine():
     for m, targets in graph.items():
         if m.startswith("engine.arith"):
             assert all(t.startswith("engine.arith") for t in targets), (m, sorted(targets))
+
+
+def test_help_answers_without_the_engine_or_numpy():
+    """``vitl --help`` (and a subcommand's that lists no engine names) parses its arguments before
+    anything heavy is imported (``--metric`` and ``--to`` read their choices when asked)."""
+    for argv in (["--help"], ["verify", "--help"], ["suite", "--help"]):
+        code = ("import sys, runpy; sys.argv = ['vitl'] + %r\n"
+                "try:\n    runpy.run_module('vitl_viz', run_name='__main__')\nexcept SystemExit:\n    pass\n"
+                "print(sorted(m for m in sys.modules if m == 'numpy' or m.startswith('engine')), file=sys.stderr)") % argv
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+        assert "usage: vitl" in p.stdout and p.stderr.strip().splitlines()[-1] == "[]", (argv, p.stderr[-500:])
+    listed = subprocess.run([sys.executable, "-m", "vitl_viz", "convert", "--help"], capture_output=True, text=True, cwd=ROOT)
+    assert "format to write: json, polar, onnx, nnet" in listed.stdout

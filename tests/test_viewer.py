@@ -21,6 +21,10 @@ from engine.metrics import METRICS
 from engine.reach import REACH_AVOID, PolynomialPointMap
 from vitl_viz.app import ViewerApp
 
+# How long a test waits for the worker to go idle: generous, since the wait ends as soon as it
+# is idle; a loaded machine (the suite beside other work) makes a step many times slower.
+IDLE_S = 120.0
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -99,7 +103,7 @@ def test_timeline_scrubs_history(viewer):
     run_to_end(viewer)
     first = viewer.interval_layer.handles[0].vertices.copy()
     viewer.gui_timeline.value = 0
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.state.shown == 0
     assert not np.allclose(first, viewer.interval_layer.handles[0].vertices)
     assert "**Iteration** 0 (of" in viewer.gui_status.content
@@ -107,32 +111,32 @@ def test_timeline_scrubs_history(viewer):
 
 def test_step_pause_and_live_hyperparameters(viewer):
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert len(viewer.worker.state.history) == 1 and viewer.worker.state.status == "paused"
     viewer.gui_alpha.value = 5e-5
     viewer.gui_lam.value = 2.0
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert "applies at the next iteration" in viewer.gui_ack.content
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.learner.options.alpha == 5e-5 and viewer.worker.learner.options.lam == 2.0
     assert len(viewer.worker.state.history) == 2
     viewer.gui_metric.value = "wasserstein"
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert set(viewer.worker.state.history[-1].values) == {"W_u", "W_g"}
 
 
 def test_problem_changes_wait_for_reset(viewer):
     viewer.gui_horizon.value = 100
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert "Reset to apply" in viewer.gui_status.content
     click(viewer.gui_start)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.state.status == "idle" and any(m[0] == "Reset needed" for m in viewer.messages)
     click(viewer.gui_reset)
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     st = viewer.worker.state
     assert st.horizon == 100 and st.history[-1].flowpipe.horizon <= 100
     assert sum(h.visible for h in viewer.interval_layer.handles) == st.history[-1].flowpipe.horizon
@@ -141,10 +145,10 @@ def test_problem_changes_wait_for_reset(viewer):
 def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}, "history": []}
     viewer.worker.post("load", name="late-braking.json", content=json.dumps(doc).encode())
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     viewer.gui_depth.value = 6
     click(viewer.gui_search)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     part = viewer.worker.state.partition
     counts = part.counts()
     assert counts["reach-avoid"] > 0 and counts.get("unsafe", 0) > 0
@@ -160,7 +164,7 @@ def test_simulate_draws_trajectories(viewer):
     run_to_end(viewer)
     viewer.gui_sim_n.value = 40
     click(viewer.gui_simulate)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     sim = viewer.worker.state.simulation
     assert sim.safe_rate == 1.0 and "safe rate **100.0 %**" in viewer.gui_sim.content
     seg = viewer.trajectory_nodes["safe"].points
@@ -172,7 +176,7 @@ def test_simulate_draws_trajectories(viewer):
 def test_export_and_load_round_trip(viewer, tmp_path):
     run_to_end(viewer)
     click(viewer.gui_export)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     doc = json.loads(viewer.last_export)
     for key in ("scene", "metric", "seed", "iterations", "verdict", "theta", "controller", "x_i", "x_i_fraction",
                 "safe_rate", "goal_rate", "history", "time_s", "flowpipe"):
@@ -186,7 +190,7 @@ def test_export_and_load_round_trip(viewer, tmp_path):
     assert main(["verify", "acc", "--controller", str(f)]) == 0
     click(viewer.gui_reset)
     viewer.worker.post("load", name="r.json", content=viewer.last_export)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     st = viewer.worker.state
     assert st.loaded_from == "r.json" and st.status == "proved"
     assert len(st.history) == len(doc["history"])
@@ -207,7 +211,7 @@ def test_export_and_load_round_trip(viewer, tmp_path):
 def test_corrupt_result_files(viewer, content, needle):
     before = list(viewer.worker.state.history)
     viewer.worker.post("load", name="bad.json", content=content)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     title, body, kind = viewer.messages[-1]
     assert title == "Cannot load result" and kind == "error" and needle in body
     assert viewer.worker.state.history == before and viewer.worker.state.status == "idle"
@@ -215,28 +219,28 @@ def test_corrupt_result_files(viewer, content, needle):
 
 def test_bad_controls_give_messages_not_crashes(viewer):
     viewer.gui_pert.value = 0.0  # p ~ U[-0, 0]: finite differences undefined
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.messages[-1][0] == "Invalid setting"
     assert float(np.max(viewer.worker.state.options.perturbation)) > 0
     viewer.gui_alpha.value = -1.0
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.messages[-1][0] == "Invalid setting" and viewer.worker.state.options.alpha > 0
     # Start twice, Reset while running
     viewer.gui_max_iter.value = 400
     viewer.gui_alpha.value = 0.0
     viewer.gui_beta.value = 0.0  # theta never moves: learning runs to max_iter
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     click(viewer.gui_start)
     click(viewer.gui_start)
     time.sleep(0.3)
     assert viewer.worker.state.status == "running"
     assert any(m[0] == "Already running" for m in viewer.messages)
     click(viewer.gui_reset)
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.state.status == "idle" and viewer.worker.state.history == []
     # Export with nothing to export
     click(viewer.gui_export)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.messages[-1][0] == "Nothing to export"
 
 
@@ -246,7 +250,7 @@ def test_worker_exception_is_shown_and_reset_recovers(viewer, monkeypatch):
 
     monkeypatch.setattr(viewer.worker.learner, "step", boom)
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     st = viewer.worker.state
     # a sentence on the page, the exception itself only in the server's log
     assert st.status == "error" and "something went wrong in 'step'" in viewer.gui_status.content
@@ -255,7 +259,7 @@ def test_worker_exception_is_shown_and_reset_recovers(viewer, monkeypatch):
     assert viewer.worker.is_alive()
     click(viewer.gui_reset)
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.state.status == "paused" and len(viewer.worker.state.history) == 1
 
 
@@ -263,10 +267,10 @@ def test_memory_stays_flat_over_300_iterations(viewer):
     viewer.gui_alpha.value = 0.0
     viewer.gui_beta.value = 0.0
     viewer.gui_max_iter.value = 300
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     for _ in range(10):
         click(viewer.gui_step)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     after_10 = len(buffer(viewer))
     nodes_10 = len(node_names(viewer))
     click(viewer.gui_start)
@@ -370,11 +374,11 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
         assert app.gui_scene.value == "acc3" and "acc" in app.gui_scene.options
         assert app.gui_dims.options == ("s / v", "s / w", "v / w") and not app.gui_dims.disabled
         click(app.gui_step)
-        assert app.wait_idle(20)
+        assert app.wait_idle(IDLE_S)
         assert sum(h.visible for h in app.interval_layer.handles) == app.worker.state.history[-1].flowpipe.horizon
         before = app.interval_layer.handles[1].vertices.copy()
         app.gui_dims.value = "v / w"
-        assert app.wait_idle(20)
+        assert app.wait_idle(IDLE_S)
         assert app.dims == (1, 2)
         assert not np.allclose(before, app.interval_layer.handles[1].vertices)
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
@@ -382,7 +386,7 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
         # switching scenes waits for Reset, then loads the registered one
         app.gui_scene.value = "acc"
         click(app.gui_reset)
-        assert app.wait_idle(20)
+        assert app.wait_idle(IDLE_S)
         assert app.worker.state.scene.name == "acc" and app.dims == (0, 1)
     finally:
         app.close()
@@ -394,7 +398,7 @@ def test_a_scene_opens_at_its_own_projection_and_reset_keeps_the_chosen_one():
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     app = ViewerApp(server, "arch-cartpole", animate_s=0.0)
     try:
-        assert app.wait_idle(30)
+        assert app.wait_idle(IDLE_S)
         scene = app.worker.state.scene
         names = scene.problem.system.state_names
         i, j = scene.projection
@@ -403,11 +407,11 @@ def test_a_scene_opens_at_its_own_projection_and_reset_keeps_the_chosen_one():
         assert len(app.gui_dims.options) == 6 and len(set(app.gui_dims.options)) == 6  # every pair once
         other = app.gui_dims.options[1]
         app.gui_dims.value = other
-        assert app.wait_idle(20)
+        assert app.wait_idle(IDLE_S)
         a, b = other.split(" / ")
         assert app.dims == (names.index(a), names.index(b))
         click(app.gui_reset)
-        assert app.wait_idle(20)
+        assert app.wait_idle(IDLE_S)
         assert app.dims == (names.index(a), names.index(b)) and app.gui_dims.value == other
     finally:
         app.close()
@@ -455,7 +459,7 @@ def test_diverging_flowpipes_are_clipped_to_the_plot(viewer):
     """A diverging iterate's huge sets stay inside the plot frame."""
     doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}, "history": []}
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     fr = viewer.frame
     for h in viewer.interval_layer.handles:
         if h.visible:
@@ -525,7 +529,7 @@ def test_a_loaded_result_shows_the_verdict_and_flowpipe_of_the_iteration_shown(v
     # only the iteration shown was verified: the file is drawn at once, not replayed
     assert [r.flowpipe is not None for r in st.history].count(True) == 1
     viewer.gui_timeline.value = 10
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     theta = st.history[10].theta
     fresh = verify(st.problem, st.scene.template.build(theta), st.verify_options)
     assert fresh.verdict.kind != REACH_AVOID
@@ -543,24 +547,24 @@ def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_it
 
     for _ in range(2):
         click(viewer.gui_step)
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     viewer.gui_depth.value = 3
     click(viewer.gui_search)
     viewer.gui_sim_n.value = 20
     click(viewer.gui_simulate)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.cell_nodes and viewer.trajectory_nodes
     assert "X_I for iteration 1" in viewer.gui_xi.content and "Simulations of iteration 1" in viewer.gui_sim.content
     click(viewer.gui_step)  # a new θ: its overlays are not the old ones
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     assert not viewer.cell_nodes and not viewer.trajectory_nodes
     assert not any(n.startswith(("/partition/", "/simulation/")) for n in node_names(viewer))
     assert "No X_I search for iteration 2" in viewer.gui_xi.content
     viewer.gui_timeline.value = 1  # back to the θ they were computed for
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.cell_nodes and viewer.trajectory_nodes and "X_I for iteration 1" in viewer.gui_xi.content
     viewer.gui_timeline.value = 2
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     click(viewer.gui_export)  # exports iteration 2: its own X_I, searched now
     assert viewer.wait_idle(60)
     doc = json.loads(viewer.last_export)
@@ -574,10 +578,10 @@ def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_it
 def test_trajectories_are_clipped_to_the_plot(viewer):
     doc = {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}  # a bare controller file: diverges
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     viewer.gui_sim_n.value = 30
     click(viewer.gui_simulate)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     fr = viewer.frame
     half = np.array([fr.width, fr.height]) / 2 + 1e-5
     nodes = list(viewer.trajectory_nodes.values())
@@ -621,7 +625,7 @@ def test_number_boxes_apply_when_the_edit_is_finished(viewer):
     for text in ("0", "0.0", "0.00", "0.001"):
         viewer.gui_alpha.value = float(text)
     assert "applying when you stop typing" in viewer.gui_ack.content  # acknowledged at once
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     # one post a box, with the finished value (the two boxes' timers end within microseconds: either order)
     assert sorted(posted, key=str) == [("options", {"alpha": 0.001}), ("options", {"perturbation": 0.5})]
     assert not any(m[0] == "Invalid setting" for m in viewer.messages)
@@ -629,7 +633,7 @@ def test_number_boxes_apply_when_the_edit_is_finished(viewer):
     assert o.perturbation == 0.5 and o.alpha == 0.001
     # a value that stays invalid is refused with a sentence, and the box shows the value in use
     viewer.gui_pert.value = 0.0
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     title, body, _ = viewer.messages[-1]
     assert title == "Invalid setting" and body.startswith("Perturbation range not changed: perturbation must be > 0")
     assert viewer.gui_pert.value == 0.5
@@ -638,10 +642,10 @@ def test_number_boxes_apply_when_the_edit_is_finished(viewer):
 def test_disabled_bernstein_degree_changes_nothing_and_errors_are_sentences(viewer):
     assert viewer.gui_degree.disabled
     viewer.gui_degree.value = 3  # what typing into the greyed-out box does
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.gui_degree.value == 2 and not viewer.messages
     viewer.worker.post("verifier", bernstein_degree=3)  # even if a command got through
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     title, body, _ = viewer.messages[-1]
     assert title == "Not available" and "bernstein_degree" in body and "unexpected keyword" not in body
 
@@ -649,7 +653,7 @@ def test_disabled_bernstein_degree_changes_nothing_and_errors_are_sentences(view
 def test_switching_metric_shows_the_new_step_lengths(viewer):
     w = viewer.worker.state.scene.learn_options("wasserstein")
     viewer.gui_metric.value = "wasserstein"
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert (viewer.gui_alpha.value, viewer.gui_beta.value, viewer.gui_lam.value) == (w.alpha, w.beta, w.lam)
     assert viewer.worker.learner.options.alpha == w.alpha
     assert viewer.gui_metric.options == tuple(METRICS)
@@ -657,16 +661,16 @@ def test_switching_metric_shows_the_new_step_lengths(viewer):
 
 def test_seed_says_reset_and_reset_can_restore_the_scene_defaults(viewer):
     viewer.gui_seed.value = 3
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert "Seed = 3: press Reset to apply" in viewer.gui_ack.content
     viewer.gui_lam.value = 7.0
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert "**Reset to apply**: seed = 3" in viewer.gui_status.content
     click(viewer.gui_reset)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.state.options.seed == 3 and viewer.worker.state.options.lam == 7.0
     click(viewer.gui_defaults)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     d = viewer.worker.state.scene.learn_options()
     assert viewer.worker.state.options == d and viewer.gui_lam.value == d.lam and viewer.gui_seed.value == d.seed
 
@@ -674,7 +678,7 @@ def test_seed_says_reset_and_reset_can_restore_the_scene_defaults(viewer):
 def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
     doc = {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}  # late braking: mixed cells, a long search
     viewer.worker.post("load", name="late-braking.json", content=json.dumps(doc).encode())
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     viewer.gui_depth.value = 12
     click(viewer.gui_search)
     seen_pending = False
@@ -691,7 +695,7 @@ def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
     while not viewer.worker.idle() and time.time() - t_pause < 5:
         time.sleep(0.01)
     stopped = time.time() - t_pause
-    assert viewer.wait_idle(5)
+    assert viewer.wait_idle(IDLE_S)
     s = viewer.worker.state.search
     assert s.state == "cancelled" and s.partition.depth < 12 and stopped < 2.0  # ~one cell's verification
     assert "cancelled after round" in viewer.gui_xi.content and "pending" not in viewer.cell_nodes
@@ -720,7 +724,7 @@ def test_legend_names_every_colour_and_the_time_scale(viewer):
 def test_click_reports_the_period_and_the_cell_under_the_cursor(viewer):
     run_to_end(viewer)
     click(viewer.gui_search)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
     fp = viewer.worker.state.history[-1].flowpipe
     k = 3
     centre = fp.time_interval_sets[k].points.mean(axis=0)
@@ -743,18 +747,18 @@ def test_navigation_zoom_fit_and_zoom_to_x0(viewer):
     assert top[1] > 0.5  # up on the screen is +y in the plot
     doc = {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}  # diverges far out of the window
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
-    assert viewer.wait_idle(20)
+    assert viewer.wait_idle(IDLE_S)
     assert "leave the window" in viewer.gui_view.content
     lo0 = viewer.frame.lo.copy()
     click(viewer.gui_fit)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert np.all(viewer.frame.lo <= lo0) and np.any(viewer.frame.lo < lo0)
     viewer.zoom_to([125, 40], [135, 50])
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     texts = {m.props.text for m in buffer(viewer).values() if type(m).__name__ == "LabelMessage"}
     assert {"126", "130", "134"} <= texts  # new ticks for the new window
     click(viewer.gui_zoom_x0)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     x0 = viewer.worker.state.problem.x0
     assert np.all(viewer.frame.lo < x0.lo) and np.all(x0.hi < viewer.frame.hi)
     assert np.all((x0.hi - x0.lo) / (viewer.frame.hi - viewer.frame.lo) > 0.8)  # X_0 fills the plot
@@ -764,19 +768,19 @@ def test_navigation_zoom_fit_and_zoom_to_x0(viewer):
 
 def test_layer_toggles_and_time_point_sets(viewer):
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     H = viewer.worker.state.history[-1].flowpipe.horizon
     assert sum(h.visible for h in viewer.point_layer.handles) == 0
     viewer.gui_show_point.value = True
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert sum(h.visible for h in viewer.point_layer.handles) == H + 1
     viewer.gui_show_interval.value = False
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert sum(h.visible for h in viewer.interval_layer.handles) == 0
     viewer.gui_show_interval.value = True
     viewer.gui_sim_n.value = 5
     click(viewer.gui_simulate)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     viewer.gui_show_traj.value = False
     assert all(not h.visible for h in viewer.trajectory_nodes.values())
     assert sum(h.visible for h in viewer.interval_layer.handles) == H
@@ -787,9 +791,9 @@ def test_status_panel_summarises_theta_and_separates_results(viewer):
     assert "33 entries" in text and f"{np.linalg.norm(np.arange(33.0)):.4g}" in text and "32" in text and "17" not in text
     assert "17" in ViewerApp.theta_text(np.arange(33.0), whole=True)
     click(viewer.gui_step)
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     viewer.gui_theta_all.value = True
-    assert viewer.wait_idle(10)
+    assert viewer.wait_idle(IDLE_S)
     assert "**θ** (2)" in viewer.gui_theta.content
     assert "No X_I search" in viewer.gui_xi.content and "No simulations" in viewer.gui_sim.content
 
@@ -842,7 +846,7 @@ def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewe
         assert time.time() - t0 < 10, "live frames did not resume after the quiet time"
         time.sleep(0.05)
     click(viewer.gui_pause)
-    assert viewer.wait_idle(30)
+    assert viewer.wait_idle(IDLE_S)
 
 
 class _SlowAbstraction:
@@ -880,7 +884,7 @@ def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
             time.sleep(0.01)
         stopped = time.time() - t_pause
         assert stopped < 1.5  # the period being abstracted (0.25 s) and the check after it, not the cell's 3.7 s
-        assert app.wait_idle(5)
+        assert app.wait_idle(IDLE_S)
         assert st.search is None or st.search.state == "cancelled"  # no cell finished: nothing is kept
         assert "pending" not in app.cell_nodes
     finally:

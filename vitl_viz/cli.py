@@ -15,7 +15,6 @@ import sys
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 EXIT_OK, EXIT_NOT_PROVED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -47,6 +46,8 @@ _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|nan)", re
 
 
 def _parse_theta(text: str, size: int) -> np.ndarray:
+    import numpy as np
+
     parts = text.replace(" ", "").split(",")
     empty = [i for i, p in enumerate(parts, 1) if p == ""]
     if empty:
@@ -341,7 +342,7 @@ def _fmt_theta(theta) -> str:
     """theta for a progress line: every entry when there are few, else its size and norm."""
     if theta.size <= 8:
         return "theta=[" + ", ".join(f"{t:.4f}" for t in theta) + "]"
-    return f"theta: {theta.size} entries, |theta| = {float(np.linalg.norm(theta)):.6g}"
+    return f"theta: {theta.size} entries, |theta| = {float(sum(float(t) ** 2 for t in theta) ** 0.5):.6g}"
 
 
 def _fmt_repair(rep: dict) -> str:
@@ -770,15 +771,14 @@ def _check_writable(path: str, force: bool = False) -> None:
 # ---------------------------------------------------------------------- main
 
 
-class _MetricNames:
-    """``--metric``'s choices, read from :data:`engine.metrics.METRICS` when argparse first asks
-    (a given ``--metric`` or ``--help``): ``vitl viz`` starts its server before the engine loads.
-    The option needs a ``metavar``: argparse would list the choices in it when the parser is built."""
+class _LazyChoices:
+    """An option's choices, read from the engine when argparse first asks (a given value or
+    ``--help``): ``vitl viz`` starts its server, and ``vitl --help`` answers, before the engine
+    loads.  The option needs a ``metavar``: argparse would list the choices in it when the
+    parser is built."""
 
-    def _names(self) -> list[str]:
-        from engine.metrics import METRICS
-
-        return list(METRICS)
+    def __init__(self, names):
+        self._names = names
 
     def __contains__(self, name) -> bool:
         return name in self._names()
@@ -788,7 +788,17 @@ class _MetricNames:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    METRIC_NAMES = _MetricNames()
+    def metric_names():
+        from engine.metrics import METRICS
+
+        return list(METRICS)
+
+    def format_names():
+        from engine.formats import FORMATS
+
+        return list(FORMATS)
+
+    METRIC_NAMES, FORMAT_NAMES = _LazyChoices(metric_names), _LazyChoices(format_names)
 
     p = _Parser(prog="vitl", description="Verification-in-the-loop control learning.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -868,13 +878,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--falsify", type=int, default=256, help="simulated runs of the falsification (plus X_0's corners)")
     sp.set_defaults(func=cmd_suite)
 
-    from engine.formats import FORMATS
-
-    sp = sub.add_parser("convert", help="convert a controller file between formats (" + ", ".join(FORMATS) + ")")
+    sp = sub.add_parser("convert", help="convert a controller file between formats (JSON, ONNX, POLAR; .nnet read only)")
     sp.add_argument("input", help="controller file (format from its extension, else its first bytes)")
     sp.add_argument("out", help="file to write (format from its extension)")
-    sp.add_argument("--from", dest="from_format", choices=list(FORMATS), help="format of the input")
-    sp.add_argument("--to", dest="to_format", choices=list(FORMATS), help="format to write")
+    sp.add_argument("--from", dest="from_format", choices=FORMAT_NAMES, metavar="FORMAT", help="format of the input: %(choices)s")
+    sp.add_argument("--to", dest="to_format", choices=FORMAT_NAMES, metavar="FORMAT", help="format to write: %(choices)s")
     sp.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     sp.set_defaults(func=cmd_convert)
 
@@ -915,14 +923,20 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    try:  # the arguments first: --help and a mistyped option need none of the engine (nor numpy)
+        args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
+    except BadInput as exc:
+        print(f"vitl: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
+        import numpy as np
+
         from engine.system import DynamicsError
     except ValueError as exc:  # the engine's environment settings (VITL_BLAS_THREADS)
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
     try:
-        args = build_parser().parse_args(_join_option_values(sys.argv[1:] if argv is None else list(argv)))
         # non-finite numbers are handled where they arise (diverged runs, stopped flowpipes):
         # numpy's overflow warnings would only bury the one line that says so
         from engine.cancel import reporting
