@@ -152,12 +152,25 @@ def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     part = viewer.worker.state.partition
     counts = part.counts()
     assert counts["reach-avoid"] > 0 and counts.get("unsafe", 0) > 0
-    for key, verdict in (("proved", "reach-avoid"), ("unsafe", "unsafe")):
+    for key, verdict in (("proved", "reach-avoid"), ("violated", "unsafe")):
         node = viewer.cell_nodes[key]
         assert len(node.batched_positions) == counts[verdict]
     assert tuple(viewer.cell_nodes["proved"].batched_colors[0]) == (40, 170, 80)
     assert f"{part.proved_fraction:.3f}" in viewer.gui_xi.content and "X_I for iteration 0" in viewer.gui_xi.content
     assert 0 < part.proved_fraction < 1
+
+
+def test_cells_are_coloured_by_the_verdict_type_whatever_the_word():
+    """The ARCH-COMP and ReachNN problems' proofs say ``reached`` or ``proved``: green as a
+    reach-avoid proof is (they were drawn grey as unknown); both violation words orange."""
+    from vitl_viz.app import CELL_COLOUR, _cell_group
+    from vitl_viz.figures import GROUP_COLOURS, _verdict_colour
+
+    for word, group in (("reach-avoid", "proved"), ("reached", "proved"), ("proved", "proved"),
+                        ("unsafe", "violated"), ("violated", "violated"), ("unknown", "unknown")):
+        assert _cell_group(word) == group and group in CELL_COLOUR
+        assert _verdict_colour(word) == GROUP_COLOURS[group]
+    assert _cell_group("pending") == "pending"
 
 
 def test_simulate_draws_trajectories(viewer):

@@ -43,7 +43,7 @@ import viser.uplot
 from engine.geometry import clip_polygons, flowpipe_polygons, polygon, scene_window
 from engine.learn import Iteration, Partition
 from engine.metrics import METRICS, make_metric
-from engine.reach import REACH_AVOID, UNSAFE
+from engine.reach import verdict_group
 from engine.simulate import SimulationResult
 
 from .plot import PlotFrame, clip_segments, closed_edges, fan_faces, in_convex, rgb_css, screen_to_plane, time_colours
@@ -52,7 +52,7 @@ from .worker import ERROR, OPTION_LABELS, PENDING, PROVED, RUNNING, State, Worke
 RED, GREEN, BLUE = (220, 50, 47), (40, 170, 80), (38, 110, 220)
 ORANGE, GREY, LIGHT = (240, 150, 30), (150, 150, 150), (205, 205, 215)
 TRAJ_SAFE = (70, 70, 90)
-CELL_COLOUR = {"proved": GREEN, "unsafe": ORANGE, "unknown": GREY, "pending": LIGHT}
+CELL_COLOUR = {"proved": GREEN, "violated": ORANGE, "unknown": GREY, "pending": LIGHT}
 UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], dtype=np.float32)
 AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
@@ -72,7 +72,9 @@ def _symlog(x: np.ndarray) -> np.ndarray:
 
 
 def _cell_group(verdict: str) -> str:
-    return {REACH_AVOID: "proved", UNSAFE: "unsafe", PENDING: "pending"}.get(verdict, "unknown")
+    """A cell's colour group from its verdict word, whatever the property kind (``reached`` and
+    ``proved`` are green as ``reach-avoid`` is)."""
+    return "pending" if verdict == PENDING else verdict_group(verdict)
 
 
 class _PolygonLayer:
@@ -1040,7 +1042,7 @@ class ViewerApp:
 
         rows = [
             " &nbsp; ".join([chip(RED, "unsafe X_u"), chip(GREEN, "goal X_g"), chip(BLUE, "initial X_0")]),
-            " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(ORANGE, "unsafe"),
+            " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(ORANGE, "violated"),
                              chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
             " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(RED, "unsafe trajectory / period meeting X_u")]),
             f'flowpipe period (time): <div style="height:0.8em;background:linear-gradient(to right, {stops})"></div>'

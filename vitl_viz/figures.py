@@ -123,7 +123,14 @@ def reachable_sets(scene, records: list[dict], path: Path) -> Path:
     return path
 
 
-VERDICT_COLOURS = {"reach-avoid": "#2ca02c", "unknown": "#bbbbbb", "unsafe": "#ff7f0e", "proved": "#2ca02c", "violated": "#d62728"}
+GROUP_COLOURS = {"proved": "#2ca02c", "violated": "#ff7f0e", "unknown": "#bbbbbb"}
+
+
+def _verdict_colour(kind: str) -> str:
+    """Green for every proved word (``reach-avoid``, ``reached``, ``proved``), orange for the violated ones."""
+    from engine.reach.result import verdict_group
+
+    return GROUP_COLOURS[verdict_group(kind)]
 
 
 def partitions(scene, records: list[dict], path: Path) -> Path:
@@ -136,7 +143,7 @@ def partitions(scene, records: list[dict], path: Path) -> Path:
         r = next(r for r in records if r["method"] == method)
         for c in r["partition"]:
             (x, y), (X, Y) = c["lo"][:2], c["hi"][:2]
-            ax.add_patch(plt.Rectangle((x, y), X - x, Y - y, fc=VERDICT_COLOURS.get(c["verdict"], "w"), ec="k", lw=0.5))
+            ax.add_patch(plt.Rectangle((x, y), X - x, Y - y, fc=_verdict_colour(c["verdict"]), ec="k", lw=0.5))
         ax.set_xlim(x0.lo[0], x0.hi[0])
         ax.set_ylim(x0.lo[1], x0.hi[1])
         ax.set_title(f"{METHODS.get(method, method)}: X_I {r['x_i_fraction']:.3f}")
@@ -181,7 +188,7 @@ def suite_figure(record: dict, path: Path) -> Path:
     labels = record.get("labels") or ["", ""]
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
-    colour = VERDICT_COLOURS.get(record["verdict"], "#000000")
+    colour = _verdict_colour(record["verdict"])
     ax.set_title(f"{record['scene']}: {record['verdict']} ({record['time_s']:.1f} s)", color=colour, fontsize=10)
     fig.tight_layout()
     _save(fig, path)

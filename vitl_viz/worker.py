@@ -34,7 +34,7 @@ from engine.formats import read_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.metrics import METRICS
 from engine.pipeline import LearnResult
-from engine.reach import verify
+from engine.reach import PROVED_VERDICTS, verify
 from engine.scene import Scene, SceneError
 from engine.simulate import SimulationResult, simulate
 from scenes import REGISTRY, get_scene
@@ -514,7 +514,7 @@ class Worker(threading.Thread):
             # the cells proved in earlier rounds, this round's verified cells, the rest pending
             depth = (last.depth + 1) if last else 0
             if done == 1:
-                round_cells[:] = [c for c in (last.cells if last else []) if c.verdict == "reach-avoid"]
+                round_cells[:] = [c for c in (last.cells if last else []) if c.verdict in PROVED_VERDICTS]
                 first = len(round_cells)
                 round_cells.extend(Cell(job[2], PENDING, depth) for _, job in items)
                 offsets[0] = first

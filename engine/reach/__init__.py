@@ -16,7 +16,8 @@ for all of it.  It is affine, and goes to the exact verifier, only when both par
 from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
-from .result import PROVED, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, Flowpipe, PointMap, ReachResult, Verdict
+from .result import (PROVED, PROVED_VERDICTS, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, VIOLATED_VERDICTS,
+                     Flowpipe, PointMap, ReachResult, Verdict, verdict_group)
 from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 

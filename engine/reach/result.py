@@ -35,6 +35,12 @@ VERDICTS = (REACH_AVOID, UNSAFE, UNKNOWN, REACHED, VIOLATED, PROVED)
 PROVED_VERDICTS = (REACH_AVOID, REACHED, PROVED)
 VIOLATED_VERDICTS = (UNSAFE, VIOLATED)
 
+
+def verdict_group(kind: str) -> str:
+    """``"proved"``, ``"violated"`` or ``"unknown"`` for any verdict word (what colours and counts
+    go by: the words differ by property kind, reach-avoid's ``reach-avoid`` / ``unsafe`` among them)."""
+    return PROVED if kind in PROVED_VERDICTS else VIOLATED if kind in VIOLATED_VERDICTS else UNKNOWN
+
 __all__ = [
     "Flowpipe",
     "Verdict",
@@ -47,6 +53,9 @@ __all__ = [
     "VIOLATED",
     "PROVED",
     "VERDICTS",
+    "PROVED_VERDICTS",
+    "VIOLATED_VERDICTS",
+    "verdict_group",
     "decide",
     "decide_problem",
     "decide_property",
