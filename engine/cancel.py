@@ -29,25 +29,24 @@ _local = threading.local()
 
 
 @contextlib.contextmanager
-def checks(check: Callable[[], None]) -> Iterator[None]:
+def _installed(name: str, value) -> Iterator[None]:
+    """This thread's ``name`` hook set to ``value`` for the body (the one before restored after)."""
+    old = getattr(_local, name, None)
+    setattr(_local, name, value)
+    try:
+        yield
+    finally:
+        setattr(_local, name, old)
+
+
+def checks(check: Callable[[], None]):
     """Run the body with ``check`` called at every :func:`checkpoint` of this thread."""
-    old = getattr(_local, "check", None)
-    _local.check = check
-    try:
-        yield
-    finally:
-        _local.check = old
+    return _installed("check", check)
 
 
-@contextlib.contextmanager
-def reporting(report: Callable[[str], None]) -> Iterator[None]:
+def reporting(report: Callable[[str], None]):
     """Run the body with ``report(where)`` called at every :func:`checkpoint` of this thread."""
-    old = getattr(_local, "report", None)
-    _local.report = report
-    try:
-        yield
-    finally:
-        _local.report = old
+    return _installed("report", report)
 
 
 def _label(what: str, i: int, n: int) -> str:
