@@ -23,7 +23,6 @@ unproved network controller costs hundreds of verifications.
 from __future__ import annotations
 
 import csv
-import json
 import time
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -33,7 +32,8 @@ from typing import Callable
 import numpy as np
 
 from .atomic import replacing, write_text
-from .executors import Executor, InlineExecutor
+from .executors import Executor
+from .jobs import JobError, instance_of, load_records, number, one_of, record_problem, run_jobs  # noqa: F401 (load_records: the API)
 
 __all__ = [
     "METHODS",
@@ -71,8 +71,8 @@ TABLE_COLUMNS = (
 )
 
 
-class ExperimentError(ValueError):
-    """A sweep cannot run as asked (bad methods, an output folder that holds other results)."""
+ExperimentError = JobError
+"""A sweep cannot run as asked (bad methods, an output folder that holds other results)."""
 
 
 @dataclass(frozen=True)
@@ -222,98 +222,20 @@ def run_one(spec: RunSpec, load_scene: Callable[[str], object]) -> dict:
 # ------------------------------------------------------------------ sweeps
 
 
-def _run_path(out_dir: Path, spec: RunSpec) -> Path:
-    return out_dir / "runs" / f"{spec.key}.json"
-
-
-def _write_json(path: Path, doc: dict) -> None:
-    write_text(path, json.dumps(doc, indent=1))
-
-
-def load_records(
-    out_dir: str | Path,
-    specs: list,
-    check: Callable[[dict], str | None] | None = None,
-    on_invalid: Callable[[object, Path, str], None] | None = None,
-) -> dict[str, dict]:
-    """The finished runs of ``specs`` found in ``out_dir``, by key; a record made with
-    other settings (another scene or budget) is an error, not silently reused.
-
-    A file that is not a record (unreadable or truncated JSON, not an object, or one that
-    ``check`` refuses: it returns why) is left out, so that it is run again, and
-    ``on_invalid(spec, path, why)`` is told.
-    """
-    out: dict[str, dict] = {}
-    for spec in specs:
-        path = _run_path(Path(out_dir), spec)
-        if not path.is_file():
-            continue
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, RecursionError, json.JSONDecodeError) as exc:
-            why = f"not readable JSON ({exc.msg if isinstance(exc, json.JSONDecodeError) else type(exc).__name__})"
-        else:
-            if not isinstance(doc, dict):
-                why = f"holds a JSON {type(doc).__name__}, not a record"
-            elif doc.get("spec") != spec.to_json():
-                raise ExperimentError(
-                    f"{path} was made with other settings ({doc.get('spec')}); resume with the same settings or use another folder"
-                )
-            else:
-                why = check(doc) if check is not None else None
-        if why is None:
-            out[spec.key] = doc
-        elif on_invalid is not None:
-            on_invalid(spec, path, why)
-    return out
-
-
-def record_problem(doc: dict, fields: dict) -> str | None:
-    """Why ``doc`` is not a record with ``fields`` (name -> a check of the value, which
-    returns a description of what it wants when the value fails), or None."""
-    for name, want in fields.items():
-        if name not in doc:
-            return f"no {name!r}"
-        problem = want(doc[name])
-        if problem is not None:
-            return f"{name!r} is {doc[name]!r}, not {problem}"
-    return None
-
-
-def _is_number(lo: float = -np.inf, hi: float = np.inf, none: bool = False):
-    def check(v):
-        ok = (v is None and none) or (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      and np.isfinite(v) and lo <= v <= hi)
-        return None if ok else f"a finite number in [{lo:g}, {hi:g}]" + (" or null" if none else "")
-    return check
-
-
-def _one_of(*words, none: bool = False):
-    def check(v):
-        return None if v in words or (v is None and none) else "one of " + ", ".join(map(repr, words))
-    return check
-
-
-def _is(kind, what: str, none: bool = False):
-    def check(v):
-        return None if isinstance(v, kind) or (v is None and none) else what
-    return check
-
-
 def check_run(doc: dict) -> str | None:
     """Why a sweep's run file cannot be reused by ``--resume`` (what the tables and figures read), or None."""
     from .reach.result import VERDICTS
 
     return record_problem(doc, {
-        "method": _one_of(*METHODS),
-        "seed": _is(int, "an integer"),
-        "verdict": _one_of(*VERDICTS),
-        "iterations": _is(int, "an integer or null", none=True),
-        "converged": _is(bool, "true, false or null", none=True),
-        "safe_rate": _is_number(0.0, 1.0),
-        "goal_rate": _is_number(0.0, 1.0),
-        "x_i_fraction": _is_number(0.0, 1.0),
-        "time_s": _is_number(0.0),
+        "method": one_of(*METHODS),
+        "seed": instance_of(int, "an integer"),
+        "verdict": one_of(*VERDICTS),
+        "iterations": instance_of(int, "an integer or null", none=True),
+        "converged": instance_of(bool, "true, false or null", none=True),
+        "safe_rate": number(0.0, 1.0),
+        "goal_rate": number(0.0, 1.0),
+        "x_i_fraction": number(0.0, 1.0),
+        "time_s": number(0.0),
     })
 
 
@@ -334,22 +256,7 @@ def run_sweep(
     ``{"path": ..., "why": ...}``).
     """
     out = Path(out_dir)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    done = load_records(out, specs, check_run,
-                        None if on_event is None else lambda spec, path, why: on_event("invalid", spec, {"path": str(path), "why": why}))
-    if done and not resume:
-        raise ExperimentError(f"{out} already holds results of this sweep; pass --resume to finish it, or use another folder")
-    todo = [s for s in specs if s.key not in done]
-    for spec in specs:
-        if spec.key in done and on_event is not None:
-            on_event("skipped", spec, done[spec.key])
-    executor = executor or InlineExecutor()
-    for spec, record in executor.imap_unordered(partial(run_one, load_scene=load_scene), todo):
-        _write_json(_run_path(out, spec), record)
-        done[spec.key] = record
-        if on_event is not None:
-            on_event("done", spec, record)
-    records = [done[s.key] for s in specs]
+    records = run_jobs(specs, out, partial(run_one, load_scene=load_scene), check_run, executor, resume, on_event, "sweep")
     write_tables(out, summarize(records))
     return records
 

@@ -14,7 +14,7 @@ PNGs are redrawn from a finished folder.
 
 Running a suite reuses :mod:`engine.experiment`'s machinery: the executors, the record
 files written as each job finishes (``DIR/runs/<instance>.json``, written to a
-temporary file and renamed) and :func:`engine.experiment.load_records` to resume.
+temporary file and renamed) and resumes, through :func:`engine.jobs.run_jobs` as sweeps do.
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ from typing import Callable
 
 import numpy as np
 
-from .executors import Executor, InlineExecutor
-from .experiment import ExperimentError, _run_path, _write_json, load_records, write_table
+from .executors import Executor
+from .experiment import ExperimentError, write_table
+from .jobs import instance_of, number, one_of, record_problem, run_jobs
 
 __all__ = ["SuiteSpec", "plan_suite", "falsify", "load_libraries", "run_instance", "run_suite", "suite_rows", "markdown_table", "write_tables"]
 
@@ -200,38 +201,22 @@ def run_suite(
 ) -> list[dict]:
     """Run ``specs`` (skipping finished ones when ``resume``), writing each record as it finishes,
     then ``suite.md`` and ``suite.csv``; the records in ``specs`` order."""
-    out = Path(out_dir)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    done = load_records(out, specs, check_instance,
-                        None if on_event is None else lambda spec, path, why: on_event("invalid", spec, {"path": str(path), "why": why}))
-    if done and not resume:
-        raise ExperimentError(f"{out} already holds results of this suite; pass --resume to finish it, or use another folder")
-    for spec in specs:
-        if spec.key in done and on_event is not None:
-            on_event("skipped", spec, done[spec.key])
-    todo = [s for s in specs if s.key not in done]
-    for spec, record in (executor or InlineExecutor()).imap_unordered(partial(run_instance, load_scene=load_scene), todo):
-        _write_json(_run_path(out, spec), record)
-        done[spec.key] = record
-        if on_event is not None:
-            on_event("done", spec, record)
-    records = [done[s.key] for s in specs]
-    write_tables(out, records)
+    records = run_jobs(specs, out_dir, partial(run_instance, load_scene=load_scene), check_instance, executor, resume,
+                       on_event, "suite")
+    write_tables(out_dir, records)
     return records
 
 
 def check_instance(doc: dict) -> str | None:
     """Why an instance file cannot be reused by ``--resume`` (what the table and figure read), or None."""
-    from .experiment import _is, _is_number, _one_of, record_problem
-
     return record_problem(doc, {
-        "scene": _is(str, "a scene name"),
-        "verdict": _one_of("proved", "violated", "unknown"),
-        "reason": _is(str, "a sentence"),
-        "known": _is(str, "a sentence"),
-        "time_s": _is_number(0.0),
-        "falsify_s": _is_number(0.0),
-        "verify_s": _is_number(0.0),
+        "scene": instance_of(str, "a scene name"),
+        "verdict": one_of("proved", "violated", "unknown"),
+        "reason": instance_of(str, "a sentence"),
+        "known": instance_of(str, "a sentence"),
+        "time_s": number(0.0),
+        "falsify_s": number(0.0),
+        "verify_s": number(0.0),
     })
 
 
