@@ -406,10 +406,12 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     outward (the vertices are scaled about their mean) by the worst of those residuals
     plus the rounding of the change of coordinates and ``pad``; where Qhull's facets are
     not consistent to ``1e-9`` of the set's size, or the move would exceed ``1e-6`` of
-    it, the subspace's bounding box replaces the hull.  Thin directions get their
-    extent plus the same allowance: a box (up to three of them) or a simplex holding
-    that box.  Last, ``b`` is raised to cover every input point and every vertex, plus
-    a bound on the rounding of ``a . x``.
+    it, the subspace's bounding box replaces the hull (its volume then the box's).  Thin
+    directions get their extent plus the same allowance, inside a simplex that holds that
+    box (d + 1 vertices for d thin directions).  Above 2,000 points, those deep inside the
+    hull of a few extreme ones skip Qhull and the checks (:func:`_not_deep_inside`).  Last,
+    ``b`` is raised to cover every checked point and every vertex, plus a bound on the
+    rounding of ``a . x``.
     """
     from scipy.spatial import ConvexHull, QhullError
 
