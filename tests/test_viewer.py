@@ -28,10 +28,8 @@ IDLE_S = 120.0
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture
-def viewer():
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = ViewerApp(server, "acc", animate_s=0.0)
+def _recording(app):
+    """``app`` with the messages it shows kept in ``app.messages`` (title, body, kind)."""
     messages = []
     app.on_message_orig = app.on_message
 
@@ -41,6 +39,13 @@ def viewer():
 
     app.on_message = record
     app.messages = messages
+    return app
+
+
+@pytest.fixture
+def viewer():
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = _recording(ViewerApp(server, "acc", animate_s=0.0))
     yield app
     app.close()
     server.stop()
@@ -426,6 +431,30 @@ def test_a_scene_opens_at_its_own_projection_and_reset_keeps_the_chosen_one():
         click(app.gui_reset)
         assert app.wait_idle(IDLE_S)
         assert app.dims == (names.index(a), names.index(b)) and app.gui_dims.value == other
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_switching_from_x3_x4_of_a_4_state_scene_to_a_2_state_one_draws_without_error():
+    """The painter may draw the new scene before on_reset runs: a projection the scene does not
+    have (x3 / x4 on the oscillator) falls back to the scene's own, never an IndexError."""
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = _recording(ViewerApp(server, "arch-cartpole", animate_s=0.0))
+    try:
+        assert app.wait_idle(IDLE_S)
+        app.gui_dims.value = app.gui_dims.options[-1]  # x3 / x4
+        assert app.wait_idle(IDLE_S) and app.dims == (2, 3)
+        app.gui_scene.value = "oscillator"
+        click(app.gui_reset)
+        assert app.wait_idle(IDLE_S)
+        assert app.worker.state.scene.name == "oscillator" and app.dims == (0, 1)
+        assert app.gui_dims.value == app.gui_dims.options[0] and len(app.gui_dims.options) == 1
+        app.dims = (2, 3)  # as the painter finds it when it runs first
+        app._drawn.clear()
+        app._sync()
+        assert app.dims == (0, 1)
+        assert not [m for m in app.messages if m[2] == "error"]
     finally:
         app.close()
         server.stop()

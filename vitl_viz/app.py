@@ -808,6 +808,11 @@ class ViewerApp:
         part = None if search is None else search.partition
         d = self._drawn
         with self._draw_lock:
+            if max(self.dims) >= st.scene.problem.system.n:
+                # the worker has switched scenes and on_reset has not run yet: never index a
+                # 2-state scene's sets at a 4-state one's x3 / x4 (on_reset then sets the dropdown)
+                self.dims = tuple(st.scene.projection)
+                self.window = None
             if d.get("static") is not st.scene or "frame" not in d:
                 self._draw_static(st)
                 d.clear()
@@ -893,8 +898,8 @@ class ViewerApp:
     def on_redraw(self, st: State, dims: tuple[int, int] | None = None) -> None:
         """Redraw everything (new projection ``dims``: the window goes back to the scene's)."""
         with self._draw_lock:
-            if dims is not None and dims != self.dims:
-                self.dims = dims
+            if dims is not None and dims != self.dims and max(dims) < st.scene.problem.system.n:
+                self.dims = dims  # (a projection posted for the scene before a switch is dropped)
                 self.window = None
             self._drawn.clear()
         self._request()
