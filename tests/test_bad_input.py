@@ -125,6 +125,12 @@ def test_viz_with_an_address_that_cannot_be_bound(host, needle):
     assert elapsed < 5, elapsed  # about 0.7 s, most of it Python's start-up; it used to hang
 
 
+def test_viz_on_a_scene_that_cannot_be_learned_says_why():
+    """A ReachNN scene (no unsafe set) exited 3 after its URL; now one line and exit 2."""
+    p = vitl("viz", "--scene", "reachnn-b6-relu", "--port", "0", timeout=60)
+    assert_one_line_error(p, "reachnn-b6-relu", "no unsafe set", "vitl verify reachnn-b6-relu")
+
+
 def test_viz_on_every_interface_and_port_0_says_what_was_bound():
     proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--host", "", "--port", "0"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

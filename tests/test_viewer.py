@@ -460,6 +460,24 @@ def test_switching_from_x3_x4_of_a_4_state_scene_to_a_2_state_one_draws_without_
         server.stop()
 
 
+def test_a_scene_that_cannot_open_leaves_the_one_shown_as_it_was(viewer):
+    """A ReachNN scene cannot be learned (no unsafe set): Reset to it says so and keeps the scene,
+    its run and its drawing (it switched the scene and kept the old flowpipe under new axes)."""
+    click(viewer.gui_step)
+    assert viewer.wait_idle(IDLE_S)
+    before = viewer.worker.state.history[-1]
+    viewer.gui_scene.value = "reachnn-b6-relu"
+    click(viewer.gui_reset)
+    assert viewer.wait_idle(IDLE_S)
+    st = viewer.worker.state
+    title, body, kind = viewer.messages[-1]
+    assert title == "Scene cannot open" and "reachnn-b6-relu" in body and "no unsafe set" in body and kind == "warning"
+    assert st.scene.name == "acc" and st.history[-1] is before and st.status != "error" and "scene" not in st.pending
+    assert viewer.gui_scene.value == "acc"
+    click(viewer.gui_step)  # and the run goes on
+    assert viewer.wait_idle(IDLE_S) and len(viewer.worker.state.history) == 2
+
+
 def test_every_arch_comp_scene_opens_in_the_viewer_at_its_projection(viewer):
     """Switching to each ARCH-COMP scene (Scene, then Reset) draws its sets at its projection, with no error."""
     from scenes import ARCH_NAMES, REGISTRY

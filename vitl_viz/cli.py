@@ -641,7 +641,14 @@ def cmd_viz(args) -> int:
         raise BadInput(unknown_scene(args.scene))
     from .serve import main as viewer_main
 
-    viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
+    try:
+        viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
+    except Exception as exc:
+        from engine.scene import SceneError  # (the engine loads after the URL is printed)
+
+        if isinstance(exc, SceneError):  # a scene that loads but cannot be opened (nothing to learn with)
+            raise BadInput(f"{args.scene}: {exc}") from exc
+        raise
     return EXIT_OK
 
 

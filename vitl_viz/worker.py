@@ -380,11 +380,22 @@ class Worker(threading.Thread):
         scene_name = s.pending.get("scene")
         if scene_name is not None and scene_name != s.scene.name:
             self._set_busy(f"loading scene {scene_name}…")
+        if scene_name is not None:
+            try:  # loaded whole before anything changes: a scene that cannot open leaves the one shown as it was
+                scene = get_scene(self.sources.get(scene_name, scene_name))
+                options = scene.learn_options(s.options.metric, seed=s.options.seed)
+            except SceneError as exc:
+                with self.lock:
+                    s.pending.pop("scene", None)
+                    s.busy = ""
+                self.listener.on_message(s, "Scene cannot open", f"{scene_name}: {exc}", "warning")
+                self.listener.on_reset(s)  # the dropdown goes back to the scene shown
+                self.listener.on_status(s)
+                return
         with self.lock:
             try:
                 if scene_name is not None:
-                    s.scene = get_scene(self.sources.get(scene_name, scene_name))
-                    s.options = s.scene.learn_options(s.options.metric, seed=s.options.seed)
+                    s.scene, s.options = scene, options
                     s.horizon = s.scene.problem.horizon
                     s.verify_options = s.scene.verify_options
                 if "horizon" in s.pending:
