@@ -104,6 +104,7 @@ def test_resume_after_an_interruption_gives_the_same_table(tmp_path):
     events = []
     resumed = run_sweep(specs, tmp_path / "cut", get_scene, resume=True, on_event=lambda k, s, r: events.append((k, s.key)))
     assert [k for k, _ in events].count("skipped") == 2 and [k for k, _ in events].count("done") == 2
+    assert ("invalid", "lqr-seed1") in events  # the half-written file is reported, then run again
     assert _numbers(resumed) == _numbers(whole)
     assert (tmp_path / "cut" / "results.md").read_text() == (tmp_path / "whole" / "results.md").read_text()
     assert (tmp_path / "cut" / "results.csv").read_text() == (tmp_path / "whole" / "results.csv").read_text()
