@@ -97,6 +97,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .arith.interval import Interval
+from .cancel import checkpoint
 from .arith.taylor import TM, _derivative_polys
 from .bernstein import _bernstein_to_centered
 
@@ -503,6 +504,7 @@ class LayerwiseAbstraction(NetworkAbstraction):
         acts = [act for _, _, act in controller.layers]
         last = max((i for i, a in enumerate(acts) if a != "linear"), default=-1)
         for i, (W, b, act) in enumerate(controller.layers):
+            checkpoint("layer", i + 1, len(acts))  # a wide network's layer can take long: say so
             z = self.activation_symbolic(act, z.affine(W, b), symbols=i != last)
         return z
 
@@ -527,7 +529,8 @@ class LayerwiseAbstraction(NetworkAbstraction):
         if self.symbolic:
             return self.abstract_symbolic(controller, x).boxed()
         z = x
-        for W, b, act in layers:
+        for i, (W, b, act) in enumerate(layers):
+            checkpoint("layer", i + 1, len(layers))
             z = self.activation(act, _affine_tm(W, b, z))
         return z
 

@@ -515,8 +515,9 @@ def test_verify_reports_its_periods_on_stderr():
     is the verdict alone, as without the reports."""
     p = vitl("verify", "arch-tora-relu-tanh", env={"VITL_PROGRESS_S": "0"})
     assert p.returncode == 0, p.stderr[-2000:]
-    lines = p.stderr.strip().splitlines()
-    assert [ln.split("  (")[0] for ln in lines] == [f"vitl: period {k} of 10" for k in range(1, 11)]
+    lines = [ln.split("  (")[0] for ln in p.stderr.strip().splitlines()]
+    # each period, then each of its network's five layers inside it
+    assert lines == [f"vitl: period {k} of 10" + tail for k in range(1, 11) for tail in [""] + [f" · layer {i} of 5" for i in range(1, 6)]]
     assert p.stdout.startswith("reached: proved")
     quiet = vitl("verify", "arch-tora-relu-tanh")  # under the default 10 s off a terminal: nothing
     assert quiet.stderr == "" and quiet.stdout == p.stdout
@@ -525,7 +526,7 @@ def test_verify_reports_its_periods_on_stderr():
 def test_the_xi_search_reports_its_cells_and_is_capped_by_xi_depth():
     p = vitl("lqr", "oscillator", "--xi-depth", "1", env={"VITL_PROGRESS_S": "0"}, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert "vitl: X_I depth 1: cell 2 of 2 · period 15 of 15" in p.stderr
+    assert "vitl: X_I depth 1: cell 2 of 2 · period 15 of 15" in p.stderr  # (a linear controller: no layers)
     assert "X_I depth 2" not in p.stderr
     assert_one_line_error(vitl("lqr", "oscillator", "--xi-depth", "21"), "--xi-depth must be in 0..20, got 21")
     assert_one_line_error(vitl("verify", "acc", "--theta", GOOD, env={"VITL_PROGRESS_S": "soon"}), "VITL_PROGRESS_S")

@@ -43,7 +43,8 @@ def test_every_period_is_a_checkpoint_and_checks_nest():
         with checks(lambda: inner.append(1)):
             res = verify(problem, PAPER_NETWORK, TaylorReachOptions())
         checkpoint()
-    assert len(inner) == len(res.flowpipe.time_interval_sets) == problem.horizon
+    layers = len(PAPER_NETWORK.layers)  # each period is a checkpoint, and each layer of its network
+    assert len(inner) == len(res.flowpipe.time_interval_sets) * (1 + layers) and len(res.flowpipe.time_interval_sets) == problem.horizon
     assert outer == [1]  # the outer check is back after the inner body
 
 
@@ -51,10 +52,12 @@ def test_a_split_checks_between_cells_and_inside_them():
     problem = make_problem()
     calls: list = []
     options = SplitReachOptions(TaylorReachOptions(), (2, 1))
-    with pytest.raises(Stop), checks(_stop_at(problem.horizon + 3, calls)):
+    per_period = 1 + len(PAPER_NETWORK.layers)  # the period's check and its network's layers'
+    stop = 1 + problem.horizon * per_period + 1 + 2 * per_period
+    with pytest.raises(Stop), checks(_stop_at(stop, calls)):
         verify(problem, PAPER_NETWORK, options)
     # cell 1: its check and its periods; cell 2: its check and two periods
-    assert len(calls) == problem.horizon + 3
+    assert len(calls) == stop
 
 
 def test_a_check_is_per_thread():

@@ -56,6 +56,7 @@ models are never re-framed (their polynomial stays in the first frame).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -63,7 +64,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arith.interval import Interval
-from ..cancel import checkpoint
+from ..cancel import stage
 from ..arith.taylor import TM, TM_OPS, space
 from ..abstraction import ABSTRACTIONS, _gamma, box_symbols, network_abstraction, symbol_spread, to_symbols
 from ..controllers import controller_at
@@ -596,9 +597,12 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     # polynomial in the first frame widens faster than the re-framed model: ACC's cells stopped)
     symbolic = options.symbolic_flow and bool(getattr(options.abstraction(), "symbolic", False))
     L = np.zeros((n, 0))  # symbolic flow: the state is x(xi) + L e
+    period = contextlib.ExitStack()  # the stage "period k of H", for the checkpoints inside it
     try:
         for k in range(H):
-            checkpoint("period", k + 1, H)  # a caller that no longer wants this flowpipe stops it here (engine.cancel)
+            period.close()
+            # a caller that no longer wants this flowpipe stops it here (engine.cancel)
+            period.enter_context(stage("period", k + 1, H))
             if symbolic:
                 u, Lu = _control_symbolic(controller_at(controller, k), x, L, options)
                 u, Lu = to_symbols(u, Lu)  # the control's remainder: one new symbol per input
@@ -665,6 +669,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             point_sets.append(_enclosure(xb, with_time=False, cells=options.enclosure_cells))
     except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
+    finally:
+        period.close()
     Hc = len(interval_sets)
     if problem.unsafe is None:
         meets = np.zeros(Hc, dtype=bool)
