@@ -328,8 +328,7 @@ class Polytope:
         """
         verts = self.extreme_points()
         if self.dim == 2 and len(verts) >= 3:
-            ctr = verts.mean(axis=0)  # counter-clockwise for the fan
-            verts = verts[np.argsort(np.arctan2(verts[:, 1] - ctr[1], verts[:, 0] - ctr[0]))]
+            verts = _counter_clockwise(verts)  # in order round the set, for the fan
             simplices = np.stack([np.repeat(verts[:1], len(verts) - 2, 0), verts[1:-1], verts[2:]], axis=1)
         else:
             from scipy.spatial import Delaunay
@@ -483,10 +482,15 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     b = np.concatenate([beta, Tb])
     b = b + A @ c
     A, b = _cover(A, b, np.vstack([P if k < 2 else P[keep], V]))
-    if n == 2 and len(V) > 2:  # counter-clockwise
-        ctr = V.mean(axis=0)
-        V = V[np.argsort(np.arctan2(V[:, 1] - ctr[1], V[:, 0] - ctr[0]))]
+    if n == 2 and len(V) > 2:
+        V = _counter_clockwise(V)
     return Hull(A, b, V, k, volume, extreme)
+
+
+def _counter_clockwise(P: Array) -> Array:
+    """2-D points ordered by their angle about their mean (a convex polygon's vertices, counter-clockwise)."""
+    ctr = P.mean(axis=0)
+    return P[np.argsort(np.arctan2(P[:, 1] - ctr[1], P[:, 0] - ctr[0]))]
 
 
 def _not_deep_inside(Y: Array, size: float) -> NDArray[np.bool_]:

@@ -346,7 +346,9 @@ def _fmt_theta(theta) -> str:
     """theta for a progress line: every entry when there are few, else its size and norm."""
     if theta.size <= 8:
         return "theta=[" + ", ".join(f"{t:.4f}" for t in theta) + "]"
-    return f"theta: {theta.size} entries, |theta| = {float(sum(float(t) ** 2 for t in theta) ** 0.5):.6g}"
+    import numpy as np
+
+    return f"theta: {theta.size} entries, |theta| = {float(np.linalg.norm(theta)):.6g}"
 
 
 def _fmt_repair(rep: dict) -> str:

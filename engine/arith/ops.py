@@ -72,10 +72,12 @@ class MethodOps:
     def sqrt(x):
         return x.sqrt()
 
+
 FLOAT_OPS = SimpleNamespace(
     sin=np.sin, cos=np.cos, exp=np.exp, tanh=np.tanh, sqrt=np.sqrt, stack=lambda items: np.stack(list(items), axis=-1)
 )
 """Numeric namespace for float evaluation of a dynamics function."""
+
 
 def interval_sqrt(x):
     """sqrt on the part of ``x`` in its domain: the argument of a well-defined function is >= 0,
@@ -84,7 +86,6 @@ def interval_sqrt(x):
 
 
 INTERVAL_OPS = SimpleNamespace(
-    sin=lambda x: x.sin(), cos=lambda x: x.cos(), exp=lambda x: x.exp(), tanh=lambda x: x.tanh(), sqrt=interval_sqrt,
-    stack=None,
+    sin=MethodOps.sin, cos=MethodOps.cos, exp=MethodOps.exp, tanh=MethodOps.tanh, sqrt=interval_sqrt, stack=None,
 )
 """Interval namespace for scalar functions of the state (a constraint's ``g``); no ``stack``."""
