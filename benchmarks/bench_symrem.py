@@ -32,7 +32,7 @@ from engine.arith.interval import Interval  # noqa: E402
 from engine.arith.taylor import TM, TM_OPS, space  # noqa: E402
 from engine.controllers import MLPController, controller_at  # noqa: E402
 from engine.reach import SplitReachOptions, TaylorReachOptions, verify  # noqa: E402
-from engine.reach.taylor import _control, _Diverged, _picard, _reframe, _validate  # noqa: E402
+from engine.reach.flow import Diverged as _Diverged, control_model as _control, picard as _picard, reframe as _reframe, validate_remainder as _validate  # noqa: E402
 from engine.sets import Box  # noqa: E402
 from engine.simulate import rollout  # noqa: E402
 from scenes import get_scene  # noqa: E402
@@ -144,14 +144,14 @@ def diagnose(problem, controller, options: TaylorReachOptions, max_periods: int 
                 reason = f"time limit after period {k}"
                 break
             ctrl_k = controller_at(controller, k)
-            u = _control(ctrl_k, x, options)
+            u = _control(ctrl_k, x, options.abstraction())
             xi = np.vstack([np.array(np.meshgrid(*[[-1.0, 1.0]] * n)).reshape(n, -1).T[:256], rng.uniform(-1, 1, (2000, n))])
             u_sim = float(np.ptp(ctrl_k(x.eval_poly(xi) + x.rem.mid), axis=0).sum())
             xs, J = x, None
             for _ in range(S):
                 X0, U = xs.with_time(spt), u.with_time(spt)
                 q = _picard(f, X0, U, K + 1).cutoff(options.cutoff)
-                J = _validate(f, X0, U, q, options)
+                J = _validate(f, X0, U, q, options.max_widen, options.refine, options.blowup)
                 xs = TM(spt, q.c, J).at_time(h).truncate_remainder_to(K).drop_time(sp).cutoff(options.cutoff)
             lin = 2 * np.abs(xs.linear_part()).sum(axis=1)
             nonlin = TM(sp, xs.c, Interval(np.zeros(n))).range_without(sp.linear).width

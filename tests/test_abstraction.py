@@ -279,7 +279,7 @@ def test_reachnn1_layerwise_proves_and_encloses():
 
 def test_cell_enclosures_contain_the_polynomial_image():
     """The subdivided box and polygon of a strongly nonlinear model contain its image, and are tighter."""
-    from engine.reach.taylor import _enclosure, _subdivided_box
+    from engine.reach.enclosure import enclosure as _enclosure, subdivided_box as _subdivided_box
 
     rng = np.random.default_rng(4)
     for with_time in (False, True):

@@ -229,7 +229,7 @@ def test_time_pieces_are_the_same_function_on_shorter_intervals():
     original remainder is kept.  Coefficients of 1e3 in high powers of tau stress the rounding."""
     from engine.arith.interval import Interval
     from engine.arith.taylor import TM, space
-    from engine.reach.taylor import _time_pieces
+    from engine.reach.enclosure import time_pieces as _time_pieces
 
     rng = np.random.default_rng(3)
     sp = space(2, 5, 0.4)
@@ -287,7 +287,7 @@ def test_cell_enclosure_in_n_dimensions_holds_every_value():
     of ``(xi1, -xi1 + 2 xi1^2, xi2)`` outside: the clipped vertex (1, -0.125) pulls the lower edge up)."""
     from engine.arith.interval import Interval
     from engine.arith.taylor import TM, space
-    from engine.reach.taylor import _enclosure
+    from engine.reach.enclosure import enclosure as _enclosure
 
     sp = space(2, 2)
     c = np.zeros((3, sp.M))

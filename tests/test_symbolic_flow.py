@@ -238,14 +238,14 @@ def test_first_period_models_hold_each_run_pointwise(monkeypatch):
     p = ReachAvoidProblem(system=sys_, x0=Box([-0.3, -0.3], [0.3, 0.3]), unsafe=Box([5.0, 5.0], [6.0, 6.0]), goal=None, horizon=1)
     import engine.reach.taylor as taylor
 
-    flows, real = [], taylor._enclosure
+    flows, real = [], taylor.enclosure
 
     def spy(t, with_time, cells=1):  # the time-interval models, as the verifier bounds them
         if with_time:
             flows.append(t)
         return real(t, with_time, cells)
 
-    monkeypatch.setattr(taylor, "_enclosure", spy)
+    monkeypatch.setattr(taylor, "enclosure", spy)
     verify(p, ctrl, TaylorReachOptions(order=3, substeps=2, counterexample=False))
     assert len(flows) == 2
     h = 0.25
@@ -277,7 +277,7 @@ def test_carried_symbols_hold_pairs_of_runs_and_the_error_term_is_needed():
     from scipy.integrate import solve_ivp
 
     from engine.arith.taylor import TM, TM_OPS, space
-    from engine.reach.taylor import _carry_symbols, _picard, _validate
+    from engine.reach.flow import carry_symbols as _carry_symbols, picard as _picard, validate_remainder as _validate
 
     dyn = lambda x, u, ops: ops.stack([x[..., 1], -ops.sin(2.0 * x[..., 0]) + u[..., 0]])
     system = System(n=2, m=1, period=0.25, dynamics=dyn)
@@ -291,7 +291,7 @@ def test_carried_symbols_hold_pairs_of_runs_and_the_error_term_is_needed():
     f = lambda s, v: system.rhs(s, v, TM_OPS)
     X0, U = x.with_time(spt), u.with_time(spt)
     q = _picard(f, X0, U, K + 1)
-    flow = TM(spt, q.c, _validate(f, X0, U, q, TaylorReachOptions(order=K)))
+    flow = TM(spt, q.c, _validate(f, X0, U, q))
     D, L_new, extra = _carry_symbols(system, flow, u, L, Lu, h)
     taus = np.linspace(0, h, 21)
     signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 5)).reshape(5, -1).T

@@ -58,23 +58,21 @@ from __future__ import annotations
 
 import contextlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ..abstraction import ABSTRACTIONS, box_symbols, network_abstraction, to_symbols
 from ..arith.interval import Interval
-from ..cancel import stage
 from ..arith.taylor import TM, TM_OPS, space
-from ..abstraction import ABSTRACTIONS, _gamma, box_symbols, network_abstraction, symbol_spread, to_symbols
+from ..cancel import stage
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
-from ..sets import Box, Polytope, contains, cube_corners, intersects
-from ..simulate import first_entry, goal_miss, outside_depth, property_miss
+from ..sets import Box, Polytope, contains, intersects
+from .enclosure import enclosure, time_pieces
+from .falsify import PolynomialPointMap, goal_counterexample, property_counterexample, unsafe_counterexample
+from .flow import Diverged, carry_symbols, control_model, control_symbolic, picard, reframe, validate_remainder
 from .result import Flowpipe, ReachResult, decide_problem, decide_property
-
-Array = NDArray[np.float64]
-EPS = np.finfo(float).eps
 
 __all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor"]
 
@@ -121,7 +119,7 @@ class TaylorReachOptions:
     max_symbols: under ``symbolic_flow``, at most this many symbols; past it the smallest
         columns of ``L`` are boxed into the model's remainder (which becomes new symbols).
     time_pieces: each sub-step's flow model is re-expanded on this many equal pieces of its
-        time interval (:func:`_time_pieces`, the same function on each) and each piece gets its
+        time interval (:func:`time_pieces`, the same function on each) and each piece gets its
         own set: a set over ``[0, h]`` bounds the terms in ``tau`` one by one, so where the state
         turns within a sub-step (``-30 tau + 500 tau^2``) it reaches past the states by their
         sum.  The pieces are checked one by one like sub-steps (their union encloses the
@@ -181,393 +179,6 @@ class TaylorReachOptions:
             self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree, self.symbolic_remainders
         )
 
-
-class _Diverged(Exception):
-    pass
-
-
-def _control(controller, x: TM, options: TaylorReachOptions) -> TM:
-    """The control TM (shape (m,)) for a state TM x (shape (n,))."""
-    if controller.is_affine:
-        K, b = controller.K, controller.b
-        rows = []
-        for i in range(K.shape[0]):
-            acc = x[0] * float(K[i, 0])
-            for j in range(1, K.shape[1]):
-                acc = acc + x[j] * float(K[i, j])
-            rows.append(acc + float(b[i]))
-        return TM.stack(rows)
-    return options.abstraction().abstract(controller, x)
-
-
-def _control_symbolic(controller, x: TM, L: Array, options: TaylorReachOptions) -> tuple[TM, Array]:
-    """``(u, Lu)``: the control encloses ``controller(x(xi) + r + L e)`` as ``u(xi) + Lu e`` (symbolic flow)."""
-    s = L.shape[1]
-    if controller.is_affine:
-        u = _control(controller, x, options)
-        K = np.asarray(controller.K, dtype=float)
-        Lu = K @ L
-        err = _gamma(K.shape[1]) * (np.abs(K) @ np.abs(L).sum(axis=1)) * (1 + _gamma(s))
-        return TM(u.space, u.c, u.rem + Interval._raw(-err, err)), Lu
-    ab = options.abstraction()
-    if callable(getattr(ab, "abstract_with_symbols", None)):
-        return ab.abstract_with_symbols(controller, x, L)
-    u = ab.abstract(controller, box_symbols(x, L))  # another abstraction: the symbols boxed
-    return u, np.zeros((u.shape[0], s))
-
-
-def _carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
-    """Move the symbols across one sub-step (module docstring, "Symbolic flow").
-
-    ``flow`` encloses the centre trajectories (from the model, under ``u``); the true ones
-    start ``L e`` away under ``u + Lu e``.  Returns ``(D, L_new, extra)``: ``|y - c| <= D``
-    over the sub-step, and at its end ``y - c in L_new e + [-extra, extra]``; None when no
-    a-priori box is found (the caller boxes the symbols).
-    """
-    from .sensitivity import flow_sensitivity, interval_jacobian
-
-    n, s = L.shape
-    Z = np.vstack([L, Lu])
-    if s == 0:
-        return np.zeros(n), L, np.zeros(n)
-    centre = flow.range()
-    sL, sU = symbol_spread(L), symbol_spread(Lu)
-    U = u.range() + Interval._raw(-sU, sU)
-    D = 2.0 * sL + 1e-9 * (np.abs(centre.lo) + np.abs(centre.hi)) + 1e-300
-    for _ in range(8):
-        X = centre + Interval._raw(-D, D)
-        try:
-            Ax, Bu = interval_jacobian(system, X, U)
-        except (ArithmeticError, ValueError, TypeError, AttributeError, IndexError):
-            return None  # not differentiable here, or not in the ops namespace: the symbols are boxed
-        sens = flow_sensitivity(Ax, Bu, h, Z)
-        if sens is None:
-            return None
-        if np.all(sens.D < D):
-            E = sens.E[:n]
-            L_new = E @ Z
-            absZ = np.abs(Z).sum(axis=1) * (1 + _gamma(s))  # nonnegative sums, rounded up
-            extra = sens.Er[:n] @ absZ + _gamma(Z.shape[0]) * (np.abs(E) @ absZ)
-            return sens.D, L_new, extra * (1 + _gamma(2 * Z.shape[0]))
-        D = np.maximum(2.0 * sens.D, D)
-    return None
-
-
-def _picard(f, x0: TM, u: TM, order: int) -> TM:
-    """Polynomial Picard iterates (remainders dropped): order iterations."""
-    zero = Interval(np.zeros(x0.shape))
-    base = TM(x0.space, x0.c, zero)
-    uu = TM(u.space, u.c, Interval(np.zeros(u.shape)))
-    q = base
-    for _ in range(order):
-        q = base + f(q, uu).integrate()
-        q = TM(q.space, q.c, zero)
-    return q
-
-
-def _validate(f, x0: TM, u: TM, q: TM, options: TaylorReachOptions) -> Interval:
-    """A remainder J with P(q + J) - q ⊆ J, refined (raises _Diverged if none is found)."""
-    n = q.shape[0]
-
-    def picard_rem(J: Interval) -> Interval:
-        try:
-            img = x0 + f(TM(q.space, q.c, J), u).integrate()
-        except ZeroDivisionError:  # J so wide that a denominator's range reaches 0: no image
-            return Interval(np.full(n, -np.inf), np.full(n, np.inf))
-        diff = TM(q.space, img.c - q.c, img.rem)
-        return diff.range()
-
-    def finite(i: Interval) -> bool:
-        return bool(np.all(np.isfinite(i.lo) & np.isfinite(i.hi)))
-
-    R = picard_rem(Interval(np.zeros(n)))
-    if not finite(R):
-        raise _Diverged("no remainder: the flow's image is unbounded (a denominator's range reaches 0)")
-    J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
-    for _ in range(options.max_widen):
-        new = picard_rem(J)
-        if not finite(new):
-            break
-        if np.all((new.lo > J.lo) & (new.hi < J.hi)) or np.all(new.subset(J)):
-            J = new
-            for _ in range(options.refine):
-                J = picard_rem(J)
-            return J
-        # widen the components that do not contract around their hull (twice its radius,
-        # same centre); those already mapped inside stay, so that a component fed by
-        # another's remainder (x' = y) catches up instead of chasing it at a fixed ratio
-        U = J.hull(new)
-        r = (U.hi - U.lo) + 1e-12  # twice the hull radius
-        inside = new.subset(J)
-        J = Interval(np.where(inside, J.lo, U.mid - r), np.where(inside, J.hi, U.mid + r))
-        if np.any(J.width > options.blowup):
-            break
-    # Widening every component together fails for chains of integrators (x3' = x4 with
-    # a remainder only on x4: J3 always lags the doubled J4).  Second try: iterate the
-    # operator on its own image, inflated (J <- mid(P J) +- 2 rad(P J) + tiny), which
-    # lets each component settle at its own width.  Any J with P(J) inside J is valid.
-    J = Interval(R.lo - (np.abs(R.lo) + 1e-12), R.hi + (np.abs(R.hi) + 1e-12))
-    for _ in range(options.max_widen):
-        new = picard_rem(J)
-        if not finite(new):
-            break
-        if np.all(new.subset(J)):
-            J = new
-            for _ in range(options.refine):
-                J = picard_rem(J)
-            return J
-        r = 2.0 * new.rad + 1e-12 + 1e-9 * np.abs(new.mid)
-        J = Interval(new.mid - r, new.mid + r).hull(J)
-        if np.any(J.width > options.blowup):
-            break
-    raise _Diverged("no contracting remainder (the flow may blow up or the step is too long)")
-
-
-def _shift_matrix(order: int, c: Array, r: Array) -> Array:
-    """S[cell, j, k]: the coefficient of eta^k in (c + r eta)^j (binomial), per cell."""
-    from math import comb
-
-    j = np.arange(order + 1)
-    S = np.zeros((len(c), order + 1, order + 1))
-    for jj in j:
-        for kk in range(jj + 1):
-            S[:, jj, kk] = comb(jj, kk) * c ** (jj - kk) * r**kk
-    return S
-
-
-def _cell_models(t: TM, with_time: bool, k: int):
-    """The polynomial of ``t`` re-expanded on each of ``k^vars`` cells of its domain.
-
-    A cell is ``z_v = c_v + r_v eta_v`` with ``eta in [-1, 1]^vars`` (xi: ``[-1, 1]``
-    cut in ``k``; tau: ``[0, h]`` cut in ``k``).  The coefficients in ``eta`` come
-    from one binomial shift per variable on the dense coefficient tensor.  Returns
-    ``(const (C, n), lin (C, n, vars), rest_lo, rest_hi (C, n))``, where ``rest`` bounds
-    the terms of degree >= 2 over ``eta in [-1, 1]^vars`` plus the rounding of the
-    shift (bounded by ``gamma`` times the same shift applied to ``|coefficients|``);
-    the model's remainder is not included.
-    """
-    sp = t.space
-    nv, K, n = sp.n_vars, sp.order, t.shape[0]
-    dense = np.zeros((n,) + (K + 1,) * nv)
-    dense[(slice(None),) + tuple(sp.exps.T)] = t.c
-    absd = np.abs(dense)
-    cells = np.stack(np.meshgrid(*[np.arange(k)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
-    C = len(cells)
-    q = np.broadcast_to(dense, (C,) + dense.shape).copy()
-    qa = np.broadcast_to(absd, (C,) + dense.shape).copy()
-    for v in range(nv):
-        if with_time and v == nv - 1:
-            c = sp.h * (2 * cells[:, v] + 1) / (2 * k)
-            r = np.full(C, sp.h / (2 * k))
-        else:
-            c = -1.0 + (2 * cells[:, v] + 1) / k
-            r = np.full(C, 1.0 / k)
-        S = _shift_matrix(K, c, r)
-        ax = 2 + v  # (cell, out, var0, var1, ...)
-        q = _apply_shift(q, S, ax)
-        qa = _apply_shift(qa, np.abs(S), ax)
-    flat = q.reshape(C, n, -1)
-    flat_abs = qa.reshape(C, n, -1)
-    exps = np.stack(np.meshgrid(*[np.arange(K + 1)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
-    deg = exps.sum(axis=1)
-    const = flat[:, :, 0]
-    lin_idx = [int(np.ravel_multi_index(tuple(np.eye(nv, dtype=int)[v]), (K + 1,) * nv)) for v in range(nv)]
-    lin = flat[:, :, lin_idx]
-    high = deg >= 2
-    even = np.all(exps % 2 == 0, axis=1)
-    mlo = np.where(even, 0.0, -1.0)[high]
-    qh = flat[:, :, high]
-    rest_lo = np.minimum(qh * mlo, qh).sum(axis=-1)
-    rest_hi = np.maximum(qh * mlo, qh).sum(axis=-1)
-    err = (nv * (K + 2) + 4) * EPS * flat_abs.sum(axis=-1) * 1.01
-    return const, lin, rest_lo - err, rest_hi + err
-
-
-def _time_pieces(t: TM, k: int) -> list[TM]:
-    """``t`` (a model in ``(xi, tau)``, ``tau in [0, h]``) as ``k`` models, piece ``j`` in ``(xi, s)``
-    with ``tau = j h / k + s``, ``s in [0, h / k]``: the same polynomial re-expanded
-    (``tau^m = sum_l C(m, l) (j h / k)^(m - l) s^l``), the same remainder (valid on all of
-    ``[0, h]``) widened by the re-expansion's rounding.
-
-    Rounding: each new coefficient is a float sum of at most ``order + 1`` float products
-    ``w c`` (``w`` = binomial times a power: relative error at most ``(order + 1) u``), so it
-    is within ``(2 order + 4) u sum |w c|`` of the exact one; a coefficient error ``delta``
-    moves the value on the piece by at most ``|delta| max(1, h / k)^order``.
-    """
-    from math import comb
-
-    sp = t.space
-    if k == 1:
-        return [t]
-    K, nv, h = sp.order, sp.n_vars, sp.h
-    sub = space(sp.n_xi, K, h / k)
-    m = sp.exps[:, -1]
-    # the (source, target, l) triples of the re-expansion: monomial xi^a tau^m -> xi^a s^l, l <= m
-    src, tgt, ls = [], [], []
-    for i, e in enumerate(sp.exps):
-        for l in range(int(m[i]) + 1):
-            src.append(i)
-            tgt.append(sub.index[tuple(e[:-1]) + (l,)])
-            ls.append(l)
-    src, tgt, ls = np.array(src), np.array(tgt), np.array(ls)
-    mm = m[src]
-    binom = np.array([comb(int(a), int(b)) for a, b in zip(mm, ls)], dtype=float)
-    flat = t.c.reshape(-1, sp.M)
-    out = []
-    scale = max(1.0, h / k) ** K
-    for j in range(k):
-        c0 = j * h / k
-        w = binom * c0 ** (mm - ls)
-        terms = flat[:, src] * w
-        c = np.zeros((flat.shape[0], sub.M))
-        acc = np.zeros_like(c)
-        np.add.at(c.T, tgt, terms.T)
-        np.add.at(acc.T, tgt, np.abs(terms).T)
-        err = (2 * K + 4) * EPS * acc.sum(axis=-1) * scale * 1.01
-        rem = t.rem + Interval._raw(-err.reshape(t.shape), err.reshape(t.shape))
-        out.append(TM(sub, c.reshape(t.shape + (sub.M,)), rem))
-    return out
-
-
-def _apply_shift(q: Array, S: Array, ax: int) -> Array:
-    """Contract axis ``ax`` of ``q`` (cell first) with the per-cell shift ``S[cell, j, k]`` (j -> k)."""
-    qm = np.moveaxis(q, ax, -1)  # (C, ..., j)
-    out = np.einsum("c...j,cjk->c...k", qm, S)
-    return np.moveaxis(out, -1, ax)
-
-
-def _subdivided_box(t: TM, with_time: bool, k: int):
-    """A box enclosing ``t`` over its domain: the hull of the per-cell interval bounds (tighter than ``t.range()``)."""
-    const, lin, rlo, rhi = _cell_models(t, with_time, k)
-    g = np.abs(lin).sum(axis=-1)
-    lo = (const - g + rlo).min(axis=0) + t.rem.lo
-    hi = (const + g + rhi).max(axis=0) + t.rem.hi
-    slack = 4 * EPS * (np.abs(lo) + np.abs(hi))
-    return lo - slack, hi + slack
-
-
-def _subdivided_points(t: TM, with_time: bool, k: int) -> Array:
-    """Points whose convex hull encloses ``t``: per cell, the corners of its parallelotope plus the box of the rest."""
-    const, lin, rlo, rhi = _cell_models(t, with_time, k)
-    C, n, nv = lin.shape
-    signs = cube_corners(nv)
-    box = np.where(cube_corners(n)[None, :, :] > 0, (rhi + t.rem.hi)[:, None, :], (rlo + t.rem.lo)[:, None, :])  # (C, 2^n, n)
-    par = const[:, None, :] + np.einsum("sv,cnv->csn", signs, lin)  # (C, 2^nv, n)
-    pts = (par[:, :, None, :] + box[:, None, :, :]).reshape(-1, n)
-    mag = np.abs(pts).max(axis=0)
-    return pts, 8 * EPS * (mag + 1.0)
-
-
-def _enclosure(t: TM, with_time: bool, cells: int = 1) -> Polytope:
-    """Polytope enclosure of a TM vector: parallelotope of its linear part ⊕ box, clipped by its range.
-
-    ``cells > 1``: the domain is cut into ``k^vars`` cells (``k <= cells``, at most 64
-    cells) and the model re-expanded on each (:func:`_cell_models`); the box is then
-    the hull of the cells' interval bounds, and in 2-D the polygon the hull of the
-    cells' parallelotope-plus-box corners.  Both are enclosures, tighter where the
-    model's nonlinear terms are large (the single parallelotope bounds them by a box).
-    """
-    sp = t.space
-    n = t.shape[0]
-    if n > 8:  # 2^(n+1) parallelotope corners times 2^n box corners is too many points: the range box
-        rng = t.range()
-        return Box(rng.lo, rng.hi).to_polytope()
-    lin_idx = list(sp.linear) + ([sp.index[tuple(np.eye(sp.n_vars, dtype=int)[-1])]] if with_time else [])
-    G = t.c[:, lin_idx]  # (n, g) generators
-    rb = t.range_without(lin_idx)
-    centre = t.c[:, 0]
-    signs = cube_corners(G.shape[1])
-    if with_time:  # tau in [0, h]: map the sign to [0, h]
-        signs[:, -1] = np.where(signs[:, -1] > 0, sp.h, 0.0)
-    box_pts = np.where(cube_corners(n) > 0, rb.hi, rb.lo)
-    pts = centre + signs @ G.T
-    pts = (pts[:, None, :] + box_pts[None, :, :]).reshape(-1, n)
-    rng = t.range()
-    lo, hi = rng.lo, rng.hi
-    k = 1
-    if cells > 1:
-        k = max(1, min(cells, int(np.floor(64 ** (1.0 / sp.n_vars) + 1e-9))))
-    if k > 1:
-        slo, shi = _subdivided_box(t, with_time, k)
-        lo, hi = np.maximum(lo, slo), np.minimum(hi, shi)
-        if n == 2:
-            pts, slack = _subdivided_points(t, with_time, k)
-            pts = (pts[:, None, :] + np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * slack).reshape(-1, 2)
-    if n == 2:
-        from ..polygons import clip_polygons, hull_polygons, polygon_area
-
-        clipped = clip_polygons(hull_polygons([pts]), (lo, hi))[0]
-        if polygon_area(clipped) > 0:  # not flat (the shoelace: a convex hull here cost a tenth of learning)
-            return Polytope(clipped)
-        return Box(lo, hi).to_polytope()
-    if k == 1 or (np.all(pts.min(axis=0) >= lo) and np.all(pts.max(axis=0) <= hi)):
-        return Polytope(pts)  # the range box holds the parallelotope: nothing to cut
-    return _hull_in_box(pts, lo, hi)
-
-
-def _hull_in_box(pts: Array, lo: Array, hi: Array) -> Polytope:
-    """An enclosure of ``hull(pts) ∩ [lo, hi]`` (each of the two encloses the model).
-
-    Not the hull of the points clipped into the box: a vertex moved onto a face drags the
-    edges at it inward, past states (``(xi, -xi + 2 xi^2, .)``: the vertex (1, -1) clipped
-    to (1, -0.125) leaves (0.25, -0.125) outside).  The intersection of the two
-    H-representations instead, every offset loosened by ``1e-10 (1 + max |pts|)`` for the
-    rounding of the facets and of the vertex enumeration; the box alone where that fails
-    (a flat hull).
-    """
-    from scipy.spatial import QhullError
-
-    from ..sets import SetError
-
-    margin = 1e-10 * (1.0 + float(np.abs(pts).max()))
-    n = pts.shape[1]
-    try:
-        A, b = Polytope(pts).halfspaces()
-        eye = np.eye(n)
-        return Polytope.from_halfspaces(np.vstack([A, eye, -eye]), np.concatenate([b + margin, hi + margin, -lo + margin]))
-    except (SetError, QhullError, ValueError, ArithmeticError):
-        return Box(lo, hi).to_polytope()
-
-
-def _reframe(x: TM, tol: float):
-    """A rotated box ``c' + Q diag(w) xi`` enclosing ``x`` (zero remainder), with the map state -> new xi.
-
-    ``x = c + G xi + rest`` with ``rest`` in the box ``mid +- rad``.  ``Q`` comes from a
-    pivoted QR of ``G`` (Lohner's method: the frame follows the flow, and a set that
-    flattens stays thin instead of wrapping into a wide box).  With ``M = Q^T`` and
-    the residual ``E = I - M Q``, ``|Q^-1 v| <= |M v| + delta |v|`` with
-    ``delta = |E| / (1 - |E|) |M|`` (inf-norms), so
-    ``Q^-1 (x - c - mid) in [-w, w]`` for ``w = |M G| 1 + |M| rad + delta (|G| + |rad|)``.
-    Returns None when the remainder and nonlinear terms are below ``tol`` of the extent.
-    """
-    import scipy.linalg
-
-    sp = x.space
-    G = x.linear_part()
-    rb = x.range_without(sp.linear)
-    mid, rad = rb.mid, rb.rad + np.abs(rb.mid) * 1e-15
-    extent = np.abs(G).sum(axis=1)
-    if np.all(rad <= tol * np.maximum(extent, 1e-300)):
-        return None
-    Q, _, _ = scipy.linalg.qr(G, pivoting=True)
-    M = Q.T
-    E = np.eye(len(G)) - M @ Q
-    e = np.abs(E).sum(axis=1).max()
-    if not np.isfinite(e) or e >= 0.5:
-        return None
-    delta = e / (1 - e) * np.abs(M).sum(axis=1).max() * (np.abs(G).sum(axis=1).max() + rad.max())
-    eps = np.finfo(float).eps
-    MG = np.abs(M @ G).sum(axis=1)
-    w = (MG + np.abs(M) @ rad + delta) * (1 + 8 * len(G) * eps) + 1e-300
-    c_new = x.c[:, 0] + mid
-    new = sp.constant(c_new)
-    new.c[:, sp.linear] = Q * w[None, :]
-    err = 4 * eps * (np.abs(c_new) + (np.abs(Q) * w).sum(axis=1))
-    new = TM(sp, new.c, Interval(-err, err))
-    A = M / w[:, None]  # xi_new = A (state - c_new)
-    return new, A, c_new
-
-
 def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
     t_start = time.perf_counter()
@@ -595,7 +206,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     reason = ""
     # the symbols pay off only where the network passes them through (boxed at its input, the
     # polynomial in the first frame widens faster than the re-framed model: ACC's cells stopped)
-    symbolic = options.symbolic_flow and bool(getattr(options.abstraction(), "symbolic", False))
+    abstraction = options.abstraction()
+    symbolic = options.symbolic_flow and bool(getattr(abstraction, "symbolic", False))
     L = np.zeros((n, 0))  # symbolic flow: the state is x(xi) + L e
     period = contextlib.ExitStack()  # the stage "period k of H", for the checkpoints inside it
     try:
@@ -604,15 +216,15 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             # a caller that no longer wants this flowpipe stops it here (engine.cancel)
             period.enter_context(stage("period", k + 1, H))
             if symbolic:
-                u, Lu = _control_symbolic(controller_at(controller, k), x, L, options)
+                u, Lu = control_symbolic(controller_at(controller, k), x, L, abstraction)
                 u, Lu = to_symbols(u, Lu)  # the control's remainder: one new symbol per input
                 L = np.hstack([L, np.zeros((n, Lu.shape[1] - L.shape[1]))])
                 ur = box_symbols(u, Lu).range()
             else:
-                u = _control(controller_at(controller, k), x, options)
+                u = control_model(controller_at(controller, k), x, abstraction)
                 ur = u.range()
             if not np.all(np.isfinite(ur.lo) & np.isfinite(ur.hi)):
-                raise _Diverged("the control is not finite on the state set (the controller overflows)")
+                raise Diverged("the control is not finite on the state set (the controller overflows)")
             controls.append(np.stack([ur.lo, ur.hi], axis=-1))
             period_sets, flows = [], []
             xs = x
@@ -622,10 +234,10 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                     U = u.with_time(spt)
                     # the cutoff (options.cutoff) on the Picard polynomial needs no remainder: J is
                     # validated for the polynomial as cut; on the time-point model it moves terms there
-                    q = _picard(f, X0, U, K + 1).cutoff(options.cutoff)
-                    J = _validate(f, X0, U, q, options)
+                    q = picard(f, X0, U, K + 1).cutoff(options.cutoff)
+                    J = validate_remainder(f, X0, U, q, options.max_widen, options.refine, options.blowup)
                     flow = TM(spt, q.c, J)
-                    carried = _carry_symbols(system, flow, u, L, Lu, h) if symbolic else None
+                    carried = carry_symbols(system, flow, u, L, Lu, h) if symbolic else None
                     if not symbolic or carried is not None:
                         break
                     # no a-priori box for the symbols' sensitivity: box them and redo the sub-step
@@ -636,9 +248,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                     flow_all = TM(spt, flow.c, flow.rem + Interval._raw(-D, D))
                 else:
                     flow_all = flow
-                for piece in _time_pieces(flow_all, options.time_pieces):
+                for piece in time_pieces(flow_all, options.time_pieces):
                     flows.append(piece)
-                    period_sets.append(_enclosure(piece, with_time=True, cells=options.enclosure_cells))
+                    period_sets.append(enclosure(piece, with_time=True, cells=options.enclosure_cells))
                 xs = flow.at_time(h).truncate_remainder_to(K).drop_time(sp).cutoff(options.cutoff)
                 if symbolic:
                     xs = TM(sp, xs.c, xs.rem + Interval._raw(-extra, extra))
@@ -651,7 +263,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                     L = np.delete(L, drop, axis=1)
                 x, L = to_symbols(x, L)
             elif options.reinit is not None:
-                framed = _reframe(x, options.reinit)
+                framed = reframe(x, options.reinit)
                 if framed is not None:
                     x_old = x
                     x, A, cnew = framed
@@ -659,15 +271,15 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             xb = box_symbols(x, L) if symbolic else x
             r = xb.range()
             if not np.all(np.isfinite(r.lo) & np.isfinite(r.hi)) or np.any(r.width > options.blowup):
-                raise _Diverged(f"the state set exceeds width {options.blowup:g}")
+                raise Diverged(f"the state set exceeds width {options.blowup:g}")
             pts = np.concatenate([s.points for s in period_sets])
             interval_sets.append(Polytope(pts) if len(period_sets) > 1 else period_sets[0])
             substep_sets.append(period_sets)
             interval_models.append(flows)
             point_tms.append(x)
             point_models.append(xb)
-            point_sets.append(_enclosure(xb, with_time=False, cells=options.enclosure_cells))
-    except (_Diverged, ZeroDivisionError, FloatingPointError) as exc:
+            point_sets.append(enclosure(xb, with_time=False, cells=options.enclosure_cells))
+    except (Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
     finally:
         period.close()
@@ -698,7 +310,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     if not problem.classic:
         verdict = decide_property(
             problem, point_sets, interval_sets,
-            (lambda: _property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
+            (lambda: property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
             reason,
             interval_models=interval_models,
             substep_sets=substep_sets,
@@ -710,10 +322,10 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             Hc,
             unsafe_step,
             goal_step,
-            lambda: _counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
+            lambda: unsafe_counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
             # searched only over a complete flowpipe: a diverged one often means a stiff closed
             # loop, whose tight-tolerance rollouts would take minutes
-            (lambda: _goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
+            (lambda: goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
             reason,
         )
     ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
@@ -723,108 +335,3 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     substep_points = [[len(s.points) for s in subs] for subs in substep_sets[:Hc]]
     return ReachResult(flowpipe, verdict, point_map,
                        info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start, "substep_points": substep_points})
-
-
-@dataclass(frozen=True, eq=False)
-class PolynomialPointMap:
-    """The polynomial part of each time-point Taylor model, as a map of points of X_0.
-
-    ``poly[k]`` (shape (steps, n, M)) is step ``k``'s polynomial over its own coordinates
-    with monomial exponents ``exps`` (M, n); the first frame is
-    ``xi = (x0 - center) / radius``, and at a step in ``reframes`` (``A, c``) the models
-    after it use ``xi = A (state - c)``.  The remainder, tiny, is left out: pushed
-    points serve the metrics and the counterexample search, not the proof.
-    """
-
-    poly: Array
-    exps: NDArray[np.int_]
-    center: Array
-    radius: Array
-    reframes: dict = field(default_factory=dict)
-
-    def push(self, points: Array) -> Array:
-        """Images of points of X_0 at every sampling instant, shape (steps, N, n)."""
-        xi = (np.asarray(points, dtype=float) - self.center) / np.where(self.radius > 0, self.radius, 1.0)
-        out = np.empty((len(self.poly), len(xi), self.poly.shape[1]))
-        for k in range(len(self.poly)):
-            mono = np.prod(xi[:, None, :] ** self.exps[None, :, :], axis=2)  # (N, M)
-            out[k] = mono @ self.poly[k].T
-            if k in self.reframes:
-                A, c = self.reframes[k]
-                xi = (out[k] - c) @ A.T
-        return out
-
-
-def _counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap, unsafe_step: int):
-    """Candidates: corners, centre and the samples whose images go deepest into X_u; confirmed by scipy.
-
-    First the samples deepest in the first two flagged periods, simulated to two periods
-    past the first; when none enters X_u there, the deepest sample of every period from
-    the first flagged one on, simulated over the whole horizon (a trajectory may enter
-    X_u periods later; a simulation is cheap next to giving up with "unknown").
-    """
-    unsafe = problem.unsafe
-    samples = x0.sample(256, seed=7)
-    images = point_map.push(samples)
-    cands = [x0.vertices(), x0.center[None]]
-    A, b = unsafe.halfspaces()
-    depth = (images[unsafe_step:] @ A.T - b).max(axis=2)  # (periods, samples)
-    for row in depth[:2]:
-        cands.append(samples[np.argsort(row)[:4]])
-    short = min(problem.horizon, unsafe_step + 2)
-    found = first_entry(problem, controller, np.vstack(cands), short, method="scipy")
-    if found is not None or short >= problem.horizon:
-        return found
-    later = np.unique(np.vstack([samples[np.argmin(depth, axis=1)]] + cands), axis=0)
-    return first_entry(problem, controller, later, problem.horizon, method="scipy")
-
-
-def _goal_counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap):
-    """A run outside the goal at every allowed instant: corners, centre, samples, the worst by the flowpipe's map first."""
-    samples = x0.sample(1024, seed=7)
-    first = [x0.vertices(), x0.center[None]]
-    steps = [k for k in problem.goal_steps() if k < len(point_map.poly)]
-    if steps:  # the samples whose polynomial images stay farthest outside the goal
-        images = point_map.push(samples)
-        A, b = problem.goal.halfspaces()
-        out = np.min([(images[k] @ A.T - b).max(axis=1) for k in steps], axis=0)
-        order = np.argsort(-out)
-        first.append(samples[order[:62]])
-        samples = samples[order[62:]]
-    found = goal_miss(problem, controller, np.vstack(first))
-    return found if found is not None else goal_miss(problem, controller, samples)
-
-
-def _property_counterexample(problem, controller, x0: Box, point_map: PolynomialPointMap):
-    """A densely simulated run violating some part of the property (:func:`engine.simulate.property_miss`).
-
-    Candidates: corners and centre of X_0 with the 62 samples whose polynomial images
-    (at the sampling instants) go deepest into a violation, then the other samples.
-    """
-    from ..problem import INSIDE
-
-    samples = x0.sample(1024, seed=7)
-    first = [x0.vertices(), x0.center[None]]
-    images = point_map.push(samples)  # (steps, N, n)
-    T = len(images)
-    score = np.full(len(samples), -np.inf)
-    if problem.unsafe is not None:
-        score = np.maximum(score, (-outside_depth(problem.unsafe, images)).max(axis=0))
-    if problem.safe is not None:
-        score = np.maximum(score, outside_depth(problem.safe, images).max(axis=0))
-    for c in problem.conditions:
-        ks = [k for k in c.instants(problem.system.period, problem.horizon) if k < T]
-        if ks:
-            d = outside_depth(c.region, images[ks])
-            score = np.maximum(score, (d if c.kind == INSIDE else -d).max(axis=0))
-    from ..arith.ops import FLOAT_OPS
-
-    for con in problem.constraints:
-        score = np.maximum(score, con.g(images, FLOAT_OPS).max(axis=0))
-    ks = [k for k in problem.goal_steps() if k < T]
-    if ks:
-        score = np.maximum(score, outside_depth(problem.goal, images[ks]).min(axis=0))
-    order = np.argsort(-score)
-    first.append(samples[order[:62]])
-    found = property_miss(problem, controller, np.vstack(first))
-    return found if found is not None else property_miss(problem, controller, samples[order[62:]])
