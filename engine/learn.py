@@ -202,6 +202,11 @@ class Iteration:
     restarted: bool = False
     verdict_name: str | None = None
 
+    def __post_init__(self):
+        # a learning run keeps every record: its flowpipe's sets, not the Taylor models they came from
+        if self.reach is not None:
+            object.__setattr__(self, "reach", self.reach.without_models())
+
     @property
     def flowpipe(self) -> Flowpipe | None:
         return None if self.reach is None else self.reach.flowpipe

@@ -15,9 +15,9 @@ from test_formats import reference  # onnx.reference in float64
 
 from engine.reach import verify
 from engine.simulate import property_violations, rollout
-from engine.sets import Polytope, intersects
+from engine.sets import intersects
 from scenes import REGISTRY, get_scene
-from scenes.arch import DATA, INSTANCES, NAMES
+from scenes.arch import DATA, NAMES
 from vitl_viz.cli import main
 
 ISSUE_NAMES = {"acc", "airplane", "attitude", "cartpole", "double-pendulum-less", "double-pendulum-more", "nav-point", "nav-set",
@@ -454,15 +454,14 @@ def test_the_unsafe_check_uses_each_sub_steps_set_and_each_encloses_its_own_runs
     p = sc.problem.with_x0(Box([3.05, 3.05, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]))
     S, sub = 4, 20
     res = verify(p, sc.controller, TaylorReachOptions(order=3, substeps=S, counterexample=False))
-    fp, counts = res.flowpipe, res.info["substep_points"]
-    assert fp.horizon >= 12 and all(len(c) == S for c in counts), res.verdict.reason
+    fp = res.flowpipe
+    assert fp.horizon >= 12 and all(len(fp.pieces(k)) == S for k in range(fp.horizon)), res.verdict.reason
     traj = rollout(p.system, sc.controller, _starts(p.x0, 500, seed=16), fp.horizon, substeps=sub, method="scipy",
                    rtol=1e-10, atol=1e-12)
     hull_meets = 0
     for k in range(fp.horizon):
-        pts = fp.time_interval_sets[k].points
-        cuts = np.cumsum([0] + counts[k])
-        sets = [Polytope(pts[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+        sets = fp.pieces(k)
+        assert all(fp.time_interval_sets[k].contains_points(s.points, tol=1e-9).all() for s in sets), k
         for i in range(sub + 1):  # instant i of the period lies in sub-step min(i // 5, 3)'s time interval
             states = traj.states[:, k * sub + i]
             inside = sets[min(i * S // sub, S - 1)].contains_points(states, tol=1e-7)

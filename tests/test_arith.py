@@ -184,3 +184,92 @@ def test_centring_keeps_the_set_and_puts_the_constant_term_in_the_range():
     for r in (2.0, 2.5, 3.0):  # every function of the old model is one of the new
         v = f.eval_poly(z) + r
         assert np.all(c.eval_poly(z) + c.rem.lo <= v) and np.all(v <= c.eval_poly(z) + c.rem.hi)
+
+
+def _exact_reexpand(sp, c, v, m, w):
+    """``reexpand`` in rationals: every float input is a rational, so this is the exact substitution."""
+    from fractions import Fraction
+    from math import comb
+
+    m, w = Fraction(float(m)), Fraction(float(w))
+    out = [Fraction(0)] * sp.M
+    for s, e in enumerate(sp.exps):
+        j = int(e[v])
+        for k in range(j + 1):
+            tgt = e.copy()
+            tgt[v] = k
+            out[sp.index[tuple(tgt)]] += Fraction(float(c[s])) * comb(j, k) * m ** (j - k) * w**k
+    return out
+
+
+@pytest.mark.parametrize("order, nv, v, m, w", [(3, 2, 0, -0.75, 0.25), (5, 3, 2, 0.3, 0.1), (4, 1, 0, 0.5, 1.0),
+                                                (6, 2, 1, 1.0 / 3.0, 1.0 / 7.0)])
+def test_reexpansion_onto_a_sub_domain_keeps_its_error_bound_in_exact_arithmetic(order, nv, v, m, w):
+    """The one re-expansion (cells, time pieces, branch and bound): its bound on the summed error of
+    the coefficients holds against the exact rational substitution, on coefficients chosen to hurt
+    it (alternating huge terms that cancel, tiny ones beside them, powers of thirds), one row at a
+    time and in a batch of cells with their own shifts; an input error passed in is carried."""
+    from fractions import Fraction
+
+    from engine.arith.taylor import reexpand
+
+    sp = space(nv, order)
+    rng = np.random.default_rng(order * 10 + nv)
+    rows = [rng.normal(0, 1, sp.M), np.where(np.arange(sp.M) % 2 == 0, 1e16, -1e16) * (1 + rng.uniform(0, 1e-8, sp.M)),
+            rng.normal(0, 1, sp.M) * 10.0 ** rng.integers(-12, 12, sp.M), np.full(sp.M, 1.0 / 3.0)]
+    for c in rows:
+        out, bound = reexpand(sp, c, v, m, w)
+        exact = _exact_reexpand(sp, c, v, m, w)
+        err = sum(abs(Fraction(float(o)) - e) for o, e in zip(out, exact))
+        assert err <= Fraction(float(bound)), (err, bound)
+    # a batch: rows x cells, each cell its own (m, w); an input error carried by max(1, |m| + |w|)^order
+    C = np.array(rows)
+    ms, ws = np.array([m, -m, m / 2, 0.0]), np.array([w, w, 2 * w, 1.0])
+    out, bound = reexpand(sp, C, v, ms, ws, err=np.full(4, 1e-12))
+    for i in range(4):
+        exact = _exact_reexpand(sp, C[i], v, ms[i], ws[i])
+        err = sum(abs(Fraction(float(o)) - e) for o, e in zip(out[i], exact))
+        carried = Fraction(1e-12) * Fraction(max(1.0, abs(ms[i]) + abs(ws[i]))) ** order
+        assert err + carried <= Fraction(float(bound[i])), i
+        assert bound[i] >= 1e-12 * max(1.0, abs(ms[i]) + abs(ws[i])) ** order
+
+
+def test_time_pieces_and_cells_enclose_the_model_at_exact_points():
+    """A sub-step model cut into time pieces and cells: at dyadic sample points (where the change of
+    variables is exact in floats, so no tolerance is needed) the exact value of the original
+    polynomial lies in each piece's polynomial (evaluated in rationals) plus its remainder, and in
+    each cell's constant + linear part + rest bounds (the enclosure code's two uses)."""
+    from fractions import Fraction
+
+    from engine.reach.enclosure import cell_models, time_pieces
+
+    h, K, k = 0.5, 4, 4
+    sp = space(2, K, h)
+    rng = np.random.default_rng(5)
+    c = rng.normal(0, 1, (2, sp.M)) * np.where(sp.degree >= 2, 30.0, 1.0)
+    t = TM(sp, c, Interval(np.zeros(2)))
+
+    def value(coef, exps, z):
+        return sum(Fraction(float(a)) * np.prod([Fraction(float(zz)) ** int(p) for zz, p in zip(z, e)]) for a, e in zip(coef, exps))
+
+    def dyadic(lo, hi, size):
+        return rng.integers(int(lo * 256), int(hi * 256) + 1, size) / 256.0
+
+    for j, piece in enumerate(time_pieces(t, k)):
+        for _ in range(30):
+            xi, s = dyadic(-1, 1, 2), float(dyadic(0, h / k, 1)[0])
+            tau = j * h / k + s  # exact: all dyadic
+            for i in range(2):
+                truth = value(c[i], sp.exps, [xi[0], xi[1], tau])
+                got = value(piece.c[i], piece.space.exps, [xi[0], xi[1], s])
+                assert Fraction(float(piece.rem.lo[i])) <= truth - got <= Fraction(float(piece.rem.hi[i])), (j, i)
+    const, lin, rlo, rhi = cell_models(t, True, 2)
+    for cell in range(const.shape[0]):
+        idx = np.unravel_index(cell, (2, 2, 2))
+        for _ in range(20):
+            eta = dyadic(-1, 1, 3)
+            z = [-0.5 + idx[0] + eta[0] / 2, -0.5 + idx[1] + eta[1] / 2, h * (2 * idx[2] + 1) / 4 + h / 4 * eta[2]]
+            for i in range(2):
+                truth = value(c[i], sp.exps, z)
+                affine = Fraction(float(const[cell, i])) + sum(Fraction(float(a)) * Fraction(float(e)) for a, e in zip(lin[cell, i], eta))
+                assert Fraction(float(rlo[cell, i])) <= truth - affine <= Fraction(float(rhi[cell, i])), (cell, i)

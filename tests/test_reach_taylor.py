@@ -265,17 +265,14 @@ def test_time_pieces_tighten_the_sets_and_still_enclose_dense_runs():
     assert one.flowpipe.horizon == four.flowpipe.horizon == p.horizon
     hi1, hi4 = one.flowpipe.time_interval_sets[0].bounds()[1], four.flowpipe.time_interval_sets[0].bounds()[1]
     assert hi4[3] < hi1[3] - 0.15 and hi4[3] < 1.42, (hi1, hi4)
-    counts = four.info["substep_points"]
-    assert all(len(c) == 4 for c in counts)
+    assert all(len(four.flowpipe.pieces(k)) == len(four.flowpipe.models(k)) == 4 for k in range(p.horizon))
     sub = 20
     starts = np.vstack([p.x0.vertices(), p.x0.sample(300, seed=21)])
     traj = rollout(p.system, sc.controller, starts, p.horizon, substeps=sub, method="scipy", rtol=1e-10, atol=1e-12)
-    from engine.sets import Polytope
-
     for kk in range(p.horizon):
-        pts = four.flowpipe.time_interval_sets[kk].points
-        cuts = np.cumsum([0] + counts[kk])
-        sets = [Polytope(pts[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+        sets = four.flowpipe.pieces(kk)
+        hull = four.flowpipe.time_interval_sets[kk]
+        assert all(hull.contains_points(s.points, tol=1e-9).all() for s in sets), kk  # the period's set holds its pieces
         for i in range(sub + 1):  # instant i lies in piece min(i // 5, 3)'s time interval
             states = traj.states[:, kk * sub + i]
             assert sets[min(i * 4 // sub, 3)].contains_points(states, tol=1e-7).all(), (kk, i)

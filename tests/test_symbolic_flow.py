@@ -225,7 +225,7 @@ def test_refused_sensitivity_falls_back_to_boxes(monkeypatch):
     _assert_dense_inside(p, ctrl, r.flowpipe)
 
 
-def test_first_period_models_hold_each_run_pointwise(monkeypatch):
+def test_first_period_models_hold_each_run_pointwise():
     """The time-interval models of the first period, as functions of ``(xi, tau)``, hold the run
     from ``x0 = c + r xi`` under the network's exact control (the symbols' ``[-D, D]`` included:
     the control's remainder is a symbol, so the centre flowpipe alone follows the control's
@@ -236,17 +236,8 @@ def test_first_period_models_hold_each_run_pointwise(monkeypatch):
     ctrl = _net(rng, (2, 16, 16, 1), ("relu", "relu", "linear"))
     sys_ = System(n=2, m=1, period=0.5, dynamics=lambda x, u, ops: ops.stack([x[..., 1], 0.1 * ops.sin(x[..., 0]) + u[..., 0]]))
     p = ReachAvoidProblem(system=sys_, x0=Box([-0.3, -0.3], [0.3, 0.3]), unsafe=Box([5.0, 5.0], [6.0, 6.0]), goal=None, horizon=1)
-    import engine.reach.taylor as taylor
-
-    flows, real = [], taylor.enclosure
-
-    def spy(t, with_time, cells=1):  # the time-interval models, as the verifier bounds them
-        if with_time:
-            flows.append(t)
-        return real(t, with_time, cells)
-
-    monkeypatch.setattr(taylor, "enclosure", spy)
-    verify(p, ctrl, TaylorReachOptions(order=3, substeps=2, counterexample=False))
+    res = verify(p, ctrl, TaylorReachOptions(order=3, substeps=2, counterexample=False))
+    flows = res.flowpipe.models(0)  # the time-interval models, as the verifier bounds them
     assert len(flows) == 2
     h = 0.25
     corners = np.array([[-1, -1], [-1, 1], [1, -1], [1, 1.0]])

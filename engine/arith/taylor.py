@@ -47,7 +47,7 @@ from .interval import Interval, fadd, fmul, fscale
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
 
-__all__ = ["TMSpace", "TM", "TM_OPS", "space"]
+__all__ = ["TMSpace", "TM", "TM_OPS", "space", "reexpand"]
 
 
 class TMSpace:
@@ -790,14 +790,42 @@ def _shift_pairs(sp: TMSpace, v: int):
     return src, dst, (jj - kk).astype(float), kk.astype(float), binom, even
 
 
-def _shift(sp: TMSpace, c: Array, v: int, m: float, w: float) -> tuple[Array, float]:
-    """Coefficients of ``p`` with ``z_v = m + w eta_v`` substituted, and a bound on their rounding (summed)."""
+def reexpand(sp: TMSpace, c: Array, v: int, m, w, err=0.0) -> tuple[Array, Array]:
+    """The polynomial ``c`` (coefficients over ``sp``'s monomials in the last axis) with its variable
+    ``v`` replaced by ``m + w eta``, as coefficients over the same monomials (``eta`` in ``v``'s place),
+    and a bound on their error: the one re-expansion of a model onto a sub-domain (a cell of the
+    domain, a piece of the time interval, a branch of branch and bound).
+
+    ``m`` and ``w`` are numbers, or arrays that broadcast against ``c``'s leading axes (one
+    substitution per cell).  Exactly, ``z^j = sum_k C(j, k) m^(j-k) w^k eta^k``.  Returns
+    ``(out, bound)``, ``bound`` (``c``'s leading shape) on ``sum_t |out_t - exact_t|``, where ``exact``
+    is the exact substitution applied to exact coefficients within ``err`` (summed) of ``c``:
+
+    * rounding: a weight ``C(j, k) m^(j-k) w^k`` is two powers and two products (within ``4 u``),
+      a term one more product, and a target coefficient a sum of at most ``order + 1`` terms
+      (within ``order u`` of their absolute sum), so each target is within ``(order + 5) u`` of
+      its exact value times the sum of ``|terms|``; the bound uses ``(2 order + 8) u``, times 1.01
+      for the second-order terms and the rounding of that sum;
+    * the input's error: the substitution maps a coefficient of ``z^j`` to coefficients summing in
+      absolute value to ``(|m| + |w|)^j`` times it, so ``err`` grows by ``max(1, |m| + |w|)^order``.
+
+    On a domain where every monomial is at most 1 in absolute value (``[-1, 1]^vars``, ``[0, h]``
+    with ``h <= 1``) the bound bounds the error of the polynomial's value too.
+    """
     src, dst, jmk, kk, binom, _ = _shift_pairs(sp, v)
-    wt = binom * m**jmk * w**kk
-    terms = c[src] * wt
-    out = np.bincount(dst, weights=terms, minlength=sp.M)
-    err = (2 * sp.order + 8) * EPS * float(np.abs(terms).sum()) * 1.01
-    return out, err
+    m, w = np.asarray(m, dtype=float), np.asarray(w, dtype=float)
+    wt = binom * m[..., None] ** jmk * w[..., None] ** kk
+    terms = c[..., src] * wt
+    if terms.ndim == 1:
+        out = np.bincount(dst, weights=terms, minlength=sp.M)
+    else:
+        out_t = np.zeros((sp.M,) + terms.shape[:-1])
+        np.add.at(out_t, dst, np.moveaxis(terms, -1, 0))
+        out = np.moveaxis(out_t, 0, -1)
+    bound = (2 * sp.order + 8) * EPS * np.abs(terms).sum(axis=-1) * 1.01
+    if np.any(np.asarray(err) != 0):
+        bound = bound + np.asarray(err) * np.maximum(1.0, np.abs(m) + np.abs(w)) ** sp.order * (1 + 4 * sp.order * EPS)
+    return out, bound
 
 
 def _cell_bound(sp: TMSpace, c: Array, err: float) -> tuple[float, float]:
@@ -815,7 +843,8 @@ def _branch_and_bound(sp: TMSpace, c: Array, max_cells: int, tol: float) -> tupl
     """The polynomial ``c``'s range over ``sp``'s domain, bounded cell by cell (see :meth:`TM.tight_range`)."""
     err = 0.0
     if sp.h is not None:  # tau = h/2 + h/2 eta: every variable on [-1, 1]
-        c, err = _shift(sp, c, sp.n_vars - 1, 0.5 * sp.h, 0.5 * sp.h)
+        c, err = reexpand(sp, c, sp.n_vars - 1, 0.5 * sp.h, 0.5 * sp.h)
+        err = float(err)
     lo0, hi0 = _cell_bound(sp, c, err)
     cells = [(c, err, lo0, hi0)]
     weights = sp.exps.astype(float)
@@ -831,7 +860,8 @@ def _branch_and_bound(sp: TMSpace, c: Array, max_cells: int, tol: float) -> tupl
         ci, ei, _, _ = cells.pop(i)
         v = int(np.argmax(np.abs(ci) @ weights))
         for m in (-0.5, 0.5):
-            cc, e = _shift(sp, ci, v, m, 0.5)
+            cc, e = reexpand(sp, ci, v, m, 0.5)
+            e = float(e)
             e += ei
             cells.append((cc, e) + _cell_bound(sp, cc, e))
     return min(x[2] for x in cells), max(x[3] for x in cells)

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arith.interval import Interval
-from ..arith.taylor import TM, space
+from ..arith.taylor import TM, reexpand, space
 from ..sets import Box, Polytope, cube_corners
 
 Array = NDArray[np.float64]
@@ -17,38 +17,22 @@ EPS = np.finfo(float).eps
 __all__ = ["enclosure", "time_pieces", "cell_models", "subdivided_box", "subdivided_points", "hull_in_box"]
 
 
-def _shift_matrix(order: int, c: Array, r: Array) -> Array:
-    """S[cell, j, k]: the coefficient of eta^k in (c + r eta)^j (binomial), per cell."""
-    from math import comb
-
-    j = np.arange(order + 1)
-    S = np.zeros((len(c), order + 1, order + 1))
-    for jj in j:
-        for kk in range(jj + 1):
-            S[:, jj, kk] = comb(jj, kk) * c ** (jj - kk) * r**kk
-    return S
-
-
 def cell_models(t: TM, with_time: bool, k: int):
     """The polynomial of ``t`` re-expanded on each of ``k^vars`` cells of its domain.
 
     A cell is ``z_v = c_v + r_v eta_v`` with ``eta in [-1, 1]^vars`` (xi: ``[-1, 1]``
-    cut in ``k``; tau: ``[0, h]`` cut in ``k``).  The coefficients in ``eta`` come
-    from one binomial shift per variable on the dense coefficient tensor.  Returns
-    ``(const (C, n), lin (C, n, vars), rest_lo, rest_hi (C, n))``, where ``rest`` bounds
-    the terms of degree >= 2 over ``eta in [-1, 1]^vars`` plus the rounding of the
-    shift (bounded by ``gamma`` times the same shift applied to ``|coefficients|``);
-    the model's remainder is not included.
+    cut in ``k``; tau: ``[0, h]`` cut in ``k``), one :func:`engine.arith.taylor.reexpand` per
+    variable for all cells at once (its error bound carried from variable to variable; here
+    ``|c_v| + r_v <= 1``, so it only adds).  Returns ``(const (C, n), lin (C, n, vars),
+    rest_lo, rest_hi (C, n))``, where ``rest`` bounds the terms of degree >= 2 over
+    ``eta in [-1, 1]^vars`` plus the re-expansion's error; the model's remainder is not included.
     """
     sp = t.space
-    nv, K, n = sp.n_vars, sp.order, t.shape[0]
-    dense = np.zeros((n,) + (K + 1,) * nv)
-    dense[(slice(None),) + tuple(sp.exps.T)] = t.c
-    absd = np.abs(dense)
+    nv, n = sp.n_vars, t.shape[0]
     cells = np.stack(np.meshgrid(*[np.arange(k)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
     C = len(cells)
-    q = np.broadcast_to(dense, (C,) + dense.shape).copy()
-    qa = np.broadcast_to(absd, (C,) + dense.shape).copy()
+    q = np.broadcast_to(t.c, (C,) + t.c.shape)
+    err = np.zeros((C, n))
     for v in range(nv):
         if with_time and v == nv - 1:
             c = sp.h * (2 * cells[:, v] + 1) / (2 * k)
@@ -56,78 +40,37 @@ def cell_models(t: TM, with_time: bool, k: int):
         else:
             c = -1.0 + (2 * cells[:, v] + 1) / k
             r = np.full(C, 1.0 / k)
-        S = _shift_matrix(K, c, r)
-        ax = 2 + v  # (cell, out, var0, var1, ...)
-        q = _apply_shift(q, S, ax)
-        qa = _apply_shift(qa, np.abs(S), ax)
-    flat = q.reshape(C, n, -1)
-    flat_abs = qa.reshape(C, n, -1)
-    exps = np.stack(np.meshgrid(*[np.arange(K + 1)] * nv, indexing="ij"), axis=-1).reshape(-1, nv)
-    deg = exps.sum(axis=1)
-    const = flat[:, :, 0]
-    lin_idx = [int(np.ravel_multi_index(tuple(np.eye(nv, dtype=int)[v]), (K + 1,) * nv)) for v in range(nv)]
-    lin = flat[:, :, lin_idx]
-    high = deg >= 2
-    even = np.all(exps % 2 == 0, axis=1)
+        q, err = reexpand(sp, q, v, c[:, None], r[:, None], err)
+    const = q[:, :, 0]
+    lin = q[:, :, [sp.index[tuple(e)] for e in np.eye(nv, dtype=int)]]  # every variable's, tau's too
+    high = sp.degree >= 2
+    even = np.all(sp.exps % 2 == 0, axis=1)
     mlo = np.where(even, 0.0, -1.0)[high]
-    qh = flat[:, :, high]
+    qh = q[:, :, high]
+    slack = (sp.M + 1) * EPS * np.abs(qh).sum(axis=-1)  # the sums below, rounded
     rest_lo = np.minimum(qh * mlo, qh).sum(axis=-1)
     rest_hi = np.maximum(qh * mlo, qh).sum(axis=-1)
-    err = (nv * (K + 2) + 4) * EPS * flat_abs.sum(axis=-1) * 1.01
-    return const, lin, rest_lo - err, rest_hi + err
+    return const, lin, rest_lo - err - slack, rest_hi + err + slack
 
 
 def time_pieces(t: TM, k: int) -> list[TM]:
     """``t`` (a model in ``(xi, tau)``, ``tau in [0, h]``) as ``k`` models, piece ``j`` in ``(xi, s)``
     with ``tau = j h / k + s``, ``s in [0, h / k]``: the same polynomial re-expanded
-    (``tau^m = sum_l C(m, l) (j h / k)^(m - l) s^l``), the same remainder (valid on all of
-    ``[0, h]``) widened by the re-expansion's rounding.
-
-    Rounding: each new coefficient is a float sum of at most ``order + 1`` float products
-    ``w c`` (``w`` = binomial times a power: relative error at most ``(order + 1) u``), so it
-    is within ``(2 order + 4) u sum |w c|`` of the exact one; a coefficient error ``delta``
-    moves the value on the piece by at most ``|delta| max(1, h / k)^order``.
+    (:func:`engine.arith.taylor.reexpand`), the same remainder (valid on all of ``[0, h]``) widened
+    by the re-expansion's error bound (every monomial is at most 1 on the piece's domain, so the
+    coefficients' summed error bounds the value's).
     """
-    from math import comb
-
     sp = t.space
     if k == 1:
         return [t]
-    K, nv, h = sp.order, sp.n_vars, sp.h
-    sub = space(sp.n_xi, K, h / k)
-    m = sp.exps[:, -1]
-    # the (source, target, l) triples of the re-expansion: monomial xi^a tau^m -> xi^a s^l, l <= m
-    src, tgt, ls = [], [], []
-    for i, e in enumerate(sp.exps):
-        for l in range(int(m[i]) + 1):
-            src.append(i)
-            tgt.append(sub.index[tuple(e[:-1]) + (l,)])
-            ls.append(l)
-    src, tgt, ls = np.array(src), np.array(tgt), np.array(ls)
-    mm = m[src]
-    binom = np.array([comb(int(a), int(b)) for a, b in zip(mm, ls)], dtype=float)
+    sub = space(sp.n_xi, sp.order, sp.h / k)
     flat = t.c.reshape(-1, sp.M)
     out = []
-    scale = max(1.0, h / k) ** K
     for j in range(k):
-        c0 = j * h / k
-        w = binom * c0 ** (mm - ls)
-        terms = flat[:, src] * w
-        c = np.zeros((flat.shape[0], sub.M))
-        acc = np.zeros_like(c)
-        np.add.at(c.T, tgt, terms.T)
-        np.add.at(acc.T, tgt, np.abs(terms).T)
-        err = (2 * K + 4) * EPS * acc.sum(axis=-1) * scale * 1.01
+        c, err = reexpand(sp, flat, sp.n_vars - 1, j * sp.h / k, 1.0)
         rem = t.rem + Interval._raw(-err.reshape(t.shape), err.reshape(t.shape))
         out.append(TM(sub, c.reshape(t.shape + (sub.M,)), rem))
     return out
-
-
-def _apply_shift(q: Array, S: Array, ax: int) -> Array:
-    """Contract axis ``ax`` of ``q`` (cell first) with the per-cell shift ``S[cell, j, k]`` (j -> k)."""
-    qm = np.moveaxis(q, ax, -1)  # (C, ..., j)
-    out = np.einsum("c...j,cjk->c...k", qm, S)
-    return np.moveaxis(out, -1, ax)
 
 
 def subdivided_box(t: TM, with_time: bool, k: int):

@@ -43,6 +43,7 @@ def verdict_group(kind: str) -> str:
 
 __all__ = [
     "Flowpipe",
+    "ReachSet",
     "Verdict",
     "PointMap",
     "ReachResult",
@@ -64,14 +65,46 @@ __all__ = [
 
 
 @dataclass(frozen=True, eq=False)
+class ReachSet:
+    """What a verifier encloses of one control period ``[k T, (k + 1) T]``.
+
+    ``interval`` encloses every state of the period, ``point`` every state at its end instant.
+    ``pieces`` (may be empty) are tighter enclosures whose union holds the period's states: one per
+    sub-step, or per time piece of a sub-step, in time order (``interval`` is their hull);
+    ``models`` the Taylor models they were bounded from, one per piece, each in the state's and
+    time's variables over its own time interval (empty when the verifier has none);
+    ``point_model`` the end instant's state model (its symbols boxed), or None.  The property
+    checks try the sets first and fall back on the pieces, then on the models
+    (:func:`check_parts`).
+    """
+
+    interval: Polytope
+    point: Polytope
+    pieces: tuple = ()
+    models: tuple = ()
+    point_model: object = None
+
+    def __post_init__(self):
+        if self.models and len(self.models) != len(self.pieces):
+            raise ValueError(f"a reach set's models ({len(self.models)}) and pieces ({len(self.pieces)}) must pair up")
+
+    def without_models(self) -> "ReachSet":
+        """The sets only (what a record kept for long, a learning iteration's, needs)."""
+        return ReachSet(self.interval, self.point, self.pieces)
+
+
+@dataclass(frozen=True, eq=False)
 class Flowpipe:
-    """Over-approximation of the closed loop's reachable states over a horizon (sets only).
+    """Over-approximation of the closed loop's reachable states over a horizon.
 
     ``time_point_sets[k]`` encloses every state at the sampling instant ``k * period``
     (``k = 0 .. horizon``); ``time_interval_sets[k]`` encloses every state during the
     ``k``-th control period ``[k * period, (k + 1) * period]`` (``k = 0 .. horizon-1``).
     ``controls[k]`` bounds the control input of period ``k`` as ``(lo, hi)`` rows, shape
     (horizon, m, 2).  ``meets_unsafe[k]`` says whether time-interval set ``k`` meets X_u.
+    ``reach_sets`` (empty, or one per period) are the periods' full records
+    (:class:`ReachSet`: the sets above with their pieces and models), ``initial_model`` the
+    model of the states at instant 0; build both with :meth:`of`.
     """
 
     time_point_sets: list[Polytope]
@@ -79,6 +112,20 @@ class Flowpipe:
     controls: Array
     period: float
     meets_unsafe: NDArray[np.bool_] | None = None
+    reach_sets: tuple = ()
+    initial_model: object = None
+
+    def __post_init__(self):
+        if self.reach_sets and len(self.reach_sets) != len(self.time_interval_sets):
+            raise ValueError(f"{len(self.reach_sets)} reach sets for {len(self.time_interval_sets)} periods")
+
+    @classmethod
+    def of(cls, initial: Polytope, reach_sets, controls: Array, period: float, meets_unsafe=None,
+           initial_model=None) -> "Flowpipe":
+        """The flowpipe of the periods' records ``reach_sets`` from the initial set ``initial``."""
+        reach_sets = tuple(reach_sets)
+        return cls([initial] + [r.point for r in reach_sets], [r.interval for r in reach_sets], controls, period,
+                   meets_unsafe, reach_sets, initial_model)
 
     @property
     def horizon(self) -> int:
@@ -88,6 +135,27 @@ class Flowpipe:
     @property
     def last(self) -> Polytope:
         return self.time_point_sets[-1]
+
+    def pieces(self, k: int) -> tuple:
+        """Period ``k``'s pieces (:attr:`ReachSet.pieces`; empty when not recorded)."""
+        return self.reach_sets[k].pieces if k < len(self.reach_sets) else ()
+
+    def models(self, k: int) -> tuple:
+        """Period ``k``'s flow models (:attr:`ReachSet.models`; empty when not recorded)."""
+        return self.reach_sets[k].models if k < len(self.reach_sets) else ()
+
+    def point_model(self, k: int):
+        """The state model at instant ``k`` (None when not recorded)."""
+        if k == 0:
+            return self.initial_model
+        return self.reach_sets[k - 1].point_model if k - 1 < len(self.reach_sets) else None
+
+    def without_models(self) -> "Flowpipe":
+        """The same sets without the Taylor models (for records kept for long)."""
+        if not self.reach_sets and self.initial_model is None:
+            return self
+        return Flowpipe(self.time_point_sets, self.time_interval_sets, self.controls, self.period, self.meets_unsafe,
+                        tuple(r.without_models() for r in self.reach_sets))
 
     def to_json(self) -> dict:
         return {
@@ -185,6 +253,11 @@ class ReachResult:
         if self.point_map is None:
             raise NotImplementedError("this verifier's result carries no point map")
         return self.point_map.push(points)
+
+    def without_models(self) -> "ReachResult":
+        """The same result without the flowpipe's Taylor models (:meth:`Flowpipe.without_models`)."""
+        fp = self.flowpipe.without_models()
+        return self if fp is self.flowpipe else ReachResult(fp, self.verdict, self.point_map, self.info)
 
     def to_json(self) -> dict:
         """The ``vitl verify --json`` object: verdict, reason and every set's vertices."""
@@ -363,23 +436,21 @@ def _models_miss(region, models) -> bool:
         return False
 
 
-def _period_holds(k, test, test_models, interval_sets, substep_sets, interval_models) -> bool:
+def _period_holds(fp: Flowpipe, k: int, test, test_models) -> bool:
     """Whether period ``k``'s states pass ``test`` (a check of one set, true of all the states it
     encloses), tried on ever tighter enclosures of them: the period's set (the hull of its
-    sub-steps' sets), else each sub-step's set (their union encloses the period), else, for the
-    sub-steps whose set fails, their flow models (``test_models``, branch and bound)."""
-    if test(interval_sets[k]):
+    pieces), else each piece's set (their union encloses the period), else, for the pieces whose
+    set fails, their flow models (``test_models``, branch and bound)."""
+    if test(fp.time_interval_sets[k]):
         return True
-    subs = substep_sets[k] if substep_sets is not None and k < len(substep_sets) else None
-    models = interval_models[k] if interval_models is not None and k < len(interval_models) else None
-    if subs is None or models is None or len(subs) != len(models):
-        return models is not None and test_models is not None and test_models(models)
+    subs, models = fp.pieces(k), fp.models(k)
+    if not subs:
+        return bool(models) and test_models is not None and test_models(models)
     pending = [i for i, s in enumerate(subs) if not test(s)]
-    return not pending or (test_models is not None and test_models([models[i] for i in pending]))
+    return not pending or (bool(models) and test_models is not None and test_models([models[i] for i in pending]))
 
 
-def check_parts(problem, point_sets, interval_sets, interval_models=None, substep_sets=None,
-                point_models=None) -> list[tuple[str, int | None, str]]:
+def check_parts(problem, flowpipe: Flowpipe) -> list[tuple[str, int | None, str]]:
     """Each part of ``problem``'s property checked on the flowpipe's sets (soundly).
 
     Returns ``(part, step, where)`` per part: ``step`` None when the sets prove it,
@@ -393,18 +464,18 @@ def check_parts(problem, point_sets, interval_sets, interval_models=None, subste
       interior meets the window and the time-point sets of the instants in it lie
       inside the region (``inside``) or do not meet it (``avoid``);
     * nonlinear constraint ``g <= 0``: its interval extension over the bounding box of
-      every time-interval set is ``<= 0`` (a box check), or, where the verifier gives
-      ``interval_models[k]`` (the period's Taylor models), ``g`` in Taylor-model
-      arithmetic on each of them bounds ``<= 0`` (:func:`_constraint_holds`);
+      every time-interval set is ``<= 0`` (a box check), or, where the flowpipe records the
+      period's Taylor models (:meth:`Flowpipe.models`), ``g`` in Taylor-model arithmetic on
+      each of them bounds ``<= 0`` (:func:`_constraint_holds`);
     * goal: some time-point set at an allowed instant lies inside ``X_g``.
 
-    Tighter enclosures, where the verifier hands them (:func:`_period_holds`): a period
-    whose set fails a check of the first three kinds passes when each of its sub-steps'
-    sets (``substep_sets[k]``) passes, or, sub-step by sub-step, when its flow model
-    (``interval_models[k][i]``, a Taylor model in the state's and time's variables that
-    encloses every state of the sub-step) does: every inequality of a convex region
-    bounded by branch and bound on the model (inside), or one of them bounded past its
-    face (avoid).  An instant's set likewise falls back on ``point_models[k]``.
+    Tighter enclosures, where the flowpipe records them (:func:`_period_holds`): a period
+    whose set fails a check of the first three kinds passes when each of its pieces' sets
+    (:attr:`ReachSet.pieces`) passes, or, piece by piece, when its flow model (a Taylor model
+    in the state's and time's variables that encloses every state of the piece) does: every
+    inequality of a convex region bounded by branch and bound on the model (inside), or one
+    of them bounded past its face (avoid).  An instant's set likewise falls back on its
+    state model (:meth:`Flowpipe.point_model`).
 
     Sets missing because the flowpipe stopped early prove nothing.
     """
@@ -412,17 +483,19 @@ def check_parts(problem, point_sets, interval_sets, interval_models=None, subste
     from ..sets import contains, intersects
 
     period, H = problem.system.period, problem.horizon
-    Hc = len(interval_sets)
+    point_sets = flowpipe.time_point_sets
+    Hc = flowpipe.horizon
 
     def period_ok(k, test, test_models):
-        return k < Hc and _period_holds(k, test, test_models, interval_sets, substep_sets, interval_models)
+        return k < Hc and _period_holds(flowpipe, k, test, test_models)
 
     def instant_ok(k, test, test_models):
         if k >= len(point_sets):
             return False
         if test(point_sets[k]):
             return True
-        return point_models is not None and k < len(point_models) and test_models([point_models[k]])
+        model = flowpipe.point_model(k)
+        return model is not None and test_models([model])
 
     out = []
     if problem.unsafe is not None:
@@ -449,8 +522,8 @@ def check_parts(problem, point_sets, interval_sets, interval_models=None, subste
         else:
             out.append((f"condition {i} ({c.describe()})", bad_i, "instant"))
     for i, con in enumerate(problem.constraints):
-        k = next((k for k in range(H) if k >= Hc or not _constraint_holds(
-            con, interval_sets[k], interval_models[k] if interval_models is not None and k < len(interval_models) else None)), None)
+        k = next((k for k in range(H) if k >= Hc or not _constraint_holds(con, flowpipe.time_interval_sets[k], flowpipe.models(k))),
+                 None)
         out.append((f"constraint {i} ({con.name})", k, "period"))
     if problem.goal is not None:
         X_g = problem.goal
@@ -460,8 +533,7 @@ def check_parts(problem, point_sets, interval_sets, interval_models=None, subste
     return out
 
 
-def decide_property(problem, point_sets, interval_sets, find_counterexample, stop_reason: str = "", interval_models=None,
-                    substep_sets=None, point_models=None) -> Verdict:
+def decide_property(problem, flowpipe: Flowpipe, find_counterexample, stop_reason: str = "") -> Verdict:
     """The verdict for any property kind (:class:`engine.problem.ReachAvoidProblem`, not ``classic``).
 
     ``proved`` when :func:`check_parts` proves every part over the whole horizon;
@@ -472,7 +544,7 @@ def decide_property(problem, point_sets, interval_sets, find_counterexample, sto
     unsafe), ``goal_step`` the first allowed instant whose set lies inside the goal.
     """
     period, H = problem.system.period, problem.horizon
-    parts = check_parts(problem, point_sets, interval_sets, interval_models, substep_sets, point_models)
+    parts = check_parts(problem, flowpipe)
     goal_step = None
     for name, k, where in parts:
         if name == "goal" and k is None:
@@ -480,7 +552,8 @@ def decide_property(problem, point_sets, interval_sets, find_counterexample, sto
     fails = [(name, k, where) for name, k, where in parts if k is not None]
     safety_steps = [k for name, k, where in fails if name != "goal" and where == "period"]
     steps = {"goal_step": goal_step, "unsafe_step": min(safety_steps) if safety_steps else None}
-    if not fails and len(interval_sets) == H:
+    computed = flowpipe.horizon
+    if not fails and computed == H:
         return Verdict(PROVED, f"proved ({problem.kind}) over {H} periods: every part holds on the flowpipe's sets", **steps)
     found = find_counterexample() if find_counterexample is not None else None
     if found is not None:
@@ -489,8 +562,8 @@ def decide_property(problem, point_sets, interval_sets, find_counterexample, sto
             f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
             f"{what} at t = {t:.4g} (x = {np.array2string(np.asarray(xt), precision=6)})"
         ), np.asarray(x0), **steps)
-    if len(interval_sets) < H:
-        return Verdict(UNKNOWN, (stop_reason or f"the flowpipe stops after period {len(interval_sets)} of {H}") + "; no counterexample found", **steps)
+    if computed < H:
+        return Verdict(UNKNOWN, (stop_reason or f"the flowpipe stops after period {computed} of {H}") + "; no counterexample found", **steps)
     name, k, where = fails[0]
     if name == "goal":
         why = "no time-point set at an allowed instant lies inside the goal"

@@ -72,7 +72,7 @@ from ..sets import Box, Polytope, contains, intersects
 from .enclosure import enclosure, time_pieces
 from .falsify import PolynomialPointMap, goal_counterexample, property_counterexample, unsafe_counterexample
 from .flow import Diverged, carry_symbols, control_model, control_symbolic, picard, reframe, validate_remainder
-from .result import Flowpipe, ReachResult, decide_problem, decide_property
+from .result import Flowpipe, ReachResult, ReachSet, decide_problem, decide_property
 
 __all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor"]
 
@@ -195,12 +195,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     def f(state: TM, u: TM) -> TM:
         return system.rhs(state, u, TM_OPS)
 
-    point_tms = [x]
-    point_models = [x]  # per instant, the state's model with its symbols boxed (for the property checks)
-    point_sets = [Polytope(x0.vertices()) if isinstance(problem.x0, Box) else problem.x0]
-    interval_sets: list[Polytope] = []
-    substep_sets: list[list[Polytope]] = []  # per period, its sub-steps' sets (or their time pieces'; their union is tighter than the hull)
-    interval_models: list[list[TM]] = []  # per period, its sub-steps' flow models (or pieces', one per set above)
+    point_tms = [x]  # per instant, the state's model (its polynomial maps X_0 for the falsifiers)
+    initial = Polytope(x0.vertices()) if isinstance(problem.x0, Box) else problem.x0
+    reach_sets: list[ReachSet] = []  # per period: its sets, its sub-steps' (or time pieces') sets and models
     reframes: dict[int, tuple] = {}
     controls = []
     reason = ""
@@ -272,26 +269,26 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             r = xb.range()
             if not np.all(np.isfinite(r.lo) & np.isfinite(r.hi)) or np.any(r.width > options.blowup):
                 raise Diverged(f"the state set exceeds width {options.blowup:g}")
-            pts = np.concatenate([s.points for s in period_sets])
-            interval_sets.append(Polytope(pts) if len(period_sets) > 1 else period_sets[0])
-            substep_sets.append(period_sets)
-            interval_models.append(flows)
+            hull = Polytope(np.concatenate([s.points for s in period_sets])) if len(period_sets) > 1 else period_sets[0]
             point_tms.append(x)
-            point_models.append(xb)
-            point_sets.append(enclosure(xb, with_time=False, cells=options.enclosure_cells))
+            reach_sets.append(ReachSet(hull, enclosure(xb, with_time=False, cells=options.enclosure_cells),
+                                       tuple(period_sets), tuple(flows), xb))
     except (Diverged, ZeroDivisionError, FloatingPointError) as exc:
-        reason = f"the flowpipe stops after period {len(interval_sets)} of {H}: {exc}"
+        reason = f"the flowpipe stops after period {len(reach_sets)} of {H}: {exc}"
     finally:
         period.close()
-    Hc = len(interval_sets)
+    Hc = len(reach_sets)
     if problem.unsafe is None:
         meets = np.zeros(Hc, dtype=bool)
     else:
         # a period meets X_u when one of its sub-steps' sets does: their union encloses the
         # period's states (each sub-step's set its own time interval's), and is tighter than
         # the hull kept for drawing (a path turning around a corner of X_u)
-        meets = np.array([any(intersects(s, problem.unsafe) for s in subs) for subs in substep_sets[:Hc]], dtype=bool)
+        meets = np.array([any(intersects(s, problem.unsafe) for s in r.pieces) for r in reach_sets], dtype=bool)
     unsafe_step = int(np.argmax(meets)) if meets.any() else None
+    ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
+    flowpipe = Flowpipe.of(initial, reach_sets, ctrl_arr, system.period, meets, initial_model=point_tms[0])
+    point_sets = flowpipe.time_point_sets
     # the enclosures' vertices are float sums: keep a relative margin to the goal's faces
     goal_step = next(
         (
@@ -309,12 +306,9 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     point_map = PolynomialPointMap(coeffs, sp.exps, x0.center, x0.radius, frames)
     if not problem.classic:
         verdict = decide_property(
-            problem, point_sets, interval_sets,
+            problem, flowpipe,
             (lambda: property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
             reason,
-            interval_models=interval_models,
-            substep_sets=substep_sets,
-            point_models=point_models,
         )
     else:
         verdict = decide_problem(
@@ -328,10 +322,4 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             (lambda: goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
             reason,
         )
-    ctrl_arr = np.array(controls) if controls else np.zeros((0, system.m, 2))
-    flowpipe = Flowpipe(point_sets, interval_sets, ctrl_arr, system.period, meets)
-    # each period's interval set holds its sub-steps' points in order: these counts split it back
-    # into the sub-steps' sets, the ones the unsafe check used
-    substep_points = [[len(s.points) for s in subs] for subs in substep_sets[:Hc]]
-    return ReachResult(flowpipe, verdict, point_map,
-                       info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start, "substep_points": substep_points})
+    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
