@@ -1,18 +1,33 @@
-"""``vitl bench reachnn``: the ReachNN table (benchmark x activation -> verdict, time, final box).
+"""``vitl bench reachnn``: the ReachNN table (benchmark x activation -> verdict, times, final box).
+
+Each case is a job of :func:`engine.jobs.run_jobs`, as a sweep's runs and a suite's
+instances are: one JSON record per case (``DIR/runs/<case>.json``, written whole as it
+finishes, kept by ``--resume``), on this process, local processes or a Dask cluster
+(:mod:`engine.executors`).  A case is timed twice: the verification in the job's own
+process (``time_s``: the libraries already imported, as inside a learning loop; their
+first import is ``setup_s``) and a fresh ``python -m vitl_viz verify reachnn-CASE --json``
+process from launch to exit (``process_s``: start-up and imports included, what a user
+of the command waits).
 
 Beside each case: POLAR-Express's verdict and time measured on this machine kind
 (issue 11: symbolic remainders on, its shipped settings, minimum of three runs on
 2 shared cores; ``not sound`` marks the proofs it loses once three defects of its
-Taylor-model library are fixed).
+Taylor-model library are fixed), and both times' ratios to it.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
+import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
-import numpy as np
+from engine.jobs import instance_of, number, one_of, record_problem, run_jobs
 
 # case -> (verdict, seconds, sound?)
 POLAR_EXPRESS = {
@@ -24,7 +39,25 @@ POLAR_EXPRESS = {
     "b6-relu": ("Yes", 0.20, True), "b6-sigmoid": ("Yes", 1.29, True), "b6-tanh": ("Yes", 1.04, True), "b6-relu_tanh": ("Yes", 0.23, True),
 }
 
-COLUMNS = ["case", "verdict", "time_s", "width_x0", "width_x1", "polar_verdict", "polar_time_s", "polar_sound", "time_ratio"]
+COLUMNS = ["case", "verdict", "time_s", "width_x0", "width_x1", "polar_verdict", "polar_time_s", "polar_sound", "time_ratio",
+           "process_s", "process_ratio"]
+
+ROOT = Path(__file__).resolve().parents[1]
+"""The folder that holds ``vitl_viz``: the timed process runs there, so that it runs this code."""
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """One case of the table: a job of :func:`engine.jobs.run_jobs`."""
+
+    case: str
+
+    @property
+    def key(self) -> str:
+        return self.case
+
+    def to_json(self) -> dict:
+        return {"suite": "reachnn", "case": self.case}
 
 
 def select_cases(only: str | None) -> list[str]:
@@ -47,65 +80,124 @@ def select_cases(only: str | None) -> list[str]:
     return picked
 
 
-def run_case(case: str) -> dict:
-    """Verify one case's shipped network; the row of the table."""
+def plan_bench(only: str | None) -> list[BenchSpec]:
+    """The jobs of ``vitl bench reachnn --only ONLY`` in table order."""
+    return [BenchSpec(c) for c in select_cases(only)]
+
+
+def process_run(case: str) -> dict:
+    """``python -m vitl_viz verify reachnn-CASE --json`` in a fresh process, timed from launch to exit:
+    ``process_s`` (wall), and what it printed: its verdict and its own verification time."""
+    cmd = [sys.executable, "-m", "vitl_viz", "verify", f"reachnn-{case}", "--json"]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=os.environ.copy())
+    wall = time.perf_counter() - t0
+    if p.returncode not in (0, 1):  # 0 proved, 1 not proved; anything else is no figure
+        last = (p.stderr.strip().splitlines() or ["no message"])[-1]
+        raise RuntimeError(f"`{' '.join(cmd[1:])}` exited {p.returncode}: {last}")
+    doc = json.loads(p.stdout)
+    return {"process_s": wall, "process_verdict": doc["verdict"], "process_verify_s": doc["time_s"]}
+
+
+def run_case(spec: BenchSpec) -> dict:
+    """Verify one case's shipped network here, then in a fresh process; its record (JSON-ready).
+
+    The libraries' first import in this process (:func:`engine.suite.load_libraries`) is
+    ``setup_s``, outside ``time_s``, as in the suite: start-up, not the first case's work."""
+    import numpy as np
+
     from engine.reach import verify
+    from engine.suite import load_libraries
     from scenes import get_scene
 
+    case = spec.case
+    setup_s = load_libraries()
     sc = get_scene(f"reachnn-{case}")
     t0 = time.perf_counter()
     fp = verify(sc.problem, sc.controller, sc.verify_options)
     dt = time.perf_counter() - t0
     done = fp.flowpipe.horizon == sc.problem.horizon
-    w = np.ptp(fp.flowpipe.last.points, axis=0) if done else np.full(sc.problem.system.n, np.nan)
+    w = np.ptp(fp.flowpipe.last.points, axis=0).tolist() if done else [None] * sc.problem.system.n
     pv, pt, sound = POLAR_EXPRESS[case]
+    proc = process_run(case)
     return {
+        "spec": spec.to_json(),
         "case": case,
         "verdict": fp.verdict.kind,
         "time_s": dt,
-        "width_x0": float(w[0]),
-        "width_x1": float(w[1]),
+        "setup_s": setup_s,
+        "width_x0": w[0],
+        "width_x1": w[1],
         "polar_verdict": pv,
         "polar_time_s": pt,
         "polar_sound": sound,
         "time_ratio": dt / pt,
+        **proc,
+        "process_ratio": proc["process_s"] / pt,
     }
 
 
-def run_reachnn(cases: list[str], progress=sys.stderr) -> list[dict]:
-    """Every case in turn, with a progress bar on ``progress``."""
-    rows = []
-    total = len(cases)
-    for i, case in enumerate(cases):
-        if progress is not None:
-            bar = "#" * (20 * i // total) + "." * (20 - 20 * i // total)
-            print(f"[{bar}] {i}/{total} reachnn-{case} ...", file=progress, flush=True)
-        rows.append(run_case(case))
-    if progress is not None:
-        print(f"[{'#' * 20}] {total}/{total} done in {sum(r['time_s'] for r in rows):.2f} s", file=progress, flush=True)
-    return rows
+def check_case(doc: dict) -> str | None:
+    """Why a case file cannot be reused by ``--resume`` (what the table reads), or None."""
+    from engine.reach import VERDICTS
+
+    return record_problem(doc, {
+        "case": one_of(*POLAR_EXPRESS),
+        "verdict": one_of(*VERDICTS),
+        "time_s": number(0.0),
+        "width_x0": number(0.0, none=True),
+        "width_x1": number(0.0, none=True),
+        "polar_verdict": one_of("Yes", "No"),
+        "polar_time_s": number(0.0),
+        "polar_sound": instance_of(bool, "true or false"),
+        "time_ratio": number(0.0),
+        "process_s": number(0.0),
+        "process_ratio": number(0.0),
+    })
 
 
-def markdown_table(rows: list[dict]) -> str:
+def run_bench(
+    specs: list[BenchSpec],
+    out_dir: str | Path,
+    executor=None,
+    resume: bool = False,
+    on_event: Callable[[str, BenchSpec, dict], None] | None = None,
+) -> list[dict]:
+    """Run ``specs`` (skipping finished ones when ``resume``), writing each record as it finishes,
+    then ``reachnn.md`` and ``reachnn.csv``; the records in ``specs`` order."""
+    records = run_jobs(specs, out_dir, run_case, check_case, executor, resume, on_event, "bench")
+    write_tables(records, Path(out_dir))
+    return records
+
+
+def table_rows(records: list[dict]) -> list[dict]:
+    """The records as the table prints them: a width the flowpipe did not reach is NaN."""
+    return [{**r, **{k: math.nan for k in ("width_x0", "width_x1") if r[k] is None}} for r in records]
+
+
+def markdown_table(records: list[dict]) -> str:
     lines = [
-        "| case | verdict | time (s) | final width x0 | final width x1 | POLAR-Express | its time (s) | ratio |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | verdict | time (s) | process (s) | final width x0 | final width x1 | POLAR-Express | its time (s) | ratio | process ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    rows = table_rows(records)
     for r in rows:
         polar = r["polar_verdict"] + ("" if r["polar_sound"] else " (not sound)")
         lines.append(
-            f"| {r['case']} | {r['verdict']} | {r['time_s']:.2f} | {r['width_x0']:.4g} | {r['width_x1']:.4g} | "
-            f"{polar} | {r['polar_time_s']:.2f} | {r['time_ratio']:.2f} |"
+            f"| {r['case']} | {r['verdict']} | {r['time_s']:.2f} | {r['process_s']:.2f} | {r['width_x0']:.4g} | {r['width_x1']:.4g} | "
+            f"{polar} | {r['polar_time_s']:.2f} | {r['time_ratio']:.2f} | {r['process_ratio']:.2f} |"
         )
     ours = sum(r["time_s"] for r in rows)
+    wall = sum(r["process_s"] for r in rows)
     theirs = sum(r["polar_time_s"] for r in rows)
     proved = sum(r["verdict"] == "reached" for r in rows)
     violated = sum(r["verdict"] == "violated" for r in rows)
-    lines.append(f"| **sum** | {proved} proved, {violated} violated | {ours:.2f} | | | | {theirs:.2f} | {ours / theirs:.2f} |")
+    lines.append(f"| **sum** | {proved} proved, {violated} violated | {ours:.2f} | {wall:.2f} | | | | {theirs:.2f} | "
+                 f"{ours / theirs:.2f} | {wall / theirs:.2f} |")
     return "\n".join(lines)
 
 
-def write_tables(rows: list[dict], out: Path) -> None:
+def write_tables(records: list[dict], out: Path) -> None:
     from engine.experiment import write_table
 
-    write_table(out / "reachnn", markdown_table(rows) + "\n", COLUMNS, rows)
+    write_table(out / "reachnn", markdown_table(records) + "\n", COLUMNS, table_rows(records))

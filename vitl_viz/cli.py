@@ -191,18 +191,26 @@ def cmd_verify(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from vitl_viz.bench import markdown_table, run_reachnn, select_cases, write_tables
+    import tempfile
+
+    from .bench import markdown_table, plan_bench, run_bench
 
     try:
-        cases = select_cases(args.only)
+        specs = plan_bench(args.only)
     except ValueError as exc:
         raise BadInput(str(exc)) from exc
-    out = _out_folder(args.out, "") if args.out else None
-    rows = run_reachnn(cases, progress=sys.stderr)
-    print(markdown_table(rows))
-    if out is not None:
-        write_tables(rows, out)
-        print(f"wrote {out / 'reachnn.md'} and {out / 'reachnn.csv'}", file=sys.stderr)
+    if args.resume and not args.out:
+        raise BadInput("--resume needs --out: the folder whose finished cases to keep")
+    with tempfile.TemporaryDirectory(prefix="vitl-bench-") as scratch:  # without --out the records are only the table's
+        out, executor = _sweep_setup(args, len(specs), args.out or scratch)
+        print(f"bench {args.suite}: {len(specs)} case{'s' * (len(specs) != 1)} on {executor.describe()}" + (f", writing {out}/" if args.out else ""),
+              file=sys.stderr)
+        records = _run_jobs(args, executor, run_bench, specs, out, "cases", "case",
+                            lambda spec, rec: f"reachnn-{spec.case} ... {rec['verdict']} in {rec['time_s']:.2f} s, "
+                                              f"{rec['process_s']:.2f} s as a process")
+    print(markdown_table(records))
+    if args.out:
+        print(f"wrote {out / 'reachnn.md'}, {out / 'reachnn.csv'} and {len(records)} case files in {out / 'runs'}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -449,44 +457,18 @@ def cmd_lqr(args) -> int:
 
 
 class Progress:
-    """A terminal progress bar on stderr (one line per event when stderr is not a terminal)."""
+    """The one progress display, on stderr: where long work is, and how many of a command's jobs are done.
 
-    def __init__(self, total: int, label: str, stream=None, width: int = 28):
-        import time
+    Where the work is (``vitl: cell 5 of 16 · period 3 of 20``) comes from the engine's
+    checkpoints (:func:`engine.cancel.reporting` calls :meth:`report`): nothing for work that
+    ends within ``VITL_PROGRESS_S`` seconds (default 3 on a terminal, 10 otherwise); then, on a
+    terminal, one line rewritten at most 5 times a second, else a line every ``VITL_PROGRESS_S``
+    seconds.  A command that runs jobs (:func:`engine.jobs.run_jobs`: ``experiment``, ``suite``,
+    ``bench``) opens a bar with :meth:`jobs` and moves it with :meth:`advance` as each job is
+    done (one line per job when stderr is not a terminal).  What it shows is the work's
+    position only: no verdict depends on it."""
 
-        self.total, self.label, self.width = total, label, width
-        self.stream = stream or sys.stderr
-        self.count = 0
-        self.t0 = time.perf_counter()
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def advance(self, message: str) -> None:
-        import time
-
-        self.count += 1
-        filled = int(round(self.width * self.count / max(self.total, 1)))
-        bar = "#" * filled + "-" * (self.width - filled)
-        line = f"{self.label} [{bar}] {self.count}/{self.total}  {time.perf_counter() - self.t0:6.1f} s  {message}"
-        if self.tty:
-            self.stream.write("\r\x1b[2K" + line + ("\n" if self.count >= self.total else ""))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
-
-    def note(self, message: str) -> None:
-        """A line of its own (not a step of the bar)."""
-        self.stream.write(("\r\x1b[2K" if self.tty else "") + f"{self.label}: {message}\n")
-        self.stream.flush()
-
-
-class StatusLine:
-    """Where long work is (``vitl: cell 5 of 16 · period 3 of 20``), on stderr, from the engine's
-    checkpoints (:func:`engine.cancel.reporting`).  Nothing for work that ends within
-    ``VITL_PROGRESS_S`` seconds (default 3 on a terminal, 10 otherwise); then, on a terminal,
-    one line rewritten at most 5 times a second, else a line every ``VITL_PROGRESS_S`` seconds.
-    What it shows is the work's position only: no verdict depends on it."""
-
-    def __init__(self, stream=None):
+    def __init__(self, stream=None, width: int = 28):
         import time
 
         self.stream = stream or sys.stderr
@@ -499,6 +481,7 @@ class StatusLine:
         self.t0 = time.monotonic()
         self.next = self.t0 + self.every
         self.shown = False
+        self.width, self.total, self.label, self.count = width, 0, "", 0
 
     def report(self, where: str) -> None:
         import time
@@ -507,10 +490,44 @@ class StatusLine:
         if now < self.next:
             return
         self.next = now + (0.2 if self.tty else self.every)
-        line = f"vitl: {where}  ({now - self.t0:.0f} s)"
-        self.stream.write(f"\r\x1b[2K{line}" if self.tty else line + "\n")
+        self._line(f"vitl: {where}  ({now - self.t0:.0f} s)", end=False)
+
+    def jobs(self, total: int, label: str) -> "Progress":
+        """Open the bar of ``total`` jobs, named ``label`` (``runs``, ``instances``, ``cases``)."""
+        import time
+
+        self.total, self.label, self.count, self.jobs_t0 = total, label, 0, time.monotonic()
+        return self
+
+    def _bar(self) -> tuple[str, float]:
+        import time
+
+        filled = int(round(self.width * self.count / max(self.total, 1)))
+        return f"{self.label} [{'#' * filled}{'-' * (self.width - filled)}] {self.count}/{self.total}", time.monotonic() - self.jobs_t0
+
+    def advance(self, message: str) -> None:
+        """One job more is done (or found done): the bar and ``message``."""
+        self.count += 1
+        bar, elapsed = self._bar()
+        self._line(f"{bar}  {elapsed:6.1f} s  {message}", end=self.count >= self.total)
+
+    def finish(self) -> None:
+        """Every job is done: the bar's last line, with the time they took."""
+        bar, elapsed = self._bar()
+        self._line(f"{bar} done in {elapsed:.1f} s", end=True)
+
+    def note(self, message: str) -> None:
+        """A line of its own (not a step of the bar)."""
+        self._line(f"{self.label}: {message}", end=True)
+
+    def _line(self, line: str, end: bool) -> None:
+        """``line`` on stderr: on a terminal over the line shown (kept when ``end``), else a line of its own."""
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + line + ("\n" if end else ""))
+        else:
+            self.stream.write(line + "\n")
         self.stream.flush()
-        self.shown = True
+        self.shown = not end
 
     def clear(self) -> None:
         if self.shown and self.tty:
@@ -525,6 +542,8 @@ def _run_message(rec: dict) -> str:
 
 def cmd_experiment(args) -> int:
     scene = _scene(args.scene)
+    from functools import partial
+
     from engine.experiment import Budget, ExperimentError, markdown_table, plan, run_sweep, summarize
     from scenes import get_scene
 
@@ -539,19 +558,8 @@ def cmd_experiment(args) -> int:
         raise BadInput(str(exc)) from exc
     out, executor = _sweep_setup(args, len(specs))
     print(f"experiment {scene.name}: {len(specs)} runs ({args.methods}; {args.seeds} seeds) on {executor.describe()}, writing {out}/")
-    bar = Progress(len(specs), "runs")
-
-    def on_event(kind, spec, rec):
-        if kind == "invalid":
-            bar.note(f"{rec['path']} is not a finished run ({rec['why']}): running it again")
-            return
-        bar.advance(("already done: " if kind == "skipped" else "") + _run_message(rec))
-
-    try:
-        with executor:
-            records = run_sweep(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
-    except ExperimentError as exc:
-        raise BadInput(str(exc)) from exc
+    records = _run_jobs(args, executor, partial(run_sweep, load_scene=get_scene), specs, out, "runs", "run",
+                        lambda spec, rec: _run_message(rec))
     figures = write_figures(scene, records, out)
     print(markdown_table(summarize(records)), end="")
     print(f"wrote {out / 'results.md'}, {out / 'results.csv'}, {len(records)} run files in {out / 'runs'}, "
@@ -576,22 +584,49 @@ MAX_FALSIFY = 1_000_000
 """Falsification runs an instance may ask for (each a dense simulation)."""
 
 
-def _sweep_setup(args, runs: int):
-    """The output folder and the executor of a sweep (``--out``, ``--workers``, ``--scheduler``), checked."""
+def _sweep_setup(args, runs: int, out: str | None = None):
+    """The output folder (``out``, else ``--out``) and the executor of a command's jobs (``--workers``,
+    ``--scheduler``), checked."""
     from engine.executors import make_executor
 
     if args.workers < 1:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     if runs < 1:
         raise BadInput("nothing to run: the selection is empty")
-    out = _out_folder(args.out)
+    out = _out_folder(out or args.out)
     try:
         return out, make_executor(min(args.workers, runs), args.scheduler)
     except (ConnectionError, RuntimeError) as exc:
         raise BadInput(str(exc)) from exc
 
 
+def _run_jobs(args, executor, run, specs: list, out: Path, label: str, what: str, message) -> list[dict]:
+    """``run(specs, out, executor=, resume=, on_event=)`` (a sweep, a suite, a bench: each
+    :func:`engine.jobs.run_jobs`) with the progress bar of ``label``; its records.  Each job
+    done or found done moves the bar with ``message(spec, record)``; a file in ``out`` that is
+    not a finished ``what`` is said, and run again."""
+    from engine.jobs import JobError
+
+    bar = args.progress.jobs(len(specs), label)
+
+    def on_event(kind, spec, rec):
+        if kind == "invalid":
+            bar.note(f"{rec['path']} is not a finished {what} ({rec['why']}): running it again")
+            return
+        bar.advance(("already done: " if kind == "skipped" else "") + message(spec, rec))
+
+    try:
+        with executor:
+            records = run(specs, out, executor=executor, resume=args.resume, on_event=on_event)
+    except JobError as exc:
+        raise BadInput(str(exc)) from exc
+    bar.finish()
+    return records
+
+
 def cmd_suite(args) -> int:
+    from functools import partial
+
     from engine.experiment import ExperimentError
     from engine.suite import markdown_table, plan_suite, run_suite
     from scenes import get_scene
@@ -609,20 +644,12 @@ def cmd_suite(args) -> int:
         raise BadInput(str(exc)) from exc
     out, executor = _sweep_setup(args, len(specs))
     print(f"suite {args.suite}: {len(specs)} instances on {executor.describe()}, writing {out}/", file=sys.stderr)
-    bar = Progress(len(specs), "instances")
 
-    def on_event(kind, spec, rec):
-        if kind == "invalid":
-            bar.note(f"{rec['path']} is not a finished instance ({rec['why']}): running it again")
-            return
+    def message(spec, rec):
         suite_figure(rec, out / f"{spec.key}.png")
-        bar.advance(("already done: " if kind == "skipped" else "") + f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s")
+        return f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s"
 
-    try:
-        with executor:
-            records = run_suite(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
-    except ExperimentError as exc:
-        raise BadInput(str(exc)) from exc
+    records = _run_jobs(args, executor, partial(run_suite, load_scene=get_scene), specs, out, "instances", "instance", message)
     print(markdown_table(records), end="")
     print(f"wrote {out / 'suite.md'}, {out / 'suite.csv'}, {len(records)} instance files in {out / 'runs'} and their PNGs",
           file=sys.stderr)
@@ -874,10 +901,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--simulations", type=int, default=500, help="simulations per run for the rates (default 500)")
     sp.set_defaults(func=cmd_experiment)
 
-    sp = sub.add_parser("bench", help="benchmark tables: `vitl bench reachnn` (verdicts, times, final boxes, POLAR-Express beside)")
+    sp = sub.add_parser("bench", help="benchmark tables: `vitl bench reachnn` (verdicts, in-process and process times, final boxes, POLAR-Express beside)")
     sp.add_argument("suite", choices=["reachnn"])
     sp.add_argument("--only", help="comma-separated cases or prefixes, e.g. b1,b6-relu (default: all 24)")
-    sp.add_argument("--out", help="write reachnn.md and reachnn.csv into this folder")
+    sp.add_argument("--out", help="write reachnn.md, reachnn.csv and a record per case (runs/CASE.json) into this folder")
+    sp.add_argument("--resume", action="store_true", help="keep the finished cases in --out and do the rest")
+    sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1: this process; more share the cores the times are measured on)")
+    sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("suite", help="a benchmark suite: `vitl suite arch-comp` (falsify, then verify, every instance)")
@@ -954,16 +984,16 @@ def _main(argv: list[str] | None) -> int:
         # numpy's overflow warnings would only bury the one line that says so
         from engine.cancel import reporting
 
-        status = StatusLine()
+        args.progress = progress = Progress()
         try:
-            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(status.report):
+            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(progress.report):
                 warnings.simplefilter("ignore", RuntimeWarning)
                 return args.func(args)
         except SystemExit as exc:  # a scene's or controller's own code called sys.exit: never a success
             where = getattr(args, "scene", None) or getattr(args, "input", None) or "the command"
             raise BadInput(f"{where}: its code called sys.exit({exc.code!r}) during '{args.command}'") from None
         finally:
-            status.clear()
+            progress.clear()
     except (BadInput, DynamicsError) as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
