@@ -42,6 +42,8 @@ __all__ = [
     "ExperimentError",
     "plan",
     "run_one",
+    "Evaluation",
+    "evaluate_controller",
     "run_sweep",
     "load_records",
     "summarize",
@@ -136,27 +138,51 @@ def _polygons(fp) -> list[list[list[float]]]:
     return [p.tolist() for p in flowpipe_polygons(fp, "interval")]
 
 
-def _evaluate(scene, controller, seed: int, n_simulations: int, depth: int) -> dict:
-    """Verify on all of X_0, search X_I to ``depth`` and simulate: the baselines' columns."""
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """What a controller that was not learned here gets (the baselines' columns, ``vitl lqr``):
+    its verification on all of X_0 (``reach``), the X_I search (``partition``, Algorithm 2) and
+    the simulations (``simulation``: safe and goal rates)."""
+
+    reach: object
+    partition: object
+    simulation: object
+
+    def to_record(self) -> dict:
+        """The record's columns: verdict, reason, X_I fraction and cells, rates, final sets."""
+        res, part, sim = self.reach, self.partition, self.simulation
+        return {
+            "verdict": res.verdict.kind,
+            "reason": res.verdict.reason,
+            "x_i_fraction": part.proved_fraction,
+            "partition": [c.to_json() for c in part.cells],
+            "safe_rate": sim.safe_rate,
+            "goal_rate": sim.goal_rate,
+            "simulations": int(sim.safe.size),
+            "final_sets": _polygons(res.flowpipe),
+        }
+
+
+def evaluate_controller(scene, controller, seed: int, n_simulations: int = 500, depth: int | None = None) -> Evaluation:
+    """Verify ``controller`` on all of X_0 with the scene's settings, search X_I to ``depth``
+    rounds (default: the scene's ``partition_options.max_depth``) and run ``n_simulations``
+    simulations seeded by ``seed``."""
     from dataclasses import replace
 
     from .learn import search_initial_set
     from .reach import verify
     from .simulate import simulate
 
+    options = scene.partition_options if depth is None else replace(scene.partition_options, max_depth=depth)
     res = verify(scene.problem, controller, scene.verify_options)
-    part = search_initial_set(scene.problem, controller, replace(scene.partition_options, max_depth=depth), scene.verify_options)
+    part = search_initial_set(scene.problem, controller, options, scene.verify_options)
     sim = simulate(scene.problem, controller, n=n_simulations, seed=seed)
-    return {
-        "verdict": res.verdict.kind,
-        "reason": res.verdict.reason,
-        "x_i_fraction": part.proved_fraction,
-        "partition": [c.to_json() for c in part.cells],
-        "safe_rate": sim.safe_rate,
-        "goal_rate": sim.goal_rate,
-        "simulations": int(sim.safe.size),
-        "final_sets": _polygons(res.flowpipe),
-    }
+    return Evaluation(res, part, sim)
+
+
+def _evaluate(scene, controller, spec: RunSpec) -> dict:
+    """A baseline's columns at the spec's budget (its X_I search to ``baseline_depth``)."""
+    return evaluate_controller(scene, controller, spec.seed, spec.budget.n_simulations, spec.budget.baseline_depth).to_record()
 
 
 def _run_ours(scene, spec: RunSpec) -> dict:
@@ -191,7 +217,7 @@ def _run_ddpg(scene, spec: RunSpec) -> dict:
         "controller": res.controller.to_json(),
         "curve": {"x": "episode", "series": {"reward": list(res.episode_rewards)}},
     }
-    out.update(_evaluate(scene, res.controller, spec.seed, spec.budget.n_simulations, spec.budget.baseline_depth))
+    out.update(_evaluate(scene, res.controller, spec))
     return out
 
 
@@ -200,7 +226,7 @@ def _run_lqr(scene, spec: RunSpec) -> dict:
 
     ctrl = lqr_controller(scene.problem)
     out = {"iterations": None, "converged": None, "controller": ctrl.to_json(), "curve": None}
-    out.update(_evaluate(scene, ctrl, spec.seed, spec.budget.n_simulations, spec.budget.baseline_depth))
+    out.update(_evaluate(scene, ctrl, spec))
     return out
 
 

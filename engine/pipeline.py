@@ -22,7 +22,7 @@ from .scene import Scene
 from .sets import Box
 from .simulate import SimulationResult, SimulationSummary, simulate
 
-__all__ = ["LearnResult", "ResultError", "run_learning"]
+__all__ = ["LearnResult", "ResultError", "run_learning", "partial_result"]
 
 
 class ResultError(ValueError):
@@ -203,6 +203,20 @@ def run_learning(
     return LearnResult(
         scene, options, history, partition, sim, time.perf_counter() - t0, scene.problem.horizon, extra, learner
     )
+
+
+def partial_result(scene: Scene, options: LearnOptions, history: list[Iteration], stopped_by: BaseException) -> dict:
+    """The result document of a run that stopped early (an error, Ctrl-C, SIGTERM) after the
+    iterations ``history``: :meth:`LearnResult.to_json` with no X_I search and no simulations,
+    the last theta's controller (so that ``vitl verify --controller`` takes the file), time
+    the sum of the iterations', and ``complete: false`` with ``error``: why it stopped
+    (``"interrupted"`` for a keyboard interrupt, else the exception's type and message)."""
+    if not history:
+        raise ValueError("a partial result needs at least one iteration")
+    doc = LearnResult(scene, options, list(history), None, None, sum(it.time_s for it in history), scene.problem.horizon).to_json()
+    doc["complete"] = False
+    doc["error"] = "interrupted" if isinstance(stopped_by, KeyboardInterrupt) else f"{type(stopped_by).__name__}: {stopped_by}"
+    return doc
 
 
 def _plain(d: dict) -> dict:

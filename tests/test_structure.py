@@ -281,26 +281,28 @@ def test_viz_checks_a_scene_name_before_its_server_starts_and_the_url_comes_befo
     assert bad.returncode == 2 and "no scene here" in bad.stderr and "http" not in bad.stdout
 
 
+def _imported_modules(path: Path) -> set[str]:
+    """Every module ``path`` imports, at its top or inside functions, relative imports resolved
+    (``from .jobs import run_jobs`` in engine/: ``engine.jobs`` and ``engine.jobs.run_jobs``)."""
+    package = list(path.relative_to(ROOT).parts[:-1])
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = ".".join(base + ([node.module] if node.module else []))
+            names |= {module} | {f"{module}.{a.name}" for a in node.names}
+    return names
+
+
 def _engine_import_graph() -> dict[str, set[str]]:
     """Module -> the engine modules it imports (at the top or inside functions), from the source."""
     mods = {}
     for path in (ROOT / "engine").rglob("*.py"):
         parts = list(path.relative_to(ROOT).with_suffix("").parts)
         mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
-    graph = {m: set() for m in mods}
-    for m, path in mods.items():
-        pkg = m if path.name == "__init__.py" else m.rsplit(".", 1)[0]
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom):
-                base = pkg.split(".")[: len(pkg.split(".")) - node.level + 1] if node.level else []
-                target = ".".join(base + ([node.module] if node.module else []))
-                names = [target] + [f"{target}.{a.name}" for a in node.names]
-            elif isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            else:
-                continue
-            graph[m] |= {t for t in names if t in mods and t != m}
-    return graph
+    return {m: {t for t in _imported_modules(path) if t in mods and t != m} for m, path in mods.items()}
 
 
 def test_engine_modules_import_each_other_without_a_circle():
@@ -342,3 +344,40 @@ def test_help_answers_without_the_engine_or_numpy():
         assert "usage: vitl" in p.stdout and p.stderr.strip().splitlines()[-1] == "[]", (argv, p.stderr[-500:])
     listed = subprocess.run([sys.executable, "-m", "vitl_viz", "convert", "--help"], capture_output=True, text=True, cwd=ROOT)
     assert "format to write: json, polar, onnx, nnet" in listed.stdout
+
+
+def test_the_cli_parses_calls_and_prints_and_opens_no_socket():
+    """Whether ``vitl viz`` can listen where asked is the viewer's server's question
+    (``vitl_viz.serve.check_bindable``), not the command line's."""
+    cli = _imported_modules(ROOT / "vitl_viz" / "cli.py")
+    assert not {m for m in cli if m == "socket" or m.startswith("socket.")}, sorted(cli)
+    # what the engine builds is built there: a stopped run's document, the baselines' evaluation
+    assert {"engine.pipeline.partial_result", "engine.experiment.evaluate_controller"} <= cli
+    assert "engine.learn.search_initial_set" not in cli
+    assert "socket" in _imported_modules(ROOT / "vitl_viz" / "serve.py")
+    from vitl_viz import serve
+
+    with pytest.raises(serve.BindError, match="is a multicast address"):
+        serve.check_bindable("224.0.0.1", 0)
+    assert serve.check_bindable("127.0.0.1", 0) > 0  # port 0: the one the system chose
+
+
+def test_bench_runs_its_cases_through_the_one_job_runner(tmp_path, monkeypatch):
+    """``vitl bench`` is engine.jobs.run_jobs with its own records, as sweeps and suites are."""
+    import engine.jobs
+    import vitl_viz.bench as bench
+
+    for module in ("engine/experiment.py", "engine/suite.py", "vitl_viz/bench.py"):
+        assert "engine.jobs.run_jobs" in _imported_modules(ROOT / module), module
+    assert bench.run_jobs is engine.jobs.run_jobs
+    calls = []
+
+    def recording(specs, out_dir, run, *args, **kwargs):
+        calls.append((list(specs), run))
+        return engine.jobs.run_jobs(specs, out_dir, run, *args, **kwargs)
+
+    monkeypatch.setattr(bench, "run_jobs", recording)
+    monkeypatch.setattr(bench, "process_run", lambda case: {"process_s": 1.0, "process_verdict": "reached", "process_verify_s": 0.5})
+    assert main(["bench", "reachnn", "--only", "b4-relu", "--out", str(tmp_path)]) == 0
+    assert calls == [([bench.BenchSpec("b4-relu")], bench.run_case)]
+    assert json.loads((tmp_path / "runs" / "b4-relu.json").read_text())["verdict"] == "reached"

@@ -282,7 +282,7 @@ def cmd_learn(args) -> int:
     _check_learnable(scene, args.scene)
     if args.out is not None:
         _check_writable(args.out, args.force)
-    from engine.pipeline import run_learning
+    from engine.pipeline import partial_result, run_learning
 
     quiet = args.quiet
     print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, seed {options.seed}, horizon {scene.problem.horizon}")
@@ -302,7 +302,7 @@ def cmd_learn(args) -> int:
     except BaseException as exc:
         # whatever stopped the run (an error, Ctrl-C, SIGTERM), the iterations done so far are not lost
         if args.out is not None and history:
-            where, _ = _write_result(args.out, _partial_result(scene, options, history, exc))
+            where, _ = _write_result(args.out, partial_result(scene, options, history, exc))
             print(f"vitl: the run stopped after {len(history)} iterations; what it had is in {where}", file=sys.stderr)
         raise
     final = result.final
@@ -390,18 +390,6 @@ def _sigterm_interrupts():
     return signal.signal(signal.SIGTERM, interrupt)
 
 
-def _partial_result(scene, options, history, exc: BaseException) -> dict:
-    """What a run that stopped early had: the result document of its iterations (no X_I search,
-    no simulations; the last theta's controller, so that `vitl verify --controller` takes the
-    file), marked incomplete with why it stopped."""
-    from engine.pipeline import LearnResult
-
-    doc = LearnResult(scene, options, list(history), None, None, sum(it.time_s for it in history), scene.problem.horizon).to_json()
-    doc["complete"] = False
-    doc["error"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-    return doc
-
-
 def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
     """Write ``obj`` as JSON to ``path``; when that fails, to a fresh file next to it or in the
     temporary folder.  Returns where it went and, when that is not ``path``, why ``path`` failed."""
@@ -430,9 +418,7 @@ def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
 def cmd_lqr(args) -> int:
     scene = _with_xi_depth(_scene(args.scene), args.xi_depth)
     from engine.baselines.lqr import lqr_controller
-    from engine.learn import search_initial_set
-    from engine.reach import verify
-    from engine.simulate import simulate
+    from engine.experiment import evaluate_controller
 
     _check_seed(args.seed)
     _check_learnable(scene, args.scene)
@@ -442,9 +428,8 @@ def cmd_lqr(args) -> int:
         ctrl = lqr_controller(scene.problem)
     except ValueError as exc:
         raise BadInput(f"{args.scene}: {exc}") from exc
-    res = verify(scene.problem, ctrl, scene.verify_options)
-    sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
-    part = search_initial_set(scene.problem, ctrl, scene.partition_options, scene.verify_options)
+    ev = evaluate_controller(scene, ctrl, args.seed, n_simulations=500)  # experiment's baseline columns, at full X_I depth
+    res, part, sim = ev.reach, ev.partition, ev.simulation
     print(f"controller: {ctrl.describe(scene.problem.system.state_names)}")
     print(f"{res.verdict.kind}: {res.verdict.reason}")
     print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), res.verdict.kind, f"{part.proved_fraction:.3f}", "-")]))
@@ -659,7 +644,12 @@ def cmd_suite(args) -> int:
 def cmd_viz(args) -> int:
     if not 0 <= args.port <= 65535:
         raise BadInput(f"--port must be in 0..65535, got {args.port}")
-    port = _check_bindable(args.host, args.port)
+    from .serve import BindError, check_bindable
+
+    try:
+        port = check_bindable(args.host, args.port)
+    except BindError as exc:
+        raise BadInput(str(exc)) from exc
     # a bad scene is bad input, before any server starts; a registered name is checked
     # against the catalog only, so that the URL comes before the engine is imported
     from scenes.catalog import REGISTRY, is_scene_file, unknown_scene
@@ -668,7 +658,7 @@ def cmd_viz(args) -> int:
         _scene(args.scene)
     elif args.scene not in REGISTRY:
         raise BadInput(unknown_scene(args.scene))
-    from .serve import main as viewer_main
+    from .serve import main as viewer_main  # (viser loads here)
 
     try:
         viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
@@ -710,79 +700,6 @@ def _check_extension(out: str, to_format: str | None) -> None:
     if owner is not None and owner.name != to_format:
         own = ", ".join(FORMATS[to_format].extensions)
         raise BadInput(f"{out} has the {owner.name} extension {suffix!r} but --to is {to_format}: name it {own}")
-
-
-def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
-    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds; the port to use.
-
-    The server would otherwise retry port after port on it forever.  The name is resolved
-    in a helper thread (a DNS lookup may take long), then a socket is bound to each
-    address it gives; a busy port is fine (the viewer takes the next free one).  Port 0
-    becomes the port the system gives the first address, free on all of them: the
-    server would otherwise get a different one per address (IPv4 and IPv6 for ``''``)
-    and report only one.
-    """
-    import errno
-    import socket
-    import threading
-
-    found: dict = {}
-
-    def resolve():
-        try:
-            found["infos"] = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-        except (socket.gaierror, UnicodeError, OSError) as exc:
-            found["error"] = getattr(exc, "strerror", None) or str(exc)
-
-    worker = threading.Thread(target=resolve, daemon=True)
-    worker.start()
-    worker.join(timeout)
-    if worker.is_alive():
-        raise BadInput(f"--host {host!r}: no answer resolving it within {timeout:g} s")
-    if "error" in found:
-        raise BadInput(f"--host {host!r} is not an address of this machine: {found['error']}")
-    for *_, addr in found["infos"]:
-        kind = _not_unicast(addr[0])
-        if kind:
-            raise BadInput(f"--host {host!r} is a {kind} address ({addr[0]}), not an address of this machine to serve on")
-    for _ in range(20):
-        chosen, socks = port, []
-        try:
-            for family, kind, proto, _, addr in found["infos"]:
-                sock = socket.socket(family, kind, proto)
-                socks.append(sock)
-                if family == socket.AF_INET6:
-                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
-                try:
-                    sock.bind((addr[0], chosen) + tuple(addr[2:]))
-                except OSError as exc:
-                    if exc.errno != errno.EADDRINUSE:
-                        raise BadInput(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
-                    if port == 0:
-                        break  # the port the first address got is taken on another: draw again
-                else:
-                    chosen = chosen or sock.getsockname()[1]
-            else:
-                return chosen
-        finally:
-            for sock in socks:
-                sock.close()
-    return port
-
-
-def _not_unicast(address: str) -> str | None:
-    """``"broadcast"`` or ``"multicast"`` for such an address (a server bound there is reached by nobody), else None."""
-    import ipaddress
-
-    try:
-        ip = ipaddress.ip_address(address.split("%")[0])
-    except ValueError:
-        return None
-    if ip.is_multicast:
-        return "multicast"
-    if ip.version == 4 and ip == ipaddress.IPv4Address("255.255.255.255"):
-        return "broadcast"
-    return None
 
 
 def _check_writable(path: str, force: bool = False) -> None:

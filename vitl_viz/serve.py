@@ -1,17 +1,91 @@
 """``vitl viz``: the viewer's server, started before anything else is imported.
 
-The URL is printed as soon as viser listens; :class:`vitl_viz.app.ViewerApp`,
-the engine and the scene are imported and built after it.
+:func:`check_bindable` refuses an address this machine cannot listen on, before viser
+is imported; :func:`main` then starts the server and prints the URL as soon as viser
+listens; :class:`vitl_viz.app.ViewerApp`, the engine and the scene are imported and
+built after it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
+import ipaddress
 import signal
+import socket
 import threading
 
-import viser
+
+class BindError(ValueError):
+    """The viewer cannot listen where it is asked to (said in one sentence, naming ``--host``)."""
+
+
+def check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
+    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds; the port to use.
+
+    The server would otherwise retry port after port on it forever.  The name is resolved
+    in a helper thread (a DNS lookup may take long), then a socket is bound to each
+    address it gives; a busy port is fine (the viewer takes the next free one).  Port 0
+    becomes the port the system gives the first address, free on all of them: the
+    server would otherwise get a different one per address (IPv4 and IPv6 for ``''``)
+    and report only one.
+    """
+    found: dict = {}
+
+    def resolve():
+        try:
+            found["infos"] = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        except (socket.gaierror, UnicodeError, OSError) as exc:
+            found["error"] = getattr(exc, "strerror", None) or str(exc)
+
+    worker = threading.Thread(target=resolve, daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        raise BindError(f"--host {host!r}: no answer resolving it within {timeout:g} s")
+    if "error" in found:
+        raise BindError(f"--host {host!r} is not an address of this machine: {found['error']}")
+    for *_, addr in found["infos"]:
+        kind = _not_unicast(addr[0])
+        if kind:
+            raise BindError(f"--host {host!r} is a {kind} address ({addr[0]}), not an address of this machine to serve on")
+    for _ in range(20):
+        chosen, socks = port, []
+        try:
+            for family, kind, proto, _, addr in found["infos"]:
+                sock = socket.socket(family, kind, proto)
+                socks.append(sock)
+                if family == socket.AF_INET6:
+                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+                try:
+                    sock.bind((addr[0], chosen) + tuple(addr[2:]))
+                except OSError as exc:
+                    if exc.errno != errno.EADDRINUSE:
+                        raise BindError(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
+                    if port == 0:
+                        break  # the port the first address got is taken on another: draw again
+                else:
+                    chosen = chosen or sock.getsockname()[1]
+            else:
+                return chosen
+        finally:
+            for sock in socks:
+                sock.close()
+    return port
+
+
+def _not_unicast(address: str) -> str | None:
+    """``"broadcast"`` or ``"multicast"`` for such an address (a server bound there is reached by nobody), else None."""
+    try:
+        ip = ipaddress.ip_address(address.split("%")[0])
+    except ValueError:
+        return None
+    if ip.is_multicast:
+        return "multicast"
+    if ip.version == 4 and ip == ipaddress.IPv4Address("255.255.255.255"):
+        return "broadcast"
+    return None
 
 
 def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: str | None = None) -> None:
@@ -29,6 +103,8 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.set())
+    import viser
+
     with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
         server = viser.ViserServer(host=host, port=port, label="vitl", verbose=False)
     app = None
