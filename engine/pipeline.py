@@ -22,7 +22,7 @@ from .scene import Scene
 from .sets import Box
 from .simulate import SimulationResult, SimulationSummary, simulate
 
-__all__ = ["LearnResult", "ResultError", "run_learning", "partial_result"]
+__all__ = ["LearnResult", "ResultError", "run_learning", "partial_result", "write_document"]
 
 
 class ResultError(ValueError):
@@ -217,6 +217,36 @@ def partial_result(scene: Scene, options: LearnOptions, history: list[Iteration]
     doc["complete"] = False
     doc["error"] = "interrupted" if isinstance(stopped_by, KeyboardInterrupt) else f"{type(stopped_by).__name__}: {stopped_by}"
     return doc
+
+
+def write_document(path: str, obj: dict) -> tuple[str, str | None]:
+    """Write ``obj`` as JSON to ``path`` (whole or not at all, :mod:`engine.atomic`); when that
+    fails, to a fresh file next to it or in the temporary folder, so that a finished run is
+    never lost.  Returns where it went and, when that is not ``path``, why ``path`` failed;
+    raises :class:`OSError` (saying both) when it could be written nowhere."""
+    import json
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from .atomic import write_text
+
+    text = json.dumps(obj, indent=1)
+    try:
+        write_text(path, text)
+        return path, None
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+    stem = Path(path).name or "result"
+    for folder in (Path(path).resolve().parent, Path(tempfile.gettempdir())):
+        try:
+            fd, name = tempfile.mkstemp(prefix=f"{stem}.", suffix=".json", dir=folder)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            return name, why
+        except OSError:
+            continue
+    raise OSError(f"cannot write {path} ({why}), nor a file next to it or in {tempfile.gettempdir()}")
 
 
 def _plain(d: dict) -> dict:

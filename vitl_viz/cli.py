@@ -1,5 +1,12 @@
 """``vitl``: headless learning, verification and simulation.
 
+This module parses the arguments, calls the engine and prints: what is computed or
+written is the engine's (results and partial results: :mod:`engine.pipeline`; jobs:
+:func:`engine.jobs.run_jobs` for ``experiment``, ``suite`` and ``bench``; the baselines'
+evaluation: :func:`engine.experiment.evaluate_controller`), whether the viewer can
+listen is :func:`vitl_viz.serve.check_bindable`'s; :class:`Progress` is the one
+progress display.  Arguments are parsed before numpy or the engine is imported.
+
 Exit status: 0 success (for ``verify``: reach-avoid proved), 1 not proved /
 learning stopped without a proof, 2 bad input (one line on stderr, no traceback).
 """
@@ -391,28 +398,13 @@ def _sigterm_interrupts():
 
 
 def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
-    """Write ``obj`` as JSON to ``path``; when that fails, to a fresh file next to it or in the
-    temporary folder.  Returns where it went and, when that is not ``path``, why ``path`` failed."""
-    import tempfile
+    """:func:`engine.pipeline.write_document`; nowhere to write it is bad input."""
+    from engine.pipeline import write_document
 
-    from engine.atomic import write_text
-
-    text = json.dumps(obj, indent=1)
     try:
-        write_text(path, text)
-        return path, None
+        return write_document(path, obj)
     except OSError as exc:
-        why = exc.strerror or str(exc)
-    stem = Path(path).name or "result"
-    for folder in (Path(path).resolve().parent, Path(tempfile.gettempdir())):
-        try:
-            fd, name = tempfile.mkstemp(prefix=f"{stem}.", suffix=".json", dir=folder)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-            return name, why
-        except OSError:
-            continue
-    raise BadInput(f"cannot write {path} ({why}), nor a file next to it or in {tempfile.gettempdir()}")
+        raise BadInput(str(exc)) from exc
 
 
 def cmd_lqr(args) -> int:
