@@ -72,9 +72,17 @@ def test_a_finished_bench_resumes_without_running_again(bench, capsys):
     assert "--resume needs --out" in capsys.readouterr().err
 
 
-def test_local_processes_give_the_same_verdicts_and_boxes(bench, tmp_path):
-    assert main(["bench", "reachnn", "--only", ",".join(CASES), "--out", str(tmp_path), "--workers", "2"]) == 0
-    pooled, inline = _records(tmp_path), _records(bench)
-    for case in CASES:
-        for key in ("verdict", "process_verdict", "width_x0", "width_x1"):
-            assert pooled[case][key] == inline[case][key], (case, key)
+def test_local_processes_and_dask_give_the_same_verdicts_and_boxes(bench, tmp_path):
+    assert main(["bench", "reachnn", "--only", ",".join(CASES), "--out", str(tmp_path / "pool"), "--workers", "2"]) == 0
+    runs = {"pool": _records(tmp_path / "pool")}
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        assert main(["bench", "reachnn", "--only", ",".join(CASES), "--out", str(tmp_path / "dask"),
+                     "--scheduler", cluster.scheduler_address]) == 0
+    runs["dask"] = _records(tmp_path / "dask")
+    inline = _records(bench)
+    for where, recs in runs.items():
+        for case in CASES:
+            assert recs[case]["process_s"] >= recs[case]["process_verify_s"] > 0, (where, case)
+            for key in ("verdict", "process_verdict", "width_x0", "width_x1"):
+                assert recs[case][key] == inline[case][key], (where, case, key)
