@@ -1,5 +1,12 @@
 """``vitl``: headless learning, verification and simulation.
 
+This module parses the arguments, calls the engine and prints: what is computed or
+written is the engine's (results and partial results: :mod:`engine.pipeline`; jobs:
+:func:`engine.jobs.run_jobs` for ``experiment``, ``suite`` and ``bench``; the baselines'
+evaluation: :func:`engine.experiment.evaluate_controller`), whether the viewer can
+listen is :func:`vitl_viz.serve.check_bindable`'s; :class:`Progress` is the one
+progress display.  Arguments are parsed before numpy or the engine is imported.
+
 Exit status: 0 success (for ``verify``: reach-avoid proved), 1 not proved /
 learning stopped without a proof, 2 bad input (one line on stderr, no traceback).
 """
@@ -191,18 +198,26 @@ def cmd_verify(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from vitl_viz.bench import markdown_table, run_reachnn, select_cases, write_tables
+    import tempfile
+
+    from .bench import markdown_table, plan_bench, run_bench
 
     try:
-        cases = select_cases(args.only)
+        specs = plan_bench(args.only)
     except ValueError as exc:
         raise BadInput(str(exc)) from exc
-    out = _out_folder(args.out, "") if args.out else None
-    rows = run_reachnn(cases, progress=sys.stderr)
-    print(markdown_table(rows))
-    if out is not None:
-        write_tables(rows, out)
-        print(f"wrote {out / 'reachnn.md'} and {out / 'reachnn.csv'}", file=sys.stderr)
+    if args.resume and not args.out:
+        raise BadInput("--resume needs --out: the folder whose finished cases to keep")
+    with tempfile.TemporaryDirectory(prefix="vitl-bench-") as scratch:  # without --out the records are only the table's
+        out, executor = _sweep_setup(args, len(specs), args.out or scratch)
+        print(f"bench {args.suite}: {len(specs)} case{'s' * (len(specs) != 1)} on {executor.describe()}" + (f", writing {out}/" if args.out else ""),
+              file=sys.stderr)
+        records = _run_jobs(args, executor, run_bench, specs, out, "cases", "case",
+                            lambda spec, rec: f"reachnn-{spec.case} ... {rec['verdict']} in {rec['time_s']:.2f} s, "
+                                              f"{rec['process_s']:.2f} s as a process")
+    print(markdown_table(records))
+    if args.out:
+        print(f"wrote {out / 'reachnn.md'}, {out / 'reachnn.csv'} and {len(records)} case files in {out / 'runs'}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -274,7 +289,7 @@ def cmd_learn(args) -> int:
     _check_learnable(scene, args.scene)
     if args.out is not None:
         _check_writable(args.out, args.force)
-    from engine.pipeline import run_learning
+    from engine.pipeline import partial_result, run_learning
 
     quiet = args.quiet
     print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, seed {options.seed}, horizon {scene.problem.horizon}")
@@ -294,7 +309,7 @@ def cmd_learn(args) -> int:
     except BaseException as exc:
         # whatever stopped the run (an error, Ctrl-C, SIGTERM), the iterations done so far are not lost
         if args.out is not None and history:
-            where, _ = _write_result(args.out, _partial_result(scene, options, history, exc))
+            where, _ = _write_result(args.out, partial_result(scene, options, history, exc))
             print(f"vitl: the run stopped after {len(history)} iterations; what it had is in {where}", file=sys.stderr)
         raise
     final = result.final
@@ -382,49 +397,20 @@ def _sigterm_interrupts():
     return signal.signal(signal.SIGTERM, interrupt)
 
 
-def _partial_result(scene, options, history, exc: BaseException) -> dict:
-    """What a run that stopped early had: the result document of its iterations (no X_I search,
-    no simulations; the last theta's controller, so that `vitl verify --controller` takes the
-    file), marked incomplete with why it stopped."""
-    from engine.pipeline import LearnResult
-
-    doc = LearnResult(scene, options, list(history), None, None, sum(it.time_s for it in history), scene.problem.horizon).to_json()
-    doc["complete"] = False
-    doc["error"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-    return doc
-
-
 def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
-    """Write ``obj`` as JSON to ``path``; when that fails, to a fresh file next to it or in the
-    temporary folder.  Returns where it went and, when that is not ``path``, why ``path`` failed."""
-    import tempfile
+    """:func:`engine.pipeline.write_document`; nowhere to write it is bad input."""
+    from engine.pipeline import write_document
 
-    from engine.atomic import write_text
-
-    text = json.dumps(obj, indent=1)
     try:
-        write_text(path, text)
-        return path, None
+        return write_document(path, obj)
     except OSError as exc:
-        why = exc.strerror or str(exc)
-    stem = Path(path).name or "result"
-    for folder in (Path(path).resolve().parent, Path(tempfile.gettempdir())):
-        try:
-            fd, name = tempfile.mkstemp(prefix=f"{stem}.", suffix=".json", dir=folder)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-            return name, why
-        except OSError:
-            continue
-    raise BadInput(f"cannot write {path} ({why}), nor a file next to it or in {tempfile.gettempdir()}")
+        raise BadInput(str(exc)) from exc
 
 
 def cmd_lqr(args) -> int:
     scene = _with_xi_depth(_scene(args.scene), args.xi_depth)
     from engine.baselines.lqr import lqr_controller
-    from engine.learn import search_initial_set
-    from engine.reach import verify
-    from engine.simulate import simulate
+    from engine.experiment import evaluate_controller
 
     _check_seed(args.seed)
     _check_learnable(scene, args.scene)
@@ -434,9 +420,8 @@ def cmd_lqr(args) -> int:
         ctrl = lqr_controller(scene.problem)
     except ValueError as exc:
         raise BadInput(f"{args.scene}: {exc}") from exc
-    res = verify(scene.problem, ctrl, scene.verify_options)
-    sim = simulate(scene.problem, ctrl, n=500, seed=args.seed)
-    part = search_initial_set(scene.problem, ctrl, scene.partition_options, scene.verify_options)
+    ev = evaluate_controller(scene, ctrl, args.seed, n_simulations=500)  # experiment's baseline columns, at full X_I depth
+    res, part, sim = ev.reach, ev.partition, ev.simulation
     print(f"controller: {ctrl.describe(scene.problem.system.state_names)}")
     print(f"{res.verdict.kind}: {res.verdict.reason}")
     print(_summary_table([("LQR", "-", _pct(sim.safe_rate), _pct(sim.goal_rate), res.verdict.kind, f"{part.proved_fraction:.3f}", "-")]))
@@ -449,44 +434,18 @@ def cmd_lqr(args) -> int:
 
 
 class Progress:
-    """A terminal progress bar on stderr (one line per event when stderr is not a terminal)."""
+    """The one progress display, on stderr: where long work is, and how many of a command's jobs are done.
 
-    def __init__(self, total: int, label: str, stream=None, width: int = 28):
-        import time
+    Where the work is (``vitl: cell 5 of 16 · period 3 of 20``) comes from the engine's
+    checkpoints (:func:`engine.cancel.reporting` calls :meth:`report`): nothing for work that
+    ends within ``VITL_PROGRESS_S`` seconds (default 3 on a terminal, 10 otherwise); then, on a
+    terminal, one line rewritten at most 5 times a second, else a line every ``VITL_PROGRESS_S``
+    seconds.  A command that runs jobs (:func:`engine.jobs.run_jobs`: ``experiment``, ``suite``,
+    ``bench``) opens a bar with :meth:`jobs` and moves it with :meth:`advance` as each job is
+    done (one line per job when stderr is not a terminal).  What it shows is the work's
+    position only: no verdict depends on it."""
 
-        self.total, self.label, self.width = total, label, width
-        self.stream = stream or sys.stderr
-        self.count = 0
-        self.t0 = time.perf_counter()
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def advance(self, message: str) -> None:
-        import time
-
-        self.count += 1
-        filled = int(round(self.width * self.count / max(self.total, 1)))
-        bar = "#" * filled + "-" * (self.width - filled)
-        line = f"{self.label} [{bar}] {self.count}/{self.total}  {time.perf_counter() - self.t0:6.1f} s  {message}"
-        if self.tty:
-            self.stream.write("\r\x1b[2K" + line + ("\n" if self.count >= self.total else ""))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
-
-    def note(self, message: str) -> None:
-        """A line of its own (not a step of the bar)."""
-        self.stream.write(("\r\x1b[2K" if self.tty else "") + f"{self.label}: {message}\n")
-        self.stream.flush()
-
-
-class StatusLine:
-    """Where long work is (``vitl: cell 5 of 16 · period 3 of 20``), on stderr, from the engine's
-    checkpoints (:func:`engine.cancel.reporting`).  Nothing for work that ends within
-    ``VITL_PROGRESS_S`` seconds (default 3 on a terminal, 10 otherwise); then, on a terminal,
-    one line rewritten at most 5 times a second, else a line every ``VITL_PROGRESS_S`` seconds.
-    What it shows is the work's position only: no verdict depends on it."""
-
-    def __init__(self, stream=None):
+    def __init__(self, stream=None, width: int = 28):
         import time
 
         self.stream = stream or sys.stderr
@@ -499,6 +458,7 @@ class StatusLine:
         self.t0 = time.monotonic()
         self.next = self.t0 + self.every
         self.shown = False
+        self.width, self.total, self.label, self.count = width, 0, "", 0
 
     def report(self, where: str) -> None:
         import time
@@ -507,10 +467,44 @@ class StatusLine:
         if now < self.next:
             return
         self.next = now + (0.2 if self.tty else self.every)
-        line = f"vitl: {where}  ({now - self.t0:.0f} s)"
-        self.stream.write(f"\r\x1b[2K{line}" if self.tty else line + "\n")
+        self._line(f"vitl: {where}  ({now - self.t0:.0f} s)", end=False)
+
+    def jobs(self, total: int, label: str) -> "Progress":
+        """Open the bar of ``total`` jobs, named ``label`` (``runs``, ``instances``, ``cases``)."""
+        import time
+
+        self.total, self.label, self.count, self.jobs_t0 = total, label, 0, time.monotonic()
+        return self
+
+    def _bar(self) -> tuple[str, float]:
+        import time
+
+        filled = int(round(self.width * self.count / max(self.total, 1)))
+        return f"{self.label} [{'#' * filled}{'-' * (self.width - filled)}] {self.count}/{self.total}", time.monotonic() - self.jobs_t0
+
+    def advance(self, message: str) -> None:
+        """One job more is done (or found done): the bar and ``message``."""
+        self.count += 1
+        bar, elapsed = self._bar()
+        self._line(f"{bar}  {elapsed:6.1f} s  {message}", end=self.count >= self.total)
+
+    def finish(self) -> None:
+        """Every job is done: the bar's last line, with the time they took."""
+        bar, elapsed = self._bar()
+        self._line(f"{bar} done in {elapsed:.1f} s", end=True)
+
+    def note(self, message: str) -> None:
+        """A line of its own (not a step of the bar)."""
+        self._line(f"{self.label}: {message}", end=True)
+
+    def _line(self, line: str, end: bool) -> None:
+        """``line`` on stderr: on a terminal over the line shown (kept when ``end``), else a line of its own."""
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + line + ("\n" if end else ""))
+        else:
+            self.stream.write(line + "\n")
         self.stream.flush()
-        self.shown = True
+        self.shown = not end
 
     def clear(self) -> None:
         if self.shown and self.tty:
@@ -525,6 +519,8 @@ def _run_message(rec: dict) -> str:
 
 def cmd_experiment(args) -> int:
     scene = _scene(args.scene)
+    from functools import partial
+
     from engine.experiment import Budget, ExperimentError, markdown_table, plan, run_sweep, summarize
     from scenes import get_scene
 
@@ -539,19 +535,8 @@ def cmd_experiment(args) -> int:
         raise BadInput(str(exc)) from exc
     out, executor = _sweep_setup(args, len(specs))
     print(f"experiment {scene.name}: {len(specs)} runs ({args.methods}; {args.seeds} seeds) on {executor.describe()}, writing {out}/")
-    bar = Progress(len(specs), "runs")
-
-    def on_event(kind, spec, rec):
-        if kind == "invalid":
-            bar.note(f"{rec['path']} is not a finished run ({rec['why']}): running it again")
-            return
-        bar.advance(("already done: " if kind == "skipped" else "") + _run_message(rec))
-
-    try:
-        with executor:
-            records = run_sweep(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
-    except ExperimentError as exc:
-        raise BadInput(str(exc)) from exc
+    records = _run_jobs(args, executor, partial(run_sweep, load_scene=get_scene), specs, out, "runs", "run",
+                        lambda spec, rec: _run_message(rec))
     figures = write_figures(scene, records, out)
     print(markdown_table(summarize(records)), end="")
     print(f"wrote {out / 'results.md'}, {out / 'results.csv'}, {len(records)} run files in {out / 'runs'}, "
@@ -576,22 +561,49 @@ MAX_FALSIFY = 1_000_000
 """Falsification runs an instance may ask for (each a dense simulation)."""
 
 
-def _sweep_setup(args, runs: int):
-    """The output folder and the executor of a sweep (``--out``, ``--workers``, ``--scheduler``), checked."""
+def _sweep_setup(args, runs: int, out: str | None = None):
+    """The output folder (``out``, else ``--out``) and the executor of a command's jobs (``--workers``,
+    ``--scheduler``), checked."""
     from engine.executors import make_executor
 
     if args.workers < 1:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     if runs < 1:
         raise BadInput("nothing to run: the selection is empty")
-    out = _out_folder(args.out)
+    out = _out_folder(out or args.out)
     try:
         return out, make_executor(min(args.workers, runs), args.scheduler)
     except (ConnectionError, RuntimeError) as exc:
         raise BadInput(str(exc)) from exc
 
 
+def _run_jobs(args, executor, run, specs: list, out: Path, label: str, what: str, message) -> list[dict]:
+    """``run(specs, out, executor=, resume=, on_event=)`` (a sweep, a suite, a bench: each
+    :func:`engine.jobs.run_jobs`) with the progress bar of ``label``; its records.  Each job
+    done or found done moves the bar with ``message(spec, record)``; a file in ``out`` that is
+    not a finished ``what`` is said, and run again."""
+    from engine.jobs import JobError
+
+    bar = args.progress.jobs(len(specs), label)
+
+    def on_event(kind, spec, rec):
+        if kind == "invalid":
+            bar.note(f"{rec['path']} is not a finished {what} ({rec['why']}): running it again")
+            return
+        bar.advance(("already done: " if kind == "skipped" else "") + message(spec, rec))
+
+    try:
+        with executor:
+            records = run(specs, out, executor=executor, resume=args.resume, on_event=on_event)
+    except JobError as exc:
+        raise BadInput(str(exc)) from exc
+    bar.finish()
+    return records
+
+
 def cmd_suite(args) -> int:
+    from functools import partial
+
     from engine.experiment import ExperimentError
     from engine.suite import markdown_table, plan_suite, run_suite
     from scenes import get_scene
@@ -609,20 +621,12 @@ def cmd_suite(args) -> int:
         raise BadInput(str(exc)) from exc
     out, executor = _sweep_setup(args, len(specs))
     print(f"suite {args.suite}: {len(specs)} instances on {executor.describe()}, writing {out}/", file=sys.stderr)
-    bar = Progress(len(specs), "instances")
 
-    def on_event(kind, spec, rec):
-        if kind == "invalid":
-            bar.note(f"{rec['path']} is not a finished instance ({rec['why']}): running it again")
-            return
+    def message(spec, rec):
         suite_figure(rec, out / f"{spec.key}.png")
-        bar.advance(("already done: " if kind == "skipped" else "") + f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s")
+        return f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s"
 
-    try:
-        with executor:
-            records = run_suite(specs, out, get_scene, executor, resume=args.resume, on_event=on_event)
-    except ExperimentError as exc:
-        raise BadInput(str(exc)) from exc
+    records = _run_jobs(args, executor, partial(run_suite, load_scene=get_scene), specs, out, "instances", "instance", message)
     print(markdown_table(records), end="")
     print(f"wrote {out / 'suite.md'}, {out / 'suite.csv'}, {len(records)} instance files in {out / 'runs'} and their PNGs",
           file=sys.stderr)
@@ -632,7 +636,12 @@ def cmd_suite(args) -> int:
 def cmd_viz(args) -> int:
     if not 0 <= args.port <= 65535:
         raise BadInput(f"--port must be in 0..65535, got {args.port}")
-    port = _check_bindable(args.host, args.port)
+    from .serve import BindError, check_bindable
+
+    try:
+        port = check_bindable(args.host, args.port)
+    except BindError as exc:
+        raise BadInput(str(exc)) from exc
     # a bad scene is bad input, before any server starts; a registered name is checked
     # against the catalog only, so that the URL comes before the engine is imported
     from scenes.catalog import REGISTRY, is_scene_file, unknown_scene
@@ -641,7 +650,7 @@ def cmd_viz(args) -> int:
         _scene(args.scene)
     elif args.scene not in REGISTRY:
         raise BadInput(unknown_scene(args.scene))
-    from .serve import main as viewer_main
+    from .serve import main as viewer_main  # (viser loads here)
 
     try:
         viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
@@ -683,79 +692,6 @@ def _check_extension(out: str, to_format: str | None) -> None:
     if owner is not None and owner.name != to_format:
         own = ", ".join(FORMATS[to_format].extensions)
         raise BadInput(f"{out} has the {owner.name} extension {suffix!r} but --to is {to_format}: name it {own}")
-
-
-def _check_bindable(host: str, port: int, timeout: float = 1.0) -> int:
-    """Refuse a ``--host`` this machine cannot listen on, within ``timeout`` seconds; the port to use.
-
-    The server would otherwise retry port after port on it forever.  The name is resolved
-    in a helper thread (a DNS lookup may take long), then a socket is bound to each
-    address it gives; a busy port is fine (the viewer takes the next free one).  Port 0
-    becomes the port the system gives the first address, free on all of them: the
-    server would otherwise get a different one per address (IPv4 and IPv6 for ``''``)
-    and report only one.
-    """
-    import errno
-    import socket
-    import threading
-
-    found: dict = {}
-
-    def resolve():
-        try:
-            found["infos"] = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-        except (socket.gaierror, UnicodeError, OSError) as exc:
-            found["error"] = getattr(exc, "strerror", None) or str(exc)
-
-    worker = threading.Thread(target=resolve, daemon=True)
-    worker.start()
-    worker.join(timeout)
-    if worker.is_alive():
-        raise BadInput(f"--host {host!r}: no answer resolving it within {timeout:g} s")
-    if "error" in found:
-        raise BadInput(f"--host {host!r} is not an address of this machine: {found['error']}")
-    for *_, addr in found["infos"]:
-        kind = _not_unicast(addr[0])
-        if kind:
-            raise BadInput(f"--host {host!r} is a {kind} address ({addr[0]}), not an address of this machine to serve on")
-    for _ in range(20):
-        chosen, socks = port, []
-        try:
-            for family, kind, proto, _, addr in found["infos"]:
-                sock = socket.socket(family, kind, proto)
-                socks.append(sock)
-                if family == socket.AF_INET6:
-                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
-                try:
-                    sock.bind((addr[0], chosen) + tuple(addr[2:]))
-                except OSError as exc:
-                    if exc.errno != errno.EADDRINUSE:
-                        raise BadInput(f"--host {host!r}: cannot listen on {addr[0]} ({exc.strerror})") from exc
-                    if port == 0:
-                        break  # the port the first address got is taken on another: draw again
-                else:
-                    chosen = chosen or sock.getsockname()[1]
-            else:
-                return chosen
-        finally:
-            for sock in socks:
-                sock.close()
-    return port
-
-
-def _not_unicast(address: str) -> str | None:
-    """``"broadcast"`` or ``"multicast"`` for such an address (a server bound there is reached by nobody), else None."""
-    import ipaddress
-
-    try:
-        ip = ipaddress.ip_address(address.split("%")[0])
-    except ValueError:
-        return None
-    if ip.is_multicast:
-        return "multicast"
-    if ip.version == 4 and ip == ipaddress.IPv4Address("255.255.255.255"):
-        return "broadcast"
-    return None
 
 
 def _check_writable(path: str, force: bool = False) -> None:
@@ -874,10 +810,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--simulations", type=int, default=500, help="simulations per run for the rates (default 500)")
     sp.set_defaults(func=cmd_experiment)
 
-    sp = sub.add_parser("bench", help="benchmark tables: `vitl bench reachnn` (verdicts, times, final boxes, POLAR-Express beside)")
+    sp = sub.add_parser("bench", help="benchmark tables: `vitl bench reachnn` (verdicts, in-process and process times, final boxes, POLAR-Express beside)")
     sp.add_argument("suite", choices=["reachnn"])
     sp.add_argument("--only", help="comma-separated cases or prefixes, e.g. b1,b6-relu (default: all 24)")
-    sp.add_argument("--out", help="write reachnn.md and reachnn.csv into this folder")
+    sp.add_argument("--out", help="write reachnn.md, reachnn.csv and a record per case (runs/CASE.json) into this folder")
+    sp.add_argument("--resume", action="store_true", help="keep the finished cases in --out and do the rest")
+    sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1: this process; more share the cores the times are measured on)")
+    sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("suite", help="a benchmark suite: `vitl suite arch-comp` (falsify, then verify, every instance)")
@@ -954,16 +893,16 @@ def _main(argv: list[str] | None) -> int:
         # numpy's overflow warnings would only bury the one line that says so
         from engine.cancel import reporting
 
-        status = StatusLine()
+        args.progress = progress = Progress()
         try:
-            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(status.report):
+            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(progress.report):
                 warnings.simplefilter("ignore", RuntimeWarning)
                 return args.func(args)
         except SystemExit as exc:  # a scene's or controller's own code called sys.exit: never a success
             where = getattr(args, "scene", None) or getattr(args, "input", None) or "the command"
             raise BadInput(f"{where}: its code called sys.exit({exc.code!r}) during '{args.command}'") from None
         finally:
-            status.clear()
+            progress.clear()
     except (BadInput, DynamicsError) as exc:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
