@@ -318,7 +318,7 @@ class HybridLearner:
     def _end_to_end(self) -> Iteration:
         t0 = time.perf_counter()
         theta = self.theta
-        res = verify(self.problem, self.template.build(theta), self.hybrid.verify)
+        res = verify(self.problem, self.template.build(theta), self.hybrid.verify).without_models()  # a record kept for long
         values = self._options.make_metric(self.problem).evaluate(res)
         self.final_reach = res
         self.phase = "done"

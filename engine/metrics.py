@@ -84,6 +84,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .problem import GOAL_ANY_STEP, ReachAvoidProblem
+from .properties import transport_slack
 from .reach.result import Flowpipe, ReachResult
 from .sets import Box, HalfSpace, distance, hulls_2d, intersection_volume, intersects, shapely_of, window
 
@@ -129,12 +130,9 @@ def _tube_distance(problem: ReachAvoidProblem, fp: Flowpipe) -> float:
     return float(best)
 
 
-def _signed_square(d: float) -> float:
-    return float(d * abs(d))
-
-
 def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
-    """Safety terms of the other property kinds, each ``s |s|`` of a signed slack ``s``.
+    """The safety terms of the parts other than the unsafe set, each ``s |s|`` of a signed slack ``s``
+    (:meth:`engine.properties.Part.set_term`).
 
     Stay inside ``S``: ``s = min`` over the tube's vertices of ``-outside_depth(S, v)``,
     the distance to violating ``S`` (exact for boxes and half-spaces; positive iff the
@@ -144,93 +142,16 @@ def _inside_terms(problem: ReachAvoidProblem, fp: Flowpipe) -> list[float]:
     depth is not measured).  A constraint ``g(x) <= 0``: ``s = min -g(v)`` over the
     tube's vertices.
     """
-    from .problem import INSIDE
-    from .simulate import outside_depth
-    from .arith.ops import FLOAT_OPS
-
-    out = []
-    tube = _tube(fp)
-    if problem.safe is not None:
-        out.append(_signed_square(min(float((-outside_depth(problem.safe, s.points)).min()) for s in tube)))
-    period, H = problem.system.period, problem.horizon
-    for c in problem.conditions:
-        sets = [fp.time_interval_sets[k] for k in c.periods(period, H) if k < len(fp.time_interval_sets)]
-        sets += [fp.time_point_sets[k] for k in c.instants(period, H) if k < len(fp.time_point_sets)]
-        if not sets:
-            continue
-        if c.kind == INSIDE:
-            out.append(_signed_square(min(float((-outside_depth(c.region, s.points)).min()) for s in sets)))
-        else:
-            out.append(_signed_square(max(0.0, min(distance(s, c.region) for s in sets))))
-    for con in problem.constraints:
-        with np.errstate(invalid="ignore", over="ignore"):
-            worst = max(float(np.nanmax(con.g(s.points, FLOAT_OPS))) for s in tube)
-        out.append(_signed_square(-worst))
-    return out
-
-
-def _distance_to(region, x: np.ndarray) -> np.ndarray:
-    """Per point of ``x`` (N, n): its Euclidean distance to ``region`` (see the module docstring)."""
-    from .simulate import outside_depth
-
-    if isinstance(region, Box):
-        return np.linalg.norm(np.maximum(0.0, np.maximum(region.lo - x, x - region.hi)), axis=-1)
-    return np.maximum(0.0, outside_depth(region, x))
-
-
-def _depth_inside(region, x: np.ndarray) -> np.ndarray:
-    """Per point: its distance to the complement of the convex ``region`` (0 outside it)."""
-    from .simulate import outside_depth
-
-    return np.maximum(0.0, -outside_depth(region, x))
-
-
-def transport_slack(x: np.ndarray, region, cost: str = "euclidean", inside: bool = True) -> float:
-    """``w`` of the module docstring: the signed transport between the uniform measure on the
-    points ``x`` (N, n) and the distributions on the violating side of ``region``.
-
-    ``inside=True``: the points must be in ``region`` (a safe set, an ``inside`` condition);
-    ``False``: they must stay out of it (an ``avoid`` condition).  Positive iff every point
-    is on the right side (strictly: a point on the boundary counts as violating).
-    """
-    if cost not in ("euclidean", "sqeuclidean"):
-        raise ValueError(f"unknown ground cost {cost!r}")
-    out_d, in_d = _distance_to(region, x), _depth_inside(region, x)
-    good, bad = (in_d, out_d) if inside else (out_d, in_d)
-    c = (lambda d: d**2) if cost == "sqeuclidean" else (lambda d: d)
-    if np.any(good <= 0):
-        return -float(np.mean(c(bad)))
-    return float(np.mean(c(good)))
-
-
-def _slack_of_values(slack: np.ndarray, cost: str) -> float:
-    """``w`` for a constraint: ``slack = -g(x_i)`` in place of the signed distance to the boundary."""
-    c = (lambda d: d**2) if cost == "sqeuclidean" else (lambda d: d)
-    if not np.all(slack > 0):
-        return -float(np.mean(c(np.maximum(0.0, np.nan_to_num(-slack, nan=np.inf)))))
-    return float(np.mean(c(slack)))
+    terms = (part.set_term(problem, fp) for part in problem.parts if part.safety)
+    return [s for s in terms if s is not None]
 
 
 def _run_terms(problem: ReachAvoidProblem, states: np.ndarray, times: np.ndarray) -> list[float]:
-    """The safety terms ``s |s|`` of the run ``states`` (N, T, n) at ``times`` (module docstring, "Beyond")."""
-    from .problem import INSIDE
-    from .simulate import outside_depth
-    from .arith.ops import FLOAT_OPS
-
-    out = []
+    """The safety terms ``s |s|`` of the run ``states`` (N, T, n) at ``times`` (module docstring, "Beyond"):
+    per safety part, its smallest slack (:meth:`engine.properties.Part.run_term`)."""
     with np.errstate(invalid="ignore", over="ignore"):
-        if problem.unsafe is not None:
-            out.append(_signed_square(float(np.nanmin(outside_depth(problem.unsafe, states)))))
-        if problem.safe is not None:
-            out.append(_signed_square(float(np.nanmin(-outside_depth(problem.safe, states)))))
-        for c in problem.conditions:
-            on = c.active(times)
-            if on.any():
-                d = outside_depth(c.region, states[:, on])
-                out.append(_signed_square(float(np.nanmin(-d if c.kind == INSIDE else d))))
-        for con in problem.constraints:
-            out.append(_signed_square(float(np.nanmin(-con.g(states, FLOAT_OPS)))))
-    return out
+        terms = [part.run_term(problem, states, times) for part in problem.parts if part.safety]
+    return [s for s in terms if s is not None]
 
 
 def _runs_from(problem: ReachAvoidProblem, controller, x0s: np.ndarray, substeps: int):
@@ -369,11 +290,8 @@ class WassersteinMetric:
             raise ValueError("the Wasserstein metric needs a bounded unsafe region (scene.unsafe_bounded)")
         object.__setattr__(self, "_x0", p.x0.sample(self.n_samples, seed=self.seed))
         object.__setattr__(self, "_goal", None if p.goal is None else p.goal.sample(self.n_samples, seed=self.seed + 1))
-        unsafe = None if p.unsafe_bounded is None else p.unsafe_bounded.sample(self.n_samples, seed=self.seed + 2)
-        object.__setattr__(self, "_unsafe", unsafe)
-        regions = [None if c.kind == "inside" or not c.region.bounded else c.region.sample(self.n_samples, seed=self.seed + 3 + i)
-                   for i, c in enumerate(p.conditions)]
-        object.__setattr__(self, "_regions", regions)
+        # per safety part, the fixed samples of the region its term transports to (None: it uses slacks)
+        object.__setattr__(self, "_samples", [part.transport_samples(p, self.n_samples, self.seed) for part in p.parts])
 
     @classmethod
     def from_options(cls, problem: ReachAvoidProblem, options) -> "WassersteinMetric":
@@ -402,8 +320,6 @@ class WassersteinMetric:
         """``W_u`` (the smallest safety term) and ``W_g``, as the module docstring defines them; with
         ``runs_beyond`` and the ``controller``, the samples' images continue past the flowpipe's end
         as their simulated states."""
-        from .arith.ops import FLOAT_OPS
-
         p = self.problem
         r = result.push(self._x0)  # (steps, N, n)
         if self.runs_beyond and controller is not None and len(r) < p.horizon + 1:
@@ -415,21 +331,11 @@ class WassersteinMetric:
             ks = [k for k in p.goal_steps() if k < len(r)] if p.goal_at != GOAL_ANY_STEP else []
             w_g = min(wasserstein(r[k], self._goal, self.cost) for k in (ks or [len(r) - 1]))
         terms = []
-        if self._unsafe is not None:
-            terms.append(self._nearest(r, self._unsafe))
-        if p.safe is not None:
-            terms.append(min(transport_slack(rk, p.safe, self.cost) for rk in r))
-        for c, samples in zip(p.conditions, self._regions):
-            ks = [k for k in c.instants(p.system.period, p.horizon) if k < len(r)]
-            if not ks:
-                continue
-            if samples is not None:
-                terms.append(self._nearest(r[ks], samples))
-            else:
-                terms.append(min(transport_slack(r[k], c.region, self.cost, inside=c.kind == "inside") for k in ks))
-        for con in p.constraints:
-            with np.errstate(invalid="ignore", over="ignore"):
-                terms.append(min(_slack_of_values(-con.g(rk, FLOAT_OPS), self.cost) for rk in r))
+        for part, samples in zip(p.parts, self._samples):
+            if part.safety:
+                term = part.transport_term(p, r, self.cost, samples, self._nearest)
+                if term is not None:
+                    terms.append(term)
         return {"W_u": float(min(terms)) if terms else 0.0, "W_g": w_g}
 
     def scores(self, values: dict[str, float]) -> tuple[float, float]:

@@ -16,9 +16,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .controllers import controller_at
-from .problem import INSIDE, ReachAvoidProblem
-from .sets import HalfSpace
-from .system import FLOAT_OPS, AffineForm, System
+from .problem import ReachAvoidProblem
+from .properties import outside_depth
+from .system import AffineForm, System
 
 Array = NDArray[np.float64]
 
@@ -261,19 +261,6 @@ def goal_miss(problem: ReachAvoidProblem, controller, x0s: ArrayLike, method: st
     return x0s[i], float(steps[j] * problem.system.period), at[i, j]
 
 
-def outside_depth(region, x: ArrayLike) -> Array:
-    """``max_i (a_i . x - b_i)`` over the region's inequalities with unit-norm rows (shape ``x.shape[:-1]``).
-
-    Positive outside (a lower bound on the distance to the region), negative inside
-    (minus the distance to its boundary for a box or a half-space).
-    """
-    A, b = region.halfspaces()
-    if isinstance(region, HalfSpace):
-        norm = np.linalg.norm(region.a)
-        A, b = A / norm, b / norm
-    return (np.asarray(x, dtype=float) @ A.T - b).max(axis=-1)
-
-
 def property_violations(problem: ReachAvoidProblem, traj: Trajectories) -> list:
     """Per run: the first confirmed violation of any part of ``problem``'s property, or None.
 
@@ -288,37 +275,25 @@ def property_violations(problem: ReachAvoidProblem, traj: Trajectories) -> list:
     N = X.shape[0]
     margin = 1e-9 * (1.0 + np.abs(X).max(axis=-1))  # (N, T)
     finite = np.all(np.isfinite(X), axis=(1, 2))
-    masks: list[tuple[str, NDArray[np.bool_]]] = []
-    with np.errstate(invalid="ignore"):
-        if problem.unsafe is not None:
-            masks.append(("enters the unsafe set", -outside_depth(problem.unsafe, X) > margin))
-        if problem.safe is not None:
-            masks.append(("leaves the safe set", outside_depth(problem.safe, X) > margin))
-        for con in problem.constraints:
-            masks.append((f"violates the constraint {con.name}", con.g(X, FLOAT_OPS) > margin))
-        for c in problem.conditions:
-            on = c.active(times)[None, :]
-            d = outside_depth(c.region, X)
-            bad = (d > margin) if c.kind == INSIDE else (-d > margin)
-            masks.append((f"is not {c.describe()}", bad & on))
     out: list = [None] * N
     best_t = np.full(N, np.inf)
-    for what, m in masks:
-        hit = m.any(axis=1) & finite
-        for i in np.flatnonzero(hit):
-            j = int(np.argmax(m[i]))
-            if times[j] < best_t[i]:
-                best_t[i] = times[j]
-                out[i] = (what, float(times[j]), X[i, j])
-    steps = [k for k in problem.goal_steps() if k < traj.samples.shape[1]]
-    if steps:
-        at = traj.samples[:, steps]
-        depth = outside_depth(problem.goal, at)  # (N, S)
-        miss = np.all(depth > 1e-9 * (1.0 + np.abs(at).max(axis=2)), axis=1) & finite
-        for i in np.flatnonzero(miss):
-            if out[i] is None:
-                j = int(np.argmin(depth[i]))
-                out[i] = ("misses the goal at every allowed instant, nearest", float(steps[j] * traj.times[traj.substeps]), at[i, j])
+    parts = problem.parts
+    with np.errstate(invalid="ignore"):
+        for part in parts:
+            if not part.safety:
+                continue
+            m = part.violated(problem, X, times, margin)
+            hit = m.any(axis=1) & finite
+            for i in np.flatnonzero(hit):
+                j = int(np.argmax(m[i]))
+                if times[j] < best_t[i]:
+                    best_t[i] = times[j]
+                    out[i] = (part.what, float(times[j]), X[i, j])
+    for part in parts:
+        if not part.safety:
+            for i, miss in enumerate(part.misses(problem, traj)):
+                if out[i] is None and miss is not None:
+                    out[i] = miss
     return out
 
 
@@ -347,22 +322,13 @@ def check_trajectories(problem: ReachAvoidProblem, traj: Trajectories) -> tuple[
     can be said of it after that.
     """
     finite = np.all(np.isfinite(traj.states), axis=(1, 2))
-    safe = finite if problem.unsafe is None else ~np.any(problem.unsafe.contains_points(traj.states), axis=1) & finite
+    safe, goal = finite.copy(), finite.copy()
     with np.errstate(invalid="ignore"):
-        if problem.safe is not None:
-            safe &= ~np.any(outside_depth(problem.safe, traj.states) > 0, axis=1)
-        for con in problem.constraints:
-            safe &= ~np.any(con.g(traj.states, FLOAT_OPS) > 0, axis=1)
-        for c in problem.conditions:
-            d = outside_depth(c.region, traj.states)
-            safe &= ~np.any(((d > 0) if c.kind == INSIDE else (d <= 0)) & c.active(traj.times)[None, :], axis=1)
-    if problem.goal is None:
-        goal = finite.copy()
-    elif problem.goal_at == "any-step":
-        goal = np.any(problem.goal.contains_points(traj.states), axis=1) & finite
-    else:
-        steps = [k for k in problem.goal_steps() if k < traj.samples.shape[1]]
-        goal = np.any(problem.goal.contains_points(traj.samples[:, steps]), axis=1) & finite
+        for part in problem.parts:
+            if part.safety:
+                safe &= ~np.any(part.rate_bad(problem, traj.states, traj.times), axis=1)
+            else:
+                goal &= part.reached(problem, traj)
     return safe, goal
 
 

@@ -179,12 +179,8 @@ def _regions(problem, dims, runs, fp_sets) -> list[list]:
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.25 * np.maximum(hi - lo, 1e-6)
     window = (lo - pad, hi + pad)
-    named = [("unsafe", problem.unsafe), ("safe", problem.safe), ("goal", problem.goal)]
-    named += [(f"condition {k} ({c.kind}, t in [{c.start:g}, {c.end:g}])", c.region) for k, c in enumerate(problem.conditions)]
     out = []
-    for name, region in named:
-        if region is None:
-            continue
+    for name, region, _ in (r for part in problem.parts for r in part.regions()):
         poly = clip_polygons([polygon(region, tuple(dims), window)], window)[0]
         if len(poly) >= 3:
             out.append([name, np.round(poly, 9).tolist()])

@@ -346,7 +346,7 @@ def test_docking_speed_limit_on_floats_and_boxes():
 def test_docking_squared_form_has_the_same_sign_and_expands_on_taylor_models():
     from engine.arith.taylor import space
     from engine.problem import Constraint
-    from engine.reach.result import _constraint_holds, _constraint_holds_on_model
+    from engine.properties import _constraint_holds_on_model, constraint_holds as _constraint_holds
     from engine.sets import Box
     from engine.system import FLOAT_OPS
     from scenes.arch import docking_speed_limit, docking_speed_limit_squared

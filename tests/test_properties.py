@@ -194,7 +194,7 @@ def test_nonlinear_constraint_checked_on_boxes_and_taylor_models():
     assert np.hypot(*bad.verdict.counterexample) > 0.95
     # the runs keep |x| <= R_MAX, but a box around an arc of the circle reaches past it:
     # the box check fails there, and g on the period's Taylor models proves it
-    from engine.reach.result import _constraint_holds
+    from engine.properties import constraint_holds as _constraint_holds
 
     p = _problem(constraints=(radius(R_MAX + 1e-3),))
     res = verify(p, CTRL, OPTS)
@@ -227,7 +227,7 @@ def _parabola():
 
 
 def test_model_checks_bound_each_inequality_by_branch_and_bound():
-    from engine.reach.result import _models_inside, _models_miss
+    from engine.properties import models_inside as _models_inside, models_miss as _models_miss
 
     x = _parabola()
     assert x[1].range().hi == pytest.approx(1.0)  # the monomial bound: a box check would see x2 up to 1
@@ -252,7 +252,7 @@ def test_stay_inside_falls_back_on_the_flow_models():
     """A box 1e-3 around the runs' largest radius: no period's set fits in it (the polytope
     check alone leaves it unknown), the sub-steps' flow models bounded by branch and bound do;
     dense runs stay in it and in every set.  A box the runs leave is never proved."""
-    import engine.reach.result as result
+    import engine.properties as result
 
     p = _problem(safe=Box([-R_MAX - 1e-3] * 2, [R_MAX + 1e-3] * 2))
     res = verify(p, CTRL, OPTS)
@@ -264,12 +264,12 @@ def test_stay_inside_falls_back_on_the_flow_models():
     from engine.sets import contains
 
     assert not any(contains(p.safe, s) for s in res.flowpipe.time_interval_sets[:1])
-    orig = result._models_inside
+    orig = result.models_inside
     try:
-        result._models_inside = lambda region, models: False
+        result.models_inside = lambda region, models: False
         assert verify(p, CTRL, OPTS).verdict.kind == UNKNOWN
     finally:
-        result._models_inside = orig
+        result.models_inside = orig
     # the runs reach |x1| = R_MAX (X_0's corner (1, 0.05) turns onto the x1 axis): just inside it, violated
     bad = verify(_problem(safe=Box([-R_MAX + 1e-4] * 2, [R_MAX - 1e-4] * 2)), CTRL, OPTS)
     assert bad.verdict.kind == VIOLATED, bad.verdict.reason
@@ -278,7 +278,7 @@ def test_stay_inside_falls_back_on_the_flow_models():
 def test_windowed_conditions_fall_back_on_the_models():
     """An inside-window whose region hugs the runs: proved by the models where the sets fail, and
     an avoid-window just beyond the runs' reach likewise; both agree with the closed form."""
-    import engine.reach.result as result
+    import engine.properties as result
 
     region = Box([-R_MAX - 1e-3] * 2, [R_MAX + 1e-3] * 2)
     p = _problem(conditions=(Condition(INSIDE, region, 0.5, 1.5),))
@@ -288,13 +288,13 @@ def test_windowed_conditions_fall_back_on_the_models():
     far = Box([R_MAX + 1e-3, -2.0], [3.0, 2.0])
     q = _problem(conditions=(Condition(AVOID, far, 0.0, 2.0),))
     assert verify(q, CTRL, OPTS).verdict.kind == PROVED
-    orig_in, orig_miss = result._models_inside, result._models_miss
+    orig_in, orig_miss = result.models_inside, result.models_miss
     try:
-        result._models_inside = result._models_miss = lambda region, models: False
+        result.models_inside = result.models_miss = lambda region, models: False
         assert verify(p, CTRL, OPTS).verdict.kind == UNKNOWN
         assert verify(q, CTRL, OPTS).verdict.kind == UNKNOWN
     finally:
-        result._models_inside, result._models_miss = orig_in, orig_miss
+        result.models_inside, result.models_miss = orig_in, orig_miss
     t = np.linspace(0, 2.0, 4001)
     pts = np.array([_exact(x0, tt) for x0 in X0.vertices() for tt in t])
     assert pts[:, 0].max() <= R_MAX + 1e-9 and np.abs(pts).max() <= R_MAX + 1e-9

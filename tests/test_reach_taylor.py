@@ -305,3 +305,27 @@ def test_cell_enclosure_in_n_dimensions_holds_every_value():
         t = TM(sp3, rng.normal(size=(3, sp3.M)), Interval(np.zeros(3)))
         z = rng.uniform(-1, 1, (3000, 2))
         assert _enclosure(t, False, cells=4).contains_points(t.eval_poly(z), tol=1e-9).all()
+
+
+def test_each_period_is_one_reach_set_record_and_a_record_kept_for_long_drops_its_models():
+    """The Taylor verifier's flowpipe holds one record per period (its set, its end instant's set,
+    its sub-steps' sets and models, the end state's model); the lists the flowpipe shows are those
+    records' sets, and without_models keeps every set while dropping every model (what learning keeps)."""
+    from engine.reach import ReachSet
+
+    sc = get_scene("reachnn-b1-relu")
+    res = verify(sc.problem, sc.controller, TaylorReachOptions(order=3, substeps=2, counterexample=False))
+    fp = res.flowpipe
+    assert len(fp.reach_sets) == fp.horizon == sc.problem.horizon
+    for k, r in enumerate(fp.reach_sets):
+        assert r.interval is fp.time_interval_sets[k] and r.point is fp.time_point_sets[k + 1]
+        assert len(r.pieces) == len(r.models) == 2 and r.point_model is fp.point_model(k + 1)
+        assert all(m.space.h is not None for m in r.models)  # each a model in (xi, tau)
+    assert fp.point_model(0) is fp.initial_model is not None
+    lean = res.without_models()
+    assert lean.without_models() is lean and lean.verdict is res.verdict
+    assert all(not r.models and r.point_model is None for r in lean.flowpipe.reach_sets) and lean.flowpipe.initial_model is None
+    assert all(a is b for a, b in zip(lean.flowpipe.time_interval_sets, fp.time_interval_sets))
+    assert all(len(r.pieces) == 2 for r in lean.flowpipe.reach_sets)
+    with pytest.raises(ValueError, match="pair up"):
+        ReachSet(fp.time_interval_sets[0], fp.time_point_sets[1], fp.reach_sets[0].pieces[:1], fp.reach_sets[0].models)

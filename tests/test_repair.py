@@ -108,13 +108,69 @@ def test_cli_learns_a_new_kind_scene_and_prints_the_distance(tmp_path, capsys):
 def test_windowed_inside_condition_learns_to_a_proof():
     # "x1 in [-0.6, 0.6] for t in [1, 2]" (a time-window condition, as Single Pendulum's): theta_0 misses it
     cond = Condition(INSIDE, Box([-0.6, -1e6], [0.6, 1e6]), 1.0, 2.0)
-    scene = _scene(safe=None, conditions=(cond,))
+    _learn_to_proof(_scene(safe=None, conditions=(cond,)))
+
+
+def _learn_to_proof(scene):
+    """Learning from theta_0 (violated, a negative safety score) to a proof; the last record."""
     learner = scene.make_learner(scene.learn_options("geometric"))
     first = learner.step()
     assert first.verdict_kind == VIOLATED and first.values["d_u"] < 0
     while not learner.done:
         last = learner.step()
     assert last.proved and last.verdict_kind == PROVED, last.verdict.reason
+    return last
+
+
+def test_a_new_property_kind_is_one_class_and_one_registry_line(monkeypatch):
+    """A kind the engine has never seen, defined here: "|x_i| <= c at all times" from its set check and its
+    slack alone.  The Taylor verifier proves it or finds the violation, the simulator's rates and dense
+    runs judge runs by it, and learning (the geometric metric's default term from the slack) repairs
+    theta_0 to a proof that dense runs confirm."""
+    from dataclasses import dataclass
+
+    from engine.properties import PART_KINDS, Part
+    from engine.simulate import check_trajectories
+
+    @dataclass(frozen=True, eq=False)
+    class AbsBelow(Part):
+        index: int
+        bound: float
+        kind = "abs-below"
+
+        @property
+        def label(self):
+            return f"|x{self.index + 1}| <= {self.bound:g}"
+
+        def holds_on(self, s):
+            lo, hi = s.bounds()
+            return max(-lo[self.index], hi[self.index]) <= self.bound
+
+        def slack(self, problem, X, times):
+            return self.bound - np.abs(np.asarray(X)[..., self.index])
+
+    monkeypatch.setitem(PART_KINDS, "abs-below", AbsBelow)
+    part = AbsBelow(0, 1.0)
+    p = _problem(safe=None, extra_parts=(part,))
+    assert p.kind == "abs-below" and not p.classic and p.parts == (part,)
+    ctrl0 = TEMPLATE.build(_theta0())
+    bad = verify(p, ctrl0, OPTS)
+    assert bad.verdict.kind == VIOLATED and "violates |x1| <= 1" in bad.verdict.reason, bad.verdict.reason
+    x0s = np.vstack([p.x0.vertices(), p.x0.sample(200, seed=2)])
+    runs = rollout(p.system, ctrl0, x0s, p.horizon, substeps=40, method="scipy")
+    safe, _ = check_trajectories(p, runs)
+    assert not safe.all() and np.all(safe == (np.abs(runs.states[..., 0]) <= 1.0).all(axis=1))
+    # an unregistered part is refused
+    monkeypatch.delitem(PART_KINDS, "abs-below")
+    with pytest.raises(ValueError, match="registered kind"):
+        _problem(safe=None, extra_parts=(part,))
+    monkeypatch.setitem(PART_KINDS, "abs-below", AbsBelow)
+    last = _learn_to_proof(_scene(safe=None, extra_parts=(part,)))
+    ctrl = TEMPLATE.build(last.theta)
+    runs = rollout(p.system, ctrl, x0s, p.horizon, substeps=40, method="scipy", rtol=1e-10, atol=1e-12)
+    assert all(v is None for v in property_violations(p, runs)) and np.abs(runs.states[..., 0]).max() <= 1.0
+    for k, S in enumerate(last.flowpipe.time_interval_sets):  # every run inside each time-interval set
+        assert S.contains_points(runs.states[:, k * 40 : (k + 1) * 40 + 1].reshape(-1, 2), tol=1e-8).all(), k
 
 
 # ------------------------------------------------------------------ training some layers

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
 from .result import (PROVED, PROVED_VERDICTS, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, VIOLATED_VERDICTS,
-                     Flowpipe, PointMap, ReachResult, Verdict, verdict_group)
+                     Flowpipe, PointMap, ReachResult, ReachSet, Verdict, verdict_group)
 from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
@@ -34,6 +34,7 @@ __all__ = [
     "without_counterexample",
     "probe_options",
     "Flowpipe",
+    "ReachSet",
     "Verdict",
     "PointMap",
     "AffinePointMap",

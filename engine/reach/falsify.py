@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..sets import Box
-from ..simulate import first_entry, goal_miss, outside_depth, property_miss
+from ..simulate import first_entry, goal_miss, property_miss
 
 Array = NDArray[np.float64]
 
@@ -92,29 +92,15 @@ def property_counterexample(problem, controller, x0: Box, point_map: PolynomialP
     Candidates: corners and centre of X_0 with the 62 samples whose polynomial images
     (at the sampling instants) go deepest into a violation, then the other samples.
     """
-    from ..problem import INSIDE
-
     samples = x0.sample(1024, seed=7)
     first = [x0.vertices(), x0.center[None]]
     images = point_map.push(samples)  # (steps, N, n)
-    T = len(images)
     score = np.full(len(samples), -np.inf)
-    if problem.unsafe is not None:
-        score = np.maximum(score, (-outside_depth(problem.unsafe, images)).max(axis=0))
-    if problem.safe is not None:
-        score = np.maximum(score, outside_depth(problem.safe, images).max(axis=0))
-    for c in problem.conditions:
-        ks = [k for k in c.instants(problem.system.period, problem.horizon) if k < T]
-        if ks:
-            d = outside_depth(c.region, images[ks])
-            score = np.maximum(score, (d if c.kind == INSIDE else -d).max(axis=0))
-    from ..arith.ops import FLOAT_OPS
-
-    for con in problem.constraints:
-        score = np.maximum(score, con.g(images, FLOAT_OPS).max(axis=0))
-    ks = [k for k in problem.goal_steps() if k < T]
-    if ks:
-        score = np.maximum(score, outside_depth(problem.goal, images[ks]).min(axis=0))
+    with np.errstate(invalid="ignore"):
+        for part in problem.parts:
+            s = part.score(problem, images)
+            if s is not None:
+                score = np.maximum(score, s)
     order = np.argsort(-score)
     first.append(samples[order[:62]])
     found = property_miss(problem, controller, np.vstack(first))

@@ -152,7 +152,7 @@ class Flowpipe:
 
     def without_models(self) -> "Flowpipe":
         """The same sets without the Taylor models (for records kept for long)."""
-        if not self.reach_sets and self.initial_model is None:
+        if self.initial_model is None and all(not r.models and r.point_model is None for r in self.reach_sets):
             return self
         return Flowpipe(self.time_point_sets, self.time_interval_sets, self.controls, self.period, self.meets_unsafe,
                         tuple(r.without_models() for r in self.reach_sets))
@@ -324,213 +324,14 @@ def decide_problem(problem, computed: int, unsafe_step, goal_step, find_countere
     return Verdict(UNKNOWN, "no time-point set at an allowed instant lies inside the goal; no counterexample found", goal_step=goal_step)
 
 
-def _margin(s) -> float:
-    """Slack kept to a region's faces: the enclosures' vertices are float sums."""
-    return 1e-10 * (1.0 + float(np.abs(s.points).max()))
-
-
-def _constraint_holds(con, s, models=None) -> bool:
-    """``g <= 0`` over a time-interval set: on its bounding box, else on its Taylor models.
-
-    Box check: ``g``'s interval extension (outward rounded) over the bounding box of
-    ``s`` encloses ``g``'s range on every state of ``s``.  Model check (when the
-    verifier hands the period's flow models ``x(xi, tau)``, one per sub-step, which
-    together enclose every state of the period): ``g`` evaluated in Taylor-model
-    arithmetic gives a model ``g(x(xi, tau)) in p_g(xi, tau) + I_g`` for every point
-    of the domain and every member of the remainder, so the interval bound of
-    ``p_g + I_g`` over the domain encloses ``g`` on every state the period can reach;
-    it keeps the dependence between the states (Docking's speed against its
-    distance), which the box loses (``con.g_models``, a form of the same sign, is
-    used there when given); where its monomial-by-monomial range does not settle it, the
-    polynomial is bounded by branch and bound (:meth:`engine.arith.taylor.TM.tight_range`).
-    Either bound ``<= 0`` proves the part; a model
-    that ``g`` cannot be evaluated on (a ``sqrt`` or divisor whose argument's range
-    reaches 0) proves nothing.
-    """
-    from ..arith.interval import Interval
-    from ..arith.ops import INTERVAL_OPS
-
-    lo, hi = s.bounds()
-    val = con.g(Interval(lo, hi), INTERVAL_OPS)
-    if bool(np.all(np.asarray(val.hi) <= 0.0)):
-        return True
-    return bool(models) and all(_constraint_holds_on_model(con, tm) for tm in models)
-
-
-def _constraint_holds_on_model(con, tm) -> bool:
-    """``g <= 0`` over the whole domain of the Taylor model ``tm`` (see :func:`_constraint_holds`)."""
-    from ..arith.taylor import TM_OPS
-
-    try:
-        with np.errstate(over="raise", invalid="raise"):
-            g = (con.g_models or con.g)(tm, TM_OPS)
-            val = g.range()
-            if not (np.all(np.isfinite(val.hi)) and np.all(val.hi <= 0.0)):
-                val = g.tight_range()  # the polynomial bounded cell by cell (branch and bound)
-    except (ValueError, ZeroDivisionError, FloatingPointError):
-        return False
-    return bool(np.all(np.isfinite(val.hi)) and np.all(val.hi <= 0.0))
-
-
-def _rows(region):
-    """``region``'s inequalities ``A x <= b`` (a half-space's normalised as :func:`engine.sets.contains` does)."""
-    from ..sets import HalfSpace
-
-    A, b = region.halfspaces()
-    A, b = np.atleast_2d(np.asarray(A, dtype=float)), np.atleast_1d(np.asarray(b, dtype=float))
-    if isinstance(region, HalfSpace):
-        nrm = float(np.linalg.norm(A))
-        A, b = A / nrm, b / nrm
-    return A, b
-
-
-def _linear_form(tm, a):
-    """The model of ``a . x`` for a state model ``x`` (Taylor-model arithmetic: its rounding in the remainder)."""
-    terms = [(j, float(c)) for j, c in enumerate(a) if c != 0.0]
-    j, c = terms[0]
-    y = tm[j] if c == 1.0 else (-tm[j] if c == -1.0 else tm[j] * c)
-    for j, c in terms[1:]:
-        y = y + tm[j] * c
-    return y
-
-
-def _face_ranges(region, tm):
-    """Per inequality ``a . x <= b`` of ``region``, lazily: ``(b, lo, hi)``, an enclosure ``[lo, hi]``
-    of ``a . x`` over the model ``tm``'s domain by :meth:`engine.arith.taylor.TM.tight_range`
-    (branch and bound of the polynomial, plus the remainder).  A row and its negation (a box's
-    two faces along an axis) share one branch and bound.  A zero row gives ``(b, nan, nan)``
-    (proves nothing)."""
-    A, b = _rows(region)
-    bounds: dict[tuple, tuple[float, float]] = {}
-    for a, bi in zip(A, b):
-        nz = np.flatnonzero(a)
-        if nz.size == 0:
-            yield bi, np.nan, np.nan
-            continue
-        sign = 1.0 if a[nz[0]] > 0 else -1.0
-        key = tuple(sign * a)
-        if key not in bounds:
-            r = _linear_form(tm, sign * a).tight_range()
-            bounds[key] = (float(r.lo), float(r.hi))
-        lo, hi = bounds[key]
-        yield (bi, lo, hi) if sign > 0 else (bi, -hi, -lo)
-
-
-def _models_inside(region, models) -> bool:
-    """Every state of every model lies in the convex ``region``: on each model every inequality
-    ``a . x <= b`` of the region bounded below ``b`` (:func:`_face_ranges`)."""
-    try:
-        with np.errstate(over="raise", invalid="raise"):
-            return all(hi <= bi for tm in models for bi, lo, hi in _face_ranges(region, tm))
-    except FloatingPointError:
-        return False
-
-
-def _models_miss(region, models) -> bool:
-    """No state of any model lies in the convex ``region``: on each model some inequality of the
-    region is violated by every state (its ``a . x`` bounded below above ``b``, :func:`_face_ranges`)."""
-    try:
-        with np.errstate(over="raise", invalid="raise"):
-            return all(any(lo > bi for bi, lo, hi in _face_ranges(region, tm)) for tm in models)
-    except FloatingPointError:
-        return False
-
-
-def _period_holds(fp: Flowpipe, k: int, test, test_models) -> bool:
-    """Whether period ``k``'s states pass ``test`` (a check of one set, true of all the states it
-    encloses), tried on ever tighter enclosures of them: the period's set (the hull of its
-    pieces), else each piece's set (their union encloses the period), else, for the pieces whose
-    set fails, their flow models (``test_models``, branch and bound)."""
-    if test(fp.time_interval_sets[k]):
-        return True
-    subs, models = fp.pieces(k), fp.models(k)
-    if not subs:
-        return bool(models) and test_models is not None and test_models(models)
-    pending = [i for i, s in enumerate(subs) if not test(s)]
-    return not pending or (bool(models) and test_models is not None and test_models([models[i] for i in pending]))
-
-
 def check_parts(problem, flowpipe: Flowpipe) -> list[tuple[str, int | None, str]]:
-    """Each part of ``problem``'s property checked on the flowpipe's sets (soundly).
-
-    Returns ``(part, step, where)`` per part: ``step`` None when the sets prove it,
-    else the first period (or instant) whose set does not.  The checks, every one an
-    implication from an enclosure to all the states it encloses:
-
-    * avoid ``X_u``: no time-interval set meets ``X_u``;
-    * stay inside ``S``: every time-interval set lies inside ``S`` (its vertices satisfy
-      every inequality of ``S`` with a small slack; ``S`` convex, so the hull does);
-    * windowed condition on ``[t0, t1]``: the time-interval sets of the periods whose
-      interior meets the window and the time-point sets of the instants in it lie
-      inside the region (``inside``) or do not meet it (``avoid``);
-    * nonlinear constraint ``g <= 0``: its interval extension over the bounding box of
-      every time-interval set is ``<= 0`` (a box check), or, where the flowpipe records the
-      period's Taylor models (:meth:`Flowpipe.models`), ``g`` in Taylor-model arithmetic on
-      each of them bounds ``<= 0`` (:func:`_constraint_holds`);
-    * goal: some time-point set at an allowed instant lies inside ``X_g``.
-
-    Tighter enclosures, where the flowpipe records them (:func:`_period_holds`): a period
-    whose set fails a check of the first three kinds passes when each of its pieces' sets
-    (:attr:`ReachSet.pieces`) passes, or, piece by piece, when its flow model (a Taylor model
-    in the state's and time's variables that encloses every state of the piece) does: every
-    inequality of a convex region bounded by branch and bound on the model (inside), or one
-    of them bounded past its face (avoid).  An instant's set likewise falls back on its
-    state model (:meth:`Flowpipe.point_model`).
-
-    Sets missing because the flowpipe stopped early prove nothing.
-    """
-    from ..problem import INSIDE
-    from ..sets import contains, intersects
-
-    period, H = problem.system.period, problem.horizon
-    point_sets = flowpipe.time_point_sets
-    Hc = flowpipe.horizon
-
-    def period_ok(k, test, test_models):
-        return k < Hc and _period_holds(flowpipe, k, test, test_models)
-
-    def instant_ok(k, test, test_models):
-        if k >= len(point_sets):
-            return False
-        if test(point_sets[k]):
-            return True
-        model = flowpipe.point_model(k)
-        return model is not None and test_models([model])
-
-    out = []
-    if problem.unsafe is not None:
-        X_u = problem.unsafe
-        k = next((k for k in range(H) if not period_ok(k, lambda s: not intersects(s, X_u), lambda ms: _models_miss(X_u, ms))),
-                 None)
-        out.append(("avoid", k, "period"))
-    if problem.safe is not None:
-        S = problem.safe
-        k = next((k for k in range(H) if not period_ok(k, lambda s: contains(S, s, _margin(s)), lambda ms: _models_inside(S, ms))),
-                 None)
-        out.append(("stay-inside", k, "period"))
-    for i, c in enumerate(problem.conditions):
-        def ok(s, c=c):
-            return contains(c.region, s, _margin(s)) if c.kind == INSIDE else not intersects(s, c.region)
-
-        def ok_models(ms, c=c):
-            return _models_inside(c.region, ms) if c.kind == INSIDE else _models_miss(c.region, ms)
-
-        bad_p = next((k for k in c.periods(period, H) if not period_ok(k, ok, ok_models)), None)
-        bad_i = next((k for k in c.instants(period, H) if not instant_ok(k, ok, ok_models)), None)
-        if bad_p is not None and (bad_i is None or bad_p < bad_i):
-            out.append((f"condition {i} ({c.describe()})", bad_p, "period"))
-        else:
-            out.append((f"condition {i} ({c.describe()})", bad_i, "instant"))
-    for i, con in enumerate(problem.constraints):
-        k = next((k for k in range(H) if k >= Hc or not _constraint_holds(con, flowpipe.time_interval_sets[k], flowpipe.models(k))),
-                 None)
-        out.append((f"constraint {i} ({con.name})", k, "period"))
-    if problem.goal is not None:
-        X_g = problem.goal
-        g = next((k for k in problem.goal_steps()
-                  if instant_ok(k, lambda s: contains(X_g, s, _margin(s)), lambda ms: _models_inside(X_g, ms))), None)
-        out.append(("goal", None if g is not None else -1, str(g)))
-    return out
+    """Each part of ``problem``'s property checked on the flowpipe's sets (soundly): ``(label, step,
+    where)`` per part (:meth:`engine.properties.Part.check`), ``step`` None when the enclosures
+    prove it, else the first period (or instant) whose enclosure does not; the goal's ``where`` is
+    the first allowed instant whose set lies inside the goal.  Each part tries the period's set,
+    then its pieces' sets, then their Taylor models (:func:`engine.properties.period_holds`); sets
+    missing because the flowpipe stopped early prove nothing."""
+    return [(part.label,) + tuple(part.check(problem, flowpipe)) for part in problem.parts]
 
 
 def decide_property(problem, flowpipe: Flowpipe, find_counterexample, stop_reason: str = "") -> Verdict:
@@ -544,13 +345,10 @@ def decide_property(problem, flowpipe: Flowpipe, find_counterexample, stop_reaso
     unsafe), ``goal_step`` the first allowed instant whose set lies inside the goal.
     """
     period, H = problem.system.period, problem.horizon
-    parts = check_parts(problem, flowpipe)
-    goal_step = None
-    for name, k, where in parts:
-        if name == "goal" and k is None:
-            goal_step = int(where)
-    fails = [(name, k, where) for name, k, where in parts if k is not None]
-    safety_steps = [k for name, k, where in fails if name != "goal" and where == "period"]
+    checked = list(zip(problem.parts, check_parts(problem, flowpipe)))
+    goal_step = next((int(where) for part, (name, k, where) in checked if not part.safety and k is None), None)
+    fails = [(part, name, k, where) for part, (name, k, where) in checked if k is not None]
+    safety_steps = [k for part, name, k, where in fails if part.safety and where == "period"]
     steps = {"goal_step": goal_step, "unsafe_step": min(safety_steps) if safety_steps else None}
     computed = flowpipe.horizon
     if not fails and computed == H:
@@ -564,8 +362,8 @@ def decide_property(problem, flowpipe: Flowpipe, find_counterexample, stop_reaso
         ), np.asarray(x0), **steps)
     if computed < H:
         return Verdict(UNKNOWN, (stop_reason or f"the flowpipe stops after period {computed} of {H}") + "; no counterexample found", **steps)
-    name, k, where = fails[0]
-    if name == "goal":
+    part, name, k, where = fails[0]
+    if not part.safety:
         why = "no time-point set at an allowed instant lies inside the goal"
     elif where == "period":
         why = f"the time-interval set of period {k} (t in [{k * period:.4g}, {(k + 1) * period:.4g}]) does not satisfy the {name} part"
