@@ -148,15 +148,15 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
             assert "Uploading" not in other.inner_text("body")
             # a drag over the plot selects a box to zoom to; the camera does not rotate
             before = {cid: c.camera.wxyz.copy() for cid, c in app.server.get_clients().items()}
-            lo0 = app.frame.lo.copy()
+            lo0 = app.layers.frame.lo.copy()
             page.mouse.move(350, 300)
             page.mouse.down()
             page.mouse.move(450, 380, steps=8)
             page.mouse.up()
             t0 = time.time()
-            while np.allclose(app.frame.lo, lo0) and time.time() - t0 < 10:
+            while np.allclose(app.layers.frame.lo, lo0) and time.time() - t0 < 10:
                 time.sleep(0.05)
-            assert not np.allclose(app.frame.lo, lo0), "the drag did not zoom"
+            assert not np.allclose(app.layers.frame.lo, lo0), "the drag did not zoom"
             for cid, c in app.server.get_clients().items():
                 assert np.allclose(c.camera.wxyz, before[cid], atol=1e-6), (before[cid], c.camera.wxyz)  # not rotated
             # viser's arrow keys rotate its camera (the slider's key presses above did): the plot stays flat

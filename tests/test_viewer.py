@@ -20,6 +20,7 @@ from conftest import free_port
 from engine.metrics import METRICS
 from engine.reach import REACH_AVOID, PolynomialPointMap
 from vitl_viz.app import ViewerApp
+from vitl_viz.status import theta_text
 
 # How long a test waits for the worker to go idle: generous, since the wait ends as soon as it
 # is idle; a loaded machine (the suite beside other work) makes a step many times slower.
@@ -89,9 +90,9 @@ def test_learning_to_a_proof_through_the_gui(viewer):
     assert "reach-avoid" in viewer.gui_status.content and "**Iteration**" in viewer.gui_status.content
     flow = sorted(n for n in node_names(viewer) if n.startswith("/flowpipe/step_"))
     assert len(flow) == st.horizon == 120
-    assert all(h.visible for h in viewer.interval_layer.handles)
+    assert all(h.visible for h in viewer.layers.interval.handles)
     assert viewer.gui_timeline.max == len(st.history) - 1 and viewer.gui_timeline.value == len(st.history) - 1
-    curves = viewer.curves[("d_u", "d_g")]
+    curves = viewer.curves.plots[("d_u", "d_g")]
     assert len(curves.data[0]) == len(st.history) and curves.visible
     assert [s["label"] for s in curves.series[1:]] == ["d_u (↑ better)", "d_g (↑ better)"]
     assert viewer.gui_progress.value == 100.0
@@ -99,18 +100,18 @@ def test_learning_to_a_proof_through_the_gui(viewer):
     # the drawn polygons are the engine's time-interval sets, mapped to world units
     fp = st.history[-1].reach
     k = 37
-    verts = viewer.interval_layer.handles[k].vertices[:, :2]
-    back = verts / viewer.frame.scale + viewer.frame.lo + np.array([viewer.frame.width, viewer.frame.height]) / 2 / viewer.frame.scale
+    verts = viewer.layers.interval.handles[k].vertices[:, :2]
+    back = verts / viewer.layers.frame.scale + viewer.layers.frame.lo + np.array([viewer.layers.frame.width, viewer.layers.frame.height]) / 2 / viewer.layers.frame.scale
     assert fp.flowpipe.time_interval_sets[k].contains_points(back, tol=1e-3).all()
 
 
 def test_timeline_scrubs_history(viewer):
     run_to_end(viewer)
-    first = viewer.interval_layer.handles[0].vertices.copy()
+    first = viewer.layers.interval.handles[0].vertices.copy()
     viewer.gui_timeline.value = 0
     assert viewer.wait_idle(IDLE_S)
     assert viewer.worker.state.shown == 0
-    assert not np.allclose(first, viewer.interval_layer.handles[0].vertices)
+    assert not np.allclose(first, viewer.layers.interval.handles[0].vertices)
     assert "**Iteration** 0 (of" in viewer.gui_status.content
 
 
@@ -144,7 +145,7 @@ def test_problem_changes_wait_for_reset(viewer):
     assert viewer.wait_idle(IDLE_S)
     st = viewer.worker.state
     assert st.horizon == 100 and st.history[-1].flowpipe.horizon <= 100
-    assert sum(h.visible for h in viewer.interval_layer.handles) == st.history[-1].flowpipe.horizon
+    assert sum(h.visible for h in viewer.layers.interval.handles) == st.history[-1].flowpipe.horizon
 
 
 def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
@@ -158,9 +159,9 @@ def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     counts = part.counts()
     assert counts["reach-avoid"] > 0 and counts.get("unsafe", 0) > 0
     for key, verdict in (("proved", "reach-avoid"), ("violated", "unsafe")):
-        node = viewer.cell_nodes[key]
+        node = viewer.layers.cell_nodes[key]
         assert len(node.batched_positions) == counts[verdict]
-    assert tuple(viewer.cell_nodes["proved"].batched_colors[0]) == (40, 170, 80)
+    assert tuple(viewer.layers.cell_nodes["proved"].batched_colors[0]) == (40, 170, 80)
     assert f"{part.proved_fraction:.3f}" in viewer.gui_xi.content and "X_I for iteration 0" in viewer.gui_xi.content
     assert 0 < part.proved_fraction < 1
 
@@ -168,14 +169,14 @@ def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
 def test_cells_are_coloured_by_the_verdict_type_whatever_the_word():
     """The ARCH-COMP and ReachNN problems' proofs say ``reached`` or ``proved``: green as a
     reach-avoid proof is (they were drawn grey as unknown); both violation words orange."""
-    from vitl_viz.app import CELL_COLOUR, _cell_group
+    from vitl_viz.layers import CELL_COLOUR, cell_group
     from vitl_viz.figures import GROUP_COLOURS, _verdict_colour
 
     for word, group in (("reach-avoid", "proved"), ("reached", "proved"), ("proved", "proved"),
                         ("unsafe", "violated"), ("violated", "violated"), ("unknown", "unknown")):
-        assert _cell_group(word) == group and group in CELL_COLOUR
+        assert cell_group(word) == group and group in CELL_COLOUR
         assert _verdict_colour(word) == GROUP_COLOURS[group]
-    assert _cell_group("pending") == "pending"
+    assert cell_group("pending") == "pending"
 
 
 def test_simulate_draws_trajectories(viewer):
@@ -185,10 +186,10 @@ def test_simulate_draws_trajectories(viewer):
     assert viewer.wait_idle(IDLE_S)
     sim = viewer.worker.state.simulation
     assert sim.safe_rate == 1.0 and "safe rate **100.0 %**" in viewer.gui_sim.content
-    seg = viewer.trajectory_nodes["safe"].points
+    seg = viewer.layers.trajectory_nodes["safe"].points
     steps = sim.trajectories.states[:, :: sim.trajectories.substeps // 4].shape[1]
     assert seg.shape == (40 * (steps - 1), 2, 3)
-    assert "unsafe" not in viewer.trajectory_nodes
+    assert "unsafe" not in viewer.layers.trajectory_nodes
 
 
 def test_export_and_load_round_trip(viewer, tmp_path):
@@ -298,7 +299,7 @@ def test_memory_stays_flat_over_300_iterations(viewer):
     assert len(st.history) == 301 and st.status == "stopped"
     assert len(node_names(viewer)) == nodes_10
     assert len(buffer(viewer)) <= after_10 + 5
-    assert len(viewer.interval_layer.handles) == 120
+    assert len(viewer.layers.interval.handles) == 120
 
 
 def _interrupt(proc, timeout=20):
@@ -393,19 +394,19 @@ def test_a_new_three_dimensional_scene_needs_no_change_to_the_app(tmp_path):
         assert app.gui_dims.options == ("s / v", "s / w", "v / w") and not app.gui_dims.disabled
         click(app.gui_step)
         assert app.wait_idle(IDLE_S)
-        assert sum(h.visible for h in app.interval_layer.handles) == app.worker.state.history[-1].flowpipe.horizon
-        before = app.interval_layer.handles[1].vertices.copy()
+        assert sum(h.visible for h in app.layers.interval.handles) == app.worker.state.history[-1].flowpipe.horizon
+        before = app.layers.interval.handles[1].vertices.copy()
         app.gui_dims.value = "v / w"
         assert app.wait_idle(IDLE_S)
-        assert app.dims == (1, 2)
-        assert not np.allclose(before, app.interval_layer.handles[1].vertices)
+        assert app.nav.dims == (1, 2)
+        assert not np.allclose(before, app.layers.interval.handles[1].vertices)
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "v [m/s]" in texts and "w" in texts
         # switching scenes waits for Reset, then loads the registered one
         app.gui_scene.value = "acc"
         click(app.gui_reset)
         assert app.wait_idle(IDLE_S)
-        assert app.worker.state.scene.name == "acc" and app.dims == (0, 1)
+        assert app.worker.state.scene.name == "acc" and app.nav.dims == (0, 1)
     finally:
         app.close()
         server.stop()
@@ -420,17 +421,17 @@ def test_a_scene_opens_at_its_own_projection_and_reset_keeps_the_chosen_one():
         scene = app.worker.state.scene
         names = scene.problem.system.state_names
         i, j = scene.projection
-        assert (i, j) == (0, 2) and app.dims == (0, 2)
+        assert (i, j) == (0, 2) and app.nav.dims == (0, 2)
         assert app.gui_dims.value == f"{names[i]} / {names[j]}" == app.gui_dims.options[0]
         assert len(app.gui_dims.options) == 6 and len(set(app.gui_dims.options)) == 6  # every pair once
         other = app.gui_dims.options[1]
         app.gui_dims.value = other
         assert app.wait_idle(IDLE_S)
         a, b = other.split(" / ")
-        assert app.dims == (names.index(a), names.index(b))
+        assert app.nav.dims == (names.index(a), names.index(b))
         click(app.gui_reset)
         assert app.wait_idle(IDLE_S)
-        assert app.dims == (names.index(a), names.index(b)) and app.gui_dims.value == other
+        assert app.nav.dims == (names.index(a), names.index(b)) and app.gui_dims.value == other
     finally:
         app.close()
         server.stop()
@@ -444,16 +445,16 @@ def test_switching_from_x3_x4_of_a_4_state_scene_to_a_2_state_one_draws_without_
     try:
         assert app.wait_idle(IDLE_S)
         app.gui_dims.value = app.gui_dims.options[-1]  # x3 / x4
-        assert app.wait_idle(IDLE_S) and app.dims == (2, 3)
+        assert app.wait_idle(IDLE_S) and app.nav.dims == (2, 3)
         app.gui_scene.value = "oscillator"
         click(app.gui_reset)
         assert app.wait_idle(IDLE_S)
-        assert app.worker.state.scene.name == "oscillator" and app.dims == (0, 1)
+        assert app.worker.state.scene.name == "oscillator" and app.nav.dims == (0, 1)
         assert app.gui_dims.value == app.gui_dims.options[0] and len(app.gui_dims.options) == 1
-        app.dims = (2, 3)  # as the painter finds it when it runs first
+        app.nav.dims = (2, 3)  # as the painter finds it when it runs first
         app._drawn.clear()
         app._sync()
-        assert app.dims == (0, 1)
+        assert app.nav.dims == (0, 1)
         assert not [m for m in app.messages if m[2] == "error"]
     finally:
         app.close()
@@ -490,9 +491,9 @@ def test_every_arch_comp_scene_opens_in_the_viewer_at_its_projection(viewer):
         assert viewer.wait_idle(60), name
         st = viewer.worker.state
         assert st.scene.name == name and st.status == "idle", name
-        assert viewer.dims == tuple(st.scene.projection), name
+        assert viewer.nav.dims == tuple(st.scene.projection), name
         assert viewer.gui_horizon.value == st.scene.problem.horizon <= viewer.gui_horizon.max, name
-        assert viewer._static_nodes, name  # the problem's sets are drawn
+        assert viewer.layers.static_nodes, name  # the problem's sets are drawn
     assert not [m for m in viewer.messages if m[2] == "error"]
 
 
@@ -507,7 +508,7 @@ def test_network_scene_enables_the_bernstein_degree():
         assert app.worker.learner.verify_options.bernstein_degree == 1
         rec = app.worker.state.history[-1]
         assert isinstance(rec.reach.point_map, PolynomialPointMap)  # drawn from a Taylor-model flowpipe
-        assert sum(h.visible for h in app.interval_layer.handles) == rec.flowpipe.horizon
+        assert sum(h.visible for h in app.layers.interval.handles) == rec.flowpipe.horizon
         texts = {m.props.text for m in buffer(app).values() if type(m).__name__ == "LabelMessage"}
         assert "x1" in texts and "x2" in texts
     finally:
@@ -520,8 +521,8 @@ def test_diverging_flowpipes_are_clipped_to_the_plot(viewer):
     doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}, "history": []}
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
     assert viewer.wait_idle(IDLE_S)
-    fr = viewer.frame
-    for h in viewer.interval_layer.handles:
+    fr = viewer.layers.frame
+    for h in viewer.layers.interval.handles:
         if h.visible:
             v = h.vertices[:, :2]
             assert np.all(v >= -np.array([fr.width, fr.height]) / 2 - 1e-5)
@@ -545,9 +546,9 @@ def test_hybrid_scene_learns_to_an_end_to_end_proof_in_the_viewer():
         assert last.verdict.kind == REACH_AVOID and last.flowpipe.horizon == 120  # the concatenated flowpipe
         assert isinstance(st.scene.template.build(last.theta), SwitchedController)  # the θ shown is a switched controller
         assert any(rec.flowpipe.horizon == 6 for rec in st.history)  # phase 1 drew its 6-period flowpipes
-        assert sum(h.visible for h in app.interval_layer.handles) == 120
+        assert sum(h.visible for h in app.layers.interval.handles) == 120
         assert {"first", "second"} <= set(phases) and "phase: done" in app.gui_status.content
-        groups = {keys: h for keys, h in app.curves.items() if h.visible}
+        groups = {keys: h for keys, h in app.curves.plots.items() if h.visible}
         recorded = {tuple(r.values) for r in st.history}
         assert set(groups) == recorded and ("W_u", "W_g") in groups
         for keys, h in groups.items():
@@ -577,7 +578,7 @@ def _upload(app, path: Path, name: str | None = None):
 
 def _drawn_back(app, k):
     """Data coordinates of the drawn polygon of period ``k``."""
-    return app.frame.data(app.interval_layer.handles[k].vertices[:, :2])
+    return app.layers.frame.data(app.layers.interval.handles[k].vertices[:, :2])
 
 
 def test_a_loaded_result_shows_the_verdict_and_flowpipe_of_the_iteration_shown(viewer, tmp_path):
@@ -599,7 +600,7 @@ def test_a_loaded_result_shows_the_verdict_and_flowpipe_of_the_iteration_shown(v
     assert drawn
     for k in drawn:
         assert fresh.flowpipe.time_interval_sets[k].contains_points(_drawn_back(viewer, k), tol=1e-3).all()
-    assert sum(h.visible for h in viewer.interval_layer.handles) == fresh.flowpipe.horizon
+    assert sum(h.visible for h in viewer.layers.interval.handles) == fresh.flowpipe.horizon
 
 
 def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_its_own(viewer):
@@ -613,16 +614,16 @@ def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_it
     viewer.gui_sim_n.value = 20
     click(viewer.gui_simulate)
     assert viewer.wait_idle(IDLE_S)
-    assert viewer.cell_nodes and viewer.trajectory_nodes
+    assert viewer.layers.cell_nodes and viewer.layers.trajectory_nodes
     assert "X_I for iteration 1" in viewer.gui_xi.content and "Simulations of iteration 1" in viewer.gui_sim.content
     click(viewer.gui_step)  # a new θ: its overlays are not the old ones
     assert viewer.wait_idle(IDLE_S)
-    assert not viewer.cell_nodes and not viewer.trajectory_nodes
+    assert not viewer.layers.cell_nodes and not viewer.layers.trajectory_nodes
     assert not any(n.startswith(("/partition/", "/simulation/")) for n in node_names(viewer))
     assert "No X_I search for iteration 2" in viewer.gui_xi.content
     viewer.gui_timeline.value = 1  # back to the θ they were computed for
     assert viewer.wait_idle(IDLE_S)
-    assert viewer.cell_nodes and viewer.trajectory_nodes and "X_I for iteration 1" in viewer.gui_xi.content
+    assert viewer.layers.cell_nodes and viewer.layers.trajectory_nodes and "X_I for iteration 1" in viewer.gui_xi.content
     viewer.gui_timeline.value = 2
     assert viewer.wait_idle(IDLE_S)
     click(viewer.gui_export)  # exports iteration 2: its own X_I, searched now
@@ -642,9 +643,9 @@ def test_trajectories_are_clipped_to_the_plot(viewer):
     viewer.gui_sim_n.value = 30
     click(viewer.gui_simulate)
     assert viewer.wait_idle(IDLE_S)
-    fr = viewer.frame
+    fr = viewer.layers.frame
     half = np.array([fr.width, fr.height]) / 2 + 1e-5
-    nodes = list(viewer.trajectory_nodes.values())
+    nodes = list(viewer.layers.trajectory_nodes.values())
     assert nodes and sum(len(n.points) for n in nodes) > 0
     for n in nodes:
         assert np.all(np.abs(n.points[:, :, :2]) <= half)
@@ -745,7 +746,7 @@ def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
     t0 = time.time()
     while time.time() - t0 < 20:
         s = viewer.worker.state.search
-        seen_pending |= "pending" in viewer.cell_nodes
+        seen_pending |= "pending" in viewer.layers.cell_nodes
         if s is not None and s.partition.depth >= 5 and seen_pending:
             break
         time.sleep(0.02)
@@ -758,7 +759,7 @@ def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
     assert viewer.wait_idle(IDLE_S)
     s = viewer.worker.state.search
     assert s.state == "cancelled" and s.partition.depth < 12 and stopped < 2.0  # ~one cell's verification
-    assert "cancelled after round" in viewer.gui_xi.content and "pending" not in viewer.cell_nodes
+    assert "cancelled after round" in viewer.gui_xi.content and "pending" not in viewer.layers.cell_nodes
 
 
 def test_busy_feedback_while_switching_scene(viewer):
@@ -788,13 +789,13 @@ def test_click_reports_the_period_and_the_cell_under_the_cursor(viewer):
     fp = viewer.worker.state.history[-1].flowpipe
     k = 3
     centre = fp.time_interval_sets[k].points.mean(axis=0)
-    text = viewer.pick(centre)
+    text = viewer.nav.pick(centre)
     assert f"**Period {k}**" in text or "sets here" in text
     assert f"[{k * fp.period:.4g}," in text or "sets here" in text and "meets X_u: no" in text
     x0 = viewer.worker.state.problem.x0
-    text = viewer.pick(x0.lo + 0.25 * (x0.hi - x0.lo))
+    text = viewer.nav.pick(x0.lo + 0.25 * (x0.hi - x0.lo))
     assert "**X_I cell**" in text and "reach-avoid" in text
-    assert "nothing drawn here" in viewer.pick(viewer.frame.hi - 1e-3 * (viewer.frame.hi - viewer.frame.lo))
+    assert "nothing drawn here" in viewer.nav.pick(viewer.layers.frame.hi - 1e-3 * (viewer.layers.frame.hi - viewer.layers.frame.lo))
 
 
 def test_navigation_zoom_fit_and_zoom_to_x0(viewer):
@@ -809,19 +810,19 @@ def test_navigation_zoom_fit_and_zoom_to_x0(viewer):
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
     assert viewer.wait_idle(IDLE_S)
     assert "leave the window" in viewer.gui_view.content
-    lo0 = viewer.frame.lo.copy()
+    lo0 = viewer.layers.frame.lo.copy()
     click(viewer.gui_fit)
     assert viewer.wait_idle(IDLE_S)
-    assert np.all(viewer.frame.lo <= lo0) and np.any(viewer.frame.lo < lo0)
-    viewer.zoom_to([125, 40], [135, 50])
+    assert np.all(viewer.layers.frame.lo <= lo0) and np.any(viewer.layers.frame.lo < lo0)
+    viewer.nav.zoom_to([125, 40], [135, 50])
     assert viewer.wait_idle(IDLE_S)
     texts = {m.props.text for m in buffer(viewer).values() if type(m).__name__ == "LabelMessage"}
     assert {"126", "130", "134"} <= texts  # new ticks for the new window
     click(viewer.gui_zoom_x0)
     assert viewer.wait_idle(IDLE_S)
     x0 = viewer.worker.state.problem.x0
-    assert np.all(viewer.frame.lo < x0.lo) and np.all(x0.hi < viewer.frame.hi)
-    assert np.all((x0.hi - x0.lo) / (viewer.frame.hi - viewer.frame.lo) > 0.8)  # X_0 fills the plot
+    assert np.all(viewer.layers.frame.lo < x0.lo) and np.all(x0.hi < viewer.layers.frame.hi)
+    assert np.all((x0.hi - x0.lo) / (viewer.layers.frame.hi - viewer.layers.frame.lo) > 0.8)  # X_0 fills the plot
     kinds = {type(m).__name__ for m in buffer(viewer).values()}
     assert "ScenePointerEnableMessage" in kinds  # drags select a box instead of rotating the camera
 
@@ -830,26 +831,26 @@ def test_layer_toggles_and_time_point_sets(viewer):
     click(viewer.gui_step)
     assert viewer.wait_idle(IDLE_S)
     H = viewer.worker.state.history[-1].flowpipe.horizon
-    assert sum(h.visible for h in viewer.point_layer.handles) == 0
+    assert sum(h.visible for h in viewer.layers.point.handles) == 0
     viewer.gui_show_point.value = True
     assert viewer.wait_idle(IDLE_S)
-    assert sum(h.visible for h in viewer.point_layer.handles) == H + 1
+    assert sum(h.visible for h in viewer.layers.point.handles) == H + 1
     viewer.gui_show_interval.value = False
     assert viewer.wait_idle(IDLE_S)
-    assert sum(h.visible for h in viewer.interval_layer.handles) == 0
+    assert sum(h.visible for h in viewer.layers.interval.handles) == 0
     viewer.gui_show_interval.value = True
     viewer.gui_sim_n.value = 5
     click(viewer.gui_simulate)
     assert viewer.wait_idle(IDLE_S)
     viewer.gui_show_traj.value = False
-    assert all(not h.visible for h in viewer.trajectory_nodes.values())
-    assert sum(h.visible for h in viewer.interval_layer.handles) == H
+    assert all(not h.visible for h in viewer.layers.trajectory_nodes.values())
+    assert sum(h.visible for h in viewer.layers.interval.handles) == H
 
 
 def test_status_panel_summarises_theta_and_separates_results(viewer):
-    text = ViewerApp.theta_text(np.arange(33.0))
+    text = theta_text(np.arange(33.0))
     assert "33 entries" in text and f"{np.linalg.norm(np.arange(33.0)):.4g}" in text and "32" in text and "17" not in text
-    assert "17" in ViewerApp.theta_text(np.arange(33.0), whole=True)
+    assert "17" in theta_text(np.arange(33.0), whole=True)
     click(viewer.gui_step)
     assert viewer.wait_idle(IDLE_S)
     viewer.gui_theta_all.value = True
@@ -946,7 +947,7 @@ def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
         assert stopped < 1.5  # the period being abstracted (0.25 s) and the check after it, not the cell's 3.7 s
         assert app.wait_idle(IDLE_S)
         assert st.search is None or st.search.state == "cancelled"  # no cell finished: nothing is kept
-        assert "pending" not in app.cell_nodes
+        assert "pending" not in app.layers.cell_nodes
     finally:
         app.close()
         server.stop()

@@ -1,0 +1,341 @@
+"""The plot's layers: what the viewer draws, in the data coordinates of one :class:`~vitl_viz.plot.PlotFrame`.
+
+* the axes and the problem's sets (``/axes/...``, ``/sets/unsafe``, ``/sets/goal``, ``/sets/x0``),
+* the flowpipe of the θ shown: time-interval sets (``/flowpipe/step_k``) and time-point sets
+  (``/flowpipe_points/step_k``), each a :class:`PolygonLayer` updated in place,
+* the X_I cells by verdict (``/partition/<group>``) and simulated trajectories (``/simulation/...``),
+* the legend that names every colour.
+
+Everything is clipped to the window (the engine's :func:`engine.geometry.clip_polygons`, Liang-Barsky
+for segments), so a diverging iterate never draws outside the frame.  :meth:`PlotLayers.describe`
+says what is drawn under a data point (the plot's click).  The layers hold no GUI controls: the app
+tells them what to show (docs/design.md, principle 10).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import numpy as np
+import viser
+
+from engine.geometry import clip_polygons, flowpipe_polygons, polygon, scene_window
+from engine.learn import Iteration, Partition
+from engine.reach import verdict_group
+from engine.simulate import SimulationResult
+
+from .plot import PlotFrame, clip_segments, closed_edges, fan_faces, in_convex, rgb_css, time_colours
+from .worker import PENDING, State
+
+RED, GREEN, BLUE = (220, 50, 47), (40, 170, 80), (38, 110, 220)
+ORANGE, GREY, LIGHT = (240, 150, 30), (150, 150, 150), (205, 205, 215)
+TRAJ_SAFE = (70, 70, 90)
+CELL_COLOUR = {"proved": GREEN, "violated": ORANGE, "unknown": GREY, "pending": LIGHT}
+UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], dtype=np.float32)
+QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+
+
+def cell_group(verdict: str) -> str:
+    """A cell's colour group from its verdict word, whatever the property kind (``reached`` and
+    ``proved`` are green as ``reach-avoid`` is)."""
+    return "pending" if verdict == PENDING else verdict_group(verdict)
+
+
+def problem_window(st: State, dims: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's own data window in the projection ``dims``: X_0, the goal and the bounded unsafe set."""
+    p = st.scene.problem
+    return scene_window([s for s in (p.x0, p.goal, p.unsafe_bounded) if s is not None], dims)
+
+
+class PolygonLayer:
+    """Polygons drawn as one mesh each (``/name/step_k``) plus one outline node, updated in place.
+
+    Every polygon is padded to one vertex count so that an update is a single ``vertices``
+    message per polygon (plus ``color``/``visible`` when they change).
+    """
+
+    def __init__(self, server: viser.ViserServer, name: str, opacity: float, z: float):
+        self.server, self.name, self.opacity, self.z = server, name, opacity, z
+        self.handles: list[Any] = []
+        self.outline = None
+        self.pad = 16
+        self.polys: list[np.ndarray] = []  # what is drawn, in data coordinates (for picking)
+        self.shown = True
+
+    def draw(self, fr: PlotFrame, polys: list[np.ndarray], colours: np.ndarray, visible: bool) -> None:
+        scene = self.server.scene
+        H = len(polys)
+        self.polys = polys
+        polys = [p if len(p) else np.repeat(fr.lo[None], 3, axis=0) for p in polys]  # empty: a degenerate point
+        K = max([self.pad] + [len(p) for p in polys])
+        if K > self.pad:
+            self.pad = int(8 * np.ceil(K / 8))
+        K = self.pad
+        faces = fan_faces(K)
+        padded = np.stack([np.vstack([p, np.repeat(p[-1:], K - len(p), axis=0)]) for p in polys]) if H else np.zeros((0, K, 2))
+        world = fr.world(padded.reshape(-1, 2)).reshape(H, K, 3)
+        world[:, :, 2] = (self.z + 1e-6 * np.arange(H))[:, None]
+        visible = visible and self.shown
+        for k in range(H):
+            colour = tuple(int(c) for c in colours[k])
+            if k < len(self.handles):
+                h = self.handles[k]
+                if h.faces.shape != faces.shape:
+                    h.faces = faces
+                h.vertices = world[k]
+                if tuple(h.color) != colour:
+                    h.color = colour
+                if h.visible != visible:
+                    h.visible = visible
+            else:
+                self.handles.append(scene.add_mesh_simple(
+                    f"/{self.name}/step_{k:03d}", world[k], faces, color=colour, opacity=self.opacity, side="double", visible=visible))
+        for h in self.handles[H:]:
+            if h.visible:
+                h.visible = False
+        if H:
+            edges = np.stack([world, np.roll(world, -1, axis=1)], axis=2).reshape(-1, 2, 3)
+            edges[:, :, 2] = self.z + 0.001
+            seg_colours = np.repeat(np.repeat(colours[:H], K, axis=0)[:, None, :], 2, axis=1).astype(np.uint8)
+        else:
+            edges, seg_colours = np.zeros((1, 2, 3), np.float32), np.zeros((1, 2, 3), np.uint8)
+        if self.outline is None:
+            self.outline = scene.add_line_segments(f"/{self.name}_outline", edges, seg_colours, thickness=1, thickness_units="screen")
+        else:
+            self.outline.points = edges
+            self.outline.colors = seg_colours
+        if self.outline.visible != self.shown:
+            self.outline.visible = self.shown
+
+    def reveal(self, upto: int) -> None:
+        for h in self.handles[:upto]:
+            if not h.visible:
+                h.visible = True
+
+    def clear(self) -> None:
+        self.polys = []
+        for h in self.handles:
+            if h.visible:
+                h.visible = False
+        if self.outline is not None:
+            self.outline.points = np.zeros((1, 2, 3), np.float32)
+            self.outline.colors = np.zeros((1, 2, 3), np.uint8)
+
+    def set_shown(self, shown: bool) -> None:
+        self.shown = shown
+        for h in self.handles[: len(self.polys)]:
+            h.visible = shown
+        if self.outline is not None:
+            self.outline.visible = shown
+
+
+class PlotLayers:
+    """Every scene node of the plot, drawn for a projection ``dims`` inside a data window."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.interval = PolygonLayer(server, "flowpipe", 0.45, 0.003)
+        self.point = PolygonLayer(server, "flowpipe_points", 0.25, 0.005)
+        self.point.shown = False
+        self.static_nodes: list[Any] = []
+        self.cell_nodes: dict[str, Any] = {}
+        self.trajectory_nodes: dict[str, Any] = {}
+        self.show_cells = True
+        self.show_trajectories = True
+        self.frame: PlotFrame | None = None
+        self.draw_times: list[float] = []  # seconds per flowpipe drawn (benchmarks)
+
+    def draw_static(self, st: State, dims: tuple[int, int], window: tuple[np.ndarray, np.ndarray]) -> None:
+        """Axes, tick labels, axis names and the unsafe / goal / initial sets, clipped to ``window``
+        (which becomes :attr:`frame`)."""
+        scene = self.server.scene
+        for h in self.static_nodes:
+            h.remove()
+        self.static_nodes = nodes = []
+        self.frame = fr = PlotFrame(*window)
+        p = st.scene.problem
+        window = (fr.lo, fr.hi)
+        segs, labels = fr.axes()
+        nodes.append(scene.add_line_segments("/axes/frame", fr.world_segments(segs, 0.002), (60, 60, 60), thickness=2, thickness_units="screen"))
+        for k, (text, pos, anchor) in enumerate(labels):
+            nodes.append(scene.add_label(f"/axes/ticks/t{k:02d}", text, position=fr.world(pos)[0], anchor=anchor, font_screen_scale=0.8))
+        names = p.system.labels
+        i, j = dims
+        mid = 0.5 * (fr.lo + fr.hi)
+        below = fr.lo[1] - 0.08 * (fr.hi[1] - fr.lo[1])
+        left = fr.lo[0] - 0.09 * (fr.hi[0] - fr.lo[0])
+        nodes.append(scene.add_label("/axes/xlabel", names[i], position=fr.world([mid[0], below])[0], anchor="top-center"))
+        nodes.append(scene.add_label("/axes/ylabel", names[j], position=fr.world([left, mid[1]])[0], anchor="center-right"))
+        for name, s, colour, z in (("unsafe", p.unsafe, RED, 0.001), ("goal", p.goal, GREEN, 0.0012), ("x0", p.x0, BLUE, 0.0014)):
+            if s is None:
+                continue
+            poly = clip_polygons([polygon(s, dims, window)], window)[0]
+            if len(poly) < 3:
+                continue
+            nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(poly, z), fan_faces(len(poly)), color=colour, opacity=0.25, side="double"))
+            nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
+                                                 thickness=2, thickness_units="screen"))
+
+    def draw_flowpipe(self, rec: Iteration | None, dims: tuple[int, int], hidden: bool = False) -> str:
+        """The flowpipe of ``rec`` (both layers), clipped to the plot; cleared when ``rec`` has none.
+
+        ``hidden``: drawn invisible, for :meth:`reveal`.  Returns the note for the plot panel
+        (how many periods leave the window, or "")."""
+        t0 = time.perf_counter()
+        fr = self.frame
+        if rec is None or rec.flowpipe is None:
+            self.interval.clear()
+            self.point.clear()
+            return ""
+        fp = rec.flowpipe
+        H = fp.horizon
+        window = (fr.lo, fr.hi)
+        colours = time_colours(max(H + 1, 1))
+        flags = fp.meets_unsafe if fp.meets_unsafe is not None else np.zeros(H, bool)
+        with self.server.atomic():
+            raw = flowpipe_polygons(fp, "interval", dims)
+            polys = clip_polygons(raw, window)
+            per_set = np.where(flags[:, None], np.array(RED), colours[:H]).astype(np.uint8)
+            self.interval.draw(fr, polys, per_set, visible=not hidden)
+            if self.point.shown:
+                pts = clip_polygons(flowpipe_polygons(fp, "point", dims), window)
+                self.point.draw(fr, pts, colours[: H + 1], visible=not hidden)
+            else:
+                self.point.clear()
+        outside = sum(1 for r, c in zip(raw, polys) if len(r) and (len(c) == 0 or not np.allclose(r.min(0), c.min(0)) or not np.allclose(r.max(0), c.max(0))))
+        self.draw_times.append(time.perf_counter() - t0)
+        del self.draw_times[:-1000]
+        return f"**{outside} of {H} periods leave the window**: press *Fit* to see all of the flowpipe." if outside else ""
+
+    def reveal(self, H: int, seconds: float, stop: Callable[[], bool]) -> None:
+        """Show the ``H`` periods drawn hidden in time order over ``seconds`` (all at once when ``stop()``)."""
+        chunks = int(min(H, max(2, seconds * 30)))
+        bounds = np.linspace(0, H, chunks + 1).astype(int)
+        layers = [self.interval] + ([self.point] if self.point.shown else [])
+        for b in bounds[1:]:
+            with self.server.atomic():
+                for layer in layers:
+                    layer.reveal(b)
+            if stop():
+                break
+            time.sleep(seconds / chunks)
+        with self.server.atomic():
+            for layer in layers:
+                layer.reveal(len(layer.polys))
+
+    def draw_partition(self, part: Partition | None, dims: tuple[int, int]) -> None:
+        """X_I cells by verdict (pending cells of a running search light grey), clipped to the plot."""
+        fr = self.frame
+        i, j = dims
+        groups: dict[str, list] = {k: [] for k in CELL_COLOUR}
+        for c in part.cells if part is not None else []:
+            groups[cell_group(c.verdict)].append(c.box)
+        with self.server.atomic():
+            for key, boxes in groups.items():
+                old = self.cell_nodes.pop(key, None)
+                if old is not None:
+                    old.remove()
+                if not boxes:
+                    continue
+                lo = np.maximum(np.array([b.lo[[i, j]] for b in boxes]), fr.lo)
+                hi = np.minimum(np.array([b.hi[[i, j]] for b in boxes]), fr.hi)
+                inside = np.all(hi > lo, axis=1)
+                if not inside.any():
+                    continue
+                lo, hi = lo[inside], hi[inside]
+                centre = fr.world(0.5 * (lo + hi), 0.006)
+                size = (hi - lo) * fr.scale * 0.97
+                scales = np.column_stack([size, np.ones(len(size))]).astype(np.float32)
+                n = len(lo)
+                self.cell_nodes[key] = self.server.scene.add_batched_meshes_simple(
+                    f"/partition/{key}", UNIT_QUAD, QUAD_FACES,
+                    batched_wxyzs=np.tile([1.0, 0, 0, 0], (n, 1)), batched_positions=centre, batched_scales=scales,
+                    batched_colors=np.tile(np.array(CELL_COLOUR[key], np.uint8), (n, 1)),
+                    opacity=0.6, side="double", lod="off", visible=self.show_cells,
+                )
+
+    def draw_simulation(self, sim: SimulationResult | None, dims: tuple[int, int]) -> None:
+        """Trajectories (unsafe ones red), clipped to the plot like the flowpipe."""
+        fr = self.frame
+        i, j = dims
+        with self.server.atomic():
+            for key in ("safe", "unsafe"):
+                old = self.trajectory_nodes.pop(key, None)
+                if old is not None:
+                    old.remove()
+            if sim is None:
+                return
+            samples = sim.trajectories.states[:, :: max(1, sim.trajectories.substeps // 4)][:, :, [i, j]]
+            for key, mask, colour in (("safe", sim.safe, TRAJ_SAFE), ("unsafe", ~sim.safe, RED)):
+                if not mask.any():
+                    continue
+                tr = samples[mask]
+                seg = clip_segments(np.stack([tr[:, :-1], tr[:, 1:]], axis=2).reshape(-1, 2, 2), fr.lo, fr.hi)
+                if not len(seg):
+                    continue
+                self.trajectory_nodes[key] = self.server.scene.add_line_segments(
+                    f"/simulation/{key}", fr.world_segments(seg, 0.008), colour, thickness=1, thickness_units="screen",
+                    visible=self.show_trajectories,
+                )
+
+    def show(self, what: str, shown: bool) -> None:
+        """Show or hide a layer: ``"interval"``, ``"point"`` (redrawn by the caller), ``"cells"``, ``"trajectories"``."""
+        if what in ("interval", "point"):
+            getattr(self, what).set_shown(shown)
+            return
+        setattr(self, f"show_{what}", shown)
+        for h in (self.cell_nodes if what == "cells" else self.trajectory_nodes).values():
+            h.visible = shown
+
+    def describe(self, p, rec: Iteration | None, part: Partition | None, dims: tuple[int, int]) -> str:
+        """What lies under the data point ``p``: the flowpipe periods drawn (of ``rec``) and the X_I cell."""
+        lines = [f"**At** ({p[0]:.4g}, {p[1]:.4g})"]
+        if rec is not None and rec.flowpipe is not None:
+            fp = rec.flowpipe
+            for layer, what in ((self.interval, "period"), (self.point, "step")):
+                if not layer.shown or not layer.polys:
+                    continue
+                hits = [k for k, poly in enumerate(layer.polys) if in_convex(poly, p)]
+                if not hits:
+                    continue
+                k = hits[0]
+                more = f" ({len(hits)} sets here: {hits[0]}–{hits[-1]})" if len(hits) > 1 else ""
+                if what == "period":
+                    meets = bool(fp.meets_unsafe[k]) if fp.meets_unsafe is not None else None
+                    lines.append(f"**Period {k}**: t ∈ [{k * fp.period:.4g}, {(k + 1) * fp.period:.4g}]"
+                                 f"{'' if meets is None else ', meets X_u: ' + ('**yes**' if meets else 'no')}{more}")
+                else:
+                    lines.append(f"**Time-point set {k}**: t = {k * fp.period:.4g}{more}")
+        if part is not None and self.show_cells:
+            i, j = dims
+            for c in part.cells:
+                if np.all(c.box.lo[[i, j]] <= p) and np.all(p <= c.box.hi[[i, j]]):
+                    box = " × ".join(f"[{a:.4g}, {b:.4g}]" for a, b in zip(c.box.lo, c.box.hi))
+                    lines.append(f"**X_I cell** {box}: **{c.verdict}** (depth {c.depth})")
+                    break
+        if len(lines) == 1:
+            lines.append("nothing drawn here")
+        return "  \n".join(lines)
+
+
+def legend(st: State) -> str:
+    """Colour key of the plot, with the flowpipe's time scale as a colour bar."""
+    H = st.horizon
+    period = st.scene.problem.system.period
+    stops = ", ".join(f"{rgb_css(c)} {100 * k / 16:.2f}%" for k, c in enumerate(time_colours(17)))  # linear in time
+
+    def chip(c, text):
+        return f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{rgb_css(c)};opacity:0.8"></span> {text}'
+
+    rows = [
+        " &nbsp; ".join([chip(RED, "unsafe X_u"), chip(GREEN, "goal X_g"), chip(BLUE, "initial X_0")]),
+        " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(ORANGE, "violated"),
+                         chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
+        " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(RED, "unsafe trajectory / period meeting X_u")]),
+        f'flowpipe period (time): <div style="height:0.8em;background:linear-gradient(to right, {stops})"></div>'
+        f'<div style="display:flex;justify-content:space-between;font-size:0.8em"><span>0 (0 s)</span>'
+        f'<span>{H // 2} ({H // 2 * period:.3g} s)</span><span>{H} ({H * period:.3g} s)</span></div>',
+        "*Drag: zoom to a box · shift+click: zoom in · ctrl+click: zoom out · right-drag: pan · wheel: zoom · click: inspect*",
+    ]
+    return "  \n".join(rows)
