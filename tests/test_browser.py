@@ -5,6 +5,7 @@ checks that the flowpipe reached the browser (its colours are on the canvas) and
 that a second tab sees the same state, and saves screenshots to ``artifacts/``.
 """
 
+import contextlib
 import os
 import shutil
 import time
@@ -40,6 +41,22 @@ def served():
     yield app, server.get_port()
     app.close()
     server.stop()
+
+
+@contextlib.contextmanager
+def opened(port: int):
+    """Chromium with the viewer open in one tab, its controls drawn: ``(browser, page)``."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{port}")
+            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            yield browser, page
+        finally:
+            browser.close()
 
 
 def flowpipe_pixels(png: bytes) -> int:
@@ -103,8 +120,6 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
         pytest.skip("Debian's chromium is not installed (`make test` installs it)")
     import json
 
-    from playwright.sync_api import sync_playwright
-
     from vitl_viz.cli import main as cli
 
     app, port = served
@@ -113,59 +128,129 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
     doc = json.loads(result.read_text())
     last = doc["history"][-1]["iteration"]
     capsys.readouterr()
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"http://127.0.0.1:{port}")
-            page.get_by_role("button", name="Start").wait_for(timeout=30000)
-            with page.expect_file_chooser() as fc:
-                page.get_by_role("button", name="Load result").click()
-            fc.value.set_files(str(result))
-            page.get_by_text("Loaded from r.json").first.wait_for(timeout=30000)
-            page.get_by_text("reach-avoid — proved").first.wait_for(timeout=30000)
-            thumb = page.locator(f'[role=slider][aria-valuemax="{last}"]')
-            thumb.focus()
-            thumb.press("Home")
-            for _ in range(10):
-                thumb.press("ArrowRight")
-            page.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
-            page.get_by_text("Verdict: ").first.wait_for(timeout=30000)
-            page.wait_for_function("() => !document.body.innerText.includes('verifying this θ')", timeout=30000)
-            shown = page.get_by_text("Verdict: ").first.inner_text()
-            theta = doc["history"][10]["theta"]
-            assert cli(["verify", "acc", "--theta", ",".join(repr(t) for t in theta)]) != 0
-            fresh = capsys.readouterr().out
-            verdict = shown.split("Verdict: ", 1)[1].split(" — ", 1)[0].strip()
-            assert verdict in ("unsafe", "unknown") and fresh.lstrip().startswith(verdict), (shown, fresh)
-            assert app.worker.state.current.theta.tolist() == theta
-            page.screenshot(path=str(ARTIFACTS / "viewer_scrubbed.png"))
-            # a new tab: no 'Uploading undefined' notification
-            other = browser.new_page(viewport={"width": 1400, "height": 900})
-            other.goto(f"http://127.0.0.1:{port}")
-            other.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
-            other.wait_for_timeout(1000)
-            assert "Uploading" not in other.inner_text("body")
-            # a drag over the plot selects a box to zoom to; the camera does not rotate
-            before = {cid: c.camera.wxyz.copy() for cid, c in app.server.get_clients().items()}
-            lo0 = app.layers.frame.lo.copy()
-            page.mouse.move(350, 300)
-            page.mouse.down()
-            page.mouse.move(450, 380, steps=8)
-            page.mouse.up()
-            t0 = time.time()
-            while np.allclose(app.layers.frame.lo, lo0) and time.time() - t0 < 10:
-                time.sleep(0.05)
-            assert not np.allclose(app.layers.frame.lo, lo0), "the drag did not zoom"
-            for cid, c in app.server.get_clients().items():
-                assert np.allclose(c.camera.wxyz, before[cid], atol=1e-6), (before[cid], c.camera.wxyz)  # not rotated
-            # viser's arrow keys rotate its camera (the slider's key presses above did): the plot stays flat
-            page.mouse.click(700, 820)
-            page.keyboard.down("ArrowUp")
-            page.wait_for_timeout(400)
-            page.keyboard.up("ArrowUp")
-            page.wait_for_timeout(1000)
-            for c in app.server.get_clients().values():
-                assert np.allclose(np.abs(c.camera.wxyz), [0, 1, 0, 0], atol=1e-3), c.camera.wxyz  # looking straight down
-        finally:
-            browser.close()
+    with opened(port) as (browser, page):
+        with page.expect_file_chooser() as fc:
+            page.get_by_role("button", name="Load result").click()
+        fc.value.set_files(str(result))
+        page.get_by_text("Loaded from r.json").first.wait_for(timeout=30000)
+        page.get_by_text("reach-avoid — proved").first.wait_for(timeout=30000)
+        thumb = page.locator(f'[role=slider][aria-valuemax="{last}"]')
+        thumb.focus()
+        thumb.press("Home")
+        for _ in range(10):
+            thumb.press("ArrowRight")
+        page.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
+        page.get_by_text("Verdict: ").first.wait_for(timeout=30000)
+        page.wait_for_function("() => !document.body.innerText.includes('verifying this θ')", timeout=30000)
+        shown = page.get_by_text("Verdict: ").first.inner_text()
+        theta = doc["history"][10]["theta"]
+        assert cli(["verify", "acc", "--theta", ",".join(repr(t) for t in theta)]) != 0
+        fresh = capsys.readouterr().out
+        verdict = shown.split("Verdict: ", 1)[1].split(" — ", 1)[0].strip()
+        assert verdict in ("unsafe", "unknown") and fresh.lstrip().startswith(verdict), (shown, fresh)
+        assert app.worker.state.current.theta.tolist() == theta
+        page.screenshot(path=str(ARTIFACTS / "viewer_scrubbed.png"))
+        # a new tab: no 'Uploading undefined' notification
+        other = browser.new_page(viewport={"width": 1400, "height": 900})
+        other.goto(f"http://127.0.0.1:{port}")
+        other.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
+        other.wait_for_timeout(1000)
+        assert "Uploading" not in other.inner_text("body")
+        # a drag over the plot selects a box to zoom to; the camera does not rotate
+        before = {cid: c.camera.wxyz.copy() for cid, c in app.server.get_clients().items()}
+        lo0 = app.layers.frame.lo.copy()
+        page.mouse.move(350, 300)
+        page.mouse.down()
+        page.mouse.move(450, 380, steps=8)
+        page.mouse.up()
+        t0 = time.time()
+        while np.allclose(app.layers.frame.lo, lo0) and time.time() - t0 < 10:
+            time.sleep(0.05)
+        assert not np.allclose(app.layers.frame.lo, lo0), "the drag did not zoom"
+        for cid, c in app.server.get_clients().items():
+            assert np.allclose(c.camera.wxyz, before[cid], atol=1e-6), (before[cid], c.camera.wxyz)  # not rotated
+        # viser's arrow keys rotate its camera (the slider's key presses above did): the plot stays flat
+        page.mouse.click(700, 820)
+        page.keyboard.down("ArrowUp")
+        page.wait_for_timeout(400)
+        page.keyboard.up("ArrowUp")
+        page.wait_for_timeout(1000)
+        for c in app.server.get_clients().values():
+            assert np.allclose(np.abs(c.camera.wxyz), [0, 1, 0, 0], atol=1e-3), c.camera.wxyz  # looking straight down
+
+
+KEY_DELAY_MS = 600  # a person typing slowly (issue 21): longer than a keystroke's trip, shorter than the pause
+
+
+def _box(page, label: str):
+    """The input a person types into beside ``label`` (a slider's box is its last input)."""
+    row = page.locator(f'label:text-is("{label}")').locator("xpath=ancestor::div[.//input][1]")
+    return row.locator("input:not([type=hidden])").last
+
+
+def _type_slowly(page, label: str, text: str) -> None:
+    box = _box(page, label)
+    box.click()
+    page.keyboard.press("Control+A")
+    page.keyboard.type(text, delay=KEY_DELAY_MS)
+
+
+def _until(condition, what: str, timeout: float = 30.0) -> None:
+    t0 = time.time()
+    while not condition():
+        assert time.time() - t0 < timeout, what
+        time.sleep(0.05)
+
+
+def test_number_boxes_apply_the_number_typed_never_a_prefix(served):
+    """Typing slowly into every number box (and the slider boxes) applies the finished number once:
+    no prefix ("0" of "0.5" is refused, "0" of "0.002" is a valid α, "2" of "20" a valid horizon) is
+    ever posted; Enter applies at once; a text that is not a number is refused once, the value in
+    use stays and the box shows it again."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    app, port = served
+    posted: list[tuple[str, dict]] = []
+    post = app.worker.post
+    app.worker.post = lambda cmd, **kw: (posted.append((cmd, kw)), post(cmd, **kw))
+    messages: list[tuple[str, str]] = []  # the errors shown
+    show = app.on_message
+    app.on_message = lambda st, title, body, kind: (kind == "error" and messages.append((title, body)), show(st, title, body, kind))
+    st = app.worker.state
+    o = lambda: app.worker.learner.options  # noqa: E731  (the options the next iteration uses)
+    cases = [  # label, typed, what was posted, the applied value
+        ("Perturbation range", "0.5", ("options", "perturbation"), lambda: float(np.max(o().perturbation)), 0.5),
+        ("Step α (safety)", "0.002", ("options", "alpha"), lambda: o().alpha, 0.002),
+        ("Step β (goal)", "0.0005", ("options", "beta"), lambda: o().beta, 0.0005),
+        ("Weight λ", "2.5", ("options", "lam"), lambda: o().lam, 2.5),
+        ("Max step |Δθ|", "0.25", ("options", "max_step"), lambda: o().max_step, 0.25),
+        ("Seed", "12", ("options", "seed"), lambda: st.pending.get("seed"), 12),
+        ("Horizon", "20", ("problem", "horizon"), lambda: st.pending.get("horizon"), 20),
+        ("Max iterations", "50", ("options", "max_iter"), lambda: o().max_iter, 50),
+        ("Animation (s per iteration)", "0.5", None, lambda: app.animate_s, 0.5),
+    ]
+    with opened(port) as (browser, page):
+        for label, text, key, applied, value in cases:
+            _type_slowly(page, label, text)
+            _until(lambda: applied() == value and app.wait_idle(1.0), f"{label}: {text} was not applied ({applied()!r})")
+            if key is not None:
+                cmd, name = key
+                sent = [kw[name] for c, kw in posted if c == cmd and name in kw]
+                assert sent == [value], (label, sent)  # the finished number, posted once
+        assert not messages, messages
+        # Enter applies at once: with a pause longer than the test, only the Enter can have applied it
+        app.edits.pause_s = 600.0
+        box = _box(page, "Weight λ")
+        box.click()
+        page.keyboard.press("Control+A")
+        page.keyboard.type("3.5", delay=50)
+        page.keyboard.press("Enter")
+        _until(lambda: o().lam == 3.5, "Enter did not apply λ")
+        # a text that is not a number is refused once; λ stays, and the box shows it again
+        box.click()
+        page.keyboard.press("Control+A")
+        page.keyboard.type("1e", delay=50)
+        page.keyboard.press("Enter")
+        _until(lambda: messages and box.input_value() == "3.5", "the refused text stayed in the box")
+        assert messages == [("Invalid setting", "Weight λ: '1e' is not a number.")]
+        assert o().lam == 3.5 and app.gui_lam.value == "3.5"

@@ -119,8 +119,8 @@ def test_step_pause_and_live_hyperparameters(viewer):
     click(viewer.gui_step)
     assert viewer.wait_idle(IDLE_S)
     assert len(viewer.worker.state.history) == 1 and viewer.worker.state.status == "paused"
-    viewer.gui_alpha.value = 5e-5
-    viewer.gui_lam.value = 2.0
+    viewer.gui_alpha.value = "5e-5"
+    viewer.gui_lam.value = "2.0"
     assert viewer.wait_idle(IDLE_S)
     assert "applies at the next iteration" in viewer.gui_ack.content
     click(viewer.gui_step)
@@ -237,17 +237,17 @@ def test_corrupt_result_files(viewer, content, needle):
 
 
 def test_bad_controls_give_messages_not_crashes(viewer):
-    viewer.gui_pert.value = 0.0  # p ~ U[-0, 0]: finite differences undefined
+    viewer.gui_pert.value = "0.0"  # p ~ U[-0, 0]: finite differences undefined
     assert viewer.wait_idle(IDLE_S)
     assert viewer.messages[-1][0] == "Invalid setting"
     assert float(np.max(viewer.worker.state.options.perturbation)) > 0
-    viewer.gui_alpha.value = -1.0
+    viewer.gui_alpha.value = "-1.0"
     assert viewer.wait_idle(IDLE_S)
     assert viewer.messages[-1][0] == "Invalid setting" and viewer.worker.state.options.alpha > 0
     # Start twice, Reset while running
     viewer.gui_max_iter.value = 400
-    viewer.gui_alpha.value = 0.0
-    viewer.gui_beta.value = 0.0  # theta never moves: learning runs to max_iter
+    viewer.gui_alpha.value = "0.0"
+    viewer.gui_beta.value = "0.0"  # theta never moves: learning runs to max_iter
     assert viewer.wait_idle(IDLE_S)
     click(viewer.gui_start)
     click(viewer.gui_start)
@@ -283,8 +283,8 @@ def test_worker_exception_is_shown_and_reset_recovers(viewer, monkeypatch):
 
 
 def test_memory_stays_flat_over_300_iterations(viewer):
-    viewer.gui_alpha.value = 0.0
-    viewer.gui_beta.value = 0.0
+    viewer.gui_alpha.value = "0.0"
+    viewer.gui_beta.value = "0.0"
     viewer.gui_max_iter.value = 300
     assert viewer.wait_idle(IDLE_S)
     for _ in range(10):
@@ -681,10 +681,10 @@ def test_number_boxes_apply_when_the_edit_is_finished(viewer):
     posted = []
     post = viewer.worker.post
     viewer.worker.post = lambda cmd, **kw: (posted.append((cmd, kw)), post(cmd, **kw))
-    for text in ("0", "0.", "0.5"):  # typing 0.5 sends 0, 0 and 0.5
-        viewer.gui_pert.value = float(text)
+    for text in ("0", "0.", "0.5"):  # typing 0.5: the box sends each text
+        viewer.gui_pert.value = text
     for text in ("0", "0.0", "0.00", "0.001"):
-        viewer.gui_alpha.value = float(text)
+        viewer.gui_alpha.value = text
     assert "applying when you stop typing" in viewer.gui_ack.content  # acknowledged at once
     assert viewer.wait_idle(IDLE_S)
     # one post a box, with the finished value (the two boxes' timers end within microseconds: either order)
@@ -693,11 +693,11 @@ def test_number_boxes_apply_when_the_edit_is_finished(viewer):
     o = viewer.worker.learner.options
     assert o.perturbation == 0.5 and o.alpha == 0.001
     # a value that stays invalid is refused with a sentence, and the box shows the value in use
-    viewer.gui_pert.value = 0.0
+    viewer.gui_pert.value = "0.0"
     assert viewer.wait_idle(IDLE_S)
     title, body, _ = viewer.messages[-1]
     assert title == "Invalid setting" and body.startswith("Perturbation range not changed: perturbation must be > 0")
-    assert viewer.gui_pert.value == 0.5
+    assert viewer.gui_pert.value == "0.5"
 
 
 def test_disabled_bernstein_degree_changes_nothing_and_errors_are_sentences(viewer):
@@ -715,16 +715,16 @@ def test_switching_metric_shows_the_new_step_lengths(viewer):
     w = viewer.worker.state.scene.learn_options("wasserstein")
     viewer.gui_metric.value = "wasserstein"
     assert viewer.wait_idle(IDLE_S)
-    assert (viewer.gui_alpha.value, viewer.gui_beta.value, viewer.gui_lam.value) == (w.alpha, w.beta, w.lam)
+    assert tuple(float(h.value) for h in (viewer.gui_alpha, viewer.gui_beta, viewer.gui_lam)) == (w.alpha, w.beta, w.lam)
     assert viewer.worker.learner.options.alpha == w.alpha
     assert viewer.gui_metric.options == tuple(METRICS)
 
 
 def test_seed_says_reset_and_reset_can_restore_the_scene_defaults(viewer):
-    viewer.gui_seed.value = 3
+    viewer.gui_seed.value = "3"
     assert viewer.wait_idle(IDLE_S)
     assert "Seed = 3: press Reset to apply" in viewer.gui_ack.content
-    viewer.gui_lam.value = 7.0
+    viewer.gui_lam.value = "7.0"
     assert viewer.wait_idle(IDLE_S)
     assert "**Reset to apply**: seed = 3" in viewer.gui_status.content
     click(viewer.gui_reset)
@@ -733,7 +733,7 @@ def test_seed_says_reset_and_reset_can_restore_the_scene_defaults(viewer):
     click(viewer.gui_defaults)
     assert viewer.wait_idle(IDLE_S)
     d = viewer.worker.state.scene.learn_options()
-    assert viewer.worker.state.options == d and viewer.gui_lam.value == d.lam and viewer.gui_seed.value == d.seed
+    assert viewer.worker.state.options == d and float(viewer.gui_lam.value) == d.lam and viewer.gui_seed.value == str(d.seed)
 
 
 def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
@@ -894,7 +894,7 @@ def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewe
     while viewer._served < 3:
         assert time.time() - t0 < 30, "the painter drew nothing while learning ran"
         time.sleep(0.05)
-    viewer.gui_lam.value = 1.5  # a person types into a box
+    viewer.gui_lam.value = "1.5"  # a person types into a box
     assert "Weight λ = 1.5" in viewer.gui_ack.content  # acknowledged at once
     time.sleep(0.3)  # a frame that had started may finish
     served, iterations = viewer._served, len(viewer.worker.state.history)

@@ -28,7 +28,6 @@ computed for that θ, or nothing.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 from typing import Any
@@ -41,6 +40,7 @@ from engine.metrics import METRICS
 from engine.simulate import SimulationResult
 
 from . import status
+from .edits import Edits, Guard, number_text
 from .layers import PlotLayers, legend
 from .navigation import Navigation, projection_of, projection_options
 from .worker import OPTION_LABELS, RUNNING, State, Worker
@@ -50,7 +50,7 @@ LIVE_FPS = 4.0  # while learning runs unanimated: every frame is a browser re-re
 PAINT_SHARE = 0.2  # the painter sleeps 4x as long as it drew: drawing takes at most a fifth of the time
 CELLS_EVERY_S = 0.5  # a running X_I search's cells are redrawn at most this often
 MAX_PAUSE_S = 0.3  # ... but the page is never more than this (plus one frame) behind
-DEBOUNCE_S = 0.4  # a number box applies this long after the last keystroke
+DEBOUNCE_S = 1.0  # a finished number in a box applies this long after the last keystroke (Enter: at once)
 INPUT_QUIET_S = 0.4  # after a control change, live frames wait this long: the page answers the person first
 
 
@@ -65,7 +65,7 @@ class ViewerApp:
         self.server = server
         self._draw_lock = threading.RLock()
         self.animate_s = animate_s
-        self._local = threading.local()  # .programmatic: this thread is setting GUI values
+        self._setting_gui = Guard()  # this thread is setting GUI values: their callbacks do nothing
         self.last_ack = (0.0, "")
         scene = get_scene(scene_name)
         self.worker = Worker(scene, self, metric, source=scene_name)
@@ -73,7 +73,7 @@ class ViewerApp:
         self.nav = Navigation(server, self.layers, lambda: self.worker.state, self._draw_lock, self._redraw_all,
                               lambda text: setattr(self.gui_pick, "content", text))
         self._drawn: dict[str, Any] = {}
-        self._debounce: dict[str, threading.Timer] = {}
+        self.edits = Edits(self._setting_gui, self._ack, self._refuse, self._request, DEBOUNCE_S)
         self._requested = 0
         self._served = 0
         self._painting = False
@@ -93,27 +93,34 @@ class ViewerApp:
         g = self.server.gui
         st = self.worker.state
         g.configure_theme(control_width="large")
-        with g.add_folder("Problem"):
+        forms = []
+        with g.add_folder("Problem"), g.add_form(None) as form:  # a form: Enter in a box applies it
+            forms.append(form)
             self.gui_scene = g.add_dropdown("Scene", tuple(sorted(self.worker.sources)), initial_value=st.scene.name)
             self.gui_horizon = g.add_slider("Horizon", min=1, max=self._horizon_max(st), step=1, initial_value=st.horizon)
             self.gui_dims = g.add_dropdown("Projection", projection_options(st), initial_value=projection_options(st)[0])
-        with g.add_folder("Learning"):
-            self.gui_metric = g.add_dropdown("Metric", tuple(METRICS), initial_value=st.options.metric)
-            self.gui_alpha = g.add_number("Step α (safety)", initial_value=st.options.alpha, min=0.0, step=1e-5)
-            self.gui_beta = g.add_number("Step β (goal)", initial_value=st.options.beta, min=0.0, step=1e-5)
-            self.gui_lam = g.add_number("Weight λ", initial_value=st.options.lam, min=0.0, step=0.1)
-            self.gui_pert = g.add_number("Perturbation range", initial_value=float(np.max(st.options.perturbation)), min=1e-6, step=0.05)
-            self.gui_max_step = g.add_number("Max step |Δθ|", initial_value=st.options.max_step or 0.0, min=0.0, step=0.05, hint="0: no cap")
+        with g.add_folder("Learning"), g.add_form(None) as form:
+            forms.append(form)
+            o = st.options
+            self.gui_metric = g.add_dropdown("Metric", tuple(METRICS), initial_value=o.metric)
+            # text boxes: they send what is typed ("0."), where a number box sends its parse (0)
+            self.gui_alpha = g.add_text("Step α (safety)", number_text(o.alpha), hint="≥ 0; Enter applies")
+            self.gui_beta = g.add_text("Step β (goal)", number_text(o.beta), hint="≥ 0; Enter applies")
+            self.gui_lam = g.add_text("Weight λ", number_text(o.lam), hint="≥ 0; Enter applies")
+            self.gui_pert = g.add_text("Perturbation range", number_text(np.max(o.perturbation)), hint="> 0; Enter applies")
+            self.gui_max_step = g.add_text("Max step |Δθ|", number_text(o.max_step or 0.0), hint="0: no cap")
             self.gui_degree = g.add_slider("Bernstein degree", min=1, max=4, step=1, initial_value=2, hint="network controllers only")
             self.gui_max_iter = g.add_slider("Max iterations", min=1, max=1000, step=1, initial_value=st.options.max_iter)
-            self.gui_seed = g.add_number("Seed", initial_value=st.options.seed, min=0, step=1, hint="applies at Reset")
+            self.gui_seed = g.add_text("Seed", number_text(o.seed, integer=True), hint="applies at Reset")
         with g.add_folder("Run"):
             self.gui_start = g.add_button("Start", color="green")
             self.gui_pause = g.add_button("Pause", hint="also stops an X_I search")
             self.gui_step = g.add_button("Step")
             self.gui_reset = g.add_button("Reset", color="red", hint="a new run with the settings shown")
             self.gui_defaults = g.add_button("Restore scene defaults", hint="Reset with the scene's own settings")
-            self.gui_animate = g.add_slider("Animation (s per iteration)", min=0.0, max=2.0, step=0.05, initial_value=self.animate_s)
+            with g.add_form(None) as form:
+                forms.append(form)
+                self.gui_animate = g.add_slider("Animation (s per iteration)", min=0.0, max=2.0, step=0.05, initial_value=self.animate_s)
             self.gui_timeline = g.add_slider("Iteration shown", min=0, max=1, step=1, initial_value=0, disabled=True)
         self.gui_status_folder = g.add_folder("Status")
         with self.gui_status_folder:
@@ -147,8 +154,11 @@ class ViewerApp:
         post = self.worker.post
 
         def run(command):  # an edit still being typed applies before the run it is meant for
-            self.flush_edits()
+            self.edits.finish()
             post(command)
+
+        for form in forms:
+            form.on_submit(lambda _: self.edits.finish())
 
         def searching(_):  # Pause stops the search: enabled now, not when the painter next draws
             self.gui_pause.disabled = False
@@ -157,8 +167,8 @@ class ViewerApp:
         self.gui_start.on_click(lambda _: (setattr(self.gui_pause, "disabled", False), run("start")))
         self.gui_pause.on_click(lambda _: post("pause"))
         self.gui_step.on_click(lambda _: run("step"))
-        self.gui_reset.on_click(lambda _: post("reset"))
-        self.gui_defaults.on_click(lambda _: post("defaults"))
+        self.gui_reset.on_click(lambda _: run("reset"))
+        self.gui_defaults.on_click(lambda _: (self.edits.discard(), post("defaults")))
         self.gui_search.on_click(searching)
         self.gui_simulate.on_click(lambda _: post("simulate", n=int(self.gui_sim_n.value)))
         self.gui_export.on_click(lambda ev: post("export", client=ev.client))
@@ -169,20 +179,15 @@ class ViewerApp:
             box.on_update(lambda _, box=box, what=what: self._show_layer(what, box.value))
         self.gui_theta_all.on_update(lambda _: self._request())
 
-        self.gui_scene.on_update(lambda _: self._programmatic or post("problem", scene=self.gui_scene.value))
-        self.gui_horizon.on_update(lambda _: self._programmatic or post("problem", horizon=int(self.gui_horizon.value)))
+        self.gui_scene.on_update(lambda _: self._setting_gui.active or post("problem", scene=self.gui_scene.value))
         self.gui_metric.on_update(self._on_metric)
-        self._number_boxes = {
-            "alpha": self.gui_alpha, "beta": self.gui_beta, "lam": self.gui_lam, "perturbation": self.gui_pert,
-            "max_step": self.gui_max_step, "max_iter": self.gui_max_iter, "seed": self.gui_seed,
-        }
-        # what each box last showed that is dealt with (written by us, or applied): a box showing
-        # anything else is being edited, and the painter leaves it alone
-        self._settled = {key: h.value for key, h in self._number_boxes.items()}
-        for key, handle in self._number_boxes.items():
-            handle.on_update(lambda _, key=key: self._on_number(key))
-        self.gui_degree.on_update(self._on_degree)
-        self.gui_animate.on_update(lambda _: setattr(self, "animate_s", float(self.gui_animate.value)))
+        add = self.edits.add
+        add("horizon", self.gui_horizon, "Horizon", lambda v: self.worker.post("problem", horizon=v), integer=True)
+        for key in ("alpha", "beta", "lam", "perturbation", "max_step", "max_iter", "seed"):
+            add(key, getattr(self, "gui_" + {"perturbation": "pert"}.get(key, key)), OPTION_LABELS[key],
+                lambda v, key=key: self._apply_option(key, v), integer=key in ("max_iter", "seed"))
+        add("degree", self.gui_degree, "Bernstein degree", self._apply_degree, integer=True)
+        add("animate", self.gui_animate, "Animation", lambda v: setattr(self, "animate_s", v))
         self.gui_timeline.on_update(self._on_timeline)
         self.gui_dims.on_update(self._on_dims)
 
@@ -209,63 +214,13 @@ class ViewerApp:
 
         return h
 
-    @property
-    def _programmatic(self) -> bool:
-        return getattr(self._local, "programmatic", False)
+    def _refuse(self, label: str, text: str) -> None:
+        self.on_message(self.worker.state, "Invalid setting", f"{label}: {text!r} is not a number.", "error")
 
-    @contextlib.contextmanager
-    def _setting_gui(self):
-        old = self._programmatic
-        self._local.programmatic = True
-        try:
-            yield
-        finally:
-            self._local.programmatic = old
-
-    def _on_number(self, key: str) -> None:
-        """A number box changed: acknowledge now, apply once the edit has rested ``DEBOUNCE_S``."""
-        if self._programmatic:
-            return
-        old = self._debounce.pop(key, None)
-        if old is not None:
-            old.cancel()
-        label = OPTION_LABELS[key]
-        self._ack(f"{label} = {self._number_boxes[key].value} (applying when you stop typing)")
-        t = threading.Timer(DEBOUNCE_S, self._apply_number, args=(key,))
-        t.daemon = True
-        self._debounce[key] = t
-        t.start()
-
-    def flush_edits(self) -> None:
-        """Apply the number boxes still inside their debounce now."""
-        for key, t in list(self._debounce.items()):
-            t.cancel()
-            self._apply_value(key)
-            if self._debounce.get(key) is t:
-                del self._debounce[key]
-
-    def _apply_number(self, key: str) -> None:
-        try:
-            self._apply_value(key)
-        finally:
-            if self._debounce.get(key) is threading.current_thread():
-                del self._debounce[key]
-            self._request()
-
-    def _apply_value(self, key: str) -> None:
-        """Validate the box's value and post it (the worker checks it against the other settings)."""
-        v = self._number_boxes[key].value
-        self._settled[key] = v
-        try:
-            if key in ("max_iter", "seed"):
-                v = int(round(float(v)))
-            elif key == "max_step":
-                v = float(v) if v and float(v) > 0 else None
-            else:
-                v = float(v)
-        except (TypeError, ValueError):
-            self.on_message(self.worker.state, "Invalid setting", f"{OPTION_LABELS[key]}: {v!r} is not a number.", "error")
-            return
+    def _apply_option(self, key: str, v: float | int) -> None:
+        """Post a finished number (the worker checks it against the other settings and says why it refuses one)."""
+        if key == "max_step":
+            v = v if v > 0 else None
         if key == "perturbation":
             current = float(np.max(self.worker.state.options.perturbation))
         else:
@@ -277,27 +232,23 @@ class ViewerApp:
         self._ack(f"{OPTION_LABELS[key]} = {v}: {when}")
 
     def _on_metric(self, _) -> None:
-        if self._programmatic or self.gui_metric.value == self.worker.state.options.metric:
+        if self._setting_gui.active or self.gui_metric.value == self.worker.state.options.metric:
             return
         self.worker.post("options", metric=self.gui_metric.value)
         self._ack(f"metric = {self.gui_metric.value} with the scene's step lengths for it: applies at the next iteration")
 
-    def _on_degree(self, _) -> None:
-        if self._programmatic:
-            return
+    def _apply_degree(self, d: int) -> None:
         if self.gui_degree.disabled:
-            self._request()  # a disabled control changes nothing; the painter puts the value back
-            return
-        d = int(self.gui_degree.value)
+            return  # a disabled control changes nothing; the painter puts the value back
         self.worker.post("verifier", network_degree=d)
         self._ack(f"Bernstein degree = {d}: applies at the next iteration")
 
     def _on_timeline(self, _) -> None:
-        if not self._programmatic:
+        if not self._setting_gui.active:
             self.worker.post("show", index=int(self.gui_timeline.value))
 
     def _on_dims(self, _) -> None:
-        if self._programmatic:
+        if self._setting_gui.active:
             return
         self.worker.post("reset_view", dims=projection_of(self.worker.state, self.gui_dims.value))
 
@@ -364,7 +315,7 @@ class ViewerApp:
 
     def drawn(self) -> bool:
         """Everything requested so far is on screen."""
-        return self._served >= self._requested and not self._painting and not self._wake.is_set() and not self._debounce
+        return self._served >= self._requested and not self._painting and not self._wake.is_set() and not self.edits.pending()
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
         """The worker is idle and the painter has drawn its last state (tests, benchmarks)."""
@@ -427,25 +378,21 @@ class ViewerApp:
     def _sync_controls(self, st: State) -> None:
         """The boxes show the values in use (an edit being typed is left alone)."""
         o = st.options
+        setting = getattr(st.verify_options, "degree_setting", None)
+        deg = None if setting is None else getattr(st.verify_options, setting)
         values = {"alpha": o.alpha, "beta": o.beta, "lam": o.lam, "perturbation": float(np.max(o.perturbation)),
-                  "max_step": o.max_step or 0.0, "max_iter": o.max_iter, "seed": st.pending.get("seed", o.seed)}
-        # while a posted value waits in the worker's queue the boxes are left alone: putting the
-        # value still in use back would undo the user's edit (the worker's answer redraws them)
-        waiting = self.worker.has_pending()
-        for key, handle in self._number_boxes.items():
-            if not waiting and key not in self._debounce and handle.value != values[key] and handle.value == self._settled[key]:
-                handle.value = values[key]
-                self._settled[key] = handle.value
+                  "max_step": o.max_step or 0.0, "max_iter": o.max_iter, "seed": st.pending.get("seed", o.seed),
+                  "degree": 2 if deg is None else int(np.max(deg))}
         if self.gui_metric.value != o.metric:
             self.gui_metric.value = o.metric
         network = bool(st.scene.template.is_network)
         if self.gui_degree.disabled == network:
             self.gui_degree.disabled = not network
-        setting = getattr(st.verify_options, "degree_setting", None)
-        deg = None if setting is None else getattr(st.verify_options, setting)
-        deg = 2 if deg is None else int(np.max(deg))
-        if self.gui_degree.value != deg:
-            self.gui_degree.value = deg
+        # while a posted value waits in the worker's queue the boxes are left alone: putting the
+        # value still in use back would undo the user's edit (the worker's answer redraws them)
+        if not self.worker.has_pending():
+            for key, value in values.items():
+                self.edits.show(key, value)
 
     # ======================================================= Listener API
     def on_reset(self, st: State) -> None:
@@ -454,7 +401,7 @@ class ViewerApp:
             with self._setting_gui():
                 self.gui_scene.value = st.scene.name
                 self.gui_horizon.max = max(self.gui_horizon.max, self._horizon_max(st))
-                self.gui_horizon.value = st.horizon
+                self.edits.show("horizon", st.horizon, force=True)
                 if new_scene:
                     opts = projection_options(st)
                     self.gui_dims.options = opts
@@ -515,8 +462,7 @@ class ViewerApp:
     def close(self) -> None:
         self._closed.set()
         self._wake.set()
-        for t in list(self._debounce.values()):
-            t.cancel()
+        self.edits.close()
         self.worker.stop()
         if self._painter.is_alive():
             self._painter.join(5.0)
