@@ -148,6 +148,32 @@ def test_problem_changes_wait_for_reset(viewer):
     assert sum(h.visible for h in viewer.layers.interval.handles) == st.history[-1].flowpipe.horizon
 
 
+def test_a_run_under_way_goes_on_while_changes_wait_for_reset(viewer):
+    """Issue 21 item 6: after a change that waits for Reset, Pause then Step or Start continues the
+    run with its settings (they refused with 'Reset needed'); Start on a finished run leaves Pause dark."""
+    click(viewer.gui_step)
+    assert viewer.wait_idle(IDLE_S)
+    viewer.gui_horizon.value = 100
+    assert viewer.wait_idle(IDLE_S)
+    assert "Reset to apply" in viewer.gui_status.content
+    click(viewer.gui_step)
+    assert viewer.wait_idle(IDLE_S)
+    st = viewer.worker.state
+    assert len(st.history) == 2 and st.status == "paused" and st.horizon == 120 and st.pending == {"horizon": 100}
+    click(viewer.gui_start)
+    click(viewer.gui_pause)
+    assert viewer.wait_idle(IDLE_S)
+    run_to_end(viewer)  # Start goes on to the proof, with the run's horizon
+    assert st.status == "proved" and st.history[-1].flowpipe.horizon == 120 and len(st.history) > 2
+    assert not any(m[0] == "Reset needed" for m in viewer.messages)
+    click(viewer.gui_start)  # a finished run: refused, and Pause is not left lit
+    assert viewer.wait_idle(IDLE_S)
+    assert viewer.messages[-1][0] == "Finished" and viewer.gui_pause.disabled and st.status == "proved"
+    click(viewer.gui_reset)
+    assert viewer.wait_idle(IDLE_S)
+    assert st.horizon == 100 and not st.pending
+
+
 def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     doc = {"scene": "acc", "controller": {"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}, "history": []}
     viewer.worker.post("load", name="late-braking.json", content=json.dumps(doc).encode())

@@ -332,16 +332,19 @@ class Worker(threading.Thread):
 
     # ------------------------------------------------------------ handlers
     def _refused(self, running_title: str, running_body: str) -> bool:
-        """Tell the user why Start/Step cannot run now; True when refused."""
+        """Tell the user why Start/Step cannot run now; True when refused (the page is redrawn: a
+        control lit in anticipation goes back).  A run under way goes on with its settings while
+        changes wait for Reset; only a run not begun yet waits for them."""
         s = self.state
         if s.status == RUNNING:
             self.listener.on_message(s, running_title, running_body, "info")
         elif s.status in (PROVED, STOPPED, ERROR):
             self.listener.on_message(s, "Finished", "This run has finished; press Reset for a new one.", "info")
-        elif s.pending:
+        elif s.pending and not s.history:
             self.listener.on_message(s, "Reset needed", f"Press Reset to apply: {', '.join(s.pending)}.", "warning")
         else:
             return False
+        self.listener.on_status(s)
         return True
 
     def _cmd_start(self) -> None:
