@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from engine.abstraction import LayerwiseAbstraction  # noqa: E402
+from engine.abstraction import BernsteinAbstraction, LayerwiseAbstraction  # noqa: E402
 from engine.arith.taylor import space  # noqa: E402
 from engine.controllers import MLPController  # noqa: E402
 from engine.reach import TaylorReachOptions, verify  # noqa: E402
@@ -83,9 +83,10 @@ def oscillator(repeats: int) -> None:
     print(f"\noscillator, the paper's network, 15 periods; simulated hull widths {hull[0]:.5f}, {hull[1]:.5f}")
     settings = {
         "scene settings": sc.verify_options,
-        "global Bernstein (before)": TaylorReachOptions(order=4, network_abstraction="bernstein"),
-        "tight: order 4, 2 sub-steps, no reframe": TaylorReachOptions(order=4, substeps=2, reinit=None),
-        "order 5, refine 3, no reframe": TaylorReachOptions(order=5, refine=3, reinit=None),
+        "global Bernstein (before)": TaylorReachOptions(order=4, abstraction=BernsteinAbstraction(degree=2, grid=32)),
+        # the symbolic flow (the default) never re-frames
+        "tight: order 4, 2 sub-steps, no reframe": TaylorReachOptions(order=4, substeps=2),
+        "order 5, refine 3, no reframe": TaylorReachOptions(order=5, refine=3),
     }
     for name, o in settings.items():
         o = replace(o, counterexample=False)

@@ -32,6 +32,7 @@ from engine.arith.interval import Interval  # noqa: E402
 from engine.arith.taylor import TM, TM_OPS, space  # noqa: E402
 from engine.controllers import MLPController, controller_at  # noqa: E402
 from engine.reach import SplitReachOptions, TaylorReachOptions, verify  # noqa: E402
+from engine.reach.taylor import REFRAME  # noqa: E402
 from engine.reach.flow import Diverged as _Diverged, control_model as _control, picard as _picard, reframe as _reframe, validate_remainder as _validate  # noqa: E402
 from engine.sets import Box  # noqa: E402
 from engine.simulate import rollout  # noqa: E402
@@ -52,16 +53,18 @@ def _taylor(options) -> TaylorReachOptions:
 
 def _variant(options: TaylorReachOptions, name: str) -> TaylorReachOptions:
     """``before``: boxed remainders, no saturation (the abstraction before this work); ``boxed``:
-    boxed with saturation; ``symbolic`` (the default now); ``symbolic+cutoff``: with a 1e-12 cutoff."""
-    if options.network_abstraction != "layerwise" and name != "symbolic+cutoff":
-        return options
-    if name == "before":
-        return replace(options, network_abstraction=LayerwiseAbstraction(options.activation_degree, symbolic=False, saturate=False))
-    if name == "boxed":
-        return replace(options, symbolic_remainders=False)
-    if name == "symbolic":
-        return replace(options, symbolic_remainders=True)
-    return replace(options, symbolic_remainders=True, cutoff=1e-12)
+    boxed with saturation; ``symbolic`` (the default now); ``symbolic+cutoff``: with a 1e-12 cutoff.
+    Another abstraction than the layer-wise one is kept (with the cutoff for the last)."""
+    ab = options.abstraction
+    if not isinstance(ab, LayerwiseAbstraction):
+        return replace(options, cutoff=1e-12) if name == "symbolic+cutoff" else options
+    symbolic = name.startswith("symbolic")
+    changes = {"abstraction": replace(ab, symbolic=symbolic, saturate=False if name == "before" else ab.saturate)}
+    if name == "symbolic+cutoff":
+        changes["cutoff"] = 1e-12
+    if symbolic and options.symbolic_flow:
+        changes["reinit"] = REFRAME  # the symbolic flow never re-frames: a base's reinit does not apply
+    return replace(options, **changes)
 
 
 VARIANTS = ("before", "boxed", "symbolic", "symbolic+cutoff")
@@ -93,7 +96,8 @@ def oscillator(repeats: int) -> None:
     p = sc.problem
     hull = oscillator_hull(p)
     print(f"\noscillator, the paper's network (layer-wise), 15 periods: final box / simulated hull")
-    for label, base in (("scene settings", TaylorReachOptions()), ("order 4, 2 sub-steps, no reframe", TaylorReachOptions(substeps=2, reinit=None))):
+    for label, base in (("scene settings", TaylorReachOptions()), ("order 4, 2 sub-steps, no reframe",
+                                                                     TaylorReachOptions(substeps=2, abstraction=LayerwiseAbstraction(symbolic=False), reinit=None))):
         for name in VARIANTS:
             o = replace(_variant(base, name), counterexample=False)
             t, fp = best_time(lambda: verify(p, PAPER_NETWORK, o), repeats, warmup=False)
@@ -144,7 +148,7 @@ def diagnose(problem, controller, options: TaylorReachOptions, max_periods: int 
                 reason = f"time limit after period {k}"
                 break
             ctrl_k = controller_at(controller, k)
-            u = _control(ctrl_k, x, options.abstraction())
+            u = _control(ctrl_k, x, options.abstraction)
             xi = np.vstack([np.array(np.meshgrid(*[[-1.0, 1.0]] * n)).reshape(n, -1).T[:256], rng.uniform(-1, 1, (2000, n))])
             u_sim = float(np.ptp(ctrl_k(x.eval_poly(xi) + x.rem.mid), axis=0).sum())
             xs, J = x, None

@@ -90,7 +90,7 @@ sampled error bound): exponential in the state dimension, kept selectable.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from math import factorial
 
 import numpy as np
@@ -108,8 +108,6 @@ __all__ = [
     "NetworkAbstraction",
     "LayerwiseAbstraction",
     "BernsteinAbstraction",
-    "ABSTRACTIONS",
-    "network_abstraction",
     "activation_polynomial",
 ]
 
@@ -118,10 +116,30 @@ _THIRD_DERIVATIVE = {"tanh": 2.0000001, "sigmoid": 0.12500001}
 
 
 class NetworkAbstraction:
-    """Protocol: ``abstract(controller, x) -> TM`` encloses ``controller(x)`` (see the module docstring)."""
+    """Protocol: ``abstract(controller, x) -> TM`` encloses ``controller(x)`` (see the module docstring).
+
+    The two built in (:class:`LayerwiseAbstraction`, :class:`BernsteinAbstraction`) are frozen
+    option objects, validated on construction, each with only the settings it uses (a setting
+    that does not apply cannot be written), and a polynomial ``degree`` that :meth:`with_degree`
+    changes (what a viewer's degree control does)."""
 
     def abstract(self, controller, x: TM) -> TM:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def with_degree(self, degree):
+        """The same abstraction with polynomial degree ``degree`` (validated like the constructor's)."""
+        return replace(self, degree=degree)
+
+
+def _count(owner: str, name: str, value, least: int) -> None:
+    """Refuse ``value`` unless it is an integer ``>= least`` (``True`` is no count)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise ValueError(f"{owner}: {name} must be an integer >= {least}, not {value!r}")
+
+
+def _flag(owner: str, name: str, value) -> None:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{owner}: {name} must be True or False, not {value!r}")
 
 
 def _sigmoid(z: Array) -> Array:
@@ -390,8 +408,10 @@ class LayerwiseAbstraction(NetworkAbstraction):
     saturate: bool = True
 
     def __post_init__(self):
-        if self.degree < 1 or self.grid < 3:
-            raise ValueError("the activation degree must be >= 1 and the grid >= 3 points")
+        _count("LayerwiseAbstraction", "degree (each activation's polynomial)", self.degree, 1)
+        _count("LayerwiseAbstraction", "grid (samples of the error bound)", self.grid, 3)
+        _flag("LayerwiseAbstraction", "symbolic", self.symbolic)
+        _flag("LayerwiseAbstraction", "saturate", self.saturate)
 
     def activation(self, act: str, y: TM) -> TM:
         """``act(y)`` for a TM vector ``y`` (one neuron per entry)."""
@@ -537,10 +557,24 @@ class LayerwiseAbstraction(NetworkAbstraction):
 
 @dataclass(frozen=True)
 class BernsteinAbstraction(NetworkAbstraction):
-    """The global Bernstein abstraction on the box enclosing ``x`` (:mod:`engine.bernstein`)."""
+    """The global Bernstein abstraction on the box enclosing ``x`` (:mod:`engine.bernstein`).
+
+    degree: the polynomial's degree per state, one for all or a tuple of one per state.
+    grid: grid points per axis of the sampled error bound.
+    """
 
     degree: int | tuple[int, ...] = 2
     grid: int = 32
+
+    def __post_init__(self):
+        if isinstance(self.degree, (tuple, list)):
+            for d in self.degree:
+                _count("BernsteinAbstraction", "each degree", d, 1)
+            object.__setattr__(self, "degree", tuple(int(d) for d in self.degree))
+        else:
+            _count("BernsteinAbstraction", "degree", self.degree, 1)
+            object.__setattr__(self, "degree", int(self.degree))  # bernstein_approx tells one degree by isinstance(int)
+        _count("BernsteinAbstraction", "grid (points per axis of the sampled error)", self.grid, 2)
 
     def abstract(self, controller, x: TM) -> TM:
         from .bernstein import bernstein_approx
@@ -550,18 +584,3 @@ class BernsteinAbstraction(NetworkAbstraction):
         u = approx.compose(x)
         return TM(u.space, u.c, u.rem + Interval(-approx.eps, approx.eps))
 
-
-ABSTRACTIONS = ("layerwise", "bernstein")
-
-
-def network_abstraction(spec, bernstein_degree=2, bernstein_grid=32, activation_degree=3, symbolic=True) -> NetworkAbstraction:
-    """The abstraction named by ``spec`` (``"layerwise"`` | ``"bernstein"``), or ``spec`` itself if it has ``abstract``.
-
-    ``symbolic``: the layer-wise abstraction carries its remainders as symbols."""
-    if spec == "layerwise":
-        return LayerwiseAbstraction(degree=activation_degree, symbolic=symbolic)
-    if spec == "bernstein":
-        return BernsteinAbstraction(bernstein_degree, bernstein_grid)
-    if callable(getattr(spec, "abstract", None)):
-        return spec
-    raise ValueError(f"unknown network abstraction {spec!r} (known: {', '.join(ABSTRACTIONS)}, or an object with abstract())")

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from engine.abstraction import BernsteinAbstraction
 from engine.baselines.ddpg import DDPGTask
 from engine.controllers import MLPController, MLPTemplate
 from engine.learn import LearnOptions
@@ -97,7 +98,7 @@ def make_scene() -> Scene:
         # the global Bernstein abstraction: the layer-wise one (the default for networks) left
         # geometric seed 2 unproved after 216 iterations (docs/benchmarks.md, "Oscillator
         # abstraction"); this network's remainder is ~1e-8 under either
-        verify_options=TaylorReachOptions(order=4, bernstein_degree=2, bernstein_grid=32, network_abstraction="bernstein"),
+        verify_options=TaylorReachOptions(order=4, abstraction=BernsteinAbstraction(degree=2, grid=32)),
         description=__doc__.split("\n\n")[0],
         ddpg=DDPG,
     )

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.abstraction import LayerwiseAbstraction
 from engine.controllers import MLPTemplate
 from engine.formats.polar import read_polar
 from engine.problem import GOAL_LAST_STEP, ReachAvoidProblem
@@ -159,7 +160,7 @@ def make_scene(case: str = "b1-relu") -> Scene:
         title=f"ReachNN benchmark #{bench.number} ({hidden} {act} network, shipped)",
         problem=bench.problem(),
         template=template,
-        verify_options=TaylorReachOptions(order=bench.order, substeps=bench.substeps, activation_degree=bench.degree),
+        verify_options=TaylorReachOptions(order=bench.order, substeps=bench.substeps, abstraction=LayerwiseAbstraction(degree=bench.degree)),
         description=f"ReachNN benchmark #{bench.number} under its shipped {act} network: the set must lie in the target after period {bench.steps}.",
         controller=ctrl,
     )

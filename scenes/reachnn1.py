@@ -64,7 +64,7 @@ def make_scene() -> Scene:
             "wasserstein": LearnOptions(metric="wasserstein", alpha=1.0, beta=1.0, perturbation=0.05, max_step=0.1, max_iter=100),
         },
         # |u| reaches ~3.6: four sub-steps a period keep the Picard remainder contracting
-        verify_options=TaylorReachOptions(order=4, substeps=4, bernstein_degree=2, bernstein_grid=32),
+        verify_options=TaylorReachOptions(order=4, substeps=4),
         description=__doc__.split("\n\n")[0],
         initial_theta=tuple(TEMPLATE.theta_of(shipped_controller())),
     )

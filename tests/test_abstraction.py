@@ -17,12 +17,12 @@ from engine.abstraction import (
     BernsteinAbstraction,
     LayerwiseAbstraction,
     activation_polynomial,
-    network_abstraction,
 )
 from engine.arith.interval import Interval
 from engine.arith.taylor import TM, space
 from engine.controllers import ACTIVATIONS, MLPController
 from engine.reach import TaylorReachOptions, verify
+from scenes import get_scene
 from scenes.oscillator import PAPER_NETWORK
 
 FUNCS = {"relu": ACTIVATIONS["relu"][0], "tanh": np.tanh, "sigmoid": ACTIVATIONS["sigmoid"][0]}
@@ -214,14 +214,57 @@ def test_layerwise_is_much_tighter_than_bernstein_on_a_relu_tanh_net():
     assert lw.range().width[0] < bz.range().width[0] and (lw.rem.hi - lw.rem.lo)[0] < 0.5 * (bz.rem.hi - bz.rem.lo)[0]
 
 
-def test_abstraction_selection():
-    assert isinstance(network_abstraction("layerwise"), LayerwiseAbstraction)
-    assert isinstance(network_abstraction("bernstein", 3, 16), BernsteinAbstraction)
-    assert TaylorReachOptions().abstraction() == LayerwiseAbstraction(degree=3, symbolic=True)
-    assert TaylorReachOptions(symbolic_remainders=False).abstraction() == LayerwiseAbstraction(symbolic=False)
-    assert TaylorReachOptions(network_abstraction="bernstein", bernstein_degree=3).abstraction().degree == 3
-    with pytest.raises(ValueError, match="unknown network abstraction"):
-        TaylorReachOptions(network_abstraction="polar")
+def test_abstraction_is_an_options_object_with_only_its_own_settings():
+    assert TaylorReachOptions().abstraction == LayerwiseAbstraction(degree=3, grid=257, symbolic=True, saturate=True)
+    assert TaylorReachOptions(abstraction=BernsteinAbstraction(degree=3, grid=16)).abstraction.degree == 3
+    assert BernsteinAbstraction(degree=[2, np.int64(3)]).degree == (2, 3) and type(BernsteinAbstraction(np.int64(2)).degree) is int
+    # the flat settings are gone; a setting of the other abstraction cannot be written
+    for name, value in [("network_abstraction", "bernstein"), ("activation_degree", 3), ("bernstein_degree", 2),
+                        ("bernstein_grid", 32), ("symbolic_remainders", False)]:
+        with pytest.raises(TypeError, match=name):
+            TaylorReachOptions(**{name: value})
+    with pytest.raises(TypeError, match="symbolic"):
+        BernsteinAbstraction(degree=2, symbolic=True)
+    with pytest.raises(TypeError, match="saturate"):
+        BernsteinAbstraction(saturate=False)
+    with pytest.raises(ValueError, match="abstraction must be an object with abstract.*not 'bernstein'"):
+        TaylorReachOptions(abstraction="bernstein")
+    # validated on construction, frozen
+    for kind, kw, needle in [
+        (LayerwiseAbstraction, {"degree": 0}, "degree .* must be an integer >= 1, not 0"),
+        (LayerwiseAbstraction, {"degree": 2.5}, "degree"),
+        (LayerwiseAbstraction, {"degree": True}, "degree"),
+        (LayerwiseAbstraction, {"grid": 2}, "grid .* >= 3"),
+        (LayerwiseAbstraction, {"symbolic": "no"}, "symbolic must be True or False"),
+        (LayerwiseAbstraction, {"saturate": 1}, "saturate must be True or False"),
+        (BernsteinAbstraction, {"degree": 0}, "degree must be an integer >= 1"),
+        (BernsteinAbstraction, {"degree": (2, 0)}, "each degree must be an integer >= 1, not 0"),
+        (BernsteinAbstraction, {"degree": "2"}, "degree"),
+        (BernsteinAbstraction, {"grid": 1}, "grid .* >= 2"),
+    ]:
+        with pytest.raises(ValueError, match=needle):
+            kind(**kw)
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        LayerwiseAbstraction().degree = 4
+    # the options print their abstraction with its settings (scene descriptions, logs)
+    assert "abstraction=BernsteinAbstraction(degree=2, grid=32)" in repr(get_scene("oscillator").verify_options)
+
+
+def test_activation_degree_is_capped_at_the_order():
+    """A degree above the models' order gives the same flowpipe, bit for bit, as the order itself."""
+    from scenes.oscillator import make_problem
+
+    problem = make_problem(4)
+    sets = [
+        np.concatenate([s.points for s in verify(problem, PAPER_NETWORK, TaylorReachOptions(
+            order=3, abstraction=LayerwiseAbstraction(degree=d), counterexample=False)).flowpipe.time_interval_sets])
+        for d in (3, 7)
+    ]
+    assert np.array_equal(sets[0], sets[1])
+    two = verify(problem, PAPER_NETWORK, TaylorReachOptions(order=3, abstraction=LayerwiseAbstraction(degree=2), counterexample=False))
+    assert not np.array_equal(np.concatenate([s.points for s in two.flowpipe.time_interval_sets]), sets[0])
 
     class Constant:
         """A third abstraction needs no change to the verifier: u = 0 exactly (for u = 0 networks)."""
@@ -234,7 +277,7 @@ def test_abstraction_selection():
 
     from scenes.oscillator import TEMPLATE, make_problem
 
-    fp = verify(make_problem(3), TEMPLATE.build(np.zeros(6)), TaylorReachOptions(network_abstraction=Constant(), counterexample=False))
+    fp = verify(make_problem(3), TEMPLATE.build(np.zeros(6)), TaylorReachOptions(abstraction=Constant(), counterexample=False))
     assert Constant.calls == 3 and fp.flowpipe.horizon == 3
 
 
@@ -250,7 +293,7 @@ def test_oscillator_paper_network_layerwise_enclosed_and_tighter():
     fp = verify(problem, PAPER_NETWORK, TaylorReachOptions(counterexample=False))
     assert fp.flowpipe.horizon == 15
     _assert_enclosed(problem, fp, PAPER_NETWORK, _starts(problem.x0, 600, seed=3))
-    old = verify(problem, PAPER_NETWORK, TaylorReachOptions(network_abstraction="bernstein", counterexample=False))
+    old = verify(problem, PAPER_NETWORK, TaylorReachOptions(abstraction=BernsteinAbstraction(), counterexample=False))
     assert np.ptp(fp.flowpipe.last.points, axis=0)[0] < np.ptp(old.flowpipe.last.points, axis=0)[0]
 
 
@@ -272,7 +315,7 @@ def test_reachnn1_layerwise_proves_and_encloses():
     sc = make_scene()
     ctrl = shipped_controller()
     fp = verify(sc.problem, ctrl, sc.verify_options)
-    assert sc.verify_options.network_abstraction == "layerwise"
+    assert sc.verify_options.abstraction == LayerwiseAbstraction()
     assert fp.proved, fp.verdict.reason
     _assert_enclosed(sc.problem, fp, ctrl, _starts(sc.problem.x0, 600, seed=6))
 

@@ -301,6 +301,7 @@ def test_counterexample_search_simulates_the_whole_horizon():
     sys.path.insert(0, str(ROOT))
     from dataclasses import replace
 
+    from engine.abstraction import BernsteinAbstraction
     from engine.reach import UNSAFE, verify
     from scenes import get_scene
     from scenes.reachnn1 import PERIOD, shipped_controller
@@ -309,7 +310,7 @@ def test_counterexample_search_simulates_the_whole_horizon():
     rng = np.random.default_rng(0)
     rng.standard_normal(33)
     theta = sc.template.theta_of(shipped_controller()) + 0.6 * rng.standard_normal(33)
-    res = verify(sc.problem, sc.template.build(theta), replace(sc.verify_options, network_abstraction="bernstein"))
+    res = verify(sc.problem, sc.template.build(theta), replace(sc.verify_options, abstraction=BernsteinAbstraction(degree=2, grid=32)))
     assert res.verdict.kind == UNSAFE, res.verdict.reason
     t_hit = float(re.search(r"at t = ([0-9.]+)", res.verdict.reason).group(1))
     assert t_hit > (res.verdict.unsafe_step + 2) * PERIOD

@@ -193,7 +193,7 @@ def test_picard_remainder_found_for_a_chain_fed_by_an_interval_input():
         def __call__(self, x):
             return np.zeros((len(x), 1))
 
-    fp = reach_taylor(p, Net(), TaylorReachOptions(order=3, substeps=5, network_abstraction=Band(), counterexample=False))
+    fp = reach_taylor(p, Net(), TaylorReachOptions(order=3, substeps=5, abstraction=Band(), counterexample=False))
     assert fp.flowpipe.horizon == 3, fp.verdict.reason
     t = np.linspace(0, 1.5, 301)[:, None]
     for u in (-0.007, 0.007):  # exact runs from the corner (0.01, ..., 0.01) under a constant u

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from engine.abstraction import BernsteinAbstraction, LayerwiseAbstraction
 from engine.bernstein import bernstein_approx
 from engine.controllers import LinearController, MLPController, MLPTemplate
 from engine.reach import REACH_AVOID, UNSAFE, PolynomialPointMap, TaylorReachOptions, verify
@@ -46,11 +47,11 @@ weights = st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=6, max_size=6
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(weights, st.sampled_from([1, 2]), st.integers(3, 4))
-def test_oscillator_random_networks_enclosed(theta, degree, order):
+@given(weights, st.sampled_from([LayerwiseAbstraction, BernsteinAbstraction]), st.sampled_from([1, 2]), st.integers(3, 4))
+def test_oscillator_random_networks_enclosed(theta, kind, degree, order):
     problem = osc_problem(8)
     ctrl = TEMPLATE.build(theta)
-    fp = verify(problem, ctrl, TaylorReachOptions(order=order, bernstein_degree=degree, counterexample=False))
+    fp = verify(problem, ctrl, TaylorReachOptions(order=order, abstraction=kind(degree=degree), counterexample=False))
     assert fp.flowpipe.horizon >= 1
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1500, seed=int(abs(theta[0]) * 1000)))
 
@@ -96,6 +97,27 @@ def test_acc_network_controller_goes_through_the_taylor_verifier():
     fp = verify(problem, ctrl)
     assert isinstance(fp.point_map, PolynomialPointMap)  # a Taylor-model flowpipe
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1000, seed=2))
+
+
+def test_reinit_applies_only_where_the_flow_is_not_symbolic():
+    """ReachNN #4 (ReLU): the re-framed flow re-frames at every instant past ``reinit``, never with
+    ``None``; the symbolic flow never re-frames, and a ``reinit`` other than the default is refused there."""
+    from dataclasses import replace
+
+    sc = get_scene("reachnn-b4-relu")
+    base = replace(sc.verify_options, counterexample=False)
+    framed = replace(base, symbolic_flow=False)
+    assert not framed.uses_symbolic_flow and framed.reinit == 1e-3
+    assert len(verify(sc.problem, sc.controller, framed).point_map.reframes) == sc.problem.horizon
+    assert len(verify(sc.problem, sc.controller, replace(framed, reinit=None)).point_map.reframes) == 0
+    assert base.uses_symbolic_flow and len(verify(sc.problem, sc.controller, base).point_map.reframes) == 0
+    for value in (0.1, None):
+        with pytest.raises(ValueError, match=f"reinit={value!r} does not apply: the symbolic flow never re-frames"):
+            replace(base, reinit=value)
+        with pytest.raises(ValueError, match="does not apply"):
+            replace(framed, reinit=value, symbolic_flow=True)
+    # with an abstraction that passes no symbols the flow re-frames, and reinit applies
+    assert replace(base, abstraction=BernsteinAbstraction(), reinit=0.1).reinit == 0.1
 
 
 def test_unsafe_counterexample_is_real():

@@ -2,7 +2,7 @@
 that cover X_0, violations only from confirmed runs, unknown at the limits.
 
 The proved case is ARCH-COMP ACC over 8 periods with boxed network remainders
-(``symbolic_remainders=False``): X_0 whole stops after period 6 (the abstraction widens
+(``LayerwiseAbstraction(symbolic=False)``): X_0 whole stops after period 6 (the abstraction widens
 over the 20 m of x1), a few bisections prove it.  (With symbolic remainders, the
 default, X_0 whole proves it: that verifier needs no split here.)
 """
@@ -10,6 +10,7 @@ default, X_0 whole proves it: that verifier needs no split here.)
 import numpy as np
 import pytest
 
+from engine.abstraction import LayerwiseAbstraction
 from engine.controllers import LinearController
 from engine.problem import ReachAvoidProblem
 from engine.reach import PROVED, UNKNOWN, VIOLATED, AdaptiveSplitOptions, TaylorReachOptions, verify
@@ -18,7 +19,7 @@ from engine.simulate import property_violations, rollout
 from engine.system import System
 from scenes import get_scene
 
-BASE = TaylorReachOptions(order=3, substeps=1, symbolic_remainders=False)
+BASE = TaylorReachOptions(order=3, substeps=1, abstraction=LayerwiseAbstraction(symbolic=False))
 
 
 def _acc8():

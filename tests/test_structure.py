@@ -213,12 +213,29 @@ def test_a_verdict_is_not_a_string():
 
 
 def test_the_degree_control_changes_the_abstractions_own_degree():
+    from dataclasses import replace
+
+    from engine.abstraction import BernsteinAbstraction, LayerwiseAbstraction
     from engine.reach import TaylorReachOptions
 
-    assert TaylorReachOptions().degree_setting == "activation_degree"  # layer-wise, the default
-    assert TaylorReachOptions(network_abstraction="bernstein").degree_setting == "bernstein_degree"
-    assert get_scene("oscillator").verify_options.degree_setting == "bernstein_degree"
-    assert get_scene("reachnn1").verify_options.degree_setting == "activation_degree"
+    # each activation's degree under the layer-wise abstraction (the default); nothing else changes
+    o = TaylorReachOptions(order=5, substeps=2, abstraction=LayerwiseAbstraction(grid=65, symbolic=False))
+    assert o.with_degree(4) == replace(o, abstraction=LayerwiseAbstraction(degree=4, grid=65, symbolic=False))
+    assert get_scene("reachnn1").verify_options.with_degree(2).abstraction == LayerwiseAbstraction(degree=2)
+    # the global Bernstein polynomial's under that one (one degree for every state)
+    osc = get_scene("oscillator").verify_options
+    assert osc.with_degree(1) == replace(osc, abstraction=BernsteinAbstraction(degree=1, grid=32))
+    assert BernsteinAbstraction(degree=(2, 3)).with_degree(4).degree == 4
+    # validated like a constructor's degree; an abstraction without a degree says so
+    with pytest.raises(ValueError, match="degree .*must be an integer >= 1, not 0"):
+        o.with_degree(0)
+
+    class Fixed:
+        def abstract(self, controller, x):  # pragma: no cover - never called
+            raise AssertionError
+
+    with pytest.raises(ValueError, match="has no degree to change"):
+        TaylorReachOptions(abstraction=Fixed()).with_degree(2)
 
 
 @pytest.mark.parametrize("env, expected", [

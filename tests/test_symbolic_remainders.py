@@ -24,7 +24,7 @@ import pytest
 from test_abstraction import NETS, _assert_optimised_worst_inside, _net, _points, _tm_state, _violation
 from test_reach_taylor import _starts
 
-from engine.abstraction import LayerwiseAbstraction, network_abstraction
+from engine.abstraction import BernsteinAbstraction, LayerwiseAbstraction
 from engine.arith.interval import Interval
 from engine.arith.taylor import TM, _exponents, space
 from engine.controllers import MLPController
@@ -33,6 +33,11 @@ from scenes import get_scene
 
 SYM = LayerwiseAbstraction(symbolic=True)
 BOX = LayerwiseAbstraction(symbolic=False)
+
+
+def _boxed(options: TaylorReachOptions) -> TaylorReachOptions:
+    """``options`` with the layer-wise abstraction's remainders boxed at each neuron (its degree kept)."""
+    return replace(options, abstraction=replace(options.abstraction, symbolic=False))
 
 
 def _linear_chain(rng, sizes, relu_on=False):
@@ -250,9 +255,13 @@ def test_sparse_product_is_the_dense_product(sparse):
 
 
 def test_options_select_symbolic_remainders():
-    assert TaylorReachOptions().abstraction().symbolic is True and LayerwiseAbstraction().symbolic is True
-    assert TaylorReachOptions(symbolic_remainders=False).abstraction() == BOX
-    assert network_abstraction("layerwise") == SYM and network_abstraction("layerwise", symbolic=False) == BOX
+    assert TaylorReachOptions().abstraction == SYM and LayerwiseAbstraction().symbolic is True
+    assert _boxed(TaylorReachOptions(abstraction=LayerwiseAbstraction(degree=2))).abstraction == LayerwiseAbstraction(degree=2, symbolic=False)
+    # the symbolic flow needs symbols the network passes through: which flow runs is the options' to say
+    assert TaylorReachOptions().uses_symbolic_flow
+    assert not TaylorReachOptions(abstraction=BOX).uses_symbolic_flow
+    assert not TaylorReachOptions(abstraction=BernsteinAbstraction()).uses_symbolic_flow
+    assert not TaylorReachOptions(symbolic_flow=False).uses_symbolic_flow
 
 
 
@@ -265,7 +274,7 @@ def test_reachnn_boxed_remainders_still_sound(case):
 
     sc = get_scene(f"reachnn-{case}")
     p, ctrl = sc.problem, sc.controller
-    fp = verify(p, ctrl, replace(sc.verify_options, symbolic_remainders=False))
+    fp = verify(p, ctrl, _boxed(sc.verify_options))
     assert fp.flowpipe.horizon == p.horizon
     traj = rollout(p.system, ctrl, rnn_starts(p.x0, 500, seed=1), p.horizon, substeps=20, method="scipy", rtol=1e-10, atol=1e-12)
     for k in range(p.horizon):
@@ -282,9 +291,9 @@ def test_arch_acc_reaches_the_horizon_with_symbolic_remainders_and_encloses():
     sc = get_scene("arch-acc")
     p, ctrl = sc.problem, sc.controller
     opts = replace(sc.verify_options, counterexample=False)
-    boxed = verify(p, ctrl, replace(opts, symbolic_remainders=False))
+    boxed = verify(p, ctrl, _boxed(opts))
     assert boxed.flowpipe.horizon < 10, boxed.flowpipe.horizon
-    sym = verify(p, ctrl, replace(opts, symbolic_remainders=True))
+    sym = verify(p, ctrl, replace(opts, abstraction=SYM))
     assert sym.flowpipe.horizon == p.horizon, sym.verdict.reason
     from engine.simulate import rollout
 

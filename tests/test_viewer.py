@@ -17,6 +17,7 @@ import pytest
 import viser
 from conftest import free_port
 
+from engine.abstraction import BernsteinAbstraction
 from engine.metrics import METRICS
 from engine.reach import REACH_AVOID, PolynomialPointMap
 from vitl_viz.app import ViewerApp
@@ -504,7 +505,7 @@ def test_network_scene_enables_the_bernstein_degree():
         app.gui_degree.value = 1
         click(app.gui_step)
         assert app.wait_idle(60)
-        assert app.worker.learner.verify_options.bernstein_degree == 1
+        assert app.worker.learner.verify_options.abstraction == BernsteinAbstraction(degree=1, grid=32)
         rec = app.worker.state.history[-1]
         assert isinstance(rec.reach.point_map, PolynomialPointMap)  # drawn from a Taylor-model flowpipe
         assert sum(h.visible for h in app.interval_layer.handles) == rec.flowpipe.horizon
@@ -929,7 +930,7 @@ def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
         app.worker.post("step")
         assert app.wait_idle(60)
         st = app.worker.state
-        st.verify_options = dataclasses.replace(st.verify_options, network_abstraction=_SlowAbstraction(st.verify_options.abstraction()))
+        st.verify_options = dataclasses.replace(st.verify_options, abstraction=_SlowAbstraction(st.verify_options.abstraction))
         click(app.gui_search)  # the first cell alone: 15 periods, over 3.7 s
         t0 = time.time()
         while st.search is None:

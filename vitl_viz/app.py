@@ -859,8 +859,7 @@ class ViewerApp:
         network = bool(st.scene.template.is_network)
         if self.gui_degree.disabled == network:
             self.gui_degree.disabled = not network
-        setting = getattr(st.verify_options, "degree_setting", None)
-        deg = None if setting is None else getattr(st.verify_options, setting)
+        deg = getattr(getattr(st.verify_options, "abstraction", None), "degree", None)
         deg = 2 if deg is None else int(np.max(deg))
         if self.gui_degree.value != deg:
             self.gui_degree.value = deg

@@ -456,8 +456,7 @@ class Worker(threading.Thread):
     def _cmd_verifier(self, **changes) -> None:
         """Verifier settings (the Bernstein degree); they take effect at the next iteration."""
         s = self.state
-        if "network_degree" in changes and hasattr(s.verify_options, "degree_setting"):
-            changes[s.verify_options.degree_setting] = changes.pop("network_degree")
+        degree = changes.pop("network_degree") if "network_degree" in changes and hasattr(s.verify_options, "with_degree") else None
         known = {f.name for f in dataclasses.fields(s.verify_options)}
         unknown = [k for k in changes if k not in known]
         if unknown:
@@ -467,7 +466,8 @@ class Worker(threading.Thread):
             self.listener.on_status(s)
             return
         try:
-            new = dataclasses.replace(s.verify_options, **changes)
+            new = s.verify_options if degree is None else s.verify_options.with_degree(degree)
+            new = dataclasses.replace(new, **changes)
         except (TypeError, ValueError) as exc:
             self.listener.on_message(s, "Invalid setting", f"Verifier setting not changed: {exc}.", "error")
             self.listener.on_status(s)

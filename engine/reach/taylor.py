@@ -58,11 +58,11 @@ from __future__ import annotations
 
 import contextlib
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..abstraction import ABSTRACTIONS, box_symbols, network_abstraction, to_symbols
+from ..abstraction import LayerwiseAbstraction, NetworkAbstraction, box_symbols, to_symbols
 from ..arith.interval import Interval
 from ..arith.taylor import TM, TM_OPS, space
 from ..cancel import stage
@@ -76,6 +76,8 @@ from .result import Flowpipe, ReachResult, decide_problem, decide_property
 
 __all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor"]
 
+REFRAME = 1e-3  # reinit's default: where the flow is not symbolic, re-frame past this fraction
+
 
 @dataclass(frozen=True)
 class TaylorReachOptions:
@@ -85,27 +87,26 @@ class TaylorReachOptions:
     substeps: integration sub-steps per control period; at least ``ceil(period / max_step)``
         are taken (a model's time variable ranges over ``[0, h]``, which needs ``h <= 1``;
         a scene with a 2 s period validated no remainder at ``h = 1`` and did at 0.5).
-    network_abstraction: how a non-affine controller becomes a TM: ``"layerwise"``
-        (layer by layer, :class:`engine.abstraction.LayerwiseAbstraction`),
-        ``"bernstein"`` (one global Bernstein polynomial), or any object with
-        ``abstract(controller, x) -> TM``.
-    activation_degree: degree of each activation's polynomial (layerwise); at most ``order``
-        (a higher degree is capped there: the model would truncate its terms anyway).
-    bernstein_degree: degree per state of the controller's global Bernstein approximation.
-    bernstein_grid: grid points per axis for its sampled error.
+    abstraction: how a non-affine controller becomes a TM, an options object with its own
+        settings: :class:`engine.abstraction.LayerwiseAbstraction` (layer by layer; ``degree``
+        of each activation's polynomial, at most ``order``: a higher degree is capped there,
+        the model would truncate its terms anyway; ``symbolic``: the state's and every
+        activation's remainder carried as symbols through the following layers, boxed at the
+        network's output), :class:`engine.abstraction.BernsteinAbstraction` (one global
+        Bernstein polynomial; ``degree`` per state, ``grid`` points per axis for its sampled
+        error), or any object with ``abstract(controller, x) -> TM``.
     refine: extra Picard applications to shrink a validated remainder.
     max_widen: attempts to find a contracting remainder before giving up.
     counterexample: search and confirm a counterexample when the unsafe set is met.
     blowup: a set wider than this counts as diverged; the flowpipe stops there.
-    reinit: at a sampling instant, when the remainder and nonlinear terms exceed this
-        fraction of the linear extent, replace the model by an enclosing
-        parallelotope aligned with its linear part (zero remainder).  This stops the
-        wrapping effect of interval remainders over long horizons; ``None`` never.
+    reinit: where the flow is not symbolic (``symbolic_flow=False``, or an abstraction that
+        passes no symbols), at a sampling instant, when the remainder and nonlinear terms exceed
+        this fraction of the linear extent, replace the model by an enclosing parallelotope
+        aligned with its linear part (zero remainder).  This stops the wrapping effect of
+        interval remainders over long horizons; ``None`` never.  The symbolic flow never
+        re-frames: a value other than the default is refused there.
     enclosure_cells: the sets are bounded cell by cell, this many cells per axis of
         the model's domain (at most 64 cells in all; 1: one parallelotope and box).
-    symbolic_remainders: the layer-wise abstraction carries the state's and every
-        activation's remainder as symbols through the following layers, boxed at the
-        network's output (:mod:`engine.abstraction`); ``False``: boxed at each neuron.
     cutoff: coefficients with ``|c| * sup|monomial| < cutoff`` are moved into the remainder
         (Flow*'s cutoff) after each Picard polynomial and each time-point model; 0: none.
     symbolic_flow: carry the remainders across control periods as symbols (the module
@@ -113,9 +114,11 @@ class TaylorReachOptions:
         and control remainder become new symbols, moved by the flow's rigorous sensitivity
         matrix (:mod:`engine.reach.sensitivity`) and passed through the network's layers,
         instead of boxed into the next model or a re-framed parallelotope (``reinit`` is then
-        not used).  Only with the layer-wise abstraction's symbolic remainders (with boxed
-        ones the symbols would be boxed at the network's input every period, and the model,
-        never re-framed, widens faster).  ``False``: the remainders stay intervals of the model.
+        refused).  Only with an abstraction that passes the symbols through, the layer-wise
+        one's symbolic remainders (with boxed ones the symbols would be boxed at the network's
+        input every period, and the model, never re-framed, widens faster); with another the
+        flow re-frames as with ``False`` (:attr:`uses_symbolic_flow` says which).  ``False``:
+        the remainders stay intervals of the model.
     max_symbols: under ``symbolic_flow``, at most this many symbols; past it the smallest
         columns of ``L`` are boxed into the model's remainder (which becomes new symbols).
     time_pieces: each sub-step's flow model is re-expanded on this many equal pieces of its
@@ -128,18 +131,14 @@ class TaylorReachOptions:
 
     order: int = 4
     substeps: int = 1
-    network_abstraction: object = "layerwise"
-    activation_degree: int = 3
-    bernstein_degree: int | tuple[int, ...] = 2
-    bernstein_grid: int = 32
+    abstraction: NetworkAbstraction = LayerwiseAbstraction()
     refine: int = 1
     max_widen: int = 30
     counterexample: bool = True
     blowup: float = 1e3
-    reinit: float | None = 1e-3
+    reinit: float | None = REFRAME
     enclosure_cells: int = 1
     max_step: float = 0.5
-    symbolic_remainders: bool = True
     cutoff: float = 0.0
     symbolic_flow: bool = True
     max_symbols: int = 200
@@ -156,10 +155,15 @@ class TaylorReachOptions:
             raise ValueError(f"cutoff must be a finite number >= 0, not {self.cutoff!r}")
         if not 0 < self.max_step <= 1:
             raise ValueError("max_step must be in (0, 1]")
-        if self.network_abstraction not in ABSTRACTIONS and not callable(getattr(self.network_abstraction, "abstract", None)):
+        if not callable(getattr(self.abstraction, "abstract", None)):
             raise ValueError(
-                f"unknown network abstraction {self.network_abstraction!r} "
-                f"(known: {', '.join(ABSTRACTIONS)}, or an object with abstract(controller, tm))"
+                f"abstraction must be an object with abstract(controller, tm), such as LayerwiseAbstraction(degree=3) "
+                f"or BernsteinAbstraction(degree=2, grid=32), not {self.abstraction!r}"
+            )
+        if self.uses_symbolic_flow and self.reinit != REFRAME:
+            raise ValueError(
+                f"reinit={self.reinit!r} does not apply: the symbolic flow never re-frames its models; "
+                "re-framing needs symbolic_flow=False (or an abstraction without symbolic remainders)"
             )
 
     def reach(self, problem: ReachAvoidProblem, controller) -> "ReachResult":
@@ -167,17 +171,22 @@ class TaylorReachOptions:
         return reach_taylor(problem, controller, self)
 
     @property
-    def degree_setting(self) -> str:
-        """The name of the setting that is the network abstraction's polynomial degree (what a
-        viewer's degree control changes): each activation's under the layer-wise abstraction,
-        the global Bernstein polynomial's otherwise."""
-        return "activation_degree" if self.network_abstraction == "layerwise" else "bernstein_degree"
+    def uses_symbolic_flow(self) -> bool:
+        """Whether the flow carries its remainders as symbols: ``symbolic_flow`` with an
+        abstraction that passes them through the network (``symbolic`` layer-wise remainders)."""
+        # boxed at the network's input, the polynomial in the first frame widens faster than the
+        # re-framed model (ACC's cells stopped)
+        return self.symbolic_flow and bool(getattr(self.abstraction, "symbolic", False))
 
-    def abstraction(self):
-        """The network abstraction these options select."""
-        return network_abstraction(
-            self.network_abstraction, self.bernstein_degree, self.bernstein_grid, self.activation_degree, self.symbolic_remainders
-        )
+    def with_degree(self, degree) -> "TaylorReachOptions":
+        """These options with the abstraction's polynomial degree ``degree`` (what a viewer's
+        degree control changes): each activation's under the layer-wise abstraction, the
+        global Bernstein polynomial's under that one."""
+        change = getattr(self.abstraction, "with_degree", None)
+        if change is None:
+            raise ValueError(f"the network abstraction {self.abstraction!r} has no degree to change")
+        return replace(self, abstraction=change(degree))
+
 
 def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
@@ -204,10 +213,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     reframes: dict[int, tuple] = {}
     controls = []
     reason = ""
-    # the symbols pay off only where the network passes them through (boxed at its input, the
-    # polynomial in the first frame widens faster than the re-framed model: ACC's cells stopped)
-    abstraction = options.abstraction()
-    symbolic = options.symbolic_flow and bool(getattr(abstraction, "symbolic", False))
+    abstraction = options.abstraction
+    symbolic = options.uses_symbolic_flow  # the symbols pay off only where the network passes them through
     L = np.zeros((n, 0))  # symbolic flow: the state is x(xi) + L e
     period = contextlib.ExitStack()  # the stage "period k of H", for the checkpoints inside it
     try:
