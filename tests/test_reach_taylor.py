@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from engine.abstraction import BernsteinAbstraction, LayerwiseAbstraction
 from engine.bernstein import bernstein_approx
 from engine.controllers import LinearController, MLPController, MLPTemplate
-from engine.reach import REACH_AVOID, UNSAFE, PolynomialPointMap, TaylorReachOptions, verify
+from engine.reach import REACH_AVOID, UNKNOWN, UNSAFE, AffineReachOptions, PolynomialPointMap, TaylorReachOptions, verify
 from engine.simulate import rollout
 from scenes import get_scene
 from scenes.acc import make_problem as acc_problem
@@ -97,6 +97,27 @@ def test_acc_network_controller_goes_through_the_taylor_verifier():
     fp = verify(problem, ctrl)
     assert isinstance(fp.point_map, PolynomialPointMap)  # a Taylor-model flowpipe
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1000, seed=2))
+
+
+def test_affine_options_hand_a_non_affine_loop_to_taylor_models_with_their_counterexample_setting():
+    """Full throttle from a network (relu(30)) on ACC: the affine options' ``counterexample`` reaches the
+    Taylor verifier they hand the loop to; their own settings, meaningless there, are refused."""
+    problem = acc_problem(5)
+    net = MLPController([(np.zeros((1, 2)), np.array([30.0]), "relu")])
+    for search, kind in ((True, UNSAFE), (False, UNKNOWN)):
+        got = AffineReachOptions(counterexample=search).reach(problem, net)
+        want = TaylorReachOptions(counterexample=search).reach(problem, net)
+        assert got.verdict.kind == want.verdict.kind == kind, got.verdict.reason
+        assert (got.verdict.counterexample is None) == (not search)
+        if search:
+            assert np.array_equal(got.verdict.counterexample, want.verdict.counterexample)
+        assert all(np.array_equal(a.points, b.points) for a, b in zip(got.flowpipe.time_interval_sets, want.flowpipe.time_interval_sets))
+    for setting in ({"substeps": 8}, {"rounding": 0.0}, {"blowup": 1e6}):
+        name = next(iter(setting))
+        with pytest.raises(ValueError, match=f"settings {name}=.* do not apply: this closed loop is not affine"):
+            AffineReachOptions(**setting).reach(problem, net)
+        # where the loop is affine they apply
+        assert AffineReachOptions(**setting).reach(problem, LinearController([[0.0, 0.0]], [30.0])).verdict.kind == UNSAFE
 
 
 def test_reinit_applies_only_where_the_flow_is_not_symbolic():

@@ -78,12 +78,21 @@ class AffineReachOptions:
 
     def reach(self, problem: ReachAvoidProblem, controller) -> ReachResult:
         """The result for ``problem``: exact when plant and controller are affine and the property is
-        reach-avoid with the goal at any step; anything else goes to Taylor models at their defaults."""
+        reach-avoid with the goal at any step; anything else goes to Taylor models at their defaults
+        with this ``counterexample`` setting.  The exact verifier's own settings (``substeps``,
+        ``rounding``, ``blowup``) mean nothing there: other values than the defaults are refused."""
         if problem.system.affine is not None and controller.is_affine and problem.unsafe is not None and problem.goal_at == "any-step" and problem.classic:
             return reach_affine(problem, controller, self)
         from .taylor import TaylorReachOptions
 
-        return TaylorReachOptions().reach(problem, controller)
+        default = AffineReachOptions()
+        own = [f"{k}={getattr(self, k)!r}" for k in ("substeps", "rounding", "blowup") if getattr(self, k) != getattr(default, k)]
+        if own:
+            raise ValueError(
+                f"the exact affine verifier's settings {', '.join(own)} do not apply: this closed loop is not affine (plant, controller or property), "
+                "so Taylor models verify it; give TaylorReachOptions(...) for their settings"
+            )
+        return TaylorReachOptions(counterexample=self.counterexample).reach(problem, controller)
 
 
 def reach_affine(problem: ReachAvoidProblem, controller, options: AffineReachOptions = AffineReachOptions()) -> ReachResult:
