@@ -12,9 +12,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from engine.abstraction import BernsteinAbstraction, LayerwiseAbstraction
 from engine.bernstein import bernstein_approx
 from engine.controllers import LinearController, MLPController, MLPTemplate
-from engine.reach import REACH_AVOID, UNSAFE, PolynomialPointMap, TaylorReachOptions, verify
+from engine.reach import REACH_AVOID, UNKNOWN, UNSAFE, AffineReachOptions, PolynomialPointMap, TaylorReachOptions, verify
 from engine.simulate import rollout
 from scenes import get_scene
 from scenes.acc import make_problem as acc_problem
@@ -46,11 +47,11 @@ weights = st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=6, max_size=6
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(weights, st.sampled_from([1, 2]), st.integers(3, 4))
-def test_oscillator_random_networks_enclosed(theta, degree, order):
+@given(weights, st.sampled_from([LayerwiseAbstraction, BernsteinAbstraction]), st.sampled_from([1, 2]), st.integers(3, 4))
+def test_oscillator_random_networks_enclosed(theta, kind, degree, order):
     problem = osc_problem(8)
     ctrl = TEMPLATE.build(theta)
-    fp = verify(problem, ctrl, TaylorReachOptions(order=order, bernstein_degree=degree, counterexample=False))
+    fp = verify(problem, ctrl, TaylorReachOptions(order=order, abstraction=kind(degree=degree), counterexample=False))
     assert fp.flowpipe.horizon >= 1
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1500, seed=int(abs(theta[0]) * 1000)))
 
@@ -96,6 +97,48 @@ def test_acc_network_controller_goes_through_the_taylor_verifier():
     fp = verify(problem, ctrl)
     assert isinstance(fp.point_map, PolynomialPointMap)  # a Taylor-model flowpipe
     _assert_enclosed(problem, fp, ctrl, _starts(problem.x0, 1000, seed=2))
+
+
+def test_affine_options_hand_a_non_affine_loop_to_taylor_models_with_their_counterexample_setting():
+    """Full throttle from a network (relu(30)) on ACC: the affine options' ``counterexample`` reaches the
+    Taylor verifier they hand the loop to; their own settings, meaningless there, are refused."""
+    problem = acc_problem(5)
+    net = MLPController([(np.zeros((1, 2)), np.array([30.0]), "relu")])
+    for search, kind in ((True, UNSAFE), (False, UNKNOWN)):
+        got = AffineReachOptions(counterexample=search).reach(problem, net)
+        want = TaylorReachOptions(counterexample=search).reach(problem, net)
+        assert got.verdict.kind == want.verdict.kind == kind, got.verdict.reason
+        assert (got.verdict.counterexample is None) == (not search)
+        if search:
+            assert np.array_equal(got.verdict.counterexample, want.verdict.counterexample)
+        assert all(np.array_equal(a.points, b.points) for a, b in zip(got.flowpipe.time_interval_sets, want.flowpipe.time_interval_sets))
+    for setting in ({"substeps": 8}, {"rounding": 0.0}, {"blowup": 1e6}):
+        name = next(iter(setting))
+        with pytest.raises(ValueError, match=f"settings {name}=.* do not apply: this closed loop is not affine"):
+            AffineReachOptions(**setting).reach(problem, net)
+        # where the loop is affine they apply
+        assert AffineReachOptions(**setting).reach(problem, LinearController([[0.0, 0.0]], [30.0])).verdict.kind == UNSAFE
+
+
+def test_reinit_applies_only_where_the_flow_is_not_symbolic():
+    """ReachNN #4 (ReLU): the re-framed flow re-frames at every instant past ``reinit``, never with
+    ``None``; the symbolic flow never re-frames, and a ``reinit`` other than the default is refused there."""
+    from dataclasses import replace
+
+    sc = get_scene("reachnn-b4-relu")
+    base = replace(sc.verify_options, counterexample=False)
+    framed = replace(base, symbolic_flow=False)
+    assert not framed.uses_symbolic_flow and framed.reinit == 1e-3
+    assert len(verify(sc.problem, sc.controller, framed).point_map.reframes) == sc.problem.horizon
+    assert len(verify(sc.problem, sc.controller, replace(framed, reinit=None)).point_map.reframes) == 0
+    assert base.uses_symbolic_flow and len(verify(sc.problem, sc.controller, base).point_map.reframes) == 0
+    for value in (0.1, None):
+        with pytest.raises(ValueError, match=f"reinit={value!r} does not apply: the symbolic flow never re-frames"):
+            replace(base, reinit=value)
+        with pytest.raises(ValueError, match="does not apply"):
+            replace(framed, reinit=value, symbolic_flow=True)
+    # with an abstraction that passes no symbols the flow re-frames, and reinit applies
+    assert replace(base, abstraction=BernsteinAbstraction(), reinit=0.1).reinit == 0.1
 
 
 def test_unsafe_counterexample_is_real():

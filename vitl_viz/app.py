@@ -378,8 +378,7 @@ class ViewerApp:
     def _sync_controls(self, st: State) -> None:
         """The boxes show the values in use (an edit being typed is left alone)."""
         o = st.options
-        setting = getattr(st.verify_options, "degree_setting", None)
-        deg = None if setting is None else getattr(st.verify_options, setting)
+        deg = getattr(getattr(st.verify_options, "abstraction", None), "degree", None)
         values = {"alpha": o.alpha, "beta": o.beta, "lam": o.lam, "perturbation": float(np.max(o.perturbation)),
                   "max_step": o.max_step or 0.0, "max_iter": o.max_iter, "seed": st.pending.get("seed", o.seed),
                   "degree": 2 if deg is None else int(np.max(deg))}
