@@ -190,8 +190,10 @@ def markdown_table(records: list[dict]) -> str:
     ours = sum(r["time_s"] for r in rows)
     wall = sum(r["process_s"] for r in rows)
     theirs = sum(r["polar_time_s"] for r in rows)
-    proved = sum(r["verdict"] == "reached" for r in rows)
-    violated = sum(r["verdict"] == "violated" for r in rows)
+    from engine.reach import verdict_group
+
+    proved = sum(verdict_group(r["verdict"]) == "proved" for r in rows)
+    violated = sum(verdict_group(r["verdict"]) == "violated" for r in rows)
     lines.append(f"| **sum** | {proved} proved, {violated} violated | {ours:.2f} | {wall:.2f} | | | | {theirs:.2f} | "
                  f"{ours / theirs:.2f} | {wall / theirs:.2f} |")
     return "\n".join(lines)

@@ -196,6 +196,11 @@ class Verdict:
     __hash__ = object.__hash__
 
     @property
+    def group(self) -> str:
+        """``proved``, ``violated`` or ``unknown`` whatever the word (:func:`verdict_group`)."""
+        return verdict_group(self.kind)
+
+    @property
     def proved(self) -> bool:
         """The property is proved (``reach-avoid``, or ``reached`` for a goal-only problem)."""
         return self.kind in PROVED_VERDICTS
