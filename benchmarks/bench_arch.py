@@ -55,8 +55,10 @@ def main() -> None:
         t0 = time.perf_counter()
         records = run_suite(specs, Path(tmp), get_scene, ex)
         wall = time.perf_counter() - t0
+    from scenes.arch_published import PUBLISHED, SOURCE
+
     print(f"{'instance':<22} {'verdict':<9} {'known':<9} {'agrees':<7} {'time s':>8} {'target s':>9} {'ratio':>6} "
-          f"{'falsify s':>9} {'verify s':>9} {'setup s':>8}")
+          f"{'falsify s':>9} {'verify s':>9} {'setup s':>8} {'best published s':>22} {'ours/best':>9}")
     total = 0.0
     for r in records:
         name = r["scene"].removeprefix("arch-")
@@ -65,9 +67,13 @@ def main() -> None:
         target = 5.0 if r["verdict"] == "violated" else TARGETS.get(name)
         ratio = f"{r['time_s'] / target:6.2f}" if target else "     -"
         total += r["time_s"]
+        tool, best, _, _ = PUBLISHED.get(r["scene"], ("", None, "", ""))
+        best_txt = f"{best:g} ({tool})" if best else "-"
+        vs = f"{r['time_s'] / best:9.2f}" if best else "        -"
         print(f"{name:<22} {r['verdict']:<9} {known:<9} {str(agrees):<7} {r['time_s']:8.2f} {target or '-':>9} {ratio} "
-              f"{r['falsify_s']:9.2f} {r['verify_s']:9.2f} {r.get('setup_s', 0.0):8.2f}")
+              f"{r['falsify_s']:9.2f} {r['verify_s']:9.2f} {r.get('setup_s', 0.0):8.2f} {best_txt:>22} {vs}")
     print(f"compute {total:.1f} s in all; wall {wall:.1f} s against 600 s: ratio {wall / 600:.2f}")
+    print(f"best published times: {SOURCE}")
 
 
 if __name__ == "__main__":

@@ -194,12 +194,15 @@ def run_suite(
     executor: Executor | None = None,
     resume: bool = False,
     on_event: Callable[[str, SuiteSpec, dict], None] | None = None,
+    published: dict | None = None,
+    source: str = "",
 ) -> list[dict]:
     """Run ``specs`` (skipping finished ones when ``resume``), writing each record as it finishes,
-    then ``suite.md`` and ``suite.csv``; the records in ``specs`` order."""
+    then ``suite.md`` and ``suite.csv`` (with the best published times, ``published``, from ``source``);
+    the records in ``specs`` order."""
     records = run_jobs(specs, out_dir, partial(run_instance, load_scene=load_scene), check_instance, executor, resume,
                        on_event, "suite")
-    write_tables(out_dir, records)
+    write_tables(out_dir, records, published, source)
     return records
 
 
@@ -216,34 +219,52 @@ def check_instance(doc: dict) -> str | None:
     })
 
 
-COLUMNS = ("instance", "verdict", "time_s", "known", "falsify_s", "verify_s", "reason")
+COLUMNS = ("instance", "verdict", "time_s", "known", "falsify_s", "verify_s", "best_s", "best_tool", "ratio", "reason")
 
 
-def suite_rows(records: list[dict]) -> list[dict]:
-    """The competition's table: instance, verdict, time (plus the known outcome, the two phases, the reason)."""
-    return [{
-        "instance": r["scene"].removeprefix("arch-"),
-        "verdict": r["verdict"],
-        "time_s": round(r["time_s"], 3),
-        "known": r["known"],
-        "falsify_s": round(r["falsify_s"], 3),
-        "verify_s": round(r["verify_s"], 3),
-        "reason": r["reason"],
-    } for r in records]
+def suite_rows(records: list[dict], published: dict | None = None) -> list[dict]:
+    """The competition's table: instance, verdict, time (plus the known outcome, the two phases, the
+    best published time with its tool and our time's ratio to it, the reason).  ``published``: scene
+    name -> ``(tool, seconds, outcome, note)`` (:data:`scenes.arch_published.PUBLISHED`)."""
+    published = published or {}
+    rows = []
+    for r in records:
+        tool, best, _, _ = published.get(r["scene"], ("", None, "", ""))
+        rows.append({
+            "instance": r["scene"].removeprefix("arch-"),
+            "verdict": r["verdict"],
+            "time_s": round(r["time_s"], 3),
+            "known": r["known"],
+            "falsify_s": round(r["falsify_s"], 3),
+            "verify_s": round(r["verify_s"], 3),
+            "best_s": best,
+            "best_tool": tool,
+            "ratio": None if not best else round(r["time_s"] / best, 3),
+            "reason": r["reason"],
+        })
+    return rows
 
 
-def markdown_table(records: list[dict]) -> str:
-    rows = suite_rows(records)
-    lines = ["| instance | verdict | time (s) | known outcome | reason |", "|---|---|---:|---|---|"]
+def markdown_table(records: list[dict], published: dict | None = None, source: str = "") -> str:
+    rows = suite_rows(records, published)
+    lines = ["| instance | verdict | time (s) | best published (s) | ratio | known outcome | reason |",
+             "|---|---|---:|---:|---:|---|---|"]
     for r in rows:
         reason = r["reason"].replace("|", "/")
-        lines.append(f"| {r['instance']} | {r['verdict']} | {r['time_s']:.2f} | {r['known']} | {reason[:160]} |")
+        best = "" if r["best_s"] is None else f"{r['best_s']:g} ({r['best_tool']})"
+        ratio = "" if r["ratio"] is None else f"{r['ratio']:.2f}"
+        lines.append(f"| {r['instance']} | {r['verdict']} | {r['time_s']:.2f} | {best} | {ratio} | {r['known']} | {reason[:160]} |")
     total = sum(r["time_s"] for r in rows)
     lines.append(f"\n{sum(r['verdict'] == 'proved' for r in rows)} proved, {sum(r['verdict'] == 'violated' for r in rows)} violated, "
                  f"{sum(r['verdict'] == 'unknown' for r in rows)} unknown; {total:.1f} s of compute in all")
+    faster = [r["instance"] for r in rows if r["ratio"] is not None and r["ratio"] <= 1.0]
+    if published:
+        lines.append(f"faster than the best published time: {len(faster)} of {sum(r['ratio'] is not None for r in rows)}"
+                     f"{' (' + ', '.join(faster) + ')' if faster else ''}; best published times: {source or 'as given'}")
     return "\n".join(lines) + "\n"
 
 
-def write_tables(out_dir: str | Path, records: list[dict]) -> tuple[Path, Path]:
-    """``suite.md`` and ``suite.csv`` in ``out_dir``."""
-    return write_table(Path(out_dir) / "suite", markdown_table(records), COLUMNS, suite_rows(records))
+def write_tables(out_dir: str | Path, records: list[dict], published: dict | None = None, source: str = "") -> tuple[Path, Path]:
+    """``suite.md`` and ``suite.csv`` in ``out_dir`` (with the best published times when given)."""
+    return write_table(Path(out_dir) / "suite", markdown_table(records, published, source), COLUMNS,
+                       suite_rows(records, published))

@@ -403,6 +403,16 @@ def test_suite_command(tmp_path, capsys):
     assert len(proved["interval_sets"]) == 10 and proved["verify_s"] > 0
     csv_lines = (out / "suite.csv").read_text().splitlines()
     assert csv_lines[0].startswith("instance,verdict,time_s") and len(csv_lines) == 3
+    # beside each instance the field's best published time (the table in scenes/arch_published.py) and the ratio
+    import csv
+
+    from scenes.arch_published import PUBLISHED
+
+    rows = {r["instance"]: r for r in csv.DictReader((out / "suite.csv").open())}
+    tool, best, _, _ = PUBLISHED["arch-tora-relu-tanh"]
+    assert (rows["tora-relu-tanh"]["best_tool"], float(rows["tora-relu-tanh"]["best_s"])) == (tool, best) == ("JuliaReach", 0.115)
+    assert float(rows["tora-relu-tanh"]["ratio"]) == pytest.approx(proved["time_s"] / 0.115, rel=1e-2)
+    assert "0.115 (JuliaReach)" in text and "faster than the best published time:" in text and "ARCH-COMP 2026" in text
     assert (out / "arch-tora-relu-tanh.png").stat().st_size > 1000
     # a second run without --resume refuses; with it, nothing is recomputed
     assert main(["suite", "arch-comp", "--only", "tora-relu-tanh", "--out", str(out)]) == 2

@@ -608,6 +608,7 @@ def cmd_suite(args) -> int:
     from engine.suite import markdown_table, plan_suite, run_suite
     from scenes import get_scene
     from scenes.arch import INSTANCES
+    from scenes.arch_published import PUBLISHED, SOURCE
 
     from .figures import suite_figure
 
@@ -626,8 +627,9 @@ def cmd_suite(args) -> int:
         suite_figure(rec, out / f"{spec.key}.png")
         return f"{rec['scene']}: {rec['verdict']} in {rec['time_s']:.2f} s"
 
-    records = _run_jobs(args, executor, partial(run_suite, load_scene=get_scene), specs, out, "instances", "instance", message)
-    print(markdown_table(records), end="")
+    records = _run_jobs(args, executor, partial(run_suite, load_scene=get_scene, published=PUBLISHED, source=SOURCE), specs, out,
+                        "instances", "instance", message)
+    print(markdown_table(records, PUBLISHED, SOURCE), end="")
     print(f"wrote {out / 'suite.md'}, {out / 'suite.csv'}, {len(records)} instance files in {out / 'runs'} and their PNGs",
           file=sys.stderr)
     return EXIT_OK
