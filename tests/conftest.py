@@ -1,3 +1,4 @@
+import os
 import socket
 import sys
 from pathlib import Path
@@ -21,3 +22,14 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+LIMIT_SCALE = float(os.environ.get("VITL_TEST_LIMIT_SCALE", "5"))
+"""Safety-net time limits (a subprocess's, a wait's) are this many times what an idle machine needs:
+they only catch a hang, and the machines here are shared (``make test`` must pass with the cores
+loaded by other work).  No test asserts on elapsed time."""
+
+
+def limit(seconds: float) -> float:
+    """A safety-net time limit of ``seconds`` on an idle machine, scaled for a loaded one (:data:`LIMIT_SCALE`)."""
+    return seconds * LIMIT_SCALE

@@ -15,6 +15,7 @@ from urllib.request import urlopen
 
 import numpy as np
 import pytest
+from conftest import limit
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = "0.868,-3.035"
@@ -23,7 +24,7 @@ GOOD = "0.868,-3.035"
 def vitl(*args, timeout: float = 60, env: dict | None = None) -> subprocess.CompletedProcess:
     import os
 
-    return subprocess.run([sys.executable, "-m", "vitl_viz", *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout,
+    return subprocess.run([sys.executable, "-m", "vitl_viz", *args], capture_output=True, text=True, cwd=ROOT, timeout=limit(timeout),
                           env=None if env is None else {**os.environ, **env})
 
 
@@ -118,11 +119,17 @@ def test_overflowing_network_is_a_verdict_without_warnings(tmp_path):
     ("ff02::1", "is a multicast address"),
 ])
 def test_viz_with_an_address_that_cannot_be_bound(host, needle):
+    # it used to hang (> 20 s): the refusal takes about as long as any refusal, most of it Python's
+    # start-up; compared with one that needs no address (a bad port) timed beside it, so a loaded
+    # machine slows both
+    t0 = time.perf_counter()
+    assert vitl("viz", "--port", "70000", timeout=20).returncode == 2
+    baseline = time.perf_counter() - t0
     t0 = time.perf_counter()
     p = vitl("viz", "--host", host, "--port", "18555", timeout=20)
     elapsed = time.perf_counter() - t0
     assert_one_line_error(p, f"--host '{host}'", needle)
-    assert elapsed < 5, elapsed  # about 0.7 s, most of it Python's start-up; it used to hang
+    assert elapsed < 4 * baseline + 2.0, (elapsed, baseline)
 
 
 def test_viz_on_a_scene_that_cannot_be_learned_says_why():
@@ -139,10 +146,10 @@ def test_viz_on_every_interface_and_port_0_says_what_was_bound():
         m = re.search(r"listening on every interface, port (\d+): http://127\.0\.0\.1:(\d+)", first)
         assert m and m.group(1) == m.group(2) and int(m.group(1)) > 0, first
         port = int(m.group(1))  # port 0: one the system chose, free on every address
-        assert b"html" in urlopen(f"http://127.0.0.1:{port}", timeout=10).read().lower()
+        assert b"html" in urlopen(f"http://127.0.0.1:{port}", timeout=limit(10)).read().lower()
     finally:
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=limit(30))
     assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
 
 
@@ -201,7 +208,7 @@ def test_an_interrupted_learn_keeps_its_iterations(tmp_path, sig):
         while line and not line.startswith("iter    1"):
             line = proc.stdout.readline()
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=limit(60))
     finally:
         proc.kill()
     assert proc.returncode == 130 and f"what it had is in {out}" in err, err[-2000:]
@@ -428,7 +435,7 @@ def test_sigterm_during_convert_keeps_a_whole_file(tmp_path, delay):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=limit(60))
     text = out.read_text()
     assert proc.returncode in (0, 130, -signal.SIGTERM), err
     if proc.returncode == 130:
@@ -448,7 +455,7 @@ def test_sigterm_stops_a_suite_with_a_message(tmp_path):
     line = proc.stderr.readline()  # "suite arch-comp: 2 instances ...": TORA (seconds) is under way
     assert line.startswith("suite arch-comp: 2 instances"), line
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=limit(60))
     assert proc.returncode == 130, (proc.returncode, err)
     assert err.strip().splitlines()[-1] == "vitl: interrupted"
 

@@ -201,18 +201,21 @@ def test_learning_a_goal_only_scene_is_refused_in_one_line(capsys):
     assert "no unsafe set, which learning needs" in err and err.count("\n") == 1
 
 
-def test_a_diverging_network_is_unknown_quickly():
-    """Random weights on #2: the flowpipe stops early; no minutes-long search of a stiff loop."""
-    import time
-
+def test_a_diverging_network_is_unknown_quickly(monkeypatch):
+    """Random weights on #2: the flowpipe stops early, and the goal's counterexample search (tight-tolerance
+    rollouts of a stiff loop, minutes) is not run over a flowpipe that stopped."""
+    import engine.reach.taylor as taylor
     from engine.controllers import MLPController
 
+    def no_search(*args, **kwargs):
+        raise AssertionError("the goal's counterexample search ran over an incomplete flowpipe")
+
+    monkeypatch.setattr(taylor, "goal_counterexample", no_search)
     sc = get_scene("reachnn-b2-relu")
     rng = np.random.default_rng(0)
     tpl = sc.template
     net = tpl.build(rng.uniform(0, 1, tpl.size))
     assert isinstance(net, MLPController)
-    t0 = time.perf_counter()
     res = verify(sc.problem, net, sc.verify_options)
-    assert time.perf_counter() - t0 < 30
+    assert res.flowpipe.horizon < sc.problem.horizon, res.verdict.reason
     assert res.verdict.kind in ("unknown", "violated") and not res.proved

@@ -15,7 +15,7 @@ from urllib.request import urlopen
 import numpy as np
 import pytest
 import viser
-from conftest import free_port
+from conftest import free_port, limit
 
 from engine.abstraction import BernsteinAbstraction
 from engine.metrics import METRICS
@@ -771,21 +771,19 @@ def test_x_i_search_is_cancelled_by_pause_and_drawn_cell_by_cell(viewer):
     click(viewer.gui_search)
     seen_pending = False
     t0 = time.time()
-    while time.time() - t0 < 20:
+    while time.time() - t0 < limit(20):
         s = viewer.worker.state.search
         seen_pending |= "pending" in viewer.layers.cell_nodes
         if s is not None and s.partition.depth >= 5 and seen_pending:
             break
         time.sleep(0.02)
     assert seen_pending and "searching…" in viewer.gui_xi.content and not viewer.gui_pause.disabled
+    done_at_pause = viewer.worker.state.search.cells_done
     click(viewer.gui_pause)
-    t_pause = time.time()
-    while not viewer.worker.idle() and time.time() - t_pause < 5:
-        time.sleep(0.01)
-    stopped = time.time() - t_pause
     assert viewer.wait_idle(IDLE_S)
     s = viewer.worker.state.search
-    assert s.state == "cancelled" and s.partition.depth < 12 and stopped < 2.0  # ~one cell's verification
+    # stopped inside the cell being verified: at most that one finished after the click
+    assert s.state == "cancelled" and s.partition.depth < 12 and s.cells_done - done_at_pause <= 1, (done_at_pause, s.cells_done)
     assert "cancelled after round" in viewer.gui_xi.content and "pending" not in viewer.layers.cell_nodes
 
 
@@ -938,12 +936,15 @@ def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewe
 
 
 class _SlowAbstraction:
-    """The scene's own network abstraction, 0.25 s slower a period: a cell as slow as a large network's."""
+    """The scene's own network abstraction, 0.25 s slower a period (a cell as slow as a large network's),
+    counting its calls: one a period verified."""
 
     def __init__(self, base):
         self.base = base
+        self.calls = 0
 
     def abstract(self, controller, x):
+        self.calls += 1
         time.sleep(0.25)
         return self.base.abstract(controller, x)
 
@@ -957,21 +958,19 @@ def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
         app.worker.post("step")
         assert app.wait_idle(60)
         st = app.worker.state
-        st.verify_options = dataclasses.replace(st.verify_options, abstraction=_SlowAbstraction(st.verify_options.abstraction))
+        slow = _SlowAbstraction(st.verify_options.abstraction)
+        st.verify_options = dataclasses.replace(st.verify_options, abstraction=slow)
         click(app.gui_search)  # the first cell alone: 15 periods, over 3.7 s
         t0 = time.time()
-        while st.search is None:
-            assert time.time() - t0 < 10, "the search did not start"
+        while slow.calls < 2:  # inside the first cell
+            assert time.time() - t0 < limit(10), "the search did not start"
             time.sleep(0.01)
-        time.sleep(0.6)  # well inside the first cell
         assert st.search.state == "searching" and st.search.cells_done == 0
         click(app.gui_pause)
-        t_pause = time.time()
-        while not app.worker.idle():
-            assert time.time() - t_pause < 5, "Pause did not stop the search"
-            time.sleep(0.01)
-        stopped = time.time() - t_pause
-        assert stopped < 1.5  # the period being abstracted (0.25 s) and the check after it, not the cell's 3.7 s
+        at_pause = slow.calls
+        assert app.wait_idle(limit(5)), "Pause did not stop the search"
+        # the period being abstracted when Pause landed, and at most the one it had just begun: not the cell's 15
+        assert slow.calls - at_pause <= 1, (at_pause, slow.calls)
         assert app.wait_idle(IDLE_S)
         assert st.search is None or st.search.state == "cancelled"  # no cell finished: nothing is kept
         assert "pending" not in app.layers.cell_nodes
