@@ -39,6 +39,8 @@ __all__ = [
     "MLPTemplate",
     "SwitchedController",
     "SwitchedTemplate",
+    "ModeSwitchingController",
+    "FixedTemplate",
     "ACTIVATIONS",
     "controller_at",
     "controller_from_json",
@@ -526,6 +528,182 @@ class SwitchedController:
         )
 
 
+def _input_rows(rows, m: int, what: str) -> Array:
+    a = _finite_array(rows, what)
+    a = a.reshape(1, -1) if a.ndim == 1 else a
+    if a.ndim != 2 or a.shape[1] != m or a.shape[0] < 1:
+        raise ControllerError(f"{what} must be one or more rows of {m} inputs, got shape {a.shape}")
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class ModeSwitchingController:
+    """Networks switched by a discrete state, the argmax of their scores choosing the next mode,
+    and for each mode a finite set of inputs any of which may be applied.
+
+    The state ``x[mode_state]`` holds the previous mode ``q`` (an integer ``0..K-1``).  The
+    network ``networks[q]`` maps the state to ``K`` scores; the new mode is
+    ``a = argmax_j scores_j`` (the first maximum on ties, as ``numpy.argmax``).  The inputs
+    then applied are any row of ``inputs[a]`` (shape (c_a, m)), a choice outside the
+    controller (a pilot's, an environment's): a proof covers every row, a counterexample names
+    the row taken at each step.  ``hold[a]``, when not None, is ``(region, rows)``: if the new
+    mode equals the previous one and the state lies in ``region`` (a :class:`engine.sets.Box`),
+    the inputs are those ``rows`` instead.  The plant writes the new mode into its state (it is
+    one of the inputs, e.g. ``u_0 = a``).
+
+    ``input_choices(x)`` gives every run's allowed inputs; calling the controller applies the
+    first of them (``choice`` picks others in :func:`engine.simulate.rollout`).  Verified by
+    :mod:`engine.reach.discrete`, which bounds each network's score differences on a set of
+    states and branches on every mode that can win there.
+    """
+
+    networks: tuple
+    mode_state: int
+    inputs: tuple
+    hold: tuple
+
+    def __init__(self, networks, mode_state: int, inputs, hold=None):
+        nets = tuple(networks)
+        if not nets or not all(isinstance(net, MLPController) for net in nets):
+            raise ControllerError("a mode-switching controller needs one network (an MLPController) per mode")
+        K = len(nets)
+        n = nets[0].n
+        for q, net in enumerate(nets):
+            if (net.n, net.m) != (n, K):
+                raise ControllerError(f"network {q} maps {net.n} states to {net.m} scores; every network must map "
+                                      f"{n} states to {K} scores (one per mode)")
+        if isinstance(mode_state, bool) or not isinstance(mode_state, (int, np.integer)) or not 0 <= mode_state < n:
+            raise ControllerError(f"mode_state must be a state index in 0..{n - 1}, got {mode_state!r}")
+        inputs = tuple(inputs)
+        if len(inputs) != K:
+            raise ControllerError(f"inputs must list one set of inputs per mode ({K}), got {len(inputs)}")
+        rows0 = _finite_array(inputs[0], "mode 0's inputs")
+        m = rows0.shape[-1] if rows0.ndim else 1
+        ins = tuple(_input_rows(r, m, f"mode {a}'s inputs") for a, r in enumerate(inputs))
+        hold = (None,) * K if hold is None else tuple(hold)
+        if len(hold) != K:
+            raise ControllerError(f"hold must have one entry (None or (region, inputs)) per mode ({K}), got {len(hold)}")
+        holds = []
+        for a, h in enumerate(hold):
+            if h is None:
+                holds.append(None)
+                continue
+            region, rows = h
+            from .sets import Box
+
+            if not isinstance(region, Box) or region.dim != n:
+                raise ControllerError(f"mode {a}'s hold region must be a {n}-dimensional Box")
+            holds.append((region, _input_rows(rows, m, f"mode {a}'s hold inputs")))
+        object.__setattr__(self, "networks", nets)
+        object.__setattr__(self, "mode_state", int(mode_state))
+        object.__setattr__(self, "inputs", ins)
+        object.__setattr__(self, "hold", tuple(holds))
+
+    @property
+    def n(self) -> int:
+        return self.networks[0].n
+
+    @property
+    def m(self) -> int:
+        return self.inputs[0].shape[1]
+
+    @property
+    def modes(self) -> int:
+        return len(self.networks)
+
+    is_affine = False
+    is_network = False  # its networks are not one controller's layers: only the discrete verifier takes it
+    set_valued = True
+
+    def at(self, k: int) -> "ModeSwitchingController":
+        return self
+
+    def mode_of(self, x: ArrayLike) -> NDArray[np.int64]:
+        """The previous mode held in each state (rounded to the nearest integer)."""
+        q = np.rint(np.asarray(x, dtype=float)[..., self.mode_state])
+        if not np.all((q >= 0) & (q < self.modes)):
+            raise ControllerError(f"state {self.mode_state} must hold a mode in 0..{self.modes - 1}")
+        return q.astype(np.int64)
+
+    def scores(self, x: ArrayLike) -> Array:
+        """Each state's scores (..., K) from the network of its previous mode."""
+        x = np.asarray(x, dtype=float)
+        flat = x.reshape(-1, self.n)
+        q = self.mode_of(flat)
+        out = np.empty((flat.shape[0], self.modes))
+        for mode in np.unique(q):
+            sel = q == mode
+            out[sel] = self.networks[mode](flat[sel])
+        return out.reshape(x.shape[:-1] + (self.modes,))
+
+    def advise(self, x: ArrayLike) -> NDArray[np.int64]:
+        """The new mode of each state: the argmax of its scores."""
+        return np.argmax(self.scores(x), axis=-1)
+
+    def input_choices(self, x: ArrayLike) -> tuple[Array, NDArray[np.int64]]:
+        """``(U, count)``: run ``i`` may apply any of ``U[i, :count[i]]`` (shape (N, C, m); the rows
+        past ``count[i]`` repeat its first)."""
+        x = np.asarray(x, dtype=float).reshape(-1, self.n)
+        prev, new = self.mode_of(x), self.advise(x)
+        rows = []
+        for i in range(x.shape[0]):
+            a = int(new[i])
+            h = self.hold[a]
+            rows.append(h[1] if h is not None and a == prev[i] and h[0].contains_points(x[i : i + 1])[0] else self.inputs[a])
+        C = max(r.shape[0] for r in rows)
+        U = np.stack([np.vstack([r] + [r[:1]] * (C - r.shape[0])) for r in rows]) if rows else np.zeros((0, 1, self.m))
+        return U, np.array([r.shape[0] for r in rows], dtype=np.int64)
+
+    def __call__(self, x: ArrayLike) -> Array:
+        x = np.asarray(x, dtype=float)
+        U, _ = self.input_choices(x)
+        return U[:, 0].reshape(x.shape[:-1] + (self.m,))
+
+    def to_json(self) -> dict:
+        return {
+            "type": "mode-switching",
+            "mode_state": self.mode_state,
+            "networks": [net.to_json() for net in self.networks],
+            "inputs": [r.tolist() for r in self.inputs],
+            "hold": [None if h is None else {"lo": h[0].lo.tolist(), "hi": h[0].hi.tolist(), "inputs": h[1].tolist()}
+                     for h in self.hold],
+        }
+
+    def describe(self, names: tuple[str, ...] = ()) -> str:
+        where = names[self.mode_state] if len(names) > self.mode_state else f"x{self.mode_state + 1}"
+        return (f"{self.modes} networks ({self.networks[0].describe()}) switched by {where}, the argmax choosing the "
+                f"next mode; up to {max(r.shape[0] for r in self.inputs)} inputs a mode")
+
+
+@dataclass(frozen=True)
+class FixedTemplate:
+    """A controller with nothing to learn (``size`` 0): ``build`` returns it."""
+
+    controller: object
+
+    @property
+    def n(self) -> int:
+        return self.controller.n
+
+    @property
+    def m(self) -> int:
+        return self.controller.m
+
+    @property
+    def is_network(self) -> bool:
+        return bool(self.controller.is_network)
+
+    size = 0
+
+    def build(self, theta: ArrayLike) -> object:
+        if np.asarray(theta).size:
+            raise ControllerError("this controller has no parameters to learn")
+        return self.controller
+
+    def theta_of(self, controller) -> Array:
+        return np.zeros(0)
+
+
 def controller_at(controller, k: int):
     """The stationary controller of period ``k`` (``controller.at(k)``; a plain callable is its own)."""
     at = getattr(controller, "at", None)
@@ -632,10 +810,35 @@ def _switched_from_json(obj: dict) -> SwitchedController:
     return SwitchedController(controller_from_json(obj["first"]), controller_from_json(obj["second"]), obj["switch"])
 
 
+def _mode_switching_from_json(obj: dict) -> ModeSwitchingController:
+    from .sets import Box
+
+    _keys(obj, "a mode-switching controller", {"mode_state", "networks", "inputs"}, {"type", "mode_state", "networks", "inputs", "hold"})
+    nets = obj["networks"]
+    if not isinstance(nets, list) or not nets:
+        raise ControllerError("a mode-switching controller needs a non-empty 'networks' list")
+    hold = obj.get("hold")
+    holds = None
+    if hold is not None:
+        if not isinstance(hold, list):
+            raise ControllerError("'hold' must be a list with one entry (null or {lo, hi, inputs}) per mode")
+        holds = []
+        for a, h in enumerate(hold):
+            if h is not None:
+                if not isinstance(h, dict):
+                    raise ControllerError(f"hold entry {a} must be null or an object with 'lo', 'hi', 'inputs'")
+                _keys(h, f"hold entry {a}", {"lo", "hi", "inputs"}, {"lo", "hi", "inputs"})
+                h = (Box(_numbers(h["lo"], "hold region bounds"), _numbers(h["hi"], "hold region bounds")), _numbers(h["inputs"], "hold inputs"))
+            holds.append(h)
+    return ModeSwitchingController([_mlp_from_json(net) for net in nets], obj["mode_state"],
+                                   [_numbers(r, "inputs") for r in obj["inputs"]], holds)
+
+
 JSON_READERS: dict[str, Callable[[dict], Controller]] = {
     "linear": _linear_from_json,
     "mlp": _mlp_from_json,
     "switched": _switched_from_json,
+    "mode-switching": _mode_switching_from_json,
 }
 """Controller JSON ``"type"`` -> reader; :func:`register_json_reader` adds one."""
 

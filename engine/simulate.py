@@ -4,7 +4,12 @@ The same ``System`` the verifiers read is integrated here on floats: either
 exactly (affine plants: matrix exponentials at every dense instant) or with
 scipy's ``solve_ivp`` on all runs stacked into one ODE, one call per control
 period.  Trajectories are recorded ``substeps`` times per period so that the
-safety check sees the states *between* sampling instants too.
+safety check sees the states *between* sampling instants too.  A discrete-time
+plant (``System(discrete=True)``) is iterated exactly, ``x_{k+1} = F(x_k, u_k)``, and
+recorded at the sampling instants only (its state is constant in between).  A
+controller with a set of inputs (``input_choices``: a pilot's choices) applies the
+choice ``choices[i, k]`` of run ``i`` at step ``k`` (the first allowed input when not
+given).
 """
 
 from __future__ import annotations
@@ -108,16 +113,25 @@ def rollout(
     method: str = "auto",
     rtol: float = 1e-10,
     atol: float = 1e-10,
+    choices: ArrayLike | None = None,
 ) -> Trajectories:
     """Integrate ``len(x0s)`` closed-loop runs for ``horizon`` periods.
 
     Period ``k`` holds ``controller.at(k)`` (a switched controller changes at its switch).
 
     ``method``: ``"exact"`` (affine plants only), ``"scipy"`` (``solve_ivp``, RK45 with
-    the given tolerances) or ``"auto"`` (exact when the plant is affine).
+    the given tolerances) or ``"auto"`` (exact when the plant is affine).  A discrete-time
+    plant is iterated (``substeps``, ``method`` and the tolerances do not apply; the result
+    has one state a period).  ``choices`` (N, horizon) integers: for a controller with a set
+    of inputs, run ``i`` applies allowed input ``choices[i, k] mod count`` at step ``k``
+    (:meth:`engine.controllers.ModeSwitchingController.input_choices`); default 0.
     """
     x = np.array(x0s, dtype=float, ndmin=2)
     N, n = x.shape
+    if system.discrete:
+        return _iterate(system, controller, x, horizon, choices)
+    if choices is not None:
+        raise ValueError("input choices apply to controllers with a set of inputs on discrete-time plants")
     if method == "auto":
         method = "exact" if system.affine is not None else "scipy"
     if method == "exact" and system.affine is None:
@@ -129,6 +143,39 @@ def rollout(
         _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol)
     times = dt * np.arange(horizon * substeps + 1)
     return Trajectories(times=times, states=out, substeps=substeps)
+
+
+def step_inputs(controller, x: Array, choice: ArrayLike | None = None) -> Array:
+    """The inputs (N, m) the runs ``x`` apply: the controller's, or for a controller with a set of
+    inputs the allowed input ``choice[i] mod count`` of run ``i`` (the first when ``choice`` is None)."""
+    pick = getattr(controller, "input_choices", None)
+    if pick is None:
+        return np.asarray(controller(x), dtype=float).reshape(x.shape[0], -1)
+    U, count = pick(x)
+    c = np.zeros(x.shape[0], dtype=np.int64) if choice is None else np.asarray(choice, dtype=np.int64).reshape(-1) % count
+    return U[np.arange(x.shape[0]), c]
+
+
+def _iterate(system, controller, x, horizon, choices) -> Trajectories:
+    """Discrete-time runs: ``x_{k+1} = F(x_k, u_k)`` for ``k < horizon`` (see :func:`rollout`)."""
+    N, n = x.shape
+    if choices is not None:
+        choices = np.asarray(choices, dtype=np.int64).reshape(N, -1)
+        if choices.shape[1] < horizon:
+            raise ValueError(f"choices must give one choice per run and step ({horizon} steps), got {choices.shape[1]}")
+    out = np.full((N, horizon + 1, n), np.nan)
+    out[:, 0] = x
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(horizon):
+            alive = np.flatnonzero(np.all(np.isfinite(x), axis=1) & (np.abs(x).max(axis=1, initial=0.0) <= BLOWUP))
+            nxt = np.full_like(x, np.nan)
+            if alive.size:
+                c = None if choices is None else choices[alive, k]
+                u = step_inputs(controller_at(controller, k), x[alive], c)
+                nxt[alive] = system.f(x[alive], u)
+            out[:, k + 1] = nxt
+            x = nxt
+    return Trajectories(times=system.period * np.arange(horizon + 1), states=out, substeps=1)
 
 
 def _integrate(system, controller, x, out, horizon, substeps, method, rtol, atol) -> None:
@@ -297,14 +344,16 @@ def property_violations(problem: ReachAvoidProblem, traj: Trajectories) -> list:
     return out
 
 
-def property_miss(problem: ReachAvoidProblem, controller, x0s: ArrayLike, method: str = "auto"):
+def property_miss(problem: ReachAvoidProblem, controller, x0s: ArrayLike, method: str = "auto", choices: ArrayLike | None = None):
     """The first of ``x0s`` whose dense run (40 states a period, tight tolerances) violates the property.
 
     Returns ``(x0, what, t, x_t)`` (see :func:`property_violations`) or None: the
-    confirmation of a counterexample for any property kind.
+    confirmation of a counterexample for any property kind.  ``choices``: the input choices
+    of each run (discrete-time plants, :func:`rollout`).
     """
     x0s = np.array(x0s, dtype=float, ndmin=2)
-    traj = rollout(problem.system, controller, x0s, problem.horizon, substeps=40, method=method, rtol=1e-10, atol=1e-11)
+    traj = rollout(problem.system, controller, x0s, problem.horizon, substeps=40, method=method, rtol=1e-10, atol=1e-11,
+                   choices=choices)
     for i, v in enumerate(property_violations(problem, traj)):
         if v is not None:
             return (x0s[i],) + v

@@ -6,6 +6,13 @@ A plant is ``x' = f(x, u)`` with the control held constant over each period
 (simulation); the verifiers pass their own number types.  A plant that is affine,
 ``x' = A x + B u + c``, says so with :class:`AffineForm`; the exact verifier uses
 it, everything else uses ``f``.
+
+A *discrete-time* plant (``System(discrete=True)``) is ``x_{k+1} = F(x_k, u_k)``: ``dynamics``
+returns the next state, not a derivative, and ``period`` is the time one step stands for.
+Its state is constant between sampling instants; the simulator iterates it
+(:func:`engine.simulate.rollout`), the verifier is :mod:`engine.reach.discrete` and
+the falsifiers run it the same way.  Its ``affine`` form, when given, is the step map
+``x_{k+1} = A x_k + B u_k + c``.
 """
 
 from __future__ import annotations
@@ -83,7 +90,8 @@ class System:
     """A plant: state dimension ``n``, input dimension ``m``, control period ``period``.
 
     ``dynamics(x, u, ops)`` takes ``x`` of shape (..., n) and ``u`` of shape (..., m)
-    and returns ``x'`` of shape (..., n).
+    and returns ``x'`` of shape (..., n): the derivative, or with ``discrete`` the state
+    one period later (module docstring).
     """
 
     n: int
@@ -93,8 +101,11 @@ class System:
     affine: AffineForm | None = None
     state_names: tuple[str, ...] = field(default=())
     state_units: tuple[str, ...] = field(default=())
+    discrete: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.discrete, bool):
+            raise ValueError(f"discrete must be True or False, got {self.discrete!r}")
         for name in ("n", "m"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -109,7 +120,7 @@ class System:
             object.__setattr__(self, "state_units", ("",) * self.n)
 
     def f(self, x: Array, u: Array) -> Array:
-        """Float evaluation of the dynamics."""
+        """Float evaluation of the dynamics (a discrete-time plant's next state)."""
         return self.rhs(np.asarray(x, dtype=float), np.asarray(u, dtype=float), FLOAT_OPS)
 
     def rhs(self, x, u, ops):

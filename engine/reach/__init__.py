@@ -11,17 +11,22 @@ Both take the controller of each period from ``controller.at(k)``: a switched
 controller (:class:`engine.controllers.SwitchedController`) gets one flowpipe over
 the whole horizon, its parts' flowpipes concatenated at the switch, and one verdict
 for all of it.  It is affine, and goes to the exact verifier, only when both parts are.
+
+A discrete-time plant (``System(discrete=True)``) goes to :mod:`engine.reach.discrete`
+(reachable boxes, branching on a mode-switching controller's possible modes), the only
+verifier that takes one, and the only one that takes a controller with a set of inputs.
 """
 
 from __future__ import annotations
 
+from .discrete import DiscreteReachOptions, reach_discrete
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
 from .result import (PROVED, PROVED_VERDICTS, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, VIOLATED_VERDICTS,
                      Flowpipe, PointMap, ReachResult, ReachSet, Verdict, verdict_group)
 from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
-ReachOptions = AffineReachOptions | TaylorReachOptions
+ReachOptions = AffineReachOptions | TaylorReachOptions | DiscreteReachOptions
 """Settings of either verifier."""
 
 __all__ = [
@@ -30,6 +35,8 @@ __all__ = [
     "AffineReachOptions",
     "TaylorReachOptions",
     "SplitReachOptions",
+    "DiscreteReachOptions",
+    "reach_discrete",
     "AdaptiveSplitOptions",
     "without_counterexample",
     "probe_options",
@@ -63,6 +70,14 @@ def verify(problem, controller, options: ReachOptions | None = None) -> ReachRes
         raise ValueError(
             f"controller maps {controller.n} states to {controller.m} inputs; the plant has {n} states and {m} inputs"
         )
+    discrete = bool(getattr(problem.system, "discrete", False))
+    if discrete and options is None:
+        options = DiscreteReachOptions()
+    if discrete != bool(getattr(options, "discrete_time", False)):
+        raise ValueError("a discrete-time plant needs DiscreteReachOptions, which take discrete-time plants only"
+                         if discrete else f"{type(options).__name__} need a discrete-time plant (System(discrete=True))")
+    if getattr(controller, "set_valued", False) and not discrete:
+        raise ValueError("a controller with a set of inputs (a mode-switching controller) is verified on discrete-time plants only")
     # the options pick their backend (each options type's ``reach``); the default is the
     # affine one's, which hands anything not affine to Taylor models
     return (options if options is not None else AffineReachOptions()).reach(problem, controller)
