@@ -645,14 +645,22 @@ class ModeSwitchingController:
         past ``count[i]`` repeat its first)."""
         x = np.asarray(x, dtype=float).reshape(-1, self.n)
         prev, new = self.mode_of(x), self.advise(x)
-        rows = []
-        for i in range(x.shape[0]):
-            a = int(new[i])
+        sets = list(self.inputs) + [h[1] for h in self.hold if h is not None]
+        C = max(r.shape[0] for r in sets)
+        U = np.empty((x.shape[0], C, self.m))
+        count = np.empty(x.shape[0], dtype=np.int64)
+
+        def fill(sel, rows):
+            U[sel] = np.vstack([rows] + [rows[:1]] * (C - rows.shape[0]))
+            count[sel] = rows.shape[0]
+
+        for a in np.unique(new):
+            sel = new == a
+            fill(sel, self.inputs[a])
             h = self.hold[a]
-            rows.append(h[1] if h is not None and a == prev[i] and h[0].contains_points(x[i : i + 1])[0] else self.inputs[a])
-        C = max(r.shape[0] for r in rows)
-        U = np.stack([np.vstack([r] + [r[:1]] * (C - r.shape[0])) for r in rows]) if rows else np.zeros((0, 1, self.m))
-        return U, np.array([r.shape[0] for r in rows], dtype=np.int64)
+            if h is not None:
+                fill(sel & (prev == a) & h[0].contains_points(x), h[1])
+        return U, count
 
     def __call__(self, x: ArrayLike) -> Array:
         x = np.asarray(x, dtype=float)

@@ -55,6 +55,8 @@ from engine.scene import Scene
 from engine.sets import Box, HalfSpace
 from engine.system import System
 
+from . import vcas as _vcas
+
 DATA = Path(__file__).with_name("data") / "arch"
 FREE = 1e6
 
@@ -399,7 +401,12 @@ def _instances() -> dict[str, Instance]:
 
 INSTANCES = _instances()
 NAMES = tuple(INSTANCES)
-"""Scene-name suffixes, small instances first."""
+"""Scene-name suffixes of this module's instances, small instances first."""
+
+INSTANCES.update(_vcas.INSTANCES)
+"""The suite's table (``vitl suite arch-comp``: name -> instance with its ``known`` outcome): the
+instances above, then VCAS's eight (:mod:`scenes.vcas`, a discrete-time plant; its scenes are that
+module's)."""
 
 
 REPAIR_DEFAULTS = {
@@ -419,9 +426,11 @@ def network(name: str):
 
 
 def make_scene(name: str = "single-pendulum") -> Scene:
-    """The scene ``arch-<name>``."""
+    """The scene ``arch-<name>`` (VCAS's from :func:`scenes.vcas.make_scene`)."""
+    if name in _vcas.INSTANCES:
+        return _vcas.make_scene(name)
     if name not in INSTANCES:
-        raise ValueError(f"unknown ARCH-COMP instance {name!r} (known: {', '.join(NAMES)})")
+        raise ValueError(f"unknown ARCH-COMP instance {name!r} (known: {', '.join(INSTANCES)})")
     inst = INSTANCES[name]
     ctrl = inst.network()
     sizes = (ctrl.n,) + tuple(W.shape[0] for W, _, _ in ctrl.layers)

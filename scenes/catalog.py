@@ -15,6 +15,9 @@ ARCH_NAMES = (
 )
 """``scenes.arch.NAMES``: the ARCH-COMP AINNCS instances, small ones first."""
 
+VCAS_NAMES = tuple(f"vcas-{kind}-{rate}" for kind in ("middle", "worst") for rate in ("19.5", "22.5", "25.5", "28.5"))
+"""``scenes.vcas.NAMES``: ARCH-COMP VCAS, the middle and the any-choice ("worst") pilot at four climb rates."""
+
 ARCH_VARIANTS = ("single-pendulum-wide",)
 """``scenes.arch_variants``: instances with a statement changed here (each says what and why)."""
 
@@ -34,6 +37,7 @@ REGISTRY: dict[str, str] = {
 }
 REGISTRY.update({f"reachnn-{case}": f"scenes.reachnn:{case}" for case in REACHNN_CASES})
 REGISTRY.update({f"arch-{name}": f"scenes.arch:{name}" for name in ARCH_NAMES})
+REGISTRY.update({f"arch-{name}": f"scenes.vcas:{name}" for name in VCAS_NAMES})
 REGISTRY.update({f"arch-{name}": f"scenes.arch_variants:{name}" for name in ARCH_VARIANTS})
 """Scene name -> module defining ``make_scene()`` (``module:arg``: ``make_scene(arg)``, one per generated case)."""
 
