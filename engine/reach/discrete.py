@@ -9,8 +9,9 @@ stationary controller has one mode); one step maps every box to the boxes of ins
    network's score *differences* ``s_j - s_i`` are enclosed on ``B`` at once (the Taylor-model
    abstraction of :mod:`engine.abstraction`, its last layer replaced by the rows ``W_j - W_i``,
    so that what the hidden layers share cancels): mode ``i`` is ruled out only where some
-   ``s_j - s_i`` has a lower bound above the rounding of that difference; every mode not ruled
-   out is a branch.  Sound: a state of ``B`` whose argmax is ``i`` has ``s_j - s_i <= 0`` for all
+   ``s_j - s_i`` has a lower bound above the rounding of that difference plus ``1e-9`` of the
+   scores' scale (so that a float evaluation, what a simulation computes, agrees); every mode not
+   ruled out is a branch.  Sound: a state of ``B`` whose argmax is ``i`` has ``s_j - s_i <= 0`` for all
    ``j``.
 2. **The inputs of each branch.**  Mode ``a`` allows the rows of ``inputs[a]`` (any of them: the
    pilot's choice), or on the part of ``B`` inside ``hold[a]``'s region when ``a = q`` the hold
@@ -38,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,6 +99,14 @@ def _box_tm(lo: Array, hi: Array, order: int):
     return space(lo.size, order).variables() * r + c
 
 
+@lru_cache(maxsize=8)
+def _abstraction(order: int):
+    from ..abstraction import LayerwiseAbstraction
+
+    return LayerwiseAbstraction(degree=max(1, order), symbolic=True)
+
+
+@lru_cache(maxsize=16)
 def _difference_rows(K: int) -> tuple[Array, Array]:
     """Index pairs ``(j, i)``, ``j != i``: the rows ``s_j - s_i``."""
     j, i = np.meshgrid(np.arange(K), np.arange(K), indexing="ij")
@@ -112,7 +122,6 @@ def score_differences(network, lo: Array, hi: Array, order: int = 1) -> tuple[Ar
     then the rows ``W_j - W_i`` (rounded: their error, ``eps |W_j - W_i| |z|`` with ``|z|`` the
     hidden layer's magnitude, is subtracted) are applied to its model.
     """
-    from ..abstraction import LayerwiseAbstraction
     from ..controllers import MLPController
 
     *hidden, (W, b, act) = network.layers
@@ -120,7 +129,7 @@ def score_differences(network, lo: Array, hi: Array, order: int = 1) -> tuple[Ar
         raise ValueError("the mode networks' last layer must be linear (the scores)")
     j, i = _difference_rows(W.shape[0])
     x = _box_tm(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), order)
-    ab = LayerwiseAbstraction(degree=max(1, order), symbolic=True)
+    ab = _abstraction(order)
     z = ab.abstract_symbolic(MLPController(hidden), x) if hidden else None
     if z is None:
         from ..abstraction import _Symbolic
@@ -137,8 +146,12 @@ def score_differences(network, lo: Array, hi: Array, order: int = 1) -> tuple[Ar
 def possible_modes(controller, q: int, lo: Array, hi: Array, order: int = 1) -> list[int]:
     """The new modes ``argmax`` of network ``q`` can choose somewhere on the box ``[lo, hi]`` (a superset)."""
     j, i, lower = score_differences(controller.networks[q], lo, hi, order)
+    # a mode is ruled out only by a margin that also covers a float evaluation of the network (what
+    # a simulation computes) differing from the real-valued one: 1e-9 of the scores' scale
+    net = controller.networks[q]
+    scale = 1.0 + float(np.abs(net(0.5 * (np.asarray(lo) + np.asarray(hi)))).max())
     beaten = np.zeros(controller.modes, dtype=bool)
-    beaten[i[lower > 0]] = True
+    beaten[i[lower > 1e-9 * scale]] = True
     return [a for a in range(controller.modes) if not beaten[a]]
 
 
@@ -233,9 +246,7 @@ def _stationary_image(system, ctrl, lo: Array, hi: Array, order: int) -> tuple[A
         u = TM.stack([sum((x[j] * float(ctrl.K[i, j]) for j in range(lo.size)), x[0] * 0.0) + float(ctrl.b[i])
                       for i in range(ctrl.m)])
     else:
-        from ..abstraction import LayerwiseAbstraction
-
-        u = LayerwiseAbstraction(degree=max(1, order)).abstract(ctrl, x)
+        u = _abstraction(order).abstract(ctrl, x)
     r, ur = system.rhs(x, u, TM_OPS).range(), u.range()
     return (np.asarray(r.lo, dtype=float), np.asarray(r.hi, dtype=float), np.asarray(ur.lo, dtype=float),
             np.asarray(ur.hi, dtype=float))
@@ -271,7 +282,12 @@ def _cell_sets(problem, controller, lo, hi, order) -> tuple[list, Array]:
 
 
 def _hull(boxes) -> Polytope:
-    return Polytope(np.vstack([Box(lo, hi).vertices() for _, lo, hi in boxes]))
+    """The polytope of the boxes' corners (exact bounds, no rounding)."""
+    from ..sets import cube_corners
+
+    n = boxes[0][1].size
+    c = cube_corners(n) > 0
+    return Polytope(np.vstack([np.where(c, hi, lo) for _, lo, hi in boxes]))
 
 
 def _flowpipe(problem, per_instant: list[list], controls: Array) -> Flowpipe:
@@ -386,9 +402,14 @@ def find_violation(problem, controller, cell: Box, options: DiscreteReachOptions
                                                                           if options.falsify else [])), axis=0)
     H, N = problem.horizon, starts.shape[0]
     rng = np.random.default_rng(options.seed)
-    plans = [np.zeros((N, H), dtype=np.int64), np.full((N, H), -1, dtype=np.int64), _greedy_choices(problem, controller, starts)]
-    plans += [rng.integers(0, 1 << 30, size=(N, H)) for _ in range(options.falsify_choices)]
-    for choices in plans:
+    def plans():  # cheapest first: the first inputs, the last, the adversary's, random ones
+        yield np.zeros((N, H), dtype=np.int64)
+        yield np.full((N, H), -1, dtype=np.int64)
+        yield _greedy_choices(problem, controller, starts)
+        for _ in range(options.falsify_choices):
+            yield rng.integers(0, 1 << 30, size=(N, H))
+
+    for choices in plans():
         traj = rollout(problem.system, controller, starts, H, choices=choices)
         for i, v in enumerate(property_violations(problem, traj)):
             if v is None:
