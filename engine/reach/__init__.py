@@ -3,7 +3,8 @@
 Affine plant with an affine controller: the exact affine verifier
 (:mod:`engine.reach.linear`); anything else, a problem without an unsafe set or
 with a goal restricted in time, or :class:`TaylorReachOptions` asked for
-explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).  Either returns
+explicitly: Taylor-model flowpipes (:mod:`engine.reach.taylor`).  :class:`AutoReachOptions`
+(:mod:`engine.reach.strategy`) searches their settings, and splits of X_0, until one decides.  Either returns
 a :class:`ReachResult`: the :class:`Flowpipe` (sets), the :class:`Verdict` and the
 backend's point map.
 
@@ -18,11 +19,12 @@ from __future__ import annotations
 from .linear import AffinePointMap, AffineReachOptions, reach_affine
 from .result import (PROVED, PROVED_VERDICTS, REACH_AVOID, REACHED, UNKNOWN, UNSAFE, VERDICTS, VIOLATED, VIOLATED_VERDICTS,
                      Flowpipe, PointMap, ReachResult, ReachSet, Verdict, verdict_group)
-from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample
+from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
+from .strategy import AutoReachOptions, VerifierChoice, describe_settings, settings_from_json, settings_to_json
 from .taylor import PolynomialPointMap, TaylorReachOptions, reach_taylor
 
-ReachOptions = AffineReachOptions | TaylorReachOptions
-"""Settings of either verifier."""
+ReachOptions = AffineReachOptions | TaylorReachOptions | SplitReachOptions | AdaptiveSplitOptions | AutoReachOptions
+"""Settings of a verifier (or of a search over them, :class:`AutoReachOptions`)."""
 
 __all__ = [
     "verify",
@@ -31,6 +33,12 @@ __all__ = [
     "TaylorReachOptions",
     "SplitReachOptions",
     "AdaptiveSplitOptions",
+    "AutoReachOptions",
+    "VerifierChoice",
+    "settings_to_json",
+    "settings_from_json",
+    "describe_settings",
+    "work_of",
     "without_counterexample",
     "probe_options",
     "Flowpipe",

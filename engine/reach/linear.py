@@ -76,12 +76,19 @@ class AffineReachOptions:
         if not self.rounding >= 0:
             raise ValueError("rounding must be >= 0")
 
+    @staticmethod
+    def applies(problem: ReachAvoidProblem, controller) -> bool:
+        """Whether the exact verifier decides ``problem`` under ``controller``: an affine plant and
+        controller, a reach-avoid property with the goal at any step (else Taylor models do)."""
+        return (problem.system.affine is not None and controller.is_affine and problem.unsafe is not None
+                and problem.goal_at == "any-step" and problem.classic)
+
     def reach(self, problem: ReachAvoidProblem, controller) -> ReachResult:
         """The result for ``problem``: exact when plant and controller are affine and the property is
         reach-avoid with the goal at any step; anything else goes to Taylor models at their defaults
         with this ``counterexample`` setting.  The exact verifier's own settings (``substeps``,
         ``rounding``, ``blowup``) mean nothing there: other values than the defaults are refused."""
-        if problem.system.affine is not None and controller.is_affine and problem.unsafe is not None and problem.goal_at == "any-step" and problem.classic:
+        if self.applies(problem, controller):
             return reach_affine(problem, controller, self)
         from .taylor import TaylorReachOptions
 

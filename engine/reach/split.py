@@ -35,7 +35,14 @@ from ..cancel import checkpoint, stage
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
-__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample", "probe_options"]
+__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample", "probe_options", "work_of"]
+
+
+def work_of(result: ReachResult) -> int:
+    """The work a result took, in the budgets' unit: control periods enclosed, summed over the cells
+    verified (``info["work"]`` where the verifier counts it, else the flowpipe's length).  A count, so
+    that a limit on it gives the same verdict on a busy machine as on an idle one."""
+    return int(result.info.get("work", result.flowpipe.horizon))
 
 
 def without_counterexample(options):
@@ -103,7 +110,7 @@ class SplitReachOptions:
                 break  # one confirmed counterexample decides
         verdict = _combine(results, len(self.boxes(problem.x0)))
         fp = _union(results, problem)
-        info = {"cells": len(results), "time_s": time.perf_counter() - t0}
+        info = {"cells": len(results), "work": sum(work_of(r) for r in results), "time_s": time.perf_counter() - t0}
         point_map = None
         if all(r.point_map is not None for r in results):
             point_map = SplitPointMap(self, problem, controller, results, fp.horizon)
@@ -152,10 +159,12 @@ class AdaptiveSplitOptions:
     The cells of the grid ``cells`` (one count per state; None: X_0 whole) are verified
     with ``base``; a cell that is not proved is bisected at its midpoint along one
     axis and its two halves are queued, at most ``max_depth`` bisections below the
-    grid, at most ``max_cells`` verifications in all.  ``budget_s`` is a time limit in
-    seconds, None (the default) for none: the limits are counts of work, so that the
-    verdict is the same on a busy machine as on an idle one; only a limit the user sets
-    in seconds can make it depend on the machine's speed (``unknown`` at the limit).
+    grid, at most ``max_cells`` verifications in all and, when ``max_work`` is set, at most that
+    many control periods enclosed over all the cells verified (:func:`work_of`).  ``budget_s`` is
+    a time limit in seconds, None (the default) for none: the limits are counts of work, so that
+    the verdict is the same on a busy machine as on an idle one; only a limit the user sets in
+    seconds can make it depend on the machine's speed (``unknown`` at the limit, which the
+    reason names and ``info["cut_by"]`` records).
     The queue runs hardest first: a cell whose parent's flowpipe stopped earliest (or
     failed a part earliest) comes first, so an instance that cannot be proved fails
     fast.  The axis (``axis="sensitive"``): the one whose unit move from the cell's
@@ -198,6 +207,7 @@ class AdaptiveSplitOptions:
     budget_s: float | None = None
     axis: str = "sensitive"
     falsify: int = 32
+    max_work: int | None = None
 
     def __post_init__(self):
         if self.cells is not None:
@@ -210,8 +220,14 @@ class AdaptiveSplitOptions:
             raise ValueError("max_depth must be >= 0, max_cells >= 1 and budget_s > 0 (or None: no time limit)")
         if self.axis not in ("sensitive", "widest"):
             raise ValueError(f"axis must be 'sensitive' or 'widest', got {self.axis!r}")
+        if self.max_work is not None and (isinstance(self.max_work, bool) or int(self.max_work) != self.max_work or self.max_work < 1):
+            raise ValueError(f"max_work must be a whole number of periods >= 1 (or None: no limit), got {self.max_work!r}")
 
-    def reach(self, problem, controller) -> ReachResult:
+    def reach(self, problem, controller, first: ReachResult | None = None) -> ReachResult:
+        """The verdict on ``problem`` (see the class docstring).  ``first``: the result of ``base``
+        without its counterexample search on X_0 whole, when the caller has it (the automatic
+        strategy's last try), taken as the first cell's instead of verifying X_0 again; only
+        used when the grid is X_0 whole."""
         t0 = time.perf_counter()
         if not isinstance(problem.x0, Box):
             raise ValueError("splitting needs a box X_0")
@@ -224,6 +240,7 @@ class AdaptiveSplitOptions:
         proved: list[ReachResult] = []
         leaves: list[tuple[Box, str]] = []  # the proved cells and the failed one (with its verdict)
         verified = 0
+        work = 0
         failed = None  # (cell, result, why)
 
         def cover(*extra) -> Flowpipe:
@@ -232,7 +249,8 @@ class AdaptiveSplitOptions:
             return _union(list({id(r): r for r in results}.values()), problem)
 
         def record() -> dict:
-            return {"cells": verified, "proved_cells": len(proved), "leaves": leaves, "time_s": time.perf_counter() - t0}
+            return {"cells": verified, "proved_cells": len(proved), "leaves": leaves, "work": work,
+                    "time_s": time.perf_counter() - t0}
 
         while queue:
             _, _, depth, cell, parent = heapq.heappop(queue)
@@ -243,9 +261,13 @@ class AdaptiveSplitOptions:
                 found = self._falsify(problem, controller, x0)
                 if found is not None:
                     return self._violated(problem, found, cover(parent), parent.verdict.unsafe_step, record())
-            with stage(f"cell {verified + 1} (depth {depth}, {len(proved)} proved)"):
-                res = base.reach(problem.with_x0(cell), controller)
+            if first is not None and len(grid) == 1 and verified == 0:
+                res = first
+            else:
+                with stage(f"cell {verified + 1} (depth {depth}, {len(proved)} proved)"):
+                    res = base.reach(problem.with_x0(cell), controller)
             verified += 1
+            work += work_of(res)
             if res.proved:
                 proved.append(res)
                 leaves.append((cell, res.verdict.kind))
@@ -253,7 +275,9 @@ class AdaptiveSplitOptions:
             if res.violated:  # a base without the setting found a confirmed counterexample itself
                 failed = (cell, res, "")
                 break
+            # the work the two halves would take at most: this cell's flowpipe each
             out_of = ("the depth limit" if depth >= self.max_depth else "the cell count" if verified + len(queue) + 2 > self.max_cells
+                      else "the work budget" if self.max_work is not None and work + 2 * problem.horizon > self.max_work
                       else "the time limit" if self.budget_s is not None and time.perf_counter() - t0 > self.budget_s
                       else None)
             if out_of is not None:
@@ -279,6 +303,9 @@ class AdaptiveSplitOptions:
                               f"({verified} verified): {proved[0].verdict.reason}", goal_step=max(goal) if goal else None)
             return ReachResult(fp, verdict, None, info=info)
         cell, res, out_of = failed
+        if out_of == "the time limit":
+            info["cut_by"] = f"the time limit of {self.budget_s:g} s"
+            out_of = f"the time limit of {self.budget_s:g} s (wall-clock: on a faster or idler machine the search may go further)"
         if res.violated:
             v = res.verdict
             return ReachResult(fp, Verdict(v.kind, f"in the cell {_describe(cell)}: {v.reason}", v.counterexample,
@@ -392,6 +419,9 @@ def probe_options(options):
     cost the same for theta + p and theta - p, where the refinement (the proof's) would
     spend a varying number of verifications on each.
     """
+    own = getattr(options, "probe_options", None)
+    if callable(own):  # a strategy that calls other verifiers says which one probes (its starting settings)
+        return own()
     if isinstance(options, AdaptiveSplitOptions):
         base = without_counterexample(options.base)
         if options.cells is None or all(c == 1 for c in options.cells):

@@ -329,4 +329,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             (lambda: goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
             reason,
         )
-    return ReachResult(flowpipe, verdict, point_map, info={"order": K, "substeps": S, "time_s": time.perf_counter() - t_start})
+    info = {"order": K, "substeps": S, "work": Hc, "time_s": time.perf_counter() - t_start}
+    if reason:  # why the flowpipe stopped (the automatic strategy reads it: more sub-steps or order)
+        info["stopped"] = reason
+    return ReachResult(flowpipe, verdict, point_map, info=info)
