@@ -19,6 +19,7 @@ temporary file and renamed) and resumes, through :func:`engine.jobs.run_jobs` as
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -42,18 +43,28 @@ class SuiteSpec:
     seed: int = 0
     n_falsify: int = 256
     known: str = ""
+    verifier: str = "{}"  # the verifier choice (engine.reach.strategy.VerifierChoice.to_json), as canonical JSON
 
     @property
     def key(self) -> str:
         return self.scene
 
     def to_json(self) -> dict:
-        return asdict(self)
+        return {**asdict(self), "verifier": json.loads(self.verifier)}
+
+    def options(self, scene, controller):
+        """The verifier options this spec asks for on ``scene`` (its settings the starting point)."""
+        from .reach.strategy import VerifierChoice
+
+        return VerifierChoice.from_json(json.loads(self.verifier)).options(scene.verify_options, scene.problem, controller)
 
 
-def plan_suite(instances: dict[str, str], only: str | None = None, seed: int = 0, n_falsify: int = 256) -> list[SuiteSpec]:
+def plan_suite(instances: dict[str, str], only: str | None = None, seed: int = 0, n_falsify: int = 256,
+               verifier: dict | None = None) -> list[SuiteSpec]:
     """The specs of ``instances`` (scene name -> known outcome, in table order), or of those named
-    in ``only`` (comma-separated; the ``arch-`` prefix may be left off)."""
+    in ``only`` (comma-separated; the ``arch-`` prefix may be left off); ``verifier``: the verifier
+    choice (:meth:`engine.reach.strategy.VerifierChoice.to_json`; None: its default, the automatic
+    strategy from the scene's settings)."""
     names = tuple(instances)
     if only:
         want = []
@@ -69,7 +80,11 @@ def plan_suite(instances: dict[str, str], only: str | None = None, seed: int = 0
             raise ExperimentError(f"--only {only!r} names no instance (known: {', '.join(n.removeprefix('arch-') for n in instances)})")
     if n_falsify < 1:
         raise ExperimentError(f"the falsification needs at least one run, got {n_falsify}")
-    return [SuiteSpec(n, seed, n_falsify, instances[n]) for n in names]
+    if verifier is None:
+        from .reach.strategy import VerifierChoice
+
+        verifier = VerifierChoice().to_json()
+    return [SuiteSpec(n, seed, n_falsify, instances[n], json.dumps(verifier, sort_keys=True)) for n in names]
 
 
 def _starts(x0, n: int, seed: int) -> np.ndarray:
@@ -138,7 +153,7 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         counterexample = np.asarray(x0).tolist()
     else:
         t1 = time.perf_counter()
-        res = verify(problem, ctrl, scene.verify_options)
+        res = verify(problem, ctrl, spec.options(scene, ctrl))
         t_ver = time.perf_counter() - t1
         verdict = "proved" if res.proved else ("violated" if res.violated else "unknown")
         reason = res.verdict.reason
@@ -155,6 +170,7 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         "verdict": verdict,
         "reason": reason,
         "counterexample": counterexample,
+        "settings": None if found is not None else res.info.get("settings"),
         "time_s": t_fals + t_ver,
         "falsify_s": t_fals,
         "verify_s": t_ver,

@@ -553,3 +553,42 @@ def test_the_new_commands_refuse_bad_input_in_one_line(tmp_path, argv, needles):
     huge.write_text("2,1000000000,1,1000000000,\n1000000000,20,1\n0\n0\n0\n0\n0\n")  # a header claiming 10^9 inputs
     argv = [a.replace("OUT", str(tmp_path / "out")).replace("TMP", str(tmp_path)).replace("HUGE", str(huge)) for a in argv]
     assert_one_line_error(vitl(*argv, timeout=60), *needles)
+
+
+# ------------------------------------------------------------------ the verifier's settings (issue 20)
+
+@pytest.mark.parametrize("args, needles", [
+    (["verify", "reachnn-b1-relu", "--order", "0"], ["--order", "whole number >= 1, got '0'"]),
+    (["verify", "reachnn-b1-relu", "--substeps", "two"], ["--substeps", "'two'"]),
+    (["verify", "reachnn-b1-relu", "--degree", "1.5"], ["--degree"]),
+    (["verify", "reachnn-b1-relu", "--time-pieces", "-3"], ["--time-pieces"]),
+    (["verify", "reachnn-b1-relu", "--order", "40"], ["--order must be at most 12"]),
+    (["verify", "reachnn-b1-relu", "--split", "2,x"], ["--split", "cell counts"]),
+    (["verify", "reachnn-b1-relu", "--split", ",,"], ["--split"]),
+    (["verify", "reachnn-b1-relu", "--split", "2,2,2"], ["--split gives 3 cell counts for 2 states"]),
+    (["verify", "reachnn-b1-relu", "--split", "1000,1000,1000"], ["1,000,000"]),
+    (["verify", "reachnn-b1-relu", "--budget", "0"], ["--budget"]),
+    (["verify", "reachnn-b1-relu", "--time-limit", "nan"], ["--time-limit", "seconds > 0"]),
+    (["verify", "reachnn-b1-relu", "--time-limit", "0"], ["--time-limit"]),
+    (["verify", "reachnn-b1-relu", "--abstraction", "exact"], ["--abstraction", "invalid choice"]),
+    (["verify", "reachnn-b1-relu", "--strategy", "best"], ["--strategy", "invalid choice"]),
+    (["verify", "reachnn-b1-relu", "--settings", "/nonexistent.json"], ["--settings: cannot read /nonexistent.json"]),
+    (["verify", "reachnn-b1-relu", "--strategy", "fixed", "--budget", "100"], ["--budget and --time-limit limit a search"]),
+    (["learn", "acc", "--order", "x"], ["--order"]),
+    (["suite", "arch-comp", "--split", "0"], ["--split"]),
+    (["bench", "reachnn", "--budget", "-1"], ["--budget"]),
+])
+def test_bad_verifier_settings_get_one_line(args, needles):
+    assert_one_line_error(vitl(*args), *needles)
+
+
+@pytest.mark.parametrize("content, needle", [
+    ("{", "is not JSON"),
+    ('{"type": "taylor", "oder": 3}', "no 'oder'"),
+    ('{"type": "quantum"}', "unknown settings type 'quantum'"),
+    ('{"type": "taylor", "order": -1}', "order and substeps must be >= 1"),
+    ('[1, 2]', "settings must be an object"),
+])
+def test_bad_settings_files_get_one_line(tmp_path, content, needle):
+    f = write(tmp_path, "settings.json", content)
+    assert_one_line_error(vitl("verify", "reachnn-b1-relu", "--settings", f), needle)

@@ -51,13 +51,19 @@ class BenchSpec:
     """One case of the table: a job of :func:`engine.jobs.run_jobs`."""
 
     case: str
+    verifier: str = "{}"  # the verifier choice (engine.reach.strategy.VerifierChoice.to_json), as canonical JSON
 
     @property
     def key(self) -> str:
         return self.case
 
     def to_json(self) -> dict:
-        return {"suite": "reachnn", "case": self.case}
+        return {"suite": "reachnn", "case": self.case, "verifier": json.loads(self.verifier)}
+
+    def choice(self):
+        from engine.reach.strategy import VerifierChoice
+
+        return VerifierChoice.from_json(json.loads(self.verifier))
 
 
 def select_cases(only: str | None) -> list[str]:
@@ -80,18 +86,32 @@ def select_cases(only: str | None) -> list[str]:
     return picked
 
 
-def plan_bench(only: str | None) -> list[BenchSpec]:
-    """The jobs of ``vitl bench reachnn --only ONLY`` in table order."""
-    return [BenchSpec(c) for c in select_cases(only)]
+def plan_bench(only: str | None, verifier: dict | None = None) -> list[BenchSpec]:
+    """The jobs of ``vitl bench reachnn --only ONLY`` in table order; ``verifier``: the verifier choice
+    (:meth:`engine.reach.strategy.VerifierChoice.to_json`; None: its default)."""
+    if verifier is None:
+        from engine.reach.strategy import VerifierChoice
+
+        verifier = VerifierChoice().to_json()
+    return [BenchSpec(c, json.dumps(verifier, sort_keys=True)) for c in select_cases(only)]
 
 
-def process_run(case: str) -> dict:
-    """``python -m vitl_viz verify reachnn-CASE --json`` in a fresh process, timed from launch to exit:
-    ``process_s`` (wall), and what it printed: its verdict and its own verification time."""
+def process_run(case: str, choice=None) -> dict:
+    """``python -m vitl_viz verify reachnn-CASE --json`` (with ``choice``'s flags) in a fresh process,
+    timed from launch to exit: ``process_s`` (wall), and what it printed: its verdict and its own
+    verification time."""
+    import tempfile
+
     cmd = [sys.executable, "-m", "vitl_viz", "verify", f"reachnn-{case}", "--json"]
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=os.environ.copy())
-    wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="vitl-bench-") as tmp:
+        if choice is not None:
+            path = Path(tmp) / "settings.json"  # a settings object travels as a file
+            if isinstance(choice.settings, dict):
+                path.write_text(json.dumps(choice.settings))
+            cmd += choice.argv(str(path))
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=os.environ.copy())
+        wall = time.perf_counter() - t0
     if p.returncode not in (0, 1):  # 0 proved, 1 not proved; anything else is no figure
         last = (p.stderr.strip().splitlines() or ["no message"])[-1]
         raise RuntimeError(f"`{' '.join(cmd[1:])}` exited {p.returncode}: {last}")
@@ -113,17 +133,19 @@ def run_case(spec: BenchSpec) -> dict:
     case = spec.case
     setup_s = load_libraries()
     sc = get_scene(f"reachnn-{case}")
+    options = spec.choice().options(sc.verify_options, sc.problem, sc.controller)
     t0 = time.perf_counter()
-    fp = verify(sc.problem, sc.controller, sc.verify_options)
+    fp = verify(sc.problem, sc.controller, options)
     dt = time.perf_counter() - t0
     done = fp.flowpipe.horizon == sc.problem.horizon
     w = np.ptp(fp.flowpipe.last.points, axis=0).tolist() if done else [None] * sc.problem.system.n
     pv, pt, sound = POLAR_EXPRESS[case]
-    proc = process_run(case)
+    proc = process_run(case, spec.choice())
     return {
         "spec": spec.to_json(),
         "case": case,
         "verdict": fp.verdict.kind,
+        "settings": fp.info.get("settings_text", ""),
         "time_s": dt,
         "setup_s": setup_s,
         "width_x0": w[0],

@@ -159,6 +159,44 @@ def _result_scene(path: str) -> str | None:
     return None
 
 
+def _verifier_choice(args, strategy: str | None = None):
+    """The ``--strategy``, ``--settings``, ``--order`` ... flags as an
+    :class:`engine.reach.strategy.VerifierChoice` (``strategy``: the command's default)."""
+    from engine.reach.strategy import VerifierChoice
+
+    settings = args.settings
+    try:
+        if settings not in ("scene", "auto"):
+            settings = VerifierChoice.read_settings(settings)
+        return VerifierChoice(strategy=args.strategy or strategy or "auto", settings=settings, order=args.order,
+                              substeps=args.substeps, abstraction=args.abstraction, degree=args.degree,
+                              time_pieces=args.time_pieces, split=args.split, budget=args.budget, time_limit=args.time_limit)
+    except ValueError as exc:
+        raise BadInput(str(exc)) from exc
+
+
+def _verify_options(args, scene, problem, controller, strategy: str | None = None):
+    """The verifier options the flags ask for, for ``scene`` (its settings are the starting point
+    under ``--settings scene``)."""
+    try:
+        return _verifier_choice(args, strategy).options(scene.verify_options, problem, controller)
+    except ValueError as exc:
+        raise BadInput(str(exc)) from exc
+
+
+def _settings_record(res, options):
+    """What ``--json``'s ``"settings"`` holds: the settings that decided (the strategy's record), else
+    the fixed settings run (None for options that cannot be written as data)."""
+    if "settings" in res.info:
+        return res.info["settings"]
+    from engine.reach.strategy import settings_to_json
+
+    try:
+        return settings_to_json(options)
+    except ValueError:
+        return None
+
+
 def _fmt_values(values: dict[str, float]) -> str:
     return "  ".join(f"{k}={v:+.4e}" for k, v in values.items())
 
@@ -187,13 +225,17 @@ def cmd_verify(args) -> int:
 
     import time
 
+    options = _verify_options(args, scene, problem, ctrl)
     t0 = time.perf_counter()
-    res = verify(problem, ctrl, scene.verify_options)
+    res = verify(problem, ctrl, options)
     elapsed = time.perf_counter() - t0
     if args.json:
-        print(json.dumps({**res.to_json(), "proved": res.proved, "violated": res.violated, "time_s": elapsed}))
+        print(json.dumps({**res.to_json(), "proved": res.proved, "violated": res.violated, "time_s": elapsed,
+                          "settings": _settings_record(res, options)}))
     else:
         print(f"{res.verdict.kind}: {res.verdict.reason}")
+        if "settings_text" in res.info:
+            print(f"settings: {res.info['settings_text']}")
     return EXIT_OK if res.proved else EXIT_NOT_PROVED
 
 
@@ -203,7 +245,7 @@ def cmd_bench(args) -> int:
     from .bench import markdown_table, plan_bench, run_bench
 
     try:
-        specs = plan_bench(args.only)
+        specs = plan_bench(args.only, _verifier_choice(args).to_json())
     except ValueError as exc:
         raise BadInput(str(exc)) from exc
     if args.resume and not args.out:
@@ -287,6 +329,11 @@ def cmd_learn(args) -> int:
     except (ValueError, TypeError) as exc:
         raise BadInput(str(exc)) from exc
     _check_learnable(scene, args.scene)
+    choice = _verifier_choice(args, "fixed")
+    if choice != type(choice)(strategy="fixed"):  # the flags change what each iteration's verification uses
+        import dataclasses
+
+        scene = dataclasses.replace(scene, verify_options=_verify_options(args, scene, scene.problem, None, "fixed"))
     if args.out is not None:
         _check_writable(args.out, args.force)
     from engine.pipeline import partial_result, run_learning
@@ -616,7 +663,7 @@ def cmd_suite(args) -> int:
     if args.falsify > MAX_FALSIFY:
         raise BadInput(f"--falsify {args.falsify} runs is beyond the limit of {MAX_FALSIFY:,}")
     try:
-        specs = plan_suite(instances, args.only, seed=args.seed, n_falsify=args.falsify)
+        specs = plan_suite(instances, args.only, seed=args.seed, n_falsify=args.falsify, verifier=_verifier_choice(args).to_json())
     except ExperimentError as exc:
         raise BadInput(str(exc)) from exc
     out, executor = _sweep_setup(args, len(specs))
@@ -720,6 +767,36 @@ def _check_writable(path: str, force: bool = False) -> None:
 # ---------------------------------------------------------------------- main
 
 
+def _whole(text: str) -> int:
+    """A whole number >= 1 (argparse's type: a bad one is one line, exit 2)."""
+    if not re.fullmatch(r"\+?\d+", text.strip()) or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    if int(text) > 10**9:
+        raise argparse.ArgumentTypeError(f"must be at most 1000000000, got {text!r}")
+    return int(text)
+
+
+def _cells(text: str) -> tuple[int, ...]:
+    """``--split``: cell counts per state, comma-separated (``2,2,1,1``)."""
+    parts = [p.strip() for p in text.split(",")]
+    if not parts or any(not re.fullmatch(r"\+?\d+", p) or int(p) < 1 for p in parts):
+        raise argparse.ArgumentTypeError(f"must be cell counts >= 1 per state, comma-separated (e.g. 2,2,1,1), got {text!r}")
+    cells = tuple(int(p) for p in parts)
+    total = 1
+    for c in cells:
+        total *= c
+    if total > 1_000_000:
+        raise argparse.ArgumentTypeError(f"asks for {total:,} cells; at most 1,000,000 (an adaptive split refines where needed)")
+    return cells
+
+
+def _seconds(text: str) -> float:
+    """``--time-limit``: a number of seconds > 0."""
+    if not _NUMBER.fullmatch(text.strip()) or not 0 < float(text) < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
+    return float(text)
+
+
 class _LazyChoices:
     """An option's choices, read from the engine when argparse first asks (a given value or
     ``--help``): ``vitl viz`` starts its server, and ``vitl --help`` answers, before the engine
@@ -749,6 +826,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     METRIC_NAMES, FORMAT_NAMES = _LazyChoices(metric_names), _LazyChoices(format_names)
 
+    def verifier_args(sp, strategy: str = "auto"):
+        """The verifier's settings (engine.reach.strategy.VerifierChoice; checked there, after parsing)."""
+        g = sp.add_argument_group("verifier settings")
+        g.add_argument("--strategy", choices=["auto", "fixed"], default=None,
+                       help=f"auto: search the settings (order, sub-steps, degree, time pieces, then splits of X_0) from the "
+                            f"starting ones until one decides; fixed: the starting settings once (default: {strategy})")
+        g.add_argument("--settings", default="scene", metavar="scene|auto|FILE",
+                       help="the starting settings: the scene's tuned ones (scene, the default), the verifier's defaults (auto), "
+                            "or a file with a 'settings' object (`vitl verify --json` writes one) to repeat a run exactly")
+        g.add_argument("--order", type=_whole, metavar="K", help="Taylor order")
+        g.add_argument("--substeps", type=_whole, metavar="S", help="integration sub-steps a control period")
+        g.add_argument("--abstraction", choices=["layerwise", "bernstein"], help="network abstraction (default: layerwise)")
+        g.add_argument("--degree", type=_whole, metavar="D", help="the network abstraction's polynomial degree")
+        g.add_argument("--time-pieces", type=_whole, metavar="P", help="sets per sub-step's time interval")
+        g.add_argument("--split", type=_cells, metavar="C1,C2,...", help="cells of X_0 per state, e.g. 2,2,1,1")
+        g.add_argument("--budget", type=_whole, metavar="UNITS",
+                       help="the search's work budget in control periods x cells verified (deterministic; default 48 x horizon)")
+        g.add_argument("--time-limit", type=_seconds, metavar="SECONDS",
+                       help="a wall-clock limit (none unless given: a verdict it cuts says so and may differ on another machine)")
+
     p = _Parser(prog="vitl", description="Verification-in-the-loop control learning.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -775,11 +872,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="learn only the biases (of the --train-layers, else of every layer); the weights stay as they are")
     sp.add_argument("--xi-depth", type=int, default=None, metavar="D",
                     help="rounds of the X_I search (Algorithm 2), 2^D cells at most (default: the scene's, 8)")
+    verifier_args(sp, "fixed")
     sp.set_defaults(func=cmd_learn)
 
     sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")
     controller_args(sp)
     sp.add_argument("--json", action="store_true", help="print the flowpipe as one JSON object")
+    verifier_args(sp)
     sp.set_defaults(func=cmd_verify)
 
     sp = sub.add_parser("simulate", help="safe and goal rates of random simulations")
@@ -817,6 +916,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true", help="keep the finished cases in --out and do the rest")
     sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1: this process; more share the cores the times are measured on)")
     sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
+    verifier_args(sp)
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("suite", help="a benchmark suite: `vitl suite arch-comp` (falsify, then verify, every instance)")
@@ -828,6 +928,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true", help="keep the finished instances in --out and do the rest")
     sp.add_argument("--seed", type=int, default=0, help="seed of the falsification's samples")
     sp.add_argument("--falsify", type=int, default=256, help="simulated runs of the falsification (plus X_0's corners)")
+    verifier_args(sp)
     sp.set_defaults(func=cmd_suite)
 
     sp = sub.add_parser("convert", help="convert a controller file between formats (JSON, ONNX, POLAR; .nnet read only)")

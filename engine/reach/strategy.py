@@ -11,8 +11,9 @@ tries ever more expensive ones, each chosen by why the last one failed:
 * **a safety part failed on a period's set while the sets at both of its instants pass**
   (the enclosure over the period's time reaches past the states): more time pieces per
   sub-step (:func:`engine.reach.enclosure.time_pieces`, no integration), then more sub-steps;
-* **the sets are too wide** (the goal not reached, an instant's set failing): a higher
-  order, then a higher activation degree of the layer-wise network abstraction;
+* **the sets are too wide** (the goal not reached, an instant's set failing): more
+  sub-steps, then a higher order, then a higher activation degree of the layer-wise network
+  abstraction;
 
 and, when a try no longer gets further (``patience`` tries in a row that enclose no more
 periods, fail no later and shrink the last set by less than a tenth) or a limit of the settings is
@@ -249,7 +250,7 @@ class AutoReachOptions:
     # -- the ladder
     def _next(self, base, why: str, problem, controller):
         """The settings to try after ``base`` failed for the reason ``why``; None at the ladder's end."""
-        if isinstance(base, AffineReachOptions):
+        if isinstance(base, AffineReachOptions):  # its one setting: the chord bound's sub-steps (error ~ 1/S^2)
             return replace(base, substeps=2 * base.substeps) if base.substeps * 2 <= 8 * self.max_substeps else None
         if not isinstance(base, TaylorReachOptions):
             return None
@@ -257,11 +258,12 @@ class AutoReachOptions:
         degree = getattr(a, "degree", None)
         can_degree = (isinstance(a, LayerwiseAbstraction) and getattr(controller, "layers", None) is not None
                       and degree < min(base.order, self.max_degree))
-        steps = [replace(base, substeps=2 * base.substeps)] if 2 * base.substeps <= self.max_substeps else []
+        taken = max(base.substeps, int(np.ceil(problem.system.period / base.max_step)))  # what the verifier takes
+        steps = [replace(base, substeps=2 * taken)] if 2 * taken <= self.max_substeps else []
         order = [replace(base, order=base.order + 1)] if base.order < self.max_order else []
         pieces = [replace(base, time_pieces=2 * base.time_pieces)] if 2 * base.time_pieces <= self.max_time_pieces else []
         deg = [base.with_degree(degree + 1)] if can_degree else []
-        plan = {"stopped": steps + order, "time": pieces + steps, "width": order + deg + steps}[why]
+        plan = {"stopped": steps + order, "time": pieces + steps, "width": steps + order + deg}[why]
         return plan[0] if plan else None
 
     def reach(self, problem, controller) -> ReachResult:
@@ -506,11 +508,12 @@ class VerifierChoice:
             return replace(adaptive, base=base, cells=cells)
         return _wrap(base, cells)
 
-    def argv(self) -> list[str]:
-        """The command-line flags that give this choice (``settings`` as a file: not expressible, refused)."""
-        if isinstance(self.settings, dict):
+    def argv(self, settings_path: str | None = None) -> list[str]:
+        """The command-line flags that give this choice; a settings object is named by the file
+        ``settings_path`` it was written to (the caller writes it)."""
+        if isinstance(self.settings, dict) and settings_path is None:
             raise ValueError("a settings object has no command-line spelling; write it to a file for --settings")
-        out = ["--strategy", self.strategy, "--settings", self.settings]
+        out = ["--strategy", self.strategy, "--settings", settings_path if isinstance(self.settings, dict) else self.settings]
         for f in ("order", "substeps", "abstraction", "degree", "time_pieces", "budget", "time_limit"):
             v = getattr(self, f)
             if v is not None:

@@ -329,7 +329,8 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             (lambda: goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
             reason,
         )
-    info = {"order": K, "substeps": S, "work": Hc, "time_s": time.perf_counter() - t_start}
+    # work (the budgets' unit): the periods enclosed, and the one the flowpipe stopped in
+    info = {"order": K, "substeps": S, "work": Hc + (1 if reason else 0), "time_s": time.perf_counter() - t_start}
     if reason:  # why the flowpipe stopped (the automatic strategy reads it: more sub-steps or order)
         info["stopped"] = reason
     return ReachResult(flowpipe, verdict, point_map, info=info)
