@@ -50,7 +50,13 @@ class SuiteSpec:
         return self.scene
 
     def to_json(self) -> dict:
-        return {**asdict(self), "verifier": json.loads(self.verifier)}
+        # the default choice ("{}") is left out: records made before the flags existed stay resumable
+        out = asdict(self)
+        if self.verifier == "{}":
+            del out["verifier"]
+        else:
+            out["verifier"] = json.loads(self.verifier)
+        return out
 
     def options(self, scene, controller):
         """The verifier options this spec asks for on ``scene`` (its settings the starting point)."""
@@ -80,11 +86,10 @@ def plan_suite(instances: dict[str, str], only: str | None = None, seed: int = 0
             raise ExperimentError(f"--only {only!r} names no instance (known: {', '.join(n.removeprefix('arch-') for n in instances)})")
     if n_falsify < 1:
         raise ExperimentError(f"the falsification needs at least one run, got {n_falsify}")
-    if verifier is None:
-        from .reach.strategy import VerifierChoice
+    from .reach.strategy import VerifierChoice
 
-        verifier = VerifierChoice().to_json()
-    return [SuiteSpec(n, seed, n_falsify, instances[n], json.dumps(verifier, sort_keys=True)) for n in names]
+    text = "{}" if verifier is None or VerifierChoice.from_json(verifier).is_default else json.dumps(verifier, sort_keys=True)
+    return [SuiteSpec(n, seed, n_falsify, instances[n], text) for n in names]
 
 
 def _starts(x0, n: int, seed: int) -> np.ndarray:

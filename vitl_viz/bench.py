@@ -58,7 +58,8 @@ class BenchSpec:
         return self.case
 
     def to_json(self) -> dict:
-        return {"suite": "reachnn", "case": self.case, "verifier": json.loads(self.verifier)}
+        # the default choice ("{}") is left out: records made before the flags existed stay resumable
+        return {"suite": "reachnn", "case": self.case, **({"verifier": json.loads(self.verifier)} if self.verifier != "{}" else {})}
 
     def choice(self):
         from engine.reach.strategy import VerifierChoice
@@ -89,11 +90,10 @@ def select_cases(only: str | None) -> list[str]:
 def plan_bench(only: str | None, verifier: dict | None = None) -> list[BenchSpec]:
     """The jobs of ``vitl bench reachnn --only ONLY`` in table order; ``verifier``: the verifier choice
     (:meth:`engine.reach.strategy.VerifierChoice.to_json`; None: its default)."""
-    if verifier is None:
-        from engine.reach.strategy import VerifierChoice
+    from engine.reach.strategy import VerifierChoice
 
-        verifier = VerifierChoice().to_json()
-    return [BenchSpec(c, json.dumps(verifier, sort_keys=True)) for c in select_cases(only)]
+    text = "{}" if verifier is None or VerifierChoice.from_json(verifier).is_default else json.dumps(verifier, sort_keys=True)
+    return [BenchSpec(c, text) for c in select_cases(only)]
 
 
 def process_run(case: str, choice=None) -> dict:
@@ -140,7 +140,8 @@ def run_case(spec: BenchSpec) -> dict:
     done = fp.flowpipe.horizon == sc.problem.horizon
     w = np.ptp(fp.flowpipe.last.points, axis=0).tolist() if done else [None] * sc.problem.system.n
     pv, pt, sound = POLAR_EXPRESS[case]
-    proc = process_run(case, spec.choice())
+    choice = spec.choice()
+    proc = process_run(case) if choice.is_default else process_run(case, choice)  # the default: verify's own
     return {
         "spec": spec.to_json(),
         "case": case,
