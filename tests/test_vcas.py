@@ -287,6 +287,11 @@ def test_vitl_verify_vcas():
     bad = subprocess.run([sys.executable, "-m", "vitl_viz", "verify", "arch-vcas-worst-22.5"], cwd=ROOT,
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 1 and bad.stdout.startswith("violated") and "inputs applied" in bad.stdout, bad.stderr
+    # the continuous verifiers' settings are refused in one line, not ignored
+    flag = subprocess.run([sys.executable, "-m", "vitl_viz", "verify", "arch-vcas-middle-19.5", "--order", "3"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert flag.returncode == 2 and "--order: not a setting of the discrete-time verifier" in flag.stderr, flag.stderr
+    assert flag.stderr.count("\n") == 1
 
 
 def test_the_suite_decides_vcas():

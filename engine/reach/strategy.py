@@ -459,6 +459,16 @@ class VerifierChoice:
             start = auto.start
         else:
             auto = None
+        if getattr(start, "discrete_time", False) or (problem is not None and getattr(problem.system, "discrete", False)):
+            # a discrete-time plant has one verifier (engine.reach.discrete), with its own bisection of X_0
+            # and no order, sub-steps or abstraction: nothing here to search or change
+            changed = [f"--{k.replace('_', '-')}" for k in ("order", "substeps", "abstraction", "degree", "time_pieces", "split",
+                                                            "budget", "time_limit") if getattr(self, k) is not None]
+            if changed:
+                raise ValueError(f"{', '.join(changed)}: not a setting of the discrete-time verifier (a discrete-time plant has no order, sub-steps or abstraction)")
+            from .discrete import DiscreteReachOptions
+
+            return start if getattr(start, "discrete_time", False) else DiscreteReachOptions()
         start = self._changed(start, problem, controller)
         if self.strategy == "fixed":
             if start is None:
