@@ -305,6 +305,14 @@ class Polytope:
     def bounds(self) -> tuple[Array, Array]:
         return self._points.min(axis=0), self._points.max(axis=0)
 
+    def covering_halfspaces(self, A: ArrayLike) -> tuple[Array, Array]:
+        """``A x <= b`` holding the whole set for any directions ``A`` (rows made unit): each offset the
+        points' largest ``a . x`` plus a bound on its rounding and the hull's growth (no hull is built)."""
+        A = _finite(A, "half-space normals").reshape(-1, self.dim)
+        A = A / np.linalg.norm(A, axis=1)[:, None]
+        A, b = _cover(A, _column_max(self._points, A), self._points)
+        return A, b + self._pad
+
     def bounding_box(self) -> Box:
         return Box(*self.bounds())
 

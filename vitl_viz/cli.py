@@ -191,7 +191,8 @@ def cmd_verify(args) -> int:
     res = verify(problem, ctrl, scene.verify_options)
     elapsed = time.perf_counter() - t0
     if args.json:
-        print(json.dumps({**res.to_json(), "proved": res.proved, "violated": res.violated, "time_s": elapsed}))
+        doc = res.to_json(vertices=args.vertices, models=args.models)
+        print(json.dumps({**doc, "proved": res.proved, "violated": res.violated, "time_s": elapsed}))
     else:
         print(f"{res.verdict.kind}: {res.verdict.reason}")
     return EXIT_OK if res.proved else EXIT_NOT_PROVED
@@ -779,7 +780,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")
     controller_args(sp)
-    sp.add_argument("--json", action="store_true", help="print the flowpipe as one JSON object")
+    sp.add_argument("--json", action="store_true", help="print the flowpipe as one JSON object (schema: README)")
+    sp.add_argument("--vertices", action=argparse.BooleanOptionalAction, default=None,
+                    help="with --json: every set's vertex list too (default: for at most 4 states; above, a set has thousands)")
+    sp.add_argument("--models", action="store_true", help="with --json: the Taylor models of every period's pieces too")
     sp.set_defaults(func=cmd_verify)
 
     sp = sub.add_parser("simulate", help="safe and goal rates of random simulations")

@@ -61,7 +61,69 @@ __all__ = [
     "decide_problem",
     "decide_property",
     "check_parts",
+    "JSON_SCHEMA",
+    "set_to_json",
+    "model_to_json",
 ]
+
+
+JSON_SCHEMA = 2
+"""Version of :meth:`Flowpipe.to_json`'s keys (the README's table): 1 had the vertex lists only."""
+
+VERTEX_DIMENSION = 4
+"""States up to which the JSON carries every set's vertex list by default (the hull's vertices grow
+exponentially with the dimension: 6 states, thousands a set; ``--vertices`` asks for them anyway)."""
+
+HULL_DIMENSION = 4
+"""States up to which a set's H-representation is its hull's facets (Qhull on a 5-state set of 2,048
+points took 2.2 s and gave 21,022 facets, on a 6-state one of 8,192 points 155 s and 406,674); above,
+the rows of its bounding box, unless its hull is built anyway (``--vertices``)."""
+
+
+def set_to_json(s, hull: bool | None = None) -> dict:
+    """A set as its box and a sound H-representation: ``{"lo", "hi", "A", "b", "halfspaces"}``.
+
+    Every point of the set satisfies ``lo <= x <= hi`` and ``A x <= b`` (rows of unit norm).
+    ``halfspaces`` says where the rows come from: ``"hull"``, the facets of the set's sound hull
+    (:func:`engine.sets.sound_hull`; facets Qhull split into simplices merged back, each offset
+    raised over the set's points, :meth:`engine.sets.Polytope.covering_halfspaces`), or ``"box"``,
+    the bounding box's 2n rows (exact when the set is a box: above 8 states every enclosure is).
+    ``hull`` None: the hull where it is cheap (at most :data:`HULL_DIMENSION` states).
+    """
+    n = s.dim
+    eye = np.eye(n)
+    if not isinstance(s, Polytope):  # a Box: exact
+        A, b = s.halfspaces()
+        return {"lo": s.lo.tolist(), "hi": s.hi.tolist(), "A": A.tolist(), "b": b.tolist(), "halfspaces": "box"}
+    Abox, bbox = s.covering_halfspaces(np.vstack([eye, -eye]))
+    lo, hi = -bbox[n:], bbox[:n]
+    if hull is None:
+        hull = n <= HULL_DIMENSION
+    if hull:
+        Ah = s.halfspaces()[0]
+        # Qhull's facets are simplices: a facet of 2^k vertices comes as many rows of one normal
+        _, first = np.unique(np.round(Ah * 1e9), axis=0, return_index=True)
+        A, b = s.covering_halfspaces(Ah[np.sort(first)])
+    else:
+        A, b = Abox, bbox
+    return {"lo": lo.tolist(), "hi": hi.tolist(), "A": A.tolist(), "b": b.tolist(), "halfspaces": "hull" if hull else "box"}
+
+
+def model_to_json(t) -> dict:
+    """A Taylor model (:class:`engine.arith.taylor.TM` of shape (n,)) as JSON: the state lies in
+    ``sum_j coefficients[i][j] * prod_v z_v ** exponents[j][v] + [remainder[i][0], remainder[i][1]]``
+    for some ``z`` of the model's domain: ``variables - time`` of them in [-1, 1] (the initial
+    set's coordinates, then symbols of carried remainders), the last in [0, ``h``] when ``time``."""
+    sp = t.space
+    return {
+        "variables": int(sp.n_vars),
+        "time": sp.h is not None,
+        "h": sp.h,
+        "order": int(sp.order),
+        "exponents": sp.exps.tolist(),
+        "coefficients": np.asarray(t.c).tolist(),
+        "remainder": np.stack([np.asarray(t.rem.lo), np.asarray(t.rem.hi)], axis=-1).tolist(),
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,14 +219,31 @@ class Flowpipe:
         return Flowpipe(self.time_point_sets, self.time_interval_sets, self.controls, self.period, self.meets_unsafe,
                         tuple(r.without_models() for r in self.reach_sets))
 
-    def to_json(self) -> dict:
-        return {
+    def to_json(self, vertices: bool | None = None, models: bool = False) -> dict:
+        """The sets as JSON (schema :data:`JSON_SCHEMA`, the README's table): every set as its box and
+        an H-representation (:func:`set_to_json`); the vertex lists too where ``vertices`` (None: for
+        at most :data:`VERTEX_DIMENSION` states), the Taylor models with ``models``
+        (:func:`model_to_json`, one list per period, one model per piece)."""
+        n = self.time_point_sets[0].dim
+        if vertices is None:
+            vertices = n <= VERTEX_DIMENSION
+        hull = True if vertices else None  # the hull is built for the vertices: its facets come free
+        out = {
+            "schema": JSON_SCHEMA,
+            "dimension": n,
             "period": self.period,
             "horizon": self.horizon,
             "controls": self.controls.tolist(),
-            "time_point_sets": [s.vertices().tolist() for s in self.time_point_sets],
-            "time_interval_sets": [s.vertices().tolist() for s in self.time_interval_sets],
+            "time_point_enclosures": [set_to_json(s, hull) for s in self.time_point_sets],
+            "time_interval_enclosures": [set_to_json(s, hull) for s in self.time_interval_sets],
+            "vertices": bool(vertices),
         }
+        if vertices:
+            out["time_point_sets"] = [s.vertices().tolist() for s in self.time_point_sets]
+            out["time_interval_sets"] = [s.vertices().tolist() for s in self.time_interval_sets]
+        if models:
+            out["models"] = [[model_to_json(m) for m in self.models(k)] for k in range(self.horizon)]
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,9 +338,9 @@ class ReachResult:
         fp = self.flowpipe.without_models()
         return self if fp is self.flowpipe else ReachResult(fp, self.verdict, self.point_map, self.info)
 
-    def to_json(self) -> dict:
-        """The ``vitl verify --json`` object: verdict, reason and every set's vertices."""
-        return {**self.verdict.to_json(), **self.flowpipe.to_json()}
+    def to_json(self, vertices: bool | None = None, models: bool = False) -> dict:
+        """The ``vitl verify --json`` object: verdict, reason and the sets (:meth:`Flowpipe.to_json`)."""
+        return {**self.verdict.to_json(), **self.flowpipe.to_json(vertices, models)}
 
 
 def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, find_counterexample, stop_reason: str = "") -> Verdict:
