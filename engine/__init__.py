@@ -32,6 +32,10 @@ def _limit_blas_threads() -> None:
     for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         _os.environ[v] = str(n)
     # ... and a BLAS already loaded (numpy imported first) is limited at run time
+    import sys
+
+    if "numpy" not in sys.modules:
+        return
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=n, user_api="blas")

@@ -398,3 +398,54 @@ def test_bench_runs_its_cases_through_the_one_job_runner(tmp_path, monkeypatch):
     assert main(["bench", "reachnn", "--only", "b4-relu", "--out", str(tmp_path)]) == 0
     assert calls == [([bench.BenchSpec("b4-relu")], bench.run_case)]
     assert json.loads((tmp_path / "runs" / "b4-relu.json").read_text())["verdict"] == "reached"
+
+
+def test_engine_first_limits_blas_threads_without_threadpoolctl():
+    """The engine imported before numpy (as the CLI does) limits BLAS by the environment alone."""
+    import os
+
+    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS", "VITL_BLAS_THREADS")}
+    code = ("import sys, engine; assert 'threadpoolctl' not in sys.modules; import numpy, threadpoolctl; "
+            "print(max(i['num_threads'] for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas'))")
+    out = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout.strip()) == 1
+
+
+HEAVY = ("torch", "matplotlib", "ot", "dask", "viser")
+
+
+@pytest.mark.parametrize("case, also", [("reachnn-b1-relu", ()), ("reachnn-b6-relu", ("shapely",))])
+def test_verify_imports_nothing_heavy_it_does_not_use(case, also):
+    """``vitl verify`` of a shipped network loads none of torch, matplotlib, POT, dask, viser (nor,
+    above 2 states, shapely: the 2-D enclosures clip polygons with it), read from ``-X importtime``;
+    its ``time_s`` leaves out the first imports made during the verification (``import_s``)."""
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "vitl_viz", "verify", case, "--json"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    loaded = {ln.rsplit("|", 1)[-1].strip() for ln in p.stderr.splitlines() if ln.startswith("import time:")}
+    assert "numpy" in loaded and "engine.reach" in loaded  # the log is read right
+    top = {m.split(".")[0] for m in loaded}
+    assert not top & set(HEAVY + also), sorted(top & set(HEAVY + also))
+    doc = json.loads(p.stdout)
+    assert doc["time_s"] >= 0 and doc["import_s"] >= 0
+
+
+def test_work_clock_leaves_out_first_imports(tmp_path, monkeypatch):
+    """An import that loads a module (here one that takes 0.3 s to load) is counted apart; one of a
+    module already loaded is work like any other statement."""
+    import time
+
+    from engine.clock import work_clock
+
+    (tmp_path / "slow_module_for_clock.py").write_text("import time\ntime.sleep(0.3)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with work_clock() as clock:
+        import slow_module_for_clock  # noqa: F401
+        import slow_module_for_clock  # noqa: F401,F811  (loaded: nothing to leave out)
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.05:
+            pass
+    assert clock.imports_s >= 0.3 and clock.wall_s >= clock.imports_s + 0.05
+    assert 0.05 <= clock.work_s < clock.wall_s
+    sys.modules.pop("slow_module_for_clock", None)

@@ -183,16 +183,15 @@ def cmd_verify(args) -> int:
     scene = _scene(args.scene)
     ctrl = _controller(args, scene)
     problem = _problem(args, scene)
+    from engine.clock import work_clock
     from engine.reach import verify
 
-    import time
-
-    t0 = time.perf_counter()
-    res = verify(problem, ctrl, scene.verify_options)
-    elapsed = time.perf_counter() - t0
+    with work_clock() as clock:  # time_s: the verification, not the first imports of what it calls
+        res = verify(problem, ctrl, scene.verify_options)
     if args.json:
         doc = res.to_json(vertices=args.vertices, models=args.models)
-        print(json.dumps({**doc, "proved": res.proved, "violated": res.violated, "time_s": elapsed}))
+        print(json.dumps({**doc, "proved": res.proved, "violated": res.violated, "time_s": clock.work_s,
+                          "import_s": clock.imports_s}))
     else:
         print(f"{res.verdict.kind}: {res.verdict.reason}")
     return EXIT_OK if res.proved else EXIT_NOT_PROVED
@@ -885,9 +884,9 @@ def _main(argv: list[str] | None) -> int:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        import numpy as np
+        from engine.system import DynamicsError  # (the engine first: it limits BLAS threads before numpy loads)
 
-        from engine.system import DynamicsError
+        import numpy as np
     except ValueError as exc:  # the engine's environment settings (VITL_BLAS_THREADS)
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
