@@ -553,3 +553,28 @@ def test_the_new_commands_refuse_bad_input_in_one_line(tmp_path, argv, needles):
     huge.write_text("2,1000000000,1,1000000000,\n1000000000,20,1\n0\n0\n0\n0\n0\n")  # a header claiming 10^9 inputs
     argv = [a.replace("OUT", str(tmp_path / "out")).replace("TMP", str(tmp_path)).replace("HUGE", str(huge)) for a in argv]
     assert_one_line_error(vitl(*argv, timeout=60), *needles)
+
+
+def test_a_large_network_is_written_by_the_fast_encoder_and_reads_back_the_same(tmp_path):
+    """`vitl convert` of a 2-5000-5000-1 ONNX network took 168 s, nearly all of it json's indenting
+    encoder (pure Python); a file past the indent limit is written on one line by the C encoder."""
+    from engine.controllers import MLPController
+    from engine.formats import INDENT_LIMIT, read_controller, write_controller
+
+    rng = np.random.default_rng(0)
+    sizes = (2, 300, 300, 1)  # 90,900 weights: ~1.8 MB of JSON
+    big = MLPController([(rng.normal(size=(o, i)), rng.normal(size=o), "relu" if k < 2 else "linear")
+                         for k, (i, o) in enumerate(zip(sizes[:-1], sizes[1:]))])
+    src = tmp_path / "big.onnx"
+    write_controller(big, src)
+    p = vitl("convert", str(src), str(tmp_path / "big.json"), timeout=300)
+    assert p.returncode == 0, p.stderr
+    text = (tmp_path / "big.json").read_text()
+    assert len(text) > INDENT_LIMIT and text.count("\n") == 1
+    back, onnx = read_controller(tmp_path / "big.json"), read_controller(src)
+    assert len(back.layers) == len(onnx.layers) == 3
+    for (W, b, act), (W2, b2, act2) in zip(onnx.layers, back.layers):
+        assert act == act2 and np.array_equal(W, W2) and np.array_equal(b, b2)
+    small = MLPController([(rng.normal(size=(3, 2)), rng.normal(size=3), "tanh"), (rng.normal(size=(1, 3)), np.zeros(1), "linear")])
+    write_controller(small, tmp_path / "small.json")
+    assert (tmp_path / "small.json").read_text().count("\n") > 10  # small files stay readable

@@ -59,8 +59,17 @@ def _read_json(path: Path) -> Controller:
     return controller_from_json(obj)
 
 
+INDENT_LIMIT = 1_000_000
+"""Characters up to which a JSON controller file is indented: json's indenting encoder is pure Python,
+~10x slower than its C one (a 2-5000-5000-1 network took 168 s to write, one number per line)."""
+
+
 def _write_json(controller: Controller, path: Path) -> None:
-    path.write_text(json.dumps(controller.to_json(), indent=1) + "\n")
+    doc = controller.to_json()
+    text = json.dumps(doc)
+    if len(text) <= INDENT_LIMIT:
+        text = json.dumps(doc, indent=1)
+    path.write_text(text + "\n")
 
 
 register_format(
