@@ -12,15 +12,46 @@ The processes run with compiled bytecode, as an installed package has it (in a c
 the temporary folder, so that the tree stays clean); ``--no-bytecode`` measures them as
 ``PYTHONDONTWRITEBYTECODE=1`` runs them, every module compiled at each start (~0.13 s more).
 
-Measured (shared, loaded 2-core machine, min of 3, bytecode cached):
+Measured on the shared 2-core machine, bytecode cached.  Before (min of 3, load average ~0.5-2)
+and after (min of 2, load average ~9: other engineers' runs; the walls are not comparable, the
+violated cases' time_s is: it no longer holds the ~1-2 s first import of scipy.stats/integrate,
+now in the overhead):
 
-=================  ======  ======  ========   ======  ======  ========
-case               before                     after
------------------  -------------------------  -------------------------
-                   wall    time_s  overhead   wall    time_s  overhead
-=================  ======  ======  ========   ======  ======  ========
-(filled in below)
-=================  ======  ======  ========   ======  ======  ========
+=================  ========  =====  ======  ========   =====  ======  ========
+case               verdict   wall   time_s  overhead   wall   time_s  overhead
+=================  ========  =====  ======  ========   =====  ======  ========
+b1-relu            reached    0.84    0.24      0.61    3.03    0.66      2.37
+b1-sigmoid         reached    1.07    0.48      0.59    1.90    0.77      1.13
+b1-tanh            reached    1.12    0.50      0.61    1.94    0.75      1.19
+b1-relu_tanh       reached    1.34    0.46      0.88    1.85    0.52      1.32
+b2-relu            reached    1.01    0.11      0.90    1.19    0.07      1.13
+b2-sigmoid         reached    1.01    0.20      0.81    1.39    0.23      1.16
+b2-tanh            reached    1.08    0.18      0.90    1.40    0.17      1.23
+b2-relu_tanh       reached    1.00    0.14      0.86    1.36    0.09      1.27
+b3-relu            reached    1.60    0.64      0.95    2.62    0.88      1.74
+b3-sigmoid         reached    2.24    1.27      0.97    3.02    1.65      1.37
+b3-tanh            reached    2.72    1.42      1.31    1.97    1.04      0.93
+b3-relu_sigmoid    violated   3.67    2.76      0.91    2.73    0.90      1.82
+b4-relu            reached    1.31    0.10      1.21    0.83    0.04      0.79
+b4-sigmoid         violated   2.47    1.82      0.65    1.98    0.21      1.77
+b4-tanh            violated   2.06    1.47      0.60    1.79    0.20      1.59
+b4-relu_tanh       reached    1.00    0.11      0.89    0.80    0.07      0.73
+b5-relu            reached    1.10    0.09      1.02    0.93    0.07      0.86
+b5-sigmoid         violated   2.76    2.07      0.69    2.20    0.57      1.63
+b5-tanh            reached    1.72    0.70      1.02    0.92    0.36      0.56
+b5-relu_tanh       reached    1.08    0.12      0.95    0.95    0.08      0.87
+b6-relu            reached    1.33    0.24      1.10    1.17    0.19      0.98
+b6-sigmoid         reached    1.66    0.44      1.21    1.38    0.37      1.01
+b6-tanh            reached    1.67    0.48      1.19    0.96    0.24      0.71
+b6-relu_tanh       reached    1.88    0.38      1.50    0.81    0.15      0.66
+=================  ========  =====  ======  ========   =====  ======  ========
+
+``vitl --help``: 0.125 s before, 0.049 s after.  What the overhead is (``-X importtime``, idle):
+Python and site 0.05 s, numpy 0.10 s, the engine and scenes ~0.1 s, and where the JSON's vertex
+lists (n <= 4) need hulls, scipy.spatial 0.35 s (its package imports scipy.sparse, scipy.special
+and scipy.spatial.transform; the array-API layer alone ~0.1 s) plus the hulls (4-D: ~0.2 s);
+a violated case adds scipy.stats and scipy.integrate (0.5-1 s).  The 0.4 s target is out of reach
+while the default JSON carries vertex lists for n <= 4.
 """
 
 from __future__ import annotations
