@@ -221,17 +221,16 @@ def cmd_verify(args) -> int:
     scene = _scene(args.scene)
     ctrl = _controller(args, scene)
     problem = _problem(args, scene)
+    from engine.clock import work_clock
     from engine.reach import verify
 
-    import time
-
     options = _verify_options(args, scene, problem, ctrl)
-    t0 = time.perf_counter()
-    res = verify(problem, ctrl, options)
-    elapsed = time.perf_counter() - t0
+    with work_clock() as clock:  # time_s: the verification, not the first imports of what it calls
+        res = verify(problem, ctrl, options)
     if args.json:
-        print(json.dumps({**res.to_json(), "proved": res.proved, "violated": res.violated, "time_s": elapsed,
-                          "settings": _settings_record(res, options)}))
+        doc = res.to_json(vertices=args.vertices, models=args.models)
+        print(json.dumps({**doc, "proved": res.proved, "violated": res.violated, "time_s": clock.work_s,
+                          "import_s": clock.imports_s, "settings": _settings_record(res, options)}))
     else:
         print(f"{res.verdict.kind}: {res.verdict.reason}")
         if "settings_text" in res.info:
@@ -879,7 +878,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")
     controller_args(sp)
-    sp.add_argument("--json", action="store_true", help="print the flowpipe as one JSON object")
+    sp.add_argument("--json", action="store_true", help="print the flowpipe as one JSON object (schema: README)")
+    sp.add_argument("--vertices", action=argparse.BooleanOptionalAction, default=None,
+                    help="with --json: every set's vertex list too (default: for at most 4 states; above, a set has thousands)")
+    sp.add_argument("--models", action="store_true", help="with --json: the Taylor models of every period's pieces too")
     verifier_args(sp)
     sp.set_defaults(func=cmd_verify)
 
@@ -984,9 +986,9 @@ def _main(argv: list[str] | None) -> int:
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        import numpy as np
+        from engine.system import DynamicsError  # (the engine first: it limits BLAS threads before numpy loads)
 
-        from engine.system import DynamicsError
+        import numpy as np
     except ValueError as exc:  # the engine's environment settings (VITL_BLAS_THREADS)
         print(f"vitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
