@@ -41,6 +41,7 @@ from .sets import Box, intersects
 Array = NDArray[np.float64]
 
 __all__ = [
+    "GRADIENTS",
     "LearnOptions",
     "Iteration",
     "learn",
@@ -51,6 +52,11 @@ __all__ = [
     "iter_initial_set",
     "search_initial_set",
 ]
+
+
+GRADIENTS = ("autodiff", "fd", "spsa")
+"""The gradients Algorithm 1 can follow (:attr:`LearnOptions.gradient`)."""
+_KIND_OF = {"fd": "uniform", "spsa": "sign"}
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,14 @@ class LearnOptions:
         layer); their weights keep their values bit for bit.  A repair that shifts a shipped
         network's outputs: the last layer's biases are a handful of parameters, where the
         finite-difference gradient of the verifier's metrics is accurate.
+    gradient: how the gradients are had.  ``"fd"``: central differences along
+        ``p ~ U[-r, r]^d`` (the paper's; ``perturbation_kind="uniform"``); ``"spsa"``: along
+        ``p = +-r`` (``perturbation_kind="sign"``); ``"autodiff"``: reverse-mode
+        differentiation of the metric through the flowpipe (:mod:`engine.gradient`: the
+        verifier's float computations again in torch, its remainders frozen), one evaluation
+        an iteration instead of two to four perturbed verifications; ``perturbation*`` and
+        ``reuse_safety_probe`` then mean nothing.  None: as ``perturbation_kind`` says
+        (``fd`` for uniform, ``spsa`` for sign).  :attr:`gradient_kind` is the one in use.
     """
 
     metric: str = "geometric"
@@ -134,6 +148,7 @@ class LearnOptions:
     train_layers: tuple[int, ...] | None = None
     runs_beyond: int = 0
     train_biases: bool = False
+    gradient: str | None = None
 
     def __post_init__(self):
         if self.metric not in METRICS:
@@ -171,6 +186,17 @@ class LearnOptions:
             object.__setattr__(self, "train_layers", tuple(sorted(int(k) for k in layers)))
         if not isinstance(self.train_biases, (bool, np.bool_)):
             raise ValueError(f"train_biases must be True or False, got {self.train_biases!r}")
+        if self.gradient is not None and self.gradient not in GRADIENTS:
+            raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)} (or None), got {self.gradient!r}")
+        if self.gradient in _KIND_OF:
+            object.__setattr__(self, "perturbation_kind", _KIND_OF[self.gradient])
+
+    @property
+    def gradient_kind(self) -> str:
+        """The gradient in use: ``gradient``, or the one ``perturbation_kind`` gives."""
+        if self.gradient is not None:
+            return self.gradient
+        return "spsa" if self.perturbation_kind == "sign" else "fd"
 
     def make_metric(self, problem: ReachAvoidProblem):
         """The metric these options describe, on ``problem``."""
@@ -297,6 +323,8 @@ class Learner:
         """Verifier settings (e.g. the Bernstein degree); take effect at the next step."""
         self._verify_options = value
         self._fast = probe_options(value)  # the perturbed verifications only feed metrics
+        if getattr(self, "_options", None) is not None:
+            self._check_gradient(self._options, self._metric)
 
     @property
     def options(self) -> LearnOptions:
@@ -314,7 +342,17 @@ class Learner:
             mask[:] = False
             mask[free] = True
         self._mask = mask
+        self._check_gradient(options, self._metric)
         self._options = options
+
+    def _check_gradient(self, options: LearnOptions, metric) -> None:
+        """Autodiff gradients where the torch flowpipe covers this problem, else a ``ValueError`` saying why."""
+        if options.gradient_kind == "autodiff":
+            from .gradient import supports
+
+            why = supports(self.problem, self.template, self._verify_options, metric)
+            if why is not None:
+                raise ValueError(f"{why}; use gradient 'fd' or 'spsa'")
 
     def _safe_meets_goal(self, res: ReachResult) -> bool:
         """Safety proved over the whole horizon, and the last set meets the goal."""
@@ -417,19 +455,11 @@ class Learner:
             self._stalled += 1
         if o.restart and (self._constant_control(ctrl, res) or (o.patience is not None and self._stalled >= o.patience)):
             return self._restart(i, theta, values, res, t0, {})
-        flat_u = True
-        if w_u == 0.0 and o.perturbation_goal is not None:
-            g_u = np.zeros(d)
+        if o.gradient_kind == "autodiff":
+            g_u, g_g = self._autodiff(theta)
+            flat_u = flat_g = not (np.any(g_u) or np.any(g_g))
         else:
-            p, (su_plus, sg_plus), (su_minus, sg_minus), flat_u = self._probe(o.perturbation, (0, 1))
-            g_u = self._slope(su_plus, su_minus, p)
-        if o.perturbation_goal is None:
-            g_g = self._slope(sg_plus, sg_minus, p)
-            flat_g = flat_u
-        else:
-            # with the safety probe skipped, reuse_safety_probe spends its two verifications
-            # on a second goal probe: same cost per iteration, half the variance
-            g_g, flat_g = self._goal_gradient(2 if w_u == 0.0 and o.reuse_safety_probe else 1)
+            g_u, g_g, flat_u, flat_g = self._estimate(w_u)
         if o.restart and flat_u and flat_g:
             # nothing moves within 16x the perturbation: no gradient will ever come from here
             return self._restart(i, theta, values, res, t0, {"u": g_u, "g": g_g})
@@ -445,6 +475,32 @@ class Learner:
         self.theta = new
         self.index = i + 1
         return record
+
+    def _autodiff(self, theta: Array) -> tuple[Array, Array]:
+        """The scores' gradients at ``theta`` by reverse mode through the flowpipe (:mod:`engine.gradient`),
+        zero on the frozen parameters."""
+        from .gradient import autodiff_scores
+
+        _, g_u, g_g = autodiff_scores(self.problem, self.template, self.verify_options, self._metric, theta)
+        return np.where(self._mask, g_u, 0.0), np.where(self._mask, g_g, 0.0)
+
+    def _estimate(self, w_u: float) -> tuple[Array, Array, bool, bool]:
+        """The scores' gradients from perturbed verifications (central differences), and whether each was flat."""
+        o, d = self._options, self.template.size
+        flat_u = True
+        if w_u == 0.0 and o.perturbation_goal is not None:
+            g_u = np.zeros(d)
+        else:
+            p, (su_plus, sg_plus), (su_minus, sg_minus), flat_u = self._probe(o.perturbation, (0, 1))
+            g_u = self._slope(su_plus, su_minus, p)
+        if o.perturbation_goal is None:
+            g_g = self._slope(sg_plus, sg_minus, p)
+            flat_g = flat_u
+        else:
+            # with the safety probe skipped, reuse_safety_probe spends its two verifications
+            # on a second goal probe: same cost per iteration, half the variance
+            g_g, flat_g = self._goal_gradient(2 if w_u == 0.0 and o.reuse_safety_probe else 1)
+        return g_u, g_g, flat_u, flat_g
 
 
 def learn(
