@@ -467,7 +467,9 @@ class Learner:
         if not np.all(np.isfinite(step)):
             step = np.zeros(d)
         norm = float(np.linalg.norm(step))
-        if o.max_step is not None and norm > o.max_step:
+        if o.max_step is not None and (norm > o.max_step or (o.gradient_kind == "autodiff" and norm > 0)):
+            # autodiff: every step max_step long along the gradient's direction (the exact gradient
+            # is short near a proof, where the estimates' noise made their steps long)
             step *= o.max_step / norm
         record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, {"u": g_u, "g": g_g})
         new = theta.copy()

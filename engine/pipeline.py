@@ -63,7 +63,9 @@ class LearnResult:
 
         Keys: ``scene, metric, seed, horizon, iterations, verdict, reason, theta,
         controller, x_i, x_i_fraction, partition, x_i_verifications, safe_rate,
-        goal_rate, simulations, history, flowpipe, options, time_s`` (and the learner's
+        goal_rate, simulations, history, flowpipe, options, time_s, gradient, template`` (``gradient``:
+        the gradient followed, ``autodiff``, ``fd`` or ``spsa``; ``template``: the layer sizes of a
+        network learned from scratch, ``"4-32-32-1"``, else None) (and the learner's
         ``extra``: ``hybrid`` for a hybrid scene; ``repair`` when learning started from the
         scene's network, :func:`engine.repair.repair_report`: how far it moved from it).  ``flowpipe`` is the final record's verification
         (:meth:`engine.reach.ReachResult.to_json`).
@@ -91,6 +93,8 @@ class LearnResult:
             "flowpipe": None if final.reach is None else final.reach.to_json(),
             "options": _plain(vars(self.options)),
             "time_s": self.time_s,
+            "gradient": self.options.gradient_kind,
+            "template": self.scene.template_spec,
         }
         out.update(self.extra)
         return out
@@ -184,7 +188,7 @@ def run_learning(
             on_iteration(it)
     learn_s = time.perf_counter() - t0
     extra = dict(learner.report())
-    if scene.initial_theta is not None and hasattr(scene.template, "layer_slices"):
+    if scene.initial_theta is not None and hasattr(scene.template, "layer_slices") and scene.template_spec is None:
         from .repair import repair_report
 
         extra["repair"] = repair_report(scene.template, np.asarray(scene.initial_theta), history[-1].theta, scene.problem.x0,

@@ -41,6 +41,9 @@ class Scene:
     ``controller``, when set, is the scene's shipped controller: what ``vitl verify``
     checks when it is given none.
     ``projection``: the pair of state indices a viewer and figures show first.
+    ``template_spec``: set on a scene made by :meth:`from_scratch` (its layer sizes, e.g.
+    ``"4-32-32-1"``): learning starts from a random initialisation of that template, not from
+    a shipped network.
     """
 
     name: str
@@ -56,6 +59,7 @@ class Scene:
     ddpg: object | None = None
     controller: object | None = None
     projection: tuple[int, int] = (0, 1)
+    template_spec: str | None = None
 
     def __post_init__(self):
         n = self.problem.system.n
@@ -89,6 +93,47 @@ class Scene:
             theta0=self.initial_theta,
             verify_options=verify_options or self.verify_options,
         )
+
+    def from_scratch(self, template: str | None = None, seed: int = 0) -> "Scene":
+        """This scene learned from a random initialisation instead of its shipped network.
+
+        ``template``: layer sizes ``"n-h1-...-m"`` (e.g. ``"4-32-32-1"``) of a network with the
+        scene's hidden and output activations and biases; None: the scene's own template.  The
+        weights and biases of a layer with ``fan_in`` inputs are drawn from
+        ``U[-1/sqrt(fan_in), 1/sqrt(fan_in)]`` (torch's default for a linear layer) with ``seed``.
+        A ``ValueError`` (one line) where the scene has no network template, or where the sizes
+        do not fit the plant's states and inputs.
+        """
+        from .controllers import MLPTemplate
+
+        base = self.template
+        if not isinstance(base, MLPTemplate):
+            raise ValueError(
+                f"scene {self.name!r} has no network template to learn from scratch (its controller template is {type(base).__name__})"
+            )
+        sizes = base.sizes
+        if template is not None:
+            parts = str(template).split("-")
+            if len(parts) < 2 or not all(p.strip().isdigit() and int(p) >= 1 for p in parts):
+                raise ValueError(f"a template is layer sizes joined by '-', each >= 1 (e.g. 4-32-32-1), got {template!r}")
+            sizes = tuple(int(p) for p in parts)
+        n, m = self.problem.system.n, self.problem.system.m
+        if sizes[0] != n or sizes[-1] != m:
+            raise ValueError(
+                f"template {'-'.join(map(str, sizes))} maps {sizes[0]} inputs to {sizes[-1]} outputs; "
+                f"scene {self.name!r}'s plant has {n} states and {m} inputs"
+            )
+        hidden, out = base.activations[0], base.activations[-1]
+        tpl = MLPTemplate(sizes=sizes, activations=(hidden,) * (len(sizes) - 2) + (out,), bias=base.bias)
+        rng = np.random.default_rng(seed)
+        theta = []
+        for i, o in zip(sizes[:-1], sizes[1:]):
+            bound = 1.0 / np.sqrt(i)
+            theta.append(rng.uniform(-bound, bound, o * i + (o if tpl.bias else 0)))
+        from dataclasses import replace
+
+        return replace(self, template=tpl, initial_theta=tuple(np.concatenate(theta).tolist()), controller=None,
+                       template_spec="-".join(map(str, sizes)))
 
     def learn_options(self, metric: str | None = None, **overrides) -> LearnOptions:
         """The scene's defaults for ``metric`` with ``overrides`` applied (unknown keys rejected)."""

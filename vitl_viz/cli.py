@@ -268,7 +268,16 @@ def _with_xi_depth(scene, depth: int | None):
 def cmd_learn(args) -> int:
     scene = _with_xi_depth(_scene(args.scene), args.xi_depth)
     _check_seed(args.seed)
+    if args.template is not None and not args.from_scratch:
+        raise BadInput("--template goes with --from-scratch (the layer sizes of the network learned from a random start)")
+    if args.from_scratch:
+        try:
+            scene = scene.from_scratch(args.template, seed=args.seed)
+        except ValueError as exc:
+            raise BadInput(str(exc)) from exc
     overrides = {"seed": args.seed}
+    if args.gradient is not None:
+        overrides["gradient"] = args.gradient
     if args.train_layers is not None:
         overrides["train_layers"] = _train_layers(scene, args.train_layers)
         overrides["train_biases"] = False  # the flags given replace the scene's choice (unless --biases-only)
@@ -278,12 +287,16 @@ def cmd_learn(args) -> int:
         if args.max_iter < 0:
             raise BadInput(f"--max-iter must be >= 0, got {args.max_iter}")
         overrides["max_iter"] = args.max_iter
+    from engine.gradient import supports
     from engine.learn import free_parameters
 
     try:
         options = scene.learn_options(args.metric, **overrides)
-        options.make_metric(scene.problem)
+        metric = options.make_metric(scene.problem)
         free_parameters(scene.template, options.train_layers, options.train_biases)  # what the learner will check
+        why = supports(scene.problem, scene.template, scene.verify_options, metric) if options.gradient_kind == "autodiff" else None
+        if why is not None:
+            raise ValueError(f"--gradient autodiff: {why}; use --gradient fd or spsa")
     except (ValueError, TypeError) as exc:
         raise BadInput(str(exc)) from exc
     _check_learnable(scene, args.scene)
@@ -292,7 +305,9 @@ def cmd_learn(args) -> int:
     from engine.pipeline import partial_result, run_learning
 
     quiet = args.quiet
-    print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, seed {options.seed}, horizon {scene.problem.horizon}")
+    start = f", from scratch ({scene.template_spec}, {scene.template.size} parameters)" if scene.template_spec else ""
+    print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, {options.gradient_kind} gradients, "
+          f"seed {options.seed}, horizon {scene.problem.horizon}{start}")
     history = []
 
     def on_iteration(it):
@@ -775,6 +790,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="learn only the biases (of the --train-layers, else of every layer); the weights stay as they are")
     sp.add_argument("--xi-depth", type=int, default=None, metavar="D",
                     help="rounds of the X_I search (Algorithm 2), 2^D cells at most (default: the scene's, 8)")
+    sp.add_argument("--gradient", choices=("autodiff", "fd", "spsa"), default=None,
+                    help="autodiff: reverse mode through the flowpipe (remainders frozen); fd: central differences along "
+                         "p ~ U[-r, r]; spsa: along p = +-r (default: the scene's estimate, which learned in fewer iterations "
+                         "than autodiff on ACC and the oscillator; the first line says which)")
+    sp.add_argument("--from-scratch", action="store_true",
+                    help="start from a random initialisation of the network template (seeded by --seed), not the scene's network")
+    sp.add_argument("--template", default=None, metavar="SIZES",
+                    help="with --from-scratch: the layer sizes, e.g. 4-32-32-1 (the scene's activations; default: the scene's template)")
     sp.set_defaults(func=cmd_learn)
 
     sp = sub.add_parser("verify", help="verify a controller: exit 0 iff reach-avoid is proved")
