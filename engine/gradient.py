@@ -810,8 +810,6 @@ def supports(problem, template, verify_options, metric) -> str | None:
 
     if getattr(metric, "name", None) != "geometric":
         return "autodiff gradients cover the geometric metric (not the Wasserstein one)"
-    if getattr(metric, "runs_beyond", 0):
-        return "autodiff gradients do not cover runs_beyond"
     if problem.system.n != 2:
         return f"autodiff gradients cover 2-D plants (the sets' polygons), this one has {problem.system.n} states"
     if any(part.safety and type(part).__name__ != "Avoid" for part in problem.parts):
@@ -832,6 +830,8 @@ def supports(problem, template, verify_options, metric) -> str | None:
         return "autodiff gradients cover the global Bernstein abstraction (not the layer-wise one)"
     if opts.time_pieces != 1 or opts.enclosure_cells != 1 or opts.cutoff > 0:
         return "autodiff gradients cover time_pieces=1, enclosure_cells=1 and no cutoff"
+    if getattr(metric, "runs_beyond", 0):
+        return "autodiff gradients do not cover runs_beyond"
     return None
 
 
