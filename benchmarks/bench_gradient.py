@@ -13,29 +13,21 @@ shared and loaded, so compare ratios, not seconds.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
+from bench_acc import median_time  # noqa: E402
 from engine.gradient import autodiff_scores, supports  # noqa: E402
 from engine.reach import probe_options, verify  # noqa: E402
 from scenes import get_scene  # noqa: E402
 
 CASES = [("oscillator", [0.3, 0.8, 0.5, 0.2, 0.9, 0.4]), ("acc", [0.5, -1.5]), ("arch-double-pendulum-more", None)]
-
-
-def _median(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -54,10 +46,9 @@ def main() -> None:
         ctrl = sc.template.build(theta)
         fast = probe_options(sc.verify_options)
         p = np.full(theta.size, 0.1)
-        autodiff_scores(sc.problem, sc.template, sc.verify_options, metric, theta)  # warm-up (imports)
-        t_v = _median(lambda: verify(sc.problem, ctrl, sc.verify_options), args.repeat)
-        t_fd = _median(lambda: [metric.evaluate(verify(sc.problem, sc.template.build(theta + s * p), fast)) for s in (1, -1)], args.repeat)
-        t_ad = _median(lambda: autodiff_scores(sc.problem, sc.template, sc.verify_options, metric, theta), args.repeat)
+        t_v = median_time(lambda: verify(sc.problem, ctrl, sc.verify_options), args.repeat)
+        t_fd = median_time(lambda: [metric.evaluate(verify(sc.problem, sc.template.build(theta + s * p), fast)) for s in (1, -1)], args.repeat)
+        t_ad = median_time(lambda: autodiff_scores(sc.problem, sc.template, sc.verify_options, metric, theta), args.repeat)
         print(f"{name:<27} {theta.size:6d}  {t_v:8.3f}  {t_fd:13.3f}  {t_ad:10.3f}  {t_ad / t_v:15.2f}  {t_ad / t_fd:11.2f}")
 
 
