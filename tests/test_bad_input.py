@@ -125,10 +125,26 @@ def test_viz_with_an_address_that_cannot_be_bound(host, needle):
     assert elapsed < 5, elapsed  # about 0.7 s, most of it Python's start-up; it used to hang
 
 
-def test_viz_on_a_scene_that_cannot_be_learned_says_why():
-    """A ReachNN scene (no unsafe set) exited 3 after its URL; now one line and exit 2."""
-    p = vitl("viz", "--scene", "reachnn-b6-relu", "--port", "0", timeout=60)
-    assert_one_line_error(p, "reachnn-b6-relu", "no unsafe set", "vitl verify reachnn-b6-relu")
+def test_viz_opens_a_scene_that_cannot_be_learned():
+    """A ReachNN scene (no unsafe set) exited 3 after its URL, then 2 with a sentence; now it opens
+    (Verify checks its shipped network, the status says why it cannot learn) and stops on Ctrl-C."""
+    hook = ("import sys, vitl_viz.app as a; init = a.ViewerApp.__init__\n"
+            "def opened(self, *args, **kw):\n"
+            "    init(self, *args, **kw); print('opened:', self.worker.state.scene.name, '|', self.worker.state.cannot_learn, flush=True)\n"
+            "a.ViewerApp.__init__ = opened\n"
+            "from vitl_viz.cli import main; sys.exit(main(sys.argv[1:]))")
+    p = subprocess.Popen([sys.executable, "-c", hook, "viz", "--scene", "reachnn-b6-relu", "--port", "0"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = line = p.stdout.readline()
+        assert "http://127.0.0.1:" in first, (first, p.poll())
+        while line and not line.startswith("opened:"):
+            line = p.stdout.readline()
+        assert line.startswith("opened: reachnn-b6-relu |") and "no unsafe set" in line, (line, p.poll())
+    finally:
+        p.send_signal(2)
+        out, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and "Traceback" not in err, err[-2000:]
 
 
 def test_viz_on_every_interface_and_port_0_says_what_was_bound():

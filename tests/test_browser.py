@@ -254,3 +254,33 @@ def test_number_boxes_apply_the_number_typed_never_a_prefix(served):
         _until(lambda: messages and box.input_value() == "3.5", "the refused text stayed in the box")
         assert messages == [("Invalid setting", "Weight λ: '1e' is not a number.")]
         assert o().lam == 3.5 and app.gui_lam.value == "3.5"
+
+
+def test_a_shipped_network_scene_opens_and_verifies_in_a_real_browser(capsys):
+    """Issue 21 item 1: reachnn-b1-relu (no unsafe set: it cannot be learned) opens, says why before
+    Start, and Verify shows the verdict `vitl verify reachnn-b1-relu --json` prints."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    import json
+    import subprocess
+    import sys
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "reachnn-b1-relu", animate_s=0.0)
+    try:
+        with opened(server.get_port()) as (browser, page):
+            page.get_by_text("Learning not available").first.wait_for(timeout=30000)
+            assert page.get_by_role("button", name="Start").is_disabled()
+            page.get_by_role("button", name="Verify").click()
+            page.get_by_text("Verdict: ").first.wait_for(timeout=120000)
+            shown = page.get_by_text("Verdict: ").first.inner_text()
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "viewer_verified.png"))
+        verdict = shown.split("Verdict: ", 1)[1].split(" — ", 1)[0].strip()
+        out = subprocess.run([sys.executable, "-m", "vitl_viz", "verify", "reachnn-b1-relu", "--json"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert out.returncode in (0, 1), out.stderr
+        assert verdict == json.loads(out.stdout)["verdict"], (shown, out.stdout[:300])
+    finally:
+        app.close()
+        server.stop()

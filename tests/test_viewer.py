@@ -488,18 +488,21 @@ def test_switching_from_x3_x4_of_a_4_state_scene_to_a_2_state_one_draws_without_
         server.stop()
 
 
-def test_a_scene_that_cannot_open_leaves_the_one_shown_as_it_was(viewer):
-    """A ReachNN scene cannot be learned (no unsafe set): Reset to it says so and keeps the scene,
-    its run and its drawing (it switched the scene and kept the old flowpipe under new axes)."""
+def test_a_scene_that_cannot_open_leaves_the_one_shown_as_it_was(viewer, tmp_path):
+    """A scene file that fails to load: Reset to it says so and keeps the scene, its run and its
+    drawing (a failed switch used to keep the old flowpipe under new axes).  (The ReachNN scenes,
+    which cannot be learned, open: tests/test_viewer_scenes.py.)"""
     click(viewer.gui_step)
     assert viewer.wait_idle(IDLE_S)
     before = viewer.worker.state.history[-1]
-    viewer.gui_scene.value = "reachnn-b6-relu"
+    broken = tmp_path / "broken_scene.py"
+    broken.write_text("def make_scene(:\n")
+    viewer.worker.post("problem", scene=str(broken))
     click(viewer.gui_reset)
     assert viewer.wait_idle(IDLE_S)
     st = viewer.worker.state
     title, body, kind = viewer.messages[-1]
-    assert title == "Scene cannot open" and "reachnn-b6-relu" in body and "no unsafe set" in body and kind == "warning"
+    assert title == "Scene cannot open" and str(broken) in body and "SyntaxError" in body and kind == "warning"
     assert st.scene.name == "acc" and st.history[-1] is before and st.status != "error" and "scene" not in st.pending
     assert viewer.gui_scene.value == "acc"
     click(viewer.gui_step)  # and the run goes on
@@ -836,11 +839,15 @@ def test_navigation_zoom_fit_and_zoom_to_x0(viewer):
     doc = {"type": "linear", "K": [[0.637, 0.27]], "b": [0.0]}  # diverges far out of the window
     viewer.worker.post("load", name="unstable.json", content=json.dumps(doc).encode())
     assert viewer.wait_idle(IDLE_S)
+    fitted = viewer.layers.frame.lo.copy()  # the first flowpipe drawn fits the window (up to 10 extents of the sets)
+    click(viewer.gui_zoom_x0)
+    assert viewer.wait_idle(IDLE_S)
     assert "leave the window" in viewer.gui_view.content
     lo0 = viewer.layers.frame.lo.copy()
     click(viewer.gui_fit)
     assert viewer.wait_idle(IDLE_S)
     assert np.all(viewer.layers.frame.lo <= lo0) and np.any(viewer.layers.frame.lo < lo0)
+    assert np.allclose(viewer.layers.frame.lo, fitted)
     viewer.nav.zoom_to([125, 40], [135, 50])
     assert viewer.wait_idle(IDLE_S)
     texts = {m.props.text for m in buffer(viewer).values() if type(m).__name__ == "LabelMessage"}

@@ -116,6 +116,7 @@ class ViewerApp:
             self.gui_start = g.add_button("Start", color="green")
             self.gui_pause = g.add_button("Pause", hint="also stops an X_I search")
             self.gui_step = g.add_button("Step")
+            self.gui_verify = g.add_button("Verify", hint="verify the θ shown (before any iteration: the scene's shipped network) and show its flowpipe")
             self.gui_reset = g.add_button("Reset", color="red", hint="a new run with the settings shown")
             self.gui_defaults = g.add_button("Restore scene defaults", hint="Reset with the scene's own settings")
             with g.add_form(None) as form:
@@ -167,6 +168,7 @@ class ViewerApp:
         self.gui_start.on_click(lambda _: (setattr(self.gui_pause, "disabled", False), run("start")))
         self.gui_pause.on_click(lambda _: post("pause"))
         self.gui_step.on_click(lambda _: run("step"))
+        self.gui_verify.on_click(lambda _: run("verify"))
         self.gui_reset.on_click(lambda _: run("reset"))
         self.gui_defaults.on_click(lambda _: (self.edits.discard(), post("defaults")))
         self.gui_search.on_click(searching)
@@ -344,10 +346,10 @@ class ViewerApp:
         with self._draw_lock:
             window = self.nav.window_for(st)  # (on_reset then sets the dropdown)
             dims = self.nav.dims
-            if d.get("static") is not st.scene or "frame" not in d:
+            if d.get("static") is not st.scene or d.get("window") is not window:  # a new scene, window or projection
                 layers.draw_static(st, dims, window)
                 d.clear()
-                d["static"], d["frame"] = st.scene, True
+                d["static"], d["window"] = st.scene, window
             if d.get("record", 0) is not rec or reveal:
                 self.gui_view.content = layers.draw_flowpipe(rec, dims, hidden=reveal)
                 if reveal and rec is not None and rec.flowpipe is not None:
@@ -450,12 +452,14 @@ class ViewerApp:
     # ============================================================ status
     def _status(self, st: State, rec, search, sim, shown: int, n: int) -> None:
         self.gui_status.content = status.status_text(st)
-        self.gui_theta.content = status.theta_text(rec.theta if rec is not None else self.worker.learner.theta, self.gui_theta_all.value)
+        self.gui_theta.content = status.theta_text(rec.theta if rec is not None else self.worker.theta0, self.gui_theta_all.value)
         label = f"iteration {rec.index}" if rec is not None else "θ_0"
         self.gui_xi.content = status.search_text(search, label)
         self.gui_sim.content = status.simulation_text(sim, label)
         self.gui_progress.value, self.gui_progress.animated = status.progress(st, search, int(self.gui_depth.value))
-        self.gui_start.disabled = st.status == RUNNING
+        self.gui_start.disabled = st.status == RUNNING or bool(st.cannot_learn)
+        self.gui_step.disabled = bool(st.cannot_learn)
+        self.gui_verify.disabled = st.status == RUNNING
         self.gui_pause.disabled = st.status != RUNNING and not status.busy(st, search)
 
     def close(self) -> None:

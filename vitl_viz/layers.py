@@ -20,7 +20,7 @@ from typing import Any, Callable
 import numpy as np
 import viser
 
-from engine.geometry import clip_polygons, flowpipe_polygons, polygon, scene_window
+from engine.geometry import clip_polygons, flowpipe_polygons, polygon
 from engine.learn import Iteration, Partition
 from engine.reach import verdict_group
 from engine.simulate import SimulationResult
@@ -42,10 +42,44 @@ def cell_group(verdict: str) -> str:
     return "pending" if verdict == PENDING else verdict_group(verdict)
 
 
-def problem_window(st: State, dims: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """The scene's own data window in the projection ``dims``: X_0, the goal and the bounded unsafe set."""
+def problem_window(st: State, dims: tuple[int, int], rec: Iteration | None = None, pad: float = 0.06) -> tuple[np.ndarray, np.ndarray]:
+    """The data window in the projection ``dims`` that fits X_0, the property's bounded regions (every
+    part's: goal, unsafe, safe, conditions; the bounded stand-in of an unbounded unsafe set) and the
+    flowpipe of ``rec`` (when it has one).
+
+    A set far wider than what moves (X_0 and the flowpipe) in a coordinate, such as a goal left
+    unbounded there (arch-quad's ±1e6), spans the view in that coordinate: it is clipped to that
+    extent instead of widening the window.  The flowpipe is clipped to 10 extents of the sets
+    around them, so that one diverging period does not shrink everything else to a dot."""
+    i, j = dims
     p = st.scene.problem
-    return scene_window([s for s in (p.x0, p.goal, p.unsafe_bounded) if s is not None], dims)
+    lo, hi = (b[[i, j]] for b in p.x0.bounds())
+    fp_lo = fp_hi = None
+    if rec is not None and rec.flowpipe is not None:
+        pts = [q for q in flowpipe_polygons(rec.flowpipe, "interval", dims) if len(q)]
+        pts = np.concatenate(pts) if pts else np.zeros((0, 2))
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts):
+            fp_lo, fp_hi = pts.min(axis=0), pts.max(axis=0)
+    ref_lo, ref_hi = (lo, hi) if fp_lo is None else (np.minimum(lo, fp_lo), np.maximum(hi, fp_hi))
+    ref_ext = np.maximum(ref_hi - ref_lo, 1e-9)
+    sets = [region for part in p.parts for _, region, _ in part.regions()] + [p.unsafe_bounded]
+    for s in sets:
+        if s is None or not s.bounded:
+            continue
+        a, b = (x[[i, j]] for x in s.bounds())
+        wide = (b - a) > 10 * ref_ext
+        a, b = np.where(wide, np.clip(a, ref_lo, ref_hi), a), np.where(wide, np.clip(b, ref_lo, ref_hi), b)
+        lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+    if fp_lo is not None:
+        ext = np.maximum(hi - lo, 1e-9)
+        lo, hi = np.minimum(lo, np.maximum(fp_lo, lo - 10 * ext)), np.maximum(hi, np.minimum(fp_hi, hi + 10 * ext))
+    ext = hi - lo
+    widest = ext.max() if ext.max() > 1e-9 else 1.0
+    flat = np.where(ext > 1e-6 * widest, 0.0, 0.5 * widest)  # a coordinate X_0 fixes gets the other's extent
+    lo, hi = lo - flat, hi + flat
+    ext = hi - lo
+    return lo - pad * ext, hi + pad * ext
 
 
 class PolygonLayer:

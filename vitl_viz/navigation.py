@@ -21,7 +21,6 @@ from typing import Callable
 import numpy as np
 import viser
 
-from engine.geometry import flowpipe_polygons
 
 from .layers import PlotLayers, problem_window
 from .plot import screen_to_plane
@@ -60,6 +59,7 @@ class Navigation:
         st = state()
         self.dims: tuple[int, int] = tuple(st.scene.projection)
         self.window: tuple[np.ndarray, np.ndarray] | None = None  # None: the scene's window
+        self._auto = True  # the window is the scene's own, chosen before a flowpipe was there to fit
         self._dims_scene: str | None = None  # the scene whose projection self.dims started from
 
     # ------------------------------------------------------------ projection
@@ -81,14 +81,24 @@ class Navigation:
                 self.window = None
 
     def window_for(self, st: State) -> tuple[np.ndarray, np.ndarray]:
-        """The data window to draw ``st`` in.  A projection beyond the scene's states (the worker has
-        switched scenes and :meth:`open` has not run yet) falls back to the scene's own: a 2-state
-        scene's sets are never indexed at a 4-state one's x3 / x4."""
+        """The data window to draw ``st`` in (the same object while it does not change).
+
+        After a scene opens, a Reset or a new projection it is the scene's own, and the first
+        flowpipe shown (a verification, the first iteration) fits it to the sets and that
+        flowpipe, once: later iterations draw in the same window (Fit fits it again).  A
+        projection beyond the scene's states (the worker has switched scenes and :meth:`open`
+        has not run yet) falls back to the scene's own: a 2-state scene's sets are never indexed
+        at a 4-state one's x3 / x4."""
         with self.lock:
             if max(self.dims) >= st.scene.problem.system.n:
                 self.dims = tuple(st.scene.projection)
                 self.window = None
-            return self.window if self.window is not None else problem_window(st, self.dims)
+            rec = st.current
+            has_flowpipe = rec is not None and rec.flowpipe is not None
+            if self.window is None or (self._auto and has_flowpipe):
+                self.window = problem_window(st, self.dims, rec)
+                self._auto = not has_flowpipe
+            return self.window
 
     # ---------------------------------------------------------------- window
     def zoom_to(self, lo, hi) -> None:
@@ -97,22 +107,13 @@ class Navigation:
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi - lo > 1e-12)):
             return
         with self.lock:
-            self.window = (lo, hi)
+            self.window, self._auto = (lo, hi), False
             self._redraw()
 
     def fit(self) -> None:
-        """Window = the sets and the shown flowpipe (its finite part, at most 20x the scene's window)."""
+        """Window = the sets and the shown flowpipe (:func:`~vitl_viz.layers.problem_window`)."""
         st = self._state()
-        lo, hi = problem_window(st, self.dims)
-        rec = st.current
-        if rec is not None and rec.flowpipe is not None:
-            pts = np.concatenate([p for p in flowpipe_polygons(rec.flowpipe, "interval", self.dims) if len(p)] or [lo[None]])
-            pts = pts[np.all(np.isfinite(pts), axis=1)]
-            ext = hi - lo
-            pts = np.clip(pts, lo - 10 * ext, hi + 10 * ext)
-            lo, hi = np.minimum(lo, pts.min(axis=0)), np.maximum(hi, pts.max(axis=0))
-            pad = 0.04 * (hi - lo)
-            lo, hi = lo - pad, hi + pad
+        lo, hi = problem_window(st, self.dims, st.current)
         self._home_all()
         self.zoom_to(lo, hi)
 

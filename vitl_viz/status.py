@@ -6,6 +6,7 @@ its ``gui_*`` handles), plus :class:`MetricCurves`, one uPlot per set of metric 
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,9 @@ from engine.learn import Iteration
 from engine.metrics import METRICS, make_metric
 
 from .worker import ERROR, PROVED, RUNNING, State, XiSearch
+
+
+PERIOD = re.compile(r"period (\d+) of (\d+)")  # in State.where: the verification's period under way
 
 
 def _symlog(x: np.ndarray) -> np.ndarray:
@@ -36,24 +40,33 @@ def status_text(st: State) -> str:
     lines = [f"**Status**: {st.status}" + (f" — {st.error}" if st.status == ERROR else "")
              + (f" — phase: {st.phase}" if st.phase else "")]
     if st.busy:
-        lines.append(f"**Busy**: {st.busy}")
+        lines.append(f"**Busy**: {st.busy}" + (f" — {st.where}" if st.where else ""))
+    elif st.where:
+        lines.append(f"**Verifying**: {st.where}")
+    if st.cannot_learn:
+        lines.append(f"**Learning not available**: {st.cannot_learn.split('; ')[0]}. *Verify* checks the network shown.")
     if st.pending:
         lines.append(f"**Reset to apply**: {', '.join(f'{k} = {v}' for k, v in st.pending.items())}")
     if st.loaded_from:
         lines.append(f"**Loaded** from {st.loaded_from}")
     cur = st.current
     if cur is None:
-        lines.append(f"Scene **{st.scene.name}**, horizon {st.horizon}, metric {st.options.metric}: press Start or Step.")
+        what = "press Verify" if st.cannot_learn else "press Start or Step (Verify: check θ_0 without learning)"
+        lines.append(f"Scene **{st.scene.name}**, horizon {st.horizon}, metric {st.options.metric}: {what}.")
         return "  \n".join(lines)
     metrics = ", ".join(f"{k} = {v:.4g}" for k, v in cur.values.items())
-    lines.append(f"**Iteration** {cur.index}" + ("" if st.shown < 0 else f" (of {st.history[-1].index})"))
+    if st.history:
+        lines.append(f"**Iteration** {cur.index}" + ("" if st.shown < 0 else f" (of {st.history[-1].index})"))
+    else:
+        lines.append(f"**θ_0** of scene **{st.scene.name}**" + (" (its shipped network)" if st.scene.controller is not None else "")
+                     + f", horizon {st.horizon}")
     if metrics:
         lines.append(f"**Metrics**: {metrics}")
     if cur.flowpipe is None:
         lines.append("**Verdict**: verifying this θ…")
     else:
         lines.append(f"**Verdict**: {cur.verdict.kind} — {cur.verdict.reason}")
-        lines.append(f"**Time per iteration**: {1e3 * cur.time_s:.1f} ms")
+        lines.append(f"**{'Time per iteration' if st.history else 'Verification'}**: {1e3 * cur.time_s:.1f} ms")
     return "  \n".join(lines)
 
 
@@ -78,10 +91,14 @@ def simulation_text(sim, label: str) -> str:
 
 def progress(st: State, search: XiSearch | None, max_depth: int) -> tuple[float, bool]:
     """The progress bar (percent) and whether it moves: a running X_I search's rounds of
-    ``max_depth + 1``, else iterations of ``max_iter + 1`` (full once proved)."""
+    ``max_depth + 1``, a verification's periods, else iterations of ``max_iter + 1`` (full once proved)."""
+    periods = PERIOD.findall(st.where)
     if search is not None and search.state == "searching":
         done = search.cells_done / max(search.cells_round, 1)
         value = 100.0 * min(1.0, (search.partition.depth + done) / (max_depth + 1))
+    elif periods and st.status != RUNNING:  # a verification: its periods done
+        k, H = (int(x) for x in periods[-1])
+        value = 100.0 * (k - 1) / max(H, 1)
     elif st.history:
         frac = (st.history[-1].index + 1) / (st.options.max_iter + 1)
         value = 100.0 if st.status == PROVED else 100.0 * min(1.0, frac)

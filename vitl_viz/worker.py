@@ -15,6 +15,7 @@ until then), never drawn with another iteration's flowpipe, and its X_I and rate
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import queue
@@ -28,7 +29,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from engine.cancel import checks
+from engine.cancel import checks, reporting
 from engine.controllers import ControllerError
 from engine.formats import read_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
@@ -44,7 +45,9 @@ PENDING = "pending"  # an X_I cell of the round being searched, not verified yet
 
 # Commands that stop an X_I search or a lazy verification in progress (they change what
 # is shown or ask the worker to stop); option changes and redraws do not.
-INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "cancel"}
+INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "verify", "cancel"}
+
+PROGRESS_EVERY_S = 0.25  # where a long verification is (``period 3 of 20``) is told the page at most this often
 
 # Settings a user edits in a number box, with the sentence shown when one is refused.
 OPTION_LABELS = {
@@ -103,6 +106,9 @@ class State:
     verify_options: Any = None
     busy: str = ""  # what the worker is computing now ("" when nothing), shown in the status
     phase: str = ""  # the learner's phase, for learners that have phases (hybrid scenes)
+    where: str = ""  # where the verification under way is (``cell 2 of 4 · period 3 of 20``), "" when none
+    cannot_learn: str = ""  # why this scene cannot be learned ("" when it can): Start and Step are off, Verify works
+    checked: Iteration | None = None  # θ_0 verified by Verify before any iteration (shown while the history is empty)
 
     def __post_init__(self):
         if self.verify_options is None:
@@ -121,7 +127,8 @@ class State:
 
     @property
     def current(self) -> Iteration | None:
-        return self.history[self.index] if self.history else None
+        """The record of the θ shown: a history entry, or θ_0's verification by Verify before any iteration."""
+        return self.history[self.index] if self.history else self.checked
 
     @property
     def search(self) -> XiSearch | None:
@@ -156,6 +163,15 @@ class _CellRunner:
             yield item, result
 
 
+def scene_options(scene: Scene, metric: str | None = None, **overrides) -> tuple[LearnOptions, str]:
+    """The scene's learning options and "", or, for a scene that cannot be learned (a shipped
+    network without an unsafe set), plain options and the scene's sentence saying why."""
+    try:
+        return scene.learn_options(metric, **overrides), ""
+    except SceneError as exc:
+        return LearnOptions(metric=metric or scene.default_metric, **overrides), str(exc)
+
+
 class Worker(threading.Thread):
     """Runs the engine in the background; see the module docstring."""
 
@@ -166,8 +182,8 @@ class Worker(threading.Thread):
         self.sources[scene.name] = source or scene.name
         self.lock = threading.RLock()
         self.listener = listener
-        opts = scene.learn_options(metric)
-        self.state = State(scene=scene, options=opts, horizon=scene.problem.horizon)
+        opts, why = scene_options(scene, metric)
+        self.state = State(scene=scene, options=opts, horizon=scene.problem.horizon, cannot_learn=why)
         self._queue: queue.Queue[tuple[str, dict, int]] = queue.Queue()
         self._interrupt = threading.Event()
         self._interrupts = 0  # interrupting commands posted so far
@@ -264,14 +280,48 @@ class Worker(threading.Thread):
 
     def _new_learner(self) -> None:
         s = self.state
-        self._learner = s.scene.make_learner(s.options, s.verify_options, s.problem)
+        s.checked = None
+        self._learner = None if s.cannot_learn else s.scene.make_learner(s.options, s.verify_options, s.problem)
         s.phase = getattr(self._learner, "phase", "")
 
+    @property
+    def theta0(self) -> np.ndarray:
+        """θ before the first iteration: the learner's, or the shipped network's for a scene that cannot be learned."""
+        if self._learner is not None:
+            return np.asarray(self._learner.theta, dtype=float)
+        return np.asarray(self.state.scene.template.theta_of(self.state.scene.controller), dtype=float)
+
     def _controller(self):
-        """The controller of the θ shown (the learner's next θ before the first iteration)."""
-        cur = self.state.current
-        theta = cur.theta if cur is not None else self._learner.theta
-        return self.state.scene.template.build(theta)
+        """The controller of the θ shown (θ_0 before the first iteration: the scene's shipped
+        network itself where θ_0 is its θ, so that the verdict is the one `vitl verify SCENE` prints)."""
+        s = self.state
+        cur = s.current
+        theta = cur.theta if cur is not None else self.theta0
+        shipped = s.scene.controller
+        if not s.history and shipped is not None and np.array_equal(theta, np.asarray(s.scene.template.theta_of(shipped), dtype=float)):
+            return shipped
+        return s.scene.template.build(theta)
+
+    def _report(self, where: str) -> None:
+        """A checkpoint of the verification under way (engine.cancel): the status says where it is."""
+        s = self.state
+        now = time.perf_counter()
+        if now - getattr(self, "_reported_at", 0.0) < PROGRESS_EVERY_S and s.where:
+            s.where = where  # shown with the next status drawn
+            return
+        self._reported_at = now
+        s.where = where
+        self.listener.on_status(s)
+
+    def _long(self, cancel: bool = True):
+        """Run a verification with the status saying where it is; ``cancel``: stopped (:class:`Cancelled`)
+        by the next interrupting command within one control period."""
+        stack = contextlib.ExitStack()
+        if cancel:
+            stack.enter_context(checks(self._check_interrupt))
+        stack.enter_context(reporting(self._report))
+        stack.callback(lambda: setattr(self.state, "where", ""))
+        return stack
 
     def _unverified(self) -> bool:
         cur = self.state.current
@@ -283,9 +333,9 @@ class Worker(threading.Thread):
         rec = s.history[k]
         if rec.reach is None:
             t0 = time.perf_counter()
-            with checks(self._check_interrupt):  # scrubbing on: this θ's verification can wait
+            with self._long():  # scrubbing on: this θ's verification can wait
                 res = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
-            values = rec.values or s.options.make_metric(s.problem).evaluate(res)
+            values = rec.values or self._metric_values(res)
             rec = dataclasses.replace(rec, reach=res, values=values, time_s=rec.time_s or time.perf_counter() - t0)
             with self.lock:
                 s.history[k] = rec
@@ -311,8 +361,14 @@ class Worker(threading.Thread):
                 s.status = PROVED if s.history and s.history[-1].proved else STOPPED
             self.listener.on_status(s)
             return
-        record = self._learner.step()
+        with self._long(cancel=False):  # an iteration runs to its end (Pause stops after it)
+            record = self._learner.step()
         with self.lock:
+            if not s.history and s.checked is not None:  # Verify's θ_0: its X_I and runs stay if it is this θ
+                if not np.array_equal(s.checked.theta, record.theta):
+                    s.searches.pop(0, None)
+                    s.simulations.pop(0, None)
+                s.checked = None
             s.history.append(record)
             s.shown = -1
             s.phase = getattr(self._learner, "phase", "")
@@ -336,7 +392,9 @@ class Worker(threading.Thread):
         control lit in anticipation goes back).  A run under way goes on with its settings while
         changes wait for Reset; only a run not begun yet waits for them."""
         s = self.state
-        if s.status == RUNNING:
+        if s.cannot_learn:
+            self.listener.on_message(s, "Cannot learn", f"{s.cannot_learn}. Verify checks the network shown.", "warning")
+        elif s.status == RUNNING:
             self.listener.on_message(s, running_title, running_body, "info")
         elif s.status in (PROVED, STOPPED, ERROR):
             self.listener.on_message(s, "Finished", "This run has finished; press Reset for a new one.", "info")
@@ -364,6 +422,51 @@ class Worker(threading.Thread):
                 s.status = PAUSED
         self.listener.on_status(s)
 
+    def _cmd_verify(self) -> None:
+        """Verify the θ shown with the verifier settings and horizon in use and show its flowpipe and
+        verdict.  Before any iteration that is θ_0: the scene's shipped network where it has one (the
+        verdict `vitl verify SCENE` prints), else the learner's first θ; no learning step is taken."""
+        s = self.state
+        if s.status == RUNNING:
+            self.listener.on_message(s, "Running", "Pause first: each iteration verifies its θ.", "info")
+            self.listener.on_status(s)
+            return
+        if s.pending and not s.history:
+            self.listener.on_message(s, "Reset needed", f"Press Reset to apply: {', '.join(s.pending)}.", "warning")
+            self.listener.on_status(s)
+            return
+        k = s.index
+        what = f"θ of iteration {s.history[k].index}" if s.history else (
+            "the shipped network" if s.scene.controller is not None and self._controller() is s.scene.controller else "θ_0")
+        ctrl = self._controller()
+        theta = s.history[k].theta if s.history else self.theta0
+        self._set_busy(f"verifying {what}…")
+        t0 = time.perf_counter()
+        try:
+            with self._long():
+                res = verify(s.problem, ctrl, s.verify_options)
+        finally:
+            with self.lock:
+                s.busy = ""
+        elapsed = time.perf_counter() - t0
+        with self.lock:
+            if s.history:
+                rec = dataclasses.replace(s.history[k], reach=res)
+                s.history[k] = rec
+            else:
+                rec = s.checked = Iteration(0, theta, {}, res, elapsed)  # (no metric: learning computes it; on a 6-D scene it takes long)
+        self.listener.on_show(s, rec)
+        v = res.verdict
+        self.listener.on_message(s, "Verified", f"{what}: {v.kind} ({v.reason})", "success" if v.proved else "info")
+        self.listener.on_status(s)
+
+    def _metric_values(self, res) -> dict[str, float]:
+        """The run's metric of a flowpipe, or none where the problem has no terms for it."""
+        try:
+            return self.state.options.make_metric(self.state.problem).evaluate(res)
+        except (ValueError, TypeError):
+            return {}
+
     def _cmd_cancel(self) -> None:
         self.listener.on_status(self.state)
 
@@ -386,7 +489,7 @@ class Worker(threading.Thread):
         if scene_name is not None:
             try:  # loaded whole before anything changes: a scene that cannot open leaves the one shown as it was
                 scene = get_scene(self.sources.get(scene_name, scene_name))
-                options = scene.learn_options(s.options.metric, seed=s.options.seed)
+                options, why = scene_options(scene, s.options.metric, seed=s.options.seed)
             except SceneError as exc:
                 with self.lock:
                     s.pending.pop("scene", None)
@@ -398,13 +501,13 @@ class Worker(threading.Thread):
         with self.lock:
             try:
                 if scene_name is not None:
-                    s.scene, s.options = scene, options
+                    s.scene, s.options, s.cannot_learn = scene, options, why
                     s.horizon = s.scene.problem.horizon
                     s.verify_options = s.scene.verify_options
                 if "horizon" in s.pending:
                     s.horizon = int(s.pending["horizon"])
                 if defaults:
-                    s.options = s.scene.learn_options()
+                    s.options, s.cannot_learn = scene_options(s.scene)
                     s.horizon = s.scene.problem.horizon
                     s.verify_options = s.scene.verify_options
             finally:
@@ -436,6 +539,10 @@ class Worker(threading.Thread):
         """New hyper-parameters; they take effect at the next iteration (a seed at Reset)."""
         s = self.state
         base = s.options
+        if s.cannot_learn:
+            self.listener.on_message(s, "Cannot learn", f"{s.cannot_learn}: learning settings do not apply.", "warning")
+            self.listener.on_status(s)
+            return
         if "metric" in changes and changes["metric"] != s.options.metric:
             # Step lengths are tuned per metric: take the scene's for the new one (the boxes follow).
             base = s.scene.learn_options(changes["metric"], seed=s.options.seed, max_iter=s.options.max_iter)
@@ -543,7 +650,7 @@ class Worker(threading.Thread):
         try:
             # an interrupt also stops a cell's verification at its next control period
             # (engine.cancel): one cell of a large network can take seconds
-            with checks(self._check_interrupt):
+            with self._long():
                 for part in iter_initial_set(problem, ctrl, opts, s.verify_options, executor=runner):
                     self._check_interrupt()
                     last = part
@@ -633,6 +740,7 @@ class Worker(threading.Thread):
             s.scene, s.horizon = scene, horizon
             s.verify_options = scene.verify_options
             s.options = options
+            s.cannot_learn = scene_options(scene)[1]
             s.history = hist
             s.searches = {}
             s.simulations = {}
@@ -648,7 +756,8 @@ class Worker(threading.Thread):
                 s.busy = ""
         with self.lock:
             s.status = PROVED if final.proved else STOPPED
-            self._learner.done = True
+            if self._learner is not None:
+                self._learner.done = True
         self.listener.on_reset(s)
         self.listener.on_iteration(s, final)
         v = final.verdict
@@ -681,7 +790,7 @@ class Worker(threading.Thread):
         ctrl = self._controller_file(name, content)
         theta = _theta_in(s.scene, ctrl)
         res = verify(s.problem, s.scene.template.build(theta), s.verify_options)
-        values = s.options.make_metric(s.problem).evaluate(res)
+        values = self._metric_values(res)
         return s.scene, s.horizon, s.options, [Iteration(0, theta, values, res, 0.0)]
 
     @staticmethod
