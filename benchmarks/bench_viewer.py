@@ -13,8 +13,9 @@
    the page to the server, its callback, and back to the screen.  Also printed:
    the same edit driven and awaited through Playwright (each ``fill``, ``press``
    and ``wait_for`` is a DevTools round trip with actionability checks, 30-40 ms
-   of the driver's own), and the time until the value is applied (the number box
-   waits ``DEBOUNCE_S`` after the last keystroke, so that typing 0.5 never applies 0).
+   of the driver's own), and the time until the value is applied (a typed number
+   applies ``DEBOUNCE_S`` after the last keystroke, or at Enter, so that typing 0.5
+   never applies 0).
 3. an ACC learning run to a proof in the viewer (Start clicked in the page,
    Animation 0, the page open and rendering) divided by the same learning run
    without a viewer (the scene's learner stepped to its proof, which is what
@@ -25,6 +26,10 @@
    (hundreds of Taylor-model cells) started from the page, Pause clicked in the
    page once it runs; the time until the worker is idle, and until the page says
    it was cancelled; target <= 0.5 s.
+5. Verify in the viewer: arch-tora's shipped network verified by the page's *Verify*
+   button (clicked to the verdict in the page) divided by the same verification
+   without a viewer (``verify()`` in this process) and by ``vitl verify arch-tora``'s
+   wall time (the issue's measure); medians; target <= 1.5.
 
 The browser renders with SwiftShader on the same 2 cores as the solver, so these
 figures are pessimistic for a machine with a GPU.
@@ -63,6 +68,11 @@ def red_pixels(png: bytes) -> int:
     img = np.asarray(Image.open(BytesIO(png)).convert("RGB"), dtype=int)
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     return int(np.count_nonzero((r > 200) & (g < 215) & (b < 215) & (r - g > 25)))
+
+
+def _box(page, label: str):
+    """The text box beside ``label`` (the number boxes are text boxes: tests/test_browser.py's ``_box``)."""
+    return page.locator(f'label:text-is("{label}")').locator("xpath=ancestor::div[.//input][1]").locator("input:not([type=hidden])").last
 
 
 def launch_to_first_draw(browser, repeats: int) -> list[float]:
@@ -140,10 +150,10 @@ def round_trip_while_busy(browser, repeats: int) -> tuple[list[float], list[floa
     """In-page and driver-measured round trips of a typed λ, learning running; and the iterations run meanwhile."""
     with viewer_page(browser) as (app, page):
         learn_without_end(app)
-        box = page.get_by_label("Weight λ")
+        box = _box(page, "Weight λ")
         in_page, driver = [], []
         for k in range(repeats):
-            value = f"{1.0 + 0.1 * (k + 1):.1f}"  # the input rounds to its step, 0.1
+            value = f"{1.0 + 0.1 * (k + 1):.1f}"
             in_page.append(box.evaluate(TYPE_AND_WAIT_JS, [value, f"Weight λ = {float(value)}"]) / 1e3)
             value = f"{5.0 + 0.1 * (k + 1):.1f}"
             t0 = time.perf_counter()
@@ -229,7 +239,7 @@ def round_trip_applied(browser, repeats: int) -> list[float]:
     """Typing a λ to the worker using it (the debounce included), learning running."""
     with viewer_page(browser) as (app, page):
         learn_without_end(app)
-        box = page.get_by_label("Weight λ")
+        box = _box(page, "Weight λ")
         times = []
         for k in range(repeats):
             value = 3.0 + 0.1 * (k + 1)
@@ -243,10 +253,33 @@ def round_trip_applied(browser, repeats: int) -> list[float]:
         return times
 
 
+def verify_ratio(browser, repeats: int, scene_name: str = "arch-tora") -> tuple[list[float], list[float], list[float]]:
+    """Verify clicked in the page to its verdict shown, against verify() alone and `vitl verify`."""
+    from engine.reach import verify
+    from scenes import get_scene
+
+    viewer_t, bare_t, cli_t = [], [], []
+    scene = get_scene(scene_name)
+    for _ in range(repeats):
+        with viewer_page(browser, scene_name) as (app, page):
+            page.wait_for_timeout(1000)
+            t0 = time.perf_counter()
+            page.get_by_role("button", name="Verify").click()
+            page.get_by_text("Verdict: ").first.wait_for(timeout=300000)
+            viewer_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        verify(scene.problem, scene.controller, scene.verify_options)
+        bare_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "vitl_viz", "verify", scene_name], cwd=ROOT, capture_output=True)
+        cli_t.append(time.perf_counter() - t0)
+    return viewer_t, bare_t, cli_t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--only", default="first,roundtrip,ratio,pause", help="comma-separated: first, roundtrip, ratio, pause")
+    ap.add_argument("--only", default="first,roundtrip,ratio,pause,verify", help="comma-separated: first, roundtrip, ratio, pause, verify")
     args = ap.parse_args()
     only = set(args.only.split(","))
     from playwright.sync_api import sync_playwright
@@ -285,6 +318,11 @@ def main() -> None:
                 idle, shown, received = pause_stops_search(browser, args.repeats)
                 say(f"Pause to a stopped X_I search  median {med(idle):6.3f} s     target <= 0.5 s ({med(idle) / 0.5:.2f} of target)  max {max(idle):.3f} s "
                     f"from the click; {med(received):.3f} s from the server receiving it; the page says so after {med(shown):.3f} s")
+            if "verify" in only:
+                v, bare, cli = verify_ratio(browser, 3)
+                say(f"arch-tora Verify, viewer/engine ratio {med(v) / med(bare):6.2f}       target <= 1.5   viewer {med(v):.2f} s "
+                    f"(click to the verdict in the page), verify() alone {med(bare):.2f} s")
+                say(f"  viewer / `vitl verify`       ratio  {med(v) / med(cli):6.2f}       target <= 1.5   (the CLI's whole run, {med(cli):.2f} s)")
         finally:
             browser.close()
 
