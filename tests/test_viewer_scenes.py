@@ -158,3 +158,58 @@ def test_a_verification_shows_its_period_in_the_status(app, monkeypatch):
     assert len(seen) >= 2, seen  # more than one period shown, in the status panel itself
     assert not re.search(r"period \d+ of", app.gui_status.content)  # gone once the verification is done
     assert 0 < max(b for b in bars if b < 100) < 100
+
+
+def _nodes(app) -> set[str]:
+    return {h.name for h in app.layers.static_nodes if hasattr(h, "name")}
+
+
+def test_the_property_is_drawn_from_its_parts_with_the_counterexample(app):
+    """Issue 21 item 10: every region of the property's parts is drawn (a windowed condition with its
+    window in the legend), and a violated verdict's counterexample run is drawn in its own style."""
+    from engine.simulate import rollout
+
+    open_and_verify(app, "arch-single-pendulum")  # a condition: x1 in [0, 1] for t in [0.5, 1]
+    st = app.worker.state
+    assert {"/sets/condition", "/sets/condition_outline", "/sets/x0"} <= _nodes(app)
+    assert "condition 0 (inside, t in [0.5, 1])" in app.gui_legend.content
+    assert not app.layers.counterexample_nodes  # proved: no counterexample
+    open_and_verify(app, "acc")  # θ_0 enters X_u
+    v = st.current.verdict
+    assert v.violated and v.counterexample is not None
+    names = [h.name for h in app.layers.counterexample_nodes]
+    assert "/counterexample/run" in names
+    # the line drawn is the simulated run from the counterexample's initial state
+    run = rollout(st.scene.problem.system, st.scene.template.build(st.current.theta), np.asarray(v.counterexample)[None], st.horizon).states[0]
+    fr = app.layers.frame
+    drawn = app.layers.counterexample_nodes[0].points[:, 0, :2].astype(float)
+    back = drawn / fr.scale + fr.lo + np.array([fr.width, fr.height]) / 2 / fr.scale
+    i, j = app.nav.dims
+    inside = np.all((run[:-1, [i, j]] >= fr.lo) & (run[:-1, [i, j]] <= fr.hi), axis=1)
+    assert np.allclose(back[: inside.sum()], run[:-1][inside][:, [i, j]], atol=1e-3 * (fr.hi - fr.lo).max())
+    assert "**Violation**" in app.gui_view.content
+    open_and_verify(app, "arch-tora")  # a safe set: drawn as an outline only
+    assert "/sets/safe_outline" in _nodes(app) and "/sets/safe" not in _nodes(app)
+    assert "safe set (outline)" in app.gui_legend.content and not app.layers.counterexample_nodes
+
+
+def test_no_two_meanings_share_a_colour():
+    from vitl_viz.layers import CELL_COLOUR, REGION_STYLE, TRAJ_SAFE
+
+    colours = [c for c, _, _ in REGION_STYLE.values()] + list(CELL_COLOUR.values()) + [TRAJ_SAFE]
+    assert len(set(colours)) == len(colours), colours
+
+
+def test_the_projection_proposed_is_where_the_run_leaves_the_region_most():
+    """A run that leaves arch-tora's safe box [-2, 2]^4 far in x3 and a little in x1 is shown at x1 / x3."""
+    from types import SimpleNamespace
+
+    from vitl_viz.layers import violation_projection
+
+    st = SimpleNamespace(scene=get_scene("arch-tora"))
+    run = np.zeros((50, 4))
+    run[:, 2] = np.linspace(0, 3.5, 50)  # 1.5 outside in x3
+    run[:, 0] = np.linspace(0, 2.2, 50)  # 0.2 outside in x1
+    run[:, 3] = 1.9  # inside
+    (i, j), why = violation_projection(st, run)
+    assert (i, j) == (0, 2) and why.index("x3") < why.index("x1")

@@ -41,7 +41,7 @@ from engine.simulate import SimulationResult
 
 from . import status
 from .edits import Edits, Guard, number_text
-from .layers import PlotLayers, legend
+from .layers import PlotLayers, legend, violation_projection
 from .navigation import Navigation, projection_of, projection_options
 from .worker import OPTION_LABELS, RUNNING, State, Worker
 
@@ -73,6 +73,7 @@ class ViewerApp:
         self.nav = Navigation(server, self.layers, lambda: self.worker.state, self._draw_lock, self._redraw_all,
                               lambda text: setattr(self.gui_pick, "content", text))
         self._drawn: dict[str, Any] = {}
+        self._cex: tuple[Any, Any] = (None, None)  # (record, its counterexample's run)
         self.edits = Edits(self._setting_gui, self._ack, self._refuse, self._request, DEBOUNCE_S)
         self._requested = 0
         self._served = 0
@@ -351,7 +352,15 @@ class ViewerApp:
                 d.clear()
                 d["static"], d["window"] = st.scene, window
             if d.get("record", 0) is not rec or reveal:
-                self.gui_view.content = layers.draw_flowpipe(rec, dims, hidden=reveal)
+                run = self._counterexample_run(st, rec)
+                layers.draw_counterexample(run, dims)
+                note = layers.draw_flowpipe(rec, dims, hidden=reveal)
+                if run is not None:
+                    (i, j), why = violation_projection(st, run)
+                    names = st.scene.problem.system.state_names
+                    here = (i, j) == tuple(sorted(dims))
+                    note = "  \n".join(x for x in (note, f"**Violation**: {why}" + ("" if here else f": choose *Projection* **{names[i]} / {names[j]}**.")) if x)
+                self.gui_view.content = note
                 if reveal and rec is not None and rec.flowpipe is not None:
                     layers.reveal(rec.flowpipe.horizon, self.animate_s, self.worker.has_pending)
                 d["record"] = rec
@@ -376,6 +385,18 @@ class ViewerApp:
                 self.gui_timeline.disabled = n < 2
                 self._sync_controls(st)
             self._status(st, rec, search, sim, shown, n)
+
+    def _counterexample_run(self, st: State, rec: Iteration | None) -> np.ndarray | None:
+        """The simulated run (states, (T, n)) of ``rec``'s counterexample, or None; computed once per record."""
+        x = None if rec is None or rec.reach is None else rec.verdict.counterexample
+        if x is None:
+            return None
+        if self._cex[0] is not rec:
+            from engine.simulate import rollout
+
+            ctrl = st.scene.template.build(rec.theta)
+            self._cex = (rec, rollout(st.scene.problem.system, ctrl, np.asarray(x, float)[None], st.horizon).states[0])
+        return self._cex[1]
 
     def _sync_controls(self, st: State) -> None:
         """The boxes show the values in use (an edit being typed is left alone)."""

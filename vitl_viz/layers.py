@@ -28,10 +28,36 @@ from engine.simulate import SimulationResult
 from .plot import PlotFrame, clip_segments, closed_edges, fan_faces, in_convex, rgb_css, time_colours
 from .worker import PENDING, State
 
-RED, GREEN, BLUE = (220, 50, 47), (40, 170, 80), (38, 110, 220)
-ORANGE, GREY, LIGHT = (240, 150, 30), (150, 150, 150), (205, 205, 215)
+# Okabe-Ito's colour-blind-safe palette, one colour per meaning (issue 21 item 13): the sets of
+# the property, the X_I verdicts and the violations never share one.
+X0_COLOUR = (0, 114, 178)  # blue
+GOAL_COLOUR = (0, 158, 115)  # bluish green
+UNSAFE_COLOUR = (213, 94, 0)  # vermillion
+SAFE_COLOUR = (0, 0, 0)  # black, an outline only: the safe set is everything inside it
+CONDITION_COLOUR = (230, 159, 0)  # orange: a region over a time window
+PROVED_COLOUR = (86, 180, 233)  # sky blue
+VIOLATION = (204, 121, 167)  # reddish purple: a violated X_I cell, a period meeting X_u, a run that fails
+GREY, LIGHT = (150, 150, 150), (205, 205, 215)
 TRAJ_SAFE = (70, 70, 90)
-CELL_COLOUR = {"proved": GREEN, "violated": ORANGE, "unknown": GREY, "pending": LIGHT}
+CELL_COLOUR = {"proved": PROVED_COLOUR, "violated": VIOLATION, "unknown": GREY, "pending": LIGHT}
+REGION_STYLE = {  # a region's first word -> colour, fill opacity (None: outline only), z
+    "unsafe": (UNSAFE_COLOUR, 0.25, 0.001), "safe": (SAFE_COLOUR, None, 0.0011), "condition": (CONDITION_COLOUR, 0.15, 0.0011),
+    "goal": (GOAL_COLOUR, 0.25, 0.0012), "x0": (X0_COLOUR, 0.25, 0.0014),
+}
+
+
+def regions(st: State) -> list[tuple[str, str, object, tuple[float, float] | None]]:
+    """What the plot draws of the problem: ``(node name, label, set, time window)`` for X_0 and every
+    region of the property's parts (:meth:`engine.properties.Part.regions`), in the parts' order."""
+    out = []
+    seen: dict[str, int] = {}
+    for part in st.scene.problem.parts:
+        for label, region, window in part.regions():
+            kind = label.split()[0]
+            k = seen[kind] = seen.get(kind, -1) + 1
+            label = {"unsafe": "unsafe X_u", "goal": "goal X_g", "safe": "safe set (outline)"}.get(label, label)
+            out.append((kind if k == 0 else f"{kind}_{k}", label, region, window))
+    return out + [("x0", "initial X_0", st.scene.problem.x0, None)]
 UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], dtype=np.float32)
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 
@@ -175,6 +201,7 @@ class PlotLayers:
         self.static_nodes: list[Any] = []
         self.cell_nodes: dict[str, Any] = {}
         self.trajectory_nodes: dict[str, Any] = {}
+        self.counterexample_nodes: list[Any] = []
         self.show_cells = True
         self.show_trajectories = True
         self.frame: PlotFrame | None = None
@@ -201,15 +228,15 @@ class PlotLayers:
         left = fr.lo[0] - 0.09 * (fr.hi[0] - fr.lo[0])
         nodes.append(scene.add_label("/axes/xlabel", names[i], position=fr.world([mid[0], below])[0], anchor="top-center"))
         nodes.append(scene.add_label("/axes/ylabel", names[j], position=fr.world([left, mid[1]])[0], anchor="center-right"))
-        for name, s, colour, z in (("unsafe", p.unsafe, RED, 0.001), ("goal", p.goal, GREEN, 0.0012), ("x0", p.x0, BLUE, 0.0014)):
-            if s is None:
-                continue
+        for name, _, s, _ in regions(st):
+            colour, opacity, z = REGION_STYLE[name.split("_")[0]]
             poly = clip_polygons([polygon(s, dims, window)], window)[0]
             if len(poly) < 3:
                 continue
-            nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(poly, z), fan_faces(len(poly)), color=colour, opacity=0.25, side="double"))
+            if opacity is not None:
+                nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(poly, z), fan_faces(len(poly)), color=colour, opacity=opacity, side="double"))
             nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
-                                                 thickness=2, thickness_units="screen"))
+                                                 thickness=2 if opacity is not None else 3, thickness_units="screen"))
 
     def draw_flowpipe(self, rec: Iteration | None, dims: tuple[int, int], hidden: bool = False) -> str:
         """The flowpipe of ``rec`` (both layers), clipped to the plot; cleared when ``rec`` has none.
@@ -230,7 +257,7 @@ class PlotLayers:
         with self.server.atomic():
             raw = flowpipe_polygons(fp, "interval", dims)
             polys = clip_polygons(raw, window)
-            per_set = np.where(flags[:, None], np.array(RED), colours[:H]).astype(np.uint8)
+            per_set = np.where(flags[:, None], np.array(VIOLATION), colours[:H]).astype(np.uint8)
             self.interval.draw(fr, polys, per_set, visible=not hidden)
             if self.point.shown:
                 pts = clip_polygons(flowpipe_polygons(fp, "point", dims), window)
@@ -301,7 +328,7 @@ class PlotLayers:
             if sim is None:
                 return
             samples = sim.trajectories.states[:, :: max(1, sim.trajectories.substeps // 4)][:, :, [i, j]]
-            for key, mask, colour in (("safe", sim.safe, TRAJ_SAFE), ("unsafe", ~sim.safe, RED)):
+            for key, mask, colour in (("safe", sim.safe, TRAJ_SAFE), ("unsafe", ~sim.safe, VIOLATION)):
                 if not mask.any():
                     continue
                 tr = samples[mask]
@@ -312,6 +339,25 @@ class PlotLayers:
                     f"/simulation/{key}", fr.world_segments(seg, 0.008), colour, thickness=1, thickness_units="screen",
                     visible=self.show_trajectories,
                 )
+
+    def draw_counterexample(self, run: np.ndarray | None, dims: tuple[int, int]) -> None:
+        """The verdict's counterexample: its simulated run ``run`` (states, (T, n)) as a thick line in
+        the violation's colour, its start labelled, clipped to the plot; removed when ``run`` is None."""
+        fr = self.frame
+        with self.server.atomic():
+            for h in self.counterexample_nodes:
+                h.remove()
+            self.counterexample_nodes = []
+            if run is None:
+                return
+            xy = run[:, list(dims)]
+            seg = clip_segments(np.stack([xy[:-1], xy[1:]], axis=1), fr.lo, fr.hi)
+            if len(seg):
+                self.counterexample_nodes.append(self.server.scene.add_line_segments(
+                    "/counterexample/run", fr.world_segments(seg, 0.009), VIOLATION, thickness=3, thickness_units="screen"))
+            if np.all((fr.lo <= xy[0]) & (xy[0] <= fr.hi)):
+                self.counterexample_nodes.append(self.server.scene.add_label(
+                    "/counterexample/start", "counterexample", position=fr.world(xy[0], 0.009)[0], anchor="bottom-left", font_screen_scale=0.8))
 
     def show(self, what: str, shown: bool) -> None:
         """Show or hide a layer: ``"interval"``, ``"point"`` (redrawn by the caller), ``"cells"``, ``"trajectories"``."""
@@ -353,6 +399,34 @@ class PlotLayers:
         return "  \n".join(lines)
 
 
+def violation_projection(st: State, run: np.ndarray) -> tuple[tuple[int, int], str]:
+    """The projection where a counterexample run's violation shows, and a sentence saying why.
+
+    Each coordinate is scored by how far the run goes outside a region it must stay in (the safe
+    set, the goal at the end, an *inside* condition), relative to the region's width there, and,
+    for a region to avoid, by how narrow that region is in the coordinates where the run enters
+    its bounds; the two coordinates scored highest are proposed."""
+    n = run.shape[1]
+    score = np.zeros(n)
+    for name, label, region, _ in regions(st):
+        kind = name.split("_")[0]
+        if kind == "x0" or not region.bounded:
+            continue
+        lo, hi = region.bounds()
+        width = np.maximum(hi - lo, 1e-9)
+        if kind == "unsafe" or (kind == "condition" and "outside" in label):
+            entered = ((run >= lo) & (run <= hi)).any(axis=0) & (width < 1e5)
+            score += np.where(entered, width.min() / width, 0.0)
+        else:
+            states = run[-1:] if kind == "goal" else run
+            out = np.maximum(lo - states, 0) + np.maximum(states - hi, 0)
+            score += out.max(axis=0) / width
+    order = [int(k) for k in np.argsort(-score, kind="stable")]
+    i, j = sorted(order[:2])
+    names = st.scene.problem.system.state_names
+    return (i, j), f"the counterexample's violation shows most in {names[order[0]]} (then {names[order[1]]})"
+
+
 def legend(st: State) -> str:
     """Colour key of the plot, with the flowpipe's time scale as a colour bar."""
     H = st.horizon
@@ -363,10 +437,11 @@ def legend(st: State) -> str:
         return f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{rgb_css(c)};opacity:0.8"></span> {text}'
 
     rows = [
-        " &nbsp; ".join([chip(RED, "unsafe X_u"), chip(GREEN, "goal X_g"), chip(BLUE, "initial X_0")]),
-        " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(ORANGE, "violated"),
+        " &nbsp; ".join(chip(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)),
+        " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(VIOLATION, "violated"),
                          chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
-        " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(RED, "unsafe trajectory / period meeting X_u")]),
+        " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(VIOLATION, "failing run / period meeting X_u"),
+                         f'<span style="display:inline-block;width:1.2em;border-top:3px solid {rgb_css(VIOLATION)}"></span> counterexample run']),
         f'flowpipe period (time): <div style="height:0.8em;background:linear-gradient(to right, {stops})"></div>'
         f'<div style="display:flex;justify-content:space-between;font-size:0.8em"><span>0 (0 s)</span>'
         f'<span>{H // 2} ({H // 2 * period:.3g} s)</span><span>{H} ({H * period:.3g} s)</span></div>',
