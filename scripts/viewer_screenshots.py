@@ -80,7 +80,7 @@ def main() -> None:
             page.get_by_role("button", name="Search X_I").click()
             wait(lambda: app.worker.state.search is not None and app.worker.state.search.state == "done" and app.wait_idle(1))
             x0 = app.worker.state.problem.x0
-            app.gui_pick.content = app.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
+            app.gui_pick.content = app.nav.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
             page.wait_for_timeout(2500)
             page.screenshot(path=str(ROOT / "docs" / "screenshot_xi.png"))
             browser.close()

@@ -83,9 +83,10 @@ class Navigation:
     def window_for(self, st: State) -> tuple[np.ndarray, np.ndarray]:
         """The data window to draw ``st`` in (the same object while it does not change).
 
-        After a scene opens, a Reset or a new projection it is the scene's own, and the first
-        flowpipe shown (a verification, the first iteration) fits it to the sets and that
-        flowpipe, once: later iterations draw in the same window (Fit fits it again).  A
+        After a scene opens, a Reset or a new projection it is the scene's own (X_0 and the
+        property's regions), and the first flowpipe of a θ asked for (Verify before any
+        iteration, a loaded result) fits it to the sets and that flowpipe, once; learning draws
+        in the scene's window (Fit fits it to the flowpipe shown).  A
         projection beyond the scene's states (the worker has switched scenes and :meth:`open`
         has not run yet) falls back to the scene's own: a 2-state scene's sets are never indexed
         at a 4-state one's x3 / x4."""
@@ -94,10 +95,12 @@ class Navigation:
                 self.dims = tuple(st.scene.projection)
                 self.window = None
             rec = st.current
-            has_flowpipe = rec is not None and rec.flowpipe is not None
-            if self.window is None or (self._auto and has_flowpipe):
-                self.window = problem_window(st, self.dims, rec)
-                self._auto = not has_flowpipe
+            # a θ asked for (Verify's θ_0, a loaded result) fits the window; a learning run's first
+            # iterate does not: a diverging θ_0 would leave the proof a dot in a corner
+            fits = rec is not None and rec.flowpipe is not None and (rec is st.checked or bool(st.loaded_from))
+            if self.window is None or (self._auto and fits):
+                self.window = problem_window(st, self.dims, rec if fits else None)
+                self._auto = not fits
             return self.window
 
     # ---------------------------------------------------------------- window
