@@ -41,7 +41,7 @@ from engine.simulate import SimulationResult
 
 from . import status
 from .edits import Edits, Guard, number_text
-from .layers import PlotLayers, legend
+from .layers import PlotLayers, legend, violation_projection
 from .navigation import Navigation, projection_of, projection_options
 from .worker import OPTION_LABELS, RUNNING, State, Worker
 
@@ -73,6 +73,7 @@ class ViewerApp:
         self.nav = Navigation(server, self.layers, lambda: self.worker.state, self._draw_lock, self._redraw_all,
                               lambda text: setattr(self.gui_pick, "content", text))
         self._drawn: dict[str, Any] = {}
+        self._cex: tuple[Any, Any] = (None, None)  # (record, its counterexample's run)
         self.edits = Edits(self._setting_gui, self._ack, self._refuse, self._request, DEBOUNCE_S)
         self._requested = 0
         self._served = 0
@@ -116,6 +117,7 @@ class ViewerApp:
             self.gui_start = g.add_button("Start", color="green")
             self.gui_pause = g.add_button("Pause", hint="also stops an X_I search")
             self.gui_step = g.add_button("Step")
+            self.gui_verify = g.add_button("Verify", hint="verify the θ shown (before any iteration: the scene's shipped network) and show its flowpipe")
             self.gui_reset = g.add_button("Reset", color="red", hint="a new run with the settings shown")
             self.gui_defaults = g.add_button("Restore scene defaults", hint="Reset with the scene's own settings")
             with g.add_form(None) as form:
@@ -167,6 +169,7 @@ class ViewerApp:
         self.gui_start.on_click(lambda _: (setattr(self.gui_pause, "disabled", False), run("start")))
         self.gui_pause.on_click(lambda _: post("pause"))
         self.gui_step.on_click(lambda _: run("step"))
+        self.gui_verify.on_click(lambda _: run("verify"))
         self.gui_reset.on_click(lambda _: run("reset"))
         self.gui_defaults.on_click(lambda _: (self.edits.discard(), post("defaults")))
         self.gui_search.on_click(searching)
@@ -344,12 +347,20 @@ class ViewerApp:
         with self._draw_lock:
             window = self.nav.window_for(st)  # (on_reset then sets the dropdown)
             dims = self.nav.dims
-            if d.get("static") is not st.scene or "frame" not in d:
+            if d.get("static") is not st.scene or d.get("window") is not window:  # a new scene, window or projection
                 layers.draw_static(st, dims, window)
                 d.clear()
-                d["static"], d["frame"] = st.scene, True
+                d["static"], d["window"] = st.scene, window
             if d.get("record", 0) is not rec or reveal:
-                self.gui_view.content = layers.draw_flowpipe(rec, dims, hidden=reveal)
+                run = self._counterexample_run(st, rec)
+                layers.draw_counterexample(run, dims)
+                note = layers.draw_flowpipe(rec, dims, hidden=reveal)
+                if run is not None:
+                    (i, j), why = violation_projection(st, run)
+                    names = st.scene.problem.system.state_names
+                    here = (i, j) == tuple(sorted(dims))
+                    note = "  \n".join(x for x in (note, f"**Violation**: {why}" + ("" if here else f": choose *Projection* **{names[i]} / {names[j]}**.")) if x)
+                self.gui_view.content = note
                 if reveal and rec is not None and rec.flowpipe is not None:
                     layers.reveal(rec.flowpipe.horizon, self.animate_s, self.worker.has_pending)
                 d["record"] = rec
@@ -374,6 +385,18 @@ class ViewerApp:
                 self.gui_timeline.disabled = n < 2
                 self._sync_controls(st)
             self._status(st, rec, search, sim, shown, n)
+
+    def _counterexample_run(self, st: State, rec: Iteration | None) -> np.ndarray | None:
+        """The simulated run (states, (T, n)) of ``rec``'s counterexample, or None; computed once per record."""
+        x = None if rec is None or rec.reach is None else rec.verdict.counterexample
+        if x is None:
+            return None
+        if self._cex[0] is not rec:
+            from engine.simulate import rollout
+
+            ctrl = st.scene.template.build(rec.theta)
+            self._cex = (rec, rollout(st.scene.problem.system, ctrl, np.asarray(x, float)[None], st.horizon).states[0])
+        return self._cex[1]
 
     def _sync_controls(self, st: State) -> None:
         """The boxes show the values in use (an edit being typed is left alone)."""
@@ -450,12 +473,14 @@ class ViewerApp:
     # ============================================================ status
     def _status(self, st: State, rec, search, sim, shown: int, n: int) -> None:
         self.gui_status.content = status.status_text(st)
-        self.gui_theta.content = status.theta_text(rec.theta if rec is not None else self.worker.learner.theta, self.gui_theta_all.value)
+        self.gui_theta.content = status.theta_text(rec.theta if rec is not None else self.worker.theta0, self.gui_theta_all.value)
         label = f"iteration {rec.index}" if rec is not None else "θ_0"
         self.gui_xi.content = status.search_text(search, label)
         self.gui_sim.content = status.simulation_text(sim, label)
         self.gui_progress.value, self.gui_progress.animated = status.progress(st, search, int(self.gui_depth.value))
-        self.gui_start.disabled = st.status == RUNNING
+        self.gui_start.disabled = st.status == RUNNING or bool(st.cannot_learn)
+        self.gui_step.disabled = bool(st.cannot_learn)
+        self.gui_verify.disabled = st.status == RUNNING
         self.gui_pause.disabled = st.status != RUNNING and not status.busy(st, search)
 
     def close(self) -> None:
