@@ -1,11 +1,11 @@
-# The two commands: `make demo` (set up, run the main job) and `make test` (set up, run every test).
+# The two commands: `make demo` (set up, run the main job) and `make test test-slow` (set up, run every test).
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TSTAMP := $(VENV)/.installed-test
 
-.PHONY: demo test sysdeps browser bench clean
+.PHONY: demo test test-slow sysdeps browser bench clean
 
 # pycddlib (pypoman's vertex enumeration) builds against Debian's cddlib and GMP headers.
 sysdeps:
@@ -44,8 +44,16 @@ $(TSTAMP): $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/vitl viz --scene acc
 
+# Two stages: `make test` runs every test but the few marked slow (minutes each: scenes whose one
+# verification is long, the strategy on untuned ARCH-COMP instances) on two processes; `make
+# test-slow` runs those. CI (.ci/run) and the README's second command run both: `make test test-slow`.
+PYTEST := $(PY) -m pytest -q -n 2 --dist worksteal
+
 test: $(TSTAMP) | browser
-	$(PY) -m pytest -q
+	$(PYTEST) -m "not slow"
+
+test-slow: $(TSTAMP) | browser
+	$(PYTEST) -m slow
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_acc.py

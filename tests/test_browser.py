@@ -14,7 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
-from conftest import free_port
+from conftest import free_port, limit
+
+
+def ms(seconds: float) -> int:
+    """Playwright's limits are in milliseconds: a safety-net limit of ``seconds`` on an idle machine, scaled."""
+    return int(limit(seconds) * 1000)
 
 from vitl_viz.app import ViewerApp
 from vitl_viz.plot import time_colours
@@ -53,7 +58,7 @@ def opened(port: int):
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(f"http://127.0.0.1:{port}")
-            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            page.get_by_role("button", name="Start").wait_for(timeout=ms(30))
             yield browser, page
         finally:
             browser.close()
@@ -87,11 +92,11 @@ def test_start_to_proof_in_a_real_browser(served):
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             t0 = time.perf_counter()
             page.goto(f"http://127.0.0.1:{port}")
-            page.get_by_role("button", name="Start").wait_for(timeout=30000)
+            page.get_by_role("button", name="Start").wait_for(timeout=ms(30))
             page.wait_for_timeout(1500)  # let the first frame render
             before = flowpipe_pixels(page.screenshot())
             page.get_by_role("button", name="Start").click()
-            page.get_by_text("reach-avoid —").first.wait_for(timeout=120000)
+            page.get_by_text("reach-avoid —").first.wait_for(timeout=ms(120))
             elapsed = time.perf_counter() - t0
             page.wait_for_timeout(1500)
             shot = page.screenshot(path=str(ARTIFACTS / "viewer_proved.png"))
@@ -102,11 +107,11 @@ def test_start_to_proof_in_a_real_browser(served):
             # a second tab sees the same state
             other = browser.new_page(viewport={"width": 1400, "height": 900})
             other.goto(f"http://127.0.0.1:{port}")
-            other.get_by_text("reach-avoid —").first.wait_for(timeout=30000)
-            other.get_by_text(f"**Iteration** {app.worker.state.history[-1].index}".replace("**", "")).first.wait_for(timeout=10000)
+            other.get_by_text("reach-avoid —").first.wait_for(timeout=ms(30))
+            other.get_by_text(f"**Iteration** {app.worker.state.history[-1].index}".replace("**", "")).first.wait_for(timeout=ms(10))
             # X_I search from the browser
             page.get_by_role("button", name="Search X_I").click()
-            page.get_by_text("proved fraction").first.wait_for(timeout=30000)
+            page.get_by_text("proved fraction").first.wait_for(timeout=ms(30))
             page.screenshot(path=str(ARTIFACTS / "viewer_xi.png"))
             print(f"start to proof in the browser: {elapsed:.1f} s; flowpipe pixels {before} -> {after}")
         finally:
@@ -132,16 +137,16 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
         with page.expect_file_chooser() as fc:
             page.get_by_role("button", name="Load result").click()
         fc.value.set_files(str(result))
-        page.get_by_text("Loaded from r.json").first.wait_for(timeout=30000)
-        page.get_by_text("reach-avoid — proved").first.wait_for(timeout=30000)
+        page.get_by_text("Loaded from r.json").first.wait_for(timeout=ms(30))
+        page.get_by_text("reach-avoid — proved").first.wait_for(timeout=ms(30))
         thumb = page.locator(f'[role=slider][aria-valuemax="{last}"]')
         thumb.focus()
         thumb.press("Home")
         for _ in range(10):
             thumb.press("ArrowRight")
-        page.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
-        page.get_by_text("Verdict: ").first.wait_for(timeout=30000)
-        page.wait_for_function("() => !document.body.innerText.includes('verifying this θ')", timeout=30000)
+        page.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=ms(30))
+        page.get_by_text("Verdict: ").first.wait_for(timeout=ms(30))
+        page.wait_for_function("() => !document.body.innerText.includes('verifying this θ')", timeout=ms(30))
         shown = page.get_by_text("Verdict: ").first.inner_text()
         theta = doc["history"][10]["theta"]
         assert cli(["verify", "acc", "--theta", ",".join(repr(t) for t in theta)]) != 0
@@ -153,7 +158,7 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
         # a new tab: no 'Uploading undefined' notification
         other = browser.new_page(viewport={"width": 1400, "height": 900})
         other.goto(f"http://127.0.0.1:{port}")
-        other.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=30000)
+        other.get_by_text(f"Iteration 10 (of {last})").first.wait_for(timeout=ms(30))
         other.wait_for_timeout(1000)
         assert "Uploading" not in other.inner_text("body")
         # a drag over the plot selects a box to zoom to; the camera does not rotate
@@ -164,7 +169,7 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
         page.mouse.move(450, 380, steps=8)
         page.mouse.up()
         t0 = time.time()
-        while np.allclose(app.layers.frame.lo, lo0) and time.time() - t0 < 10:
+        while np.allclose(app.layers.frame.lo, lo0) and time.time() - t0 < limit(10):
             time.sleep(0.05)
         assert not np.allclose(app.layers.frame.lo, lo0), "the drag did not zoom"
         for cid, c in app.server.get_clients().items():
@@ -198,7 +203,7 @@ def _type_slowly(page, label: str, text: str) -> None:
 def _until(condition, what: str, timeout: float = 30.0) -> None:
     t0 = time.time()
     while not condition():
-        assert time.time() - t0 < timeout, what
+        assert time.time() - t0 < limit(timeout), what
         time.sleep(0.05)
 
 
@@ -269,10 +274,10 @@ def test_a_shipped_network_scene_opens_and_verifies_in_a_real_browser(capsys):
     app = ViewerApp(server, "reachnn-b1-relu", animate_s=0.0)
     try:
         with opened(server.get_port()) as (browser, page):
-            page.get_by_text("Learning not available").first.wait_for(timeout=30000)
+            page.get_by_text("Learning not available").first.wait_for(timeout=ms(30))
             assert page.get_by_role("button", name="Start").is_disabled()
             page.get_by_role("button", name="Verify").click()
-            page.get_by_text("Verdict: ").first.wait_for(timeout=120000)
+            page.get_by_text("Verdict: ").first.wait_for(timeout=ms(120))
             shown = page.get_by_text("Verdict: ").first.inner_text()
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "viewer_verified.png"))

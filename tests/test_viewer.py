@@ -25,7 +25,7 @@ from vitl_viz.status import theta_text
 
 # How long a test waits for the worker to go idle: generous, since the wait ends as soon as it
 # is idle; a loaded machine (the suite beside other work) makes a step many times slower.
-IDLE_S = 120.0
+IDLE_S = limit(120.0)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,7 +70,7 @@ def click(handle):
 def run_to_end(app, timeout=90):
     click(app.gui_start)
     time.sleep(0.05)
-    assert app.wait_idle(timeout), "worker did not finish"
+    assert app.wait_idle(limit(timeout)), "worker did not finish"
 
 
 def test_static_scene(viewer):
@@ -323,7 +323,7 @@ def test_memory_stays_flat_over_300_iterations(viewer):
     nodes_10 = len(node_names(viewer))
     click(viewer.gui_start)
     time.sleep(0.1)
-    assert viewer.wait_idle(240)
+    assert viewer.wait_idle(limit(240))
     st = viewer.worker.state
     assert len(st.history) == 301 and st.status == "stopped"
     assert len(node_names(viewer)) == nodes_10
@@ -381,7 +381,7 @@ def test_cli_viz_stops_on_sigint_even_when_started_ignoring_it_and_on_sigterm(si
     finally:
         p.send_signal(sig)
         try:
-            out, err = p.communicate(timeout=20)
+            out, err = p.communicate(timeout=limit(20))
         except subprocess.TimeoutExpired:
             p.kill()
             pytest.fail("the viewer ignored the signal")
@@ -520,7 +520,7 @@ def test_every_arch_comp_scene_opens_in_the_viewer_at_its_projection(viewer):
     for name in arch:
         viewer.gui_scene.value = name
         click(viewer.gui_reset)
-        assert viewer.wait_idle(60), name
+        assert viewer.wait_idle(limit(60)), name
         st = viewer.worker.state
         assert st.scene.name == name and st.status == "idle", name
         assert viewer.nav.dims == tuple(st.scene.projection), name
@@ -536,7 +536,7 @@ def test_network_scene_enables_the_bernstein_degree():
         assert not app.gui_degree.disabled and app.gui_degree.value == 2
         app.gui_degree.value = 1
         click(app.gui_step)
-        assert app.wait_idle(60)
+        assert app.wait_idle(limit(60))
         assert app.worker.learner.verify_options.abstraction == BernsteinAbstraction(degree=1, grid=32)
         rec = app.worker.state.history[-1]
         assert isinstance(rec.reach.point_map, PolynomialPointMap)  # drawn from a Taylor-model flowpipe
@@ -605,7 +605,7 @@ def _learn_result(tmp_path) -> Path:
 
 def _upload(app, path: Path, name: str | None = None):
     app.worker.post("load", name=name or path.name, content=path.read_bytes())
-    assert app.wait_idle(60)
+    assert app.wait_idle(limit(60))
 
 
 def _drawn_back(app, k):
@@ -659,7 +659,7 @@ def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_it
     viewer.gui_timeline.value = 2
     assert viewer.wait_idle(IDLE_S)
     click(viewer.gui_export)  # exports iteration 2: its own X_I, searched now
-    assert viewer.wait_idle(60)
+    assert viewer.wait_idle(limit(60))
     doc = json.loads(viewer.last_export)
     st = viewer.worker.state
     assert doc["iterations"] == 2 and doc["theta"] == st.history[2].theta.tolist()
@@ -700,7 +700,7 @@ def test_load_a_bare_controller_file_verifies_it_on_the_current_scene():
         # learning starts from the scene's initial θ, the shipped network, and proves it at once
         click(app.gui_reset)
         click(app.gui_step)
-        assert app.wait_idle(60)
+        assert app.wait_idle(limit(60))
         first = app.worker.state.history[0]
         assert np.array_equal(first.theta, sc.template.theta_of(shipped_controller()))
         assert first.verdict.kind == fp.verdict.kind == REACH_AVOID and app.worker.state.status == "proved"
@@ -798,7 +798,7 @@ def test_busy_feedback_while_switching_scene(viewer):
     viewer.on_status = lambda st: (seen.append(st.busy), on_status(st))
     viewer.gui_scene.value = "reachnn1"
     click(viewer.gui_reset)
-    assert viewer.wait_idle(60)
+    assert viewer.wait_idle(limit(60))
     assert "loading scene reachnn1…" in seen
     assert viewer.worker.state.scene.name == "reachnn1" and "**Busy**" not in viewer.gui_status.content
 
@@ -926,7 +926,7 @@ def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewe
     click(viewer.gui_start)
     t0 = time.time()
     while viewer._served < 3:
-        assert time.time() - t0 < 30, "the painter drew nothing while learning ran"
+        assert time.time() - t0 < limit(30), "the painter drew nothing while learning ran"
         time.sleep(0.05)
     viewer.gui_lam.value = "1.5"  # a person types into a box
     assert "Weight λ = 1.5" in viewer.gui_ack.content  # acknowledged at once
@@ -938,7 +938,7 @@ def test_live_frames_wait_after_a_control_change_so_the_page_answers_first(viewe
     assert viewer._served == served  # ... and no live frame was drawn meanwhile
     t0 = time.time()
     while viewer._served == served:
-        assert time.time() - t0 < 10, "live frames did not resume after the quiet time"
+        assert time.time() - t0 < limit(10), "live frames did not resume after the quiet time"
         time.sleep(0.05)
     click(viewer.gui_pause)
     assert viewer.wait_idle(IDLE_S)
@@ -965,7 +965,7 @@ def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
     app = ViewerApp(server, "oscillator", animate_s=0.0)
     try:
         app.worker.post("step")
-        assert app.wait_idle(60)
+        assert app.wait_idle(limit(60))
         st = app.worker.state
         slow = _SlowAbstraction(st.verify_options.abstraction)
         st.verify_options = dataclasses.replace(st.verify_options, abstraction=slow)
