@@ -98,14 +98,14 @@ def test_finite_escape_is_diverged_not_an_error():
     theta = ",".join(["0"] * 32 + ["50"])
     p = vitl("simulate", "reachnn1", "--theta", theta, "--n", "3", timeout=60)
     assert p.returncode == 0 and "safe rate 0.0 %" in p.stdout and "3 diverged" in p.stdout, p.stderr[-2000:]
-    p = vitl("verify", "reachnn1", "--theta", theta, timeout=60)
+    p = vitl("verify", "reachnn1", "--theta", theta, "--strategy", "fixed", timeout=60)  # the scene's settings once
     assert p.returncode == 1 and p.stdout.startswith("unknown: the flowpipe stops after period 0") and p.stderr == ""
 
 
 def test_overflowing_network_is_a_verdict_without_warnings(tmp_path):
     big = {"type": "mlp", "layers": [{"W": [[1e300, 1e300], [1e300, 1e300]], "activation": "relu"},
                                      {"W": [[1e300, 1e300]], "activation": "tanh"}]}
-    p = vitl("verify", "oscillator", "--controller", write(tmp_path, "big.json", big))
+    p = vitl("verify", "oscillator", "--controller", write(tmp_path, "big.json", big), "--strategy", "fixed")
     assert p.returncode == 1 and p.stderr == "", p.stderr[-2000:]
     assert p.stdout.startswith("unknown: the flowpipe stops after period 0") and "not finite" in p.stdout
 
@@ -217,8 +217,10 @@ def test_a_result_that_cannot_be_written_goes_somewhere_safe(tmp_path, monkeypat
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_learn_keeps_its_iterations(tmp_path, sig):
     out = tmp_path / "r.json"
+    # started as from a terminal, SIGINT at its default (a test worker's children inherit it ignored)
     proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "learn", "oscillator", "--out", str(out)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         line = proc.stdout.readline()
         while line and not line.startswith("iter    1"):
@@ -298,7 +300,7 @@ def test_syntax_error_is_reported_at_the_users_line(tmp_path):
 
 def test_long_periods_get_sub_steps(tmp_path):
     """A 2 s period: the Taylor-model verifier splits it (it needs steps <= 1) instead of failing."""
-    p = vitl("verify", scene_file(tmp_path, period="2.0"), "--theta", "-1,-1", "--json", timeout=60)
+    p = vitl("verify", scene_file(tmp_path, period="2.0"), "--theta", "-1,-1", "--json", "--strategy", "fixed", timeout=60)
     assert p.returncode == 1 and p.stderr == "", p.stderr[-2000:]
     obj = json.loads(p.stdout)
     assert obj["verdict"] in ("unsafe", "unknown") and len(obj["time_interval_sets"]) >= 1
