@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TSTAMP := $(VENV)/.installed-test
 
-.PHONY: demo test test-slow sysdeps browser bench clean
+.PHONY: demo test test-slow test-manual sysdeps browser bench clean
 
 # pycddlib (pypoman's vertex enumeration) builds against Debian's cddlib and GMP headers.
 sysdeps:
@@ -50,10 +50,14 @@ demo: $(STAMP)
 PYTEST := $(PY) -m pytest -q -n 2 --dist worksteal
 
 test: $(TSTAMP) | browser
-	$(PYTEST) -m "not slow"
+	$(PYTEST) -m "not slow and not manual"
 
 test-slow: $(TSTAMP) | browser
-	$(PYTEST) -m slow
+	$(PYTEST) -m "slow and not manual"
+
+# the longest checks (a quarter of an hour and more each), run by hand: not part of CI
+test-manual: $(TSTAMP) | browser
+	$(PYTEST) -m manual
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_acc.py

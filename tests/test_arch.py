@@ -497,6 +497,7 @@ def test_nav_point_leaf_cells_are_proved_and_enclose_dense_runs(lo):
     _dense_runs_agree(p, sc.controller, res, 500, 17)
 
 
+@pytest.mark.slow  # minutes: the second stage (make test-slow)
 def test_quad_is_proved_and_encloses_dense_runs():
     """QUAD (12 states, sigmoid network) under the symbolic flow with four sub-steps a period:
     every state in x3 in [0.94, 1.06] at t = 5 s; 300 runs, 256 of X_0's corners and its centre,
@@ -527,6 +528,7 @@ def test_double_pendulum_less_leaf_cells_are_proved_and_enclose_dense_runs(cell)
     _dense_runs_agree(p, sc.controller, res, 500, 18)
 
 
+@pytest.mark.slow  # minutes: the second stage (make test-slow)
 @pytest.mark.timeout(1800)  # ~2 min idle, its work bounded (10 updates at most): the limit only catches a hang
 def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(tmp_path, capsys):
     """The shipped more robust network is violated (a confirmed run leaves [-1.5, 1.5]^4);
@@ -560,6 +562,7 @@ def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(tmp_pa
     _dense_runs_agree(p, fixed, res, 1000, 19)
 
 
+@pytest.mark.slow  # minutes: the second stage (make test-slow)
 def test_double_pendulum_less_split_of_a_corner_of_x0_is_proved_and_its_flowpipe_encloses_dense_runs():
     """The scene's own verifier (the adaptive split) on the corner [1, 1.15]^4 of X_0 (1/16 of it):
     proved on its grid's 16 cells; the split's flowpipe (the cells' hull per period) encloses 500

@@ -113,6 +113,7 @@ def test_resume_after_an_interruption_gives_the_same_table(tmp_path):
         run_sweep(plan("acc", ["ours-g", "lqr"], 2, Budget(max_iter=5, n_simulations=100)), tmp_path / "cut", get_scene, resume=True)
 
 
+@pytest.mark.slow  # minutes: the second stage (make test-slow)
 def test_pool_and_dask_give_the_same_results_as_inline(tmp_path):
     distributed = pytest.importorskip("distributed")
     specs = plan("acc", ["ours-g", "lqr"], 2, SMALL)

@@ -115,6 +115,7 @@ def test_a_saturated_coordinate_in_a_4d_cloud():
     assert h.rank == 3
 
 
+@pytest.mark.slow  # minutes: the second stage (make test-slow)
 def test_nav_states_at_t_04_lie_in_the_reported_time_point_set():
     """The reported case: ``vitl verify arch-nav-point --json``'s ``time_point_sets[2]`` (t = 0.4,
     u1 saturated so x3 = -0.4) excluded 236 of these 533 simulated states by up to 6e-4, the

@@ -21,9 +21,12 @@ from vitl_viz.app import ViewerApp
 
 IDLE_S = 600.0  # a wait that ends as soon as the viewer is idle; the machine may be loaded
 
-SLOW = {"arch-double-pendulum-less", "arch-double-pendulum-more", "arch-nav-point", "arch-nav-set",
-        "arch-cartpole", "arch-quad", "arch-airplane"}
-FAST = sorted(set(REGISTRY) - SLOW)
+SLOW = {"arch-double-pendulum-more", "arch-nav-set", "arch-quad", "arch-airplane"}
+MANUAL = {"arch-double-pendulum-less", "arch-nav-point", "arch-cartpole"}
+"""Scenes whose verification in the viewer takes many minutes (Double Pendulum less robust's split of
+171 cells took over 15 min there on an idle machine, against 4.4 min for `vitl verify`): checked by
+`make test-manual`, not by CI (their verdicts are `tests/test_arch.py`'s)."""
+FAST = sorted(set(REGISTRY) - SLOW - MANUAL)
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +81,13 @@ def test_every_scene_opens_and_verifies(app, name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SLOW))
 def test_every_slow_scene_opens_and_verifies(app, name):
+    open_and_verify(app, name)
+
+
+@pytest.mark.manual
+@pytest.mark.timeout(7200)
+@pytest.mark.parametrize("name", sorted(MANUAL))
+def test_the_longest_scenes_open_and_verify(app, name):
     open_and_verify(app, name)
 
 
