@@ -22,6 +22,7 @@ def osc():
     return get_scene("oscillator")
 
 
+@pytest.mark.slow  # 25-45 s each idle: the second stage (make test-slow)
 @pytest.mark.parametrize("metric, seed", [("geometric", 1), ("geometric", 3), ("wasserstein", 0), ("wasserstein", 3)])
 def test_learning_proves_the_oscillator(osc, metric, seed):
     r = run_learning(osc, osc.learn_options(metric, seed=seed), n_simulations=500)
