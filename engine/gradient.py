@@ -48,7 +48,7 @@ import numpy as np
 
 from .arith.interval import Interval
 from .arith.ops import MethodOps
-from .arith.taylor import TM, TM_OPS, space
+from .arith.taylor import TM, TM_OPS
 from .controllers import AffineTemplate, MLPTemplate
 from .sets import Box, HalfSpace, cube_corners, intersects
 
@@ -514,7 +514,7 @@ def _affine_flowpipe(problem, kind_params, options, controller, tape: Tape) -> T
     opts = replace(options, counterexample=False)
     # frozen: the periods reached, the interpolation error E (H, n) and the rounding pads
     H, E = tape.take(lambda: _affine_frozen(reach_affine(problem, controller, opts)))
-    A, B, c = _t(form.A), _t(form.B), _t(form.c)
+    B, c = _t(form.B), _t(form.c)
     Phi, Gam = (_t(a) for a in dense_flow(form, system.period, S))
     M = Phi + Gam @ (B @ K)  # (S+1, n, n)
     m = Gam @ (B @ b + c)  # (S+1, n)
@@ -639,14 +639,11 @@ def _taylor_flowpipe(problem, kind_params, options, controller, tape: Tape) -> T
         raise Unsupported("autodiff gradients do not cover the symbolic flow (the layer-wise abstraction's symbolic remainders)")
     if options.time_pieces != 1 or options.enclosure_cells != 1 or options.cutoff > 0:
         raise Unsupported("autodiff gradients cover time_pieces=1, enclosure_cells=1 and no cutoff")
+    from .reach.taylor import flow_setup
+
     system = problem.system
-    n, H, K = system.n, problem.horizon, options.order
-    S = max(options.substeps, int(np.ceil(system.period / options.max_step)))
-    h = system.period / S
-    x0 = problem.x0 if isinstance(problem.x0, Box) else Box(*problem.x0.bounds())
-    sp = space(n, K)
-    spt = space(n, K + 1, h)
-    xnp = sp.variables() * x0.radius + x0.center
+    H, K = problem.horizon, options.order
+    S, h, x0, sp, spt, xnp = flow_setup(problem, options)
     x = DualTM(sp, _t(xnp.c), xnp if tape.record else None, tape)
 
     def f_np(state, u):

@@ -188,18 +188,26 @@ class TaylorReachOptions:
         return replace(self, abstraction=change(degree))
 
 
+def flow_setup(problem: ReachAvoidProblem, options: TaylorReachOptions):
+    """``(S, h, x0, sp, spt, x)``: the sub-steps a period (at least ``ceil(period / max_step)``), their
+    length, X_0's box, the state's model space, the flow's space in ``(xi, tau)`` (one order more: the
+    integral of a degree-K term in xi is kept, not truncated) and the initial model ``x(xi) = c + r xi``
+    (shared by :func:`reach_taylor` and the gradient's re-run, :mod:`engine.gradient`)."""
+    system = problem.system
+    S = max(options.substeps, int(np.ceil(system.period / options.max_step)))
+    h = system.period / S
+    x0 = problem.x0 if isinstance(problem.x0, Box) else Box(*problem.x0.bounds())
+    sp = space(system.n, options.order)
+    spt = space(system.n, options.order + 1, h)
+    return S, h, x0, sp, spt, sp.variables() * x0.radius + x0.center
+
+
 def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOptions = TaylorReachOptions()) -> ReachResult:
     """Flowpipe and verdict of ``problem`` under ``controller`` with Taylor models."""
     t_start = time.perf_counter()
     system = problem.system
     n, H, K = system.n, problem.horizon, options.order
-    S = max(options.substeps, int(np.ceil(system.period / options.max_step)))
-    h = system.period / S
-    x0 = problem.x0 if isinstance(problem.x0, Box) else Box(*problem.x0.bounds())
-    sp = space(n, K)
-    # One order more in (xi, tau): the integral of a degree-K term in xi is kept, not truncated.
-    spt = space(n, K + 1, h)
-    x = sp.variables() * x0.radius + x0.center  # x(xi) = c + r xi
+    S, h, x0, sp, spt, x = flow_setup(problem, options)
 
     def f(state: TM, u: TM) -> TM:
         return system.rhs(state, u, TM_OPS)
