@@ -47,7 +47,7 @@ def test_the_markdown_table_prints_both_times_and_both_ratios(bench):
     md = (bench / "reachnn.md").read_text().splitlines()
     head = [c.strip() for c in md[0].strip("|").split("|")]
     assert head == ["case", "verdict", "time (s)", "process (s)", "final width x0", "final width x1", "POLAR-Express",
-                    "its time (s)", "ratio", "process ratio"]
+                    "its time (s)", "ratio", "process ratio", "settings that decided"]
     recs = _records(bench)
     for line, case in zip(md[2:], CASES):
         cells = [c.strip() for c in line.strip("|").split("|")]
@@ -55,6 +55,7 @@ def test_the_markdown_table_prints_both_times_and_both_ratios(bench):
         assert cells[:2] == [case, "reached"]
         assert cells[2] == f"{rec['time_s']:.2f}" and cells[3] == f"{rec['process_s']:.2f}"
         assert cells[8] == f"{rec['time_ratio']:.2f}" and cells[9] == f"{rec['process_ratio']:.2f}"
+        assert cells[10] == rec["settings"] and cells[10].startswith("taylor order ")  # what the strategy chose
     total = [c.strip() for c in md[2 + len(CASES)].strip("|").split("|")]
     assert total[0] == "**sum**"
     assert total[3] == f"{sum(r['process_s'] for r in recs.values()):.2f}"

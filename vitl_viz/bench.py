@@ -40,7 +40,7 @@ POLAR_EXPRESS = {
 }
 
 COLUMNS = ["case", "verdict", "time_s", "width_x0", "width_x1", "polar_verdict", "polar_time_s", "polar_sound", "time_ratio",
-           "process_s", "process_ratio"]
+           "process_s", "process_ratio", "settings"]
 
 ROOT = Path(__file__).resolve().parents[1]
 """The folder that holds ``vitl_viz``: the timed process runs there, so that it runs this code."""
@@ -200,15 +200,15 @@ def table_rows(records: list[dict]) -> list[dict]:
 
 def markdown_table(records: list[dict]) -> str:
     lines = [
-        "| case | verdict | time (s) | process (s) | final width x0 | final width x1 | POLAR-Express | its time (s) | ratio | process ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| case | verdict | time (s) | process (s) | final width x0 | final width x1 | POLAR-Express | its time (s) | ratio | process ratio | settings that decided |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = table_rows(records)
     for r in rows:
         polar = r["polar_verdict"] + ("" if r["polar_sound"] else " (not sound)")
         lines.append(
             f"| {r['case']} | {r['verdict']} | {r['time_s']:.2f} | {r['process_s']:.2f} | {r['width_x0']:.4g} | {r['width_x1']:.4g} | "
-            f"{polar} | {r['polar_time_s']:.2f} | {r['time_ratio']:.2f} | {r['process_ratio']:.2f} |"
+            f"{polar} | {r['polar_time_s']:.2f} | {r['time_ratio']:.2f} | {r['process_ratio']:.2f} | {r.get('settings') or '-'} |"
         )
     ours = sum(r["time_s"] for r in rows)
     wall = sum(r["process_s"] for r in rows)
@@ -218,7 +218,7 @@ def markdown_table(records: list[dict]) -> str:
     proved = sum(verdict_group(r["verdict"]) == "proved" for r in rows)
     violated = sum(verdict_group(r["verdict"]) == "violated" for r in rows)
     lines.append(f"| **sum** | {proved} proved, {violated} violated | {ours:.2f} | {wall:.2f} | | | | {theirs:.2f} | "
-                 f"{ours / theirs:.2f} | {wall / theirs:.2f} |")
+                 f"{ours / theirs:.2f} | {wall / theirs:.2f} | |")
     return "\n".join(lines)
 
 
