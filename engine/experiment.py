@@ -174,8 +174,8 @@ def evaluate_controller(scene, controller, seed: int, n_simulations: int = 500, 
     from .simulate import simulate
 
     options = scene.partition_options if depth is None else replace(scene.partition_options, max_depth=depth)
-    res = verify(scene.problem, controller, scene.verify_options)
-    part = search_initial_set(scene.problem, controller, options, scene.verify_options)
+    res = verify(scene.problem, controller, scene.learning_verifier)
+    part = search_initial_set(scene.problem, controller, options, scene.learning_verifier)
     sim = simulate(scene.problem, controller, n=n_simulations, seed=seed)
     return Evaluation(res, part, sim)
 

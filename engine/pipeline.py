@@ -146,7 +146,7 @@ class LearnResult:
         if built.to_json() != ctrl.to_json():
             raise ResultError("'controller' is not the controller that 'theta' builds on the scene's template")
         if reverify:
-            res = verify(scene.problem.with_horizon(horizon), built, scene.verify_options)
+            res = verify(scene.problem.with_horizon(horizon), built, scene.learning_verifier)
             last = history[-1]
             values = last.values or options.make_metric(scene.problem.with_horizon(horizon)).evaluate(res)
             history[-1] = Iteration(last.index, last.theta, values, res, last.time_s, restarted=last.restarted)

@@ -41,6 +41,10 @@ class Scene:
     ``controller``, when set, is the scene's shipped controller: what ``vitl verify``
     checks when it is given none.
     ``projection``: the pair of state indices a viewer and figures show first.
+    ``verify_options``: the verifier ``vitl verify`` starts from (its tuned settings, the tightest
+    sets for the cost); ``learn_verify_options``: the one each learning iteration runs, where the
+    scene learns better with another (fewer iterations: the oscillator's global Bernstein
+    abstraction); None: ``verify_options`` (:attr:`learning_verifier`).
     ``template_spec``: set on a scene made by :meth:`from_scratch` (its layer sizes, e.g.
     ``"4-32-32-1"``): learning starts from a random initialisation of that template, not from
     a shipped network.
@@ -52,6 +56,7 @@ class Scene:
     template: object
     learn_defaults: dict[str, LearnOptions] = field(default_factory=dict)
     verify_options: ReachOptions = AffineReachOptions()
+    learn_verify_options: ReachOptions | None = None
     partition_options: PartitionOptions = PartitionOptions()
     description: str = ""
     default_metric: str = "geometric"
@@ -79,6 +84,12 @@ class Scene:
                 )
             object.__setattr__(self, "initial_theta", tuple(theta.tolist()))
 
+    @property
+    def learning_verifier(self) -> ReachOptions:
+        """What learning verifies with at each iteration (and its X_I search): ``learn_verify_options``,
+        else ``verify_options``."""
+        return self.verify_options if self.learn_verify_options is None else self.learn_verify_options
+
     def make_learner(self, options: LearnOptions, verify_options: ReachOptions | None = None, problem: ReachAvoidProblem | None = None):
         """The stepper that learns this scene: Algorithm 1 (:class:`engine.learn.Learner`) from ``initial_theta``.
 
@@ -91,7 +102,7 @@ class Scene:
             self.template,
             options,
             theta0=self.initial_theta,
-            verify_options=verify_options or self.verify_options,
+            verify_options=verify_options or self.learning_verifier,
         )
 
     def from_scratch(self, template: str | None = None, seed: int = 0) -> "Scene":

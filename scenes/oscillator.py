@@ -95,10 +95,14 @@ def make_scene() -> Scene:
                 perturbation_kind="sign", max_step=0.4, max_iter=300, **_SEARCH,
             ),
         },
-        # the global Bernstein abstraction: the layer-wise one (the default for networks) left
-        # geometric seed 2 unproved after 216 iterations (docs/benchmarks.md, "Oscillator
-        # abstraction"); this network's remainder is ~1e-8 under either
-        verify_options=TaylorReachOptions(order=4, abstraction=BernsteinAbstraction(degree=2, grid=32)),
+        # verification: the layer-wise abstraction (the default for networks), order 4, two
+        # sub-steps a period under the symbolic flow: the paper's network's last box 1.008x / 1.004x
+        # the simulated hull (README, "The ReachNN benchmarks")
+        verify_options=TaylorReachOptions(order=4, substeps=2),
+        # learning: the global Bernstein abstraction: the layer-wise one left geometric seed 2
+        # unproved after 216 iterations (docs/benchmarks.md, "Oscillator abstraction"); this
+        # network's remainder is ~1e-8 under either
+        learn_verify_options=TaylorReachOptions(order=4, abstraction=BernsteinAbstraction(degree=2, grid=32)),
         description=__doc__.split("\n\n")[0],
         ddpg=DDPG,
     )

@@ -249,7 +249,8 @@ def test_abstraction_is_an_options_object_with_only_its_own_settings():
     with pytest.raises(dataclasses.FrozenInstanceError):
         LayerwiseAbstraction().degree = 4
     # the options print their abstraction with its settings (scene descriptions, logs)
-    assert "abstraction=BernsteinAbstraction(degree=2, grid=32)" in repr(get_scene("oscillator").verify_options)
+    assert "abstraction=BernsteinAbstraction(degree=2, grid=32)" in repr(get_scene("oscillator").learning_verifier)
+    assert get_scene("oscillator").verify_options.abstraction == LayerwiseAbstraction()  # verification: the tight default
 
 
 def test_activation_degree_is_capped_at_the_order():

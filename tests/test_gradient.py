@@ -19,8 +19,8 @@ from scenes import get_scene  # noqa: E402
 
 def _check(scene, theta, rel=1e-6, scores=(0, 1)):
     metric = scene.learn_options("geometric").make_metric(scene.problem)
-    values = metric.evaluate(verify(scene.problem, scene.template.build(theta), scene.verify_options))
-    fn = score_function(scene.problem, scene.template, scene.verify_options, metric.goal)
+    values = metric.evaluate(verify(scene.problem, scene.template.build(theta), scene.learning_verifier))
+    fn = score_function(scene.problem, scene.template, scene.learning_verifier, metric.goal)
     tape = Tape()
     th = torch.tensor(theta, dtype=torch.float64, requires_grad=True)
     s = fn(th, tape)

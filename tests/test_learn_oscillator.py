@@ -43,12 +43,12 @@ def test_learning_proves_the_oscillator(osc, metric, seed):
 def test_until_safe_skips_the_safety_probes_once_safe(osc):
     """Safe theta: only theta and the goal probes are verified (3 verifications, not 5)."""
     theta = np.array([1.1, 1.43, 0.73, -1.18, -1.21, -0.96])  # safe over 15 steps, not yet in the goal
-    fp = verify(osc.problem, osc.template.build(theta), osc.verify_options)
+    fp = verify(osc.problem, osc.template.build(theta), osc.learning_verifier)
     assert fp.verdict.unsafe_step is None and fp.verdict.kind != REACH_AVOID
     counts = {}
     for mode in ("always", "until-safe"):
         learner = Learner(osc.problem, osc.template, osc.learn_options("wasserstein", safety=mode), theta0=theta,
-                          verify_options=osc.verify_options)
+                          verify_options=osc.learning_verifier)
         calls = []
         orig = learner._scores
         learner._scores = lambda th, orig=orig: calls.append(1) or orig(th)

@@ -249,3 +249,37 @@ def test_a_json_record_repeats_the_verdict_with_fixed_settings(capsys, tmp_path)
     code2, doc2 = _verify_cli(capsys, "reachnn-b2-tanh", "--strategy", "fixed", "--settings", str(f))
     assert (code2, doc2["verdict"], doc2["settings"]) == (code, doc["verdict"], doc["settings"])
     assert doc2["time_point_sets"] == doc["time_point_sets"]
+
+
+# ------------------------------------------------------------------ the oscillator as a user verifies it
+
+
+def test_the_paper_network_verified_with_the_defaults_is_tight_and_its_goal_miss_is_confirmed(capsys, tmp_path):
+    """`vitl verify oscillator --controller F --horizon 15`: the scene's verification settings (layer-wise,
+    order 4, two sub-steps; learning keeps its Bernstein ones) give a last box within 1.05x / 1.02x of the
+    densely simulated hull and holding it; the sets are safe but miss the goal, and the strategy
+    confirms the miss by a run outside the goal at every instant (before: unknown after its budget)."""
+    from scenes import get_scene
+    from scenes.oscillator import PAPER_NETWORK
+
+    sc = get_scene("oscillator")
+    assert sc.verify_options.abstraction == LayerwiseAbstraction() and sc.verify_options.substeps == 2
+    assert isinstance(sc.learning_verifier.abstraction, BernsteinAbstraction)
+    path = tmp_path / "paper.json"
+    path.write_text(json.dumps(PAPER_NETWORK.to_json()))
+    code, doc = _verify_cli(capsys, "oscillator", "--controller", str(path), "--horizon", "15")
+    assert code == 1 and doc["verdict"] == "violated", doc["reason"]
+    assert "outside the goal at every allowed instant" in doc["reason"]
+    p = sc.problem
+    x0s = np.vstack([p.x0.vertices(), p.x0.sample(400, seed=0)])
+    runs = rollout(p.system, PAPER_NETWORK, x0s, 15, substeps=20, method="scipy", rtol=1e-10, atol=1e-12).samples
+    lo, hi = runs[:, -1].min(axis=0), runs[:, -1].max(axis=0)
+    box = doc["time_point_enclosures"][-1]
+    assert np.all(np.array(box["lo"]) <= lo) and np.all(np.array(box["hi"]) >= hi)  # sound
+    ratio = (np.array(box["hi"]) - np.array(box["lo"])) / (hi - lo)
+    assert ratio[0] <= 1.05 and ratio[1] <= 1.02, ratio  # tight: the issue's figure
+    # the counterexample: a run from a point of X_0 that is outside the goal at every instant
+    x0 = np.array(doc["counterexample"]["x0"] if isinstance(doc["counterexample"], dict) else doc["counterexample"])
+    assert np.all(p.x0.lo <= x0) and np.all(x0 <= p.x0.hi)
+    run = rollout(p.system, PAPER_NETWORK, x0[None], 15, substeps=40, method="scipy", rtol=1e-11, atol=1e-12).samples[0]
+    assert not np.any(np.all(np.abs(run) <= 0.05, axis=1))

@@ -175,11 +175,11 @@ def _verifier_choice(args, strategy: str | None = None):
         raise BadInput(str(exc)) from exc
 
 
-def _verify_options(args, scene, problem, controller, strategy: str | None = None):
-    """The verifier options the flags ask for, for ``scene`` (its settings are the starting point
-    under ``--settings scene``)."""
+def _verify_options(args, scene, problem, controller, strategy: str | None = None, start=None):
+    """The verifier options the flags ask for, for ``scene`` (its settings, or ``start``, are the
+    starting point under ``--settings scene``)."""
     try:
-        return _verifier_choice(args, strategy).options(scene.verify_options, problem, controller)
+        return _verifier_choice(args, strategy).options(scene.verify_options if start is None else start, problem, controller)
     except ValueError as exc:
         raise BadInput(str(exc)) from exc
 
@@ -335,7 +335,7 @@ def cmd_learn(args) -> int:
         options = scene.learn_options(args.metric, **overrides)
         metric = options.make_metric(scene.problem)
         free_parameters(scene.template, options.train_layers, options.train_biases)  # what the learner will check
-        why = supports(scene.problem, scene.template, scene.verify_options, metric) if options.gradient_kind == "autodiff" else None
+        why = supports(scene.problem, scene.template, scene.learning_verifier, metric) if options.gradient_kind == "autodiff" else None
         if why is not None:
             raise ValueError(f"--gradient autodiff: {why}; use --gradient fd or spsa")
     except (ValueError, TypeError) as exc:
@@ -345,7 +345,8 @@ def cmd_learn(args) -> int:
     if choice != type(choice)(strategy="fixed"):  # the flags change what each iteration's verification uses
         import dataclasses
 
-        scene = dataclasses.replace(scene, verify_options=_verify_options(args, scene, scene.problem, None, "fixed"))
+        scene = dataclasses.replace(scene, learn_verify_options=_verify_options(args, scene, scene.problem, None, "fixed",
+                                                                                start=scene.learning_verifier))
     if args.out is not None:
         _check_writable(args.out, args.force)
     from engine.pipeline import partial_result, run_learning

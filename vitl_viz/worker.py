@@ -112,7 +112,7 @@ class State:
 
     def __post_init__(self):
         if self.verify_options is None:
-            self.verify_options = self.scene.verify_options
+            self.verify_options = self.scene.learning_verifier
 
     @property
     def problem(self):
@@ -503,13 +503,13 @@ class Worker(threading.Thread):
                 if scene_name is not None:
                     s.scene, s.options, s.cannot_learn = scene, options, why
                     s.horizon = s.scene.problem.horizon
-                    s.verify_options = s.scene.verify_options
+                    s.verify_options = s.scene.learning_verifier
                 if "horizon" in s.pending:
                     s.horizon = int(s.pending["horizon"])
                 if defaults:
                     s.options, s.cannot_learn = scene_options(s.scene)
                     s.horizon = s.scene.problem.horizon
-                    s.verify_options = s.scene.verify_options
+                    s.verify_options = s.scene.learning_verifier
             finally:
                 s.busy = ""
             s.pending = {}
@@ -738,7 +738,7 @@ class Worker(threading.Thread):
         scene, horizon, options, hist = loaded
         with self.lock:
             s.scene, s.horizon = scene, horizon
-            s.verify_options = scene.verify_options
+            s.verify_options = scene.learning_verifier
             s.options = options
             s.cannot_learn = scene_options(scene)[1]
             s.history = hist

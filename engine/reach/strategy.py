@@ -13,13 +13,15 @@ tries ever more expensive ones, each chosen by why the last one failed:
   sub-step (:func:`engine.reach.enclosure.time_pieces`, no integration), then more sub-steps;
 * **the sets are too wide** (the goal not reached, an instant's set failing): more
   sub-steps, then a higher order, then a higher activation degree of the layer-wise network
-  abstraction;
+  abstraction (the order first lost TORA sigmoid: sub-steps are what prove it);
 
 and, when a try no longer gets further (``patience`` tries in a row that enclose no more
 periods, fail no later and shrink the last set by less than a tenth) or a limit of the settings is
 reached, the adaptive split of X_0 (:class:`engine.reach.split.AdaptiveSplitOptions`: the
 cells bisected along the axis the flowpipe is most sensitive to) with the best settings
-found, whose first cell is the last try's result.  It stops at the first proof or
+found, whose first cell is the last try's result.  Before the split, the best try's sets are
+searched for a counterexample once (the verifier's own search on the point map already computed,
+and for a reach-avoid problem a run that never reaches the goal).  It stops at the first proof or
 confirmed violation (a counterexample of the falsifiers, confirmed by dense simulation, is
 final), or at the budget.
 
@@ -54,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from ..abstraction import BernsteinAbstraction, LayerwiseAbstraction
+from ..sets import Box
 from .linear import AffineReachOptions
 from .result import ReachResult, Verdict
 from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
@@ -334,9 +337,17 @@ class AutoReachOptions:
         _, base, first, tried = best
         if self.counterexample and not isinstance(tried, AdaptiveSplitOptions):
             searched = _with_counterexample(tried)
-            res = run(searched)
-            if res.violated or res.proved:
-                return finish(res, searched)
+            res = first if isinstance(tried, TaylorReachOptions) and first is not None else None
+            found = _search(problem, controller, res) if res is not None else None
+            if res is None:  # no result of these settings to search from: run them with the search
+                res = run(searched)
+                if res.violated or res.proved:
+                    return finish(res, searched)
+            elif found is not None:
+                return finish(res, searched, found)
+            missed = _goal_miss(problem, controller, res)
+            if missed is not None:
+                return finish(res, searched, missed)
         split = AdaptiveSplitOptions(
             base, cells=cells, max_depth=max(self.max_depth, adaptive.max_depth if adaptive is not None else 0),
             max_cells=10**9, max_work=max(1, budget - used),
@@ -360,6 +371,57 @@ class AutoReachOptions:
         v = res.verdict
         why = f"stopped at {limit} (wall-clock, asked for: on a faster or idler machine the search may go further): {v.reason}"
         return finish(res, options, Verdict("unknown", why, None, v.goal_step, v.unsafe_step), cut_by=limit)
+
+
+def _search(problem, controller, res: ReachResult) -> Verdict | None:
+    """The verdict the Taylor-model verifier's counterexample search gives on ``res`` (a result of
+    its settings without the search), if it is a violation; else None.  The search of
+    :func:`engine.reach.taylor.reach_taylor` on the sets and point map already computed: what
+    running the settings again with ``counterexample=True`` would find (the flowpipe does not
+    depend on the search), without enclosing the flowpipe a second time."""
+    from .falsify import goal_counterexample, property_counterexample, unsafe_counterexample
+    from .result import decide_problem, decide_property
+
+    pm, v, H = res.point_map, res.verdict, problem.horizon
+    if pm is None or not isinstance(problem.x0, Box) or res.proved or res.violated:
+        return None
+    computed = res.flowpipe.horizon
+    stop = res.info.get("stopped", "")
+    if not problem.classic:
+        found = decide_property(problem, res.flowpipe, lambda: property_counterexample(problem, controller, problem.x0, pm), stop)
+    else:
+        found = decide_problem(
+            problem, computed, v.unsafe_step, v.goal_step,
+            lambda: unsafe_counterexample(problem, controller, problem.x0, pm, v.unsafe_step),
+            (lambda: goal_counterexample(problem, controller, problem.x0, pm)) if computed == H else None, stop)
+    return found if found.kind in ("violated", "unsafe") else None
+
+
+def _goal_miss(problem, controller, res: ReachResult) -> Verdict | None:
+    """A reach-avoid problem's violation by a run that never reaches the goal, or None.
+
+    The reach-avoid verifiers search counterexamples for the unsafe set only: a flowpipe safe
+    over the horizon whose sets miss the goal is ``unknown`` to them (learning verifies such
+    controllers at every iteration and needs no search).  Here, once, at the ladder's end: a
+    densely simulated run outside the goal at every allowed instant
+    (:func:`engine.reach.falsify.goal_counterexample`), which no tighter setting or split can
+    prove away."""
+    v = res.verdict
+    if (problem.unsafe is None or not problem.classic or v.kind != "unknown" or v.unsafe_step is not None
+            or v.goal_step is not None or res.flowpipe.horizon < problem.horizon or res.point_map is None
+            or not isinstance(problem.x0, Box)):
+        return None
+    from .falsify import goal_counterexample
+
+    found = goal_counterexample(problem, controller, problem.x0, res.point_map)
+    if found is None:
+        return None
+    x0, t, xt = found
+    return Verdict("violated", (
+        f"counterexample: safe over {problem.horizon} periods, but the trajectory from x0 = "
+        f"{np.array2string(np.asarray(x0), precision=6)} is outside the goal at every allowed instant "
+        f"(nearest at t = {t:.4g}, x = {np.array2string(np.asarray(xt), precision=6)})"
+    ), np.asarray(x0), goal_step=None, unsafe_step=None)
 
 
 def _with_counterexample(options):
