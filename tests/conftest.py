@@ -9,6 +9,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+# The CLI's progress lines start after VITL_PROGRESS_S seconds of work (10 off a terminal): on a
+# loaded machine a command that takes 2 s idle takes more, and its stderr would hold lines that
+# tests reading stderr for errors must not see.  Off here (in this process and its subprocesses);
+# the tests of the progress display set it themselves.
+os.environ["VITL_PROGRESS_S"] = "1e9"
+
 
 @pytest.fixture(scope="session")
 def acc():

@@ -545,8 +545,22 @@ def test_verify_reports_its_periods_on_stderr():
     # each period, then each of its network's five layers inside it
     assert lines == [f"vitl: period {k} of 10" + tail for k in range(1, 11) for tail in [""] + [f" · layer {i} of 5" for i in range(1, 6)]]
     assert p.stdout.startswith("reached: proved")
-    quiet = vitl("verify", "arch-tora-relu-tanh")  # under the default 10 s off a terminal: nothing
+    quiet = vitl("verify", "arch-tora-relu-tanh")  # before the first report is due: nothing
     assert quiet.stderr == "" and quiet.stdout == p.stdout
+
+
+def test_the_first_progress_line_waits_10_s_off_a_terminal_and_3_s_on_one(monkeypatch):
+    import io
+
+    from vitl_viz.cli import Progress
+
+    monkeypatch.delenv("VITL_PROGRESS_S")
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert Progress(io.StringIO()).every == 10.0 and Progress(Terminal()).every == 3.0
 
 
 def test_the_xi_search_reports_its_cells_and_is_capped_by_xi_depth():

@@ -31,7 +31,11 @@ def test_verify_exit_codes(capsys):
     assert code == 0 and out.startswith("reach-avoid")
     code, out, _ = run(capsys, "verify", "acc", "--theta", "0.1,0")
     assert code == 1 and out.startswith("unsafe") and "counterexample" in out
+    # the goal is reached after period 60: a shorter horizon is violated, by a run outside the goal at
+    # every instant up to it (the fixed settings, which search the unsafe set only: unknown)
     code, out, _ = run(capsys, "verify", "acc", "--theta", GOOD, "--horizon", "60")
+    assert code == 1 and out.startswith("violated") and "outside the goal at every allowed instant" in out
+    code, out, _ = run(capsys, "verify", "acc", "--theta", GOOD, "--horizon", "60", "--strategy", "fixed")
     assert code == 1 and out.startswith("unknown")
 
 

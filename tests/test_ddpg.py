@@ -33,6 +33,7 @@ def trained(acc):
     return train_ddpg(acc, DDPGOptions(**FAST))
 
 
+@pytest.mark.slow  # 30 episodes of DDPG (~25 s idle): the second stage
 def test_ddpg_learns_on_acc(acc, trained):
     opts = trained.options
     before = evaluate_policy(acc, make_actor(acc, opts), n_episodes=10, seed=7)

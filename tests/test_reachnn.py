@@ -129,12 +129,16 @@ def test_bench_reachnn_table(capsys, tmp_path):
     from vitl_viz.cli import main
 
     out = tmp_path / "bench"
-    assert main(["bench", "reachnn", "--only", "b2-relu,b4", "--out", str(out)]) == 0
+    from vitl_viz.bench import select_cases
+
+    # a prefix selects a benchmark's cases, in the table's order (two cases run: one reached, one violated)
+    assert select_cases("b2-relu,b4") == ["b2-relu", "b4-relu", "b4-sigmoid", "b4-tanh", "b4-relu_tanh"]
+    assert main(["bench", "reachnn", "--only", "b2-relu,b4-sigmoid", "--out", str(out)]) == 0
     cap = capsys.readouterr()
     assert "| b2-relu | reached |" in cap.out and "| b4-sigmoid | violated |" in cap.out and "**sum**" in cap.out
-    assert "5/5 done" in cap.err and "reachnn-b4-tanh ..." in cap.err
+    assert "2/2 done" in cap.err and "reachnn-b4-sigmoid ..." in cap.err
     rows = list(csv.DictReader(open(out / "reachnn.csv")))
-    assert [r["case"] for r in rows] == ["b2-relu", "b4-relu", "b4-sigmoid", "b4-tanh", "b4-relu_tanh"]
+    assert [r["case"] for r in rows] == ["b2-relu", "b4-sigmoid"]
     assert rows[0]["polar_time_s"] == "0.15" and float(rows[0]["time_s"]) > 0 and 0 < float(rows[0]["width_x0"]) < 0.4
     assert (out / "reachnn.md").read_text().startswith("| case |")
     assert main(["bench", "reachnn", "--only", "b9"]) == 2

@@ -311,6 +311,7 @@ def test_worker_exception_is_shown_and_reset_recovers(viewer, monkeypatch):
     assert viewer.worker.state.status == "paused" and len(viewer.worker.state.history) == 1
 
 
+@pytest.mark.slow  # 300 learning iterations (~25 s idle): the second stage
 def test_memory_stays_flat_over_300_iterations(viewer):
     viewer.gui_alpha.value = "0.0"
     viewer.gui_beta.value = "0.0"

@@ -21,7 +21,7 @@ from vitl_viz.app import ViewerApp
 
 IDLE_S = 600.0  # a wait that ends as soon as the viewer is idle; the machine may be loaded
 
-SLOW = {"arch-double-pendulum-more", "arch-nav-set", "arch-quad", "arch-airplane"}
+SLOW = {"arch-double-pendulum-more", "arch-nav-set", "arch-quad", "arch-airplane", "arch-docking"}
 MANUAL = {"arch-double-pendulum-less", "arch-nav-point", "arch-cartpole"}
 """Scenes whose verification in the viewer takes many minutes (Double Pendulum less robust's split of
 171 cells took over 15 min there on an idle machine, against 4.4 min for `vitl verify`): checked by

@@ -74,9 +74,9 @@ def goal_counterexample(problem, controller, x0: Box, point_map: PolynomialPoint
     """A run outside the goal at every allowed instant: corners, centre, samples, the worst by the flowpipe's map first."""
     samples = x0.sample(1024, seed=7)
     first = [x0.vertices(), x0.center[None]]
-    steps = [k for k in problem.goal_steps() if k < len(point_map.poly)]
-    if steps:  # the samples whose polynomial images stay farthest outside the goal
-        images = point_map.push(samples)
+    images = point_map.push(samples)  # (instants, N, n): any verifier's point map
+    steps = [k for k in problem.goal_steps() if k < len(images)]
+    if steps:  # the samples whose images stay farthest outside the goal
         A, b = problem.goal.halfspaces()
         out = np.min([(images[k] @ A.T - b).max(axis=1) for k in steps], axis=0)
         order = np.argsort(-out)

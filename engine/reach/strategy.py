@@ -16,7 +16,8 @@ tries ever more expensive ones, each chosen by why the last one failed:
   abstraction (the order first lost TORA sigmoid: sub-steps are what prove it);
 
 and, when a try no longer gets further (``patience`` tries in a row that enclose no more
-periods, fail no later and shrink the last set by less than a tenth) or a limit of the settings is
+periods, fail no later and shrink the last set by less than a tenth), when a flowpipe that
+needed shorter steps to reach the horizon is then too wide, or when a limit of the settings is
 reached, the adaptive split of X_0 (:class:`engine.reach.split.AdaptiveSplitOptions`: the
 cells bisected along the axis the flowpipe is most sensitive to) with the best settings
 found, whose first cell is the last try's result.  Before the split, the best try's sets are
@@ -314,9 +315,17 @@ class AutoReachOptions:
         best = (_score(problem, res), base, res if adaptive is None and cost == H else None, quiet)
         stalls = 0
         last = res
+        stopped = False
         while stalls < self.patience and used + cost <= budget and not out_of_time():
             why = _diagnose(problem, last)
             tries[-1]["why"] = why
+            if why == "width" and stopped:
+                # it needed shorter steps to reach the horizon and is still too wide: the width is
+                # X_0's (the symbols' growth over a wide set), which cells shrink and finer steps do
+                # not (TORA from the defaults: 16 sub-steps and orders 5, 6 proved nothing, a split
+                # at 8 did)
+                break
+            stopped = stopped or why == "stopped"
             nxt = self._next(base, why, problem, controller)
             if nxt is None:
                 break
