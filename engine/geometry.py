@@ -16,7 +16,7 @@ from .sets import AnySet, Box, HalfSpace, _halfplane_polygon
 
 Array = NDArray[np.float64]
 
-__all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window", "clip_polygons"]
+__all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window", "clip_polygons", "set_bounds", "flowpipe_bounds"]
 
 
 def polygon(s: AnySet, dims: tuple[int, int] = (0, 1), window: tuple[Array, Array] | None = None) -> Array:
@@ -59,3 +59,39 @@ def scene_window(sets: list[AnySet], dims: tuple[int, int] = (0, 1), pad: float 
     hi = np.max([b[1][[i, j]] for b in boxes], axis=0)
     ext = np.maximum(hi - lo, 1e-9)
     return lo - pad * ext, hi + pad * ext
+
+
+def set_bounds(s: AnySet) -> tuple[Array, Array]:
+    """Bounds ``lo <= x <= hi`` (each shape (n,)) holding every point of ``s``, per coordinate.
+
+    A box gives its own; a polytope the offsets of its covering half-spaces ``+-e_i``
+    (:meth:`engine.sets.Polytope.covering_halfspaces`: no point of the set lies outside, its
+    rounding allowance included, the box :func:`engine.reach.result.set_to_json` writes); a
+    half-space ``a . x <= b`` bounds ``x_i`` on one side when ``a`` is ``a_i e_i`` and no
+    coordinate otherwise.  ``-inf`` / ``+inf`` where ``s`` leaves a side free."""
+    if isinstance(s, Box):
+        return s.lo.copy(), s.hi.copy()
+    n = s.dim
+    if isinstance(s, HalfSpace):
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        nz = np.flatnonzero(s.a)
+        if len(nz) == 1:
+            i = int(nz[0])
+            (hi if s.a[i] > 0 else lo)[i] = s.b / s.a[i]
+        return lo, hi
+    eye = np.eye(n)
+    _, b = s.covering_halfspaces(np.vstack([eye, -eye]))
+    return -b[n:], b[:n]
+
+
+def flowpipe_bounds(fp: Flowpipe, kind: str = "interval") -> tuple[Array, Array]:
+    """Every state's bounds per period: ``lo[k], hi[k]`` (shape (H, n)) hold the time-interval set
+    of period ``k`` (``kind="interval"``: every state over ``[k T, (k + 1) T]``), or, for
+    ``kind="point"``, the time-point set of instant ``k`` (shape (H + 1, n)); :func:`set_bounds`
+    of each set, so the band of a state over time encloses it soundly (the field's time plot)."""
+    sets = fp.time_interval_sets if kind == "interval" else fp.time_point_sets
+    n = fp.time_point_sets[0].dim
+    if not sets:
+        return np.zeros((0, n)), np.zeros((0, n))
+    lo, hi = zip(*(set_bounds(s) for s in sets))
+    return np.array(lo), np.array(hi)

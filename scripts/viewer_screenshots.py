@@ -1,15 +1,18 @@
 """The README's viewer screenshots, taken in Debian's headless Chromium (Playwright).
 
-    python scripts/viewer_screenshots.py
+    python scripts/viewer_screenshots.py [timeplot]
 
 docs/screenshot.png: ACC learned to a proof from the Start button, 30 simulations,
 the plot's legend in view.
 docs/screenshot_xi.png: a late-braking ACC controller loaded as a bare controller
 file, its X_I search (the scene's depth) in the *Zoom to X_0* view, a cell picked.
+docs/screenshot_timeplot.png: the oscillator learned to a proof, the *Time plot* folder in
+view (``timeplot``: this one only).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import socket
@@ -43,51 +46,73 @@ def collapse(page, *folders: str) -> None:
         page.wait_for_timeout(200)
 
 
-def main() -> None:
+@contextlib.contextmanager
+def viewer_page(chromium: str, scene: str):
+    """The viewer on ``scene`` open in headless Chromium, its controls drawn: ``(app, browser, page)``."""
     import viser
     from playwright.sync_api import sync_playwright
 
     from vitl_viz.app import ViewerApp
 
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        sys.exit("needs Debian's chromium (apt-get install chromium)")
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = ViewerApp(server, "acc", animate_s=0.0)
+    app = ViewerApp(server, scene, animate_s=0.0)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             page.get_by_role("button", name="Start").wait_for(timeout=30000)
-            page.get_by_role("button", name="Start").click()
-            page.get_by_text("reach-avoid — proved").first.wait_for(timeout=120000)
-            app.gui_sim_n.value = 30
-            page.get_by_role("button", name="Simulate").click()
-            page.get_by_text("Simulations of iteration").first.wait_for(timeout=60000)
-            collapse(page, "Problem", "Learning", "Run", "Status")
-            page.wait_for_timeout(2500)
-            page.screenshot(path=str(ROOT / "docs" / "screenshot.png"))
-
-            with tempfile.TemporaryDirectory() as d:
-                f = Path(d) / "late_braking.json"
-                f.write_text(json.dumps({"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}))
-                with page.expect_file_chooser() as fc:
-                    page.get_by_role("button", name="Load result").click()
-                fc.value.set_files(str(f))
-                wait(lambda: app.worker.state.loaded_from == f.name and app.wait_idle(1))
-            page.get_by_role("button", name="Zoom to X_0").click()
-            page.get_by_role("button", name="Search X_I").click()
-            wait(lambda: app.worker.state.search is not None and app.worker.state.search.state == "done" and app.wait_idle(1))
-            x0 = app.worker.state.problem.x0
-            app.gui_pick.content = app.nav.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
-            page.wait_for_timeout(2500)
-            page.screenshot(path=str(ROOT / "docs" / "screenshot_xi.png"))
+            yield app, browser, page
             browser.close()
     finally:
         app.close()
         server.stop()
-    print("wrote docs/screenshot.png, docs/screenshot_xi.png")
+
+
+def timeplot_shot(chromium: str) -> None:
+    """docs/screenshot_timeplot.png: the oscillator learned to a proof, the time plot in view."""
+    with viewer_page(chromium, "oscillator") as (app, browser, page):
+        page.get_by_role("button", name="Start").click()
+        wait(lambda: app.worker.state.status in ("proved", "stopped") and app.wait_idle(1), timeout=600)
+        collapse(page, "Problem", "Learning", "Run", "Status")
+        page.wait_for_timeout(2500)
+        page.screenshot(path=str(ROOT / "docs" / "screenshot_timeplot.png"))
+
+
+def main() -> None:
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        sys.exit("needs Debian's chromium (apt-get install chromium)")
+    if sys.argv[1:] == ["timeplot"]:
+        timeplot_shot(chromium)
+        print("wrote docs/screenshot_timeplot.png")
+        return
+    with viewer_page(chromium, "acc") as (app, browser, page):
+        page.get_by_role("button", name="Start").click()
+        page.get_by_text("reach-avoid — proved").first.wait_for(timeout=120000)
+        app.gui_sim_n.value = 30
+        page.get_by_role("button", name="Simulate").click()
+        page.get_by_text("Simulations of iteration").first.wait_for(timeout=60000)
+        collapse(page, "Problem", "Learning", "Run", "Status")
+        page.wait_for_timeout(2500)
+        page.screenshot(path=str(ROOT / "docs" / "screenshot.png"))
+
+        with tempfile.TemporaryDirectory() as d:
+            f = Path(d) / "late_braking.json"
+            f.write_text(json.dumps({"type": "linear", "K": [[0.4658, -1.5]], "b": [0.0]}))
+            with page.expect_file_chooser() as fc:
+                page.get_by_role("button", name="Load result").click()
+            fc.value.set_files(str(f))
+            wait(lambda: app.worker.state.loaded_from == f.name and app.wait_idle(1))
+        page.get_by_role("button", name="Zoom to X_0").click()
+        page.get_by_role("button", name="Search X_I").click()
+        wait(lambda: app.worker.state.search is not None and app.worker.state.search.state == "done" and app.wait_idle(1))
+        x0 = app.worker.state.problem.x0
+        app.gui_pick.content = app.nav.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
+        page.wait_for_timeout(2500)
+        page.screenshot(path=str(ROOT / "docs" / "screenshot_xi.png"))
+    timeplot_shot(chromium)
+    print("wrote docs/screenshot.png, docs/screenshot_xi.png, docs/screenshot_timeplot.png")
 
 
 if __name__ == "__main__":

@@ -289,3 +289,25 @@ def test_a_shipped_network_scene_opens_and_verifies_in_a_real_browser(capsys):
     finally:
         app.close()
         server.stop()
+
+
+def test_the_time_plot_is_on_the_page_and_export_figure_downloads_it(served, tmp_path):
+    """Issue 21: after Verify the *Time plot* folder shows one uPlot per state of ACC (titled by the
+    state), and *Export figure* downloads the view as PNG and SVG."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    app, port = served
+    with opened(port) as (browser, page):
+        page.get_by_role("button", name="Verify").click()
+        page.get_by_text("Verdict: ").first.wait_for(timeout=ms(60))
+        page.get_by_text("Time plot", exact=True).first.wait_for(timeout=ms(10))
+        for name in ("s [m]", "v [m/s]"):  # uPlot's own title element, one chart per state
+            page.locator(".u-title", has_text=name).first.wait_for(timeout=ms(30))
+        assert page.locator(".uplot canvas").count() >= 2
+        with page.expect_download(timeout=ms(60)) as dl:
+            page.get_by_role("button", name="Export figure").click()
+        got = tmp_path / dl.value.suggested_filename
+        dl.value.save_as(got)
+        assert got.name in ("vitl_acc_theta_0.png", "vitl_acc_theta_0.svg"), got.name
+        head = got.read_bytes()[:8]
+        assert head == b"\x89PNG\r\n\x1a\n" or head.startswith(b"<?xml")

@@ -473,7 +473,7 @@ def test_switching_from_x3_x4_of_a_4_state_scene_to_a_2_state_one_draws_without_
     app = _recording(ViewerApp(server, "arch-cartpole", animate_s=0.0))
     try:
         assert app.wait_idle(IDLE_S)
-        app.gui_dims.value = app.gui_dims.options[-1]  # x3 / x4
+        app.gui_dims.value = "x3 / x4"  # (the options list the property's states first: not the last one)
         assert app.wait_idle(IDLE_S) and app.nav.dims == (2, 3)
         app.gui_scene.value = "oscillator"
         click(app.gui_reset)

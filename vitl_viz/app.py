@@ -43,6 +43,7 @@ from . import status
 from .edits import Edits, Guard, number_text
 from .layers import PlotLayers, legend, violation_projection
 from .navigation import Navigation, projection_of, projection_options
+from .timeplot import TimePlotPanel
 from .worker import OPTION_LABELS, RUNNING, State, Worker
 
 MAX_FPS = 10.0
@@ -83,6 +84,7 @@ class ViewerApp:
         self._closed = threading.Event()
         self._build_gui()
         self.curves = status.MetricCurves(server, self.gui_status_folder)
+        self.timeplot = TimePlotPanel(server, self, order=self.gui_status_folder.order + 0.5)  # after Status
         self.nav.setup()
         self.on_reset(self.worker.state)
         self._painter = threading.Thread(target=self._paint_loop, name="vitl-painter", daemon=True)
@@ -375,6 +377,7 @@ class ViewerApp:
             if d.get("sim", 0) is not sim:
                 layers.draw_simulation(sim, dims)
                 d["sim"] = sim
+            self.timeplot.sync(st, rec, dims)
             key = (n, id(history[-1]) if history else None)
             if d.get("curves") != key:
                 self.curves.draw(st, history)

@@ -1,8 +1,10 @@
-"""PNG figures of a sweep, like the paper's: learning curves, final reachable sets, X_I.
+"""PNG figures of a sweep, like the paper's: learning curves, final reachable sets, X_I; and the
+viewer's *Export figure* (:func:`view_figure`: the phase plane and the time plot, PNG and SVG).
 
 Everything is drawn from the run records of :mod:`engine.experiment` (the JSON files
 a sweep writes), so figures can be redrawn from a finished folder without rerunning
-anything.  matplotlib with the Agg backend: no display needed.
+anything.  matplotlib with the Agg backend: no display needed.  The colours are the
+viewer's (:mod:`vitl_viz.palette`, Okabe-Ito: one colour per meaning; the flowpipe by time).
 """
 
 from __future__ import annotations
@@ -14,9 +16,13 @@ import numpy as np
 from engine.experiment import METHODS
 from engine.geometry import polygon, scene_window
 
-__all__ = ["write_figures", "learning_curves", "reachable_sets", "partitions", "suite_figure"]
+from .palette import (CURVE_COLOUR, FLOWPIPE_BAND, GOAL_COLOUR, GROUP_COLOUR, REGION_STYLE, TRAJ_SAFE, UNSAFE_COLOUR, X0_COLOUR,
+                      hex_colour)
+from .plot import time_colours
 
-COLOURS = {"ours-g": "#1f77b4", "ours-w": "#9467bd", "ddpg": "#ff7f0e", "lqr": "#2ca02c"}
+__all__ = ["write_figures", "learning_curves", "reachable_sets", "partitions", "suite_figure", "view_figure"]
+
+CURVE = hex_colour(CURVE_COLOUR)  # every method's curve (each has its own panel, titled)
 
 
 def _plt():
@@ -60,7 +66,7 @@ def learning_curves(records: list[dict], path: Path) -> Path | None:
         z = _signed_log(y) if log else y
         mean, std = z.mean(axis=0), z.std(axis=0)
         x = np.arange(len(mean))
-        c = COLOURS.get(method, "k")
+        c = CURVE
         ax.plot(x, mean, color=c, lw=1.5)
         ax.fill_between(x, mean - std, mean + std, color=c, alpha=0.25, lw=0)
         ax.axhline(0.0, color="0.6", lw=0.8, ls="--")
@@ -75,7 +81,8 @@ def learning_curves(records: list[dict], path: Path) -> Path | None:
 
 def _draw_sets(ax, scene, window) -> None:
     p = scene.problem
-    for s, colour, label in ((p.unsafe, "#d62728", "unsafe"), (p.goal, "#2ca02c", "goal"), (p.x0, "#1f77b4", "X_0")):
+    for s, colour, label in ((p.unsafe, hex_colour(UNSAFE_COLOUR), "unsafe"), (p.goal, hex_colour(GOAL_COLOUR), "goal"),
+                             (p.x0, hex_colour(X0_COLOUR), "X_0")):
         poly = polygon(s, window=window)
         if len(poly):
             ax.fill(poly[:, 0], poly[:, 1], color=colour, alpha=0.45, lw=1.2, ec=colour, label=label, zorder=3)
@@ -107,10 +114,11 @@ def reachable_sets(scene, records: list[dict], path: Path) -> Path:
         r = next(r for r in records if r["method"] == method)
         window = _window(scene, r)
         _draw_sets(ax, scene, window)
-        for poly in r.get("final_sets", []):
+        final = r.get("final_sets", [])
+        for poly, c in zip(final, time_colours(max(len(final), 1))):  # coloured by time, as in the viewer
             poly = np.asarray(poly)
             if len(poly) >= 3:
-                ax.fill(poly[:, 0], poly[:, 1], color="0.2", alpha=0.18, lw=0.4, ec="0.2")
+                ax.fill(poly[:, 0], poly[:, 1], color=hex_colour(c), alpha=0.3, lw=0.4, ec=hex_colour(c))
         ax.set_xlim(window[0][0], window[1][0])
         ax.set_ylim(window[0][1], window[1][1])
         ax.set_title(f"{METHODS.get(method, method)}, seed {r['seed']}: {r['verdict']}")
@@ -123,7 +131,7 @@ def reachable_sets(scene, records: list[dict], path: Path) -> Path:
     return path
 
 
-GROUP_COLOURS = {"proved": "#2ca02c", "violated": "#ff7f0e", "unknown": "#bbbbbb"}
+GROUP_COLOURS = {group: hex_colour(c) for group, c in GROUP_COLOUR.items()}
 
 
 def _verdict_colour(kind: str) -> str:
@@ -134,7 +142,7 @@ def _verdict_colour(kind: str) -> str:
 
 
 def partitions(scene, records: list[dict], path: Path) -> Path:
-    """One panel per method: the X_I partition of its first seed (green: proved)."""
+    """One panel per method: the X_I partition of its first seed (sky blue: proved, as in the viewer)."""
     plt = _plt()
     methods = list(dict.fromkeys(r["method"] for r in records))
     fig, axes = plt.subplots(1, len(methods), figsize=(3.6 * len(methods), 3.4), squeeze=False)
@@ -168,23 +176,24 @@ def suite_figure(record: dict, path: Path) -> Path:
     time-interval sets projected on the scene's projection, with the simulated runs."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 4.4))
-    for poly in record.get("interval_sets", []):
+    sets = record.get("interval_sets", [])
+    for poly, c in zip(sets, time_colours(max(len(sets), 1))):  # coloured by time, as in the viewer
         p = np.asarray(poly)
         if len(p) >= 3:
-            ax.fill(p[:, 0], p[:, 1], color="#9ecae1", alpha=0.35, lw=0.4, ec="#3182bd")
+            ax.fill(p[:, 0], p[:, 1], color=hex_colour(c), alpha=0.35, lw=0.4, ec=hex_colour(c))
         else:
-            ax.plot(p[:, 0], p[:, 1], color="#3182bd", lw=0.8)
-    region_style = {"unsafe": ("#d62728", 0.25), "goal": ("#2ca02c", 0.25), "safe": ("#2ca02c", 0.0)}
+            ax.plot(p[:, 0], p[:, 1], color=hex_colour(c), lw=0.8)
     for name, poly in record.get("regions", []):
         p = np.asarray(poly)
-        colour, alpha = region_style.get(name.split(" ")[0], ("#ff7f0e", 0.12))
-        ax.fill(p[:, 0], p[:, 1], color=colour, alpha=alpha, lw=1.2, ec=colour, ls="--" if alpha == 0 else "-")
+        colour, opacity, _ = REGION_STYLE.get(name.split(" ")[0], REGION_STYLE["condition"])
+        alpha = 0.0 if opacity is None else opacity
+        ax.fill(p[:, 0], p[:, 1], color=hex_colour(colour), alpha=alpha, lw=1.2, ec=hex_colour(colour), ls="--" if alpha == 0 else "-")
     for run in record.get("runs", []):
         r = np.asarray(run, dtype=float)
-        ax.plot(r[:, 0], r[:, 1], color="#444444", lw=0.6, alpha=0.7)
+        ax.plot(r[:, 0], r[:, 1], color=hex_colour(TRAJ_SAFE), lw=0.6, alpha=0.7)
     if record.get("runs"):
         starts = np.asarray([r[0] for r in record["runs"]], dtype=float)
-        ax.plot(starts[:, 0], starts[:, 1], ".", color="#1f77b4", ms=3, label="X_0 samples")
+        ax.plot(starts[:, 0], starts[:, 1], ".", color=hex_colour(X0_COLOUR), ms=3, label="X_0 samples")
     labels = record.get("labels") or ["", ""]
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
@@ -194,6 +203,95 @@ def suite_figure(record: dict, path: Path) -> Path:
     _save(fig, path)
     plt.close(fig)
     return path
+
+
+def view_figure(title: str, phase: dict, bands, states: list[int], formats=("png", "svg")) -> dict[str, bytes]:
+    """The viewer's current view as files ``{format: bytes}``: the phase plane ``phase``
+    (:func:`vitl_viz.timeplot.phase_view`: its regions, flowpipe polygons, X_I cells and runs in
+    the window shown) beside the time plot ``bands`` (:class:`vitl_viz.timeplot.TimeBands`) of
+    ``states``, one panel each, under ``title`` (scene, iteration, verdict).
+
+    Drawn on a matplotlib ``Figure`` of its own (no pyplot state: safe beside other threads)."""
+    from io import BytesIO
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    k = max(len(states), 1)
+    cols = 1 if k <= 4 else 2 if k <= 8 else 3
+    rows = -(-k // cols)
+    fig = Figure(figsize=(5.2 + 3.6 * cols, max(4.6, 1.7 * rows + 0.9)))
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(rows, 1 + cols, width_ratios=[1.45] + [1.0] * cols)
+    _phase_plane(fig.add_subplot(grid[:, 0]), phase)
+    t = bands.times()
+    for n, i in enumerate(states):
+        ax = fig.add_subplot(grid[n // cols, 1 + n % cols])
+        _time_panel(ax, bands, i, t)
+        if n + cols >= len(states):  # the lowest panel of its column
+            ax.set_xlabel("t [s]")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    import matplotlib
+
+    out = {}
+    with matplotlib.rc_context({"svg.fonttype": "none"}):  # the SVG's text stays text (a paper's editor can change it)
+        for fmt in formats:
+            buf = BytesIO()
+            fig.savefig(buf, format=fmt, dpi=130, metadata={"Title": title})
+            out[fmt] = buf.getvalue()
+    return out
+
+
+def _phase_plane(ax, phase: dict) -> None:
+    lo, hi = phase["window"]
+    for kind, label, poly in phase["regions"]:
+        colour, opacity, _ = REGION_STYLE[kind]
+        c = hex_colour(colour)
+        if opacity is None:
+            ax.fill(poly[:, 0], poly[:, 1], fill=False, ec=c, lw=2.0, label=label, zorder=2)
+        else:
+            ax.fill(poly[:, 0], poly[:, 1], color=c, alpha=opacity, ec=c, lw=1.2, label=label, zorder=2)
+    for poly, colour, alpha in phase["flowpipe"]:
+        if len(poly) >= 3:
+            ax.fill(poly[:, 0], poly[:, 1], color=hex_colour(colour), alpha=alpha, lw=0.4, ec=hex_colour(colour), zorder=3)
+    for clo, chi, colour in phase["cells"]:
+        ax.add_patch(_rectangle(clo, chi, hex_colour(colour)))
+    for run, colour, width in phase["runs"]:
+        ax.plot(run[:, 0], run[:, 1], color=hex_colour(colour), lw=width, alpha=0.8 if width < 1 else 1.0, zorder=5)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_xlabel(phase["labels"][0])
+    ax.set_ylabel(phase["labels"][1])
+    if phase["regions"]:
+        ax.legend(loc="best", fontsize=7)
+
+
+def _rectangle(lo, hi, colour):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fc=colour, ec="k", lw=0.4, alpha=0.6, zorder=4)
+
+
+def _time_panel(ax, bands, i: int, t: np.ndarray) -> None:
+    """State ``i`` against time: the flowpipe's per-period boxes as a band, the property's bounds dashed."""
+    lo, hi = bands.band(i)
+    band = hex_colour(FLOWPIPE_BAND)
+    ax.fill_between(t, lo, hi, color=band, alpha=0.45, lw=0.6, ec=band, label="flowpipe")
+    for lim in bands.limits_of(i):
+        colour, opacity, _ = REGION_STYLE[lim.kind]
+        c = hex_colour(colour)
+        for side, v in lim.sides:
+            y = bands.limit_line(lim, v)
+            ax.plot(t, y, color=c, lw=1.6, ls="--", marker="o" if lim.few_instants(bands.period) else None, ms=4, label=lim.text(side, v, bands.period))
+        if len(lim.sides) == 2 and opacity is not None:
+            if lim.t1 > lim.t0:
+                ax.fill_between(t, bands.limit_line(lim, lim.lo), bands.limit_line(lim, lim.hi), color=c, alpha=opacity * 0.6, lw=0)
+            else:  # one instant (a goal at the last step): the interval there
+                ax.vlines(lim.t0, lim.lo, lim.hi, color=c, lw=4, alpha=0.6)
+    ax.set_xlim(t[0], t[-1] + 0.02 * (t[-1] - t[0]))
+    ax.set_ylabel(bands.names[i])
+    ax.legend(loc="best", fontsize=6)
 
 
 def _save(fig, path) -> None:

@@ -25,25 +25,12 @@ from engine.learn import Iteration, Partition
 from engine.reach import verdict_group
 from engine.simulate import SimulationResult
 
+from .palette import (  # noqa: F401  (the colours' names, as the tests and the time plot read them)
+    CELL_COLOUR, CONDITION_COLOUR, GOAL_COLOUR, GREY, LIGHT, PROVED_COLOUR, REGION_STYLE, SAFE_COLOUR, TRAJ_SAFE,
+    UNSAFE_COLOUR, VIOLATION, X0_COLOUR,
+)
 from .plot import PlotFrame, clip_segments, closed_edges, fan_faces, in_convex, rgb_css, time_colours
 from .worker import PENDING, State
-
-# Okabe-Ito's colour-blind-safe palette, one colour per meaning (issue 21 item 13): the sets of
-# the property, the X_I verdicts and the violations never share one.
-X0_COLOUR = (0, 114, 178)  # blue
-GOAL_COLOUR = (0, 158, 115)  # bluish green
-UNSAFE_COLOUR = (213, 94, 0)  # vermillion
-SAFE_COLOUR = (0, 0, 0)  # black, an outline only: the safe set is everything inside it
-CONDITION_COLOUR = (230, 159, 0)  # orange: a region over a time window
-PROVED_COLOUR = (86, 180, 233)  # sky blue
-VIOLATION = (204, 121, 167)  # reddish purple: a violated X_I cell, a period meeting X_u, a run that fails
-GREY, LIGHT = (150, 150, 150), (205, 205, 215)
-TRAJ_SAFE = (70, 70, 90)
-CELL_COLOUR = {"proved": PROVED_COLOUR, "violated": VIOLATION, "unknown": GREY, "pending": LIGHT}
-REGION_STYLE = {  # a region's first word -> colour, fill opacity (None: outline only), z
-    "unsafe": (UNSAFE_COLOUR, 0.25, 0.001), "safe": (SAFE_COLOUR, None, 0.0011), "condition": (CONDITION_COLOUR, 0.15, 0.0011),
-    "goal": (GOAL_COLOUR, 0.25, 0.0012), "x0": (X0_COLOUR, 0.25, 0.0014),
-}
 
 
 def regions(st: State) -> list[tuple[str, str, object, tuple[float, float] | None]]:
@@ -58,6 +45,26 @@ def regions(st: State) -> list[tuple[str, str, object, tuple[float, float] | Non
             label = {"unsafe": "unsafe X_u", "goal": "goal X_g", "safe": "safe set (outline)"}.get(label, label)
             out.append((kind if k == 0 else f"{kind}_{k}", label, region, window))
     return out + [("x0", "initial X_0", st.scene.problem.x0, None)]
+
+
+FREE = 1e5  # a region this wide in a coordinate leaves it free (arch-quad's goal is +-1e6 in eleven states)
+
+
+def property_states(st: State) -> list[int]:
+    """The states the property's regions bound (narrower than :data:`FREE` there, or one side of
+    a half-space on that state alone), in index order: the time plot's and the projection
+    chooser's first states."""
+    from engine.geometry import set_bounds
+
+    n = st.scene.problem.system.n
+    bound = np.zeros(n, bool)
+    for name, _, region, _ in regions(st):
+        if name == "x0":
+            continue
+        lo, hi = set_bounds(region)
+        a, b = np.isfinite(lo), np.isfinite(hi)
+        bound |= (a & b & ((hi - lo) < FREE)) | (a ^ b)
+    return [int(i) for i in np.flatnonzero(bound)]
 UNIT_QUAD = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], dtype=np.float32)
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 
@@ -415,7 +422,7 @@ def violation_projection(st: State, run: np.ndarray) -> tuple[tuple[int, int], s
         lo, hi = region.bounds()
         width = np.maximum(hi - lo, 1e-9)
         if kind == "unsafe" or (kind == "condition" and "outside" in label):
-            entered = ((run >= lo) & (run <= hi)).any(axis=0) & (width < 1e5)
+            entered = ((run >= lo) & (run <= hi)).any(axis=0) & (width < FREE)
             score += np.where(entered, width.min() / width, 0.0)
         else:
             states = run[-1:] if kind == "goal" else run

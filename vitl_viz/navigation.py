@@ -22,7 +22,7 @@ import numpy as np
 import viser
 
 
-from .layers import PlotLayers, problem_window
+from .layers import PlotLayers, problem_window, property_states
 from .plot import screen_to_plane
 from .worker import State
 
@@ -31,11 +31,15 @@ AMBIENT = float(np.pi)  # flat, unshaded colours under three.js' Lambert 1/pi
 
 
 def projection_options(st: State) -> tuple[str, ...]:
-    """Every pair of states as ``"a / b"``, the scene's own projection first (the one its field plots)."""
+    """Every pair of states as ``"a / b"``: the scene's own projection first (the one its field plots),
+    then the pairs of the property's states (:func:`~vitl_viz.layers.property_states`), then the
+    pairs with one of them, then the rest."""
     names = st.scene.problem.system.state_names
     i, j = st.scene.projection
     first = f"{names[i]} / {names[j]}"
-    return (first,) + tuple(o for o in (f"{a} / {b}" for a, b in combinations(names, 2)) if o != first)
+    bound = set(property_states(st))
+    pairs = sorted(combinations(range(len(names)), 2), key=lambda p: -len(bound & set(p)))  # stable: index order within
+    return (first,) + tuple(o for o in (f"{names[a]} / {names[b]}" for a, b in pairs) if o != first)
 
 
 def projection_of(st: State, option: str) -> tuple[int, int]:
