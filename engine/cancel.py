@@ -15,6 +15,12 @@ The same points report progress: a caller that shows it runs the work under
 :func:`reporting`; each checkpoint names where the work is (``period 3 of 20``), inside
 the stages its callers entered with :func:`stage` (``cell 5 of 16``), and the reporter gets
 the whole path (``cell 5 of 16 · period 3 of 20``).
+
+A caller that shows the work as it grows (the viewer's time plot) runs it under
+:func:`observing`: the verifiers hand each finished piece to :func:`finished` (the Taylor
+verifier, each period's :class:`~engine.reach.result.ReachSet`), and the observer gets it with
+the path it was made at.  A piece is partial work, never a result: it encloses what it says
+(period 3's states, for the part of ``X_0`` its cell covers) and proves nothing about the rest.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import contextlib
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["checks", "checkpoint", "reporting", "stage"]
+__all__ = ["checks", "checkpoint", "reporting", "stage", "observing", "finished"]
 
 _local = threading.local()
 
@@ -78,3 +84,16 @@ def checkpoint(what: str | None = None, i: int = 0, n: int = 0) -> None:
             path.append(_label(what, i, n))
         if path:
             report(" · ".join(path))
+
+
+def observing(observe: Callable[[str, object], None]):
+    """Run the body with ``observe(where, piece)`` called for every piece of work :func:`finished` hands out."""
+    return _installed("observe", observe)
+
+
+def finished(piece: object) -> None:
+    """Hand a finished piece of work (a period's record) to :func:`observing`'s observer, if any, with the
+    path of stages it was made in (``cell 2 of 4 · period 3 of 20``)."""
+    observe = getattr(_local, "observe", None)
+    if observe is not None:
+        observe(" · ".join(getattr(_local, "stages", ())), piece)

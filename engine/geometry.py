@@ -16,7 +16,7 @@ from .sets import AnySet, Box, HalfSpace, _halfplane_polygon
 
 Array = NDArray[np.float64]
 
-__all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window", "clip_polygons", "set_bounds", "flowpipe_bounds"]
+__all__ = ["polygon", "hull_polygons", "flowpipe_polygons", "scene_window", "clip_polygons", "set_bounds", "sets_bounds", "flowpipe_bounds"]
 
 
 def polygon(s: AnySet, dims: tuple[int, int] = (0, 1), window: tuple[Array, Array] | None = None) -> Array:
@@ -89,8 +89,11 @@ def flowpipe_bounds(fp: Flowpipe, kind: str = "interval") -> tuple[Array, Array]
     of period ``k`` (``kind="interval"``: every state over ``[k T, (k + 1) T]``), or, for
     ``kind="point"``, the time-point set of instant ``k`` (shape (H + 1, n)); :func:`set_bounds`
     of each set, so the band of a state over time encloses it soundly (the field's time plot)."""
-    sets = fp.time_interval_sets if kind == "interval" else fp.time_point_sets
-    n = fp.time_point_sets[0].dim
+    return sets_bounds(fp.time_interval_sets if kind == "interval" else fp.time_point_sets, fp.time_point_sets[0].dim)
+
+
+def sets_bounds(sets: list[AnySet], n: int) -> tuple[Array, Array]:
+    """:func:`set_bounds` of each of ``sets`` (of ``n`` states) stacked: ``lo, hi`` of shape (len(sets), n)."""
     if not sets:
         return np.zeros((0, n)), np.zeros((0, n))
     lo, hi = zip(*(set_bounds(s) for s in sets))

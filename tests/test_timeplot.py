@@ -93,6 +93,48 @@ def test_the_time_plot_is_the_flowpipe_of_the_theta_shown(oscillator):
     assert not np.array_equal(last, app.timeplot.plots[0].data[1])
 
 
+class _SlowAbstraction:
+    """The scene's own network abstraction, ``delay`` s slower a period (a large network's pace)."""
+
+    def __init__(self, base, delay: float):
+        self.base, self.delay = base, delay
+
+    def abstract(self, controller, x):
+        time.sleep(self.delay)
+        return self.base.abstract(controller, x)
+
+
+def test_the_time_plot_grows_with_the_periods_of_a_verification_under_way(oscillator):
+    """Verify of a θ whose periods take 0.2 s each: the band shows the periods done so far (they are the
+    final flowpipe's first boxes, of the same θ), the caption says so, and the whole flowpipe at the end."""
+    import dataclasses
+
+    from engine.geometry import flowpipe_bounds
+
+    app = oscillator
+    st = app.worker.state
+    st.verify_options = dataclasses.replace(st.verify_options, abstraction=_SlowAbstraction(st.verify_options.abstraction, 0.2))
+    seen = []
+    app.gui_verify.value = True
+    t0 = time.time()
+    while st.current is None or st.current.flowpipe is None or not app.worker.idle():
+        assert time.time() - t0 < IDLE_S, "the verification did not end"
+        b, text = app.timeplot.bands, app.timeplot.gui_caption.content
+        if b is not None and b.enclosed and not b.verdict:
+            seen.append((b.enclosed, b.lo.copy(), b.hi.copy(), text))
+        time.sleep(0.02)
+    assert app.wait_idle(IDLE_S)
+    H = st.horizon
+    counts = [e for e, _, _, _ in seen]
+    assert len(set(counts)) >= 2 and counts == sorted(counts) and max(counts) < H, counts
+    lo, hi = flowpipe_bounds(st.current.flowpipe)
+    for e, blo, bhi, text in seen:
+        assert np.array_equal(blo, lo[:e]) and np.array_equal(bhi, hi[:e])
+    assert any(f"Verifying this θ: its first {e} of {H} periods" in text for e, _, _, text in seen)
+    assert_plots_are_the_flowpipe(app, st.current)
+    assert not st.partial and f"**{st.current.verdict.kind}**" in app.timeplot.gui_caption.content
+
+
 def test_a_reset_to_another_scene_clears_the_time_plot_and_names_the_scene(oscillator):
     app = oscillator
     press(app, app.gui_verify)
@@ -188,3 +230,26 @@ def test_the_palette_gives_one_colour_per_meaning_to_the_viewer_and_the_figures(
     assert layers.REGION_STYLE is palette.REGION_STYLE and layers.CELL_COLOUR is palette.CELL_COLOUR
     assert figures.GROUP_COLOURS == {g: palette.hex_colour(c) for g, c in palette.GROUP_COLOUR.items()}
     assert palette.GROUP_COLOUR["proved"] == palette.CELL_COLOUR["proved"]
+
+
+def test_the_verifier_hands_out_each_period_as_it_is_done_and_set_bounds_hold_the_sets():
+    """engine.cancel.observing gets every period's record of a Taylor verification, in order, each the
+    flowpipe's own; set_bounds holds every point of a polytope and bounds a half-space on one state only."""
+    from engine.cancel import observing
+    from engine.geometry import set_bounds
+    from engine.reach import verify
+    from engine.sets import HalfSpace
+
+    scene = get_scene("oscillator")
+    got = []
+    with observing(lambda where, piece: got.append((where, piece))):
+        theta = scene.make_learner(scene.learn_options(), scene.verify_options, scene.problem).theta
+        res = verify(scene.problem, scene.template.build(np.asarray(theta, float)), scene.verify_options)
+    fp, H = res.flowpipe, scene.problem.horizon
+    assert [w for w, _ in got] == [f"period {k + 1} of {H}" for k in range(fp.horizon)]
+    assert all(piece.interval is s for (_, piece), s in zip(got, fp.time_interval_sets))
+    for s in fp.time_interval_sets:
+        lo, hi = set_bounds(s)
+        assert np.all(s.points >= lo) and np.all(s.points <= hi)  # (the hull's vertices may lie a rounding allowance out)
+    assert [list(b) for b in set_bounds(HalfSpace([0.0, -2.0], 1.0))] == [[-np.inf, -0.5], [np.inf, np.inf]]
+    assert [list(b) for b in set_bounds(HalfSpace([1.0, 1.0], 1.0))] == [[-np.inf, -np.inf], [np.inf, np.inf]]

@@ -9,9 +9,11 @@ horizon.  The property is drawn on it, per state, from its parts' regions
 (:func:`engine.geometry.set_bounds`: a state inside the band is unsafe only when the others are
 inside theirs too), the safe set's bounds, a windowed condition over the periods its window
 covers, the goal at the instants it may be met.  Everything belongs to the θ shown (the record
-the phase plane draws, :attr:`~vitl_viz.worker.State.current`); the caption names it, its
-verdict, and a verification under way (of the θ shown, or, while learning runs, of the next
-iterate, which is not drawn).
+the phase plane draws, :attr:`~vitl_viz.worker.State.current`); the caption names it and its
+verdict.  While the θ shown is being verified the band grows with the periods the verifier has
+finished (:attr:`~vitl_viz.worker.State.partial`, handed out through :func:`engine.cancel.observing`:
+enclosures of those periods, of the cell's part of X_0 in a split, labelled as such); a verification
+of the next iterate while learning runs is named in the caption, not drawn.
 
 Drawn with viser's uPlot (``server.gui.add_uplot``), one small plot per state in the *Time plot*
 folder beside the phase plane (small multiples: arch-quad's twelve states stay readable, and the
@@ -37,14 +39,14 @@ import numpy as np
 import viser
 import viser.uplot
 
-from engine.geometry import clip_polygons, flowpipe_bounds, flowpipe_polygons, polygon, set_bounds
+from engine.geometry import clip_polygons, flowpipe_bounds, flowpipe_polygons, polygon, set_bounds, sets_bounds
 from engine.learn import Iteration
 
 from .layers import FREE, property_states, regions
 from .palette import FLOWPIPE_BAND as BAND, REGION_STYLE, TRAJ_SAFE, VIOLATION, rgba_css
 from .plot import time_colours
 from .status import PERIOD
-from .worker import RUNNING, State
+from .worker import State
 
 EVERY, PROPERTY, PROJECTION, CHOSEN = "every state", "the property's states", "the projection's states", "chosen below"
 CHOICES = (EVERY, PROPERTY, PROJECTION, CHOSEN)
@@ -178,13 +180,19 @@ def limits(st: State) -> list[Limit]:
     return out
 
 
-def time_bands(st: State, rec: Iteration | None) -> TimeBands:
-    """The time plot's data of the record ``rec`` (the θ shown) on ``st``'s problem."""
+def time_bands(st: State, rec: Iteration | None, partial: list | None = None) -> TimeBands:
+    """The time plot's data of the record ``rec`` (the θ shown) on ``st``'s problem; with ``partial``
+    (the time-interval sets so far of a verification of that θ under way, ``State.partial``) of those."""
     p = st.problem
     n = p.system.n
     fp = None if rec is None else rec.flowpipe
-    lo, hi = flowpipe_bounds(fp) if fp is not None else (np.zeros((0, n)), np.zeros((0, n)))
-    return TimeBands(st.scene.name, theta_label(st, rec), rec.verdict.kind if fp is not None else "",
+    if partial:
+        (lo, hi), verdict = sets_bounds(partial, n), ""
+    elif fp is not None:
+        (lo, hi), verdict = flowpipe_bounds(fp), rec.verdict.kind
+    else:
+        (lo, hi), verdict = sets_bounds([], n), ""
+    return TimeBands(st.scene.name, theta_label(st, rec), verdict,
                      tuple(p.system.labels), p.system.period, max(p.horizon, lo.shape[0], 1), lo, hi, tuple(limits(st)))
 
 
@@ -205,15 +213,24 @@ def states_for(st: State, choice: str, dims: tuple[int, int], ticked: list[bool]
 def caption(st: State, bands: TimeBands, shown: list[int]) -> str:
     """The sentence above the plots: the θ drawn and its verdict, a verification under way, what is left out."""
     lines = [f"**{bands.theta}** of **{bands.scene}**" + (f": **{bands.verdict}**" if bands.verdict else "")]
-    if not bands.verdict:
+    growing = not bands.verdict and bands.enclosed > 0
+    if growing:
+        part = f" ({st.partial_at.rstrip(' ·')}: the runs from its part of X_0)" if st.partial_at else ""
+        lines.append(f"*Verifying this θ: its first {bands.enclosed} of {st.horizon} periods{part}, as they come.*")
+    elif not bands.verdict:
         lines.append("*No flowpipe for this θ yet* (Verify, Step or Start computes it).")
     elif bands.enclosed < st.horizon:
         lines.append(f"The flowpipe stops after period {bands.enclosed} of {st.horizon}.")
     periods = PERIOD.findall(st.where)
-    if periods:
+    if periods and not growing:  # a verification whose periods are not this plot's
         k, H = periods[-1]
-        whose = "the next iterate (not drawn until it is done)" if st.status == RUNNING or bands.verdict else "this θ"
-        lines.append(f"*Verifying {whose}: period {k} of {H}.*")
+        if st.search is not None and st.search.state == "searching":
+            what = "Searching X_I (each cell its part of X_0, not drawn here)"
+        elif st.busy:
+            what = st.busy.rstrip("…").capitalize()
+        else:
+            what = "Verifying the next iterate (drawn when it is done)"
+        lines.append(f"*{what}: period {k} of {H}.*")
     n = st.scene.problem.system.n
     if len(shown) < n:
         lines.append(f"{len(shown)} of {n} states (*States* chooses).")
@@ -328,10 +345,12 @@ class TimePlotPanel:
         if st.scene.name != self._scene or len(self.boxes) != st.scene.problem.system.n:
             self._new_scene(st, dims)
         shown = states_for(st, self.gui_states.value, dims, [bool(b.value) for b in self.boxes])
-        key = (id(st.scene), id(rec), rec is not None and rec.flowpipe is not None, st.horizon, tuple(shown))
+        partial = st.partial  # (replaced, never appended to, by the worker: this list stays as it is)
+        key = (id(st.scene), id(rec), rec is not None and rec.flowpipe is not None, st.horizon, tuple(shown),
+               len(partial), st.partial_at, id(partial[-1]) if partial else None)
         if key != self._key:
             self._key = key
-            self.bands = bands = time_bands(st, rec)
+            self.bands = bands = time_bands(st, rec, partial)
             self.shown = shown
             self._draw(bands, shown)
         text = caption(st, self.bands, self.shown)

@@ -29,7 +29,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from engine.cancel import checks, reporting
+from engine.cancel import checks, observing, reporting
 from engine.controllers import ControllerError
 from engine.formats import read_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
@@ -109,6 +109,8 @@ class State:
     where: str = ""  # where the verification under way is (``cell 2 of 4 · period 3 of 20``), "" when none
     cannot_learn: str = ""  # why this scene cannot be learned ("" when it can): Start and Step are off, Verify works
     checked: Iteration | None = None  # θ_0 verified by Verify before any iteration (shown while the history is empty)
+    partial: list = field(default_factory=list)  # a verification of the θ shown under way: its periods' time-interval sets so far
+    partial_at: str = ""  # ... and the stage they belong to ("cell 2 of 4 · ", "" for the whole X_0)
 
     def __post_init__(self):
         if self.verify_options is None:
@@ -313,15 +315,29 @@ class Worker(threading.Thread):
         s.where = where
         self.listener.on_status(s)
 
-    def _long(self, cancel: bool = True):
+    def _long(self, cancel: bool = True, shown: bool = False):
         """Run a verification with the status saying where it is; ``cancel``: stopped (:class:`Cancelled`)
-        by the next interrupting command within one control period."""
+        by the next interrupting command within one control period; ``shown``: a verification of the θ
+        shown, whose periods are kept in ``State.partial`` as they come (the time plot grows)."""
         stack = contextlib.ExitStack()
         if cancel:
             stack.enter_context(checks(self._check_interrupt))
         stack.enter_context(reporting(self._report))
         stack.callback(lambda: setattr(self.state, "where", ""))
+        if shown:
+            stack.enter_context(observing(self._period_done))
+            stack.callback(self._period_done, "", None)
         return stack
+
+    def _period_done(self, where: str, piece) -> None:
+        """A period of the verification of the θ shown is done (``where``: ``… period k of H``); None: it ended."""
+        s = self.state
+        at, _, k = where.rpartition("period ")
+        with self.lock:
+            if piece is None or k.startswith("1 of") or at != s.partial_at:
+                s.partial, s.partial_at = [], at  # a new flowpipe (of the next cell, or none)
+            if piece is not None:
+                s.partial = s.partial + [piece.interval]
 
     def _unverified(self) -> bool:
         cur = self.state.current
@@ -333,7 +349,7 @@ class Worker(threading.Thread):
         rec = s.history[k]
         if rec.reach is None:
             t0 = time.perf_counter()
-            with self._long():  # scrubbing on: this θ's verification can wait
+            with self._long(shown=k == s.index):  # scrubbing on: this θ's verification can wait
                 res = verify(s.problem, s.scene.template.build(rec.theta), s.verify_options)
             values = rec.values or self._metric_values(res)
             rec = dataclasses.replace(rec, reach=res, values=values, time_s=rec.time_s or time.perf_counter() - t0)
@@ -443,7 +459,7 @@ class Worker(threading.Thread):
         self._set_busy(f"verifying {what}…")
         t0 = time.perf_counter()
         try:
-            with self._long():
+            with self._long(shown=True):
                 res = verify(s.problem, ctrl, s.verify_options)
         finally:
             with self.lock:

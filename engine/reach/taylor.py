@@ -65,7 +65,7 @@ import numpy as np
 from ..abstraction import LayerwiseAbstraction, NetworkAbstraction, box_symbols, to_symbols
 from ..arith.interval import Interval
 from ..arith.taylor import TM, TM_OPS, space
-from ..cancel import stage
+from ..cancel import finished, stage
 from ..controllers import controller_at
 from ..problem import ReachAvoidProblem
 from ..sets import Box, Polytope, contains, intersects
@@ -288,6 +288,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
             point_tms.append(x)
             reach_sets.append(ReachSet(hull, enclosure(xb, with_time=False, cells=options.enclosure_cells),
                                        tuple(period_sets), tuple(flows), xb))
+            finished(reach_sets[-1])  # a caller watching the flowpipe grow sees the period (engine.cancel)
     except (Diverged, ZeroDivisionError, FloatingPointError) as exc:
         reason = f"the flowpipe stops after period {len(reach_sets)} of {H}: {exc}"
     finally:
