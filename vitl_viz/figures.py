@@ -277,7 +277,8 @@ def _time_panel(ax, bands, i: int, t: np.ndarray) -> None:
     """State ``i`` against time: the flowpipe's per-period boxes as a band, the property's bounds dashed."""
     lo, hi = bands.band(i)
     band = hex_colour(FLOWPIPE_BAND)
-    ax.fill_between(t, lo, hi, color=band, alpha=0.45, lw=0.6, ec=band, label="flowpipe")
+    if np.isfinite(lo).any():
+        ax.fill_between(t, lo, hi, color=band, alpha=0.45, lw=0.6, ec=band, label="flowpipe")
     for lim in bands.limits_of(i):
         colour, opacity, _ = REGION_STYLE[lim.kind]
         c = hex_colour(colour)
@@ -291,7 +292,8 @@ def _time_panel(ax, bands, i: int, t: np.ndarray) -> None:
                 ax.vlines(lim.t0, lim.lo, lim.hi, color=c, lw=4, alpha=0.6)
     ax.set_xlim(t[0], t[-1] + 0.02 * (t[-1] - t[0]))
     ax.set_ylabel(bands.names[i])
-    ax.legend(loc="best", fontsize=6)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=6)
 
 
 def _save(fig, path) -> None:
