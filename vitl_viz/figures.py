@@ -252,9 +252,13 @@ def _phase_plane(ax, phase: dict) -> None:
             ax.fill(poly[:, 0], poly[:, 1], fill=False, ec=c, lw=2.0, label=label, zorder=2)
         else:
             ax.fill(poly[:, 0], poly[:, 1], color=c, alpha=opacity, ec=c, lw=1.2, label=label, zorder=2)
-    for poly, colour, alpha in phase["flowpipe"]:
-        if len(poly) >= 3:
-            ax.fill(poly[:, 0], poly[:, 1], color=hex_colour(colour), alpha=alpha, lw=0.4, ec=hex_colour(colour), zorder=3)
+    polys = [(poly, colour, alpha) for poly, colour, alpha in phase["flowpipe"] if len(poly) >= 3]
+    if polys:  # one collection: a figure of hundreds of periods draws in a fraction of the time of one patch each
+        from matplotlib.collections import PolyCollection
+
+        rgba = [tuple(c / 255.0 for c in colour) + (alpha,) for _, colour, alpha in polys]
+        ax.add_collection(PolyCollection([p for p, _, _ in polys], facecolors=rgba,
+                                         edgecolors=[c[:3] + (min(1.0, 2 * c[3]),) for c in rgba], linewidths=0.4, zorder=3))
     for clo, chi, colour in phase["cells"]:
         ax.add_patch(_rectangle(clo, chi, hex_colour(colour)))
     for run, colour, width in phase["runs"]:
@@ -264,7 +268,7 @@ def _phase_plane(ax, phase: dict) -> None:
     ax.set_xlabel(phase["labels"][0])
     ax.set_ylabel(phase["labels"][1])
     if phase["regions"]:
-        ax.legend(loc="best", fontsize=7)
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.85)  # ("best" weighs every artist: seconds)
 
 
 def _rectangle(lo, hi, colour):
