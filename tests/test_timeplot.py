@@ -253,3 +253,20 @@ def test_the_verifier_hands_out_each_period_as_it_is_done_and_set_bounds_hold_th
         assert np.all(s.points >= lo) and np.all(s.points <= hi)  # (the hull's vertices may lie a rounding allowance out)
     assert [list(b) for b in set_bounds(HalfSpace([0.0, -2.0], 1.0))] == [[-np.inf, -0.5], [np.inf, np.inf]]
     assert [list(b) for b in set_bounds(HalfSpace([1.0, 1.0], 1.0))] == [[-np.inf, -np.inf], [np.inf, np.inf]]
+
+
+def test_a_windowed_condition_is_drawn_over_the_periods_it_constrains():
+    """arch-single-pendulum: x1 in [0, 1] for t in [0.5, 1] (period 0.05): periods 10-19, the part's own."""
+    from vitl_viz.timeplot import TimeBands
+
+    sc = get_scene("arch-single-pendulum")
+    st = SimpleNamespace(scene=sc, problem=sc.problem)
+    (lim,) = limits(st)
+    part = sc.problem.parts[0]
+    assert part.periods(sc.problem) == list(range(10, 20))
+    assert (lim.kind, lim.state, lim.lo, lim.hi) == ("condition", 0, 0.0, 1.0)
+    assert lim.text("≥", lim.lo, 0.05) == "condition 0 (periods 10–19) ≥ 0"
+    bands = TimeBands("s", "θ_0", "", ("x1", "x2"), 0.05, 20, np.zeros((0, 2)), np.zeros((0, 2)), (lim,))
+    line = bands.limit_line(lim, lim.hi)
+    t = bands.times()
+    assert np.array_equal(np.isfinite(line), (t >= 0.5 - 1e-12) & (t <= 1.0 + 1e-12)) and np.all(line[np.isfinite(line)] == 1.0)

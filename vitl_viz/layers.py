@@ -36,6 +36,11 @@ from .worker import PENDING, State
 def regions(st: State) -> list[tuple[str, str, object, tuple[float, float] | None]]:
     """What the plot draws of the problem: ``(node name, label, set, time window)`` for X_0 and every
     region of the property's parts (:meth:`engine.properties.Part.regions`), in the parts' order."""
+    return [r[:4] for r in region_parts(st)]
+
+
+def region_parts(st: State) -> list[tuple[str, str, object, tuple[float, float] | None, object]]:
+    """:func:`regions`, each with the part it comes from (None for X_0): its periods and instants."""
     out = []
     seen: dict[str, int] = {}
     for part in st.scene.problem.parts:
@@ -43,8 +48,8 @@ def regions(st: State) -> list[tuple[str, str, object, tuple[float, float] | Non
             kind = label.split()[0]
             k = seen[kind] = seen.get(kind, -1) + 1
             label = {"unsafe": "unsafe X_u", "goal": "goal X_g", "safe": "safe set (outline)"}.get(label, label)
-            out.append((kind if k == 0 else f"{kind}_{k}", label, region, window))
-    return out + [("x0", "initial X_0", st.scene.problem.x0, None)]
+            out.append((kind if k == 0 else f"{kind}_{k}", label, region, window, part))
+    return out + [("x0", "initial X_0", st.scene.problem.x0, None, None)]
 
 
 FREE = 1e5  # a region this wide in a coordinate leaves it free (arch-quad's goal is +-1e6 in eleven states)

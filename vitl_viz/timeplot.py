@@ -42,7 +42,7 @@ import viser.uplot
 from engine.geometry import clip_polygons, flowpipe_bounds, flowpipe_polygons, polygon, set_bounds, sets_bounds
 from engine.learn import Iteration
 
-from .layers import FREE, property_states, regions
+from .layers import FREE, property_states, region_parts, regions
 from .palette import FLOWPIPE_BAND as BAND, REGION_STYLE, TRAJ_SAFE, VIOLATION, rgba_css
 from .plot import time_colours
 from .status import PERIOD
@@ -151,7 +151,7 @@ def limits(st: State) -> list[Limit]:
     p = st.problem
     T, H = p.system.period, p.horizon
     out = []
-    for name, label, region, window in regions(st):
+    for name, label, region, window, part in region_parts(st):
         kind = name.split("_")[0]
         if kind == "x0":
             continue
@@ -162,13 +162,14 @@ def limits(st: State) -> list[Limit]:
             if len(steps) == 0:
                 continue
             t0, t1, instants = steps.start * T, (steps.stop - 1) * T, True
-        elif window is not None:
-            tol = 1e-9 * T
-            covered = [k for k in range(H) if k * T < window[1] - tol and (k + 1) * T > window[0] + tol]
+        elif window is not None:  # the periods the part constrains (engine.properties.Condition.periods)
+            covered, at = part.periods(p), part.instants(p)
             if covered:
                 t0, t1 = covered[0] * T, (covered[-1] + 1) * T
-            else:  # a window of one sampling instant
-                t0, t1, instants = window[0], window[1], True
+            elif at:  # a window of sampling instants only
+                t0, t1, instants = at[0] * T, at[-1] * T, True
+            else:
+                continue  # a window past the horizon
         lo, hi = set_bounds(region)
         for i in range(p.system.n):
             a, b = float(lo[i]), float(hi[i])
