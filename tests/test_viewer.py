@@ -188,7 +188,8 @@ def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     for key, verdict in (("proved", "reach-avoid"), ("violated", "unsafe")):
         node = viewer.layers.cell_nodes[key]
         assert len(node.batched_positions) == counts[verdict]
-    from vitl_viz.layers import CELL_COLOUR, GOAL_COLOUR
+    from vitl_viz.layers import CELL_COLOUR
+    from vitl_viz.palette import GOAL_COLOUR
 
     assert tuple(viewer.layers.cell_nodes["proved"].batched_colors[0]) == CELL_COLOUR["proved"] != GOAL_COLOUR
     assert f"{part.proved_fraction:.3f}" in viewer.gui_xi.content and "X_I for iteration 0" in viewer.gui_xi.content

@@ -25,10 +25,7 @@ from engine.learn import Iteration, Partition
 from engine.reach import verdict_group
 from engine.simulate import SimulationResult
 
-from .palette import (  # noqa: F401  (the colours' names, as the tests and the time plot read them)
-    CELL_COLOUR, CONDITION_COLOUR, GOAL_COLOUR, GREY, LIGHT, PROVED_COLOUR, REGION_STYLE, SAFE_COLOUR, TRAJ_SAFE,
-    UNSAFE_COLOUR, VIOLATION, X0_COLOUR,
-)
+from .palette import CELL_COLOUR, GREY, LIGHT, REGION_STYLE, TRAJ_SAFE, VIOLATION
 from .plot import PlotFrame, clip_segments, closed_edges, fan_faces, in_convex, rgb_css, time_colours
 from .worker import PENDING, State
 

@@ -42,8 +42,8 @@ import viser.uplot
 from engine.geometry import clip_polygons, flowpipe_bounds, flowpipe_polygons, polygon, set_bounds, sets_bounds
 from engine.learn import Iteration
 
-from .layers import FREE, property_states, region_parts, regions
-from .palette import FLOWPIPE_BAND as BAND, REGION_STYLE, TRAJ_SAFE, VIOLATION, rgba_css
+from .layers import FREE, cell_group, property_states, region_parts, regions
+from .palette import CELL_COLOUR, FLOWPIPE_BAND as BAND, REGION_STYLE, TRAJ_SAFE, VIOLATION, rgba_css
 from .plot import time_colours
 from .status import PERIOD
 from .worker import State
@@ -266,8 +266,6 @@ def phase_view(st: State, rec: Iteration | None, dims: tuple[int, int], window, 
                     out["flowpipe"].append((poly, tuple(int(x) for x in c), 0.45 if what == "interval" else 0.25))
     part = st.partition
     if shown.get("cells") and part is not None:
-        from .layers import CELL_COLOUR, cell_group
-
         i, j = dims
         out["cells"] = [(c.box.lo[[i, j]], c.box.hi[[i, j]], CELL_COLOUR[cell_group(c.verdict)]) for c in part.cells]
     sim = st.simulation
@@ -361,7 +359,6 @@ class TimePlotPanel:
     def _draw(self, bands: TimeBands, shown: list[int]) -> None:
         g = self.server.gui
         t = bands.times()
-        has = bands.enclosed > 0
         for i in list(self.plots):
             if i not in shown or self._plot_keys[i][0] != bands.scene:
                 self.plots.pop(i).remove()
