@@ -188,7 +188,8 @@ def test_partition_cells_coloured_by_verdict(viewer, tmp_path):
     for key, verdict in (("proved", "reach-avoid"), ("violated", "unsafe")):
         node = viewer.layers.cell_nodes[key]
         assert len(node.batched_positions) == counts[verdict]
-    from vitl_viz.layers import CELL_COLOUR, GOAL_COLOUR
+    from vitl_viz.layers import CELL_COLOUR
+    from vitl_viz.palette import GOAL_COLOUR
 
     assert tuple(viewer.layers.cell_nodes["proved"].batched_colors[0]) == CELL_COLOUR["proved"] != GOAL_COLOUR
     assert f"{part.proved_fraction:.3f}" in viewer.gui_xi.content and "X_I for iteration 0" in viewer.gui_xi.content
@@ -474,7 +475,7 @@ def test_switching_from_x3_x4_of_a_4_state_scene_to_a_2_state_one_draws_without_
     app = _recording(ViewerApp(server, "arch-cartpole", animate_s=0.0))
     try:
         assert app.wait_idle(IDLE_S)
-        app.gui_dims.value = app.gui_dims.options[-1]  # x3 / x4
+        app.gui_dims.value = "x3 / x4"  # (the options list the property's states first: not the last one)
         assert app.wait_idle(IDLE_S) and app.nav.dims == (2, 3)
         app.gui_scene.value = "oscillator"
         click(app.gui_reset)
