@@ -234,6 +234,12 @@ def test_number_boxes_apply_the_number_typed_never_a_prefix(served):
         ("Max iterations", "50", ("options", "max_iter"), lambda: o().max_iter, 50),
         ("Animation (s per iteration)", "0.5", None, lambda: app.animate_s, 0.5),
     ]
+    from vitl_viz.app import DEBOUNCE_S
+
+    assert DEBOUNCE_S > KEY_DELAY_MS / 1000  # the shipped pause outlasts this typist's gaps between keys
+    # ... which a loaded machine can deliver further apart than they were typed: here the pause is
+    # 5x the typist's gap, so that only a pause the test makes can apply a number
+    app.edits.pause_s = 5 * KEY_DELAY_MS / 1000
     with opened(port) as (browser, page):
         for label, text, key, applied, value in cases:
             _type_slowly(page, label, text)
