@@ -234,8 +234,8 @@ def test_untuned_strategy_decides_the_benchmarks_as_their_tuned_settings(capsys,
 @pytest.mark.slow
 @pytest.mark.parametrize("scene, verdict", [
     ("arch-acc", "proved"),
-    # from the defaults the ladder takes arch-tora to 16 sub-steps and order 5 before its split: minutes
-    pytest.param("arch-tora", "proved", marks=pytest.mark.manual),
+    # from the defaults: 2, 4, 8 sub-steps (the flowpipe stops at periods 12 and 17), then the split (~25 s)
+    ("arch-tora", "proved"),
 ])
 def test_untuned_strategy_decides_the_slower_arch_instances(capsys, scene, verdict):
     code, doc = _verify_cli(capsys, scene, "--strategy", "auto", "--settings", "auto")
