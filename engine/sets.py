@@ -418,10 +418,10 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     box (d + 1 vertices for d thin directions).  Above 2,000 points, those deep inside the
     hull of a few extreme ones skip Qhull and the checks (:func:`_not_deep_inside`).  Last,
     ``b`` is raised to cover every checked point and every vertex, plus a bound on the
-    rounding of ``a . x``.
+    rounding of ``a . x``.  A hull in a plane (``k = 2``) is taken by :func:`_plane_hull`
+    instead of Qhull, and checked the same way (no scipy import: a 2-D verification's output
+    costs a fresh process no 0.5 s of scipy.spatial).
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     P = np.unique(_finite(points, "polytope points"), axis=0)
     m, n = P.shape
     c = P.mean(axis=0)  # on the points' affine hull (a box's centre need not be)
@@ -452,7 +452,7 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
         keep = _not_deep_inside(Y, size)
         Yk = Y[keep]
         try:
-            hull = ConvexHull(Yk)
+            hull = _plane_hull(Yk) if k == 2 else _qhull(Yk)
             a, beta = hull.equations[:, :-1], -hull.equations[:, -1]
             resid = max(float((_column_max(Yk, a) - beta).max()),  # a point outside a facet
                         float(np.abs(np.einsum("fkd,fd->fk", Yk[hull.simplices], a) - beta[:, None]).max()))
@@ -465,7 +465,7 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
                 beta = a @ g + (1.0 + grow) * (beta - a @ g)
                 volume = float(hull.volume) if k == n else 0.0
                 extreme = P[keep][hull.vertices]
-        except (QhullError, ValueError):
+        except (_HullFailed, ValueError):
             pass
         if Yv is None:  # Qhull not to be trusted here: the subspace's bounding box
             lo, hi = Y.min(axis=0) - mu, Y.max(axis=0) + mu
@@ -495,6 +495,68 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     return Hull(A, b, V, k, volume, extreme)
 
 
+class _HullFailed(Exception):
+    """Qhull, or the plane's hull, gave no hull of these points."""
+
+
+@dataclass(frozen=True)
+class _Facets:
+    """What :func:`sound_hull` reads of a hull: ``equations`` (a . y + c <= 0 rows, outward unit
+    normals), ``simplices`` (each facet's vertex indices), ``vertices`` and ``volume``."""
+
+    equations: Array
+    simplices: NDArray[np.intp]
+    vertices: NDArray[np.intp]
+    volume: float
+
+
+def _qhull(Y: Array) -> _Facets:
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        h = ConvexHull(Y)
+    except QhullError as exc:
+        raise _HullFailed(str(exc)) from None
+    return _Facets(h.equations, h.simplices, h.vertices, float(h.volume))
+
+
+def _plane_hull(Y: Array) -> _Facets:
+    """The convex hull of points of the plane (m, 2) by Andrew's monotone chain, counter-clockwise.
+
+    Floating-point turns may misjudge nearly collinear points; :func:`sound_hull` checks every
+    point against every edge and every edge against its own ends, so such a hull is grown or
+    replaced, never trusted.  Fewer than three corners: :class:`_HullFailed`."""
+    order = np.lexsort((Y[:, 1], Y[:, 0]))
+    pts = Y[order]
+
+    def chain(idx):
+        out: list[int] = []
+        for i in idx:
+            while len(out) >= 2:
+                o, a = pts[out[-2]], pts[out[-1]]
+                if (a[0] - o[0]) * (pts[i][1] - o[1]) - (a[1] - o[1]) * (pts[i][0] - o[0]) > 0.0:
+                    break
+                out.pop()
+            out.append(i)
+        return out
+
+    m = len(pts)
+    ring = chain(range(m))[:-1] + chain(range(m - 1, -1, -1))[:-1]
+    if len(ring) < 3:
+        raise _HullFailed("fewer than three corners")
+    V = pts[ring]
+    E = np.roll(V, -1, axis=0) - V
+    normals = np.column_stack([E[:, 1], -E[:, 0]])  # outward for a counter-clockwise ring
+    lengths = np.linalg.norm(normals, axis=1)
+    if not np.all(lengths > 0.0):
+        raise _HullFailed("a repeated corner")
+    normals = normals / lengths[:, None]
+    offsets = np.einsum("ij,ij->i", normals, V)
+    simplices = np.column_stack([ring, np.roll(ring, -1)])
+    area = 0.5 * float(np.sum(V[:, 0] * np.roll(V[:, 1], -1) - np.roll(V[:, 0], -1) * V[:, 1]))
+    return _Facets(np.column_stack([normals, -offsets]), order[simplices], order[ring], area)
+
+
 def _counter_clockwise(P: Array) -> Array:
     """2-D points ordered by their angle about their mean (a convex polygon's vertices, counter-clockwise)."""
     ctr = P.mean(axis=0)
@@ -510,12 +572,12 @@ def _not_deep_inside(Y: Array, size: float) -> NDArray[np.bool_]:
     (checked against ``Q``'s own points), is inside the points' hull and can change
     neither the hull nor any check of it.  What is left goes to Qhull and to every check.
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     m, k = Y.shape
     keep = np.ones(m, bool)
     if m < 2000:
         return keep
+    from scipy.spatial import ConvexHull, QhullError
+
     dirs = cube_corners(k) if k <= 6 else np.random.default_rng(0).standard_normal((64, k))
     dirs = np.vstack([np.eye(k), -np.eye(k), dirs])
     proj = Y @ dirs.T
