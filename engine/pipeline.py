@@ -22,7 +22,7 @@ from .scene import Scene
 from .sets import Box
 from .simulate import SimulationResult, SimulationSummary, simulate
 
-__all__ = ["LearnResult", "ResultError", "run_learning", "partial_result", "write_document"]
+__all__ = ["LearnResult", "ResultError", "run_learning", "partial_result", "repair_entry", "write_document"]
 
 
 class ResultError(ValueError):
@@ -188,12 +188,8 @@ def run_learning(
             on_iteration(it)
     learn_s = time.perf_counter() - t0
     extra = dict(learner.report())
-    if scene.initial_theta is not None and hasattr(scene.template, "layer_slices") and scene.template_spec is None:
-        from .repair import repair_report
-
-        extra["repair"] = repair_report(scene.template, np.asarray(scene.initial_theta), history[-1].theta, scene.problem.x0,
-                                        iterations=history[-1].index, time_s=learn_s, layers=options.train_layers,
-                                        proved=history[-1].proved, biases_only=options.train_biases)
+    if scene.repairs_shipped:
+        extra["repair"] = repair_entry(scene, options, history[-1], learn_s)
     controller = scene.template.build(history[-1].theta)
     partition = None
     last = history[-1]
@@ -207,6 +203,18 @@ def run_learning(
     return LearnResult(
         scene, options, history, partition, sim, time.perf_counter() - t0, scene.problem.horizon, extra, learner
     )
+
+
+def repair_entry(scene: Scene, options: LearnOptions, record: Iteration, time_s: float | None = None) -> dict:
+    """The ``repair`` entry of a repair scene's document (:attr:`engine.scene.Scene.repairs_shipped`) for
+    ``record``'s θ: :func:`engine.repair.repair_report` from the scene's θ_0 (its shipped weights) with
+    the parameters ``options`` train; ``proved`` from the record's verdict (None when it has none)."""
+    from .repair import repair_report
+
+    proved = record.proved if record.verdict_kind is not None else None
+    return repair_report(scene.template, np.asarray(scene.initial_theta), record.theta, scene.problem.x0,
+                         iterations=record.index, time_s=time_s, layers=options.train_layers, proved=proved,
+                         biases_only=options.train_biases)
 
 
 def partial_result(scene: Scene, options: LearnOptions, history: list[Iteration], stopped_by: BaseException) -> dict:

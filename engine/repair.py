@@ -47,7 +47,7 @@ from .sets import Box
 
 Array = NDArray[np.float64]
 
-__all__ = ["layer_changes", "output_change_samples", "output_change_bound", "repair_report"]
+__all__ = ["layer_changes", "output_change_samples", "output_change_bound", "repair_report", "report_lines"]
 
 _U = np.finfo(float).eps / 2
 
@@ -191,3 +191,23 @@ def repair_report(template, theta0, theta, x0: Box, iterations: int | None = Non
         "iterations": iterations,
         "time_s": time_s,
     }
+
+
+def report_lines(rep: dict) -> list[str]:
+    """A :func:`repair_report` as lines of text (``vitl learn`` prints them, the viewer's repair panel
+    shows them): the relative change of theta, the bracket on ``max |u - u0|`` over X_0, then one line
+    per layer marked ``[frozen]`` or ``[biases only]`` where the repair did not train it all."""
+    def num(v):
+        return "n/a" if v is None else f"{v:.4g}"
+
+    out = rep.get("max_output_change_over_x0") or {}
+    lines = [f"distance from the scene's network: |theta - theta0| / |theta0| = {num(rep.get('theta_relative_change'))}; "
+             f"max |u - u0| over X_0 in [{num(out.get('sampled_lower_bound'))}, {num(out.get('upper_bound'))}] "
+             f"(sampled lower bound over {out.get('samples')} points and the corners, sound upper bound)"]
+    trained = rep.get("trained_layers")
+    for layer in rep.get("layers", []):
+        frozen = trained is not None and layer["layer"] not in trained
+        lines.append(f"  layer {layer['layer']}: relative change {num(layer['relative_change'])} "
+                     f"(weights {num(layer['weights_relative_change'])}, biases {num(layer['biases_relative_change'])})"
+                     + ("  [frozen]" if frozen else "  [biases only]" if rep.get("trained_biases_only") else ""))
+    return lines

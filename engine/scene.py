@@ -79,6 +79,34 @@ class Scene:
                 )
             object.__setattr__(self, "initial_theta", tuple(theta.tolist()))
 
+    @property
+    def repairs_shipped(self) -> bool:
+        """Learning starts from the scene's own network weights (``initial_theta`` of a network
+        template, not one learned from scratch): a learned θ is a repair of that network, and a
+        result's ``repair`` entry (:func:`engine.repair.repair_report`) says how far it moved."""
+        return self.initial_theta is not None and hasattr(self.template, "layer_slices") and self.template_spec is None
+
+    def why_not_learnable(self, problem: ReachAvoidProblem | None = None) -> str | None:
+        """Why learning this scene (or ``problem``, e.g. another horizon) is pointless, in one sentence
+        said before any of it is done; None when it can be learned.  The CLI's ``learn`` refuses such
+        a scene and the viewer turns *Start* off with this sentence (one check for both):
+
+        * X_0 a box of zero volume (a coordinate fixed, as arch-quad's six velocities): the X_I
+          search measures the proved part of X_0's volume, and learning's metrics with it;
+        * X_0 inside the unsafe set: every run starts unsafe.
+        """
+        from .sets import Box, contains
+
+        p = problem or self.problem
+        if isinstance(p.x0, Box) and not p.x0.volume > 0:
+            names = p.system.state_names
+            flat = [names[k] for k in np.flatnonzero(~(p.x0.hi > p.x0.lo))]
+            return (f"X_0 is flat (zero volume), of zero width in {', '.join(flat)}: the X_I search measures the proved "
+                    "part of its volume; give X_0 a positive width in every state")
+        if p.unsafe is not None and contains(p.unsafe, p.x0):
+            return "X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help"
+        return None
+
     def make_learner(self, options: LearnOptions, verify_options: ReachOptions | None = None, problem: ReachAvoidProblem | None = None):
         """The stepper that learns this scene: Algorithm 1 (:class:`engine.learn.Learner`) from ``initial_theta``.
 

@@ -289,3 +289,139 @@ def test_a_shipped_network_scene_opens_and_verifies_in_a_real_browser(capsys):
     finally:
         app.close()
         server.stop()
+
+
+def _page_text(page) -> str:
+    """The page's text with runs of white space made one space (markdown renders "a  b" as "a b")."""
+    import re
+
+    return re.sub(r"\s+", " ", page.inner_text("body"))
+
+
+def _report_shown(page, rep: dict, iteration: int) -> None:
+    """Waits for the repair panel's distance report of ``iteration`` and checks each of its lines against ``rep``."""
+    import re
+
+    from engine.repair import report_lines
+
+    page.get_by_text(f"Distance of the θ of iteration {iteration} from the shipped network").first.wait_for(timeout=ms(60))
+    text = _page_text(page)
+    lines = report_lines(rep)
+    for line in [lines[0].split(": ", 1)[1]] + lines[1:]:
+        assert re.sub(r"\s+", " ", line.strip()) in text, (line, text[-3000:])
+
+
+@contextlib.contextmanager
+def _viz(*args: str):
+    """`vitl viz ARGS --port P` in a process of its own, and Chromium showing it: the page."""
+    import subprocess
+    import sys
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", *args, "--port", str(port)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert f"127.0.0.1:{port}" in proc.stdout.readline()
+        with opened(port) as (browser, page):
+            yield page
+    finally:
+        proc.send_signal(2)
+        try:
+            proc.communicate(timeout=limit(20))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            pytest.fail("the viewer did not stop on Ctrl-C")
+
+
+def _double_pendulum_document(tmp_path) -> tuple[Path, dict]:
+    """A repaired Double Pendulum (more robust) result built here: θ the shipped weights with the
+    parameters the scene's repair trains (the two output biases) moved by a small step, as `vitl learn
+    --out` writes it: the history θ_0, θ, and the distance report by the engine (records with no
+    verdict of their own: the viewer verifies what it shows)."""
+    import json
+
+    from engine.learn import Iteration, free_parameters
+    from engine.pipeline import LearnResult, repair_entry
+    from scenes import get_scene
+
+    scene = get_scene("arch-double-pendulum-more")
+    options = scene.learn_options()
+    theta0 = np.asarray(scene.initial_theta)
+    trained = free_parameters(scene.template, options.train_layers, options.train_biases)
+    assert trained is not None and len(trained) == 2  # the output biases
+    theta = theta0.copy()
+    theta[trained] += np.array([0.01, -0.02])
+    history = [Iteration(0, theta0, {}, None, 0.0), Iteration(1, theta, {}, None, 0.0)]
+    doc = LearnResult(scene, options, history, None, None, 0.0, scene.problem.horizon,
+                      {"repair": repair_entry(scene, options, history[-1])}).to_json()
+    f = tmp_path / "double_pendulum_repaired.json"
+    f.write_text(json.dumps(doc))
+    return f, doc
+
+
+def test_a_loaded_double_pendulum_repair_shows_its_distance_report(tmp_path):
+    """Issue 21: `vitl viz --load` a repaired Double Pendulum result (its report computed by the engine
+    here): the page's repair panel shows that report for the θ shown, line by line, the θ's verdict and
+    the shipped network's beside it, each labelled with its controller (both verifications take minutes
+    on this scene: the page says they are under way; tests/test_viewer_repair.py checks the verdicts on
+    Single Pendulum, the slow test below on a real Double Pendulum repair)."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    f, doc = _double_pendulum_document(tmp_path)
+    rep = doc["repair"]
+    assert rep["trained_layers"] == [3] and rep["trained_biases_only"]
+    assert rep["layers"][2]["biases_change"] == pytest.approx(np.hypot(0.01, 0.02), rel=1e-12)
+    assert rep["layers"][0]["relative_change"] == rep["layers"][1]["relative_change"] == 0.0
+    with _viz("--load", str(f)) as page:
+        page.get_by_text("Loaded from double_pendulum_repaired.json").first.wait_for(timeout=ms(60))
+        _report_shown(page, rep, 1)
+        text = _page_text(page)
+        assert "Shipped network (θ_0, the scene's own weights):" in text
+        assert "Repaired network (θ of iteration 1): verifying…" in text
+        assert "the run trains layer 3, biases only" in text
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.get_by_text("Distance of the θ").first.scroll_into_view_if_needed()
+        page.screenshot(path=str(ARTIFACTS / "viewer_repair_panel.png"))
+
+
+@pytest.mark.slow  # minutes: a real repair (3 updates, 81 s idle) and the verifications of both networks
+@pytest.mark.timeout(3600)
+def test_a_real_double_pendulum_repair_loaded_shows_its_report_and_both_verdicts(tmp_path):
+    """`vitl learn arch-double-pendulum-more --out` (the repair), then `vitl viz --load` of its file:
+    the page shows the file's distance report (the viewer's own computation of it for the θ shown is
+    the same numbers), the repaired network proved and the shipped one violated."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "repair.json"
+    p = subprocess.run([sys.executable, "-m", "vitl_viz", "learn", "arch-double-pendulum-more", "--quiet", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=limit(1200))
+    assert p.returncode == 0, p.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    assert doc["verdict"] == "proved" and doc["repair"]["proved"]
+    with _viz("--load", str(out)) as page:
+        _report_shown(page, doc["repair"], doc["iterations"])
+        page.get_by_text(f"Repaired network (θ of iteration {doc['iterations']}): proved").first.wait_for(timeout=ms(600))
+        page.get_by_text("Shipped network (θ_0, the scene's own weights): violated").first.wait_for(timeout=ms(600))
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.get_by_text("Distance of the θ").first.scroll_into_view_if_needed()
+        page.screenshot(path=str(ARTIFACTS / "viewer_repair_panel_verified.png"))
+
+
+def test_a_flat_x0_scene_opens_with_start_off_and_says_why(capsys):
+    """Issue 21 item 2: arch-quad (X_0 fixes six velocities) opens with Start off and the reason
+    `vitl learn arch-quad` gives on the page (Start used to run 112 s, then show an internal error)."""
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    from scenes import get_scene
+
+    why = get_scene("arch-quad").why_not_learnable()
+    with _viz("--scene", "arch-quad") as page:
+        page.get_by_text("Learning not available").first.wait_for(timeout=ms(30))
+        assert page.get_by_role("button", name="Start").is_disabled()
+        assert page.get_by_role("button", name="Step").is_disabled()
+        assert f"Learning not available: {why.split('; ')[0]}" in _page_text(page)

@@ -223,7 +223,9 @@ def test_simulate_draws_trajectories(viewer):
 
 def test_export_and_load_round_trip(viewer, tmp_path):
     run_to_end(viewer)
-    click(viewer.gui_export)
+    viewer.gui_sim_n.value = 500
+    click(viewer.gui_simulate)
+    click(viewer.gui_export_xi)  # (Export JSON alone writes what exists: tests/test_viewer_repair.py)
     assert viewer.wait_idle(IDLE_S)
     doc = json.loads(viewer.last_export)
     for key in ("scene", "metric", "seed", "iterations", "verdict", "theta", "controller", "x_i", "x_i_fraction",
@@ -658,14 +660,18 @@ def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_it
     assert viewer.layers.cell_nodes and viewer.layers.trajectory_nodes and "X_I for iteration 1" in viewer.gui_xi.content
     viewer.gui_timeline.value = 2
     assert viewer.wait_idle(IDLE_S)
-    click(viewer.gui_export)  # exports iteration 2: its own X_I, searched now
+    click(viewer.gui_export)  # exports iteration 2 at once: not iteration 1's X_I and runs
     assert viewer.wait_idle(limit(60))
     doc = json.loads(viewer.last_export)
     st = viewer.worker.state
     assert doc["iterations"] == 2 and doc["theta"] == st.history[2].theta.tolist()
+    assert doc["x_i"] is None and doc["partition"] is None and doc["simulations"] is None
+    click(viewer.gui_export_xi)  # its own X_I, searched now
+    assert viewer.wait_idle(limit(60))
+    doc = json.loads(viewer.last_export)
     part = search_initial_set(st.problem, st.scene.template.build(st.history[2].theta), st.scene.partition_options, st.verify_options)
     assert doc["x_i_fraction"] == part.proved_fraction and len(doc["partition"]) == len(part.cells)
-    assert doc["simulations"] == 500
+    assert doc["simulations"] is None
 
 
 def test_trajectories_are_clipped_to_the_plot(viewer):

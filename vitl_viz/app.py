@@ -43,6 +43,7 @@ from . import status
 from .edits import Edits, Guard, number_text
 from .layers import PlotLayers, legend, violation_projection
 from .navigation import Navigation, projection_of, projection_options
+from .repair_panel import RepairPanel
 from .worker import OPTION_LABELS, RUNNING, State, Worker
 
 MAX_FPS = 10.0
@@ -59,7 +60,8 @@ class ViewerApp:
     :class:`~vitl_viz.layers.PlotLayers` (``layers``), its :class:`~vitl_viz.navigation.Navigation`
     (``nav``) and the painter thread that brings the page up to the worker's state."""
 
-    def __init__(self, server: viser.ViserServer, scene_name: str = "acc", metric: str | None = None, animate_s: float = 0.3):
+    def __init__(self, server: viser.ViserServer, scene_name: str = "acc", metric: str | None = None, animate_s: float = 0.3,
+                 load: tuple[str, bytes] | None = None):
         from scenes import get_scene
 
         self.server = server
@@ -83,11 +85,14 @@ class ViewerApp:
         self._closed = threading.Event()
         self._build_gui()
         self.curves = status.MetricCurves(server, self.gui_status_folder)
+        self.repair = RepairPanel(server, self.worker.post, self._request)  # a repair scene's distance report and both verdicts
         self.nav.setup()
         self.on_reset(self.worker.state)
         self._painter = threading.Thread(target=self._paint_loop, name="vitl-painter", daemon=True)
         self._painter.start()
         self.worker.start()
+        if load is not None:  # `vitl viz --load FILE`: opened as Load result opens it
+            self.worker.post("load", name=load[0], content=load[1])
 
     # ================================================================= GUI
     def _build_gui(self) -> None:
@@ -150,7 +155,10 @@ class ViewerApp:
             self.gui_sim = g.add_markdown("")
         self.gui_result_folder = g.add_folder("Result")
         with self.gui_result_folder:
-            self.gui_export = g.add_button("Export JSON", hint="the θ shown, with its X_I and 500 simulations")
+            self.gui_export = g.add_button("Export JSON", hint="the θ shown, at once, with what exists for it (its X_I and simulations when computed)")
+            self.gui_export_xi = g.add_button("Search X_I and export", hint="the X_I search the export lacks, cell by cell; Cancel stops it")
+            self.gui_cancel = g.add_button("Cancel", hint="stop the X_I search or verification under way")
+            self.gui_export_note = g.add_markdown("")
         self.gui_load = self._add_upload()
 
         post = self.worker.post
@@ -175,6 +183,8 @@ class ViewerApp:
         self.gui_search.on_click(searching)
         self.gui_simulate.on_click(lambda _: post("simulate", n=int(self.gui_sim_n.value)))
         self.gui_export.on_click(lambda ev: post("export", client=ev.client))
+        self.gui_export_xi.on_click(lambda ev: (setattr(self.gui_cancel, "disabled", False), post("export_xi", client=ev.client)))
+        self.gui_cancel.on_click(lambda _: post("cancel"))
         self.gui_fit.on_click(lambda _: self.nav.fit())
         self.gui_zoom_x0.on_click(lambda _: self.nav.zoom_to_x0())
         for box, what in ((self.gui_show_interval, "interval"), (self.gui_show_point, "point"),
@@ -318,7 +328,8 @@ class ViewerApp:
 
     def drawn(self) -> bool:
         """Everything requested so far is on screen."""
-        return self._served >= self._requested and not self._painting and not self._wake.is_set() and not self.edits.pending()
+        return (self._served >= self._requested and not self._painting and not self._wake.is_set() and not self.edits.pending()
+                and not self.repair.computing())
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
         """The worker is idle and the painter has drawn its last state (tests, benchmarks)."""
@@ -482,6 +493,10 @@ class ViewerApp:
         self.gui_step.disabled = bool(st.cannot_learn)
         self.gui_verify.disabled = st.status == RUNNING
         self.gui_pause.disabled = st.status != RUNNING and not status.busy(st, search)
+        self.gui_cancel.disabled = not status.busy(st, search)
+        self.gui_export_note.content = status.export_text(st, search, sim, label)
+        self.gui_export_xi.disabled = not st.history or (search is not None and search.state == "done")
+        self.repair.draw(st, rec)
 
     def close(self) -> None:
         self._closed.set()

@@ -133,19 +133,13 @@ def _check_seed(seed: int) -> None:
 
 
 def _check_learnable(scene, ref: str) -> None:
-    """What makes learning pointless is said before any of it is done (``ref``: what the user typed)."""
-    from engine.sets import Box, contains
-
-    p = scene.problem
+    """What makes learning pointless is said before any of it is done (``ref``: what the user typed):
+    :meth:`engine.scene.Scene.why_not_learnable`, the check the viewer's *Start* makes too."""
     where = f"scene {scene.name!r}" if ref == scene.name else f"scene file {ref}"
-    _check_horizon(p.horizon)
-    if isinstance(p.x0, Box) and not p.x0.volume > 0:
-        raise BadInput(
-            f"{where}: X_0 is flat (zero volume): the X_I search measures the proved part of its "
-            "volume; give X_0 a positive width in every state"
-        )
-    if p.unsafe is not None and contains(p.unsafe, p.x0):
-        raise BadInput(f"{where}: X_0 lies inside the unsafe set X_u: every run starts unsafe, and no controller can help")
+    _check_horizon(scene.problem.horizon)
+    why = scene.why_not_learnable()
+    if why is not None:
+        raise BadInput(f"{where}: {why}")
 
 
 def _result_scene(path: str) -> str | None:
@@ -428,21 +422,10 @@ def _fmt_theta(theta) -> str:
 
 
 def _fmt_repair(rep: dict) -> str:
-    """The repair report as lines: how far the network moved from the scene's."""
-    def num(v):
-        return "n/a" if v is None else f"{v:.4g}"
+    """The repair report as lines: how far the network moved from the scene's (:func:`engine.repair.report_lines`)."""
+    from engine.repair import report_lines
 
-    out = rep.get("max_output_change_over_x0") or {}
-    lines = [f"distance from the scene's network: |theta - theta0| / |theta0| = {num(rep.get('theta_relative_change'))}; "
-             f"max |u - u0| over X_0 in [{num(out.get('sampled_lower_bound'))}, {num(out.get('upper_bound'))}] "
-             f"(sampled lower bound over {out.get('samples')} points and the corners, sound upper bound)"]
-    trained = rep.get("trained_layers")
-    for layer in rep.get("layers", []):
-        frozen = trained is not None and layer["layer"] not in trained
-        lines.append(f"  layer {layer['layer']}: relative change {num(layer['relative_change'])} "
-                     f"(weights {num(layer['weights_relative_change'])}, biases {num(layer['biases_relative_change'])})"
-                     + ("  [frozen]" if frozen else "  [biases only]" if rep.get("trained_biases_only") else ""))
-    return "\n".join(lines)
+    return "\n".join(report_lines(rep))
 
 
 def _sigterm_interrupts():
@@ -709,6 +692,10 @@ def cmd_viz(args) -> int:
     # against the catalog only, so that the URL comes before the engine is imported
     from scenes.catalog import REGISTRY, is_scene_file, unknown_scene
 
+    load = None
+    if args.load is not None:  # a result to open: checked whole first (the engine loads before the URL)
+        args.scene, load = _viz_load(args.load, args.scene)
+    args.scene = args.scene or "acc"
     if is_scene_file(args.scene):
         _scene(args.scene)
     elif args.scene not in REGISTRY:
@@ -716,7 +703,7 @@ def cmd_viz(args) -> int:
     from .serve import main as viewer_main  # (viser loads here)
 
     try:
-        viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric)
+        viewer_main(scene=args.scene, host=args.host, port=port, metric=args.metric, load=load)
     except Exception as exc:
         from engine.scene import SceneError  # (the engine loads after the URL is printed)
 
@@ -724,6 +711,41 @@ def cmd_viz(args) -> int:
             raise BadInput(f"{args.scene}: {exc}") from exc
         raise
     return EXIT_OK
+
+
+def _viz_load(path: str, scene_ref: str | None) -> tuple[str, tuple[str, bytes]]:
+    """``vitl viz --load FILE``: the scene to open (``--scene``, else the one the file was learned on)
+    and the file's name and bytes, once :meth:`engine.pipeline.LearnResult.from_json` reads it for
+    that scene; anything else is bad input, said in one line naming the file."""
+    from engine.pipeline import ResultError, LearnResult
+    from scenes.catalog import REGISTRY, is_scene_file
+
+    try:
+        content = Path(path).read_bytes()
+    except OSError as exc:
+        raise BadInput(f"--load {path}: cannot read it ({exc.strerror or exc})") from exc
+    try:
+        doc = json.loads(content.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        why = (f"not valid JSON: {exc.msg} (line {exc.lineno})" if isinstance(exc, json.JSONDecodeError)
+               else "not a text file (a vitl result document is JSON)" if isinstance(exc, UnicodeDecodeError)
+               else "nested too deeply to be a vitl result document")
+        raise BadInput(f"--load {path}: {why}") from exc
+    if not isinstance(doc, dict) or not isinstance(doc.get("scene"), str):
+        raise BadInput(f"--load {path}: not a vitl result document (`vitl learn --out` or the viewer's Export JSON writes one)")
+    if scene_ref is None:
+        if doc["scene"] not in REGISTRY:
+            raise BadInput(f"--load {path}: learned on scene {doc['scene']!r}, which is not registered: give its scene file with --scene")
+        scene_ref = doc["scene"]
+    elif not is_scene_file(scene_ref) and scene_ref not in REGISTRY:
+        from scenes.catalog import unknown_scene
+
+        raise BadInput(unknown_scene(scene_ref))
+    try:
+        LearnResult.from_json(doc, _scene(scene_ref), reverify=False)
+    except ResultError as exc:
+        raise BadInput(f"--load {path}: {exc}") from exc
+    return scene_ref, (Path(path).name, content)
 
 
 def cmd_convert(args) -> int:
@@ -916,7 +938,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser("viz", help="the browser viewer: watch learning live, tweak it, inspect X_I")
-    sp.add_argument("--scene", default="acc", help="scene name or path to a scene .py file (default: %(default)s)")
+    sp.add_argument("--scene", default=None, help="scene name or path to a scene .py file (default: acc, or the --load file's)")
+    sp.add_argument("--load", default=None, metavar="FILE", help="open a result document (`vitl learn --out`, Export JSON) in the viewer")
     sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
     sp.add_argument("--port", type=int, default=8080, help="port (default: %(default)s; the next free one when busy, 0: any)")
     sp.add_argument("--metric", choices=METRIC_NAMES, metavar="NAME", default=None, help="%(choices)s (default: the scene's)")

@@ -88,12 +88,14 @@ def _not_unicast(address: str) -> str | None:
     return None
 
 
-def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: str | None = None) -> None:
+def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: str | None = None,
+         load: tuple[str, bytes] | None = None) -> None:
     """Start the viewer, print its URL, serve until Ctrl-C (SIGINT) or SIGTERM.
 
     Only viser is imported before the URL is printed: the app, the engine and the
     scene follow while a browser opening the URL loads viser's client (a page that
     connects early gets everything added so far, then the rest as it is added).
+    ``load``: a result document's file name and bytes, opened as *Load result* opens it.
     """
     # Python leaves SIGINT ignored when the viewer was started from a shell that ignores
     # it (a background job of a script): stop on it anyway, and on SIGTERM too.  The handler
@@ -121,7 +123,7 @@ def main(scene: str = "acc", host: str = "127.0.0.1", port: int = 8080, metric: 
             print(f"(port {port} was busy; using {real_port})", flush=True)
         from .app import ViewerApp  # the engine and the scenes load while the browser loads the page
 
-        app = ViewerApp(server, scene, metric)  # a stop asked for meanwhile is taken right after
+        app = ViewerApp(server, scene, metric, load=load)  # a stop asked for meanwhile is taken right after
         while not stop.wait(0.5):
             pass
         print("stopping the viewer", flush=True)

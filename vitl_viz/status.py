@@ -82,6 +82,22 @@ def search_text(search: XiSearch | None, label: str) -> str:
             f"({len(part.cells)} cells: {counts}) — {what}")
 
 
+def export_text(st: State, search: XiSearch | None, sim, label: str) -> str:
+    """What *Export JSON* writes for the θ shown (``label``) at once, and how far a search for it is."""
+    if not st.history:
+        return "*Export JSON writes the θ shown once an iteration has run (or a result is loaded).*"
+    if search is None:
+        xi = "none yet (*Search X_I and export* adds it)"
+    elif search.state == "searching":
+        xi = f"searching… round {search.partition.depth}: {search.cells_done}/{search.cells_round} cells"
+    elif search.state == "cancelled":
+        xi = "none (the search was cancelled; *Search X_I and export* starts it again)"
+    else:
+        xi = f"proved fraction {search.partition.proved_fraction:.3f}"
+    runs = "none" if sim is None else f"{sim.safe.size} runs"
+    return f"**Export of {label}**: X_I {xi}; simulations {runs}"
+
+
 def simulation_text(sim, label: str) -> str:
     if sim is None:
         return f"*No simulations of {label} yet.*"

@@ -34,7 +34,7 @@ from engine.controllers import ControllerError
 from engine.formats import read_controller
 from engine.learn import Cell, Iteration, Learner, LearnOptions, Partition, PartitionOptions, iter_initial_set
 from engine.metrics import METRICS
-from engine.pipeline import LearnResult
+from engine.pipeline import LearnResult, repair_entry
 from engine.reach import PROVED_VERDICTS, verify
 from engine.scene import Scene, SceneError
 from engine.simulate import SimulationResult, simulate
@@ -45,7 +45,10 @@ PENDING = "pending"  # an X_I cell of the round being searched, not verified yet
 
 # Commands that stop an X_I search or a lazy verification in progress (they change what
 # is shown or ask the worker to stop); option changes and redraws do not.
-INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "verify", "cancel"}
+INTERRUPTING = {"pause", "reset", "defaults", "step", "start", "show", "load", "search_xi", "verify", "cancel", "export_xi",
+                "verify_shipped"}
+
+SHIPPED_BUSY = "verifying the shipped network"  # State.busy while a repair scene's shipped network is verified
 
 PROGRESS_EVERY_S = 0.25  # where a long verification is (``period 3 of 20``) is told the page at most this often
 
@@ -109,6 +112,8 @@ class State:
     where: str = ""  # where the verification under way is (``cell 2 of 4 · period 3 of 20``), "" when none
     cannot_learn: str = ""  # why this scene cannot be learned ("" when it can): Start and Step are off, Verify works
     checked: Iteration | None = None  # θ_0 verified by Verify before any iteration (shown while the history is empty)
+    shipped: tuple | None = None  # a repair scene's shipped network verified: (scene, horizon, verifier settings, ReachResult)
+    shipped_declined: bool = False  # Pause or Cancel stopped that verification: it waits to be asked again
 
     def __post_init__(self):
         if self.verify_options is None:
@@ -129,6 +134,15 @@ class State:
     def current(self) -> Iteration | None:
         """The record of the θ shown: a history entry, or θ_0's verification by Verify before any iteration."""
         return self.history[self.index] if self.history else self.checked
+
+    @property
+    def shipped_result(self):
+        """The shipped network's verification with the horizon and verifier settings in use (a repair
+        scene's, :attr:`engine.scene.Scene.repairs_shipped`), or None while it is not known."""
+        if self.shipped is None:
+            return None
+        scene, horizon, options, res = self.shipped
+        return res if scene is self.scene and horizon == self.horizon and options is self.verify_options else None
 
     @property
     def search(self) -> XiSearch | None:
@@ -165,11 +179,13 @@ class _CellRunner:
 
 def scene_options(scene: Scene, metric: str | None = None, **overrides) -> tuple[LearnOptions, str]:
     """The scene's learning options and "", or, for a scene that cannot be learned (a shipped
-    network without an unsafe set), plain options and the scene's sentence saying why."""
+    network without an unsafe set; a flat X_0, :meth:`engine.scene.Scene.why_not_learnable`, the
+    check ``vitl learn`` makes), plain options and the sentence saying why."""
     try:
-        return scene.learn_options(metric, **overrides), ""
+        options = scene.learn_options(metric, **overrides)
     except SceneError as exc:
         return LearnOptions(metric=metric or scene.default_metric, **overrides), str(exc)
+    return options, scene.why_not_learnable() or ""
 
 
 class Worker(threading.Thread):
@@ -190,6 +206,7 @@ class Worker(threading.Thread):
         self._post_lock = threading.Lock()
         self.posted_at: dict[str, float] = {}  # command -> when it was last posted (benchmarks)
         self._learner: Learner | None = None
+        self._shipped_cut = False  # the shipped network's verification was stopped by the command that comes next
         self._quit = threading.Event()
         self.busy_since: float | None = None
         self._new_learner()
@@ -239,13 +256,18 @@ class Worker(threading.Thread):
         while not self._quit.is_set():
             running = self.state.status == RUNNING
             try:
-                cmd, kw, seq = self._queue.get(block=not running and not self._unverified(), timeout=None)
+                cmd, kw, seq = self._queue.get(block=not running and not self._unverified() and not self._shipped_missing(), timeout=None)
             except queue.Empty:
                 cmd, kw, seq = None, {}, -1
             self.busy_since = time.perf_counter()
             with self._post_lock:
                 if cmd in INTERRUPTING and seq == self._interrupts:
                     self._interrupt.clear()  # no interrupting command came after this one: it runs to the end
+            if cmd is not None:
+                if cmd in ("pause", "cancel") and self._shipped_cut:  # the person stopped it: not started again unasked
+                    with self.lock:
+                        self.state.shipped_declined = True
+                self._shipped_cut = False
             try:
                 if cmd == "quit":
                     return
@@ -253,6 +275,8 @@ class Worker(threading.Thread):
                     getattr(self, f"_cmd_{cmd}")(**kw)
                 elif self._unverified():
                     self._fill_current()
+                elif self._shipped_missing():
+                    self._verify_shipped()
                 elif self.state.status == RUNNING:
                     self._advance()
             except Cancelled:
@@ -289,7 +313,12 @@ class Worker(threading.Thread):
         """θ before the first iteration: the learner's, or the shipped network's for a scene that cannot be learned."""
         if self._learner is not None:
             return np.asarray(self._learner.theta, dtype=float)
-        return np.asarray(self.state.scene.template.theta_of(self.state.scene.controller), dtype=float)
+        sc = self.state.scene
+        if sc.controller is not None:
+            return np.asarray(sc.template.theta_of(sc.controller), dtype=float)
+        if sc.initial_theta is not None:
+            return np.asarray(sc.initial_theta, dtype=float)
+        return np.random.default_rng(self.state.options.seed).uniform(0.0, 1.0, sc.template.size)  # the learner's draw
 
     def _controller(self):
         """The controller of the θ shown (θ_0 before the first iteration: the scene's shipped
@@ -339,6 +368,7 @@ class Worker(threading.Thread):
             rec = dataclasses.replace(rec, reach=res, values=values, time_s=rec.time_s or time.perf_counter() - t0)
             with self.lock:
                 s.history[k] = rec
+            self._note_shipped(rec.theta, res)
         return rec
 
     def _fill_current(self) -> None:
@@ -352,6 +382,59 @@ class Worker(threading.Thread):
             with self.lock:
                 s.busy = ""
         self.listener.on_show(s, rec)
+        self.listener.on_status(s)
+
+    # --------------------------------------------- a repair: the shipped network's verdict
+    def _is_shipped(self, theta) -> bool:
+        """``theta`` is a repair scene's θ_0, its shipped network's weights."""
+        sc = self.state.scene
+        return (sc.repairs_shipped and sc.controller is not None
+                and np.array_equal(np.asarray(theta, dtype=float), np.asarray(sc.initial_theta, dtype=float)))
+
+    def _note_shipped(self, theta, res) -> None:
+        """A verification of θ_0 (Verify before Start, iteration 0, a loaded record) is the shipped
+        network's: kept for the repair panel, so that it is not verified twice."""
+        s = self.state
+        if res is not None and self._is_shipped(theta):
+            with self.lock:
+                s.shipped = (s.scene, s.horizon, s.verify_options, res)
+
+    def _shipped_missing(self) -> bool:
+        """A repair scene has moved from its shipped network (a history) whose verdict with the settings
+        in use is not known: the worker verifies it when it has nothing else to do."""
+        s = self.state
+        return (bool(s.history) and s.status != RUNNING and not s.shipped_declined and s.scene.repairs_shipped
+                and s.scene.controller is not None and s.shipped_result is None)
+
+    def _verify_shipped(self) -> None:
+        """The shipped network verified as `vitl verify SCENE` does (the horizon and settings in use), for
+        the repair panel beside the θ shown; stopped (:class:`Cancelled`) by the next interrupting command."""
+        s = self.state
+        self._set_busy(f"{SHIPPED_BUSY} (repair panel)…")
+        try:
+            with self._long():
+                res = verify(s.problem, s.scene.controller, s.verify_options)
+        except Cancelled:
+            self._shipped_cut = True
+            raise
+        except Exception:
+            with self.lock:
+                s.shipped_declined = True  # not retried in a loop; the error is shown by the run loop
+            raise
+        finally:
+            with self.lock:
+                s.busy = ""
+        with self.lock:
+            s.shipped = (s.scene, s.horizon, s.verify_options, res)
+        self.listener.on_status(s)
+
+    def _cmd_verify_shipped(self) -> None:
+        """The repair panel's button: verify the shipped network now (after Pause or Cancel stopped it)."""
+        s = self.state
+        with self.lock:
+            s.shipped_declined = False
+        if s.scene.repairs_shipped and s.scene.controller is not None and s.shipped_result is None:
+            self._verify_shipped()
         self.listener.on_status(s)
 
     def _advance(self) -> None:
@@ -370,6 +453,7 @@ class Worker(threading.Thread):
                     s.simulations.pop(0, None)
                 s.checked = None
             s.history.append(record)
+            self._note_shipped(record.theta, record.reach)
             s.shown = -1
             s.phase = getattr(self._learner, "phase", "")
             if self._learner.done:
@@ -455,6 +539,7 @@ class Worker(threading.Thread):
                 s.history[k] = rec
             else:
                 rec = s.checked = Iteration(0, theta, {}, res, elapsed)  # (no metric: learning computes it; on a 6-D scene it takes long)
+        self._note_shipped(theta, res)
         self.listener.on_show(s, rec)
         v = res.verdict
         self.listener.on_message(s, "Verified", f"{what}: {v.kind} ({v.reason})", "success" if v.proved else "info")
@@ -521,6 +606,7 @@ class Worker(threading.Thread):
             s.shown = -1
             s.loaded_from = ""
             s.started_at = 0.0
+            s.shipped_declined = False
         if scene_name is not None:
             self._set_busy(f"preparing {s.scene.name}…")
         try:
@@ -689,38 +775,68 @@ class Worker(threading.Thread):
         self.listener.on_simulation(s, sim)
         self.listener.on_status(s)
 
+    def export_document(self, k: int) -> tuple[dict, list[str]]:
+        """The ``vitl learn --out`` document of history position ``k`` with what the viewer has for that
+        θ, computing nothing: its X_I when a search of it finished, its simulations when it has any,
+        its flowpipe when it is verified (a loaded record keeps the file's verdict), and a repair
+        scene's distance report (:func:`engine.repair.repair_report`); and what it lacks
+        (``"X_I"``, ``"simulations"``, ``"flowpipe"``)."""
+        s = self.state
+        with self.lock:
+            history = s.history[: k + 1]
+            search = s.searches.get(k)
+            sim = s.simulations.get(k)
+            scene, options, horizon = s.scene, s.options, s.horizon
+        part = search.partition if search is not None and search.state == "done" else None
+        extra = {}
+        if scene.repairs_shipped:
+            extra["repair"] = repair_entry(scene, options, history[-1])
+        doc = LearnResult(scene, options, history, part, sim, _elapsed(history), horizon, extra).to_json()
+        missing = [what for what, have in (("X_I", part), ("simulations", sim), ("flowpipe", history[-1].reach)) if have is None]
+        return doc, missing
+
     def _cmd_export(self, client: Any = None) -> None:
-        """The ``vitl learn --out`` document of the θ shown: its X_I and simulations are computed
-        for that θ when missing (the history up to it is re-verified where it was loaded)."""
+        """Export JSON: the document of the θ shown, at once, with what exists (:meth:`export_document`);
+        *Search X_I and export* (``export_xi``) adds a missing X_I search."""
         s = self.state
         if not s.history:
             self.listener.on_message(s, "Nothing to export", "Run at least one iteration first.", "warning")
             return
         k = s.index
-        try:
-            for j in range(k + 1):
-                if s.history[j].flowpipe is None:
-                    self._check_interrupt()
-                    self._set_busy(f"export: verifying iteration {j} of {k}…")
-                    self._verified(j)
-            search = s.searches.get(k)
-            if search is None or search.state != "done":
-                self._set_busy(f"export: searching X_I for iteration {s.history[k].index}…")
-                self._search(k, s.scene.partition_options)
-            sim = s.simulations.get(k)
-            if sim is None or sim.safe.size < 500:
-                self._set_busy(f"export: 500 simulations of iteration {s.history[k].index}…")
-                self._cmd_simulate(n=500)
-        except Cancelled:
-            self.listener.on_message(s, "Export cancelled", "Nothing was written.", "info")
-            raise
-        finally:
-            with self.lock:
-                s.busy = ""
-        history = s.history[: k + 1]
-        doc = LearnResult(s.scene, s.options, history, s.searches[k].partition, s.simulations[k], _elapsed(history), s.horizon).to_json()
+        doc, missing = self.export_document(k)
         self.listener.on_export(s, client, json.dumps(doc, indent=1).encode())
+        what = f"iteration {s.history[k].index}"
+        if "X_I" in missing:
+            self.listener.on_message(s, "Exported", f"{what} without its X_I (not searched for this θ): "
+                                     "*Search X_I and export* adds it.", "info")
+        else:
+            self.listener.on_message(s, "Exported", f"{what} with its X_I.", "success")
         self.listener.on_status(s)
+
+    def _cmd_export_xi(self, client: Any = None) -> None:
+        """The X_I search an export lacks, for the θ shown (the scene's depth), drawn and counted cell by
+        cell (the status says the round's cells done of its total), stopped by Cancel or Pause; the
+        document is exported again with it when the search ends."""
+        s = self.state
+        if not s.history:
+            self.listener.on_message(s, "Nothing to export", "Run at least one iteration first.", "warning")
+            return
+        k = s.index
+        what = f"iteration {s.history[k].index}"
+        search = s.searches.get(k)
+        if search is None or search.state != "done":
+            try:
+                self._verified(k)
+                self._set_busy(f"X_I search for the export of {what} (Cancel stops it)")
+                self._search(k, s.scene.partition_options)
+            except Cancelled:
+                self.listener.on_message(s, "X_I search cancelled", f"The export of {what} was not written again "
+                                         "(an earlier Export JSON stands).", "info")
+                raise
+            finally:
+                with self.lock:
+                    s.busy = ""
+        self._cmd_export(client)
 
     def _cmd_load(self, name: str, content: bytes) -> None:
         """Show a saved ``vitl learn --out`` result, or a bare controller file (verified on the
@@ -747,6 +863,7 @@ class Worker(threading.Thread):
             s.pending = {}
             s.shown = -1
             s.loaded_from = name
+            s.shipped_declined = False
             self._new_learner()
         try:
             self._set_busy(f"verifying θ of iteration {hist[-1].index}…")
