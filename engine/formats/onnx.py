@@ -30,6 +30,13 @@ file's weights: rounding of order 1e-16 relative, far below float32 precision). 
 other operator, a branching graph or a convolution that is not dense is one
 :class:`ControllerError` naming the operator and the node.
 
+Reading needs only ONNX's protobuf classes (``onnx/onnx_ml_pb2.py``, loaded on its own) and
+decodes tensors and attributes here (:func:`_to_array`, :func:`_attribute`, as ``onnx.numpy_helper``
+and ``onnx.helper`` do for the numeric types a controller holds): importing the ``onnx`` package
+itself takes a second or more of CPU (its ``ml_dtypes`` extension), which opening an ARCH-COMP
+scene in the viewer paid.  A model whose tensors live in external data files is read by
+``onnx.load``, which brings that data in.
+
 Writing: one ``Gemm`` (``transB = 1``, ``W`` of shape (out, in)) per layer followed by
 its activation node, weights stored as float64 so that reading gives back the same
 numbers exactly; input ``x`` of shape (N, n), output ``u`` of shape (N, m).
@@ -49,6 +56,68 @@ _ONNX_OF = {"relu": "Relu", "tanh": "Tanh", "sigmoid": "Sigmoid"}
 _SHAPE_OPS = ("Identity", "Flatten", "Reshape")
 _AFFINE_OPS = ("Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Conv")
 WRITE_OPSET = 13
+
+# TensorProto.DataType -> numpy type and the repeated field holding the values when there is no raw_data
+_ELEMENTS = {1: (np.float32, "float_data"), 2: (np.uint8, "int32_data"), 3: (np.int8, "int32_data"),
+             4: (np.uint16, "int32_data"), 5: (np.int16, "int32_data"), 6: (np.int32, "int32_data"),
+             7: (np.int64, "int64_data"), 9: (np.bool_, "int32_data"), 10: (np.float16, "int32_data"),
+             11: (np.float64, "double_data"), 12: (np.uint32, "uint64_data"), 13: (np.uint64, "uint64_data")}
+_EXTERNAL = 1  # TensorProto.DataLocation.EXTERNAL
+
+
+def _to_array(t) -> np.ndarray:
+    """A ``TensorProto`` as a numpy array (``onnx.numpy_helper.to_array`` for the element types of
+    :data:`_ELEMENTS`, data in the file: raw little-endian bytes or the typed repeated field)."""
+    if t.data_type not in _ELEMENTS or t.HasField("segment") or t.data_location == _EXTERNAL:
+        raise ControllerError(f"tensor {t.name!r}: element type {t.data_type} or its storage is not one a controller network "
+                              "holds (numbers in the file)")
+    kind, field = _ELEMENTS[t.data_type]
+    dims = tuple(int(d) for d in t.dims)
+    if t.raw_data:
+        out = np.frombuffer(t.raw_data, dtype=np.dtype(kind).newbyteorder("<")).astype(kind)
+    elif t.data_type == 10:  # float16: the bits in int32_data
+        out = np.asarray(t.int32_data, dtype=np.uint16).view(np.float16)
+    else:
+        out = np.asarray(getattr(t, field), dtype=kind)
+    return out.reshape(dims)
+
+
+def _attribute(a):
+    """An ``AttributeProto``'s value (``onnx.helper.get_attribute_value`` for the attribute types a
+    controller network's nodes carry)."""
+    kind = a.type
+    if kind == 1:
+        return a.f
+    if kind == 2:
+        return a.i
+    if kind == 3:
+        return a.s
+    if kind == 4:
+        return a.t
+    if kind == 6:
+        return list(a.floats)
+    if kind == 7:
+        return list(a.ints)
+    if kind == 8:
+        return list(a.strings)
+    raise ControllerError(f"attribute {a.name!r} is of type {kind}, not one a controller network's operators take")
+
+
+def _protobuf_classes():
+    """ONNX's generated protobuf module, loaded from the installed package without importing the package."""
+    import importlib.util
+    import sys
+
+    name = "_vitl_onnx_ml_pb2"
+    if name not in sys.modules:
+        found = importlib.util.find_spec("onnx")
+        if found is None or not found.submodule_search_locations:
+            raise ControllerError("reading an ONNX file needs the onnx package (pip install onnx)")
+        spec = importlib.util.spec_from_file_location(name, Path(found.submodule_search_locations[0]) / "onnx_ml_pb2.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[name] = module
+    return sys.modules[name]
 
 
 class _Signal:
@@ -98,9 +167,7 @@ class _Signal:
 
 
 def _attrs(node) -> dict:
-    from onnx import helper
-
-    return {a.name: helper.get_attribute_value(a) for a in node.attribute}
+    return {a.name: _attribute(a) for a in node.attribute}
 
 
 def _node_name(node) -> str:
@@ -108,11 +175,9 @@ def _node_name(node) -> str:
 
 
 def _constant_of(node) -> np.ndarray:
-    from onnx import numpy_helper
-
     a = _attrs(node)
     if "value" in a:
-        return numpy_helper.to_array(a["value"])
+        return _to_array(a["value"])
     for key in ("value_float", "value_floats", "value_int", "value_ints"):
         if key in a:
             return np.asarray(a[key])
@@ -322,10 +387,8 @@ def _topological(nodes, available: set[str]) -> list:
 
 def controller_from_model(model) -> MLPController:
     """The :class:`MLPController` an ONNX ``ModelProto`` computes (see the module docstring)."""
-    from onnx import numpy_helper
-
     g = model.graph
-    consts: dict[str, np.ndarray] = {t.name: numpy_helper.to_array(t) for t in g.initializer}
+    consts: dict[str, np.ndarray] = {t.name: _to_array(t) for t in g.initializer}
     inputs = [v for v in g.input if v.name not in consts]
     if len(inputs) != 1 or len(g.output) != 1:
         raise ControllerError(
@@ -363,10 +426,15 @@ def controller_from_model(model) -> MLPController:
 
 
 def read(path: Path) -> MLPController:
-    import onnx
-
+    pb = _protobuf_classes()
     try:
-        model = onnx.load(str(path))
+        model = pb.ModelProto()
+        model.ParseFromString(Path(path).read_bytes())
+        tensors = list(model.graph.initializer) + [a.t for n in model.graph.node for a in n.attribute if a.type == 4]
+        if any(t.data_location == _EXTERNAL for t in tensors):
+            import onnx  # its loader brings the external data in
+
+            model = onnx.load(str(path))
     except Exception as exc:  # protobuf's DecodeError, external-data errors, ...
         raise ControllerError(f"not a readable ONNX model ({type(exc).__name__}: {exc})".replace("\n", " ")) from exc
     if not model.graph.node and not model.graph.input:
