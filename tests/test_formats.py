@@ -426,3 +426,43 @@ def test_bad_controller_files_give_one_line_and_exit_2(capsys, tmp_path):
         assert code == 2 and out == "", (argv, code, out, err)
         assert err.count("\n") == 1 and err.startswith("vitl: error: ") and message in err, (argv, err)
     assert not (tmp_path / "c.json").exists()
+
+
+def test_onnx_reading_decodes_as_onnx_does_without_importing_it(tmp_path):
+    """The reader decodes tensors and attributes itself (the onnx package's import costs a second of
+    CPU): byte for byte what onnx's helpers give on every shipped network, the same controller from
+    float16/float32/float64 tensors in raw bytes or in typed fields, and from external data (read by
+    onnx.load); a process that reads a shipped network never imports onnx."""
+    import subprocess
+    import sys
+
+    from engine.formats.onnx import _attribute, _to_array
+
+    for f in sorted((ROOT / "scenes" / "data").rglob("*.onnx")):
+        m = onnx.load(f)
+        for t in m.graph.initializer:
+            a, b = _to_array(t), numpy_helper.to_array(t)
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), (f, t.name)
+        for node in m.graph.node:
+            for at in node.attribute:
+                x, y = _attribute(at), helper.get_attribute_value(at)
+                assert (_to_array(x).tobytes() == numpy_helper.to_array(y).tobytes()) if at.type == 4 else x == y, (f, at.name)
+    rng = np.random.default_rng(9)
+    for dtype in (np.float16, np.float32, np.float64):
+        W = rng.normal(size=(3, 2)).astype(dtype)
+        for raw in (True, False):
+            t = numpy_helper.from_array(W, "W") if raw else helper.make_tensor("W", helper.np_dtype_to_tensor_dtype(np.dtype(dtype)), W.shape, W.ravel().tolist())
+            assert bool(t.raw_data) == raw
+            assert _to_array(t).tobytes() == numpy_helper.to_array(t).tobytes() == W.tobytes()
+    ctrl = MLPController([(rng.normal(size=(4, 2)), rng.normal(size=4), "tanh"), (rng.normal(size=(1, 4)), rng.normal(size=1), "linear")])
+    write_controller(ctrl, tmp_path / "c.onnx")
+    model = onnx.load(tmp_path / "c.onnx")
+    onnx.save(model, str(tmp_path / "ext.onnx"), save_as_external_data=True, all_tensors_to_one_file=True,
+              location="ext.data", size_threshold=0)
+    assert (tmp_path / "ext.data").is_file()
+    for name in ("c.onnx", "ext.onnx"):
+        assert read_controller(tmp_path / name).to_json() == ctrl.to_json(), name
+    probe = ("import sys; from scenes import get_scene; get_scene('arch-quad'); "
+             "print('onnx' in sys.modules, any(k.startswith('ml_dtypes') for k in sys.modules))")
+    p = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.split() == ["False", "False"], (p.stdout, p.stderr[-2000:])
