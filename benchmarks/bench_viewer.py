@@ -30,6 +30,9 @@
    button (clicked to the verdict in the page) divided by the same verification
    without a viewer (``verify()`` in this process) and by ``vitl verify arch-tora``'s
    wall time (the issue's measure); medians; target <= 1.5.
+6. launch to first full draw of arch-quad (12 states, a 12-64-64-64-3 sigmoid network, a
+   flat X_0 that cannot be learned): as 1, the page showing the scene's status and X_0's
+   blue on the canvas; target <= 3 s.
 
 The browser renders with SwiftShader on the same 2 cores as the solver, so these
 figures are pessimistic for a machine with a GPU.
@@ -75,21 +78,34 @@ def _box(page, label: str):
     return page.locator(f'label:text-is("{label}")').locator("xpath=ancestor::div[.//input][1]").locator("input:not([type=hidden])").last
 
 
-def launch_to_first_draw(browser, repeats: int) -> list[float]:
+def x0_pixels(png: bytes) -> int:
+    """Pixels of X_0's fill (the viewer's blue at 25 % over white)."""
+    from PIL import Image
+
+    from vitl_viz.layers import REGION_STYLE
+
+    colour, opacity, _ = REGION_STYLE["x0"]
+    ref = opacity * np.array(colour, dtype=float) + (1 - opacity) * 255.0
+    img = np.asarray(Image.open(BytesIO(png)).convert("RGB"), dtype=float)
+    return int(np.count_nonzero(np.abs(img - ref).max(axis=-1) < 8))
+
+
+def launch_to_first_draw(browser, repeats: int, scene: str = "acc", drawn=red_pixels) -> list[float]:
+    """``vitl viz --scene SCENE`` started to the page showing the scene's status and ``drawn``'s pixels."""
     times = []
     for _ in range(repeats):
         port = free_port()
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         t0 = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--port", str(port)], cwd=ROOT,
+        proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "viz", "--scene", scene, "--port", str(port)], cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         try:
             proc.stdout.readline()  # the URL line: the server is listening
             page.goto(f"http://127.0.0.1:{port}")
             # The status text is sent after the scene's sets (messages arrive in order): once it
             # shows, the initial scene has arrived; then poll the canvas until the sets are drawn.
-            page.get_by_text("press Start or Step").first.wait_for(timeout=30000)
-            while red_pixels(page.screenshot(clip={"x": 0, "y": 100, "width": 500, "height": 650})) < 2000:
+            page.get_by_text(f"Scene {scene}, horizon").first.wait_for(timeout=30000)
+            while drawn(page.screenshot(clip={"x": 0, "y": 100, "width": 500, "height": 650})) < 2000:
                 if time.perf_counter() - t0 > 30:
                     raise RuntimeError("the scene was not drawn within 30 s")
             times.append(time.perf_counter() - t0)
@@ -279,7 +295,8 @@ def verify_ratio(browser, repeats: int, scene_name: str = "arch-tora") -> tuple[
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--only", default="first,roundtrip,ratio,pause,verify", help="comma-separated: first, roundtrip, ratio, pause, verify")
+    ap.add_argument("--only", default="first,roundtrip,ratio,pause,verify,quad",
+                    help="comma-separated: first, roundtrip, ratio, pause, verify, quad")
     args = ap.parse_args()
     only = set(args.only.split(","))
     from playwright.sync_api import sync_playwright
@@ -323,6 +340,9 @@ def main() -> None:
                 say(f"arch-tora Verify, viewer/engine ratio {med(v) / med(bare):6.2f}       target <= 1.5   viewer {med(v):.2f} s "
                     f"(click to the verdict in the page), verify() alone {med(bare):.2f} s")
                 say(f"  viewer / `vitl verify`       ratio  {med(v) / med(cli):6.2f}       target <= 1.5   (the CLI's whole run, {med(cli):.2f} s)")
+            if "quad" in only:
+                first = launch_to_first_draw(browser, args.repeats, "arch-quad", x0_pixels)
+                say(f"arch-quad launch to first draw median {med(first):6.2f} s     target <= 3 s   ({med(first) / 3:.2f} of target)  runs {[round(t, 2) for t in first]}")
         finally:
             browser.close()
 
