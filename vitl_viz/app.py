@@ -19,6 +19,7 @@ animation paces learning, as its label says).
 
 The app is a wiring of parts, each a module of its own:
 :mod:`vitl_viz.layers` draws (sets, flowpipe, X_I cells, trajectories, legend),
+:mod:`vitl_viz.repair_panel` shows a repair's distance from the shipped network and both verdicts,
 :mod:`vitl_viz.navigation` chooses what is shown (projection, data window, camera,
 the plot's clicks and drags), :mod:`vitl_viz.status` writes the status panel and the
 metric curves, and :mod:`vitl_viz.worker` computes.  Whatever is drawn belongs to the
