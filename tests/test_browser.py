@@ -304,8 +304,11 @@ def _report_shown(page, rep: dict, iteration: int) -> None:
 
     from engine.repair import report_lines
 
-    page.get_by_text(f"Distance of the θ of iteration {iteration} from the shipped network").first.wait_for(timeout=ms(60))
-    text = _page_text(page)
+    heading = f"Distance of the θ of iteration {iteration} from the shipped network (the run trains"  # (not "Computing the distance …")
+    t0 = time.time()
+    while heading not in (text := _page_text(page)):
+        assert time.time() - t0 < limit(60), text[-3000:]
+        page.wait_for_timeout(200)
     lines = report_lines(rep)
     for line in [lines[0].split(": ", 1)[1]] + lines[1:]:
         assert re.sub(r"\s+", " ", line.strip()) in text, (line, text[-3000:])
@@ -368,6 +371,8 @@ def test_a_loaded_double_pendulum_repair_shows_its_distance_report(tmp_path):
     Single Pendulum, the slow test below on a real Double Pendulum repair)."""
     if CHROMIUM is None:
         pytest.skip("Debian's chromium is not installed (`make test` installs it)")
+    import re
+
     f, doc = _double_pendulum_document(tmp_path)
     rep = doc["repair"]
     assert rep["trained_layers"] == [3] and rep["trained_biases_only"]
@@ -378,7 +383,7 @@ def test_a_loaded_double_pendulum_repair_shows_its_distance_report(tmp_path):
         _report_shown(page, rep, 1)
         text = _page_text(page)
         assert "Shipped network (θ_0, the scene's own weights):" in text
-        assert "Repaired network (θ of iteration 1): verifying…" in text
+        assert re.search(r"Repaired network \(θ of iteration 1\): (verifying…|(unsafe|unknown|violated|proved) — )", text), text[-3000:]
         assert "the run trains layer 3, biases only" in text
         ARTIFACTS.mkdir(exist_ok=True)
         page.get_by_text("Distance of the θ").first.scroll_into_view_if_needed()

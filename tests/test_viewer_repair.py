@@ -4,7 +4,7 @@
   the distance report ``vitl learn`` prints for the θ shown, and the shipped network's verdict
   beside the θ shown's; a loaded repaired result too (`vitl viz --load FILE`);
 * a scene that cannot be learned (arch-quad's flat X_0) says why when it opens, Start off;
-* Export JSON writes at once what exists; *Search X_I and export* is the separate search, counted
+* Export JSON writes at once what exists; *Export with X_I* is the separate search, counted
   cell by cell and cancelled by *Cancel*.
 """
 
@@ -242,7 +242,7 @@ def test_the_cli_and_the_viewer_refuse_with_one_sentence(capsys):
 
 def test_export_writes_at_once_and_the_x_i_search_is_a_separate_cancellable_action(opened):
     """Issue 21 item 8: Export JSON of an unproved oscillator θ ran a 209 s X_I search before the
-    file came.  Now it writes what exists at once; *Search X_I and export* searches, counting the
+    file came.  Now it writes what exists at once; *Export with X_I* searches, counting the
     round's cells, and *Cancel* stops it (nothing more is written); run to its end it exports again."""
     app = opened("oscillator")
     st = app.worker.state

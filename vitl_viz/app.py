@@ -157,7 +157,7 @@ class ViewerApp:
         self.gui_result_folder = g.add_folder("Result")
         with self.gui_result_folder:
             self.gui_export = g.add_button("Export JSON", hint="the θ shown, at once, with what exists for it (its X_I and simulations when computed)")
-            self.gui_export_xi = g.add_button("Search X_I and export", hint="the X_I search the export lacks, cell by cell; Cancel stops it")
+            self.gui_export_xi = g.add_button("Export with X_I", hint="the X_I search the export lacks, cell by cell; Cancel stops it")
             self.gui_cancel = g.add_button("Cancel", hint="stop the X_I search or verification under way")
             self.gui_export_note = g.add_markdown("")
         self.gui_load = self._add_upload()

@@ -87,11 +87,11 @@ def export_text(st: State, search: XiSearch | None, sim, label: str) -> str:
     if not st.history:
         return "*Export JSON writes the θ shown once an iteration has run (or a result is loaded).*"
     if search is None:
-        xi = "none yet (*Search X_I and export* adds it)"
+        xi = "none yet (*Export with X_I* adds it)"
     elif search.state == "searching":
         xi = f"searching… round {search.partition.depth}: {search.cells_done}/{search.cells_round} cells"
     elif search.state == "cancelled":
-        xi = "none (the search was cancelled; *Search X_I and export* starts it again)"
+        xi = "none (the search was cancelled; *Export with X_I* starts it again)"
     else:
         xi = f"proved fraction {search.partition.proved_fraction:.3f}"
     runs = "none" if sim is None else f"{sim.safe.size} runs"

@@ -797,7 +797,7 @@ class Worker(threading.Thread):
 
     def _cmd_export(self, client: Any = None) -> None:
         """Export JSON: the document of the θ shown, at once, with what exists (:meth:`export_document`);
-        *Search X_I and export* (``export_xi``) adds a missing X_I search."""
+        *Export with X_I* (``export_xi``) adds a missing X_I search."""
         s = self.state
         if not s.history:
             self.listener.on_message(s, "Nothing to export", "Run at least one iteration first.", "warning")
@@ -808,7 +808,7 @@ class Worker(threading.Thread):
         what = f"iteration {s.history[k].index}"
         if "X_I" in missing:
             self.listener.on_message(s, "Exported", f"{what} without its X_I (not searched for this θ): "
-                                     "*Search X_I and export* adds it.", "info")
+                                     "*Export with X_I* adds it.", "info")
         else:
             self.listener.on_message(s, "Exported", f"{what} with its X_I.", "success")
         self.listener.on_status(s)
