@@ -296,3 +296,32 @@ def test_the_x_i_search_for_an_export_run_to_its_end_exports_with_it(opened):
     assert doc["iterations"] == 1 and doc["x_i_fraction"] == part.proved_fraction and len(doc["partition"]) == len(part.cells)
     assert doc["simulations"] == 20 and app.messages[-1][:2] == ("Exported", "iteration 1 with its X_I.")
     assert app.gui_export_xi.disabled and "proved fraction" in app.gui_export_note.content
+
+
+def test_export_is_written_during_a_verification_under_way(opened, monkeypatch):
+    """The shipped network's verification runs in the background (a Double Pendulum's takes minutes):
+    Export JSON does not wait for it, it is written at the verification's next checkpoint."""
+    app = opened(REPAIR)
+    st = app.worker.state
+    for _ in range(2):
+        click(app.gui_step)
+        assert app.wait_idle(IDLE_S)
+    report = app.worker._report
+
+    def slowly(where):  # each checkpoint slower: the verification lasts while the export is asked for
+        time.sleep(0.3)
+        report(where)
+
+    monkeypatch.setattr(app.worker, "_report", slowly)
+    busy_at_export = []
+    export = app.on_export
+    app.on_export = lambda s, client, payload: (busy_at_export.append(s.busy), export(s, client, payload))
+    with app.worker.lock:
+        st.shipped = None
+    app.worker.post("show", index=1)  # wakes the worker: it verifies the shipped network again
+    _wait(lambda: st.busy.startswith("verifying the shipped network") and st.where, "the verification did not start")
+    click(app.gui_export)
+    _wait(lambda: busy_at_export, "the export was not written")
+    assert busy_at_export[0].startswith("verifying the shipped network")  # written while it ran
+    assert json.loads(app.last_export)["iterations"] == 1
+    assert app.wait_idle(IDLE_S) and st.shipped_result is not None

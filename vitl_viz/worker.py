@@ -207,6 +207,7 @@ class Worker(threading.Thread):
         self.posted_at: dict[str, float] = {}  # command -> when it was last posted (benchmarks)
         self._learner: Learner | None = None
         self._shipped_cut = False  # the shipped network's verification was stopped by the command that comes next
+        self._exports: queue.Queue[dict] = queue.Queue()  # Export JSON requests not served yet
         self._quit = threading.Event()
         self.busy_since: float | None = None
         self._new_learner()
@@ -216,8 +217,12 @@ class Worker(threading.Thread):
         """Queue a command; returns at once (GUI callbacks call only this).
 
         Commands in :data:`INTERRUPTING` also stop an X_I search in progress (within one
-        cell's verification)."""
+        cell's verification).  An ``export`` is also served at the next checkpoint of a
+        verification under way (it computes nothing: it does not wait for that work)."""
         self.posted_at[command] = time.perf_counter()
+        if command == "export":
+            self._exports.put(kwargs)
+            command, kwargs = "exports", {}  # (the queue's entry only wakes the worker)
         with self._post_lock:
             if command in INTERRUPTING:
                 self._interrupts += 1
@@ -332,7 +337,10 @@ class Worker(threading.Thread):
         return s.scene.template.build(theta)
 
     def _report(self, where: str) -> None:
-        """A checkpoint of the verification under way (engine.cancel): the status says where it is."""
+        """A checkpoint of the verification under way (engine.cancel): the status says where it is, and
+        an Export JSON posted meanwhile is written now."""
+        if not self._exports.empty():
+            self._cmd_exports()
         s = self.state
         now = time.perf_counter()
         if now - getattr(self, "_reported_at", 0.0) < PROGRESS_EVERY_S and s.where:
@@ -794,6 +802,15 @@ class Worker(threading.Thread):
         doc = LearnResult(scene, options, history, part, sim, _elapsed(history), horizon, extra).to_json()
         missing = [what for what, have in (("X_I", part), ("simulations", sim), ("flowpipe", history[-1].reach)) if have is None]
         return doc, missing
+
+    def _cmd_exports(self) -> None:
+        """Serve the Export JSON requests posted so far (from the run loop, or a verification's checkpoint)."""
+        while True:
+            try:
+                kw = self._exports.get_nowait()
+            except queue.Empty:
+                return
+            self._cmd_export(**kw)
 
     def _cmd_export(self, client: Any = None) -> None:
         """Export JSON: the document of the θ shown, at once, with what exists (:meth:`export_document`);
