@@ -206,7 +206,7 @@ class AutoReachOptions:
 
     start: the first settings tried (a scene's tuned ones; any verifier options, a split of X_0
         included); None: the verifier's defaults (:class:`AffineReachOptions`: exact for an affine
-        loop, else Taylor models at :class:`TaylorReachOptions`' defaults).
+        loop, else Taylor models at :class:`TaylorReachOptions`' defaults, of order 3 above four states).
     budget: work units (control periods enclosed, summed over the cells verified); None:
         ``DEFAULT_RUNS * horizon``.
     time_limit: wall-clock seconds, None (the default) for none; only a limit given here makes the
@@ -305,7 +305,10 @@ class AutoReachOptions:
         # every try without the counterexample search (a provable problem would pay for it at each
         # try that falls short); the best try searches once, at the ladder's end, before the split
         if isinstance(start, AffineReachOptions) and not start.applies(problem, controller):
-            start = TaylorReachOptions(counterexample=start.counterexample)  # what AffineReachOptions runs here
+            # Taylor models, at an order by the dimension: a model of order K in n symbols has
+            # C(n + K, K) terms (12 states: 455 at order 3, 1,820 at 4; QUAD from order 4 took 3.3x its
+            # tuned order 3), and every tuned setting above four states is of order 3 or less
+            start = TaylorReachOptions(order=4 if problem.system.n <= 4 else 3, counterexample=start.counterexample)
         quiet = without_counterexample(start)
         res = run(quiet)
         if res.proved or res.violated:
