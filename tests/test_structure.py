@@ -223,7 +223,7 @@ def test_the_degree_control_changes_the_abstractions_own_degree():
     assert o.with_degree(4) == replace(o, abstraction=LayerwiseAbstraction(degree=4, grid=65, symbolic=False))
     assert get_scene("reachnn1").verify_options.with_degree(2).abstraction == LayerwiseAbstraction(degree=2)
     # the global Bernstein polynomial's under that one (one degree for every state)
-    osc = get_scene("oscillator").verify_options
+    osc = get_scene("oscillator").learning_verifier  # learning: the global Bernstein abstraction
     assert osc.with_degree(1) == replace(osc, abstraction=BernsteinAbstraction(degree=1, grid=32))
     assert BernsteinAbstraction(degree=(2, 3)).with_degree(4).degree == 4
     # validated like a constructor's degree; an abstraction without a degree says so
