@@ -149,6 +149,7 @@ class LearnOptions:
     runs_beyond: int = 0
     train_biases: bool = False
     gradient: str | None = None
+    curriculum: tuple[int, ...] = ()
 
     def __post_init__(self):
         if self.metric not in METRICS:
@@ -190,6 +191,11 @@ class LearnOptions:
             raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)} (or None), got {self.gradient!r}")
         if self.gradient in _KIND_OF:
             object.__setattr__(self, "perturbation_kind", _KIND_OF[self.gradient])
+        stages = tuple(self.curriculum)
+        if any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 for k in stages) or any(
+                a >= b for a, b in zip(stages, stages[1:])):
+            raise ValueError(f"curriculum must be increasing horizons >= 1, got {list(stages)}")
+        object.__setattr__(self, "curriculum", tuple(int(k) for k in stages))
 
     @property
     def gradient_kind(self) -> str:
@@ -216,7 +222,9 @@ class Iteration:
     """One record of Algorithm 1: the state at ``theta`` before its update.
 
     ``reach`` is the verification of ``theta`` (None for a record read back from a
-    result document, which keeps only the verdict's name, ``verdict_name``).
+    result document, which keeps only the verdict's name, ``verdict_name``).  ``horizon``: the
+    periods it covers when learning ran on a shorter horizon than the problem's (a curriculum's
+    stage, :attr:`LearnOptions.curriculum`), else None; such a record is never :attr:`proved`.
     """
 
     index: int
@@ -227,6 +235,7 @@ class Iteration:
     gradient: dict[str, Array] = field(default_factory=dict)
     restarted: bool = False
     verdict_name: str | None = None
+    horizon: int | None = None
 
     def __post_init__(self):
         # a learning run keeps every record: its flowpipe's sets, not the Taylor models they came from
@@ -248,11 +257,12 @@ class Iteration:
 
     @property
     def proved(self) -> bool:
-        """The property is proved: reach-avoid, reached (a goal only) or proved (the other kinds)."""
-        return self.verdict_kind in PROVED_VERDICTS
+        """The property is proved (over the problem's horizon): reach-avoid, reached (a goal only) or
+        proved (the other kinds)."""
+        return self.horizon is None and self.verdict_kind in PROVED_VERDICTS
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "iteration": self.index,
             "theta": self.theta.tolist(),
             "metrics": self.values,
@@ -260,6 +270,9 @@ class Iteration:
             "time_s": self.time_s,
             "restarted": self.restarted,
         }
+        if self.horizon is not None:
+            out["horizon"] = self.horizon
+        return out
 
 
 def free_parameters(template, layers: tuple[int, ...] | None, biases: bool = False) -> Array | None:
@@ -292,6 +305,12 @@ class Learner:
     ``options`` may be replaced between steps (the viewer's sliders); a new metric
     takes effect at the next step.  ``theta0`` defaults to ``U[0, 1]^d`` drawn with
     ``options.seed`` (the paper's initialisation).
+
+    ``screen_options``: a (cheaper) verifier for the iterations: each ``theta`` and its
+    perturbed probes are verified with it, and where it proves the property over the whole
+    horizon, ``verify_options`` verifies ``theta`` again and only that proof ends learning (the
+    record then holds that verification, with the screen's metric values).  None: every
+    verification is ``verify_options``' (the probes without counterexample searches).
     """
 
     def __init__(
@@ -301,9 +320,12 @@ class Learner:
         options: LearnOptions = LearnOptions(),
         theta0: Array | None = None,
         verify_options: AffineReachOptions | None = None,
+        screen_options=None,
     ):
         self.problem = problem
         self.template = template
+        self._stage = 0
+        self._screen = screen_options
         self.verify_options = verify_options
         self._rng = np.random.default_rng(options.seed)
         d = template.size
@@ -322,7 +344,8 @@ class Learner:
     def verify_options(self, value) -> None:
         """Verifier settings (e.g. the Bernstein degree); take effect at the next step."""
         self._verify_options = value
-        self._fast = probe_options(value)  # the perturbed verifications only feed metrics
+        # the perturbed verifications only feed metrics
+        self._fast = probe_options(value if self._screen is None else self._screen)
         if getattr(self, "_options", None) is not None:
             self._check_gradient(self._options, self._metric)
 
@@ -333,9 +356,13 @@ class Learner:
     @options.setter
     def options(self, options: LearnOptions) -> None:
         old = getattr(self, "_options", None)
-        key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal", "runs_beyond")
+        bad = [k for k in options.curriculum if k >= self.problem.horizon]
+        if bad:
+            raise ValueError(f"curriculum horizon {bad[0]} is not shorter than the problem's ({self.problem.horizon} periods)")
+        key = ("metric", "wasserstein_samples", "wasserstein_cost", "geometric_goal", "runs_beyond", "curriculum")
+        self._curriculum = options.curriculum
         if self._metric is None or old is None or any(getattr(options, k) != getattr(old, k) for k in key):
-            self._metric = options.make_metric(self.problem)
+            self._metric = options.make_metric(self.current_problem)
         free = free_parameters(self.template, options.train_layers, options.train_biases)
         mask = np.ones(self.template.size, dtype=bool)
         if free is not None:
@@ -353,6 +380,23 @@ class Learner:
             why = supports(self.problem, self.template, self._verify_options, metric)
             if why is not None:
                 raise ValueError(f"{why}; use gradient 'fd' or 'spsa'")
+
+    @property
+    def current_problem(self) -> ReachAvoidProblem:
+        """The problem learned on now: the problem itself, or over a curriculum's shorter horizon."""
+        if self._stage < len(self._curriculum):
+            return self.problem.with_horizon(self._curriculum[self._stage])
+        return self.problem
+
+    def _staged(self) -> int | None:
+        """The horizon learned on now when it is a curriculum's stage (shorter than the problem's), else None."""
+        return self._curriculum[self._stage] if self._stage < len(self._curriculum) else None
+
+    def _next_stage(self) -> None:
+        """The curriculum's next horizon: its metric, and the goal's stall count afresh."""
+        self._stage += 1
+        self._metric = self._options.make_metric(self.current_problem)
+        self._best_goal, self._stalled = -np.inf, 0
 
     def _safe_meets_goal(self, res: ReachResult) -> bool:
         """Safety proved over the whole horizon, and the last set meets the goal."""
@@ -400,7 +444,7 @@ class Learner:
         return bool(np.all(np.isfinite(lo) & np.isfinite(hi))) and ctrl.lipschitz(lo, hi) < 1e-12
 
     def _restart(self, i: int, theta: Array, values, res: ReachResult, t0: float, gradient) -> Iteration:
-        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, gradient, True)
+        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, gradient, True, horizon=self._staged())
         fresh = theta.copy()
         fresh[self._mask] = self._rng.uniform(0.0, 1.0, int(self._mask.sum()))
         self.theta = fresh
@@ -424,7 +468,7 @@ class Learner:
     def _scores(self, th: Array) -> tuple[float, float]:
         m = self._metric
         ctrl = self.template.build(th)
-        return m.scores(self._evaluate(verify(self.problem, ctrl, self._fast), ctrl))
+        return m.scores(self._evaluate(verify(self.current_problem, ctrl, self._fast), ctrl))
 
     def _evaluate(self, res: ReachResult, ctrl) -> dict[str, float]:
         """The metric's values; a metric measuring runs past the flowpipe (``runs_beyond``) gets the controller."""
@@ -439,13 +483,21 @@ class Learner:
         o, d, i, theta = self._options, self.template.size, self.index, self.theta
         t0 = time.perf_counter()
         ctrl = self.template.build(theta)
-        res = verify(self.problem, ctrl, self.verify_options)
+        problem, staged = self.current_problem, self._staged()
+        res = verify(problem, ctrl, self.verify_options if self._screen is None else self._screen)
         values = self._evaluate(res, ctrl)
+        if res.proved and staged is not None and i < o.max_iter:
+            # proved over this stage's horizon: the next iteration verifies theta over the next one
+            self._next_stage()
+            self.index = i + 1
+            return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, horizon=staged)
+        if res.proved and self._screen is not None and staged is None:
+            res = verify(problem, ctrl, self.verify_options)  # the proof is the verifier's, not the screen's
         if res.proved or i >= o.max_iter or (o.stop == "safe-meets-goal" and self._safe_meets_goal(res)):
             self.done = True
-            return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0)
+            return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, horizon=staged)
         w_u, w_g = self._metric.weights(o.lam)
-        if o.safety == "until-safe" and res.safe_over(self.problem.horizon):
+        if o.safety == "until-safe" and res.safe_over(problem.horizon):
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0
         s_goal = self._metric.scores(values)[1]
@@ -471,7 +523,7 @@ class Learner:
             # autodiff: every step max_step long along the gradient's direction (the exact gradient
             # is short near a proof, where the estimates' noise made their steps long)
             step *= o.max_step / norm
-        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, {"u": g_u, "g": g_g})
+        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, {"u": g_u, "g": g_g}, horizon=staged)
         new = theta.copy()
         new[self._mask] = theta[self._mask] + step[self._mask]  # frozen parameters: not even + 0.0
         self.theta = new
@@ -483,7 +535,7 @@ class Learner:
         zero on the frozen parameters."""
         from .gradient import autodiff_scores
 
-        _, g_u, g_g = autodiff_scores(self.problem, self.template, self.verify_options, self._metric, theta)
+        _, g_u, g_g = autodiff_scores(self.current_problem, self.template, self.verify_options, self._metric, theta)
         return np.where(self._mask, g_u, 0.0), np.where(self._mask, g_g, 0.0)
 
     def _estimate(self, w_u: float) -> tuple[Array, Array, bool, bool]:

@@ -22,11 +22,42 @@ from .learn import Learner, LearnOptions, PartitionOptions
 from .problem import ReachAvoidProblem
 from .reach import AffineReachOptions, ReachOptions
 
-__all__ = ["Scene", "SceneError", "load_scene_file"]
+__all__ = ["Scene", "SceneError", "ScratchDefaults", "INITS", "load_scene_file"]
 
 
 class SceneError(ValueError):
     """A scene could not be found or loaded."""
+
+
+INITS = ("random", "trim")
+"""How :meth:`Scene.from_scratch` initialises a network (:class:`ScratchDefaults`, ``init``)."""
+
+
+@dataclass(frozen=True)
+class ScratchDefaults:
+    """How a scene is learned from scratch (``vitl learn SCENE --from-scratch``, :meth:`Scene.from_scratch`).
+
+    template: the layer sizes (``"4-16-1"``) when none is given; None: the scene's template.
+    init: ``"random"``: every weight and bias from ``U[-1/sqrt(fan_in), 1/sqrt(fan_in)]``;
+        ``"trim"``: the same, then the output layer's biases set to the plant's equilibrium input
+        ``u*`` at the target state ``x*`` (``f(x*, u*) = 0`` by least squares,
+        :func:`engine.baselines.lqr.linearise`; ``x*`` the centre of the goal, else of the safe set,
+        else of X_0), so that the random network starts near the input that holds the plant still
+        rather than near 0 (TORA's ``x4' = u - 10``).  Both use the problem only.
+    learn: metric name -> the :class:`LearnOptions` of learning from scratch (in place of the
+        scene's ``learn_defaults``, which are a repair's).
+    verify: the verifier of the learning iterations (``Scene.learn_verify_options``): cheaper
+        settings than the scene's own, whose proof alone ends learning.  None: the scene's.
+    """
+
+    template: str | None = None
+    init: str = "random"
+    learn: dict = field(default_factory=dict)
+    verify: object | None = None
+
+    def __post_init__(self):
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {', '.join(INITS)}, got {self.init!r}")
 
 
 @dataclass(frozen=True)
@@ -43,7 +74,10 @@ class Scene:
     ``projection``: the pair of state indices a viewer and figures show first.
     ``template_spec``: set on a scene made by :meth:`from_scratch` (its layer sizes, e.g.
     ``"4-32-32-1"``): learning starts from a random initialisation of that template, not from
-    a shipped network.
+    a shipped network; ``init`` says how it was drawn (:data:`INITS`).
+    ``scratch``: how :meth:`from_scratch` learns this scene (:class:`ScratchDefaults`).
+    ``learn_verify_options``: the verifier of the learning iterations when it is not
+    ``verify_options`` (:class:`engine.learn.Learner`'s ``screen_options``); None: the same.
     """
 
     name: str
@@ -60,6 +94,9 @@ class Scene:
     controller: object | None = None
     projection: tuple[int, int] = (0, 1)
     template_spec: str | None = None
+    init: str | None = None
+    scratch: ScratchDefaults = ScratchDefaults()
+    learn_verify_options: ReachOptions | None = None
 
     def __post_init__(self):
         n = self.problem.system.n
@@ -92,18 +129,24 @@ class Scene:
             options,
             theta0=self.initial_theta,
             verify_options=verify_options or self.verify_options,
+            screen_options=self.learn_verify_options,
         )
 
-    def from_scratch(self, template: str | None = None, seed: int = 0) -> "Scene":
+    def from_scratch(self, template: str | None = None, seed: int = 0, init: str | None = None) -> "Scene":
         """This scene learned from a random initialisation instead of its shipped network.
 
         ``template``: layer sizes ``"n-h1-...-m"`` (e.g. ``"4-32-32-1"``) of a network with the
-        scene's hidden and output activations and biases; None: the scene's own template.  The
-        weights and biases of a layer with ``fan_in`` inputs are drawn from
-        ``U[-1/sqrt(fan_in), 1/sqrt(fan_in)]`` (torch's default for a linear layer) with ``seed``.
+        scene's hidden and output activations and biases; None: the scene's ``scratch.template``,
+        else its own template.  The weights and biases of a layer with ``fan_in`` inputs are drawn
+        from ``U[-1/sqrt(fan_in), 1/sqrt(fan_in)]`` (torch's default for a linear layer) with
+        ``seed``; ``init="trim"`` then sets the output biases to the plant's equilibrium input
+        (:class:`ScratchDefaults`; None: the scene's ``scratch.init``).  The scene's
+        ``scratch.learn`` and ``scratch.verify`` become its learning defaults and learning verifier.
         A ``ValueError`` (one line) where the scene has no network template, or where the sizes
         do not fit the plant's states and inputs.
         """
+        from dataclasses import replace
+
         from .controllers import MLPTemplate
 
         base = self.template
@@ -111,7 +154,11 @@ class Scene:
             raise ValueError(
                 f"scene {self.name!r} has no network template to learn from scratch (its controller template is {type(base).__name__})"
             )
+        init = self.scratch.init if init is None else init
+        if init not in INITS:
+            raise ValueError(f"init must be one of {', '.join(INITS)}, got {init!r}")
         sizes = base.sizes
+        template = self.scratch.template if template is None else template
         if template is not None:
             parts = str(template).split("-")
             if len(parts) < 2 or not all(p.strip().isdigit() and int(p) >= 1 for p in parts):
@@ -130,10 +177,25 @@ class Scene:
         for i, o in zip(sizes[:-1], sizes[1:]):
             bound = 1.0 / np.sqrt(i)
             theta.append(rng.uniform(-bound, bound, o * i + (o if tpl.bias else 0)))
-        from dataclasses import replace
+        theta = np.concatenate(theta)
+        if init == "trim":
+            if not tpl.bias:
+                raise ValueError("init 'trim' sets the output layer's biases, and this template has none")
+            theta[tpl.bias_slices()[-1]] = self.trim_input()
+        return replace(self, template=tpl, initial_theta=tuple(theta.tolist()), controller=None,
+                       template_spec="-".join(map(str, sizes)), init=init,
+                       learn_defaults=dict(self.scratch.learn) or self.learn_defaults,
+                       learn_verify_options=self.scratch.verify)
 
-        return replace(self, template=tpl, initial_theta=tuple(np.concatenate(theta).tolist()), controller=None,
-                       template_spec="-".join(map(str, sizes)))
+    def trim_input(self) -> np.ndarray:
+        """The plant's equilibrium input ``u*`` at the target state ``x*`` (the centre of the goal, else of
+        the safe set, else of X_0): ``f(x*, u*) = 0`` by least squares (:func:`engine.baselines.lqr.linearise`)."""
+        from .baselines.lqr import linearise
+
+        p = self.problem
+        region = next((r for r in (p.goal, p.safe) if r is not None and r.bounded), p.x0)
+        lo, hi = region.bounds()
+        return linearise(p.system, 0.5 * (lo + hi))[2]
 
     def learn_options(self, metric: str | None = None, **overrides) -> LearnOptions:
         """The scene's defaults for ``metric`` with ``overrides`` applied (unknown keys rejected)."""

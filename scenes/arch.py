@@ -51,7 +51,7 @@ from engine.learn import LearnOptions
 from engine.formats.polar import parse_polar
 from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, Constraint, ReachAvoidProblem
 from engine.reach import AdaptiveSplitOptions, SplitReachOptions, TaylorReachOptions
-from engine.scene import Scene
+from engine.scene import Scene, ScratchDefaults
 from engine.sets import Box, HalfSpace
 from engine.system import System
 
@@ -296,6 +296,7 @@ class Instance:
     options: object = field(default_factory=TaylorReachOptions)
     source: str = ""
     repair: dict = field(default_factory=dict)  # this instance's changes to REPAIR_DEFAULTS (e.g. which parameters learn)
+    scratch: ScratchDefaults = ScratchDefaults()  # how `vitl learn arch-<name> --from-scratch` learns it
 
     def problem(self) -> ReachAvoidProblem:
         system = System(n=self.n, m=self.m, period=self.period, dynamics=self.dynamics)
@@ -310,6 +311,11 @@ class Instance:
             conditions=self.conditions,
             constraints=self.constraints,
         )
+
+
+SCRATCH_GEOMETRIC = LearnOptions(alpha=2.0, perturbation=0.01, perturbation_kind="sign", max_step=0.3, max_iter=300)
+"""``vitl learn arch-* --from-scratch``: SPSA with a trust region (as the repair), no simulated runs past a
+flowpipe that stops (they cost more than the verifications); an instance adds its curriculum."""
 
 
 def _instances() -> dict[str, Instance]:
@@ -334,7 +340,11 @@ def _instances() -> dict[str, Instance]:
                  # symbolic flow (the default) on two halves of X_0 along x1, four sub-steps a 1 s period;
                  # an adaptive split in case a half is not proved
                  options=AdaptiveSplitOptions(TaylorReachOptions(order=4, substeps=4, refine=3), cells=(2, 1, 1, 1), max_depth=6),
-                 source="Benchmark9-Tora"),
+                 source="Benchmark9-Tora",
+                 # from scratch: a 4-16-1 ReLU network about the trim input u* = 10, learned on 5, then 10,
+                 # then 20 periods, each iteration verified on X_0 whole (the proof: the split above)
+                 scratch=ScratchDefaults("4-16-1", "trim", {"geometric": SCRATCH_GEOMETRIC.replace(curriculum=(5, 10))},
+                                         TaylorReachOptions(order=4, substeps=4, counterexample=False))),
         Instance("double-pendulum-less", "Double Pendulum (less robust controller)", 4, 2, 0.05, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_less_robust.onnx"), "violated",
                  safe=Box([-1.7] * 4, [2.0] * 4),
@@ -359,7 +369,9 @@ def _instances() -> dict[str, Instance]:
                  ([9.5, -4.5, 2.1, 1.5], [9.55, -4.45, 2.11, 1.51]), _onnx("unicycle_controllerB.onnx"), "verified",
                  goal=Box([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]),
                  options=TaylorReachOptions(order=3, substeps=1),  # symbolic flow (the default): X_0 whole, no split
-                 source="Benchmark10-Unicycle"),
+                 source="Benchmark10-Unicycle",
+                 scratch=ScratchDefaults("4-16-2", "trim", {"geometric": SCRATCH_GEOMETRIC},
+                                         TaylorReachOptions(order=3, substeps=1, counterexample=False))),
         Instance("nav-point", "NAV (point-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-point.onnx"), "verified",
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),
@@ -448,4 +460,5 @@ def make_scene(name: str = "single-pendulum") -> Scene:
         learn_defaults={k: v.replace(**inst.repair) for k, v in REPAIR_DEFAULTS.items()},
         controller=ctrl,
         projection=inst.projection,
+        scratch=inst.scratch,
     )

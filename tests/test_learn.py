@@ -162,11 +162,11 @@ def test_lqr_on_a_nonlinear_plant_linearises_at_the_goal():
     """Van der Pol at the origin: A = [[0, 1], [-1, gamma]], B = [0, 1]', u* = 0."""
     from scipy.linalg import solve_continuous_are
 
-    from engine.baselines.lqr import _linearise
+    from engine.baselines.lqr import linearise
     from scenes import get_scene
 
     sc = get_scene("oscillator")
-    A, B, u = _linearise(sc.problem.system, np.zeros(2), 1)
+    A, B, u = linearise(sc.problem.system, np.zeros(2))
     assert np.allclose(A, [[0, 1], [-1, 1]], atol=1e-6) and np.allclose(B, [[0], [1]], atol=1e-6)
     assert np.allclose(u, 0, atol=1e-12)
     ctrl = lqr_controller(sc.problem)

@@ -309,11 +309,12 @@ def _with_xi_depth(scene, depth: int | None):
 def cmd_learn(args) -> int:
     scene = _with_xi_depth(_scene(args.scene), args.xi_depth)
     _check_seed(args.seed)
-    if args.template is not None and not args.from_scratch:
-        raise BadInput("--template goes with --from-scratch (the layer sizes of the network learned from a random start)")
+    for flag, value in (("--template", args.template), ("--init", args.init)):
+        if value is not None and not args.from_scratch:
+            raise BadInput(f"{flag} goes with --from-scratch (the network learned from a random start)")
     if args.from_scratch:
         try:
-            scene = scene.from_scratch(args.template, seed=args.seed)
+            scene = scene.from_scratch(args.template, seed=args.seed, init=args.init)
         except ValueError as exc:
             raise BadInput(str(exc)) from exc
     overrides = {"seed": args.seed}
@@ -351,7 +352,14 @@ def cmd_learn(args) -> int:
     from engine.pipeline import partial_result, run_learning
 
     quiet = args.quiet
-    start = f", from scratch ({scene.template_spec}, {scene.template.size} parameters)" if scene.template_spec else ""
+    start = ""
+    if scene.template_spec:
+        start = f", from scratch ({scene.template_spec}, {scene.template.size} parameters, {scene.init} init"
+        if scene.init == "trim":
+            start += ": output biases at the equilibrium input u* = [" + ", ".join(f"{u:.6g}" for u in scene.trim_input()) + "]"
+        start += ")"
+        if options.curriculum:
+            start += f", curriculum {'/'.join(map(str, options.curriculum))} periods first"
     print(f"learning {scene.name} ({scene.title}) with the {options.metric} metric, {options.gradient_kind} gradients, "
           f"seed {options.seed}, horizon {scene.problem.horizon}{start}")
     history = []
@@ -359,7 +367,9 @@ def cmd_learn(args) -> int:
     def on_iteration(it):
         history.append(it)
         if not quiet:
-            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  {_fmt_theta(it.theta)}  {1e3 * it.time_s:.1f} ms", flush=True)
+            stage = "" if it.horizon is None else f"  (first {it.horizon} periods)"
+            print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  {_fmt_theta(it.theta)}  {1e3 * it.time_s:.1f} ms{stage}",
+                  flush=True)
 
     def on_partition(part):
         counts = ", ".join(f"{v} {k}" for k, v in sorted(part.counts().items()))
@@ -895,7 +905,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--from-scratch", action="store_true",
                     help="start from a random initialisation of the network template (seeded by --seed), not the scene's network")
     sp.add_argument("--template", default=None, metavar="SIZES",
-                    help="with --from-scratch: the layer sizes, e.g. 4-32-32-1 (the scene's activations; default: the scene's template)")
+                    help="with --from-scratch: the layer sizes, e.g. 4-32-32-1 (the scene's activations; default: the scene's "
+                         "from-scratch template, else its own)")
+    sp.add_argument("--init", choices=("random", "trim"), default=None,
+                    help="with --from-scratch: random (U[+-1/sqrt(fan_in)]) or trim (the same, output biases at the plant's "
+                         "equilibrium input at the goal's or safe set's centre); default: the scene's choice")
     verifier_args(sp, "fixed")
     sp.set_defaults(func=cmd_learn)
 

@@ -25,7 +25,7 @@ from scipy.linalg import solve_continuous_are
 from ..controllers import LinearController
 from ..problem import ReachAvoidProblem
 
-__all__ = ["lqr_controller"]
+__all__ = ["lqr_controller", "linearise"]
 
 
 def lqr_controller(
@@ -50,7 +50,7 @@ def lqr_controller(
         # u* with B u* = -(A x* + c); for ACC exact (u* = 8).
         u_star, *_ = np.linalg.lstsq(B, -(A @ x_star + form.c), rcond=None)
     else:
-        A, B, u_star = _linearise(problem.system, x_star, m)
+        A, B, u_star = linearise(problem.system, x_star)
     P = solve_continuous_are(A, B, Q, R)
     K = np.linalg.solve(R, B.T @ P)
     return LinearController(-K, u_star + K @ x_star)
@@ -71,9 +71,11 @@ def _jacobians(system, x: np.ndarray, u: np.ndarray, h: float = 1e-6) -> tuple[n
     return A, B
 
 
-def _linearise(system, x_star: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``A, B`` at ``(x*, u*)`` with ``u*`` the least-squares equilibrium input."""
-    u = np.zeros(m)
+def linearise(system, x_star: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, u*)``: ``u*`` the least-squares equilibrium input at ``x*`` (``f(x*, u*) = 0`` as nearly as
+    the inputs can make it, Gauss-Newton from 0) and the Jacobians ``A, B`` of ``f`` there."""
+    x_star = np.asarray(x_star, dtype=float)
+    u = np.zeros(system.m)
     for _ in range(20):
         _, B = _jacobians(system, x_star, u)
         du, *_ = np.linalg.lstsq(B, -system.f(x_star, u), rcond=None)
