@@ -1,7 +1,8 @@
 """Learning ARCH-COMP controllers from scratch to a proof, beside the shipped networks' verification.
 
     python benchmarks/bench_scratch.py [--only tora,unicycle] [--seed N] [--budget S] [--template SIZES]
-                                       [--init random|trim] [--opts JSON] [--out FILE]
+                                       [--init random|trim] [--metric geometric|wasserstein] [--opts JSON]
+                                       [--out FILE]
 
 Per case, in the same run: the shipped network verified by the scene's verifier (what
 ``vitl verify arch-<case>`` does, timed), then ``vitl learn arch-<case> --from-scratch``: Algorithm 1
@@ -50,14 +51,14 @@ def timed_verify(scene, controller) -> tuple[str, str, float]:
     return res.verdict.kind, res.verdict.reason, time.perf_counter() - t0
 
 
-def run(case: str, seed: int, budget: float, template: str | None, init: str | None, opts: dict) -> dict:
+def run(case: str, seed: int, budget: float, template: str | None, init: str | None, opts: dict, metric: str | None = None) -> dict:
     shipped = get_scene(f"arch-{case}")
     kind, _, shipped_s = timed_verify(shipped, shipped.controller)
     sizes = (shipped.controller.n,) + tuple(W.shape[0] for W, _, _ in shipped.controller.layers)
     print(f"{case}: shipped network {'-'.join(map(str, sizes))} ({shipped.template.size} parameters): {kind} in {shipped_s:.1f} s",
           flush=True)
     scene = shipped.from_scratch(template, seed=seed, init=init)
-    options = scene.learn_options(None, seed=seed, **opts)
+    options = scene.learn_options(metric, seed=seed, **opts)
     learner = scene.make_learner(options)
     t0 = time.perf_counter()
     stages: dict = {}
@@ -69,7 +70,7 @@ def run(case: str, seed: int, budget: float, template: str | None, init: str | N
               + "  ".join(f"{k}={v:+.4e}" for k, v in it.values.items()) + f"  {it.time_s:.2f} s", file=sys.stderr, flush=True)
     learn_s = time.perf_counter() - t0
     ctrl = scene.template.build(it.theta)
-    out = {"case": case, "seed": seed, "template": scene.template_spec, "parameters": scene.template.size, "init": scene.init,
+    out = {"case": case, "seed": seed, "metric": options.metric, "gradient": options.gradient_kind, "template": scene.template_spec, "parameters": scene.template.size, "init": scene.init,
            "trim_input": scene.trim_input().tolist(), "curriculum": list(options.curriculum), "iterations": it.index,
            "stage_iterations": {str(k): v for k, v in stages.items()}, "learn_s": learn_s, "proved": it.proved,
            "verdict": it.verdict_kind, "reason": it.verdict.reason, "shipped_template": "-".join(map(str, sizes)),
@@ -89,18 +90,21 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=TARGET_S, help="seconds of learning per case")
     ap.add_argument("--template", default=None)
     ap.add_argument("--init", default=None, choices=("random", "trim"))
+    ap.add_argument("--metric", default=None, choices=("geometric", "wasserstein"), help="default: the scene's")
     ap.add_argument("--opts", default="{}", help="learning options to override, JSON")
     ap.add_argument("--out", help="write each case's record (and final theta) here, JSON")
     args = ap.parse_args()
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(args.opts).items()}
+    metric = opts.pop("metric", args.metric)
     results = []
     for case in CASES if args.only is None else tuple(args.only.split(",")):
-        r = run(case, args.seed, args.budget, args.template, args.init, opts)
+        r = run(case, args.seed, args.budget, args.template, args.init, opts, metric)
         results.append(r)
         if args.out is not None:
             write_text(args.out, json.dumps(results, indent=1))
         stages = ", ".join(f"{v} on {k} periods" for k, v in r["stage_iterations"].items())
-        print(f"{case}: from scratch {r['template']} ({r['parameters']} parameters, {r['init']} init, seed {r['seed']}): "
+        print(f"{case}: from scratch {r['template']} ({r['parameters']} parameters, {r['init']} init, seed {r['seed']}, "
+              f"{r['metric']} metric, {r['gradient']} gradients): "
               f"{r['verdict']} after {r['iterations']} iterations ({stages}), {r['learn_s']:.1f} s of learning "
               f"(target {TARGET_S:.0f} s, ratio {r['learn_s'] / TARGET_S:.2f})")
         if not r["proved"]:

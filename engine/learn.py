@@ -125,6 +125,18 @@ class LearnOptions:
         an iteration instead of two to four perturbed verifications; ``perturbation*`` and
         ``reuse_safety_probe`` then mean nothing.  None: as ``perturbation_kind`` says
         (``fd`` for uniform, ``spsa`` for sign).  :attr:`gradient_kind` is the one in use.
+    curriculum: shorter horizons to learn on first, increasing, each below the problem's (e.g.
+        ``(5, 10)`` for a 20-period problem): learning runs on the first ``curriculum[0]`` periods
+        until the property is proved over them, then on the next horizon, and so on to the
+        problem's own; only a proof over the whole horizon ends learning.  A record of a shorter
+        horizon says so (:attr:`Iteration.horizon`) and is never counted as proved.  ``()``: none.
+    backtrack: when an update threw theta off a cliff, go back and take half that step instead, up
+        to this many halvings, then estimate a fresh gradient at the old theta.  A cliff: the new
+        theta's flowpipe stops at an earlier period than the old one's (its enclosed part then
+        measures nothing useful), or the objective ``J = w_u s_u + w_g s_g`` (the metric's weights;
+        the metrics are deterministic) fell by more than its own size, ``J_new < J_old - |J_old|``
+        (smaller losses are the estimates' noise, which the next steps repair).  The undone theta's
+        record has ``backtracked=True``.  0: every update is kept (the paper's).
     """
 
     metric: str = "geometric"
@@ -150,6 +162,7 @@ class LearnOptions:
     train_biases: bool = False
     gradient: str | None = None
     curriculum: tuple[int, ...] = ()
+    backtrack: int = 0
 
     def __post_init__(self):
         if self.metric not in METRICS:
@@ -196,6 +209,8 @@ class LearnOptions:
                 a >= b for a, b in zip(stages, stages[1:])):
             raise ValueError(f"curriculum must be increasing horizons >= 1, got {list(stages)}")
         object.__setattr__(self, "curriculum", tuple(int(k) for k in stages))
+        if isinstance(self.backtrack, bool) or not isinstance(self.backtrack, (int, np.integer)) or self.backtrack < 0:
+            raise ValueError(f"backtrack must be an integer >= 0, got {self.backtrack!r}")
 
     @property
     def gradient_kind(self) -> str:
@@ -225,6 +240,8 @@ class Iteration:
     result document, which keeps only the verdict's name, ``verdict_name``).  ``horizon``: the
     periods it covers when learning ran on a shorter horizon than the problem's (a curriculum's
     stage, :attr:`LearnOptions.curriculum`), else None; such a record is never :attr:`proved`.
+    ``backtracked``: the update to this theta threw it off a cliff and was undone
+    (:attr:`LearnOptions.backtrack`).
     """
 
     index: int
@@ -236,6 +253,7 @@ class Iteration:
     restarted: bool = False
     verdict_name: str | None = None
     horizon: int | None = None
+    backtracked: bool = False
 
     def __post_init__(self):
         # a learning run keeps every record: its flowpipe's sets, not the Taylor models they came from
@@ -272,6 +290,8 @@ class Iteration:
         }
         if self.horizon is not None:
             out["horizon"] = self.horizon
+        if self.backtracked:
+            out["backtracked"] = True
         return out
 
 
@@ -326,6 +346,7 @@ class Learner:
         self.template = template
         self._stage = 0
         self._screen = screen_options
+        self._came_from = None  # (theta, objective, periods reached, step, halvings) of the last update, for backtrack
         self.verify_options = verify_options
         self._rng = np.random.default_rng(options.seed)
         d = template.size
@@ -397,6 +418,7 @@ class Learner:
         self._stage += 1
         self._metric = self._options.make_metric(self.current_problem)
         self._best_goal, self._stalled = -np.inf, 0
+        self._came_from = None
 
     def _safe_meets_goal(self, res: ReachResult) -> bool:
         """Safety proved over the whole horizon, and the last set meets the goal."""
@@ -450,6 +472,7 @@ class Learner:
         self.theta = fresh
         self.index = i + 1
         self._best_goal, self._stalled = -np.inf, 0
+        self._came_from = None
         return record
 
     def _goal_gradient(self, probes: int) -> tuple[Array, bool]:
@@ -497,6 +520,12 @@ class Learner:
             self.done = True
             return Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, horizon=staged)
         w_u, w_g = self._metric.weights(o.lam)
+        if o.backtrack:
+            s_u, s_g = self._metric.scores(values)
+            objective, reached = w_u * s_u + w_g * s_g, res.flowpipe.horizon
+            back = self._came_from
+            if back is not None and (reached < back[2] or not objective >= back[1] - abs(back[1])):
+                return self._backtrack(i, theta, values, res, t0, staged)
         if o.safety == "until-safe" and res.safe_over(problem.horizon):
             # the constraint d_u >= 0 holds (proved): only the goal is pursued
             w_u = 0.0
@@ -526,6 +555,24 @@ class Learner:
         record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, {"u": g_u, "g": g_g}, horizon=staged)
         new = theta.copy()
         new[self._mask] = theta[self._mask] + step[self._mask]  # frozen parameters: not even + 0.0
+        if o.backtrack:
+            self._came_from = (theta.copy(), objective, reached, step, 0)
+        self.theta = new
+        self.index = i + 1
+        return record
+
+    def _backtrack(self, i: int, theta: Array, values, res: ReachResult, t0: float, staged) -> Iteration:
+        """The update to ``theta`` threw it off a cliff: half of it from where it came from, or (after
+        ``backtrack`` halvings) that theta again, where the next iteration estimates a fresh gradient."""
+        record = Iteration(i, theta.copy(), values, res, time.perf_counter() - t0, horizon=staged, backtracked=True)
+        before, objective, reached, step, halvings = self._came_from
+        new = before.copy()
+        if halvings < self._options.backtrack:
+            step = 0.5 * step
+            new[self._mask] = before[self._mask] + step[self._mask]
+            self._came_from = (before, objective, reached, step, halvings + 1)
+        else:
+            self._came_from = None
         self.theta = new
         self.index = i + 1
         return record

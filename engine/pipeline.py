@@ -281,6 +281,7 @@ def _iteration(h: object, k: int) -> Iteration:
         _int(h.get("iteration", k), "iteration", 0), theta, values, None, float(h.get("time_s", 0.0)),
         restarted=bool(h.get("restarted", False)), verdict_name=verdict,
         horizon=None if h.get("horizon") is None else _int(h["horizon"], "horizon", 1),
+        backtracked=bool(h.get("backtracked", False)),
     )
 
 

@@ -313,9 +313,21 @@ class Instance:
         )
 
 
-SCRATCH_GEOMETRIC = LearnOptions(alpha=2.0, perturbation=0.01, perturbation_kind="sign", max_step=0.3, max_iter=300)
-"""``vitl learn arch-* --from-scratch``: SPSA with a trust region (as the repair), no simulated runs past a
-flowpipe that stops (they cost more than the verifications); an instance adds its curriculum."""
+SCRATCH_DEFAULTS = {
+    "geometric": LearnOptions(alpha=2.0, perturbation=0.01, perturbation_kind="sign", max_step=0.3, max_iter=300, backtrack=3),
+    "wasserstein": LearnOptions(metric="wasserstein", alpha=0.5, beta=0.5, perturbation=0.01, perturbation_kind="sign",
+                                max_step=0.3, max_iter=300, backtrack=3),
+}
+"""``vitl learn arch-* --from-scratch``: SPSA with a trust region (as the repair), an update that throws theta
+off a cliff undone and halved (``backtrack``: TORA's seed 2 fell off one at iteration 53 without it and never
+came back), no simulated runs past a flowpipe that stops (on TORA they cost twice the three verifications
+of an iteration); an instance adds its curriculum (:func:`_scratch`)."""
+
+
+def _scratch(template: str, verify, **changes) -> ScratchDefaults:
+    """From-scratch settings: ``template`` from the trim init, :data:`SCRATCH_DEFAULTS` with ``changes``,
+    the learning iterations verified with ``verify``."""
+    return ScratchDefaults(template, "trim", {k: v.replace(**changes) for k, v in SCRATCH_DEFAULTS.items()}, verify)
 
 
 def _instances() -> dict[str, Instance]:
@@ -343,8 +355,7 @@ def _instances() -> dict[str, Instance]:
                  source="Benchmark9-Tora",
                  # from scratch: a 4-16-1 ReLU network about the trim input u* = 10, learned on 5, then 10,
                  # then 20 periods, each iteration verified on X_0 whole (the proof: the split above)
-                 scratch=ScratchDefaults("4-16-1", "trim", {"geometric": SCRATCH_GEOMETRIC.replace(curriculum=(5, 10))},
-                                         TaylorReachOptions(order=4, substeps=4, counterexample=False))),
+                 scratch=_scratch("4-16-1", TaylorReachOptions(order=4, substeps=4, counterexample=False), curriculum=(5, 10))),
         Instance("double-pendulum-less", "Double Pendulum (less robust controller)", 4, 2, 0.05, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_less_robust.onnx"), "violated",
                  safe=Box([-1.7] * 4, [2.0] * 4),
@@ -370,8 +381,8 @@ def _instances() -> dict[str, Instance]:
                  goal=Box([-0.6, -0.2, -0.06, -0.3], [0.6, 0.2, 0.06, 0.3]),
                  options=TaylorReachOptions(order=3, substeps=1),  # symbolic flow (the default): X_0 whole, no split
                  source="Benchmark10-Unicycle",
-                 scratch=ScratchDefaults("4-16-2", "trim", {"geometric": SCRATCH_GEOMETRIC},
-                                         TaylorReachOptions(order=3, substeps=1, counterexample=False))),
+                 # from scratch: not proved within 10 minutes (README, "Learning from scratch")
+                 scratch=_scratch("4-16-2", TaylorReachOptions(order=3, substeps=1, counterexample=False))),
         Instance("nav-point", "NAV (point-trained network)", 4, 2, 0.2, 30, _nav,
                  ([2.9, 2.9, 0.0, 0.0], [3.1, 3.1, 0.0, 0.0]), _onnx("nn-nav-point.onnx"), "verified",
                  unsafe=_box({0: (1.0, 2.0), 1: (1.0, 2.0)}, 4), goal=_box({0: (-0.5, 0.5), 1: (-0.5, 0.5)}, 4),

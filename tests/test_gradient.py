@@ -112,7 +112,7 @@ def test_cli_gradient_and_from_scratch(tmp_path):
     r = _vitl("learn", "oscillator", "--from-scratch", "--template", "2-4-1", "--seed", "3", "--gradient", "autodiff",
               "--max-iter", "1", "--xi-depth", "0", "--quiet", "--out", str(out2))
     assert r.returncode in (0, 1), r.stderr
-    assert "from scratch (2-4-1, 12 parameters)" in r.stdout.splitlines()[0]
+    assert "from scratch (2-4-1, 12 parameters, random init)" in r.stdout.splitlines()[0]
     doc = json.loads(out2.read_text())
     assert doc["template"] == "2-4-1" and "repair" not in doc and len(doc["theta"]) == 12
 

@@ -143,6 +143,33 @@ def _full_run(name: str, seed: int = 0):
 
 @pytest.mark.slow
 def test_tora_from_scratch_to_a_proof():
-    """ARCH-COMP TORA (Benchmark 9): a 4-16-1 network from the trim init proved over 20 periods
-    (15 iterations, 2-3 minutes on the loaded 2-core machine)."""
+    """ARCH-COMP TORA (Benchmark 9) with the scene's from-scratch defaults: a 4-16-1 network from the trim
+    init proved over 20 periods by the scene's verifier (14 iterations; 26 s on a quiet machine, 45-80 s
+    on the loaded one), confirmed by dense runs."""
     _full_run("arch-tora")
+
+
+def test_backtrack_undoes_an_update_that_threw_theta_off_a_cliff(acc):
+    """ACC with far too long steps: each backtracked record's objective fell by more than its own size
+    from the theta its update came from (ACC's flowpipes all reach the horizon), and the next theta is
+    half that update from there (or that theta itself)."""
+    opts = acc.learn_options("geometric", seed=0, max_iter=30, max_step=20.0, backtrack=2)
+    learner = acc.make_learner(opts)
+    records = []
+    while not learner.done:
+        records.append(learner.step())
+    objective = [r.values["d_u"] + opts.lam * r.values["d_g"] for r in records]
+    back = [k for k, r in enumerate(records) if r.backtracked]
+    assert back, "no update threw theta off a cliff"
+    for k in back:
+        came = max(j for j in range(k) if not records[j].backtracked)
+        assert objective[k] < objective[came] - abs(objective[came])
+        step = records[k].theta - records[came].theta
+        nxt = (records[k + 1].theta if k + 1 < len(records) else learner.theta) - records[came].theta
+        assert np.allclose(nxt, 0.5 * step) or np.allclose(nxt, 0.0)
+    for k, r in enumerate(records[1:], 1):
+        if not r.backtracked and not records[k - 1].backtracked:
+            assert not objective[k] < objective[k - 1] - abs(objective[k - 1])  # kept updates lost less
+    assert records[back[0]].to_json()["backtracked"] is True and "backtracked" not in records[0].to_json()
+    with pytest.raises(ValueError, match="backtrack must be an integer >= 0"):
+        LearnOptions(backtrack=-1)

@@ -367,7 +367,7 @@ def cmd_learn(args) -> int:
     def on_iteration(it):
         history.append(it)
         if not quiet:
-            stage = "" if it.horizon is None else f"  (first {it.horizon} periods)"
+            stage = ("" if it.horizon is None else f"  (first {it.horizon} periods)") + ("  (undone: a cliff)" if it.backtracked else "")
             print(f"iter {it.index:4d}  {_fmt_values(it.values)}  {it.verdict.kind:<11}  {_fmt_theta(it.theta)}  {1e3 * it.time_s:.1f} ms{stage}",
                   flush=True)
 
