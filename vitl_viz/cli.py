@@ -892,7 +892,7 @@ def build_parser() -> argparse.ArgumentParser:
         g.add_argument("--time-pieces", type=_whole, metavar="P", help="sets per sub-step's time interval")
         g.add_argument("--split", type=_cells, metavar="C1,C2,...", help="cells of X_0 per state, e.g. 2,2,1,1")
         g.add_argument("--budget", type=_whole, metavar="UNITS",
-                       help="the search's work budget in control periods x cells verified (deterministic; default 48 x horizon)")
+                       help="the search's work budget in control periods x cells verified (deterministic; default 128 x horizon)")
         g.add_argument("--time-limit", type=_seconds, metavar="SECONDS",
                        help="a wall-clock limit (none unless given: a verdict it cuts says so and may differ on another machine)")
 

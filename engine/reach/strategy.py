@@ -66,8 +66,10 @@ from .taylor import TaylorReachOptions
 __all__ = ["AutoReachOptions", "VerifierChoice", "settings_to_json", "settings_from_json", "describe_settings",
            "DEFAULT_RUNS", "STRATEGIES", "ABSTRACTIONS"]
 
-DEFAULT_RUNS = 48
-"""The default budget: this many verifications of X_0 whole (``DEFAULT_RUNS * horizon`` work units)."""
+DEFAULT_RUNS = 128
+"""The default budget: this many verifications of X_0 whole (``DEFAULT_RUNS * horizon`` work units):
+room for the ladder and a split of about a hundred cells (NAV point from the defaults needs ~90;
+at 48 it ended unknown at the budget)."""
 
 STRATEGIES = ("auto", "fixed")
 ABSTRACTIONS = {"layerwise": LayerwiseAbstraction, "bernstein": BernsteinAbstraction}
