@@ -31,6 +31,14 @@ FAST_ARCH = ["arch-tora", "arch-tora-relu-tanh", "arch-tora-sigmoid", "arch-acc"
 DEFAULT = [f"reachnn-{c}" for c in CASES] + ["oscillator"] + FAST_ARCH
 
 
+def sets_digest(fp) -> str:
+    """A SHA-256 of every time-point and time-interval set's points of the flowpipe ``fp`` (float bytes, in order)."""
+    h = hashlib.sha256()
+    for s in list(fp.time_point_sets) + list(fp.time_interval_sets):
+        h.update(np.ascontiguousarray(s.points, dtype=float).tobytes())
+    return h.hexdigest()
+
+
 def fingerprint(name: str) -> dict:
     sc = get_scene(name)
     controller = sc.controller
@@ -43,11 +51,8 @@ def fingerprint(name: str) -> dict:
     res = verify(sc.problem, controller, options)
     t = time.perf_counter() - t0
     fp = res.flowpipe
-    h = hashlib.sha256()
-    for s in list(fp.time_point_sets) + list(fp.time_interval_sets):
-        h.update(np.ascontiguousarray(s.points, dtype=float).tobytes())
     last = fp.last.points
-    return {"verdict": res.verdict.kind, "periods": fp.horizon, "sets": h.hexdigest(),
+    return {"verdict": res.verdict.kind, "periods": fp.horizon, "sets": sets_digest(fp),
             "final_lo": [float(v).hex() for v in last.min(axis=0)], "final_hi": [float(v).hex() for v in last.max(axis=0)],
             "time_s": round(t, 3)}
 

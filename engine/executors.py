@@ -5,6 +5,9 @@ they go through one small interface, :class:`Executor`: ``imap_unordered(fn, ite
 yields ``(item, fn(item))`` pairs as they finish.  ``fn`` must be a module-level
 function and ``items`` picklable.  Every job seeds itself from its item, so the
 numbers are the same whichever executor ran it; only the order of completion differs.
+A caller that decides what to run next from what finished (the cells of an adaptive
+split, :mod:`engine.reach.split`) uses ``submit(fn, item)`` and ``wait_any(futures,
+timeout)`` instead, on the same workers (a pool is started once and kept).
 
 * :class:`InlineExecutor` runs jobs one after another here (``workers=1``).
 * :class:`PoolExecutor` runs them in ``workers`` local processes (spawned, so that
@@ -15,8 +18,9 @@ numbers are the same whichever executor ran it; only the order of completion dif
 
 from __future__ import annotations
 
+import asyncio
 import multiprocessing
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Callable, Iterable, Iterator, TypeVar
 
 __all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_executor"]
@@ -32,6 +36,15 @@ class Executor:
 
     def imap_unordered(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[tuple[T, R]]:
         raise NotImplementedError
+
+    def submit(self, fn: Callable[[T], R], item: T):
+        """A future of ``fn(item)`` (``result()``, ``done()``, ``cancel()``)."""
+        raise NotImplementedError
+
+    def wait_any(self, futures, timeout: float | None = None) -> set:
+        """The futures of ``futures`` that are done, waiting up to ``timeout`` seconds for one."""
+        done, _ = wait(list(futures), timeout=timeout, return_when=FIRST_COMPLETED)
+        return set(done)
 
     def close(self) -> None:
         pass
@@ -52,6 +65,14 @@ class InlineExecutor(Executor):
     def imap_unordered(self, fn, items):
         for item in items:
             yield item, fn(item)
+
+    def submit(self, fn, item):
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(item))
+        except Exception as exc:  # noqa: BLE001 - handed to the caller by result(), as a pool's future does
+            fut.set_exception(exc)
+        return fut
 
     def describe(self) -> str:
         return "this process"
@@ -77,6 +98,9 @@ class PoolExecutor(Executor):
         finally:
             for fut in pending:
                 fut.cancel()
+
+    def submit(self, fn, item):
+        return self._pool.submit(fn, item)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -113,6 +137,19 @@ class DaskExecutor(Executor):
                 yield items[index[fut.key]], result
         finally:
             self._client.cancel([f for f in futures if not f.done()])
+
+    def submit(self, fn, item):
+        return self._client.submit(fn, item, pure=False)
+
+    def wait_any(self, futures, timeout=None):
+        from distributed import wait as dask_wait
+
+        futures = list(futures)
+        try:
+            dask_wait(futures, timeout=timeout, return_when="FIRST_COMPLETED")
+        except (TimeoutError, asyncio.TimeoutError):
+            pass
+        return {f for f in futures if f.done()}
 
     def close(self) -> None:
         self._client.close()

@@ -15,6 +15,16 @@ PNGs are redrawn from a finished folder.
 Running a suite reuses :mod:`engine.experiment`'s machinery: the executors, the record
 files written as each job finishes (``DIR/runs/<instance>.json``, written to a
 temporary file and renamed) and resumes, through :func:`engine.jobs.run_jobs` as sweeps do.
+
+**Instances and cells on one set of workers** (``--workers N``, ``--scheduler``): an instance
+whose verifier starts as an adaptive split of X_0 (the scene's settings are one: Double
+Pendulum, NAV; :func:`splits`) spends its time in the split's cells, independent
+verifications, while every other instance is one verification of X_0 or a few.  So the
+instances that split are run in this process, one after another, their cells spread over the
+executor's workers (:class:`engine.reach.split.AdaptiveSplitOptions`' ``executor``), while the
+others are jobs on the same workers, several at once (:class:`_SuiteExecutor`).  Verdicts and
+reasons are the same on any workers; times are wall-clock, and a record says on how many
+workers its cells were verified (``cell_workers``).
 """
 
 from __future__ import annotations
@@ -32,7 +42,7 @@ from .executors import Executor
 from .experiment import ExperimentError, write_table
 from .jobs import instance_of, number, one_of, record_problem, run_jobs
 
-__all__ = ["SuiteSpec", "plan_suite", "falsify", "load_libraries", "run_instance", "run_suite", "suite_rows", "markdown_table", "write_tables"]
+__all__ = ["SuiteSpec", "plan_suite", "falsify", "load_libraries", "run_instance", "run_suite", "splits", "suite_rows", "markdown_table", "write_tables"]
 
 
 @dataclass(frozen=True)
@@ -137,11 +147,13 @@ def load_libraries() -> float:
     return time.perf_counter() - t0
 
 
-def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
+def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object], cells: Executor | None = None) -> dict:
     """Falsify, then verify, one instance (the scene ``load_scene(spec.scene)``); the record
     (JSON-ready) with verdict, reason and times (the libraries' first import, :func:`load_libraries`,
-    is ``setup_s``, not part of ``time_s``)."""
+    is ``setup_s``, not part of ``time_s``).  ``cells``: where an adaptive split's cells are
+    verified (None: this process); the verdict does not depend on it."""
     from .reach import verify
+    from .reach.strategy import on_executor
 
     setup_s = load_libraries()
     scene = load_scene(spec.scene)
@@ -158,7 +170,7 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         counterexample = np.asarray(x0).tolist()
     else:
         t1 = time.perf_counter()
-        res = verify(problem, ctrl, spec.options(scene, ctrl))
+        res = verify(problem, ctrl, on_executor(spec.options(scene, ctrl), cells))
         t_ver = time.perf_counter() - t1
         verdict = "proved" if res.proved else ("violated" if res.violated else "unknown")
         reason = res.verdict.reason
@@ -180,6 +192,7 @@ def run_instance(spec: SuiteSpec, load_scene: Callable[[str], object]) -> dict:
         "falsify_s": t_fals,
         "verify_s": t_ver,
         "setup_s": setup_s,
+        "cell_workers": 1 if cells is None else cells.workers,
         "known": spec.known,
         "projection": list(dims),
         "labels": [problem.system.labels[i] for i in dims],
@@ -221,10 +234,78 @@ def run_suite(
     """Run ``specs`` (skipping finished ones when ``resume``), writing each record as it finishes,
     then ``suite.md`` and ``suite.csv`` (with the best published times, ``published``, from ``source``);
     the records in ``specs`` order."""
+    if executor is not None and executor.workers > 1:
+        executor = _SuiteExecutor(executor, load_scene)
     records = run_jobs(specs, out_dir, partial(run_instance, load_scene=load_scene), check_instance, executor, resume,
                        on_event, "suite")
     write_tables(out_dir, records, published, source)
     return records
+
+
+def splits(spec: SuiteSpec, load_scene: Callable[[str], object]) -> bool:
+    """Whether the verifier ``spec`` asks for starts as an adaptive split of X_0 (then its cells are
+    most of its work: see the module docstring)."""
+    from .reach import AdaptiveSplitOptions, AutoReachOptions
+
+    scene = load_scene(spec.scene)
+    options = spec.options(scene, scene.controller)
+    if isinstance(options, AutoReachOptions):
+        options = options.start
+    return isinstance(options, AdaptiveSplitOptions)
+
+
+class _SuiteExecutor(Executor):
+    """A suite's instances on ``executor``'s workers (the module docstring): the instances that
+    split (:func:`splits`) run here, one after another, with their cells on the workers; the others
+    are the workers' jobs.  Both go on at once (two threads of this process feed one queue)."""
+
+    def __init__(self, executor: Executor, load_scene):
+        self._executor, self._load_scene = executor, load_scene
+        self.workers = executor.workers
+
+    def imap_unordered(self, fn, items):
+        import queue
+        import threading
+
+        items = list(items)
+        here = [s for s in items if splits(s, self._load_scene)]
+        there = [s for s in items if s not in here]
+        out: queue.Queue = queue.Queue()
+        stop = threading.Event()
+
+        def feed(pairs):
+            try:
+                for pair in pairs:
+                    out.put(("pair", pair))
+                    if stop.is_set():
+                        break
+            except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+                out.put(("error", exc))
+            out.put(("end", None))
+
+        cells = ((s, run_instance(s, self._load_scene, cells=self._executor)) for s in here)
+        threads = [threading.Thread(target=feed, args=(pairs,), daemon=True)
+                   for pairs in (cells, self._executor.imap_unordered(fn, there) if there else iter(()))]
+        for t in threads:
+            t.start()
+        try:
+            ended = 0
+            while ended < len(threads):
+                kind, value = out.get()
+                if kind == "pair":
+                    yield value
+                elif kind == "error":
+                    raise value
+                else:
+                    ended += 1
+        finally:
+            stop.set()
+
+    def close(self) -> None:
+        self._executor.close()
+
+    def describe(self) -> str:
+        return self._executor.describe()
 
 
 def check_instance(doc: dict) -> str | None:

@@ -224,9 +224,11 @@ def cmd_verify(args) -> int:
     from engine.clock import work_clock
     from engine.reach import verify
 
+    from engine.reach.strategy import on_executor
+
     options = _verify_options(args, scene, problem, ctrl)
-    with work_clock() as clock:  # time_s: the verification, not the first imports of what it calls
-        res = verify(problem, ctrl, options)
+    with _executor(args) as executor, work_clock() as clock:  # time_s: the verification, not the first imports
+        res = verify(problem, ctrl, on_executor(options, executor))
     if args.json:
         doc = res.to_json(vertices=args.vertices, models=args.models)
         print(json.dumps({**doc, "proved": res.proved, "violated": res.violated, "time_s": clock.work_s,
@@ -625,15 +627,22 @@ MAX_FALSIFY = 1_000_000
 def _sweep_setup(args, runs: int, out: str | None = None):
     """The output folder (``out``, else ``--out``) and the executor of a command's jobs (``--workers``,
     ``--scheduler``), checked."""
-    from engine.executors import make_executor
-
     if args.workers < 1:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     if runs < 1:
         raise BadInput("nothing to run: the selection is empty")
     out = _out_folder(out or args.out)
+    return out, _executor(args, runs)
+
+
+def _executor(args, jobs: int | None = None):
+    """The executor ``--workers`` (at most ``jobs`` of them) and ``--scheduler`` ask for (:mod:`engine.executors`), checked."""
+    from engine.executors import make_executor
+
+    if args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
     try:
-        return out, make_executor(min(args.workers, runs), args.scheduler)
+        return make_executor(args.workers if jobs is None else min(args.workers, jobs), args.scheduler)
     except (ConnectionError, RuntimeError) as exc:
         raise BadInput(str(exc)) from exc
 
@@ -905,6 +914,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--vertices", action=argparse.BooleanOptionalAction, default=None,
                     help="with --json: every set's vertex list too (default: for at most 4 states; above, a set has thousands)")
     sp.add_argument("--models", action="store_true", help="with --json: the Taylor models of every period's pieces too")
+    sp.add_argument("--workers", type=int, default=1,
+                    help="verify an adaptive split's cells on this many local processes (default 1: this process; the verdict is the same)")
+    sp.add_argument("--scheduler", help="verify an adaptive split's cells on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
     verifier_args(sp)
     sp.set_defaults(func=cmd_verify)
 

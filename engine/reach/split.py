@@ -18,7 +18,9 @@ so only boxes are accepted.
 :class:`AdaptiveSplitOptions` refines only where needed: it starts from a grid,
 bisects each cell that is not proved (along the axis of X_0 the flowpipe is most
 sensitive to), hardest cells first, down to a depth limit, within a cell count and
-a time limit when one is set; see its docstring for the soundness argument.
+a time limit when one is set; see its docstring for the soundness argument.  Its cells
+can be verified on an executor's workers (local processes, a Dask cluster) with the same
+result as in one process.
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import itertools
+import pickle
 import time
-from dataclasses import dataclass, replace
+import uuid
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,7 +39,11 @@ from ..cancel import checkpoint, stage
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
-__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample", "probe_options", "work_of"]
+__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample", "probe_options", "work_of", "NOT_RECORDED"]
+
+NOT_RECORDED = {"recorded": False}
+"""The metadata of an options field that says where the work runs, not what it computes (an executor):
+left out of the recorded settings (:func:`engine.reach.strategy.settings_to_json`) and of equality."""
 
 
 def work_of(result: ReachResult) -> int:
@@ -198,6 +206,15 @@ class AdaptiveSplitOptions:
     When the search stops at a failed cell before some cells of the first grid were
     verified, those cells have no result and are not in it (the verdict is then
     unknown or violated, never proved).
+
+    ``executor`` (:mod:`engine.executors`; None: this process) is where the cells are
+    verified: with several workers they are computed ahead of the search, the likely
+    longest first, while the search takes them in its own order and charges their work in
+    that order (:class:`_Cells`), so the result (verdict, reason, sets, leaves, counterexample)
+    is the same on any number of workers.  It is not a setting: left out of the recorded
+    settings and of equality (:data:`NOT_RECORDED`).  ``info["cell_s"]`` holds each cell's
+    seconds and ``info["cell_paths"]`` its place in the tree (grid index, then 0 / 1 a half),
+    in the search's order.
     """
 
     base: object
@@ -208,6 +225,7 @@ class AdaptiveSplitOptions:
     axis: str = "sensitive"
     falsify: int = 32
     max_work: int | None = None
+    executor: object = field(default=None, compare=False, repr=False, metadata=NOT_RECORDED)
 
     def __post_init__(self):
         if self.cells is not None:
@@ -234,11 +252,18 @@ class AdaptiveSplitOptions:
         x0 = problem.x0
         grid = SplitReachOptions(self.base, self.cells or (1,) * x0.dim).boxes(x0)
         base = without_counterexample(self.base)  # counterexamples are sought on failed leaves only
+        plain = replace(self, executor=None)
+        cells = _Cells(plain, base, problem, controller, self.executor)
         tick = itertools.count()
-        # (difficulty, order, depth, cell, parent result): difficulty = the parent's failing step
-        queue = [(0, next(tick), 0, c, None) for c in grid]
+        # (difficulty, order, depth, cell, parent result, path): difficulty = the parent's failing step;
+        # path = the grid index, then 0 / 1 for the lower / upper half of each bisection
+        queue = [(0, next(tick), 0, c, None, (i,)) for i, c in enumerate(grid)]
+        for q in queue:
+            cells.offer(q[5], q[3], np.inf)
         proved: list[ReachResult] = []
         leaves: list[tuple[Box, str]] = []  # the proved cells and the failed one (with its verdict)
+        paths: list[str] = []
+        seconds: list[float] = []
         verified = 0
         work = 0
         failed = None  # (cell, result, why)
@@ -250,49 +275,52 @@ class AdaptiveSplitOptions:
 
         def record() -> dict:
             return {"cells": verified, "proved_cells": len(proved), "leaves": leaves, "work": work,
-                    "time_s": time.perf_counter() - t0}
+                    "cell_paths": paths, "cell_s": seconds, "time_s": time.perf_counter() - t0}
 
-        while queue:
-            _, _, depth, cell, parent = heapq.heappop(queue)
-            checkpoint()
-            if depth >= 1 and verified == len(grid):
-                # the grid is verified and some cell is not proved: before refining, simulate X_0 (its
-                # corners, centre and ``falsify`` samples) once; a confirmed violation ends the search
-                found = self._falsify(problem, controller, x0)
-                if found is not None:
-                    return self._violated(problem, found, cover(parent), parent.verdict.unsafe_step, record())
-            if first is not None and len(grid) == 1 and verified == 0:
-                res = first
-            else:
-                with stage(f"cell {verified + 1} (depth {depth}, {len(proved)} proved)"):
-                    res = base.reach(problem.with_x0(cell), controller)
-            verified += 1
-            work += work_of(res)
-            if res.proved:
-                proved.append(res)
-                leaves.append((cell, res.verdict.kind))
-                continue
-            if res.violated:  # a base without the setting found a confirmed counterexample itself
-                failed = (cell, res, "")
-                break
-            # the work the two halves would take at most: this cell's flowpipe each
-            out_of = ("the depth limit" if depth >= self.max_depth else "the cell count" if verified + len(queue) + 2 > self.max_cells
-                      else "the work budget" if self.max_work is not None and work + 2 * problem.horizon > self.max_work
-                      else "the time limit" if self.budget_s is not None and time.perf_counter() - t0 > self.budget_s
-                      else None)
-            if out_of is not None:
-                failed = (cell, res, out_of)
-                break
-            i = self._axis(cell, x0, res)
-            mid = 0.5 * (cell.lo[i] + cell.hi[i])
-            if not cell.lo[i] < mid < cell.hi[i]:
-                failed = (cell, res, "a cell too thin to bisect")
-                break
-            lo_hi, hi_lo = cell.hi.copy(), cell.lo.copy()
-            lo_hi[i], hi_lo[i] = mid, mid
-            difficulty = _difficulty(res)
-            for child in (Box(cell.lo, lo_hi), Box(hi_lo, cell.hi)):
-                heapq.heappush(queue, (difficulty, next(tick), depth + 1, child, res))
+        try:
+            while queue:
+                _, _, depth, cell, parent, path = heapq.heappop(queue)
+                checkpoint()
+                if depth >= 1 and verified == len(grid):
+                    # the grid is verified and some cell is not proved: before refining, simulate X_0 (its
+                    # corners, centre and ``falsify`` samples) once; a confirmed violation ends the search
+                    found = self._falsify(problem, controller, x0)
+                    if found is not None:
+                        return self._violated(problem, found, cover(parent), parent.verdict.unsafe_step, record())
+                if first is not None and len(grid) == 1 and verified == 0:
+                    done = _settle(plain, x0, cell, depth, first, 0.0)
+                    cells.offered(path, done)
+                else:
+                    with stage(f"cell {verified + 1} (depth {depth}, {len(proved)} proved)"):
+                        done = cells.get(path, cell)
+                res = done.result
+                verified += 1
+                work += work_of(res)
+                paths.append(".".join(map(str, path)))
+                seconds.append(done.seconds)
+                if res.proved:
+                    proved.append(res)
+                    leaves.append((cell, res.verdict.kind))
+                    continue
+                if res.violated:  # a base without the setting found a confirmed counterexample itself
+                    failed = (cell, res, "")
+                    break
+                # the work the two halves would take at most: this cell's flowpipe each
+                out_of = ("the depth limit" if depth >= self.max_depth else "the cell count" if verified + len(queue) + 2 > self.max_cells
+                          else "the work budget" if self.max_work is not None and work + 2 * problem.horizon > self.max_work
+                          else "the time limit" if self.budget_s is not None and time.perf_counter() - t0 > self.budget_s
+                          else None)
+                if out_of is not None:
+                    failed = (cell, res, out_of)
+                    break
+                if done.children is None:
+                    failed = (cell, res, "a cell too thin to bisect")
+                    break
+                difficulty = _difficulty(res)
+                for j, child in enumerate(done.children):
+                    heapq.heappush(queue, (difficulty, next(tick), depth + 1, child, res, path + (j,)))
+        finally:
+            cells.close()
         fp = cover(None if failed is None else failed[1])
         if failed is not None:
             leaves.append((failed[0], failed[1].verdict.kind))
@@ -365,6 +393,142 @@ class AdaptiveSplitOptions:
             return None if hit is None else (hit[0], f"enters the unsafe set at t = {hit[1]:.4g}")
         hit = property_miss(sub, controller, starts)
         return None if hit is None else (hit[0], f"{hit[1]} at t = {hit[2]:.4g} (x = {np.array2string(np.asarray(hit[3]), precision=6)})")
+
+
+@dataclass(frozen=True)
+class _Done:
+    """A verified cell: its result (without point map and models: what the split keeps), its two
+    halves when it is to be bisected (None: proved, violated, at the depth limit or too thin) and
+    the seconds it took."""
+
+    result: ReachResult
+    children: tuple[Box, Box] | None
+    seconds: float
+
+
+def _settle(options: "AdaptiveSplitOptions", x0: Box, cell: Box, depth: int, res: ReachResult, seconds: float) -> _Done:
+    """What the split needs of ``res``, the result on ``cell``: decided from that result alone (the
+    bisection's axis from its point map), so that it is the same wherever the cell was verified."""
+    children = None
+    if not res.proved and not res.violated and depth < options.max_depth:
+        i = options._axis(cell, x0, res)
+        mid = 0.5 * (cell.lo[i] + cell.hi[i])
+        if cell.lo[i] < mid < cell.hi[i]:
+            lo_hi, hi_lo = cell.hi.copy(), cell.lo.copy()
+            lo_hi[i], hi_lo[i] = mid, mid
+            children = (Box(cell.lo, lo_hi), Box(hi_lo, cell.hi))
+    return _Done(ReachResult(res.flowpipe.without_models(), res.verdict, None, res.info), children, seconds)
+
+
+def _verify_cell(context: tuple, cell: Box, depth: int) -> _Done:
+    """Verify ``cell`` with the split's ``base`` (``context``: options, base, problem, controller and
+    numpy's error settings of the process that runs the split)."""
+    options, base, problem, controller, errors = context
+    t = time.perf_counter()
+    with np.errstate(**errors):
+        res = base.reach(problem.with_x0(cell), controller)
+        done = _settle(options, problem.x0, cell, depth, res, 0.0)
+    return replace(done, seconds=time.perf_counter() - t)
+
+
+_CONTEXTS: dict[str, tuple] = {}
+
+
+def _cell_job(job: tuple) -> _Done:
+    """A worker's job: ``(token, context as pickled bytes, cell, depth)``; the context is unpickled once
+    per worker and split (the token), so that the problem and controller a worker verifies every cell
+    with are one object, as in one process."""
+    token, blob, cell, depth = job
+    context = _CONTEXTS.get(token)
+    if context is None:
+        _CONTEXTS.clear()  # a worker serves one split at a time
+        context = _CONTEXTS[token] = pickle.loads(blob)
+    return _verify_cell(context, cell, depth)
+
+
+class _Cells:
+    """The cells' verifications of one adaptive split: each computed here when the search asks for it
+    (no executor, or one worker), or ahead of the search on an executor's workers.
+
+    The search (:meth:`AdaptiveSplitOptions.reach`) asks for the cells one at a time in its own order
+    and charges their work in that order, so its verdict, reason, sets and counterexample are the same
+    on any number of workers: the workers only compute earlier what it would compute.  Which cells they
+    compute: the grid's, then the two halves of each cell that comes back unproved (decided from that
+    cell's result alone), the likely longest first (the parent's work, :func:`work_of`), the cell the
+    search waits on before any other; at most ``ahead`` results computed and not yet asked for (what a
+    search that stops early, at a limit or a counterexample, can have spent for nothing).
+    """
+
+    POLL_S = 0.5
+
+    def __init__(self, options, base, problem, controller, executor):
+        self._context = (options, base, problem, controller, np.geterr())
+        self._executor = executor
+        self._workers = 1 if executor is None else max(1, int(executor.workers))
+        self.parallel = self._workers > 1
+        self._ahead = 8 * self._workers
+        if self.parallel:
+            self._token = uuid.uuid4().hex
+            self._blob = pickle.dumps(self._context)
+        self._waiting: list = []  # heap of (-cost, order, path, cell): cells offered, not submitted
+        self._offered: set = set()
+        self._sent: set = set()
+        self._flight: dict = {}  # future -> path
+        self._done: dict = {}  # path -> _Done (or the exception its verification raised)
+        self._order = itertools.count()
+
+    def offer(self, path: tuple, cell: Box, cost: float) -> None:
+        """A cell the search may ask for (``cost``: an estimate of its work, the longest first)."""
+        if self.parallel and path not in self._offered:
+            self._offered.add(path)
+            heapq.heappush(self._waiting, (-cost, next(self._order), path, cell))
+
+    def offered(self, path: tuple, done: _Done) -> None:
+        """``done`` was computed by the caller: its halves are offered."""
+        if done.children is not None:
+            for j, child in enumerate(done.children):
+                self.offer(path + (j,), child, work_of(done.result))
+
+    def _submit(self, path: tuple, cell: Box) -> None:
+        self._offered.add(path)
+        self._sent.add(path)
+        fut = self._executor.submit(_cell_job, (self._token, self._blob, cell, len(path) - 1))
+        self._flight[fut] = path
+
+    def _fill(self) -> None:
+        while self._waiting and len(self._flight) < self._workers and len(self._flight) + len(self._done) < self._ahead:
+            _, _, path, cell = heapq.heappop(self._waiting)
+            if path not in self._sent:
+                self._submit(path, cell)
+
+    def get(self, path: tuple, cell: Box) -> _Done:
+        """The cell at ``path`` verified (waiting for it, and keeping the workers busy meanwhile)."""
+        if not self.parallel:
+            return _verify_cell(self._context, cell, len(path) - 1)
+        while path not in self._done:
+            if path not in self._sent:
+                self._submit(path, cell)
+            self._fill()
+            for fut in self._executor.wait_any(list(self._flight), timeout=self.POLL_S):
+                got = self._flight.pop(fut)
+                try:
+                    self._done[got] = done = fut.result()
+                except Exception as exc:  # noqa: BLE001 - raised when (if) the search asks for that cell
+                    self._done[got] = exc
+                else:
+                    self.offered(got, done)
+            checkpoint()
+        done = self._done.pop(path)
+        if isinstance(done, Exception):
+            raise done
+        self._fill()
+        return done
+
+    def close(self) -> None:
+        """Cancel what was submitted and not started (the search is over)."""
+        for fut in self._flight:
+            fut.cancel()
+        self._flight.clear()
 
 
 def _difficulty(res: ReachResult) -> int:

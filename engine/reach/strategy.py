@@ -48,7 +48,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -56,11 +56,11 @@ import numpy as np
 from ..abstraction import BernsteinAbstraction, LayerwiseAbstraction
 from .linear import AffineReachOptions
 from .result import ReachResult, Verdict
-from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
+from .split import NOT_RECORDED, AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
 from .taylor import TaylorReachOptions
 
 __all__ = ["AutoReachOptions", "VerifierChoice", "settings_to_json", "settings_from_json", "describe_settings",
-           "DEFAULT_RUNS", "STRATEGIES", "ABSTRACTIONS"]
+           "on_executor", "DEFAULT_RUNS", "STRATEGIES", "ABSTRACTIONS"]
 
 DEFAULT_RUNS = 48
 """The default budget: this many verifications of X_0 whole (``DEFAULT_RUNS * horizon`` work units)."""
@@ -85,9 +85,14 @@ def settings_to_json(options) -> dict:
     if type(options) not in names:
         raise ValueError(f"settings of type {type(options).__name__} cannot be recorded (known: {', '.join(_types())})")
     out = {"type": names[type(options)]}
-    for f in dataclasses.fields(options):
+    for f in _recorded(type(options)):
         out[f.name] = _value_to_json(getattr(options, f.name))
     return out
+
+
+def _recorded(cls) -> list:
+    """The fields of the options ``cls`` that are settings (not where the work runs: :data:`NOT_RECORDED`)."""
+    return [f for f in dataclasses.fields(cls) if f.metadata.get("recorded", True)]
 
 
 def _value_to_json(v):
@@ -110,7 +115,7 @@ def settings_from_json(doc, where: str = "settings") -> object:
     cls = _types().get(doc["type"])
     if cls is None:
         raise ValueError(f"{where}: unknown settings type {doc['type']!r} (known: {', '.join(_types())})")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in _recorded(cls)}
     unknown = sorted(set(doc) - set(fields) - {"type"})
     if unknown:
         raise ValueError(f"{where}: {doc['type']} settings have no {', '.join(repr(k) for k in unknown)} "
@@ -213,6 +218,9 @@ class AutoReachOptions:
     max_depth: bisections below the start's grid in the adaptive split; falsify: its simulated
         samples per failed cell.
     patience: tries in a row that get no further (:func:`_better`) before the split.
+    executor: where an adaptive split's cells are verified (:class:`AdaptiveSplitOptions`' ``executor``,
+        given to every split the strategy runs; None: this process); not a setting (not recorded), the
+        verdict is the same on any number of workers.
     """
 
     start: object = None
@@ -226,6 +234,7 @@ class AutoReachOptions:
     max_depth: int = 12
     falsify: int = 32
     patience: int = 1
+    executor: object = field(default=None, compare=False, repr=False, metadata=NOT_RECORDED)
 
     def __post_init__(self):
         if self.start is not None and not callable(getattr(self.start, "reach", None)):
@@ -279,6 +288,8 @@ class AutoReachOptions:
         def run(options, **kw) -> ReachResult:
             nonlocal used
             t1 = time.perf_counter()
+            if self.executor is not None:
+                options = on_executor(options, self.executor)
             res = options.reach(problem, controller, **kw)
             used += work_of(res)
             tries.append({"settings": describe_settings(options), "verdict": res.verdict.kind, "work": work_of(res),
@@ -360,6 +371,15 @@ class AutoReachOptions:
         v = res.verdict
         why = f"stopped at {limit} (wall-clock, asked for: on a faster or idler machine the search may go further): {v.reason}"
         return finish(res, options, Verdict("unknown", why, None, v.goal_step, v.unsafe_step), cut_by=limit)
+
+
+def on_executor(options, executor):
+    """``options`` with its adaptive splits' cells verified on ``executor`` (:mod:`engine.executors`):
+    the options themselves when they are an adaptive split or the automatic strategy (whose splits
+    it hands the executor on), else unchanged.  The result does not depend on it."""
+    if isinstance(options, (AdaptiveSplitOptions, AutoReachOptions)) and options.executor is not executor:
+        return replace(options, executor=executor)
+    return options
 
 
 def _with_counterexample(options):

@@ -1,0 +1,127 @@
+"""An adaptive split's cells on local workers: wall times on 1 and N workers, the same result, and
+the cells' time distribution from which the speed-up on many workers can be read off.
+
+    python benchmarks/bench_workers.py [--only double-pendulum-less,nav-point] [--workers 1,2] [--repeat N]
+
+For each ARCH-COMP instance (default: Double Pendulum "less robust" and NAV point, both adaptive
+splits of their scene's settings, about 170 and 90 cells), the scene's settings are verified in
+this process (1 worker) and with the cells on a pool of N local processes
+(:class:`engine.executors.PoolExecutor`, started and warmed before the clock: its start-up is
+printed apart).  Printed per instance and worker count: the median wall time of ``--repeat`` runs
+and its ratio to 1 worker, and whether the result is the same as on 1 worker (verdict, reason,
+counts, leaves and a digest of every set's bits: it must be).  Then the cells' seconds on 1 worker
+(median, p90, max, sum), the split's levels, the critical path (the longest chain of a cell and
+its ancestors, each waiting for its parent's result) and the part outside the cells (the search's
+own work: unions, the falsification's simulations), and from them the wall time on 16 and 64
+workers: at least ``max(sum / N, critical path) + outside``, at most ``sum / N + critical path +
+outside`` (a greedy schedule's bound).  The machine's cores are shared with other work: read the
+times as upper bounds, the ratios and the estimates from the distribution as the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+from fingerprint import sets_digest  # noqa: E402
+
+from engine.executors import PoolExecutor  # noqa: E402
+from engine.reach import verify  # noqa: E402
+from engine.reach.strategy import on_executor  # noqa: E402
+from engine.suite import load_libraries  # noqa: E402
+from scenes import get_scene  # noqa: E402
+
+DEFAULT = "double-pendulum-less,nav-point"
+
+
+def digest(res) -> tuple:
+    """What must not depend on the number of workers."""
+    v = res.verdict
+    leaves = tuple((c.lo.tobytes(), c.hi.tobytes(), k) for c, k in res.info.get("leaves", ()))
+    ce = None if v.counterexample is None else np.asarray(v.counterexample).tobytes()
+    return (v.kind, v.reason, v.goal_step, v.unsafe_step, ce, res.info.get("cells"), res.info.get("work"),
+            tuple(res.info.get("cell_paths", ())), leaves, sets_digest(res.flowpipe))
+
+
+def critical_path(paths: list[str], seconds: list[float]) -> float:
+    """The longest chain's seconds: a cell waits for its parent (the path without its last step)."""
+    chain: dict[str, float] = {}
+    for p, s in zip(paths, seconds):
+        parent = p.rsplit(".", 1)[0] if "." in p else None
+        chain[p] = s + (chain[parent] if parent is not None else 0.0)
+    return max(chain.values(), default=0.0)
+
+
+def warm(pool: PoolExecutor) -> float:
+    """Start every worker of ``pool`` and import the libraries there; the seconds it took."""
+    t0 = time.perf_counter()
+    futures = [pool.submit(_warm_job, i) for i in range(pool.workers)]
+    for f in futures:
+        f.result()
+    return time.perf_counter() - t0
+
+
+def _warm_job(_):
+    import engine.reach.taylor  # noqa: F401 - the verifier's modules, imported once per worker
+
+    return load_libraries()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default=DEFAULT, help=f"comma-separated ARCH-COMP instances (default {DEFAULT})")
+    ap.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2; 1 is this process)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per worker count (the median is printed)")
+    a = ap.parse_args()
+    counts = sorted({int(w) for w in a.workers.split(",")} | {1})
+    load_libraries()
+    import engine.reach.taylor  # noqa: F401
+
+    print(f"cells of an adaptive split on local workers; {a.repeat} run(s) each, median wall time; "
+          "the machine's cores are shared with other work")
+    for name in [n.strip() for n in a.only.split(",") if n.strip()]:
+        sc = get_scene(name if name.startswith("arch-") else f"arch-{name}")
+        base = None
+        for w in counts:
+            pool = PoolExecutor(w) if w > 1 else None
+            start = warm(pool) if pool is not None else 0.0
+            times, res = [], None
+            try:
+                for _ in range(a.repeat):
+                    t0 = time.perf_counter()
+                    res = verify(sc.problem, sc.controller, on_executor(sc.verify_options, pool))
+                    times.append(time.perf_counter() - t0)
+            finally:
+                if pool is not None:
+                    pool.close()
+            wall = statistics.median(times)
+            if base is None:
+                base = (wall, digest(res), res)
+            same = digest(res) == base[1]
+            print(f"{sc.name}: {w} worker{'s' * (w > 1)}: {res.verdict.kind}, {res.info['cells']} cells, {wall:.1f} s"
+                  f" (x{base[0] / wall:.2f} of 1 worker; pool start {start:.1f} s); same result as 1 worker: {same}")
+            if not same:
+                print(f"  DIFFERENT: {res.verdict.reason[:200]}")
+        wall1, _, res1 = base
+        secs, paths = res1.info["cell_s"], res1.info["cell_paths"]
+        total, cp = float(sum(secs)), critical_path(paths, secs)
+        outside = max(0.0, wall1 - total)
+        levels = 1 + max(p.count(".") for p in paths)
+        print(f"  cells on 1 worker: median {statistics.median(secs):.2f} s, p90 {np.percentile(secs, 90):.2f} s, "
+              f"max {max(secs):.2f} s, sum {total:.1f} s; {levels} levels; critical path {cp:.1f} s; "
+              f"outside the cells {outside:.1f} s")
+        for n in (2, 16, 64):
+            lo = max(total / n, cp) + outside
+            hi = total / n + cp + outside
+            print(f"  estimated on {n} workers: {lo:.1f}-{hi:.1f} s (x{wall1 / hi:.1f}-x{wall1 / lo:.1f} of 1 worker)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
