@@ -14,8 +14,10 @@ counts, leaves and a digest of every set's bits: it must be).  Then the cells' s
 its ancestors, each waiting for its parent's result) and the part outside the cells (the search's
 own work: unions, the falsification's simulations), and from them the wall time on 16 and 64
 workers: at least ``max(sum / N, critical path) + outside``, at most ``sum / N + critical path +
-outside`` (a greedy schedule's bound).  The machine's cores are shared with other work: read the
-times as upper bounds, the ratios and the estimates from the distribution as the figures.
+outside`` (a greedy schedule's bound).  Both in wall seconds and in processor seconds (each
+cell's process's, and this process's for the whole): on a machine whose cores are shared the
+processor seconds are what an idle machine's wall times would be.  Read the wall times as upper
+bounds, the ratios and the estimates from the processor seconds as the figures.
 """
 
 from __future__ import annotations
@@ -91,35 +93,37 @@ def main() -> int:
         for w in counts:
             pool = PoolExecutor(w) if w > 1 else None
             start = warm(pool) if pool is not None else 0.0
-            times, res = [], None
+            times, cpus, res = [], [], None
             try:
                 for _ in range(a.repeat):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     res = verify(sc.problem, sc.controller, on_executor(sc.verify_options, pool))
                     times.append(time.perf_counter() - t0)
+                    cpus.append(time.process_time() - c0)
             finally:
                 if pool is not None:
                     pool.close()
             wall = statistics.median(times)
             if base is None:
-                base = (wall, digest(res), res)
+                base = (wall, digest(res), res, statistics.median(cpus))
             same = digest(res) == base[1]
             print(f"{sc.name}: {w} worker{'s' * (w > 1)}: {res.verdict.kind}, {res.info['cells']} cells, {wall:.1f} s"
                   f" (x{base[0] / wall:.2f} of 1 worker; pool start {start:.1f} s); same result as 1 worker: {same}")
             if not same:
                 print(f"  DIFFERENT: {res.verdict.reason[:200]}")
-        wall1, _, res1 = base
-        secs, paths = res1.info["cell_s"], res1.info["cell_paths"]
-        total, cp = float(sum(secs)), critical_path(paths, secs)
-        outside = max(0.0, wall1 - total)
+        wall1, _, res1, cpu1 = base
+        paths = res1.info["cell_paths"]
         levels = 1 + max(p.count(".") for p in paths)
-        print(f"  cells on 1 worker: median {statistics.median(secs):.2f} s, p90 {np.percentile(secs, 90):.2f} s, "
-              f"max {max(secs):.2f} s, sum {total:.1f} s; {levels} levels; critical path {cp:.1f} s; "
-              f"outside the cells {outside:.1f} s")
-        for n in (2, 16, 64):
-            lo = max(total / n, cp) + outside
-            hi = total / n + cp + outside
-            print(f"  estimated on {n} workers: {lo:.1f}-{hi:.1f} s (x{wall1 / hi:.1f}-x{wall1 / lo:.1f} of 1 worker)")
+        print(f"  {len(paths)} cells in {levels} levels (1 worker's run)")
+        for what, secs, whole in (("wall", res1.info["cell_s"], wall1), ("processor", res1.info["cell_cpu_s"], cpu1)):
+            total, cp = float(sum(secs)), critical_path(paths, secs)
+            outside = max(0.0, whole - total)
+            print(f"  cells' {what} seconds: median {statistics.median(secs):.2f}, p90 {np.percentile(secs, 90):.2f}, "
+                  f"max {max(secs):.2f}, sum {total:.1f}; critical path {cp:.1f}; outside the cells {outside:.1f}")
+            for n in (2, 16, 64):
+                lo = max(total / n, cp) + outside
+                hi = total / n + cp + outside
+                print(f"    estimated on {n} workers from these: {lo:.1f}-{hi:.1f} s (x{whole / hi:.1f}-x{whole / lo:.1f} of 1 worker)")
     return 0
 
 

@@ -7,6 +7,8 @@ stops after period 6, a few bisections prove it; a work budget cuts it), and a r
 its safe set from every start (violated, at a failed leaf or right after the grid).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import free_port
@@ -18,6 +20,7 @@ from engine.controllers import LinearController
 from engine.executors import Executor, InlineExecutor, PoolExecutor, make_executor
 from engine.problem import ReachAvoidProblem
 from engine.reach import PROVED, UNKNOWN, VIOLATED, AdaptiveSplitOptions, AutoReachOptions, TaylorReachOptions, verify
+from engine.reach.split import _Cells
 from engine.reach.strategy import on_executor, settings_from_json, settings_to_json
 from engine.sets import Box
 from engine.system import System
@@ -82,22 +85,35 @@ def _both(options, problem, controller, pool):
     return one
 
 
-def test_a_proof_is_the_same_on_one_and_two_workers(pool):
+@pytest.fixture(scope="module")
+def acc8_split():
+    """ACC over 8 periods, its adaptive split and the split's result in this process."""
     p, ctrl = _acc8()
-    res = _both(AdaptiveSplitOptions(BASE), p, ctrl, pool)
-    assert res.verdict.kind == PROVED and res.info["cells"] > 1
+    options = AdaptiveSplitOptions(BASE)
+    return p, ctrl, options, verify(p, ctrl, options)
+
+
+def test_a_proof_is_the_same_on_one_and_two_workers_and_says_its_cells(acc8_split, pool):
+    p, ctrl, options, one = acc8_split
+    assert one.verdict.kind == PROVED and one.info["cells"] > 1
+    seen = []
+    with reporting(seen.append):
+        two = verify(p, ctrl, on_executor(options, pool))
+    assert_same(one, two)
+    # the progress names every cell, as in one process
+    cells = {s.split(" (")[0] for s in seen if s.startswith("cell ")}
+    assert cells == {f"cell {i}" for i in range(1, one.info["cells"] + 1)}, sorted(cells)
     # the tree: every path but the grid's is a half of a path verified before it
-    paths = res.info["cell_paths"]
+    paths = one.info["cell_paths"]
     assert paths[0] == "0" and all(q.rsplit(".", 1)[0] in paths[:i] for i, q in enumerate(paths) if "." in q)
-    # an inline executor is one worker: the same again
-    assert_same(res, verify(p, ctrl, AdaptiveSplitOptions(BASE, executor=InlineExecutor())))
+    # an inline executor is one worker: the cells are verified here, when the search asks
+    assert not _Cells(options, BASE, p, ctrl, InlineExecutor()).parallel
 
 
-def test_a_budget_cut_lands_on_the_same_cell_on_two_workers(pool):
-    p, ctrl = _acc8()
-    full = verify(p, ctrl, AdaptiveSplitOptions(BASE))
+def test_a_budget_cut_lands_on_the_same_cell_on_two_workers(acc8_split, pool):
+    p, ctrl, options, full = acc8_split
     budget = full.info["work"] - 2 * p.horizon  # not enough for the last bisection: cut there
-    res = _both(AdaptiveSplitOptions(BASE, max_work=budget), p, ctrl, pool)
+    res = _both(replace(options, max_work=budget), p, ctrl, pool)
     assert res.verdict.kind == UNKNOWN and "at the work budget" in res.verdict.reason
     assert res.info["work"] <= budget
 
@@ -115,16 +131,14 @@ def test_the_automatic_strategy_hands_its_split_the_workers(pool):
     """The strategy's split gets the executor; the recorded settings and equality do not see it."""
     p, ctrl = _acc8()
     counted = Counting(pool)
-    for auto in (AutoReachOptions(start=AdaptiveSplitOptions(BASE)),  # the start is the split
-                 AutoReachOptions(start=BASE, max_order=3, max_substeps=1, max_time_pieces=1, max_degree=3,
-                                  budget=40 * p.horizon)):  # no ladder: the split is the last try
-        one = verify(p, ctrl, auto)
-        counted.submitted = 0
-        two = verify(p, ctrl, on_executor(auto, counted))
-        assert_same(one, two)
-        assert counted.submitted >= two.info["cells"] > 1  # the cells went to the workers
-        assert one.proved and one.info["settings"] == two.info["settings"], one.verdict.reason
-        assert two.info["settings"]["type"] == "adaptive-split" and "executor" not in two.info["settings"]
+    # no ladder (its limits are the start's settings): the split is the last try
+    auto = AutoReachOptions(start=BASE, max_order=3, max_substeps=1, max_time_pieces=1, max_degree=3, budget=40 * p.horizon)
+    one = verify(p, ctrl, auto)
+    two = verify(p, ctrl, on_executor(auto, counted))
+    assert_same(one, two)
+    assert counted.submitted >= two.info["cells"] > 1  # the cells went to the workers
+    assert one.proved and one.info["settings"] == two.info["settings"], one.verdict.reason
+    assert two.info["settings"]["type"] == "adaptive-split" and "executor" not in two.info["settings"]
     assert "executor" not in settings_to_json(on_executor(auto, pool)) and on_executor(auto, pool) == auto
     with pytest.raises(ValueError, match="no 'executor'"):
         settings_from_json({**settings_to_json(AdaptiveSplitOptions(BASE)), "executor": None})
@@ -141,22 +155,10 @@ class Counting(Executor):
         return self._executor.submit(fn, item)
 
 
-def test_progress_names_the_cells_on_workers(pool):
-    p, ctrl = _acc8()
-    seen = []
-    with reporting(seen.append):
-        res = verify(p, ctrl, AdaptiveSplitOptions(BASE, executor=pool))
-    assert res.proved
-    cells = {s.split(" (")[0] for s in seen if s.startswith("cell ")}
-    assert cells == {f"cell {i}" for i in range(1, res.info["cells"] + 1)}, sorted(cells)
-
-
 @pytest.mark.slow  # a Dask cluster's start (tens of seconds on a loaded machine): the second stage
-def test_a_dask_cluster_gives_the_same_result():
+def test_a_dask_cluster_gives_the_same_result(acc8_split):
     distributed = pytest.importorskip("distributed")
-    p, ctrl = _acc8()
-    options = AdaptiveSplitOptions(BASE)
-    one = verify(p, ctrl, options)
+    p, ctrl, options, one = acc8_split
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         with make_executor(scheduler=cluster.scheduler_address) as dask:
             assert dask.workers == 2

@@ -213,8 +213,8 @@ class AdaptiveSplitOptions:
     that order (:class:`_Cells`), so the result (verdict, reason, sets, leaves, counterexample)
     is the same on any number of workers.  It is not a setting: left out of the recorded
     settings and of equality (:data:`NOT_RECORDED`).  ``info["cell_s"]`` holds each cell's
-    seconds and ``info["cell_paths"]`` its place in the tree (grid index, then 0 / 1 a half),
-    in the search's order.
+    seconds, ``info["cell_cpu_s"]`` its processor seconds and ``info["cell_paths"]`` its place
+    in the tree (grid index, then 0 / 1 a half), in the search's order.
     """
 
     base: object
@@ -264,6 +264,7 @@ class AdaptiveSplitOptions:
         leaves: list[tuple[Box, str]] = []  # the proved cells and the failed one (with its verdict)
         paths: list[str] = []
         seconds: list[float] = []
+        cpu: list[float] = []
         verified = 0
         work = 0
         failed = None  # (cell, result, why)
@@ -275,7 +276,7 @@ class AdaptiveSplitOptions:
 
         def record() -> dict:
             return {"cells": verified, "proved_cells": len(proved), "leaves": leaves, "work": work,
-                    "cell_paths": paths, "cell_s": seconds, "time_s": time.perf_counter() - t0}
+                    "cell_paths": paths, "cell_s": seconds, "cell_cpu_s": cpu, "time_s": time.perf_counter() - t0}
 
         try:
             while queue:
@@ -298,6 +299,7 @@ class AdaptiveSplitOptions:
                 work += work_of(res)
                 paths.append(".".join(map(str, path)))
                 seconds.append(done.seconds)
+                cpu.append(done.cpu_seconds)
                 if res.proved:
                     proved.append(res)
                     leaves.append((cell, res.verdict.kind))
@@ -398,12 +400,14 @@ class AdaptiveSplitOptions:
 @dataclass(frozen=True)
 class _Done:
     """A verified cell: its result (without point map and models: what the split keeps), its two
-    halves when it is to be bisected (None: proved, violated, at the depth limit or too thin) and
-    the seconds it took."""
+    halves when it is to be bisected (None: proved, violated, at the depth limit or too thin), the
+    seconds it took and the processor seconds of the process that verified it (what a busy machine
+    changes less)."""
 
     result: ReachResult
     children: tuple[Box, Box] | None
     seconds: float
+    cpu_seconds: float = 0.0
 
 
 def _settle(options: "AdaptiveSplitOptions", x0: Box, cell: Box, depth: int, res: ReachResult, seconds: float) -> _Done:
@@ -424,11 +428,11 @@ def _verify_cell(context: tuple, cell: Box, depth: int) -> _Done:
     """Verify ``cell`` with the split's ``base`` (``context``: options, base, problem, controller and
     numpy's error settings of the process that runs the split)."""
     options, base, problem, controller, errors = context
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     with np.errstate(**errors):
         res = base.reach(problem.with_x0(cell), controller)
         done = _settle(options, problem.x0, cell, depth, res, 0.0)
-    return replace(done, seconds=time.perf_counter() - t)
+    return replace(done, seconds=time.perf_counter() - t, cpu_seconds=time.process_time() - c)
 
 
 _CONTEXTS: dict[str, tuple] = {}
