@@ -9,7 +9,8 @@ this process (1 worker) and with the cells on a pool of N local processes
 (:class:`engine.executors.PoolExecutor`, started and warmed before the clock: its start-up is
 printed apart).  Printed per instance and worker count: the median wall time of ``--repeat`` runs
 and its ratio to 1 worker, and whether the result is the same as on 1 worker (verdict, reason,
-counts, leaves and a digest of every set's bits: it must be).  Then the cells' seconds on 1 worker
+counts, leaves and a digest of every set's bits: it must be; the digest's hash is printed, to
+compare runs made in two processes).  Then the cells' seconds on 1 worker
 (median, p90, max, sum), the split's levels, the critical path (the longest chain of a cell and
 its ancestors, each waiting for its parent's result) and the part outside the cells (the search's
 own work: unions, the falsification's simulations), and from them the wall time on 16 and 64
@@ -23,6 +24,7 @@ bounds, the ratios and the estimates from the processor seconds as the figures.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import statistics
 import sys
 import time
@@ -78,10 +80,11 @@ def _warm_job(_):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default=DEFAULT, help=f"comma-separated ARCH-COMP instances (default {DEFAULT})")
-    ap.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2; 1 is this process)")
+    ap.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2; 1 is this process; "
+                    "the first is the one compared with, and the distribution is printed when it is 1)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per worker count (the median is printed)")
     a = ap.parse_args()
-    counts = sorted({int(w) for w in a.workers.split(",")} | {1})
+    counts = sorted({int(w) for w in a.workers.split(",")})
     load_libraries()
     import engine.reach.taylor  # noqa: F401
 
@@ -108,9 +111,12 @@ def main() -> int:
                 base = (wall, digest(res), res, statistics.median(cpus))
             same = digest(res) == base[1]
             print(f"{sc.name}: {w} worker{'s' * (w > 1)}: {res.verdict.kind}, {res.info['cells']} cells, {wall:.1f} s"
-                  f" (x{base[0] / wall:.2f} of 1 worker; pool start {start:.1f} s); same result as 1 worker: {same}")
+                  f" (x{base[0] / wall:.2f} of {counts[0]}; pool start {start:.1f} s); same result as {counts[0]}: {same}; "
+                  f"result digest {hashlib.sha256(repr(digest(res)).encode()).hexdigest()[:16]}", flush=True)
             if not same:
                 print(f"  DIFFERENT: {res.verdict.reason[:200]}")
+        if counts[0] != 1:
+            continue  # the distribution is read from one worker's run
         wall1, _, res1, cpu1 = base
         paths = res1.info["cell_paths"]
         levels = 1 + max(p.count(".") for p in paths)

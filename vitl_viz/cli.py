@@ -961,7 +961,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("suite", help="a benchmark suite: `vitl suite arch-comp` (falsify, then verify, every instance)")
     sp.add_argument("suite", choices=["arch-comp"])
     sp.add_argument("--only", help="comma-separated instances, e.g. tora,single-pendulum (default: all)")
-    sp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1: this process)")
+    sp.add_argument("--workers", type=int, default=1,
+                    help="local worker processes (default 1: this process): the instances that start as an adaptive split "
+                         "run here with their cells on them, the others are their jobs")
     sp.add_argument("--scheduler", help="run on the Dask cluster whose scheduler is at this address (tcp://host:8786)")
     sp.add_argument("--out", default="suite", help="output folder (default ./suite)")
     sp.add_argument("--resume", action="store_true", help="keep the finished instances in --out and do the rest")
