@@ -51,7 +51,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,11 +60,11 @@ from ..abstraction import BernsteinAbstraction, LayerwiseAbstraction
 from ..sets import Box
 from .linear import AffineReachOptions
 from .result import ReachResult, Verdict
-from .split import AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
+from .split import NOT_RECORDED, AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
 from .taylor import TaylorReachOptions
 
 __all__ = ["AutoReachOptions", "VerifierChoice", "settings_to_json", "settings_from_json", "describe_settings",
-           "DEFAULT_RUNS", "STRATEGIES", "ABSTRACTIONS"]
+           "on_executor", "DEFAULT_RUNS", "STRATEGIES", "ABSTRACTIONS"]
 
 DEFAULT_RUNS = 128
 """The default budget: this many verifications of X_0 whole (``DEFAULT_RUNS * horizon`` work units):
@@ -91,9 +91,14 @@ def settings_to_json(options) -> dict:
     if type(options) not in names:
         raise ValueError(f"settings of type {type(options).__name__} cannot be recorded (known: {', '.join(_types())})")
     out = {"type": names[type(options)]}
-    for f in dataclasses.fields(options):
+    for f in _recorded(type(options)):
         out[f.name] = _value_to_json(getattr(options, f.name))
     return out
+
+
+def _recorded(cls) -> list:
+    """The fields of the options ``cls`` that are settings (not where the work runs: :data:`NOT_RECORDED`)."""
+    return [f for f in dataclasses.fields(cls) if f.metadata.get("recorded", True)]
 
 
 def _value_to_json(v):
@@ -116,7 +121,7 @@ def settings_from_json(doc, where: str = "settings") -> object:
     cls = _types().get(doc["type"])
     if cls is None:
         raise ValueError(f"{where}: unknown settings type {doc['type']!r} (known: {', '.join(_types())})")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in _recorded(cls)}
     unknown = sorted(set(doc) - set(fields) - {"type"})
     if unknown:
         raise ValueError(f"{where}: {doc['type']} settings have no {', '.join(repr(k) for k in unknown)} "
@@ -219,6 +224,9 @@ class AutoReachOptions:
     max_depth: bisections below the start's grid in the adaptive split; falsify: its simulated
         samples per failed cell.
     patience: tries in a row that get no further (:func:`_better`) before the split.
+    executor: where an adaptive split's cells are verified (:class:`AdaptiveSplitOptions`' ``executor``,
+        given to every split the strategy runs; None: this process); not a setting (not recorded), the
+        verdict is the same on any number of workers.
     """
 
     start: object = None
@@ -232,6 +240,7 @@ class AutoReachOptions:
     max_depth: int = 12
     falsify: int = 32
     patience: int = 1
+    executor: object = field(default=None, compare=False, repr=False, metadata=NOT_RECORDED)
 
     def __post_init__(self):
         if self.start is not None and not callable(getattr(self.start, "reach", None)):
@@ -285,6 +294,8 @@ class AutoReachOptions:
         def run(options, **kw) -> ReachResult:
             nonlocal used
             t1 = time.perf_counter()
+            if self.executor is not None:
+                options = on_executor(options, self.executor)
             res = options.reach(problem, controller, **kw)
             used += work_of(res)
             tries.append({"settings": describe_settings(options), "verdict": res.verdict.kind, "work": work_of(res),
@@ -436,6 +447,15 @@ def _goal_miss(problem, controller, res: ReachResult) -> Verdict | None:
         f"{np.array2string(np.asarray(x0), precision=6)} is outside the goal at every allowed instant "
         f"(nearest at t = {t:.4g}, x = {np.array2string(np.asarray(xt), precision=6)})"
     ), np.asarray(x0), goal_step=None, unsafe_step=None)
+
+
+def on_executor(options, executor):
+    """``options`` with its adaptive splits' cells verified on ``executor`` (:mod:`engine.executors`):
+    the options themselves when they are an adaptive split or the automatic strategy (whose splits
+    it hands the executor on), else unchanged.  The result does not depend on it."""
+    if isinstance(options, (AdaptiveSplitOptions, AutoReachOptions)) and options.executor is not executor:
+        return replace(options, executor=executor)
+    return options
 
 
 def _with_counterexample(options):
