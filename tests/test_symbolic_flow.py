@@ -29,7 +29,8 @@ from engine.arith.interval import Interval
 from engine.controllers import LinearController
 from engine.problem import ReachAvoidProblem
 from engine.reach import TaylorReachOptions, verify
-from engine.reach.sensitivity import flow_sensitivity, interval_jacobian
+from engine.arith.taylor import TM, space
+from engine.reach.sensitivity import flow_sensitivity, interval_jacobian, model_jacobian
 from engine.sets import Box
 from engine.simulate import rollout
 from engine.system import FLOAT_OPS, System
@@ -72,6 +73,46 @@ def test_interval_jacobian_contains_the_jacobian_at_dense_points():
         assert np.all(J >= lo - 1e-6) and np.all(J <= hi + 1e-6)
     # and not vacuous: the entry d(x1')/d(x3) = -x4 sin x3 is bounded by its exact range
     assert -2.5 * np.sin(1.4) - 1e-9 <= Ax.lo[0, 2] and Ax.hi[0, 2] <= -2.0 * np.sin(1.0) + 1e-9
+
+
+def test_model_jacobian_contains_the_jacobian_along_the_models_and_is_tighter_than_the_box():
+    """``model_jacobian`` on a state model over ``(xi, tau)`` and a control model correlated with it:
+    the finite-difference Jacobian at ``(x(z) + r, u(z) + r')`` for dense points ``z`` of the domain
+    (its corners too) and ``r``, ``r'`` at the remainders' ends and inside lies in it; and it is
+    tighter than the box Jacobian of the models' ranges where the dependence on ``xi`` cancels."""
+    rng = np.random.default_rng(3)
+    sp = space(4, 3, 0.1)
+    lin = np.zeros((4, sp.M))
+    for i in range(4):
+        lin[i, sp.linear[i]] = 1.0
+    c = np.zeros((4, sp.M))
+    c[:, 0] = [0.2, -0.05, 1.2, 2.2]
+    c += lin * np.array([0.1, 0.15, 0.2, 0.25])[:, None]
+    c[0, sp.linear[1]] = 0.05  # x1 and x2 correlated through xi_2
+    c[2, sp.linear[0]] = -0.1
+    tau = sp.index[(0, 0, 0, 0, 1)]
+    c[:, tau] = [0.3, -0.2, 0.5, 0.4]
+    sq = sp.index[(2, 0, 0, 0, 0)]
+    c[1, sq] = 0.02
+    x = TM(sp, c, Interval(np.full(4, -1e-3), np.full(4, 2e-3)))
+    cu = np.zeros((2, sp.M))
+    cu[:, 0] = [0.6, 0.1]
+    cu[0, sp.linear[0]], cu[0, sp.linear[3]] = -0.05, 0.04  # the control follows the state
+    cu[1, sp.linear[2]] = 0.5
+    u = TM(sp, cu, Interval(np.full(2, -1e-3), np.full(2, 1e-3)))
+    Mx, Mu = model_jacobian(System(n=4, m=2, period=0.1, dynamics=_dyn), x, u)
+    lo, hi = np.hstack([Mx.lo, Mu.lo]), np.hstack([Mx.hi, Mu.hi])
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * 4 + [[0.0, 0.1]])).reshape(5, -1).T
+    pts = np.vstack([corners, np.column_stack([rng.uniform(-1, 1, (300, 4)), rng.uniform(0, 0.1, 300)])])
+    for j, z in enumerate(pts):
+        pick = (lambda iv: iv.lo if j % 3 == 0 else iv.hi if j % 3 == 1 else iv.lo + (iv.hi - iv.lo) * rng.random(iv.lo.shape))
+        xs = x.eval_poly(z[None])[0] + pick(x.rem)
+        us = u.eval_poly(z[None])[0] + pick(u.rem)
+        J = _fd_jacobian(_dyn, xs, us)
+        assert np.all(J >= lo - 1e-6) and np.all(J <= hi + 1e-6), j
+    Bx, Bu = interval_jacobian(System(n=4, m=2, period=0.1, dynamics=_dyn), x.range(), u.range())
+    box_w = np.hstack([Bx.hi - Bx.lo, Bu.hi - Bu.lo])
+    assert np.all(np.isfinite(hi - lo)) and np.min((hi - lo)[box_w > 0] / box_w[box_w > 0]) < 0.8
 
 
 def _aug(A, B):
@@ -204,6 +245,20 @@ def test_symbol_cap_and_dense_runs():
     assert wide.flowpipe.horizon == capped.flowpipe.horizon == p.horizon
     for r in (wide, capped):
         _assert_dense_inside(p, ctrl, r.flowpipe)
+
+
+def test_model_jacobian_flow_encloses_dense_runs_and_needs_the_symbolic_flow():
+    """The symbolic flow with its sensitivity's Jacobian bounded along the models
+    (``model_jacobian=True``) over the horizon: 500 dense runs and the corners inside every
+    time-interval and time-point set; the setting is refused where there are no symbols."""
+    p, ctrl = _pendulum_net_problem(lambda x, u, ops: ops.stack([x[..., 1], -ops.sin(x[..., 0]) * x[..., 1] + 0.3 * u[..., 0]]))
+    r = verify(p, ctrl, TaylorReachOptions(order=3, counterexample=False, model_jacobian=True))
+    assert r.flowpipe.horizon == p.horizon
+    _assert_dense_inside(p, ctrl, r.flowpipe)
+    with pytest.raises(ValueError, match="model_jacobian"):
+        TaylorReachOptions(model_jacobian=True, symbolic_flow=False)
+    with pytest.raises(ValueError, match="model_jacobian"):
+        TaylorReachOptions(model_jacobian=1)
 
 
 def test_refused_sensitivity_falls_back_to_boxes(monkeypatch):

@@ -50,15 +50,20 @@ def control_symbolic(controller, x: TM, L: Array, abstraction) -> tuple[TM, Arra
     return u, np.zeros((u.shape[0], s))
 
 
-def carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
+def carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float, along_model: bool = False):
     """Move the symbols across one sub-step (module docstring, "Symbolic flow").
 
     ``flow`` encloses the centre trajectories (from the model, under ``u``); the true ones
     start ``L e`` away under ``u + Lu e``.  Returns ``(D, L_new, extra)``: ``|y - c| <= D``
     over the sub-step, and at its end ``y - c in L_new e + [-extra, extra]``; None when no
     a-priori box is found (the caller boxes the symbols).
+
+    ``along_model``: the Jacobian is also bounded along the models (``flow`` and ``u`` widened by
+    the symbols' reach, :func:`engine.reach.sensitivity.model_jacobian`) and intersected with the
+    box's; where states and control are correlated through ``xi`` the sensitivity's error, which
+    the Jacobian's spread over the a-priori set drives, shrinks by as much.
     """
-    from .sensitivity import flow_sensitivity, interval_jacobian
+    from .sensitivity import flow_sensitivity, interval_jacobian, model_jacobian
 
     n, s = L.shape
     Z = np.vstack([L, Lu])
@@ -74,6 +79,13 @@ def carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
             Ax, Bu = interval_jacobian(system, X, U)
         except (ArithmeticError, ValueError, TypeError, AttributeError, IndexError):
             return None  # not differentiable here, or not in the ops namespace: the symbols are boxed
+        if along_model:
+            try:
+                Mx, Mu = model_jacobian(system, TM(flow.space, flow.c, flow.rem + Interval._raw(-D, D)),
+                                        TM(u.space, u.c, u.rem + Interval._raw(-sU, sU)).with_time(flow.space))
+                Ax, Bu = _meet(Ax, Mx), _meet(Bu, Mu)
+            except (ArithmeticError, ValueError, TypeError, AttributeError, IndexError):
+                pass  # the box's Jacobian alone
         sens = flow_sensitivity(Ax, Bu, h, Z)
         if sens is None:
             return None
@@ -85,6 +97,12 @@ def carry_symbols(system, flow: TM, u: TM, L: Array, Lu: Array, h: float):
             return sens.D, L_new, extra * (1 + _gamma(2 * Z.shape[0]))
         D = np.maximum(2.0 * sens.D, D)
     return None
+
+
+def _meet(a: Interval, b: Interval) -> Interval:
+    """The intersection of two enclosures of the same values (``a`` where ``b`` is not finite)."""
+    ok = np.isfinite(b.lo) & np.isfinite(b.hi)
+    return Interval._raw(np.where(ok, np.maximum(a.lo, b.lo), a.lo), np.where(ok, np.minimum(a.hi, b.hi), a.hi))
 
 
 def picard(f, x0: TM, u: TM, order: int) -> TM:

@@ -51,15 +51,17 @@ from numpy.typing import NDArray
 
 from ..arith.interval import Interval
 from ..arith.ops import MethodOps
+from ..arith.taylor import TM
 
 Array = NDArray[np.float64]
 EPS = np.finfo(float).eps
 
-__all__ = ["interval_jacobian", "flow_sensitivity", "Sensitivity"]
+__all__ = ["interval_jacobian", "model_jacobian", "flow_sensitivity", "Sensitivity"]
 
 
 class _Dual:
-    """A value ``v`` (Interval) with its gradient ``g`` (Interval, one more axis: the variables)."""
+    """A value ``v`` with its gradient ``g`` (one more axis: the variables): both Intervals, or
+    both Taylor models (:func:`model_jacobian`: the Jacobian along a flow model)."""
 
     __slots__ = ("v", "g")
     __array_ufunc__ = None
@@ -77,6 +79,9 @@ class _Dual:
     def _lift(other, like: "_Dual") -> "_Dual":
         if isinstance(other, _Dual):
             return other
+        if isinstance(like.g, TM):  # a constant (number, interval or model) as a model
+            v = other if isinstance(other, TM) else like.v._coerce(other)
+            return _Dual(v, like.g.space.zero(v.shape + like.g.shape[-1:]))
         c = other if isinstance(other, Interval) else Interval(np.asarray(other, dtype=float))
         return _Dual(c, Interval(np.zeros(c.shape + like.g.shape[-1:])))
 
@@ -86,6 +91,11 @@ class _Dual:
 
     def _scale(self, k: Interval) -> Interval:
         """``k * g`` with ``k`` per value (broadcast over the variables' axis)."""
+        if isinstance(self.g, TM):
+            if isinstance(k, TM):
+                r = k.rem
+                return self.g * TM(k.space, k.c[..., None, :], Interval._raw(r.lo[..., None], r.hi[..., None]))
+            return self.g * Interval._raw(k.lo[..., None], k.hi[..., None])
         return Interval._raw(k.lo[..., None], k.hi[..., None]) * self.g
 
     def __neg__(self):
@@ -104,7 +114,7 @@ class _Dual:
         return self._lift(other, self) - self
 
     def __mul__(self, other):
-        if isinstance(other, Interval):
+        if isinstance(other, (Interval, TM)):
             return _Dual(self.v * other, self._scale(other))
         if not isinstance(other, _Dual):
             k = np.asarray(other, dtype=float)
@@ -127,7 +137,8 @@ class _Dual:
         if not isinstance(k, (int, np.integer)) or k < 0:
             raise ValueError("powers take integers >= 0")
         if k == 0:
-            return _Dual(self.v**0, Interval(np.zeros(self.g.shape)))
+            zero = self.g.space.zero(self.g.shape) if isinstance(self.g, TM) else Interval(np.zeros(self.g.shape))
+            return _Dual(self.v**0, zero)
         return _Dual(self.v**k, self._scale(self.v ** (k - 1) * float(k)))
 
     def _chain(self, value: Interval, slope: Interval) -> "_Dual":
@@ -150,7 +161,7 @@ class _Dual:
     def sqrt(self):
         from ..arith.ops import interval_sqrt
 
-        s = interval_sqrt(self.v)
+        s = self.v.sqrt() if isinstance(self.v, TM) else interval_sqrt(self.v)
         return self._chain(s, (s * 2.0).reciprocal())
 
 
@@ -164,6 +175,8 @@ class _DualOps(MethodOps):
         if like is None:
             raise TypeError("no component of the derivative depends on the state or the control")
         items = [_Dual._lift(i, like) for i in items]
+        if isinstance(like.v, TM):  # scalar models (model_jacobian): values (n,), gradients (n, p)
+            return _Dual(TM.stack([i.v for i in items]), TM.stack([i.g for i in items]))
         v = Interval._raw(np.stack([i.v.lo for i in items], axis=-1), np.stack([i.v.hi for i in items], axis=-1))
         # values (..., n); gradients (..., n, p)
         g = Interval._raw(np.stack([i.g.lo for i in items], axis=-2), np.stack([i.g.hi for i in items], axis=-2))
@@ -185,6 +198,27 @@ def interval_jacobian(system, X: Interval, U: Interval) -> tuple[Interval, Inter
     if not isinstance(out, _Dual) or out.g.shape != (n, p):
         raise ValueError("the dynamics did not differentiate to an (n, n + m) Jacobian")
     return out.g[:, :n], out.g[:, n:]
+
+
+def model_jacobian(system, x: TM, u: TM) -> tuple[Interval, Interval]:
+    """Interval matrices ``[D_x f]`` (n, n) and ``[D_u f]`` (n, m) containing the Jacobians at every
+    ``(x(z) + r, u(z) + r')`` over the models' domain and remainders: the Jacobian evaluated in
+    Taylor-model arithmetic on the models (forward-mode, each entry a model), then bounded.
+
+    Where ``x`` and ``u`` are correlated through the domain (a state model and its control), this is
+    far tighter than :func:`interval_jacobian` on the box of their ranges: Double Pendulum's
+    ``d f_4 / d x_1`` over a cell's first sub-step spans +-3.5 on its states, +-9.2 on their box."""
+    n, m = x.shape[0], u.shape[0]
+    p = n + m
+    eye = np.eye(p)
+    sp = x.space
+    gx, gu = sp.zero((n, p)), sp.zero((m, p))
+    gx.c[..., 0], gu.c[..., 0] = eye[:n], eye[n:]
+    out = system.dynamics(_Dual(x, gx), _Dual(u, gu), DUAL_OPS)
+    if not isinstance(out, _Dual) or out.g.shape != (n, p):
+        raise ValueError("the dynamics did not differentiate to an (n, n + m) Jacobian")
+    J = out.g.range()
+    return J[:, :n], J[:, n:]
 
 
 def _exp_abs(P: Array, N: int) -> Array:

@@ -143,7 +143,8 @@ def describe_settings(options) -> str:
         a = options.abstraction
         name = {LayerwiseAbstraction: "layerwise", BernsteinAbstraction: "bernstein"}.get(type(a), type(a).__name__)
         out = f"taylor order {options.order}, {options.substeps} sub-step{'s' * (options.substeps != 1)}, {name} degree {getattr(a, 'degree', '-')}"
-        return out + (f", {options.time_pieces} time pieces" if options.time_pieces > 1 else "")
+        out += f", {options.time_pieces} time pieces" if options.time_pieces > 1 else ""
+        return out + (", Jacobian along the models" if options.model_jacobian else "")
     return type(options).__name__
 
 

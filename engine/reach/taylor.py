@@ -127,6 +127,15 @@ class TaylorReachOptions:
         turns within a sub-step (``-30 tau + 500 tau^2``) it reaches past the states by their
         sum.  The pieces are checked one by one like sub-steps (their union encloses the
         period); the period's set is their hull.  Cheap next to a sub-step (no integration).
+    model_jacobian: under ``symbolic_flow``, the sensitivity that moves the symbols bounds the
+        plant's Jacobian also along the sub-step's flow model and the control's model (in
+        Taylor-model arithmetic, :func:`engine.reach.sensitivity.model_jacobian`) and takes the
+        intersection with the box's interval Jacobian: the states' and the control's correlation
+        through ``xi`` is kept, so the Jacobian's spread, which the sensitivity's error (and the
+        symbols' growth) is proportional to, is that over the set rather than over its box
+        (Double Pendulum's first sub-step: +-4.4 against +-7.0 for ``d f_3 / d x_1``).  About one
+        more evaluation of the plant's derivatives on models a sub-step.  ``False``: the box's
+        Jacobian alone.
     """
 
     order: int = 4
@@ -143,6 +152,7 @@ class TaylorReachOptions:
     symbolic_flow: bool = True
     max_symbols: int = 200
     time_pieces: int = 1
+    model_jacobian: bool = False
 
     def __post_init__(self):
         if self.order < 1 or self.substeps < 1:
@@ -160,6 +170,11 @@ class TaylorReachOptions:
                 f"abstraction must be an object with abstract(controller, tm), such as LayerwiseAbstraction(degree=3) "
                 f"or BernsteinAbstraction(degree=2, grid=32), not {self.abstraction!r}"
             )
+        if not isinstance(self.model_jacobian, (bool, np.bool_)):
+            raise ValueError(f"model_jacobian must be True or False, not {self.model_jacobian!r}")
+        if self.model_jacobian and not self.uses_symbolic_flow:
+            raise ValueError("model_jacobian bounds the Jacobian of the symbolic flow's sensitivity: it needs "
+                             "symbolic_flow=True with an abstraction that passes symbols (LayerwiseAbstraction(symbolic=True))")
         if self.uses_symbolic_flow and self.reinit != REFRAME:
             raise ValueError(
                 f"reinit={self.reinit!r} does not apply: the symbolic flow never re-frames its models; "
@@ -249,7 +264,7 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
                     q = picard(f, X0, U, K + 1).cutoff(options.cutoff)
                     J = validate_remainder(f, X0, U, q, options.max_widen, options.refine, options.blowup)
                     flow = TM(spt, q.c, J)
-                    carried = carry_symbols(system, flow, u, L, Lu, h) if symbolic else None
+                    carried = carry_symbols(system, flow, u, L, Lu, h, options.model_jacobian) if symbolic else None
                     if not symbolic or carried is not None:
                         break
                     # no a-priori box for the symbols' sensitivity: box them and redo the sub-step
