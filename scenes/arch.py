@@ -338,10 +338,11 @@ def _instances() -> dict[str, Instance]:
         Instance("double-pendulum-less", "Double Pendulum (less robust controller)", 4, 2, 0.05, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_less_robust.onnx"), "violated",
                  safe=Box([-1.7] * 4, [2.0] * 4),
-                 # X_0 whole stops at period 2-3 (the symbols' growth: the Jacobian's spread over a wide set):
-                 # cells of 1/4 to 1/8 of X_0's width prove it (about 170 of them; JuliaReach splits it too)
-                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=2), cells=(2, 2, 2, 2), max_depth=8,
-                                              max_cells=2048),
+                 # X_0 whole stops at period 2-3, its halves at 7-8 (the symbols' growth: the sensitivity's error,
+                 # the Jacobian's spread over the set and the symbols' own reach); the Jacobian bounded along
+                 # the models proves most cells of 1/4 x 1/4 x 1/4 x 1/2 of X_0 (JuliaReach splits it too)
+                 options=AdaptiveSplitOptions(TaylorReachOptions(order=3, substeps=2, model_jacobian=True), cells=(4, 4, 4, 2),
+                                              max_depth=8, max_cells=2048),
                  source="Double_Pendulum"),
         Instance("double-pendulum-more", "Double Pendulum (more robust controller)", 4, 2, 0.02, 20, _double_pendulum,
                  ([1.0] * 4, [1.3] * 4), _onnx("controller_double_pendulum_more_robust.onnx"), "violated",

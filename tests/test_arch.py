@@ -516,9 +516,10 @@ def test_quad_is_proved_and_encloses_dense_runs():
 @pytest.mark.parametrize("cell", [([1.0, 1.0, 1.0, 1.0], [1.075, 1.075, 1.075, 1.15]),
                                   ([1.225, 1.225, 1.225, 1.225], [1.3, 1.3, 1.3, 1.3])])
 def test_double_pendulum_less_leaf_cells_are_proved_and_enclose_dense_runs(cell):
-    """Double Pendulum (less robust network) is proved by its adaptive split of X_0 (about 170
-    cells, 4-6 minutes: benchmarks/bench_arch.py runs it; X_0 whole stops at period 2-3); here two
-    leaf cells of that split, at opposite corners of X_0, with the split's base settings."""
+    """Double Pendulum (less robust network) is proved by its adaptive split of X_0 (about 140
+    cells from a grid of 4 x 4 x 4 x 2, the sensitivity's Jacobian bounded along the models; minutes:
+    benchmarks/bench_arch.py runs it; X_0 whole stops at period 2-3); here two leaf cells of that
+    split, at opposite corners of X_0, with the split's base settings (``model_jacobian=True``)."""
     from engine.sets import Box
 
     sc = get_scene("arch-double-pendulum-less")
@@ -564,13 +565,16 @@ def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(tmp_pa
 
 @pytest.mark.slow  # minutes: the second stage (make test-slow)
 def test_double_pendulum_less_split_of_a_corner_of_x0_is_proved_and_its_flowpipe_encloses_dense_runs():
-    """The scene's own verifier (the adaptive split) on the corner [1, 1.15]^4 of X_0 (1/16 of it):
-    proved on its grid's 16 cells; the split's flowpipe (the cells' hull per period) encloses 500
-    dense runs and the corners, none of which leaves [-1.7, 2]^4."""
+    """The scene's own verifier (the adaptive split) on the corner [1, 1.15]^4 of X_0 (1/16 of it),
+    from the grid cells the scene uses on X_0 (1/4 x 1/4 x 1/4 x 1/2 of its width: 2 x 2 x 2 x 1
+    here): proved on at least those 8 cells; the split's flowpipe (the cells' hull per period)
+    encloses 500 dense runs and the corners, none of which leaves [-1.7, 2]^4."""
+    from dataclasses import replace
+
     from engine.sets import Box
 
     sc = get_scene("arch-double-pendulum-less")
     p = sc.problem.with_x0(Box([1.0] * 4, [1.15] * 4))
-    res = verify(p, sc.controller, sc.verify_options)
-    assert res.proved and res.info["proved_cells"] == res.info["cells"] >= 16, res.verdict.reason
+    res = verify(p, sc.controller, replace(sc.verify_options, cells=(2, 2, 2, 1)))
+    assert res.proved and res.info["proved_cells"] >= 8, res.verdict.reason
     _dense_runs_agree(p, sc.controller, res, 500, 20)
