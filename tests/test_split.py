@@ -153,7 +153,8 @@ def test_the_verdict_does_not_depend_on_the_clock(monkeypatch):
 
     p, ctrl = _acc8()
     clock = itertools.count(0.0, 3600.0)
-    monkeypatch.setattr(split, "time", type("Clock", (), {"perf_counter": staticmethod(lambda: next(clock))}))
+    jump = staticmethod(lambda: next(clock))  # both clocks the split reads (wall, and a cell's processor time)
+    monkeypatch.setattr(split, "time", type("Clock", (), {"perf_counter": jump, "process_time": jump}))
     assert AdaptiveSplitOptions(BASE).budget_s is None
     res = verify(p, ctrl, AdaptiveSplitOptions(BASE))
     assert res.proved, res.verdict.reason
