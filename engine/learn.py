@@ -361,12 +361,17 @@ class Learner:
     def verify_options(self):
         return self._verify_options
 
+    @property
+    def _iterations_verifier(self):
+        """What each iteration verifies with (and the gradients differentiate): the screen, else the verifier."""
+        return self._verify_options if self._screen is None else self._screen
+
     @verify_options.setter
     def verify_options(self, value) -> None:
         """Verifier settings (e.g. the Bernstein degree); take effect at the next step."""
         self._verify_options = value
         # the perturbed verifications only feed metrics
-        self._fast = probe_options(value if self._screen is None else self._screen)
+        self._fast = probe_options(self._iterations_verifier)
         if getattr(self, "_options", None) is not None:
             self._check_gradient(self._options, self._metric)
 
@@ -398,7 +403,7 @@ class Learner:
         if options.gradient_kind == "autodiff":
             from .gradient import supports
 
-            why = supports(self.problem, self.template, self._verify_options, metric)
+            why = supports(self.problem, self.template, self._iterations_verifier, metric)
             if why is not None:
                 raise ValueError(f"{why}; use gradient 'fd' or 'spsa'")
 
@@ -507,7 +512,7 @@ class Learner:
         t0 = time.perf_counter()
         ctrl = self.template.build(theta)
         problem, staged = self.current_problem, self._staged()
-        res = verify(problem, ctrl, self.verify_options if self._screen is None else self._screen)
+        res = verify(problem, ctrl, self._iterations_verifier)
         values = self._evaluate(res, ctrl)
         if res.proved and staged is not None and i < o.max_iter:
             # proved over this stage's horizon: the next iteration verifies theta over the next one
@@ -582,7 +587,7 @@ class Learner:
         zero on the frozen parameters."""
         from .gradient import autodiff_scores
 
-        _, g_u, g_g = autodiff_scores(self.current_problem, self.template, self.verify_options, self._metric, theta)
+        _, g_u, g_g = autodiff_scores(self.current_problem, self.template, self._iterations_verifier, self._metric, theta)
         return np.where(self._mask, g_u, 0.0), np.where(self._mask, g_g, 0.0)
 
     def _estimate(self, w_u: float) -> tuple[Array, Array, bool, bool]:

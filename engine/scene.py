@@ -90,7 +90,6 @@ class Scene:
     template: object
     learn_defaults: dict[str, LearnOptions] = field(default_factory=dict)
     verify_options: ReachOptions = AffineReachOptions()
-    learn_verify_options: ReachOptions | None = None
     partition_options: PartitionOptions = PartitionOptions()
     description: str = ""
     default_metric: str = "geometric"
@@ -101,6 +100,7 @@ class Scene:
     template_spec: str | None = None
     init: str | None = None
     scratch: ScratchDefaults = ScratchDefaults()
+    learn_verify_options: ReachOptions | None = None
 
     def __post_init__(self):
         n = self.problem.system.n
@@ -225,7 +225,7 @@ class Scene:
         return replace(self, template=tpl, initial_theta=tuple(theta.tolist()), controller=None,
                        template_spec="-".join(map(str, sizes)), init=init,
                        learn_defaults=dict(self.scratch.learn) or self.learn_defaults,
-                       learn_verify_options=self.scratch.verify)
+                       learn_verify_options=self.learn_verify_options if self.scratch.verify is None else self.scratch.verify)
 
     def trim_input(self) -> np.ndarray:
         """The plant's equilibrium input ``u*`` at the target state ``x*`` (the centre of the goal, else of

@@ -467,11 +467,16 @@ def test_sigterm_during_convert_keeps_a_whole_file(tmp_path, delay):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.json", "o.polar"]
 
 
-def test_sigterm_stops_a_suite_with_a_message(tmp_path):
+@pytest.mark.parametrize("after_s", [0.0, 0.05, 0.1, 0.2])
+def test_sigterm_stops_a_suite_with_a_message(tmp_path, after_s):
+    """Wherever the signal lands (an import, compiled code that swallows exceptions, the work):
+    exit 130 and "interrupted" as the last line (before: exit -2 from inside an import, or the
+    suite finishing as if no signal came)."""
     proc = subprocess.Popen([sys.executable, "-m", "vitl_viz", "suite", "arch-comp", "--only", "tora,acc",
                              "--out", str(tmp_path / "s")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stderr.readline()  # "suite arch-comp: 2 instances ...": TORA (seconds) is under way
     assert line.startswith("suite arch-comp: 2 instances"), line
+    time.sleep(after_s)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=limit(60))
     assert proc.returncode == 130, (proc.returncode, err)

@@ -442,17 +442,57 @@ def _fmt_repair(rep: dict) -> str:
     return "\n".join(report_lines(rep))
 
 
+_TERMINATED: list = []
+"""Set (non-empty) once SIGTERM arrived while :func:`main` handles it: the engine's next checkpoint
+and the command's end raise :class:`KeyboardInterrupt` however the first raise fared."""
+
+
 def _sigterm_interrupts():
-    """Make SIGTERM stop a run like Ctrl-C (so that what it has is written); the old handler."""
+    """Make SIGTERM stop a run like Ctrl-C (so that what it has is written); the old handler.
+
+    The handler raises :class:`KeyboardInterrupt` where it lands, except inside an import: an
+    exception raised there leaves CPython thinking an interrupt went unhandled (the process then
+    ends by SIGINT, exit -2, however it was handled), so the signal comes again 50 ms later.  A
+    raise that compiled code swallows (a Cython function that prints and ignores it) is not
+    lost either: the flag makes the next checkpoint (:func:`engine.cancel.checkpoint`) and the
+    command's end raise it again."""
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         return None
+    _TERMINATED.clear()
+
+    def again(signum):
+        if _TERMINATED and signal.getsignal(signal.SIGTERM) is interrupt:
+            os.kill(os.getpid(), signum)
 
     def interrupt(signum, frame):
+        _TERMINATED.append(signum)
+        if _importing(frame):
+            threading.Timer(0.05, again, (signum,)).start()
+            return
         raise KeyboardInterrupt
 
+    def unraisable(u, default=sys.unraisablehook):  # the swallowed raise: said once, as "interrupted"
+        if not (_TERMINATED and isinstance(u.exc_value, KeyboardInterrupt)):
+            default(u)
+
+    sys.unraisablehook = unraisable
     return signal.signal(signal.SIGTERM, interrupt)
+
+
+def _importing(frame) -> bool:
+    """Whether ``frame`` (a signal handler's) is inside the import machinery."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _raise_if_terminated() -> None:
+    if _TERMINATED:
+        raise KeyboardInterrupt
 
 
 def _write_result(path: str, obj: dict) -> tuple[str, str | None]:
@@ -1053,6 +1093,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+            _TERMINATED.clear()
 
 
 def _main(argv: list[str] | None) -> int:
@@ -1072,13 +1113,15 @@ def _main(argv: list[str] | None) -> int:
     try:
         # non-finite numbers are handled where they arise (diverged runs, stopped flowpipes):
         # numpy's overflow warnings would only bury the one line that says so
-        from engine.cancel import reporting
+        from engine.cancel import checks, reporting
 
         args.progress = progress = Progress()
         try:
-            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(progress.report):
+            with np.errstate(all="ignore"), warnings.catch_warnings(), reporting(progress.report), checks(_raise_if_terminated):
                 warnings.simplefilter("ignore", RuntimeWarning)
-                return args.func(args)
+                code = args.func(args)
+            _raise_if_terminated()  # a SIGTERM whose raise was swallowed: the command was stopped
+            return code
         except SystemExit as exc:  # a scene's or controller's own code called sys.exit: never a success
             where = getattr(args, "scene", None) or getattr(args, "input", None) or "the command"
             raise BadInput(f"{where}: its code called sys.exit({exc.code!r}) during '{args.command}'") from None
