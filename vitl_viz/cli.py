@@ -477,7 +477,7 @@ def _sigterm_interrupts():
         if not (_TERMINATED and isinstance(u.exc_value, KeyboardInterrupt)):
             default(u)
 
-    sys.unraisablehook = unraisable
+    sys.unraisablehook = unraisable  # main puts the one before back, with the old handler
     return signal.signal(signal.SIGTERM, interrupt)
 
 
@@ -1084,6 +1084,7 @@ def _join_option_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    hook = sys.unraisablehook
     previous = _sigterm_interrupts()  # first: SIGTERM stops every command as Ctrl-C does
     try:
         return _main(argv)
@@ -1094,6 +1095,7 @@ def main(argv: list[str] | None = None) -> int:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
             _TERMINATED.clear()
+            sys.unraisablehook = hook  # not a wrapper more at every call of main in one process
 
 
 def _main(argv: list[str] | None) -> int:
