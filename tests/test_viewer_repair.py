@@ -308,8 +308,9 @@ def test_export_is_written_during_a_verification_under_way(opened, monkeypatch):
         assert app.wait_idle(IDLE_S)
     report = app.worker._report
 
-    def slowly(where):  # each checkpoint slower: the verification lasts while the export is asked for
-        time.sleep(0.3)
+    def slowly(where):  # each checkpoint slower until the export is written: it is asked for mid-verification
+        if not busy_at_export:
+            time.sleep(0.3)
         report(where)
 
     monkeypatch.setattr(app.worker, "_report", slowly)
