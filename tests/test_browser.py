@@ -193,11 +193,11 @@ def _box(page, label: str):
     return row.locator("input:not([type=hidden])").last
 
 
-def _type_slowly(page, label: str, text: str) -> None:
+def _type_slowly(page, label: str, text: str, delay_ms: int = KEY_DELAY_MS) -> None:
     box = _box(page, label)
     box.click()
     page.keyboard.press("Control+A")
-    page.keyboard.type(text, delay=KEY_DELAY_MS)
+    page.keyboard.type(text, delay=delay_ms)
 
 
 def _until(condition, what: str, timeout: float = 30.0) -> None:
@@ -226,11 +226,11 @@ def test_number_boxes_apply_the_number_typed_never_a_prefix(served):
     cases = [  # label, typed, what was posted, the applied value
         ("Perturbation range", "0.5", ("options", "perturbation"), lambda: float(np.max(o().perturbation)), 0.5),
         ("Step α (safety)", "0.002", ("options", "alpha"), lambda: o().alpha, 0.002),
-        ("Step β (goal)", "0.0005", ("options", "beta"), lambda: o().beta, 0.0005),
+        ("Horizon", "20", ("problem", "horizon"), lambda: st.pending.get("horizon"), 20),
         ("Weight λ", "2.5", ("options", "lam"), lambda: o().lam, 2.5),
         ("Max step |Δθ|", "0.25", ("options", "max_step"), lambda: o().max_step, 0.25),
+        ("Step β (goal)", "0.0005", ("options", "beta"), lambda: o().beta, 0.0005),
         ("Seed", "12", ("options", "seed"), lambda: st.pending.get("seed"), 12),
-        ("Horizon", "20", ("problem", "horizon"), lambda: st.pending.get("horizon"), 20),
         ("Max iterations", "50", ("options", "max_iter"), lambda: o().max_iter, 50),
         ("Animation (s per iteration)", "0.5", None, lambda: app.animate_s, 0.5),
     ]
@@ -241,8 +241,12 @@ def test_number_boxes_apply_the_number_typed_never_a_prefix(served):
     # 5x the typist's gap, so that only a pause the test makes can apply a number
     app.edits.pause_s = 5 * KEY_DELAY_MS / 1000
     with opened(port) as (browser, page):
-        for label, text, key, applied, value in cases:
-            _type_slowly(page, label, text)
+        for i, (label, text, key, applied, value) in enumerate(cases):
+            # the three (0.5, 0.002, 20) are typed by the slow typist and wait for the pause; the
+            # others, typed with shorter gaps (every key still posts its text), end with Enter
+            _type_slowly(page, label, text, KEY_DELAY_MS if i < 3 else KEY_DELAY_MS // 4)
+            if i >= 3:
+                page.keyboard.press("Enter")
             _until(lambda: applied() == value and app.wait_idle(1.0), f"{label}: {text} was not applied ({applied()!r})")
             if key is not None:
                 cmd, name = key
