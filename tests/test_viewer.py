@@ -994,3 +994,43 @@ def test_pause_stops_an_x_i_search_inside_a_cell_at_its_next_period():
     finally:
         app.close()
         server.stop()
+
+
+def test_the_gradient_chosen_in_the_viewer_is_the_one_learning_follows(viewer):
+    """The Gradient dropdown sets how learning's gradients are had: after choosing autodiff, the
+    record of θ_0 carries the engine's reverse-mode gradient at θ_0 (the same numbers) and the status
+    names it; a gradient this problem cannot have (autodiff with the Wasserstein metric) is refused
+    with a sentence, and the dropdown goes back to the one in use."""
+    from engine.gradient import autodiff_scores
+
+    st = viewer.worker.state
+    viewer.worker.post("problem", horizon=20)  # a shorter flowpipe to differentiate
+    viewer.worker.post("reset")
+    assert viewer.wait_idle(limit(30)) and st.horizon == 20
+    assert viewer.gui_gradient.value == st.options.gradient_kind == "fd"
+    viewer.gui_gradient.value = "autodiff"
+    assert viewer.wait_idle(limit(30))
+    assert st.options.gradient_kind == "autodiff" and viewer.worker.learner.options.gradient_kind == "autodiff"
+    click(viewer.gui_step)
+    time.sleep(0.05)
+    assert viewer.wait_idle(limit(60))
+    rec = st.history[0]
+    _, g_u, g_g = autodiff_scores(st.problem, st.scene.template, st.scene.learning_verifier,
+                                  st.options.make_metric(st.problem), rec.theta)
+    assert np.array_equal(rec.gradient["u"], g_u) and np.array_equal(rec.gradient["g"], g_g)
+    assert np.any(g_u) or np.any(g_g)
+    shown = viewer.gui_status.content
+    assert f"|∇ goal| = {float(np.linalg.norm(g_g)):.3g}" in shown and "next iteration: autodiff" in shown
+    # the Wasserstein metric: its own step lengths and fd; autodiff then is refused
+    viewer.gui_metric.value = "wasserstein"
+    assert viewer.wait_idle(limit(30)) and st.options.metric == "wasserstein"
+    kind = st.options.gradient_kind
+    assert kind != "autodiff"
+    viewer.gui_gradient.value = "autodiff"
+    assert viewer.wait_idle(limit(30))
+    assert st.options.gradient_kind == kind and viewer.worker.learner.options.gradient_kind == kind
+    assert any(t == "Invalid setting" and "Gradient not changed" in b and "Wasserstein" in b for t, b, _ in viewer.messages)
+    deadline = time.time() + limit(10)
+    while viewer.gui_gradient.value != kind:  # the painter shows the gradient in use again
+        assert time.time() < deadline, viewer.gui_gradient.value
+        time.sleep(0.05)

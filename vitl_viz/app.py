@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from engine.learn import Iteration, Partition
+from engine.learn import GRADIENTS, Iteration, Partition
 from engine.metrics import METRICS
 from engine.simulate import SimulationResult
 
@@ -112,6 +112,8 @@ class ViewerApp:
             forms.append(form)
             o = st.options
             self.gui_metric = g.add_dropdown("Metric", tuple(METRICS), initial_value=o.metric)
+            self.gui_gradient = g.add_dropdown("Gradient", GRADIENTS, initial_value=o.gradient_kind,
+                                               hint="fd: central differences; spsa: along ±r; autodiff: reverse mode through the flowpipe")
             # text boxes: they send what is typed ("0."), where a number box sends its parse (0)
             self.gui_alpha = g.add_text("Step α (safety)", number_text(o.alpha), hint="≥ 0; Enter applies")
             self.gui_beta = g.add_text("Step β (goal)", number_text(o.beta), hint="≥ 0; Enter applies")
@@ -197,6 +199,7 @@ class ViewerApp:
 
         self.gui_scene.on_update(lambda _: self._setting_gui.active or post("problem", scene=self.gui_scene.value))
         self.gui_metric.on_update(self._on_metric)
+        self.gui_gradient.on_update(self._on_gradient)
         add = self.edits.add
         add("horizon", self.gui_horizon, "Horizon", lambda v: self.worker.post("problem", horizon=v), integer=True)
         for key in ("alpha", "beta", "lam", "perturbation", "max_step", "max_iter", "seed"):
@@ -252,6 +255,12 @@ class ViewerApp:
             return
         self.worker.post("options", metric=self.gui_metric.value)
         self._ack(f"metric = {self.gui_metric.value} with the scene's step lengths for it: applies at the next iteration")
+
+    def _on_gradient(self, _) -> None:
+        if self._setting_gui.active or self.gui_gradient.value == self.worker.state.options.gradient_kind:
+            return
+        self.worker.post("options", gradient=self.gui_gradient.value)
+        self._ack(f"gradient = {self.gui_gradient.value}: applies at the next iteration")
 
     def _apply_degree(self, d: int) -> None:
         if self.gui_degree.disabled:
@@ -422,6 +431,8 @@ class ViewerApp:
                   "degree": 2 if deg is None else int(np.max(deg))}
         if self.gui_metric.value != o.metric:
             self.gui_metric.value = o.metric
+        if self.gui_gradient.value != o.gradient_kind:  # a refused gradient: the one in use again
+            self.gui_gradient.value = o.gradient_kind
         network = bool(st.scene.template.is_network)
         if self.gui_degree.disabled == network:
             self.gui_degree.disabled = not network

@@ -52,7 +52,8 @@ def status_text(st: State) -> str:
     cur = st.current
     if cur is None:
         what = "press Verify" if st.cannot_learn else "press Start or Step (Verify: check θ_0 without learning)"
-        lines.append(f"Scene **{st.scene.name}**, horizon {st.horizon}, metric {st.options.metric}: {what}.")
+        lines.append(f"Scene **{st.scene.name}**, horizon {st.horizon}, metric {st.options.metric}"
+                     + ("" if st.cannot_learn else f", {st.options.gradient_kind} gradients") + f": {what}.")
         return "  \n".join(lines)
     metrics = ", ".join(f"{k} = {v:.4g}" for k, v in cur.values.items())
     if st.history:
@@ -62,6 +63,10 @@ def status_text(st: State) -> str:
                      + f", horizon {st.horizon}")
     if metrics:
         lines.append(f"**Metrics**: {metrics}")
+    if cur.gradient:  # the gradients taken at the θ shown, and the method the next iteration uses
+        names = {"u": "safety", "g": "goal"}
+        norms = ", ".join(f"|∇ {names.get(k, k)}| = {float(np.linalg.norm(g)):.3g}" for k, g in cur.gradient.items())
+        lines.append(f"**Gradient** at this θ: {norms} (next iteration: {st.options.gradient_kind})")
     if cur.flowpipe is None:
         lines.append("**Verdict**: verifying this θ…")
     else:

@@ -60,6 +60,7 @@ OPTION_LABELS = {
     "max_step": "Max step |Δθ|",
     "max_iter": "Max iterations",
     "seed": "Seed",
+    "gradient": "Gradient",
 }
 
 
@@ -664,10 +665,17 @@ class Worker(threading.Thread):
             self.listener.on_status(s)
             return
         with self.lock:
+            if self._learner is not None:
+                try:  # the learner checks what the options ask of this problem (autodiff gradients)
+                    self._learner.options = new
+                except ValueError as exc:
+                    self._learner.options = s.options  # the options in use, whole again
+                    names = ", ".join(OPTION_LABELS.get(k, k) for k in changes)
+                    self.listener.on_message(s, "Invalid setting", f"{names} not changed: {exc}.", "error")
+                    self.listener.on_status(s)
+                    return
             seed_changed = new.seed != s.options.seed
             s.options = new
-            if self._learner is not None:
-                self._learner.options = new
             if seed_changed:
                 s.pending["seed"] = new.seed
         self.listener.on_status(s)
