@@ -640,7 +640,7 @@ def test_a_loaded_result_shows_the_verdict_and_flowpipe_of_the_iteration_shown(v
 
 
 def test_x_i_cells_and_trajectories_belong_to_their_theta_and_export_computes_its_own(viewer):
-    from engine.learn import PartitionOptions, search_initial_set
+    from engine.learn import search_initial_set
 
     for _ in range(2):
         click(viewer.gui_step)
