@@ -353,7 +353,7 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
 
     ``computed`` periods of ``horizon`` were enclosed (fewer when the flowpipe stopped,
     with ``stop_reason``); ``find_counterexample()`` returns ``(x0, t)`` or None and is
-    only called when some time-interval set meets the unsafe set.
+    only called when some time-interval set meets the unsafe set (None: no search).
     """
     steps = {"goal_step": goal_step, "unsafe_step": unsafe_step}
     if unsafe_step is None and goal_step is not None and computed == horizon:
@@ -362,7 +362,7 @@ def decide(period: float, horizon: int, computed: int, unsafe_step, goal_step, f
             f"and every state is in the goal at step {goal_step} (t = {goal_step * period:.4g})"
         ), **steps)
     if unsafe_step is not None:
-        found = find_counterexample()
+        found = find_counterexample() if find_counterexample is not None else None
         if found is not None:
             x0, t_hit = found
             return Verdict(UNSAFE, (
@@ -386,23 +386,35 @@ def decide_problem(problem, computed: int, unsafe_step, goal_step, find_countere
     an unsafe set: ``reached`` when every state is in the goal at an allowed instant
     (``goal_step``), else ``violated`` when ``find_goal_counterexample()`` returns a
     simulated run ``(x0, t, x_t)`` that is outside the goal at every allowed instant,
-    else ``unknown``.
+    else ``unknown``.  The one place goal counterexamples become verdicts: with an unsafe
+    set, ``find_goal_counterexample`` (None: no search) is called only where the sets are
+    safe over the whole horizon and no allowed instant's set lies inside the goal, and its
+    run makes the verdict ``violated`` (``t``, ``x_t``: the run's nearest approach); the
+    verifiers pass None there (learning verifies such controllers at every iteration and
+    needs no search), the automatic strategy a search at its ladder's end.
     """
     period, H = problem.system.period, problem.horizon
-    if problem.unsafe is not None:
-        return decide(period, H, computed, unsafe_step, goal_step, find_counterexample, stop_reason)
-    steps = problem.goal_steps()
-    when = "after the last period" if (steps.start == steps.stop - 1 == H) else f"at step {goal_step}"
-    if goal_step is not None and computed == H:
-        return Verdict(REACHED, f"proved: every state is in the goal {when} (step {goal_step}, t = {goal_step * period:.4g})",
-                       goal_step=goal_step)
+    avoid = problem.unsafe is not None
+    if avoid:
+        verdict = decide(period, H, computed, unsafe_step, goal_step, find_counterexample, stop_reason)
+        if verdict.kind != UNKNOWN or unsafe_step is not None or computed < H:
+            return verdict  # proved, unsafe, or a set that meets X_u or stopped: no goal to miss yet
+    else:
+        steps = problem.goal_steps()
+        when = "after the last period" if (steps.start == steps.stop - 1 == H) else f"at step {goal_step}"
+        if goal_step is not None and computed == H:
+            return Verdict(REACHED, f"proved: every state is in the goal {when} (step {goal_step}, t = {goal_step * period:.4g})",
+                           goal_step=goal_step)
     found = find_goal_counterexample() if find_goal_counterexample is not None else None
     if found is not None:
         x0, t, xt = found
-        return Verdict(VIOLATED, (
-            f"counterexample: the trajectory from x0 = {np.array2string(np.asarray(x0), precision=6)} "
-            f"is outside the goal at t = {t:.4g} (x = {np.array2string(np.asarray(xt), precision=6)})"
-        ), np.asarray(x0), goal_step=goal_step)
+        start, at = np.array2string(np.asarray(x0), precision=6), np.array2string(np.asarray(xt), precision=6)
+        why = (f"safe over {H} periods, but the trajectory from x0 = {start} is outside the goal at every allowed "
+               f"instant (nearest at t = {t:.4g}, x = {at})") if avoid else (
+               f"the trajectory from x0 = {start} is outside the goal at t = {t:.4g} (x = {at})")
+        return Verdict(VIOLATED, f"counterexample: {why}", np.asarray(x0), goal_step=goal_step)
+    if avoid:
+        return verdict
     if computed < H:
         return Verdict(UNKNOWN, stop_reason or f"the flowpipe stops after period {computed} of {H}", goal_step=goal_step)
     return Verdict(UNKNOWN, "no time-point set at an allowed instant lies inside the goal; no counterexample found", goal_step=goal_step)

@@ -61,7 +61,7 @@ from ..sets import Box
 from .linear import AffineReachOptions
 from .result import ReachResult, Verdict
 from .split import NOT_RECORDED, AdaptiveSplitOptions, SplitReachOptions, probe_options, without_counterexample, work_of
-from .taylor import TaylorReachOptions
+from .taylor import TaylorReachOptions, decide_sets
 
 __all__ = ["AutoReachOptions", "VerifierChoice", "settings_to_json", "settings_from_json", "describe_settings",
            "on_executor", "DEFAULT_RUNS", "STRATEGIES", "ABSTRACTIONS"]
@@ -364,16 +364,14 @@ class AutoReachOptions:
         if self.counterexample and not isinstance(tried, AdaptiveSplitOptions):
             searched = _with_counterexample(tried)
             res = first if isinstance(tried, TaylorReachOptions) and first is not None else None
-            found = _search(problem, controller, res) if res is not None else None
+            search = res is not None  # the verifier's search on its sets already computed
             if res is None:  # no result of these settings to search from: run them with the search
                 res = run(searched)
                 if res.violated or res.proved:
                     return finish(res, searched)
-            elif found is not None:
+            found = _counterexample(problem, controller, res, search)
+            if found is not None:
                 return finish(res, searched, found)
-            missed = _goal_miss(problem, controller, res)
-            if missed is not None:
-                return finish(res, searched, missed)
         split = AdaptiveSplitOptions(
             base, cells=cells, max_depth=max(self.max_depth, adaptive.max_depth if adaptive is not None else 0),
             max_cells=10**9, max_work=max(1, budget - used),
@@ -399,55 +397,25 @@ class AutoReachOptions:
         return finish(res, options, Verdict("unknown", why, None, v.goal_step, v.unsafe_step), cut_by=limit)
 
 
-def _search(problem, controller, res: ReachResult) -> Verdict | None:
-    """The verdict the Taylor-model verifier's counterexample search gives on ``res`` (a result of
-    its settings without the search), if it is a violation; else None.  The search of
-    :func:`engine.reach.taylor.reach_taylor` on the sets and point map already computed: what
-    running the settings again with ``counterexample=True`` would find (the flowpipe does not
-    depend on the search), without enclosing the flowpipe a second time."""
-    from .falsify import goal_counterexample, property_counterexample, unsafe_counterexample
-    from .result import decide_problem, decide_property
+def _counterexample(problem, controller, res: ReachResult, search: bool) -> Verdict | None:
+    """A violation confirmed by a densely simulated run from ``res``'s sets and point map, or None
+    (:func:`engine.reach.taylor.decide_sets`).
 
-    pm, v, H = res.point_map, res.verdict, problem.horizon
+    ``search``: the Taylor-model verifier's own search (``res`` a result of its settings without it:
+    what running them again with ``counterexample=True`` would find, the flowpipe does not depend on
+    the search, without enclosing the flowpipe a second time).  Either way, for a reach-avoid problem
+    whose sets are safe over the horizon and miss the goal, a run outside the goal at every allowed
+    instant: the verifiers do not search it (a flowpipe that misses the goal is ``unknown`` to them;
+    learning verifies such controllers at every iteration and needs no search), here it is searched
+    once, at the ladder's end, and no tighter setting or split can prove it away."""
+    pm, v = res.point_map, res.verdict
     if pm is None or not isinstance(problem.x0, Box) or res.proved or res.violated:
         return None
-    computed = res.flowpipe.horizon
-    stop = res.info.get("stopped", "")
-    if not problem.classic:
-        found = decide_property(problem, res.flowpipe, lambda: property_counterexample(problem, controller, problem.x0, pm), stop)
-    else:
-        found = decide_problem(
-            problem, computed, v.unsafe_step, v.goal_step,
-            lambda: unsafe_counterexample(problem, controller, problem.x0, pm, v.unsafe_step),
-            (lambda: goal_counterexample(problem, controller, problem.x0, pm)) if computed == H else None, stop)
-    return found if found.kind in ("violated", "unsafe") else None
-
-
-def _goal_miss(problem, controller, res: ReachResult) -> Verdict | None:
-    """A reach-avoid problem's violation by a run that never reaches the goal, or None.
-
-    The reach-avoid verifiers search counterexamples for the unsafe set only: a flowpipe safe
-    over the horizon whose sets miss the goal is ``unknown`` to them (learning verifies such
-    controllers at every iteration and needs no search).  Here, once, at the ladder's end: a
-    densely simulated run outside the goal at every allowed instant
-    (:func:`engine.reach.falsify.goal_counterexample`), which no tighter setting or split can
-    prove away."""
-    v = res.verdict
-    if (problem.unsafe is None or not problem.classic or v.kind != "unknown" or v.unsafe_step is not None
-            or v.goal_step is not None or res.flowpipe.horizon < problem.horizon or res.point_map is None
-            or not isinstance(problem.x0, Box)):
-        return None
-    from .falsify import goal_counterexample
-
-    found = goal_counterexample(problem, controller, problem.x0, res.point_map)
-    if found is None:
-        return None
-    x0, t, xt = found
-    return Verdict("violated", (
-        f"counterexample: safe over {problem.horizon} periods, but the trajectory from x0 = "
-        f"{np.array2string(np.asarray(x0), precision=6)} is outside the goal at every allowed instant "
-        f"(nearest at t = {t:.4g}, x = {np.array2string(np.asarray(xt), precision=6)})"
-    ), np.asarray(x0), goal_step=None, unsafe_step=None)
+    if not search and (problem.unsafe is None or not problem.classic):
+        return None  # the verifier searched; a goal miss is a reach-avoid problem's
+    found = decide_sets(problem, controller, res.flowpipe, pm, problem.x0, v.unsafe_step, v.goal_step,
+                        res.info.get("stopped", ""), search=search, goal_miss=True)
+    return found if found.violated else None
 
 
 def on_executor(options, executor):

@@ -72,9 +72,9 @@ from ..sets import Box, Polytope, contains, intersects
 from .enclosure import enclosure, time_pieces
 from .falsify import PolynomialPointMap, goal_counterexample, property_counterexample, unsafe_counterexample
 from .flow import Diverged, carry_symbols, control_model, control_symbolic, picard, reframe, validate_remainder
-from .result import Flowpipe, ReachResult, ReachSet, decide_problem, decide_property
+from .result import Flowpipe, ReachResult, ReachSet, Verdict, decide_problem, decide_property
 
-__all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor"]
+__all__ = ["TaylorReachOptions", "PolynomialPointMap", "reach_taylor", "decide_sets"]
 
 REFRAME = 1e-3  # reinit's default: where the flow is not symbolic, re-frame past this fraction
 
@@ -335,26 +335,41 @@ def reach_taylor(problem: ReachAvoidProblem, controller, options: TaylorReachOpt
     coeffs = np.stack([reframes[k][2] if k in reframes else t.c for k, t in enumerate(point_tms)])
     frames = {k: (v[0], v[1]) for k, v in reframes.items()}
     point_map = PolynomialPointMap(coeffs, sp.exps, x0.center, x0.radius, frames)
-    if not problem.classic:
-        verdict = decide_property(
-            problem, flowpipe,
-            (lambda: property_counterexample(problem, controller, x0, point_map)) if options.counterexample else None,
-            reason,
-        )
-    else:
-        verdict = decide_problem(
-            problem,
-            Hc,
-            unsafe_step,
-            goal_step,
-            lambda: unsafe_counterexample(problem, controller, x0, point_map, unsafe_step) if options.counterexample else None,
-            # searched only over a complete flowpipe: a diverged one often means a stiff closed
-            # loop, whose tight-tolerance rollouts would take minutes
-            (lambda: goal_counterexample(problem, controller, x0, point_map)) if options.counterexample and Hc == H else None,
-            reason,
-        )
+    verdict = decide_sets(problem, controller, flowpipe, point_map, x0, unsafe_step, goal_step, reason,
+                          search=options.counterexample)
     # work (the budgets' unit): the periods enclosed, and the one the flowpipe stopped in
     info = {"order": K, "substeps": S, "work": Hc + (1 if reason else 0), "time_s": time.perf_counter() - t_start}
     if reason:  # why the flowpipe stopped (the automatic strategy reads it: more sub-steps or order)
         info["stopped"] = reason
     return ReachResult(flowpipe, verdict, point_map, info=info)
+
+
+def decide_sets(problem: ReachAvoidProblem, controller, flowpipe: Flowpipe, point_map: PolynomialPointMap, x0: Box,
+                unsafe_step, goal_step, stop_reason: str = "", search: bool = True, goal_miss: bool = False) -> Verdict:
+    """The verdict of the Taylor-model verifier's sets, with its counterexample search.
+
+    ``flowpipe`` (the part checks of a property that is not ``classic``), ``unsafe_step`` (the first
+    period whose set meets X_u), ``goal_step`` (the first allowed instant whose set lies inside the
+    goal) and ``stop_reason`` (why the flowpipe stopped, "" when it did not) decide proofs
+    (:func:`decide_problem`, :func:`decide_property`); where they prove nothing, candidates from the
+    box ``x0`` ranked by ``point_map`` are simulated densely (:mod:`engine.reach.falsify`), and only a
+    confirmed run makes a violation.  ``search``: the verifier's own searches, an entry into X_u where a
+    period's set meets it, a run missing the goal for a goal-only problem (over a complete flowpipe
+    only: a diverged one often means a stiff closed loop, whose tight-tolerance rollouts would take
+    minutes), a run violating some part for the other kinds.  ``goal_miss``: for a reach-avoid problem
+    whose sets are safe over the horizon and miss the goal, a run that never reaches it too (the
+    automatic strategy's search, once, at its ladder's end: :func:`decide_problem`).  Called by
+    :func:`reach_taylor` and by the strategy on a result already computed without the search (the
+    flowpipe does not depend on it).
+    """
+    complete = flowpipe.horizon == problem.horizon
+    if not problem.classic:
+        return decide_property(
+            problem, flowpipe, (lambda: property_counterexample(problem, controller, x0, point_map)) if search else None,
+            stop_reason)
+    goal = search if problem.unsafe is None else goal_miss
+    return decide_problem(
+        problem, flowpipe.horizon, unsafe_step, goal_step,
+        (lambda: unsafe_counterexample(problem, controller, x0, point_map, unsafe_step)) if search else None,
+        (lambda: goal_counterexample(problem, controller, x0, point_map)) if goal and complete else None,
+        stop_reason)
