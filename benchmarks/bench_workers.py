@@ -37,6 +37,7 @@ from fingerprint import sets_digest  # noqa: E402
 
 from engine.executors import PoolExecutor  # noqa: E402
 from engine.reach import verify  # noqa: E402
+from engine.reach.split import split_summary  # noqa: E402
 from engine.reach.strategy import on_executor  # noqa: E402
 from engine.suite import load_libraries  # noqa: E402
 from scenes import get_scene  # noqa: E402
@@ -119,8 +120,7 @@ def main() -> int:
             continue  # the distribution is read from one worker's run
         wall1, _, res1, cpu1 = base
         paths = res1.info["cell_paths"]
-        levels = 1 + max(p.count(".") for p in paths)
-        print(f"  {len(paths)} cells in {levels} levels (1 worker's run)")
+        print(f"  {len(paths)} cells in {split_summary(res1.info)['levels']} levels (1 worker's run)")
         for what, secs, whole in (("wall", res1.info["cell_s"], wall1), ("processor", res1.info["cell_cpu_s"], cpu1)):
             total, cp = float(sum(secs)), critical_path(paths, secs)
             outside = max(0.0, whole - total)

@@ -1,4 +1,4 @@
-"""``vitl verify --json`` (schema 2): every set as its box and a sound H-representation, vertex lists
+"""``vitl verify --json`` (schema 3): every set as its box and a sound H-representation, vertex lists
 where they are affordable, Taylor models when asked; read back from the file the command wrote."""
 
 import json
@@ -48,6 +48,7 @@ def dense_runs(name: str, horizon: int, n_runs: int = 200, substeps: int = 10):
 def test_dense_runs_inside_every_exported_set(tmp_path, name, n, hull):
     doc = verify_json(tmp_path, name)
     assert doc["schema"] == JSON_SCHEMA and doc["dimension"] == n
+    assert doc["split"] is None  # proved on X_0 whole (a split's counts: test_workers.py)
     H = doc["horizon"]
     assert len(doc["time_point_enclosures"]) == H + 1 and len(doc["time_interval_enclosures"]) == H
     assert all(e["halfspaces"] == hull for e in doc["time_point_enclosures"] + doc["time_interval_enclosures"])

@@ -160,3 +160,32 @@ def test_the_verdict_does_not_depend_on_the_clock(monkeypatch):
     assert res.proved, res.verdict.reason
     limited = verify(p, ctrl, AdaptiveSplitOptions(BASE, budget_s=60))
     assert not limited.proved and "the time limit" in limited.verdict.reason
+
+
+def test_a_grid_split_is_summarised_in_counts_and_x0_whole_is_not_a_split():
+    """:func:`split_summary` (``vitl verify --json``'s ``"split"``) of a fixed grid: every cell a leaf at
+    level 1, the work each cell's periods; a violated grid stops at its first cell; X_0 whole: None."""
+    from engine.reach import SplitReachOptions
+    from engine.reach.split import split_summary
+
+    ctrl = LinearController([[0.0, 0.0]])
+    base = TaylorReachOptions(order=5, substeps=2)
+    x0 = Box([0.9, -0.05], [1.0, 0.05])
+    ok = ReachAvoidProblem(System(2, 1, 0.25, _rot), x0, None, None, horizon=8, safe=Box([-1.2] * 2, [1.2] * 2))
+    grid = SplitReachOptions(base, (2, 2))
+    res = verify(ok, ctrl, grid)
+    assert res.proved, res.verdict.reason
+    summary = split_summary(res.info, leaves=True)
+    cells = summary.pop("leaf_cells")
+    assert summary == {"type": "split", "grid": [2, 2], "cells": 4, "proved_cells": 4, "leaves": 4, "levels": 1,
+                       "work": 4 * ok.horizon}
+    assert [(c["lo"], c["hi"]) for c in cells] == [(b.lo.tolist(), b.hi.tolist()) for b in grid.boxes(x0)]
+    assert all(c["verdict"] == PROVED for c in cells)
+    assert "leaf_cells" not in split_summary(res.info)
+    bad = ReachAvoidProblem(System(2, 1, 0.25, _rot), x0, None, None, horizon=8, safe=Box([-1.2, -0.5], [1.2, 1.2]))
+    res = verify(bad, ctrl, grid)
+    assert res.verdict.kind == VIOLATED
+    summary = split_summary(res.info, leaves=True)
+    assert (summary["cells"], summary["proved_cells"], summary["leaves"]) == (1, 0, 1)
+    assert summary["leaf_cells"] == [{"lo": [0.9, -0.05], "hi": [0.95, 0.0], "verdict": VIOLATED}]
+    assert split_summary(verify(ok, ctrl, base).info) is None

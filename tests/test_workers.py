@@ -7,6 +7,7 @@ stops after period 6, a few bisections prove it; a work budget cuts it), and a r
 its safe set from every start (violated, at a failed leaf or right after the grid).
 """
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -20,7 +21,7 @@ from engine.controllers import LinearController
 from engine.executors import Executor, InlineExecutor, PoolExecutor, make_executor
 from engine.problem import ReachAvoidProblem
 from engine.reach import PROVED, UNKNOWN, VIOLATED, AdaptiveSplitOptions, AutoReachOptions, TaylorReachOptions, verify
-from engine.reach.split import _Cells
+from engine.reach.split import _Cells, split_summary
 from engine.reach.strategy import on_executor, settings_from_json, settings_to_json
 from engine.sets import Box
 from engine.system import System
@@ -110,6 +111,36 @@ def test_a_proof_is_the_same_on_one_and_two_workers_and_says_its_cells(acc8_spli
     assert not _Cells(options, BASE, p, ctrl, InlineExecutor()).parallel
 
 
+def test_verify_json_counts_the_split_and_lists_its_leaves_when_asked(acc8_split, tmp_path, capsys):
+    """``vitl verify --json``'s ``"split"``: the adaptive split in counts (the cells verified, proved, the
+    leaves the proof rests on, the tree's levels, the work); with ``--leaves`` each leaf's box and verdict:
+    the engine's, bit for bit, a full bisection tree of X_0 that covers it."""
+    from vitl_viz.cli import main
+
+    p, ctrl, options, one = acc8_split
+    settings = tmp_path / "split.json"
+    settings.write_text(json.dumps(settings_to_json(options)))
+    argv = ["verify", "arch-acc", "--horizon", "8", "--strategy", "fixed", "--settings", str(settings), "--json"]
+    assert main(argv + ["--leaves", "--no-vertices"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    split = doc["split"]
+    leaves = split.pop("leaf_cells")
+    assert split == split_summary(one.info)
+    n = len(one.info["leaves"])
+    assert split == {"type": "adaptive-split", "grid": [1] * 6, "cells": one.info["cells"], "proved_cells": n,
+                     "leaves": n, "levels": split["levels"], "work": one.info["work"]}
+    assert split["cells"] == 2 * n - 1 > 1  # proved: every cell verified and not a leaf was bisected into two
+    assert len(leaves) == n and all(c["verdict"] == PROVED for c in leaves)
+    for c, (box, _) in zip(leaves, one.info["leaves"]):
+        assert np.array_equal(c["lo"], box.lo) and np.array_equal(c["hi"], box.hi)
+    # the levels: a leaf d bisections deep has 2^-d of X_0's volume (X_0 is flat in x3 and x6)
+    flat = p.x0.hi > p.x0.lo
+    depth = [np.log2(np.prod((p.x0.hi - p.x0.lo)[flat]) / np.prod((np.subtract(c["hi"], c["lo"]))[flat])) for c in leaves]
+    assert np.allclose(depth, np.round(depth)) and split["levels"] == 1 + round(max(depth)) > 1
+    assert sum(2.0 ** -d for d in depth) == pytest.approx(1.0, rel=1e-12)  # they cover X_0
+    assert split["work"] >= n * p.horizon
+
+
 def test_a_budget_cut_lands_on_the_same_cell_on_two_workers(acc8_split, pool):
     p, ctrl, options, full = acc8_split
     budget = full.info["work"] - 2 * p.horizon  # not enough for the last bisection: cut there
@@ -167,8 +198,6 @@ def test_a_dask_cluster_gives_the_same_result(acc8_split):
 
 def test_suite_runs_split_instances_here_with_their_cells_on_the_workers(tmp_path, pool):
     """A split instance's cells on the workers, another instance a worker's job: the same records."""
-    import json
-
     from engine.suite import SuiteSpec, run_suite, splits
 
     split = {"strategy": "fixed", "settings": settings_to_json(AdaptiveSplitOptions(TaylorReachOptions(), max_depth=2))}
@@ -194,8 +223,6 @@ def test_bad_workers_and_scheduler_are_one_line_errors():
 
 
 def test_verify_on_two_workers_prints_what_one_does(tmp_path):
-    import json
-
     settings = tmp_path / "split.json"
     settings.write_text(json.dumps(settings_to_json(AdaptiveSplitOptions(TaylorReachOptions(), cells=(2, 1, 1, 1), max_depth=1))))
     argv = ["verify", "arch-tora-relu-tanh", "--strategy", "fixed", "--settings", str(settings), "--json"]
@@ -204,3 +231,5 @@ def test_verify_on_two_workers_prints_what_one_does(tmp_path):
     drop = ("time_s", "import_s")
     assert ({k: v for k, v in json.loads(one.stdout).items() if k not in drop}
             == {k: v for k, v in json.loads(two.stdout).items() if k not in drop})
+    split = json.loads(one.stdout)["split"]  # the counts only, without --leaves
+    assert split["type"] == "adaptive-split" and split["grid"] == [2, 1, 1, 1] and "leaf_cells" not in split

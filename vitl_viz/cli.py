@@ -218,6 +218,7 @@ def cmd_verify(args) -> int:
     from engine.clock import work_clock
     from engine.reach import verify
 
+    from engine.reach.split import split_summary
     from engine.reach.strategy import on_executor
 
     options = _verify_options(args, scene, problem, ctrl)
@@ -226,7 +227,8 @@ def cmd_verify(args) -> int:
     if args.json:
         doc = res.to_json(vertices=args.vertices, models=args.models)
         print(json.dumps({**doc, "proved": res.proved, "violated": res.violated, "time_s": clock.work_s,
-                          "import_s": clock.imports_s, "settings": _settings_record(res, options)}))
+                          "import_s": clock.imports_s, "settings": _settings_record(res, options),
+                          "split": split_summary(res.info, leaves=args.leaves)}))
     else:
         print(f"{res.verdict.kind}: {res.verdict.reason}")
         if "settings_text" in res.info:
@@ -992,6 +994,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--vertices", action=argparse.BooleanOptionalAction, default=None,
                     help="with --json: every set's vertex list too (default: for at most 4 states; above, a set has thousands)")
     sp.add_argument("--models", action="store_true", help="with --json: the Taylor models of every period's pieces too")
+    sp.add_argument("--leaves", action="store_true",
+                    help="with --json: a split's leaf cells too (each cell's box and verdict; default: their counts only)")
     sp.add_argument("--workers", type=int, default=1,
                     help="verify an adaptive split's cells on this many local processes (default 1: this process; the verdict is the same)")
     sp.add_argument("--scheduler", help="verify an adaptive split's cells on the Dask cluster whose scheduler is at this address (tcp://host:8786)")

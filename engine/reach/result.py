@@ -67,8 +67,9 @@ __all__ = [
 ]
 
 
-JSON_SCHEMA = 2
-"""Version of :meth:`Flowpipe.to_json`'s keys (the README's table): 1 had the vertex lists only."""
+JSON_SCHEMA = 3
+"""Version of ``vitl verify --json``'s keys (:meth:`Flowpipe.to_json`'s and the command's, the README's
+table): 1 had the vertex lists only, 2 no ``split``."""
 
 VERTEX_DIMENSION = 4
 """States up to which the JSON carries every set's vertex list by default (the hull's vertices grow

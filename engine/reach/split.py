@@ -39,7 +39,8 @@ from ..cancel import checkpoint, stage
 from ..sets import Box, Polytope
 from .result import Flowpipe, ReachResult, Verdict
 
-__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample", "probe_options", "work_of", "NOT_RECORDED"]
+__all__ = ["SplitReachOptions", "AdaptiveSplitOptions", "without_counterexample", "probe_options", "work_of", "split_summary",
+           "NOT_RECORDED"]
 
 NOT_RECORDED = {"recorded": False}
 """The metadata of an options field that says where the work runs, not what it computes (an executor):
@@ -51,6 +52,28 @@ def work_of(result: ReachResult) -> int:
     verified (``info["work"]`` where the verifier counts it, else the flowpipe's length).  A count, so
     that a limit on it gives the same verdict on a busy machine as on an idle one."""
     return int(result.info.get("work", result.flowpipe.horizon))
+
+
+def split_summary(info: dict, leaves: bool = False) -> dict | None:
+    """A split's result in counts (``vitl verify --json``'s ``"split"``), from its ``info``; None for a
+    result that is not a split's (X_0 verified whole).
+
+    ``type``: ``"split"`` (:class:`SplitReachOptions`, a fixed grid) or ``"adaptive-split"``
+    (:class:`AdaptiveSplitOptions`); ``grid``: the first grid's cells per axis; ``cells``: the cells
+    verified; ``proved_cells``: how many of them were proved; ``leaves``: how many cells the verdict
+    rests on (the proved ones and the one that failed, if any: they cover X_0 when it is proved);
+    ``levels``: 1 for the grid, one more for each bisection down to the deepest cell verified;
+    ``work``: control periods enclosed over the split's cells (:func:`work_of`).  With ``leaves``
+    also ``leaf_cells``: each leaf's box ``lo``, ``hi`` and its verdict, in the order verified."""
+    if "grid" not in info:
+        return None
+    paths = info.get("cell_paths")  # an adaptive split's tree: the grid index, then one ".0" / ".1" a bisection
+    out = {"type": "split" if paths is None else "adaptive-split", "grid": [int(c) for c in info["grid"]],
+           "cells": int(info["cells"]), "proved_cells": int(info["proved_cells"]), "leaves": len(info["leaves"]),
+           "levels": 1 + max((p.count(".") for p in paths or ()), default=0), "work": int(info["work"])}
+    if leaves:
+        out["leaf_cells"] = [{"lo": c.lo.tolist(), "hi": c.hi.tolist(), "verdict": kind} for c, kind in info["leaves"]]
+    return out
 
 
 def without_counterexample(options):
@@ -76,6 +99,8 @@ class SplitReachOptions:
 
     ``counterexample=False`` turns the base verifier's counterexample search off on
     every cell (what the learner's perturbed verifications ask of any verifier).
+    ``info`` holds the cells verified (``cells``, ``proved_cells``; ``leaves``: each one's box and
+    verdict), the ``grid`` and the ``work`` (:func:`split_summary` counts them).
     """
 
     base: object
@@ -118,7 +143,9 @@ class SplitReachOptions:
                 break  # one confirmed counterexample decides
         verdict = _combine(results, len(self.boxes(problem.x0)))
         fp = _union(results, problem)
-        info = {"cells": len(results), "work": sum(work_of(r) for r in results), "time_s": time.perf_counter() - t0}
+        info = {"cells": len(results), "proved_cells": sum(r.proved for r in results), "grid": list(self.cells),
+                "leaves": [(cell, r.verdict.kind) for cell, r in zip(boxes, results)],
+                "work": sum(work_of(r) for r in results), "time_s": time.perf_counter() - t0}
         point_map = None
         if all(r.point_map is not None for r in results):
             point_map = SplitPointMap(self, problem, controller, results, fp.horizon)
@@ -214,7 +241,8 @@ class AdaptiveSplitOptions:
     is the same on any number of workers.  It is not a setting: left out of the recorded
     settings and of equality (:data:`NOT_RECORDED`).  ``info["cell_s"]`` holds each cell's
     seconds, ``info["cell_cpu_s"]`` its processor seconds and ``info["cell_paths"]`` its place
-    in the tree (grid index, then 0 / 1 a half), in the search's order.
+    in the tree (grid index, then 0 / 1 a half), in the search's order; ``info["leaves"]`` the
+    leaves (box, verdict), ``info["grid"]`` the first grid; :func:`split_summary` counts them.
     """
 
     base: object
@@ -275,7 +303,8 @@ class AdaptiveSplitOptions:
             return _union(list({id(r): r for r in results}.values()), problem)
 
         def record() -> dict:
-            return {"cells": verified, "proved_cells": len(proved), "leaves": leaves, "work": work,
+            return {"cells": verified, "proved_cells": len(proved), "grid": list(self.cells or (1,) * x0.dim),
+                    "leaves": leaves, "work": work,
                     "cell_paths": paths, "cell_s": seconds, "cell_cpu_s": cpu, "time_s": time.perf_counter() - t0}
 
         try:
