@@ -158,6 +158,36 @@ def test_unsafe_counterexample_is_real():
     assert problem.unsafe.contains_points(traj.states[0]).any()
 
 
+def test_a_goal_miss_is_searched_only_where_asked_and_where_the_sets_are_safe_and_miss_the_goal(monkeypatch):
+    """The paper's network on the oscillator over 15 periods: safe sets that miss the goal.  The verifier
+    does not search the goal (its verdict is unknown, the search never called); the same sets decided
+    with ``goal_miss`` give ``violated`` by a run that is outside the goal at every instant (densely
+    simulated again here); a set meeting X_u, a stopped flowpipe or a proof never call the search."""
+    import engine.reach.taylor as taylor
+    from engine.reach.result import decide_problem
+    from scenes.oscillator import PAPER_NETWORK
+
+    sc = get_scene("oscillator")
+    p = sc.problem.with_horizon(15)
+    searched = []
+    real = taylor.goal_counterexample
+    monkeypatch.setattr(taylor, "goal_counterexample", lambda *a: searched.append(1) or real(*a))
+    res = verify(p, PAPER_NETWORK, sc.verify_options)
+    assert res.verdict.kind == UNKNOWN and res.verdict.unsafe_step is None and res.verdict.goal_step is None
+    assert res.flowpipe.horizon == 15 and not searched
+    v = taylor.decide_sets(p, PAPER_NETWORK, res.flowpipe, res.point_map, p.x0, None, None, goal_miss=True)
+    assert v.kind == "violated" and searched == [1] and "outside the goal at every allowed instant" in v.reason
+    x0 = np.asarray(v.counterexample)
+    assert p.x0.contains_points(x0[None]).all()
+    run = rollout(p.system, PAPER_NETWORK, x0[None], 15, substeps=40, method="scipy", rtol=1e-11, atol=1e-12).samples[0]
+    assert not p.goal.contains_points(run).any()
+    # the goal's search is not called where a set meets X_u, the flowpipe stopped, or the sets prove it
+    never = lambda: pytest.fail("the goal's search ran")  # noqa: E731
+    assert decide_problem(p, 15, 4, None, lambda: None, never).kind == UNKNOWN
+    assert decide_problem(p, 14, None, None, lambda: None, never, "stopped").reason == "stopped"
+    assert decide_problem(p, 15, None, 9, lambda: None, never).kind == REACH_AVOID
+
+
 # ------------------------------------------------------------- Bernstein bound
 
 
