@@ -52,8 +52,10 @@ PYTEST := $(PY) -m pytest -q -n 2 --dist worksteal
 test: $(TSTAMP) | browser
 	$(PYTEST) -m "not slow and not manual"
 
+# the slow stage groups the tests that share one long computation onto one worker (a session
+# fixture such as tests/conftest.py's dp_more_repair then runs once, not once a worker)
 test-slow: $(TSTAMP) | browser
-	$(PYTEST) -m "slow and not manual"
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "slow and not manual"
 
 # the longest checks (a quarter of an hour and more each), run by hand: not part of CI
 test-manual: $(TSTAMP) | browser

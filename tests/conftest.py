@@ -39,3 +39,27 @@ loaded by other work).  No test asserts on elapsed time."""
 def limit(seconds: float) -> float:
     """A safety-net time limit of ``seconds`` on an idle machine, scaled for a loaded one (:data:`LIMIT_SCALE`)."""
     return seconds * LIMIT_SCALE
+
+
+@pytest.fixture(scope="session")
+def dp_more_repair(tmp_path_factory, worker_id):
+    """``vitl learn arch-double-pendulum-more --quiet --out FILE`` (the repair of the shipped, violated
+    network: minutes), run once for the whole test run: the workers of ``-n 2`` share its file (the
+    first to ask runs it under a lock, the others read what it wrote).  Returns (exit code, the
+    file, stderr's tail); each test asserts what it needs of them."""
+    import json
+    import subprocess
+
+    import filelock
+
+    root = tmp_path_factory.getbasetemp()
+    if worker_id != "master":  # xdist: every worker's base folder is a child of one shared folder
+        root = root.parent
+    out, record = root / "dp_more_repair.json", root / "dp_more_repair.run.json"
+    with filelock.FileLock(str(record) + ".lock"):
+        if not record.exists():
+            p = subprocess.run([sys.executable, "-m", "vitl_viz", "learn", "arch-double-pendulum-more", "--quiet",
+                                "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=limit(1200))
+            record.write_text(json.dumps({"returncode": p.returncode, "stderr": p.stderr[-2000:]}))
+    run = json.loads(record.read_text())
+    return run["returncode"], out, run["stderr"]

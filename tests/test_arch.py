@@ -530,8 +530,9 @@ def test_double_pendulum_less_leaf_cells_are_proved_and_enclose_dense_runs(cell)
 
 
 @pytest.mark.slow  # minutes: the second stage (make test-slow)
+@pytest.mark.xdist_group("dp_more_repair")  # on the worker of the other test that reads the repair
 @pytest.mark.timeout(1800)  # ~2 min idle, its work bounded (10 updates at most): the limit only catches a hang
-def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(tmp_path, capsys):
+def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(dp_more_repair):
     """The shipped more robust network is violated (a confirmed run leaves [-1.5, 1.5]^4);
     ``vitl learn`` repairs it in a few updates with the scene's choice of parameters (those of
     ``--train-layers last --biases-only``; its probes on the split's 16-cell grid, its proof by
@@ -542,11 +543,10 @@ def test_double_pendulum_more_is_repaired_by_its_output_biases_to_a_proof(tmp_pa
 
     sc = get_scene("arch-double-pendulum-more")
     p = sc.problem  # the shipped network's violation: test_small_instance_verdict_and_dense_runs_inside
-    out = tmp_path / "repair.json"
-    code = main(["learn", "arch-double-pendulum-more", "--quiet", "--out", str(out)])
-    text, _ = capsys.readouterr()
+    code, out, stderr = dp_more_repair  # `vitl learn arch-double-pendulum-more --out` (shared with the browser's test)
+    assert code == 0, stderr
     doc = json.loads(out.read_text())
-    assert code == 0 and doc["verdict"] == "proved", doc["verdict"]
+    assert doc["verdict"] == "proved", doc["verdict"]
     rep = doc["repair"]
     assert rep["proved"] and rep["trained_biases_only"] and rep["trained_layers"] == [3] and rep["iterations"] <= 10
     fixed = controller_from_json(doc["controller"])

@@ -423,21 +423,18 @@ def test_a_loaded_double_pendulum_repair_shows_its_distance_report(tmp_path):
 
 
 @pytest.mark.slow  # minutes: a real repair (3 updates, 81 s idle) and the verifications of both networks
+@pytest.mark.xdist_group("dp_more_repair")  # on the worker of the other test that reads the repair
 @pytest.mark.timeout(3600)
-def test_a_real_double_pendulum_repair_loaded_shows_its_report_and_both_verdicts(tmp_path):
+def test_a_real_double_pendulum_repair_loaded_shows_its_report_and_both_verdicts(dp_more_repair):
     """`vitl learn arch-double-pendulum-more --out` (the repair), then `vitl viz --load` of its file:
     the page shows the file's distance report (the viewer's own computation of it for the θ shown is
     the same numbers), the repaired network proved and the shipped one violated."""
     if CHROMIUM is None:
         pytest.skip("Debian's chromium is not installed (`make test` installs it)")
     import json
-    import subprocess
-    import sys
 
-    out = tmp_path / "repair.json"
-    p = subprocess.run([sys.executable, "-m", "vitl_viz", "learn", "arch-double-pendulum-more", "--quiet", "--out", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=limit(1200))
-    assert p.returncode == 0, p.stderr[-2000:]
+    code, out, stderr = dp_more_repair  # `vitl learn arch-double-pendulum-more --out` (shared with test_arch's)
+    assert code == 0, stderr
     doc = json.loads(out.read_text())
     assert doc["verdict"] == "proved" and doc["repair"]["proved"]
     with _viz("--load", str(out)) as page:
