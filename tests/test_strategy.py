@@ -236,10 +236,25 @@ def test_untuned_strategy_decides_the_benchmarks_as_their_tuned_settings(capsys,
     ("arch-acc", "proved"),
     # from the defaults: 2, 4, 8 sub-steps (the flowpipe stops at periods 12 and 17), then the split (~25 s)
     ("arch-tora", "proved"),
+    # the first try's flowpipe stops at period 6; its search finds the run that leaves the box (before
+    # the search came first: 7 tries up to order 6 and 16 sub-steps, 3.4x the tuned settings' time)
+    ("arch-double-pendulum-more", "violated"),
 ])
 def test_untuned_strategy_decides_the_slower_arch_instances(capsys, scene, verdict):
     code, doc = _verify_cli(capsys, scene, "--strategy", "auto", "--settings", "auto")
     assert doc["verdict"] == verdict, doc["reason"]
+    if verdict == "violated":  # decided by the first try's search: no tighter settings were tried
+        st = doc["settings"]  # the first try's: order 4 (four states), one sub-step, with the search
+        assert (st["type"], st["order"], st["substeps"], st["counterexample"]) == ("taylor", 4, 1, True)
+        from engine.simulate import rollout
+        from scenes import get_scene
+
+        sc = get_scene(scene)
+        x0 = np.asarray(doc["counterexample"], float)
+        assert sc.problem.x0.contains_points(x0[None], tol=0.0).all()
+        run = rollout(sc.problem.system, sc.controller, x0[None], sc.problem.horizon, substeps=50, method="scipy",
+                      rtol=1e-11, atol=1e-12)
+        assert not sc.problem.safe.contains_points(run.states[0], tol=0.0).all()  # the run leaves the box
 
 
 def test_a_json_record_repeats_the_verdict_with_fixed_settings(capsys, tmp_path):

@@ -20,9 +20,10 @@ periods, fail no later and shrink the last set by less than a tenth), when a flo
 needed shorter steps to reach the horizon is then too wide, or when a limit of the settings is
 reached, the adaptive split of X_0 (:class:`engine.reach.split.AdaptiveSplitOptions`: the
 cells bisected along the axis the flowpipe is most sensitive to) with the best settings
-found, whose first cell is the last try's result.  Before the split, the best try's sets are
-searched for a counterexample once (the verifier's own search on the point map already computed,
-and for a reach-avoid problem a run that never reaches the goal).  It stops at the first proof or
+found, whose first cell is the last try's result.  The first try's sets, and before the split
+the best try's (when another), are searched for a counterexample (the verifier's own search on the
+point map already computed, and for a reach-avoid problem a run that never reaches the goal): a
+violated problem is decided by its first search, not by ever tighter settings.  It stops at the first proof or
 confirmed violation (a counterexample of the falsifiers, confirmed by dense simulation, is
 final), or at the budget.
 
@@ -317,7 +318,8 @@ class AutoReachOptions:
             return self.time_limit is not None and time.perf_counter() - t0 > self.time_limit
 
         # every try without the counterexample search (a provable problem would pay for it at each
-        # try that falls short); the best try searches once, at the ladder's end, before the split
+        # try that falls short); the first try's sets are searched, and the best try's, at the
+        # ladder's end, before the split
         if isinstance(start, AffineReachOptions) and not start.applies(problem, controller):
             # Taylor models, at an order by the dimension: a model of order K in n symbols has
             # C(n + K, K) terms (12 states: 455 at order 3, 1,820 at 4; QUAD from order 4 took 3.3x its
@@ -327,6 +329,15 @@ class AutoReachOptions:
         res = run(quiet)
         if res.proved or res.violated:
             return finish(res, quiet)
+        # a violated problem is decided by a search, not by tighter settings: the first try's sets are
+        # searched at once (Double Pendulum more robust from the defaults: violated after 7 tries up to
+        # order 6 and 16 sub-steps, 3.4x its tuned time; the first try's search finds the run)
+        searched_first = None
+        if self.counterexample and isinstance(quiet, TaylorReachOptions):
+            found = _counterexample(problem, controller, res, True)
+            if found is not None:
+                return finish(res, _with_counterexample(quiet), found)
+            searched_first = res
         base, cells, adaptive = _parts(quiet)
         cost = H * int(np.prod(cells)) if cells is not None else H
         best = (_score(problem, res), base, res if adaptive is None and cost == H else None, quiet)
@@ -369,7 +380,7 @@ class AutoReachOptions:
                 res = run(searched)
                 if res.violated or res.proved:
                     return finish(res, searched)
-            found = _counterexample(problem, controller, res, search)
+            found = None if res is searched_first else _counterexample(problem, controller, res, search)
             if found is not None:
                 return finish(res, searched, found)
         split = AdaptiveSplitOptions(
