@@ -17,7 +17,8 @@ problem was given (``extra_parts``).  A part of a safety kind (all but the goal)
   violation by it (:meth:`Part.violated`), the rates count runs by it (:meth:`Part.rate_bad`);
 * its depth for both metrics (:meth:`Part.set_term` on the flowpipe, :meth:`Part.run_term` on runs,
   :meth:`Part.transport_term` on pushed samples for the Wasserstein metric);
-* ``regions()``: the sets to draw, with their time windows; ``label`` and ``describe()`` for reasons.
+* ``regions()``: the sets to draw, with their time windows, and ``level_regions()`` what is forbidden
+  but is no set (a constraint's ``g(x) > 0``, drawn on a slice); ``label`` and ``describe()`` for reasons.
 
 A new kind is a subclass and one line, ``PART_KINDS["name"] = Class`` (or the :func:`part_kind`
 decorator): its ``slack`` and ``holds_on`` are all a verifier, the simulator and the metrics need
@@ -461,6 +462,12 @@ class Part:
         """``(name, set, time window or None)`` to draw; a part with no set to draw gives none."""
         return []
 
+    def level_regions(self) -> list[tuple[str, Callable]]:
+        """What the part forbids that is not a set: ``(name, h)``, ``h(X)`` one value per state of
+        ``X`` (..., n), positive exactly where a state violates the part (a constraint's ``g``); drawn
+        as the region ``h > 0`` of a 2-D slice (:func:`engine.geometry.slice_grid`).  None by default."""
+        return []
+
 
 @part_kind("avoid")
 @dataclass(frozen=True, eq=False)
@@ -651,6 +658,12 @@ class Bound(Part):
 
         with np.errstate(invalid="ignore", over="ignore"):
             return min(slack_transport(-self.constraint.g(rk, FLOAT_OPS), cost) for rk in r)
+
+    def level_regions(self):
+        from .arith.ops import FLOAT_OPS
+
+        g = self.constraint.g
+        return [(f"constraint {self.index} ({self.constraint.name}) violated", lambda X: g(X, FLOAT_OPS))]
 
 
 @part_kind("reach")

@@ -252,6 +252,13 @@ def _phase_plane(ax, phase: dict) -> None:
             ax.fill(poly[:, 0], poly[:, 1], fill=False, ec=c, lw=2.0, label=label, zorder=2)
         else:
             ax.fill(poly[:, 0], poly[:, 1], color=c, alpha=opacity, ec=c, lw=1.2, label=label, zorder=2)
+    colour, opacity, _ = REGION_STYLE["unsafe"]  # a constraint's violated set: X_u's style (as the viewer draws it)
+    for label, cells, boundary in phase.get("levels", []):
+        from matplotlib.collections import LineCollection, PolyCollection
+
+        c = hex_colour(colour)
+        ax.add_collection(PolyCollection(cells, facecolors=c, alpha=opacity, linewidths=0, zorder=2))
+        ax.add_collection(LineCollection(boundary, colors=c, linewidths=1.2, zorder=2, label=label))
     polys = [(poly, colour, alpha) for poly, colour, alpha in phase["flowpipe"] if len(poly) >= 3]
     if polys:  # one collection: a figure of hundreds of periods draws in a fraction of the time of one patch each
         from matplotlib.collections import PolyCollection
@@ -267,7 +274,7 @@ def _phase_plane(ax, phase: dict) -> None:
     ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel(phase["labels"][0])
     ax.set_ylabel(phase["labels"][1])
-    if phase["regions"]:
+    if phase["regions"] or phase.get("levels"):
         ax.legend(loc="upper right", fontsize=7, framealpha=0.85)  # ("best" weighs every artist: seconds)
 
 

@@ -49,6 +49,35 @@ def region_parts(st: State) -> list[tuple[str, str, object, tuple[float, float] 
     return out + [("x0", "initial X_0", st.scene.problem.x0, None, None)]
 
 
+def level_regions(st: State) -> list[tuple[str, str, object]]:
+    """What the property forbids that is no set (:meth:`engine.properties.Part.level_regions`: a
+    nonlinear constraint's ``g > 0``): ``(node name, label, h)``, drawn on the slice :func:`slice_point`."""
+    out = []
+    for part in st.scene.problem.parts:
+        for label, h in part.level_regions():
+            k = len(out)
+            out.append(("constraint" if k == 0 else f"constraint_{k}", label, h))
+    return out
+
+
+SLICE = "the other states at X_0's centre"
+
+
+def slice_point(st: State) -> np.ndarray:
+    """Where a level region is cut (:data:`SLICE`): the centre of X_0's bounding box, every state."""
+    lo, hi = st.scene.problem.x0.bounds()
+    return 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
+
+
+def level_geometry(st: State, h, dims: tuple[int, int], window) -> tuple[list[np.ndarray], np.ndarray]:
+    """The region ``h > 0`` in the projection ``dims`` over ``window``, the other states at :func:`slice_point`:
+    convex polygons and boundary segments (:func:`engine.geometry.level_polygons` of a grid of the window)."""
+    from engine.geometry import level_polygons, slice_grid
+
+    xs, ys, values = slice_grid(h, dims, window, slice_point(st))
+    return level_polygons(values, xs, ys)
+
+
 FREE = 1e5  # a region this wide in a coordinate leaves it free (arch-quad's goal is +-1e6 in eleven states)
 
 
@@ -214,6 +243,7 @@ class PlotLayers:
         self.show_cells = True
         self.show_trajectories = True
         self.frame: PlotFrame | None = None
+        self.levels: dict[str, tuple[list[np.ndarray], np.ndarray]] = {}  # level regions drawn: polygons, boundary
         self.draw_times: list[float] = []  # seconds per flowpipe drawn (benchmarks)
 
     def draw_static(self, st: State, dims: tuple[int, int], window: tuple[np.ndarray, np.ndarray]) -> None:
@@ -246,6 +276,19 @@ class PlotLayers:
                 nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(poly, z), fan_faces(len(poly)), color=colour, opacity=opacity, side="double"))
             nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
                                                  thickness=2 if opacity is not None else 3, thickness_units="screen"))
+        self.levels = {}
+        colour, opacity, z = REGION_STYLE["unsafe"]  # what violates the property: X_u's style
+        for name, _, h in level_regions(st):
+            polys, segs = self.levels[name] = level_geometry(st, h, dims, window)
+            if polys:
+                sizes = [len(q) for q in polys]
+                starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+                faces = np.concatenate([fan_faces(k) + np.uint32(a) for a, k in zip(starts, sizes)])
+                nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(np.concatenate(polys), z), faces, color=colour,
+                                                   opacity=opacity, side="double"))
+            if len(segs):
+                nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(segs, z + 1e-4), colour,
+                                                     thickness=2, thickness_units="screen"))
 
     def draw_flowpipe(self, rec: Iteration | None, dims: tuple[int, int], hidden: bool = False) -> str:
         """The flowpipe of ``rec`` (both layers), clipped to the plot; cleared when ``rec`` has none.
@@ -446,7 +489,8 @@ def legend(st: State) -> str:
         return f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{rgb_css(c)};opacity:0.8"></span> {text}'
 
     rows = [
-        " &nbsp; ".join(chip(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)),
+        " &nbsp; ".join([chip(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)]
+                        + [chip(REGION_STYLE["unsafe"][0], f"{label}, {SLICE}") for _, label, _ in level_regions(st)]),
         " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(VIOLATION, "violated"),
                          chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
         " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(VIOLATION, "failing run / period meeting X_u"),
