@@ -225,11 +225,27 @@ def test_the_palette_gives_one_colour_per_meaning_to_the_viewer_and_the_figures(
     from vitl_viz import figures, layers, palette
 
     colours = ([c for c, _, _ in palette.REGION_STYLE.values()] + list(palette.CELL_COLOUR.values())
-               + [palette.TRAJ_SAFE, palette.FLOWPIPE_BAND, palette.CURVE_COLOUR])
+               + [palette.TRAJ_SAFE, palette.FLOWPIPE_BAND, palette.CURVE_COLOUR, *palette.METRIC_COLOURS])
     assert len(set(colours)) == len(colours), colours
     assert layers.REGION_STYLE is palette.REGION_STYLE and layers.CELL_COLOUR is palette.CELL_COLOUR
     assert figures.GROUP_COLOURS == {g: palette.hex_colour(c) for g, c in palette.GROUP_COLOUR.items()}
     assert palette.GROUP_COLOUR["proved"] == palette.CELL_COLOUR["proved"]
+
+
+def test_the_metric_curves_take_their_colours_from_the_palette(oscillator):
+    """The status panel's curves: each term's stroke is the palette's metric colour (none of the
+    plot's), the second one dashed, after one Step of the oscillator."""
+    from vitl_viz import palette
+
+    app = oscillator
+    press(app, app.gui_step)
+    h = app.curves.plots[("d_u", "d_g")]
+    strokes = [s["stroke"] for s in h.series[1:]]
+    assert strokes == [palette.rgba_css(c) for c in palette.METRIC_COLOURS]
+    assert "dash" not in h.series[1] and tuple(h.series[2]["dash"]) == palette.METRIC_DASHES[1]
+    others = {palette.rgba_css(c) for c, _, _ in palette.REGION_STYLE.values()} | {
+        palette.rgba_css(c) for c in (*palette.CELL_COLOUR.values(), palette.VIOLATION, palette.TRAJ_SAFE, palette.FLOWPIPE_BAND)}
+    assert not set(strokes) & others and len(set(strokes)) == 2
 
 
 def test_the_verifier_hands_out_each_period_as_it_is_done_and_set_bounds_hold_the_sets():

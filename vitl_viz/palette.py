@@ -3,7 +3,7 @@
 (:mod:`vitl_viz.figures`) take them from here.
 
 Okabe-Ito's colour-blind-safe palette (issue 21 item 13): the sets of the property, the X_I
-verdicts and the violations never share a colour; the flowpipe is coloured by time
+verdicts, the violations and the metric curves never share a colour; the flowpipe is coloured by time
 (:func:`vitl_viz.plot.time_colours`, viridis-like), greys are for what has no verdict.
 """
 
@@ -26,6 +26,10 @@ REGION_STYLE = {  # a region's first word -> colour, fill opacity (None: outline
 GROUP_COLOUR = {"proved": PROVED_COLOUR, "violated": VIOLATION, "unknown": GREY}  # a verdict's group (a title, a cell)
 FLOWPIPE_BAND = (33, 145, 140)  # the time plot's band of the flowpipe: the middle of its time colours (plot.VIRIDIS)
 CURVE_COLOUR = (90, 90, 90)  # a learning curve: a neutral dark grey (no set is drawn beside it)
+# the viewer's metric curves (Status folder), a metric's terms in order (d_u then d_g, W_u then W_g):
+# Paul Tol's indigo and wine, dark on white and apart from every colour above; the second also dashed
+METRIC_COLOURS = ((51, 34, 136), (136, 34, 85))
+METRIC_DASHES = (None, (6, 3))
 
 
 def hex_colour(c) -> str:

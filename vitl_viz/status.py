@@ -16,6 +16,7 @@ import viser.uplot
 from engine.learn import Iteration
 from engine.metrics import METRICS, make_metric
 
+from .palette import METRIC_COLOURS, METRIC_DASHES, rgba_css
 from .worker import ERROR, PROVED, RUNNING, State, XiSearch
 
 
@@ -128,9 +129,17 @@ def busy(st: State, search: XiSearch | None) -> bool:
     return bool(st.busy) or (search is not None and search.state == "searching")
 
 
+def curve_style(i: int) -> dict:
+    """The ``i``-th term's stroke (and dash) of a metric curve, from :data:`vitl_viz.palette.METRIC_COLOURS`."""
+    k = i % len(METRIC_COLOURS)
+    dash = METRIC_DASHES[k]
+    return {"stroke": rgba_css(METRIC_COLOURS[k])} | ({} if dash is None else {"dash": dash})
+
+
 class MetricCurves:
     """One plot per set of metric values recorded (a hybrid run's phases record different ones),
-    each on a sign · log10(1 + |x|) scale, labelled with which way is better."""
+    each on a sign · log10(1 + |x|) scale, labelled with which way is better, in the palette's metric
+    colours (:func:`curve_style`)."""
 
     def __init__(self, server: viser.ViserServer, folder: Any):
         self.server, self.folder = server, folder
@@ -164,9 +173,9 @@ class MetricCurves:
             h = self.plots.get(keys)
             if h is None:
                 with self.folder:
-                    colours = ("red", "green", "blue", "orange")
                     series = [viser.uplot.Series(label="iteration")] + [
-                        viser.uplot.Series(label=f"{k} ({'↑' if self.direction(st, k) > 0 else '↓'} better)", stroke=colours[i % 4], width=2)
+                        viser.uplot.Series(label=f"{k} ({'↑' if self.direction(st, k) > 0 else '↓'} better)", width=2,
+                                           **curve_style(i))
                         for i, k in enumerate(keys)
                     ]
                     h = self.server.gui.add_uplot(
