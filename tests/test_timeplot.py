@@ -12,7 +12,7 @@ from conftest import free_port, limit
 from engine.sets import Polytope
 from scenes import get_scene
 from vitl_viz.app import ViewerApp
-from vitl_viz.timeplot import CHOSEN, EVERY, PROPERTY, limits, states_for
+from vitl_viz.timeplot import CHOSEN, EVERY, PROPERTY, caption, limits, states_for
 
 IDLE_S = limit(120.0)
 
@@ -133,6 +133,81 @@ def test_the_time_plot_grows_with_the_periods_of_a_verification_under_way(oscill
     assert any(f"Verifying this θ: its first {e} of {H} periods" in text for e, _, _, text in seen)
     assert_plots_are_the_flowpipe(app, st.current)
     assert not st.partial and f"**{st.current.verdict.kind}**" in app.timeplot.gui_caption.content
+
+
+def _recording_bands(app):
+    """Every TimeBands the time plot draws, with its caption (wraps the panel's _draw)."""
+    seen, draw = [], app.timeplot._draw
+
+    def recording(bands, shown):
+        draw(bands, shown)
+        seen.append((bands, caption(app.worker.state, bands, shown)))
+
+    app.timeplot._draw = recording
+    return seen
+
+
+def _assert_each_is_its_own_thetas(app, seen):
+    """Every band drawn is named by the iteration whose flowpipe it is (its first periods or all of them)."""
+    from engine.geometry import flowpipe_bounds
+
+    by_label = {f"iteration {r.index}": r for r in app.worker.state.history}
+    for bands, _ in seen:
+        if not bands.enclosed:
+            continue
+        lo, hi = flowpipe_bounds(by_label[bands.theta].flowpipe)
+        e = bands.enclosed
+        assert np.array_equal(bands.lo, lo[:e]) and np.array_equal(bands.hi, hi[:e]), bands.theta
+        assert bands.revealing == (e < len(lo)) and bands.horizon == app.worker.state.horizon
+
+
+def test_the_time_plot_reveals_the_periods_the_animation_reveals():
+    """Animation 0.3 s per iteration: while the phase plane reveals an iteration's periods, the time plot
+    shows the same ones (its first k, k growing to all), named by that iteration, then the whole."""
+    server, app = open_app("oscillator")
+    try:
+        app.animate_s = 0.3
+        revealed = []
+        reveal = app.layers.interval.reveal
+        app.layers.interval.reveal = lambda upto: (revealed.append(upto), reveal(upto))
+        seen = _recording_bands(app)
+        for _ in range(2):
+            revealed.clear()
+            press(app, app.gui_step)
+            rec = app.worker.state.current
+            H = rec.flowpipe.horizon
+            mine = [(b, text) for b, text in seen if b.theta == f"iteration {rec.index}"]
+            counts = [b.enclosed for b, _ in mine]
+            # the phase plane's reveals, chunk by chunk, are the time plot's periods, then the whole
+            assert counts == sorted(counts) and counts[-1] == H and len(set(counts)) >= 3, counts
+            assert [k for k in revealed if k < H] == [k for k in counts if k < H], (revealed, counts)
+            assert all("Animation: its first" in text for b, text in mine if b.revealing)
+            assert_plots_are_the_flowpipe(app, rec)
+        _assert_each_is_its_own_thetas(app, seen)
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_while_learning_runs_the_time_plot_follows_each_iteration_of_the_theta_shown(oscillator):
+    """Start without animation: each band the time plot draws is the flowpipe of the iteration it names
+    (never the next iterate's sets under verification), and it ends on the last iteration's."""
+    app = oscillator
+    st = app.worker.state
+    app.worker.post("options", max_iter=3)
+    assert app.wait_idle(IDLE_S) and st.options.max_iter == 3
+    seen = _recording_bands(app)
+    press(app, app.gui_start)
+    t0 = time.time()
+    while st.status == "running":
+        assert time.time() - t0 < IDLE_S
+        time.sleep(0.05)
+    assert app.wait_idle(IDLE_S) and len(st.history) >= 2
+    drawn = {b.theta for b, _ in seen if b.enclosed}
+    assert len(drawn) >= 2 and f"iteration {st.history[-1].index}" in drawn, drawn
+    _assert_each_is_its_own_thetas(app, seen)
+    assert_plots_are_the_flowpipe(app, st.current)
+    assert f"**iteration {st.current.index}** of **oscillator**" in app.timeplot.gui_caption.content
 
 
 def test_a_reset_to_another_scene_clears_the_time_plot_and_names_the_scene(oscillator):

@@ -376,7 +376,8 @@ class ViewerApp:
                     note = "  \n".join(x for x in (note, f"**Violation**: {why}" + ("" if here else f": choose *Projection* **{names[i]} / {names[j]}**.")) if x)
                 self.gui_view.content = note
                 if reveal and rec is not None and rec.flowpipe is not None:
-                    layers.reveal(rec.flowpipe.horizon, self.animate_s, self.worker.has_pending)
+                    layers.reveal(rec.flowpipe.horizon, self.animate_s, self.worker.has_pending,
+                                  lambda k: self.timeplot.sync(st, rec, dims, upto=k))  # the time plot shows the same periods
                 d["record"] = rec
             if d.get("partition", 0) is not part:
                 now = time.perf_counter()

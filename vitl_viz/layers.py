@@ -321,8 +321,9 @@ class PlotLayers:
         del self.draw_times[:-1000]
         return f"**{outside} of {H} periods leave the window**: press *Fit* to see all of the flowpipe." if outside else ""
 
-    def reveal(self, H: int, seconds: float, stop: Callable[[], bool]) -> None:
-        """Show the ``H`` periods drawn hidden in time order over ``seconds`` (all at once when ``stop()``)."""
+    def reveal(self, H: int, seconds: float, stop: Callable[[], bool], shown: Callable[[int], None] | None = None) -> None:
+        """Show the ``H`` periods drawn hidden in time order over ``seconds`` (all at once when ``stop()``);
+        ``shown(k)`` is told each time the first ``k`` periods are on screen (the time plot follows)."""
         chunks = int(min(H, max(2, seconds * 30)))
         bounds = np.linspace(0, H, chunks + 1).astype(int)
         layers = [self.interval] + ([self.point] if self.point.shown else [])
@@ -330,12 +331,16 @@ class PlotLayers:
             with self.server.atomic():
                 for layer in layers:
                     layer.reveal(b)
+            if shown is not None:
+                shown(int(b))
             if stop():
                 break
             time.sleep(seconds / chunks)
         with self.server.atomic():
             for layer in layers:
                 layer.reveal(len(layer.polys))
+        if shown is not None:
+            shown(H)
 
     def draw_partition(self, part: Partition | None, dims: tuple[int, int]) -> None:
         """X_I cells by verdict (pending cells of a running search light grey), clipped to the plot."""

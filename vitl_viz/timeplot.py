@@ -93,7 +93,8 @@ class TimeBands:
     """What the time plot shows of one record: the per-period boxes of every state and the limits.
 
     ``lo[k, i], hi[k, i]`` bound state ``i`` over period ``k`` (``k < ``:attr:`enclosed`, the periods
-    the flowpipe encloses; none without a flowpipe); ``horizon`` is the problem's."""
+    the flowpipe encloses, or those the animation has revealed so far when :attr:`revealing`; none
+    without a flowpipe); ``horizon`` is the problem's."""
 
     scene: str
     theta: str  # "iteration 7", "θ_0"
@@ -104,6 +105,7 @@ class TimeBands:
     lo: np.ndarray
     hi: np.ndarray
     limits: tuple[Limit, ...]
+    revealing: bool = False  # the animation shows the record's first periods only (lo, hi are those)
 
     @property
     def title(self) -> str:
@@ -181,9 +183,10 @@ def limits(st: State) -> list[Limit]:
     return out
 
 
-def time_bands(st: State, rec: Iteration | None, partial: list | None = None) -> TimeBands:
+def time_bands(st: State, rec: Iteration | None, partial: list | None = None, upto: int | None = None) -> TimeBands:
     """The time plot's data of the record ``rec`` (the θ shown) on ``st``'s problem; with ``partial``
-    (the time-interval sets so far of a verification of that θ under way, ``State.partial``) of those."""
+    (the time-interval sets so far of a verification of that θ under way, ``State.partial``) of those;
+    with ``upto`` (the animation's periods revealed on the phase plane) of its first ``upto`` periods."""
     p = st.problem
     n = p.system.n
     fp = None if rec is None else rec.flowpipe
@@ -193,8 +196,11 @@ def time_bands(st: State, rec: Iteration | None, partial: list | None = None) ->
         (lo, hi), verdict = flowpipe_bounds(fp), rec.verdict.kind
     else:
         (lo, hi), verdict = sets_bounds([], n), ""
-    return TimeBands(st.scene.name, theta_label(st, rec), verdict,
-                     tuple(p.system.labels), p.system.period, max(p.horizon, lo.shape[0], 1), lo, hi, tuple(limits(st)))
+    revealing = not partial and fp is not None and upto is not None and upto < len(lo)
+    if revealing:
+        lo, hi = lo[:upto], hi[:upto]
+    return TimeBands(st.scene.name, theta_label(st, rec), verdict, tuple(p.system.labels), p.system.period,
+                     max(p.horizon, fp.horizon if fp is not None else 0, lo.shape[0], 1), lo, hi, tuple(limits(st)), revealing)
 
 
 def states_for(st: State, choice: str, dims: tuple[int, int], ticked: list[bool]) -> list[int]:
@@ -215,7 +221,9 @@ def caption(st: State, bands: TimeBands, shown: list[int]) -> str:
     """The sentence above the plots: the θ drawn and its verdict, a verification under way, what is left out."""
     lines = [f"**{bands.theta}** of **{bands.scene}**" + (f": **{bands.verdict}**" if bands.verdict else "")]
     growing = not bands.verdict and bands.enclosed > 0
-    if growing:
+    if bands.revealing:
+        lines.append(f"*Animation: its first {bands.enclosed} of {bands.horizon} periods, as the phase plane reveals them.*")
+    elif growing:
         part = f" ({st.partial_at.rstrip(' ·')}: the runs from its part of X_0)" if st.partial_at else ""
         lines.append(f"*Verifying this θ: its first {bands.enclosed} of {st.horizon} periods{part}, as they come.*")
     elif not bands.verdict:
@@ -341,17 +349,20 @@ class TimePlotPanel:
         self.app._request()
 
     # ---------------------------------------------------------------- draw
-    def sync(self, st: State, rec: Iteration | None, dims: tuple[int, int]) -> None:
-        """Bring the time plot up to the θ shown (called by the painter; only what changed is sent)."""
+    def sync(self, st: State, rec: Iteration | None, dims: tuple[int, int], upto: int | None = None) -> None:
+        """Bring the time plot up to the θ shown (called by the painter; only what changed is sent);
+        ``upto``: the periods of ``rec`` the animation has revealed so far (:meth:`vitl_viz.layers.PlotLayers.reveal`)."""
         if st.scene.name != self._scene or len(self.boxes) != st.scene.problem.system.n:
             self._new_scene(st, dims)
         shown = states_for(st, self.gui_states.value, dims, [bool(b.value) for b in self.boxes])
         partial = st.partial  # (replaced, never appended to, by the worker: this list stays as it is)
+        if upto is not None and (rec is None or rec.flowpipe is None or upto >= rec.flowpipe.horizon):
+            upto = None  # all of it
         key = (id(st.scene), id(rec), rec is not None and rec.flowpipe is not None, st.horizon, tuple(shown),
-               len(partial), st.partial_at, id(partial[-1]) if partial else None)
+               len(partial), st.partial_at, id(partial[-1]) if partial else None, upto)
         if key != self._key:
             self._key = key
-            self.bands = bands = time_bands(st, rec, partial)
+            self.bands = bands = time_bands(st, rec, partial, upto)
             self.shown = shown
             self._draw(bands, shown)
         text = caption(st, self.bands, self.shown)
