@@ -1,6 +1,6 @@
 """The README's viewer screenshots, taken in Debian's headless Chromium (Playwright).
 
-    python scripts/viewer_screenshots.py [timeplot]
+    python scripts/viewer_screenshots.py [timeplot | property | repair FILE]
 
 docs/screenshot.png: ACC learned to a proof from the Start button, 30 simulations,
 the plot's legend in view.
@@ -8,6 +8,11 @@ docs/screenshot_xi.png: a late-braking ACC controller loaded as a bare controlle
 file, its X_I search (the scene's depth) in the *Zoom to X_0* view, a cell picked.
 docs/screenshot_timeplot.png: the oscillator learned to a proof, the *Time plot* folder in
 view (``timeplot``: this one only).
+docs/screenshot_property.png (``property``): Double Pendulum more robust's shipped network verified
+(violated), its counterexample run and the safe set in the projection the panel proposes.
+docs/screenshot_repair.png (``repair FILE``): a repaired Double Pendulum result (``vitl learn
+arch-double-pendulum-more --out FILE``) loaded, in x1 / x3 (where the shipped network's runs
+leave the safe set), the *Repair* panel with the distance report and both verdicts in view.
 """
 
 from __future__ import annotations
@@ -46,6 +51,14 @@ def collapse(page, *folders: str) -> None:
         page.wait_for_timeout(200)
 
 
+def close_notifications(page) -> None:
+    """Close the toasts (software WebGL's warning, Proved...): they would cover the plot's corner."""
+    buttons = page.locator(".mantine-Notification-root button")
+    for _ in range(buttons.count()):
+        buttons.first.click()
+        page.wait_for_timeout(300)
+
+
 @contextlib.contextmanager
 def viewer_page(chromium: str, scene: str):
     """The viewer on ``scene`` open in headless Chromium, its controls drawn: ``(app, browser, page)``."""
@@ -79,10 +92,59 @@ def timeplot_shot(chromium: str) -> None:
         page.screenshot(path=str(ROOT / "docs" / "screenshot_timeplot.png"))
 
 
+def property_shot(chromium: str) -> None:
+    """docs/screenshot_property.png: a violated verdict's counterexample where the violation shows."""
+    from vitl_viz.layers import violation_projection
+
+    with viewer_page(chromium, "arch-double-pendulum-more") as (app, browser, page):
+        page.get_by_role("button", name="Verify").click()
+        st = app.worker.state
+        wait(lambda: st.current is not None and st.current.flowpipe is not None and app.wait_idle(1), timeout=600)
+        run = app._counterexample_run(st, st.current)
+        (i, j), _ = violation_projection(st, run)
+        names = st.scene.problem.system.labels
+        app.gui_dims.value = f"{names[i]} / {names[j]}"
+        wait(lambda: app.nav.dims == (i, j) and app.wait_idle(1))
+        page.get_by_role("button", name="Fit").click()
+        wait(lambda: app.wait_idle(1))
+        collapse(page, "Problem", "Learning", "Run", "Time plot")
+        close_notifications(page)
+        page.wait_for_timeout(2500)
+        page.screenshot(path=str(ROOT / "docs" / "screenshot_property.png"))
+
+
+def repair_shot(chromium: str, path: Path) -> None:
+    """docs/screenshot_repair.png: a repaired result loaded, the Repair panel in view."""
+    with viewer_page(chromium, "acc") as (app, browser, page):
+        with page.expect_file_chooser() as fc:
+            page.get_by_role("button", name="Load result").click()
+        fc.value.set_files(str(path))
+        st = app.worker.state
+        wait(lambda: st.loaded_from == path.name and st.shipped_result is not None and st.current is not None
+             and st.current.flowpipe is not None and app.wait_idle(1), timeout=900)
+        names = st.scene.problem.system.labels
+        app.gui_dims.value = f"{names[0]} / {names[2]}"  # x3: where the shipped network's runs leave the safe set
+        wait(lambda: app.nav.dims == (0, 2) and app.wait_idle(1))
+        page.get_by_role("button", name="Fit").click()
+        wait(lambda: app.wait_idle(1))
+        collapse(page, "Problem", "Learning", "Run", "Status", "Time plot", "Plot", "X_I and simulation", "Result")
+        close_notifications(page)
+        page.wait_for_timeout(2500)
+        page.screenshot(path=str(ROOT / "docs" / "screenshot_repair.png"))
+
+
 def main() -> None:
     chromium = shutil.which("chromium")
     if chromium is None:
         sys.exit("needs Debian's chromium (apt-get install chromium)")
+    if sys.argv[1:] == ["property"]:
+        property_shot(chromium)
+        print("wrote docs/screenshot_property.png")
+        return
+    if sys.argv[1:2] == ["repair"] and len(sys.argv) == 3:
+        repair_shot(chromium, Path(sys.argv[2]))
+        print("wrote docs/screenshot_repair.png")
+        return
     if sys.argv[1:] == ["timeplot"]:
         timeplot_shot(chromium)
         print("wrote docs/screenshot_timeplot.png")
