@@ -164,6 +164,8 @@ def _assert_each_is_its_own_thetas(app, seen):
 def test_the_time_plot_reveals_the_periods_the_animation_reveals():
     """Animation 0.3 s per iteration: while the phase plane reveals an iteration's periods, the time plot
     shows the same ones (its first k, k growing to all), named by that iteration, then the whole."""
+    from engine.geometry import flowpipe_bounds
+
     server, app = open_app("oscillator")
     try:
         app.animate_s = 0.3
@@ -182,6 +184,10 @@ def test_the_time_plot_reveals_the_periods_the_animation_reveals():
             assert counts == sorted(counts) and counts[-1] == H and len(set(counts)) >= 3, counts
             assert [k for k in revealed if k < H] == [k for k in counts if k < H], (revealed, counts)
             assert all("Animation: its first" in text for b, text in mine if b.revealing)
+            # the scale stays the whole flowpipe's while its periods come
+            lo, hi = flowpipe_bounds(rec.flowpipe)
+            assert all(np.array_equal(b.whole[0], lo.min(axis=0)) and np.array_equal(b.whole[1], hi.max(axis=0))
+                       for b, _ in mine if b.revealing)
             assert_plots_are_the_flowpipe(app, rec)
         _assert_each_is_its_own_thetas(app, seen)
     finally:

@@ -1,6 +1,8 @@
 """The plot's layers: what the viewer draws, in the data coordinates of one :class:`~vitl_viz.plot.PlotFrame`.
 
-* the axes and the problem's sets (``/axes/...``, ``/sets/unsafe``, ``/sets/goal``, ``/sets/x0``),
+* the axes and the problem's sets (``/axes/...``, ``/sets/unsafe``, ``/sets/goal``, ``/sets/x0``), and
+  where a nonlinear constraint is violated on a slice of the window (``/sets/constraint``: the cells of
+  ``g > 0`` with the other states at X_0's centre, :func:`level_geometry`), in X_u's colour,
 * the flowpipe of the θ shown: time-interval sets (``/flowpipe/step_k``) and time-point sets
   (``/flowpipe_points/step_k``), each a :class:`PolygonLayer` updated in place,
 * the X_I cells by verdict (``/partition/<group>``) and simulated trajectories (``/simulation/...``),
@@ -74,7 +76,10 @@ def level_geometry(st: State, h, dims: tuple[int, int], window) -> tuple[list[np
     convex polygons and boundary segments (:func:`engine.geometry.level_polygons` of a grid of the window)."""
     from engine.geometry import level_polygons, slice_grid
 
-    xs, ys, values = slice_grid(h, dims, window, slice_point(st))
+    try:
+        xs, ys, values = slice_grid(h, dims, window, slice_point(st))
+    except (ArithmeticError, ValueError):  # g undefined on this slice (a domain error raised, not a NaN)
+        return [], np.zeros((0, 2, 2))
     return level_polygons(values, xs, ys)
 
 

@@ -106,6 +106,7 @@ class TimeBands:
     hi: np.ndarray
     limits: tuple[Limit, ...]
     revealing: bool = False  # the animation shows the record's first periods only (lo, hi are those)
+    whole: tuple[np.ndarray, np.ndarray] | None = None  # while revealing: every state's extent over all the periods
 
     @property
     def title(self) -> str:
@@ -197,10 +198,13 @@ def time_bands(st: State, rec: Iteration | None, partial: list | None = None, up
     else:
         (lo, hi), verdict = sets_bounds([], n), ""
     revealing = not partial and fp is not None and upto is not None and upto < len(lo)
-    if revealing:
+    whole = None
+    if revealing:  # the plots keep the scale of the whole flowpipe while its periods come
+        whole = (np.where(np.isfinite(lo), lo, np.inf).min(axis=0), np.where(np.isfinite(hi), hi, -np.inf).max(axis=0))
         lo, hi = lo[:upto], hi[:upto]
     return TimeBands(st.scene.name, theta_label(st, rec), verdict, tuple(p.system.labels), p.system.period,
-                     max(p.horizon, fp.horizon if fp is not None else 0, lo.shape[0], 1), lo, hi, tuple(limits(st)), revealing)
+                     max(p.horizon, fp.horizon if fp is not None else 0, lo.shape[0], 1), lo, hi, tuple(limits(st)),
+                     revealing, whole)
 
 
 def states_for(st: State, choice: str, dims: tuple[int, int], ticked: list[bool]) -> list[int]:
@@ -378,7 +382,7 @@ class TimePlotPanel:
                 del self._plot_keys[i]
         for i in shown:
             data, series, bands_cfg = self._plot_data(bands, i, t)
-            values = np.concatenate(data[1:])
+            values = np.concatenate(data[1:] + (() if bands.whole is None else (bands.whole[0][i:i + 1], bands.whole[1][i:i + 1])))
             values = values[np.isfinite(values)]
             visible = bool(len(values))
             if not visible:  # nothing to scale the plot by: hidden until a flowpipe comes
