@@ -100,6 +100,10 @@ def test_the_viewer_draws_the_constraint_in_x_u_colour_with_its_legend_entry():
         assert fill.opacity == REGION_STYLE["unsafe"][1]
         world = app.layers.frame.world(np.concatenate(polys))
         assert np.allclose(fill.vertices[:, :2], world[:, :2])
+        # a click reports g at the point, on the same slice: 0.5 - 0.4557 outside the circle, violated
+        text = app.nav.pick(np.array([0.5, 0.0]))
+        assert f"g = {0.5 - (0.2 + 2 * 0.001027 * np.hypot(88.0, 88.0)):.4g} here, the other states at X_0's centre (violated)" in text, text
+        assert "(holds)" in app.nav.pick(np.array([0.1, 0.1]))
         # Export figure: the same region on the phase plane, labelled in the SVG's legend
         st = app.worker.state
         phase = phase_view(st, None, (2, 3), (app.layers.frame.lo, app.layers.frame.hi), {}, None)

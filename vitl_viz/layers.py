@@ -249,6 +249,7 @@ class PlotLayers:
         self.show_trajectories = True
         self.frame: PlotFrame | None = None
         self.levels: dict[str, tuple[list[np.ndarray], np.ndarray]] = {}  # level regions drawn: polygons, boundary
+        self._level_probes: list[tuple[str, Callable, np.ndarray]] = []  # (label, h, slice point) for describe
         self.draw_times: list[float] = []  # seconds per flowpipe drawn (benchmarks)
 
     def draw_static(self, st: State, dims: tuple[int, int], window: tuple[np.ndarray, np.ndarray]) -> None:
@@ -282,6 +283,7 @@ class PlotLayers:
             nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
                                                  thickness=2 if opacity is not None else 3, thickness_units="screen"))
         self.levels = {}
+        self._level_probes = [(label, h, slice_point(st)) for _, label, h in level_regions(st)]
         colour, opacity, z = REGION_STYLE["unsafe"]  # what violates the property: X_u's style
         for name, _, h in level_regions(st):
             polys, segs = self.levels[name] = level_geometry(st, h, dims, window)
@@ -456,6 +458,13 @@ class PlotLayers:
                     box = " × ".join(f"[{a:.4g}, {b:.4g}]" for a, b in zip(c.box.lo, c.box.hi))
                     lines.append(f"**X_I cell** {box}: **{c.verdict}** (depth {c.depth})")
                     break
+        for label, h, at in self._level_probes:  # a constraint's g at the point, on the slice drawn
+            x = np.array(at, dtype=float)
+            x[list(dims)] = p
+            with np.errstate(all="ignore"):
+                g = float(np.asarray(h(x[None]), dtype=float)[0])
+            what = "violated" if g > 0 else "holds" if g <= 0 else "undefined"
+            lines.append(f"**{label.rsplit(' violated', 1)[0]}**: g = {g:.4g} here, {SLICE} ({what})")
         if len(lines) == 1:
             lines.append("nothing drawn here")
         return "  \n".join(lines)
