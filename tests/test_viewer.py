@@ -82,6 +82,7 @@ def test_static_scene(viewer):
     assert {"120", "130", "140", "150"} <= texts  # tick labels in the scene's units
     assert viewer.gui_degree.disabled  # linear controller: no Bernstein degree
     assert viewer.gui_dims.disabled  # two states: one projection
+    assert not viewer.gui_slice.visible and "/sets/constraint" not in names  # no nonlinear constraint: no slice to choose
 
 
 def test_learning_to_a_proof_through_the_gui(viewer):

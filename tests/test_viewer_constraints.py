@@ -81,8 +81,10 @@ def test_the_viewer_draws_the_constraint_in_x_u_colour_with_its_legend_entry():
     app = ViewerApp(server, "arch-docking", animate_s=0.0)
     try:
         assert app.wait_idle(IDLE_S)
-        label = "constraint 0 (sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)) violated, the other states at X_0's centre"
-        assert label in app.gui_legend.content
+        label = "constraint 0 (sqrt(x3^2 + x4^2) <= 0.2 + 2n sqrt(x1^2 + x2^2)) violated"
+        assert f"{label}, on the *Constraint slice*" in app.gui_legend.content
+        assert app.gui_slice.visible and app.gui_slice_note.content == "*Constraint slice*: the other states at X_0's centre."
+        label += ", the other states at X_0's centre"
         # the scene's own projection x1 / x2 at zero speed: the limit holds everywhere, nothing drawn
         polys, segs = app.layers.levels["constraint"]
         assert not polys and not len(segs)
@@ -94,7 +96,7 @@ def test_the_viewer_draws_the_constraint_in_x_u_colour_with_its_legend_entry():
         polys, segs = app.layers.levels["constraint"]
         r = np.hypot(segs[..., 0], segs[..., 1])
         assert len(segs) > 10 and np.allclose(r, 0.4557, atol=0.011)
-        names = {h.name: h for h in app.layers.static_nodes}
+        names = {h.name: h for h in app.layers.level_nodes}
         fill, outline = names["/sets/constraint"], names["/sets/constraint_outline"]
         assert tuple(fill.color) == UNSAFE_COLOUR == REGION_STYLE["unsafe"][0]
         assert fill.opacity == REGION_STYLE["unsafe"][1]
@@ -111,6 +113,45 @@ def test_the_viewer_draws_the_constraint_in_x_u_colour_with_its_legend_entry():
         assert text == label and len(cells) == len(polys) and np.array_equal(boundary, segs)
         svg = view_figure("docking", phase, time_bands(st, None), [2, 3], formats=("svg",))["svg"]
         assert label.replace("<", "&lt;").encode() in svg
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_the_constraint_slice_follows_the_chosen_instants_set_of_the_theta_shown():
+    """*Constraint slice* k: the other states at the centre of the θ shown's time-point set k (its box),
+    the circle's radius there 0.2 + 2n |position|; back to X_0's centre at 0."""
+    from engine.geometry import set_bounds
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = ViewerApp(server, "arch-docking", animate_s=0.0)
+    try:
+        st = app.worker.state
+        app.worker.post("problem", horizon=4)  # four periods verify in a moment
+        app.worker.post("reset_view", dims=(2, 3))
+        app.worker.post("reset")
+        time.sleep(0.05)
+        assert app.wait_idle(IDLE_S) and st.horizon == 4
+        app.gui_verify.value = True
+        time.sleep(0.05)
+        assert app.wait_idle(IDLE_S) and st.current is not None and st.current.flowpipe is not None
+        assert app.gui_slice.visible and app.gui_slice.max == 4
+        app.nav.zoom_to([-0.6, -0.6], [0.6, 0.6])
+        app.gui_slice.value = 3
+        time.sleep(0.05)
+        assert app.wait_idle(IDLE_S) and app.slice_instant == 3
+        lo, hi = set_bounds(st.current.flowpipe.time_point_sets[3])
+        centre = 0.5 * (lo + hi)
+        at, where = app.layers.slice
+        assert np.array_equal(at, centre) and "instant 3's set (t = 3 s) of the θ shown" in where
+        assert where in app.gui_slice_note.content
+        _, segs = app.layers.levels["constraint"]
+        radius = 0.2 + 2 * 0.001027 * np.hypot(centre[0], centre[1])
+        assert len(segs) > 10 and np.allclose(np.hypot(segs[..., 0], segs[..., 1]), radius, atol=0.011)
+        app.gui_slice.value = 0
+        time.sleep(0.05)
+        assert app.wait_idle(IDLE_S)
+        assert np.array_equal(app.layers.slice[0], 0.5 * np.add(*st.scene.problem.x0.bounds()))
     finally:
         app.close()
         server.stop()

@@ -42,7 +42,7 @@ from engine.simulate import SimulationResult
 
 from . import status
 from .edits import Edits, Guard, number_text
-from .layers import PlotLayers, legend, violation_projection
+from .layers import PlotLayers, legend, level_regions, slice_of, violation_projection
 from .navigation import Navigation, projection_of, projection_options
 from .timeplot import TimePlotPanel
 from .repair_panel import RepairPanel
@@ -69,6 +69,7 @@ class ViewerApp:
         self.server = server
         self._draw_lock = threading.RLock()
         self.animate_s = animate_s
+        self.slice_instant = 0  # the plot's Constraint slice: the instant whose set's centre fixes the states not shown
         self._setting_gui = Guard()  # this thread is setting GUI values: their callbacks do nothing
         self.last_ack = (0.0, "")
         scene = get_scene(scene_name)
@@ -146,6 +147,11 @@ class ViewerApp:
             self.gui_show_point = g.add_checkbox("Time-point sets", initial_value=False)
             self.gui_show_traj = g.add_checkbox("Trajectories", initial_value=True)
             self.gui_show_cells = g.add_checkbox("X_I cells", initial_value=True)
+            with g.add_form(None) as form:
+                forms.append(form)
+                self.gui_slice = g.add_slider("Constraint slice", min=0, max=max(1, st.horizon), step=1, initial_value=0,
+                                              hint="the instant whose set's centre gives the states not shown (0: X_0's centre)")
+            self.gui_slice_note = g.add_markdown("")
             self.gui_view = g.add_markdown("")
             self.gui_pick = g.add_markdown("*Click the plot to inspect a period or a cell.*")
             self.gui_legend = g.add_markdown("")
@@ -204,6 +210,7 @@ class ViewerApp:
                 lambda v, key=key: self._apply_option(key, v), integer=key in ("max_iter", "seed"))
         add("degree", self.gui_degree, "Bernstein degree", self._apply_degree, integer=True)
         add("animate", self.gui_animate, "Animation", lambda v: setattr(self, "animate_s", v))
+        add("slice", self.gui_slice, "Constraint slice", lambda v: (setattr(self, "slice_instant", int(v)), self._request()), integer=True)
         self.gui_timeline.on_update(self._on_timeline)
         self.gui_dims.on_update(self._on_dims)
 
@@ -387,6 +394,13 @@ class ViewerApp:
                     layers.draw_partition(part, dims)
                     d["partition"] = part
                     self._cells_drawn_at = now
+            at, where = slice_of(st, rec, self.slice_instant)
+            if d.get("levels") != (id(window), at.tobytes()):  # a constraint's violated set on the slice chosen
+                layers.draw_levels(st, dims, at, where)
+                d["levels"] = (id(window), at.tobytes())
+                note = f"*Constraint slice*: {where}." if level_regions(st) else ""
+                if self.gui_slice_note.content != note:
+                    self.gui_slice_note.content = note
             if d.get("sim", 0) is not sim:
                 layers.draw_simulation(sim, dims)
                 d["sim"] = sim
@@ -446,6 +460,8 @@ class ViewerApp:
                     self.gui_dims.value = opts[0]
                     self.gui_dims.disabled = len(opts) == 1
                 self.gui_depth.value = st.scene.partition_options.max_depth
+                self.gui_slice.max = max(1, st.horizon)
+                self.gui_slice.visible = self.gui_slice_note.visible = bool(level_regions(st))
             self.gui_legend.content = legend(st)
             self._drawn.clear()
             self._sync()

@@ -2,7 +2,7 @@
 
 * the axes and the problem's sets (``/axes/...``, ``/sets/unsafe``, ``/sets/goal``, ``/sets/x0``), and
   where a nonlinear constraint is violated on a slice of the window (``/sets/constraint``: the cells of
-  ``g > 0`` with the other states at X_0's centre, :func:`level_geometry`), in X_u's colour,
+  ``g > 0`` with the other states at X_0's centre or an instant's set's, :func:`slice_of`), in X_u's colour,
 * the flowpipe of the θ shown: time-interval sets (``/flowpipe/step_k``) and time-point sets
   (``/flowpipe_points/step_k``), each a :class:`PolygonLayer` updated in place,
 * the X_I cells by verdict (``/partition/<group>``) and simulated trajectories (``/simulation/...``),
@@ -53,7 +53,7 @@ def region_parts(st: State) -> list[tuple[str, str, object, tuple[float, float] 
 
 def level_regions(st: State) -> list[tuple[str, str, object]]:
     """What the property forbids that is no set (:meth:`engine.properties.Part.level_regions`: a
-    nonlinear constraint's ``g > 0``): ``(node name, label, h)``, drawn on the slice :func:`slice_point`."""
+    nonlinear constraint's ``g > 0``): ``(node name, label, h)``, drawn on a slice (:func:`slice_of`)."""
     out = []
     for part in st.scene.problem.parts:
         for label, h in part.level_regions():
@@ -65,19 +65,30 @@ def level_regions(st: State) -> list[tuple[str, str, object]]:
 SLICE = "the other states at X_0's centre"
 
 
-def slice_point(st: State) -> np.ndarray:
-    """Where a level region is cut (:data:`SLICE`): the centre of X_0's bounding box, every state."""
+def slice_of(st: State, rec: Iteration | None = None, k: int = 0) -> tuple[np.ndarray, str]:
+    """Where a level region is cut, every state, and how that is said: the centre of the bounding box
+    of the time-point set ``k`` of ``rec``'s flowpipe (the plot's *Constraint slice*), or, for
+    ``k = 0`` or where that set is not there, the centre of X_0's (:data:`SLICE`)."""
+    from engine.geometry import set_bounds
+
+    fp = None if rec is None else rec.flowpipe
+    if k > 0 and fp is not None and k < len(fp.time_point_sets):
+        lo, hi = set_bounds(fp.time_point_sets[k])
+        at = 0.5 * (lo + hi)
+        if np.all(np.isfinite(at)):
+            return at, f"the other states at the centre of instant {k}'s set (t = {k * fp.period:.4g} s) of the θ shown"
     lo, hi = st.scene.problem.x0.bounds()
-    return 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
+    return 0.5 * (np.asarray(lo, float) + np.asarray(hi, float)), SLICE
 
 
-def level_geometry(st: State, h, dims: tuple[int, int], window) -> tuple[list[np.ndarray], np.ndarray]:
-    """The region ``h > 0`` in the projection ``dims`` over ``window``, the other states at :func:`slice_point`:
-    convex polygons and boundary segments (:func:`engine.geometry.level_polygons` of a grid of the window)."""
+def level_geometry(st: State, h, dims: tuple[int, int], window, at: np.ndarray | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+    """The region ``h > 0`` in the projection ``dims`` over ``window``, the other states at ``at`` (X_0's
+    centre by default, :func:`slice_of`): convex polygons and boundary segments
+    (:func:`engine.geometry.level_polygons` of a grid of the window)."""
     from engine.geometry import level_polygons, slice_grid
 
     try:
-        xs, ys, values = slice_grid(h, dims, window, slice_point(st))
+        xs, ys, values = slice_grid(h, dims, window, slice_of(st)[0] if at is None else at)
     except (ArithmeticError, ValueError):  # g undefined on this slice (a domain error raised, not a NaN)
         return [], np.zeros((0, 2, 2))
     return level_polygons(values, xs, ys)
@@ -249,7 +260,9 @@ class PlotLayers:
         self.show_trajectories = True
         self.frame: PlotFrame | None = None
         self.levels: dict[str, tuple[list[np.ndarray], np.ndarray]] = {}  # level regions drawn: polygons, boundary
-        self._level_probes: list[tuple[str, Callable, np.ndarray]] = []  # (label, h, slice point) for describe
+        self._level_probes: list[tuple[str, Callable, np.ndarray, str]] = []  # (label, h, slice point, its text): describe
+        self.level_nodes: list[Any] = []
+        self.slice: tuple[np.ndarray, str] | None = None  # the slice the level regions are drawn on
         self.draw_times: list[float] = []  # seconds per flowpipe drawn (benchmarks)
 
     def draw_static(self, st: State, dims: tuple[int, int], window: tuple[np.ndarray, np.ndarray]) -> None:
@@ -282,11 +295,20 @@ class PlotLayers:
                 nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(poly, z), fan_faces(len(poly)), color=colour, opacity=opacity, side="double"))
             nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
                                                  thickness=2 if opacity is not None else 3, thickness_units="screen"))
-        self.levels = {}
-        self._level_probes = [(label, h, slice_point(st)) for _, label, h in level_regions(st)]
-        colour, opacity, z = REGION_STYLE["unsafe"]  # what violates the property: X_u's style
+
+    def draw_levels(self, st: State, dims: tuple[int, int], at: np.ndarray, text: str) -> None:
+        """Where a nonlinear constraint is violated (:func:`level_regions`) in the window of :attr:`frame`,
+        the other states at ``at`` (said by ``text``, :func:`slice_of`), in X_u's style (what violates
+        the property); replaces the ones drawn before."""
+        scene, fr = self.server.scene, self.frame
+        for h in self.level_nodes:
+            h.remove()
+        self.level_nodes = nodes = []
+        self.levels, self.slice = {}, (np.array(at, dtype=float), text)
+        self._level_probes = [(label, h, self.slice[0], text) for _, label, h in level_regions(st)]
+        colour, opacity, z = REGION_STYLE["unsafe"]
         for name, _, h in level_regions(st):
-            polys, segs = self.levels[name] = level_geometry(st, h, dims, window)
+            polys, segs = self.levels[name] = level_geometry(st, h, dims, (fr.lo, fr.hi), self.slice[0])
             if polys:
                 sizes = [len(q) for q in polys]
                 starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
@@ -458,13 +480,13 @@ class PlotLayers:
                     box = " × ".join(f"[{a:.4g}, {b:.4g}]" for a, b in zip(c.box.lo, c.box.hi))
                     lines.append(f"**X_I cell** {box}: **{c.verdict}** (depth {c.depth})")
                     break
-        for label, h, at in self._level_probes:  # a constraint's g at the point, on the slice drawn
+        for label, h, at, where in self._level_probes:  # a constraint's g at the point, on the slice drawn
             x = np.array(at, dtype=float)
             x[list(dims)] = p
             with np.errstate(all="ignore"):
                 g = float(np.asarray(h(x[None]), dtype=float)[0])
             what = "violated" if g > 0 else "holds" if g <= 0 else "undefined"
-            lines.append(f"**{label.rsplit(' violated', 1)[0]}**: g = {g:.4g} here, {SLICE} ({what})")
+            lines.append(f"**{label.rsplit(' violated', 1)[0]}**: g = {g:.4g} here, {where} ({what})")
         if len(lines) == 1:
             lines.append("nothing drawn here")
         return "  \n".join(lines)
@@ -509,7 +531,7 @@ def legend(st: State) -> str:
 
     rows = [
         " &nbsp; ".join([chip(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)]
-                        + [chip(REGION_STYLE["unsafe"][0], f"{label}, {SLICE}") for _, label, _ in level_regions(st)]),
+                        + [chip(REGION_STYLE["unsafe"][0], f"{label}, on the *Constraint slice*") for _, label, _ in level_regions(st)]),
         " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(VIOLATION, "violated"),
                          chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
         " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(VIOLATION, "failing run / period meeting X_u"),

@@ -42,7 +42,7 @@ import viser.uplot
 from engine.geometry import clip_polygons, flowpipe_bounds, flowpipe_polygons, polygon, set_bounds, sets_bounds
 from engine.learn import Iteration
 
-from .layers import FREE, SLICE, cell_group, level_geometry, level_regions, property_states, region_parts, regions
+from .layers import FREE, cell_group, level_geometry, level_regions, property_states, region_parts, regions, slice_of
 from .palette import CELL_COLOUR, FLOWPIPE_BAND as BAND, REGION_STYLE, TRAJ_SAFE, VIOLATION, rgba_css
 from .plot import time_colours
 from .status import PERIOD
@@ -254,9 +254,10 @@ def caption(st: State, bands: TimeBands, shown: list[int]) -> str:
 
 
 def phase_view(st: State, rec: Iteration | None, dims: tuple[int, int], window, shown: dict[str, bool],
-               run: np.ndarray | None) -> dict:
+               run: np.ndarray | None, level_slice: tuple[np.ndarray, str] | None = None) -> dict:
     """What the phase plane shows, as data for :func:`vitl_viz.figures.view_figure`: regions, level
-    regions (a constraint's violated set on the viewer's slice: label, convex polygons, boundary),
+    regions (a constraint's violated set on the slice ``level_slice``, ``(point, text)``, X_0's centre
+    by default: label, convex polygons, boundary),
     flowpipe polygons (time colours; a period meeting X_u in the violation's), X_I cells,
     trajectories and the counterexample's run ``run``, clipped to ``window`` in the projection ``dims``."""
     lo, hi = (np.asarray(w, float) for w in window)
@@ -267,7 +268,8 @@ def phase_view(st: State, rec: Iteration | None, dims: tuple[int, int], window, 
         poly = clip_polygons([polygon(s, dims, win)], win)[0]
         if len(poly) >= 3:
             out["regions"].append((name.split("_")[0], label, poly))
-    out["levels"] = [(f"{label}, {SLICE}", *level_geometry(st, h, dims, win)) for _, label, h in level_regions(st)]
+    at, where = slice_of(st) if level_slice is None else level_slice
+    out["levels"] = [(f"{label}, {where}", *level_geometry(st, h, dims, win, at)) for _, label, h in level_regions(st)]
     fp = None if rec is None else rec.flowpipe
     if fp is not None:
         colours = time_colours(max(fp.horizon + 1, 1))
@@ -446,7 +448,7 @@ class TimePlotPanel:
             shown = list(self.shown) or states_for(st, self.gui_states.value, dims, [bool(b.value) for b in self.boxes])
             run = app._counterexample_run(st, rec)
             bands = time_bands(st, rec)
-            phase = phase_view(st, rec, dims, (frame.lo.copy(), frame.hi.copy()), shown_layers, run)
+            phase = phase_view(st, rec, dims, (frame.lo.copy(), frame.hi.copy()), shown_layers, run, app.layers.slice)
 
         def work() -> None:  # matplotlib's drawing: off the GUI's and the painter's threads
             from .figures import view_figure
