@@ -12,7 +12,7 @@ from conftest import free_port, limit
 from engine.sets import Polytope
 from scenes import get_scene
 from vitl_viz.app import ViewerApp
-from vitl_viz.timeplot import CHOSEN, EVERY, PROPERTY, limits, states_for
+from vitl_viz.timeplot import CHOSEN, EVERY, PROPERTY, caption, limits, states_for
 
 IDLE_S = limit(120.0)
 
@@ -135,6 +135,87 @@ def test_the_time_plot_grows_with_the_periods_of_a_verification_under_way(oscill
     assert not st.partial and f"**{st.current.verdict.kind}**" in app.timeplot.gui_caption.content
 
 
+def _recording_bands(app):
+    """Every TimeBands the time plot draws, with its caption (wraps the panel's _draw)."""
+    seen, draw = [], app.timeplot._draw
+
+    def recording(bands, shown):
+        draw(bands, shown)
+        seen.append((bands, caption(app.worker.state, bands, shown)))
+
+    app.timeplot._draw = recording
+    return seen
+
+
+def _assert_each_is_its_own_thetas(app, seen):
+    """Every band drawn is named by the iteration whose flowpipe it is (its first periods or all of them)."""
+    from engine.geometry import flowpipe_bounds
+
+    by_label = {f"iteration {r.index}": r for r in app.worker.state.history}
+    for bands, _ in seen:
+        if not bands.enclosed:
+            continue
+        lo, hi = flowpipe_bounds(by_label[bands.theta].flowpipe)
+        e = bands.enclosed
+        assert np.array_equal(bands.lo, lo[:e]) and np.array_equal(bands.hi, hi[:e]), bands.theta
+        assert bands.revealing == (e < len(lo)) and bands.horizon == app.worker.state.horizon
+
+
+def test_the_time_plot_reveals_the_periods_the_animation_reveals():
+    """Animation 0.3 s per iteration: while the phase plane reveals an iteration's periods, the time plot
+    shows the same ones (its first k, k growing to all), named by that iteration, then the whole."""
+    from engine.geometry import flowpipe_bounds
+
+    server, app = open_app("oscillator")
+    try:
+        app.animate_s = 0.3
+        revealed = []
+        reveal = app.layers.interval.reveal
+        app.layers.interval.reveal = lambda upto: (revealed.append(upto), reveal(upto))
+        seen = _recording_bands(app)
+        for _ in range(2):
+            revealed.clear()
+            press(app, app.gui_step)
+            rec = app.worker.state.current
+            H = rec.flowpipe.horizon
+            mine = [(b, text) for b, text in seen if b.theta == f"iteration {rec.index}"]
+            counts = [b.enclosed for b, _ in mine]
+            # the phase plane's reveals, chunk by chunk, are the time plot's periods, then the whole
+            assert counts == sorted(counts) and counts[-1] == H and len(set(counts)) >= 3, counts
+            assert [k for k in revealed if k < H] == [k for k in counts if k < H], (revealed, counts)
+            assert all("Animation: its first" in text for b, text in mine if b.revealing)
+            # the scale stays the whole flowpipe's while its periods come
+            lo, hi = flowpipe_bounds(rec.flowpipe)
+            assert all(np.array_equal(b.whole[0], lo.min(axis=0)) and np.array_equal(b.whole[1], hi.max(axis=0))
+                       for b, _ in mine if b.revealing)
+            assert_plots_are_the_flowpipe(app, rec)
+        _assert_each_is_its_own_thetas(app, seen)
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_while_learning_runs_the_time_plot_follows_each_iteration_of_the_theta_shown(oscillator):
+    """Start without animation: each band the time plot draws is the flowpipe of the iteration it names
+    (never the next iterate's sets under verification), and it ends on the last iteration's."""
+    app = oscillator
+    st = app.worker.state
+    app.worker.post("options", max_iter=3)
+    assert app.wait_idle(IDLE_S) and st.options.max_iter == 3
+    seen = _recording_bands(app)
+    press(app, app.gui_start)
+    t0 = time.time()
+    while st.status == "running":
+        assert time.time() - t0 < IDLE_S
+        time.sleep(0.05)
+    assert app.wait_idle(IDLE_S) and len(st.history) >= 2
+    drawn = {b.theta for b, _ in seen if b.enclosed}
+    assert len(drawn) >= 2 and f"iteration {st.history[-1].index}" in drawn, drawn
+    _assert_each_is_its_own_thetas(app, seen)
+    assert_plots_are_the_flowpipe(app, st.current)
+    assert f"**iteration {st.current.index}** of **oscillator**" in app.timeplot.gui_caption.content
+
+
 def test_a_reset_to_another_scene_clears_the_time_plot_and_names_the_scene(oscillator):
     app = oscillator
     press(app, app.gui_verify)
@@ -225,11 +306,27 @@ def test_the_palette_gives_one_colour_per_meaning_to_the_viewer_and_the_figures(
     from vitl_viz import figures, layers, palette
 
     colours = ([c for c, _, _ in palette.REGION_STYLE.values()] + list(palette.CELL_COLOUR.values())
-               + [palette.TRAJ_SAFE, palette.FLOWPIPE_BAND, palette.CURVE_COLOUR])
+               + [palette.TRAJ_SAFE, palette.FLOWPIPE_BAND, palette.CURVE_COLOUR, *palette.METRIC_COLOURS])
     assert len(set(colours)) == len(colours), colours
     assert layers.REGION_STYLE is palette.REGION_STYLE and layers.CELL_COLOUR is palette.CELL_COLOUR
     assert figures.GROUP_COLOURS == {g: palette.hex_colour(c) for g, c in palette.GROUP_COLOUR.items()}
     assert palette.GROUP_COLOUR["proved"] == palette.CELL_COLOUR["proved"]
+
+
+def test_the_metric_curves_take_their_colours_from_the_palette(oscillator):
+    """The status panel's curves: each term's stroke is the palette's metric colour (none of the
+    plot's), the second one dashed, after one Step of the oscillator."""
+    from vitl_viz import palette
+
+    app = oscillator
+    press(app, app.gui_step)
+    h = app.curves.plots[("d_u", "d_g")]
+    strokes = [s["stroke"] for s in h.series[1:]]
+    assert strokes == [palette.rgba_css(c) for c in palette.METRIC_COLOURS]
+    assert "dash" not in h.series[1] and tuple(h.series[2]["dash"]) == palette.METRIC_DASHES[1]
+    others = {palette.rgba_css(c) for c, _, _ in palette.REGION_STYLE.values()} | {
+        palette.rgba_css(c) for c in (*palette.CELL_COLOUR.values(), palette.VIOLATION, palette.TRAJ_SAFE, palette.FLOWPIPE_BAND)}
+    assert not set(strokes) & others and len(set(strokes)) == 2
 
 
 def test_the_verifier_hands_out_each_period_as_it_is_done_and_set_bounds_hold_the_sets():

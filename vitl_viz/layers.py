@@ -1,6 +1,8 @@
 """The plot's layers: what the viewer draws, in the data coordinates of one :class:`~vitl_viz.plot.PlotFrame`.
 
-* the axes and the problem's sets (``/axes/...``, ``/sets/unsafe``, ``/sets/goal``, ``/sets/x0``),
+* the axes and the problem's sets (``/axes/...``, ``/sets/unsafe``, ``/sets/goal``, ``/sets/x0``), and
+  where a nonlinear constraint is violated on a slice of the window (``/sets/constraint``: the cells of
+  ``g > 0`` with the other states at X_0's centre or an instant's set's, :func:`slice_of`), in X_u's colour,
 * the flowpipe of the θ shown: time-interval sets (``/flowpipe/step_k``) and time-point sets
   (``/flowpipe_points/step_k``), each a :class:`PolygonLayer` updated in place,
 * the X_I cells by verdict (``/partition/<group>``) and simulated trajectories (``/simulation/...``),
@@ -47,6 +49,49 @@ def region_parts(st: State) -> list[tuple[str, str, object, tuple[float, float] 
             label = {"unsafe": "unsafe X_u", "goal": "goal X_g", "safe": "safe set (outline)"}.get(label, label)
             out.append((kind if k == 0 else f"{kind}_{k}", label, region, window, part))
     return out + [("x0", "initial X_0", st.scene.problem.x0, None, None)]
+
+
+def level_regions(st: State) -> list[tuple[str, str, object]]:
+    """What the property forbids that is no set (:meth:`engine.properties.Part.level_regions`: a
+    nonlinear constraint's ``g > 0``): ``(node name, label, h)``, drawn on a slice (:func:`slice_of`)."""
+    out = []
+    for part in st.scene.problem.parts:
+        for label, h in part.level_regions():
+            k = len(out)
+            out.append(("constraint" if k == 0 else f"constraint_{k}", label, h))
+    return out
+
+
+SLICE = "the other states at X_0's centre"
+
+
+def slice_of(st: State, rec: Iteration | None = None, k: int = 0) -> tuple[np.ndarray, str]:
+    """Where a level region is cut, every state, and how that is said: the centre of the bounding box
+    of the time-point set ``k`` of ``rec``'s flowpipe (the plot's *Constraint slice*), or, for
+    ``k = 0`` or where that set is not there, the centre of X_0's (:data:`SLICE`)."""
+    from engine.geometry import set_bounds
+
+    fp = None if rec is None else rec.flowpipe
+    if k > 0 and fp is not None and k < len(fp.time_point_sets):
+        lo, hi = set_bounds(fp.time_point_sets[k])
+        at = 0.5 * (lo + hi)
+        if np.all(np.isfinite(at)):
+            return at, f"the other states at the centre of instant {k}'s set (t = {k * fp.period:.4g} s) of the θ shown"
+    lo, hi = st.scene.problem.x0.bounds()
+    return 0.5 * (np.asarray(lo, float) + np.asarray(hi, float)), SLICE
+
+
+def level_geometry(st: State, h, dims: tuple[int, int], window, at: np.ndarray | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+    """The region ``h > 0`` in the projection ``dims`` over ``window``, the other states at ``at`` (X_0's
+    centre by default, :func:`slice_of`): convex polygons and boundary segments
+    (:func:`engine.geometry.level_polygons` of a grid of the window)."""
+    from engine.geometry import level_polygons, slice_grid
+
+    try:
+        xs, ys, values = slice_grid(h, dims, window, slice_of(st)[0] if at is None else at)
+    except (ArithmeticError, ValueError):  # g undefined on this slice (a domain error raised, not a NaN)
+        return [], np.zeros((0, 2, 2))
+    return level_polygons(values, xs, ys)
 
 
 FREE = 1e5  # a region this wide in a coordinate leaves it free (arch-quad's goal is +-1e6 in eleven states)
@@ -214,6 +259,10 @@ class PlotLayers:
         self.show_cells = True
         self.show_trajectories = True
         self.frame: PlotFrame | None = None
+        self.levels: dict[str, tuple[list[np.ndarray], np.ndarray]] = {}  # level regions drawn: polygons, boundary
+        self._level_probes: list[tuple[str, Callable, np.ndarray, str]] = []  # (label, h, slice point, its text): describe
+        self.level_nodes: list[Any] = []
+        self.slice: tuple[np.ndarray, str] | None = None  # the slice the level regions are drawn on
         self.draw_times: list[float] = []  # seconds per flowpipe drawn (benchmarks)
 
     def draw_static(self, st: State, dims: tuple[int, int], window: tuple[np.ndarray, np.ndarray]) -> None:
@@ -247,6 +296,29 @@ class PlotLayers:
             nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
                                                  thickness=2 if opacity is not None else 3, thickness_units="screen"))
 
+    def draw_levels(self, st: State, dims: tuple[int, int], at: np.ndarray, text: str) -> None:
+        """Where a nonlinear constraint is violated (:func:`level_regions`) in the window of :attr:`frame`,
+        the other states at ``at`` (said by ``text``, :func:`slice_of`), in X_u's style (what violates
+        the property); replaces the ones drawn before."""
+        scene, fr = self.server.scene, self.frame
+        for h in self.level_nodes:
+            h.remove()
+        self.level_nodes = nodes = []
+        self.levels, self.slice = {}, (np.array(at, dtype=float), text)
+        self._level_probes = [(label, h, self.slice[0], text) for _, label, h in level_regions(st)]
+        colour, opacity, z = REGION_STYLE["unsafe"]
+        for name, _, h in level_regions(st):
+            polys, segs = self.levels[name] = level_geometry(st, h, dims, (fr.lo, fr.hi), self.slice[0])
+            if polys:
+                sizes = [len(q) for q in polys]
+                starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+                faces = np.concatenate([fan_faces(k) + np.uint32(a) for a, k in zip(starts, sizes)])
+                nodes.append(scene.add_mesh_simple(f"/sets/{name}", fr.world(np.concatenate(polys), z), faces, color=colour,
+                                                   opacity=opacity, side="double"))
+            if len(segs):
+                nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(segs, z + 1e-4), colour,
+                                                     thickness=2, thickness_units="screen"))
+
     def draw_flowpipe(self, rec: Iteration | None, dims: tuple[int, int], hidden: bool = False) -> str:
         """The flowpipe of ``rec`` (both layers), clipped to the plot; cleared when ``rec`` has none.
 
@@ -278,8 +350,9 @@ class PlotLayers:
         del self.draw_times[:-1000]
         return f"**{outside} of {H} periods leave the window**: press *Fit* to see all of the flowpipe." if outside else ""
 
-    def reveal(self, H: int, seconds: float, stop: Callable[[], bool]) -> None:
-        """Show the ``H`` periods drawn hidden in time order over ``seconds`` (all at once when ``stop()``)."""
+    def reveal(self, H: int, seconds: float, stop: Callable[[], bool], shown: Callable[[int], None] | None = None) -> None:
+        """Show the ``H`` periods drawn hidden in time order over ``seconds`` (all at once when ``stop()``);
+        ``shown(k)`` is told each time the first ``k`` periods are on screen (the time plot follows)."""
         chunks = int(min(H, max(2, seconds * 30)))
         bounds = np.linspace(0, H, chunks + 1).astype(int)
         layers = [self.interval] + ([self.point] if self.point.shown else [])
@@ -287,12 +360,16 @@ class PlotLayers:
             with self.server.atomic():
                 for layer in layers:
                     layer.reveal(b)
+            if shown is not None:
+                shown(int(b))
             if stop():
                 break
             time.sleep(seconds / chunks)
         with self.server.atomic():
             for layer in layers:
                 layer.reveal(len(layer.polys))
+        if shown is not None:
+            shown(H)
 
     def draw_partition(self, part: Partition | None, dims: tuple[int, int]) -> None:
         """X_I cells by verdict (pending cells of a running search light grey), clipped to the plot."""
@@ -403,6 +480,13 @@ class PlotLayers:
                     box = " × ".join(f"[{a:.4g}, {b:.4g}]" for a, b in zip(c.box.lo, c.box.hi))
                     lines.append(f"**X_I cell** {box}: **{c.verdict}** (depth {c.depth})")
                     break
+        for label, h, at, where in self._level_probes:  # a constraint's g at the point, on the slice drawn
+            x = np.array(at, dtype=float)
+            x[list(dims)] = p
+            with np.errstate(all="ignore"):
+                g = float(np.asarray(h(x[None]), dtype=float)[0])
+            what = "violated" if g > 0 else "holds" if g <= 0 else "undefined"
+            lines.append(f"**{label.rsplit(' violated', 1)[0]}**: g = {g:.4g} here, {where} ({what})")
         if len(lines) == 1:
             lines.append("nothing drawn here")
         return "  \n".join(lines)
@@ -446,7 +530,8 @@ def legend(st: State) -> str:
         return f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{rgb_css(c)};opacity:0.8"></span> {text}'
 
     rows = [
-        " &nbsp; ".join(chip(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)),
+        " &nbsp; ".join([chip(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)]
+                        + [chip(REGION_STYLE["unsafe"][0], f"{label}, on the *Constraint slice*") for _, label, _ in level_regions(st)]),
         " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(VIOLATION, "violated"),
                          chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
         " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(VIOLATION, "failing run / period meeting X_u"),
