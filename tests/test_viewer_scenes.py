@@ -203,6 +203,35 @@ def test_the_property_is_drawn_from_its_parts_with_the_counterexample(app):
     assert "safe set (outline)" in app.gui_legend.content and not app.layers.counterexample_nodes
 
 
+def test_the_first_period_failing_a_stay_inside_part_is_drawn_as_failing(app):
+    """A property without X_u (a safe set to stay inside) colours the first period whose set leaves
+    the safe set as a period meeting X_u is coloured: arch-tora's network on a safe box cut to
+    x1 >= -0.9, verified (no search) over 6 periods, its verdict's unsafe_step drawn in the
+    violation colour and no other period."""
+    from dataclasses import replace
+
+    from engine.learn import Iteration
+    from engine.reach import TaylorReachOptions, verify
+    from engine.sets import Box
+    from vitl_viz.palette import VIOLATION
+
+    open_and_verify(app, "arch-tora")
+    sc = get_scene("arch-tora")
+    lo, hi = np.asarray(sc.problem.safe.lo, float).copy(), np.asarray(sc.problem.safe.hi, float)
+    lo[0] = -0.9
+    p = replace(sc.problem, safe=Box(lo, hi), horizon=6)
+    res = verify(p, sc.controller, TaylorReachOptions(order=4, substeps=4, counterexample=False))
+    k = res.verdict.unsafe_step
+    assert not res.proved and k is not None and 0 <= k < res.flowpipe.horizon, res.verdict.reason
+    lo_k, hi_k = res.flowpipe.time_interval_sets[k].bounds()
+    assert lo_k[0] < -0.9  # that period's set does reach past the cut
+    rec = Iteration(0, np.asarray(sc.template.theta_of(sc.controller), float), {}, res, 0.0)
+    app.layers.draw_flowpipe(rec, (0, 1))
+    colours = [tuple(h.color) for h in app.layers.interval.handles[: res.flowpipe.horizon]]
+    assert [j for j, c in enumerate(colours) if c == tuple(VIOLATION)] == [k]
+    app.layers.draw_flowpipe(app.worker.state.current, app.nav.dims)  # the scene's own flowpipe again
+
+
 def test_no_two_meanings_share_a_colour():
     from vitl_viz.layers import CELL_COLOUR, REGION_STYLE, TRAJ_SAFE
 

@@ -334,7 +334,12 @@ class PlotLayers:
         H = fp.horizon
         window = (fr.lo, fr.hi)
         colours = time_colours(max(H + 1, 1))
-        flags = fp.meets_unsafe if fp.meets_unsafe is not None else np.zeros(H, bool)
+        flags = np.zeros(H, bool) if fp.meets_unsafe is None else np.array(fp.meets_unsafe[:H], bool)
+        # and, for every property kind, the first period whose set fails a safety part (a stay-inside
+        # box left, a constraint not shown to hold; for X_u the first period meeting it)
+        first = getattr(rec.verdict, "unsafe_step", None)
+        if first is not None and 0 <= first < H:
+            flags[first] = True
         with self.server.atomic():
             raw = flowpipe_polygons(fp, "interval", dims)
             polys = clip_polygons(raw, window)
@@ -534,7 +539,7 @@ def legend(st: State) -> str:
                         + [chip(REGION_STYLE["unsafe"][0], f"{label}, on the *Constraint slice*") for _, label, _ in level_regions(st)]),
         " &nbsp; ".join([chip(CELL_COLOUR["proved"], "X_I cell proved"), chip(VIOLATION, "violated"),
                          chip(GREY, "unknown"), chip(LIGHT, "not yet verified")]),
-        " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(VIOLATION, "failing run / period meeting X_u"),
+        " &nbsp; ".join([chip(TRAJ_SAFE, "trajectory"), chip(VIOLATION, "failing run / period meeting X_u (or the first failing a safety part)"),
                          f'<span style="display:inline-block;width:1.2em;border-top:3px solid {rgb_css(VIOLATION)}"></span> counterexample run']),
         f'flowpipe period (time): <div style="height:0.8em;background:linear-gradient(to right, {stops})"></div>'
         f'<div style="display:flex;justify-content:space-between;font-size:0.8em"><span>0 (0 s)</span>'
