@@ -25,6 +25,11 @@ from functools import cached_property, lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .hull import Facets as _Facets
+from .hull import HullFailed as _HullFailed
+from .hull import column_max as _column_max
+from .hull import space_hull
+
 Array = NDArray[np.float64]
 
 __all__ = [
@@ -419,8 +424,10 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     hull of a few extreme ones skip Qhull and the checks (:func:`_not_deep_inside`).  Last,
     ``b`` is raised to cover every checked point and every vertex, plus a bound on the
     rounding of ``a . x``.  A hull in a plane (``k = 2``) is taken by :func:`_plane_hull`
-    instead of Qhull, and checked the same way (no scipy import: a 2-D verification's output
-    costs a fresh process no 0.5 s of scipy.spatial).
+    instead of Qhull, one in space (``k = 3``) by :func:`engine.hull.space_hull` (Qhull where
+    that fails or its facets fail the checks), each checked the same way: no scipy import, so a
+    2-D or 3-D verification's output costs a fresh process no 0.35-0.6 s of scipy.spatial.
+    In R^4 Qhull stays: the Python hull is 15x slower there, on the verifier's sets, than the import.
     """
     P = np.unique(_finite(points, "polytope points"), axis=0)
     m, n = P.shape
@@ -451,8 +458,11 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
         Yv = a = beta = None
         keep = _not_deep_inside(Y, size)
         Yk = Y[keep]
-        try:
-            hull = _plane_hull(Yk) if k == 2 else _qhull(Yk)
+        for build in _HULLS.get(k, (_qhull,)):  # the first whose facets pass the checks
+            try:
+                hull = build(Yk)
+            except (_HullFailed, ValueError):
+                continue
             a, beta = hull.equations[:, :-1], -hull.equations[:, -1]
             resid = max(float((_column_max(Yk, a) - beta).max()),  # a point outside a facet
                         float(np.abs(np.einsum("fkd,fd->fk", Yk[hull.simplices], a) - beta[:, None]).max()))
@@ -465,8 +475,7 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
                 beta = a @ g + (1.0 + grow) * (beta - a @ g)
                 volume = float(hull.volume) if k == n else 0.0
                 extreme = P[keep][hull.vertices]
-        except (_HullFailed, ValueError):
-            pass
+                break
         if Yv is None:  # Qhull not to be trusted here: the subspace's bounding box
             lo, hi = Y.min(axis=0) - mu, Y.max(axis=0) + mu
             Yv = np.where(cube_corners(k) > 0, hi, lo)
@@ -493,21 +502,6 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     if n == 2 and len(V) > 2:
         V = _counter_clockwise(V)
     return Hull(A, b, V, k, volume, extreme)
-
-
-class _HullFailed(Exception):
-    """Qhull, or the plane's hull, gave no hull of these points."""
-
-
-@dataclass(frozen=True)
-class _Facets:
-    """What :func:`sound_hull` reads of a hull: ``equations`` (a . y + c <= 0 rows, outward unit
-    normals), ``simplices`` (each facet's vertex indices), ``vertices`` and ``volume``."""
-
-    equations: Array
-    simplices: NDArray[np.intp]
-    vertices: NDArray[np.intp]
-    volume: float
 
 
 def _qhull(Y: Array) -> _Facets:
@@ -557,6 +551,10 @@ def _plane_hull(Y: Array) -> _Facets:
     return _Facets(np.column_stack([normals, -offsets]), order[simplices], order[ring], area)
 
 
+_HULLS = {2: (_plane_hull,), 3: (space_hull, _qhull)}
+"""The hulls :func:`sound_hull` tries in a k-dimensional subspace, in turn (Qhull alone above 3)."""
+
+
 def _counter_clockwise(P: Array) -> Array:
     """2-D points ordered by their angle about their mean (a convex polygon's vertices, counter-clockwise)."""
     ctr = P.mean(axis=0)
@@ -576,17 +574,20 @@ def _not_deep_inside(Y: Array, size: float) -> NDArray[np.bool_]:
     keep = np.ones(m, bool)
     if m < 2000:
         return keep
-    from scipy.spatial import ConvexHull, QhullError
-
     dirs = cube_corners(k) if k <= 6 else np.random.default_rng(0).standard_normal((64, k))
     dirs = np.vstack([np.eye(k), -np.eye(k), dirs])
     proj = Y @ dirs.T
     idx = np.unique(np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)]))
     if len(idx) <= k:
         return keep
-    try:
-        q = ConvexHull(Y[idx])
-    except (QhullError, ValueError):
+    q = None
+    for build in _HULLS[3] if k == 3 else (_qhull,):
+        try:
+            q = build(Y[idx])
+            break
+        except (_HullFailed, ValueError):
+            continue
+    if q is None:
         return keep
     a, beta = q.equations[:, :-1], -q.equations[:, -1]
     margin = 1e-9 * size
@@ -595,15 +596,6 @@ def _not_deep_inside(Y: Array, size: float) -> NDArray[np.bool_]:
     keep = (Y @ a.T - beta).max(axis=1) > -margin
     keep[idx] = True
     return keep
-
-
-def _column_max(X: Array, A: Array) -> Array:
-    """``max_j A_i . x_j`` for every row ``A_i`` (in chunks of points: a few MB at a time)."""
-    worst = np.full(len(A), -np.inf)
-    step = max(1, 2 ** 22 // max(len(A), 1))
-    for s in range(0, len(X), step):
-        np.maximum(worst, (X[s:s + step] @ A.T).max(axis=0), out=worst)
-    return worst
 
 
 def _cover(A: Array, b: Array, X: Array) -> tuple[Array, Array]:
