@@ -7,8 +7,8 @@ facets it sees (the connected region of them round that facet) are replaced by t
 it over their horizon.  Facets are simplices with outward unit normals (outward of the first
 simplex's centroid, which stays inside).  Facet arithmetic is in plain floats: a facet is a few
 dozen products, fewer than one numpy call costs, and the sets the verifier draws have tens of
-vertices (a 3-D hull of 128 points: about 5 ms on the loaded 2-core machine; Qhull's import
-alone is 0.35-0.6 s).
+vertices (a 3-D hull of 128 points: about 2.5 ms on the loaded 2-core machine, Qhull's 0.2 ms;
+Qhull's import alone is 0.35-0.6 s).
 
 A point within ``tol`` (a bound on the rounding of ``a . y - c``, relative to the set's size) of
 a facet counts as on it and is never added: coplanar points (a zonotope's faces, a cube's
@@ -60,6 +60,14 @@ def column_max(X: Array, A: Array) -> Array:
     return worst
 
 
+def _dot3(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _dot4(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+
+
 def _initial_simplex(Y: Array, tol: float) -> list[int]:
     """k + 1 points spanning R^k: the extremes of the widest coordinate, then each the farthest
     from the affine hull of those before.  A height below ``1e3 tol``: :class:`HullFailed`."""
@@ -101,12 +109,13 @@ def _plane(P: list[list[float]], vs: tuple[int, ...], inner: list[float], tol: f
         m12, m13, m23 = b[1] * c[2] - b[2] * c[1], b[1] * c[3] - b[3] * c[1], b[2] * c[3] - b[3] * c[2]
         n = [a[1] * m23 - a[2] * m13 + a[3] * m12, -(a[0] * m23 - a[2] * m03 + a[3] * m02),
              a[0] * m13 - a[1] * m03 + a[3] * m01, -(a[0] * m12 - a[1] * m02 + a[2] * m01)]
-    norm = math.sqrt(sum(x * x for x in n))
+    dot = _dot3 if len(n) == 3 else _dot4
+    norm = math.sqrt(dot(n, n))
     if not norm > 0.0:
         return None
     n = [x / norm for x in n]
-    off = sum(sum(n[i] * P[v][i] for i in range(len(n))) for v in vs) / len(vs)
-    depth = off - sum(n[i] * inner[i] for i in range(len(n)))
+    off = sum([dot(n, P[v]) for v in vs]) / len(vs)
+    depth = off - dot(n, inner)
     if depth < 0.0:
         n, off, depth = [-x for x in n], -off, -depth
     if not depth > 1e3 * tol:
@@ -134,6 +143,7 @@ def space_hull(Y: Array) -> Facets:
     inner_a = Y[simplex].mean(axis=0)  # strictly inside every facet, now and later
     inner = inner_a.tolist()
     P = Y.tolist()
+    dot = _dot3 if k == 3 else _dot4
     verts: list[tuple[int, ...]] = []
     normal: list[list[float]] = []
     offset: list[float] = []
@@ -142,14 +152,13 @@ def space_hull(Y: Array) -> Facets:
     outside: list[list[int]] = []  # the points above each facet, the farthest first
 
     def dist(f: int, y: list[float]) -> float:
-        n = normal[f]
-        return sum(n[i] * y[i] for i in range(k)) - offset[f]
+        return dot(normal[f], y) - offset[f]
 
     def assign(points: list[int], facets: list[int]) -> None:
         """Each point above some of ``facets`` by more than ``tol`` goes to the one it is farthest above."""
         if not points:
             return
-        if len(points) * len(facets) > 512:
+        if len(points) * len(facets) > 128:
             D = Y[points] @ np.array([normal[f] for f in facets]).T - np.array([offset[f] for f in facets])
             best = np.argmax(D, axis=1)
             bd = D[np.arange(len(points)), best]
@@ -297,6 +306,6 @@ def _cone(P, verts, nbrs, normal, offset, visible, p, inner, tol):
         vs = new_verts[j]
         for t, x in enumerate(nb):  # the vertex beyond each ridge, of the neighbour there
             w = [v for v in (verts[h] if t == k - 1 else new_verts[-1 - x]) if v not in vs][0]
-            if sum(n[i] * P[w][i] for i in range(k)) - o > fold:
+            if (_dot3 if k == 3 else _dot4)(n, P[w]) - o > fold:
                 return None
     return new_verts, planes, new_nbrs, [(h, s, j) for j, (_, h, s) in enumerate(horizon)]
