@@ -213,7 +213,7 @@ def space_hull(Y: Array) -> Facets:
                     if h not in visible and dist(h, y) > slack:
                         visible.add(h)
                         stack.append(h)
-            made = _cone(P, verts, nbrs, normal, offset, visible, p, inner, tol)
+            made = _cone(P, verts, nbrs, visible, p, inner, tol)
             if made is not None:
                 break
         if made is None:  # no closed surface with this point: left out if it is that near
@@ -258,9 +258,10 @@ def space_hull(Y: Array) -> Facets:
     return Facets(np.column_stack([N, -O]), F, np.unique(F), volume)
 
 
-def _cone(P, verts, nbrs, normal, offset, visible, p, inner, tol):
+def _cone(P, verts, nbrs, visible, p, inner, tol):
     """The facets from ``p`` over the horizon of ``visible``: their vertices, planes and neighbours
-    (the j-th new one written ``-1 - j``), and the old facets' neighbour slots to point at them; None where that is no disk round ``p``: a bad plane, a ridge not in two new facets, the
+    (the j-th new one written ``-1 - j``), and the old facets' neighbour slots to point at them;
+    None where that is no disk round ``p``: a bad plane, a ridge not in two new facets, the
     new facets in more than one piece, (in R^4) a horizon of Euler characteristic other than 2, or
     a fold: a vertex of a facet next to a new one above that one by more than ``1e3 tol``."""
     k = len(P[p])
