@@ -13,10 +13,10 @@ Qhull's import alone is 0.35-0.6 s).
 A point within ``tol`` (a bound on the rounding of ``a . y - c``, relative to the set's size) of
 a facet counts as on it and is never added: coplanar points (a zonotope's faces, a cube's
 lattice) make no sliver facets.  Where a point's cone is not a disk round it (a pinched or
-broken horizon, a facet of no area, a fold: a neighbour's vertex above a new facet) the facets
-it lies near are taken as seen too; where that fails as well, a point at most ``1e-11`` of the
-size outside is left out (the caller's checks grow the hull over it), a farther one raises
-:class:`HullFailed`.  Last, every point is checked against every facet (a fold no local test
+broken horizon, a sliver facet whose normal rounding loses, a fold: a neighbour's vertex above a
+new facet) the facets it lies near are taken as seen too; where that fails as well, a point at
+most ``1e-10`` of the size outside is left out (the caller's checks grow the hull over it), a
+farther one raises :class:`HullFailed`.  Last, every point is checked against every facet (a fold no local test
 saw raises :class:`HullFailed` too).  The hull is built in floating point, so
 :func:`engine.sets.sound_hull` checks it again with its own rounding bounds and grows it or
 gives it up; it tries Qhull where this raises.
@@ -33,7 +33,8 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 _EPS = float(np.finfo(float).eps)
-_LEAVE = 1e-11  # a point at most this far (of the set's size) outside may be left out (the checks grow the hull)
+_SLIVER = 1e-6  # a facet whose normal is shorter than this times its edges' product: its plane is not trusted
+_LEAVE = 1e-10  # a point at most this far (of the set's size) outside may be left out (the checks grow the hull)
 
 
 class HullFailed(Exception):
@@ -97,8 +98,8 @@ def _plane(P: list[list[float]], vs: tuple[int, ...], inner: list[float], tol: f
     o = P[vs[0]]
     if len(vs) == 3:
         a, b = P[vs[1]], P[vs[2]]
-        a0, a1, a2 = a[0] - o[0], a[1] - o[1], a[2] - o[2]
-        b0, b1, b2 = b[0] - o[0], b[1] - o[1], b[2] - o[2]
+        a0, a1, a2 = a = (a[0] - o[0], a[1] - o[1], a[2] - o[2])
+        b0, b1, b2 = b = (b[0] - o[0], b[1] - o[1], b[2] - o[2])
         n = [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
     else:
         a, b, c = P[vs[1]], P[vs[2]], P[vs[3]]
@@ -111,7 +112,10 @@ def _plane(P: list[list[float]], vs: tuple[int, ...], inner: list[float], tol: f
              a[0] * m13 - a[1] * m03 + a[3] * m01, -(a[0] * m12 - a[1] * m02 + a[2] * m01)]
     dot = _dot3 if len(n) == 3 else _dot4
     norm = math.sqrt(dot(n, n))
-    if not norm > 0.0:
+    # a sliver's normal is lost to cancellation (its error is about eps |a| |b| (|c|) / norm
+    # radians): nearly collinear corners of a tiny box round a vertex would fold the surface
+    edges = math.sqrt(dot(a, a) * dot(b, b) * (1.0 if len(n) == 3 else dot(c, c)))
+    if not norm > _SLIVER * edges:
         return None
     n = [x / norm for x in n]
     off = sum([dot(n, P[v]) for v in vs]) / len(vs)

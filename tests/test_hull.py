@@ -172,7 +172,7 @@ def test_a_large_cloud_is_pruned_with_the_python_hull():
     assert Polytope(P).volume == pytest.approx(ConvexHull(P).volume, rel=1e-9)
 
 
-@pytest.mark.parametrize("case", ["b4-relu"])
+@pytest.mark.parametrize("case", ["b4-relu", "b5-relu"])
 def test_a_3d_verification_with_vertices_imports_no_scipy_spatial(case):
     """``vitl verify reachnn-b4-relu --json`` (3 states: every set's hull for its vertex lists)
     never imports scipy.spatial (0.35-0.6 s of a fresh process's start)."""
@@ -183,3 +183,40 @@ def test_a_3d_verification_with_vertices_imports_no_scipy_spatial(case):
     imported = [line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines() if line.startswith("import time:")]
     assert "scipy" in imported or "numpy" in imported  # the import log is there
     assert not [name for name in imported if name.startswith("scipy.spatial")]
+
+
+def test_clusters_of_nearly_equal_points_round_each_corner():
+    """The verifier's sets with a tiny remainder box: each corner of the parallelotope a cluster of
+    eight points 1e-10 apart (nearly collinear triples: sliver facets whose normals rounding
+    loses).  reachnn-b5-relu's second set folded the surface by 14% of its size before."""
+    rng = np.random.default_rng(5)
+    for radius in (1e-8, 1e-10, 1e-12):
+        G = rng.normal(size=(3, 3)) * 0.01
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3, indexing="ij")).reshape(3, -1).T
+        P = ((signs @ G.T)[:, None, :] + (signs * radius)[None]).reshape(-1, 3) + [-1e-3, 0.012, -5e-3]
+        try:
+            h = space_hull(P)
+        except HullFailed:
+            h = None
+        if h is not None:
+            size = np.abs(P - P.mean(axis=0)).max()
+            assert (P @ h.equations[:, :-1].T + h.equations[:, -1]).max() <= 1e-10 * size
+            assert h.volume == pytest.approx(ConvexHull(P).volume, rel=1e-9)
+        _sound(P)
+
+
+@pytest.mark.parametrize("case", ["b4-relu", "b5-relu"])
+def test_every_set_a_3d_verification_hulls_takes_the_python_hull(case):
+    """The sets sound_hull receives for ``vitl verify reachnn-CASE --json``: none falls back to
+    Qhull, each of the same volume (to 1e-9) with every point inside."""
+    from benchmarks.bench_hull import recorded_sets, subspace
+
+    sets_ = recorded_sets(f"reachnn-{case}")
+    assert len(sets_) == 21
+    for pts in sets_:
+        Y = subspace(pts)
+        assert Y.shape[1] == 3
+        h = space_hull(Y)
+        size = np.abs(Y).max()
+        assert (Y @ h.equations[:, :-1].T + h.equations[:, -1]).max() <= 1e-10 * size
+        assert h.volume == pytest.approx(ConvexHull(Y).volume, rel=1e-9)
