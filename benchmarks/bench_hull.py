@@ -9,14 +9,30 @@ volumes' relative difference, vertex and facet counts, the Python hull's failure
 (``HullFailed``: sound_hull then takes Qhull's), and whether ``sound_hull`` ends with its
 box with either; then the median time per hull of each (min over ``--repeats``).
 
-Measured on the shared 2-core machine (loaded, load average ~6: ratios, not absolutes):
+Measured on the shared 2-core machine (loaded, load average 4-6: read the ratios), min of 3;
+"boxed" counts the sets sound_hull ends with a box for (the 8-corner X_0 box itself is one, with
+either hull); "vol diff" the largest relative volume difference where the Python hull succeeds:
 
-=================  ====  ===  =====  ======  =====  ===========  =========  ========  =======
-scene              sets  k    fails  boxed   boxed  max vol      vertices   python    Qhull
-                                     (py)    (qh)   rel. diff    py / qh    ms/hull   ms/hull
-=================  ====  ===  =====  ======  =====  ===========  =========  ========  =======
-see the run's own table (the README quotes the last one)
-=================  ====  ===  =====  ======  =====  ===========  =========  ========  =======
+====================  ====  =  =====  =====  =====  ========  =============  ===============  =====  =====
+scene                 sets  k  fails  boxed  boxed  vol diff  vertices       facets           py ms  qh ms
+                                      (py)   (qh)             py / qh        py / qh          /hull  /hull
+====================  ====  =  =====  =====  =====  ========  =============  ===============  =====  =====
+reachnn-b4-relu         21  3      0      1      1   3.3e-15  8-44/8-44      12-84/12-84       2.73   0.23
+reachnn-b4-sigmoid      21  3      0      1      1   1.3e-15  8-44/8-44      12-84/12-84       2.62   0.24
+reachnn-b4-tanh         21  3      0      1      1   1.1e-15  8-44/8-44      12-84/12-84       2.63   0.25
+reachnn-b4-relu_tanh    21  3      0      1      1   9.7e-15  8-44/8-44      12-84/12-84       2.65   0.25
+reachnn-b5-relu         21  3      0      1      1   1.4e-11  8-44/8-44      12-84/12-84       2.55   0.23
+reachnn-b5-sigmoid      21  3      0      1      1   3.3e-15  8-44/8-44      12-84/12-84       2.51   0.25
+reachnn-b5-tanh         21  3      0      1      1   2.5e-15  8-44/8-44      12-84/12-84       2.74   0.23
+reachnn-b5-relu_tanh    21  3      0      1      1   4.7e-15  8-44/8-44      12-84/12-84       2.60   0.24
+reachnn-b6-relu         21  4      3      -      -   7.9e-15  16-187/16-186  42-1009/58-1220  38.94   3.03
+arch-tora               41  4     10      -      -   3.7e-15  19-409/16-409  64-2338/60-2720  57.84   4.41
+====================  ====  =  =====  =====  =====  ========  =============  ===============  =====  =====
+
+In 3-D the Python hull is ~11x slower per hull than Qhull but 21 hulls (~55 ms) cost far less
+than importing scipy.spatial (0.35-0.6 s); b5-relu's 1.4e-11 is a cluster of corners 1e-10 apart
+left out and grown over.  In 4-D it is ~13x slower (21 hulls: 0.8 s against Qhull's 0.06 s plus
+the import) and raises on the zonotopes' coplanar faces (3 of 21, 10 of 41): Qhull stays there.
 """
 
 from __future__ import annotations

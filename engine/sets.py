@@ -427,7 +427,7 @@ def sound_hull(points: ArrayLike, pad: float = 0.0) -> Hull:
     instead of Qhull, one in space (``k = 3``) by :func:`engine.hull.space_hull` (Qhull where
     that fails or its facets fail the checks), each checked the same way: no scipy import, so a
     2-D or 3-D verification's output costs a fresh process no 0.35-0.6 s of scipy.spatial.
-    In R^4 Qhull stays: the Python hull is 15x slower there, on the verifier's sets, than the import.
+    In R^4 Qhull stays: there the Python hull is ~13x slower than Qhull on the verifier's sets.
     """
     P = np.unique(_finite(points, "polytope points"), axis=0)
     m, n = P.shape
