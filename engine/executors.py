@@ -18,9 +18,7 @@ timeout)`` instead, on the same workers (a pool is started once and kept).
 
 from __future__ import annotations
 
-import asyncio
-import multiprocessing
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait  # (asyncio, multiprocessing: where a pool or Dask needs them)
 from typing import Callable, Iterable, Iterator, TypeVar
 
 __all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_executor"]
@@ -84,6 +82,9 @@ class PoolExecutor(Executor):
     def __init__(self, workers: int):
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
         self.workers = workers
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
@@ -142,6 +143,8 @@ class DaskExecutor(Executor):
         return self._client.submit(fn, item, pure=False)
 
     def wait_any(self, futures, timeout=None):
+        import asyncio
+
         from distributed import wait as dask_wait
 
         futures = list(futures)
