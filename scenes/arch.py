@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.abstraction import LayerwiseAbstraction
 from engine.controllers import MLPController, MLPTemplate
 from engine.formats import read_controller
 from engine.learn import LearnOptions
@@ -53,7 +54,7 @@ from engine.problem import GOAL_LAST_STEP, INSIDE, Condition, Constraint, ReachA
 from engine.reach import AdaptiveSplitOptions, SplitReachOptions, TaylorReachOptions
 from engine.scene import Scene, ScratchDefaults
 from engine.sets import Box, HalfSpace
-from engine.system import System
+from engine.system import AffineForm, System
 
 from . import vcas as _vcas
 
@@ -140,6 +141,16 @@ def _docking(x, F, ops):
     ])
 
 
+def docking_affine():
+    """:func:`_docking` as ``x' = A x + B F`` (the plant is linear): exact rollouts between the
+    sampling instants (``engine.simulate.rollout(method="exact")``) for the falsification in
+    ``benchmarks/bench_docking.py``; the scene's own system keeps the Taylor-model path."""
+    m, n = 12.0, 0.001027
+    A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [3 * n * n, 0, 0, 2 * n], [0, 0, -2 * n, 0]], dtype=float)
+    B = np.array([[0, 0], [0, 0], [1 / m, 0], [0, 1 / m]])
+    return AffineForm(A, B, np.zeros(4))
+
+
 def docking_speed_limit(x, ops):
     """Docking's property as ``g(x) <= 0``: ``|v| - (0.2 + 2 n |r|)`` (speed against distance)."""
     return ops.sqrt(x[..., 2] ** 2 + x[..., 3] ** 2) - (0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2))
@@ -155,6 +166,25 @@ def docking_speed_limit_squared(x, ops):
     """
     limit = 0.2 + 2.0 * 0.001027 * ops.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
     return x[..., 2] ** 2 + x[..., 3] ** 2 - limit * limit
+
+
+DOCKING_CELL_OPTIONS = TaylorReachOptions(order=3, substeps=2, abstraction=LayerwiseAbstraction(degree=2, grid=65))
+"""Docking's settings for a cell of X_0 (docs/benchmarks.md, "Docking"): the plant is linear, so
+order and sub-steps change nothing; what stops a cell is the network's abstraction, whose control
+box jumps to [-1, 1] (and the flowpipe with it) when the cell is too wide.  Each activation's
+polynomial of degree 2 (degree 3 blows up at period 18 on the corner cell of DOCKING_GRID, degree
+2 proves it); 65 samples of its error bound instead of 257 (the sets change in the fourth digit,
+the time halves)."""
+
+DOCKING_GRID = (4, 4, 8, 8)
+"""The grid of X_0 on whose cells DOCKING_CELL_OPTIONS proves the speed limit (a quarter of each
+position's range, an eighth of each velocity's: 9 m x 9 m x 0.07 x 0.07 m/s); twice as wide along
+any one axis at X_0's corner (70, 70, 0.28, 0.28), the limit is not proved from period 8, 9 or 13 on."""
+
+DOCKING_PROOF = AdaptiveSplitOptions(DOCKING_CELL_OPTIONS, cells=DOCKING_GRID, max_depth=2)
+"""The settings that prove Docking (``benchmarks/bench_docking.py`` runs them one grid cell at a time;
+``benchmarks/docking_proof.json`` holds them for ``vitl verify arch-docking --settings``): 1,024 cells
+of 1-3 s each, tens of minutes on one core, so not the scene's own settings (the suite's)."""
 
 
 def _double_pendulum(x, T, ops):

@@ -376,6 +376,80 @@ def test_docking_squared_form_has_the_same_sign_and_expands_on_taylor_models():
     assert docking_speed_limit(pts, FLOAT_OPS).max() < 0
 
 
+def _docking_cell(lo01, v):
+    """The cell of :data:`scenes.arch.DOCKING_GRID` whose positions start at ``lo01`` and whose
+    velocities are the eighth of X_0's range at the sign ``v`` (+1: ends at 0.28, -1: starts at -0.28)."""
+    from engine.reach import SplitReachOptions
+    from scenes.arch import DOCKING_CELL_OPTIONS, DOCKING_GRID
+
+    p = get_scene("arch-docking").problem
+    boxes = SplitReachOptions(DOCKING_CELL_OPTIONS, DOCKING_GRID).boxes(p.x0)
+    edge = [(b.hi[2:] if v > 0 else b.lo[2:]) for b in boxes]
+    return next(b for b, e in zip(boxes, edge) if np.allclose(b.lo[:2], lo01) and np.allclose(e, 0.28 * v))
+
+
+def _docking_cell_proved_and_enclosing(cell, n, periods=40):
+    """``cell`` proved by the proof's cell settings over its first ``periods``; ``n`` dense runs and its
+    corners (20 states a period) inside every time-interval set, none violating; the squared limit's
+    bound on each period's models at least the largest value of it on those runs (the bound encloses
+    what it proves)."""
+    from dataclasses import replace
+
+    from engine.arith.taylor import TM_OPS
+    from engine.system import FLOAT_OPS
+    from scenes.arch import DOCKING_CELL_OPTIONS, docking_speed_limit_squared
+
+    sc = get_scene("arch-docking")
+    p = replace(sc.problem.with_x0(cell), horizon=periods)
+    res = verify(p, sc.controller, DOCKING_CELL_OPTIONS)
+    assert res.proved, res.verdict.reason
+    traj = _dense_runs_agree(p, sc.controller, res, n, seed=21)
+    g = docking_speed_limit_squared(traj.states, FLOAT_OPS)  # (runs, instants)
+    for k in range(p.horizon):
+        bound = max(float(docking_speed_limit_squared(tm, TM_OPS).range().hi.max()) for tm in res.flowpipe.models(k))
+        assert g[:, k * 20 : (k + 1) * 20 + 1].max() <= bound, k
+    return traj
+
+
+def test_docking_corner_cell_is_proved_and_its_sets_enclose_dense_runs():
+    """The cell of the proof's grid at X_0's corner (70, 70, 0.28, 0.28), where the speed limit's
+    margin is least (0.0074 m/s at t = 0, X_0's own corner; 0.017 or more after 0.5 s, from
+    benchmarks/bench_docking.py --falsify): proved over its first 10 periods (the controller's
+    largest spread, 0.35 of its range, is at t = 5; the 40 periods are the slow test's), and sound
+    on 48 dense runs and its corners."""
+    from engine.system import FLOAT_OPS
+    from scenes.arch import docking_speed_limit
+
+    cell = _docking_cell((70.0, 70.0), +1)
+    np.testing.assert_allclose(cell.hi - cell.lo, [9.0, 9.0, 0.07, 0.07])
+    traj = _docking_cell_proved_and_enclosing(cell, 48, periods=10)
+    margin = -docking_speed_limit(traj.states, FLOAT_OPS)
+    assert margin.min() == pytest.approx(0.2 + 2 * 0.001027 * np.hypot(70, 70) - np.hypot(0.28, 0.28), abs=1e-12)
+    assert margin[:, 10:].min() > 0.015  # after 0.5 s the runs keep twice that margin
+
+
+def test_docking_proof_settings_file_matches_the_scene_module():
+    """benchmarks/docking_proof.json (for `vitl verify arch-docking --settings`) holds DOCKING_PROOF."""
+    from pathlib import Path
+
+    from engine.reach.strategy import VerifierChoice, settings_from_json
+    from scenes.arch import DOCKING_CELL_OPTIONS, DOCKING_GRID, DOCKING_PROOF
+
+    doc = VerifierChoice.read_settings(str(Path(__file__).resolve().parents[1] / "benchmarks" / "docking_proof.json"))
+    assert settings_from_json(doc) == DOCKING_PROOF
+    assert DOCKING_PROOF.base == DOCKING_CELL_OPTIONS and DOCKING_PROOF.cells == DOCKING_GRID
+
+
+@pytest.mark.slow  # about 30 s: the second stage (make test-slow)
+@pytest.mark.parametrize("lo01", [(70.0, 70.0), (97.0, 97.0), (70.0, 97.0)])
+@pytest.mark.parametrize("v", [+1, -1])
+def test_docking_cells_at_the_fastest_speeds_are_proved_and_enclose_dense_runs(lo01, v):
+    """Cells of the proof's grid at X_0's nearest and farthest positions with its largest speeds
+    (velocities all outward or all inward): each proved over the 40 periods, its sets enclosing 64
+    dense runs."""
+    _docking_cell_proved_and_enclosing(_docking_cell(lo01, v), 64)
+
+
 def test_single_pendulum_margin_under_the_shipped_specification():
     """The README lists Single_Pendulum as violated; under its specification file (x1 in [0, 1]
     for t in [0.5, 1], X_0 = [1, 1.175] x [0, 0.2]) the worst corner peaks at x1 = 0.989 in
