@@ -10,10 +10,10 @@ instants minimised over the period's continuous time, and the best points confir
 the project's dense check (:func:`engine.simulate.property_miss`).  It prints the least margin
 ``0.2 + 2n|r| - |v|`` each search reached, where and when.
 
-X_0 = [70, 106]^2 x [-0.28, 0.28]^2 is cut into the grid :data:`scenes.arch.DOCKING_GRID`
+X_0 = [70, 106]^2 x [-0.28, 0.28]^2 is cut into the grid of :data:`scenes.arch.DOCKING_PROOF`
 (one count per state), and each grid cell is verified by an adaptive split of its own
-(:class:`engine.reach.AdaptiveSplitOptions` with the base :data:`scenes.arch.DOCKING_CELL_OPTIONS`,
-at most ``--depth`` bisections below the grid cell).  The speed limit holds on X_0 when it
+(:class:`engine.reach.AdaptiveSplitOptions` with that split's base, at most ``--depth``
+bisections below the grid cell, the split's own depth by default).  The speed limit holds on X_0 when it
 holds on every grid cell (the cells cover X_0 and the property is one about single
 trajectories): the same argument, and the same verdict, as one adaptive split with that grid,
 run here one grid cell at a time so that a run of tens of minutes keeps what it has done.
@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from engine.reach import AdaptiveSplitOptions, SplitReachOptions  # noqa: E402
 from engine.simulate import property_miss, rollout  # noqa: E402
 from scenes import get_scene  # noqa: E402
-from scenes.arch import DOCKING_CELL_OPTIONS, DOCKING_GRID, docking_affine  # noqa: E402
+from scenes.arch import DOCKING_PROOF, docking_affine  # noqa: E402
 
 
 def falsify(problem, controller, sobol: int, starts: int) -> None:
@@ -114,8 +114,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="docking_cells.jsonl", help="one JSON line per grid cell (read back: resumes)")
     ap.add_argument("--limit", type=int, default=None, help="verify at most this many grid cells (a sample of X_0)")
-    ap.add_argument("--grid", default=",".join(map(str, DOCKING_GRID)), help="cells per state")
-    ap.add_argument("--depth", type=int, default=3, help="bisections of a grid cell that is not proved")
+    ap.add_argument("--grid", default=",".join(map(str, DOCKING_PROOF.cells)), help="cells per state")
+    ap.add_argument("--depth", type=int, default=DOCKING_PROOF.max_depth, help="bisections of a grid cell that is not proved")
     ap.add_argument("--falsify", action="store_true", help="search for a violation instead (module docstring)")
     ap.add_argument("--sobol", type=int, default=4096, help="with --falsify: Sobol points of X_0")
     ap.add_argument("--starts", type=int, default=24, help="with --falsify: Nelder-Mead starts")
@@ -126,7 +126,7 @@ def main() -> None:
     if args.falsify:
         falsify(problem, controller, args.sobol, args.starts)
         return
-    boxes = SplitReachOptions(DOCKING_CELL_OPTIONS, grid).boxes(problem.x0)
+    boxes = SplitReachOptions(DOCKING_PROOF.base, grid).boxes(problem.x0)
     order = np.random.default_rng(0).permutation(len(boxes))
     out = Path(args.out)
     done = {}
@@ -136,7 +136,7 @@ def main() -> None:
             if rec.get("grid") == list(grid):
                 done[rec["index"]] = rec
     todo = [int(i) for i in order if int(i) not in done][: args.limit]
-    split = AdaptiveSplitOptions(DOCKING_CELL_OPTIONS, cells=None, max_depth=args.depth)
+    split = AdaptiveSplitOptions(DOCKING_PROOF.base, cells=None, max_depth=args.depth)
     print(f"{len(boxes)} grid cells {grid}, {len(done)} already in {out}, {len(todo)} to verify", flush=True)
     with out.open("a") as log:
         for j, i in enumerate(todo):

@@ -181,10 +181,12 @@ DOCKING_GRID = (4, 4, 8, 8)
 position's range, an eighth of each velocity's: 9 m x 9 m x 0.07 x 0.07 m/s); twice as wide along
 any one axis at X_0's corner (70, 70, 0.28, 0.28), the limit is not proved from period 8, 9 or 13 on."""
 
-DOCKING_PROOF = AdaptiveSplitOptions(DOCKING_CELL_OPTIONS, cells=DOCKING_GRID, max_depth=2)
+DOCKING_PROOF = AdaptiveSplitOptions(DOCKING_CELL_OPTIONS, cells=DOCKING_GRID, max_depth=2, max_cells=8192)
 """The settings that prove Docking (``benchmarks/bench_docking.py`` runs them one grid cell at a time;
 ``benchmarks/docking_proof.json`` holds them for ``vitl verify arch-docking --settings``): 1,024 cells
-of 1-3 s each, tens of minutes on one core, so not the scene's own settings (the suite's)."""
+of 1-3 s each, tens of minutes on one core, so not the scene's own settings (the suite's); room for
+every grid cell to be bisected twice, 7 verifications each (``max_cells``: the default 512 is less than
+the grid)."""
 
 
 def _double_pendulum(x, T, ops):

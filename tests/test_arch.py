@@ -441,8 +441,8 @@ def test_docking_proof_settings_file_matches_the_scene_module():
 
 
 @pytest.mark.slow  # about 30 s: the second stage (make test-slow)
-@pytest.mark.parametrize("lo01", [(70.0, 70.0), (97.0, 97.0), (70.0, 97.0)])
-@pytest.mark.parametrize("v", [+1, -1])
+@pytest.mark.parametrize("lo01", [(70.0, 70.0), (97.0, 97.0), (70.0, 97.0)], ids=["near", "far", "near-far"])
+@pytest.mark.parametrize("v", [+1, -1], ids=["outward", "inward"])
 def test_docking_cells_at_the_fastest_speeds_are_proved_and_enclose_dense_runs(lo01, v):
     """Cells of the proof's grid at X_0's nearest and farthest positions with its largest speeds
     (velocities all outward or all inward): each proved over the 40 periods, its sets enclosing 64
