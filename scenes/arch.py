@@ -28,7 +28,8 @@ and
 
 docking                ``sqrt(x3^2 + x4^2) <= 0.2 + 2 n sqrt(x1^2 + x2^2)`` always (a
                        :class:`engine.problem.Constraint`, checked on each period's box,
-                       else on its Taylor models in the squared form), 40 x 1 s
+                       else on its Taylor models in the squared form), 40 x 1 s;
+                       unknown on X_0 whole, proved cell by cell by :data:`DOCKING_PROOF`
 
 Known outcomes (the shared README): Single_Pendulum, both
 Double_Pendulum and Airplane are violated; the others listed are verified by the

@@ -413,9 +413,9 @@ def _docking_cell_proved_and_enclosing(cell, n, periods=40):
 
 def test_docking_corner_cell_is_proved_and_its_sets_enclose_dense_runs():
     """The cell of the proof's grid at X_0's corner (70, 70, 0.28, 0.28), where the speed limit's
-    margin is least (0.0074 m/s at t = 0, X_0's own corner; 0.017 or more after 0.5 s, from
-    benchmarks/bench_docking.py --falsify): proved over its first 10 periods (the controller's
-    largest spread, 0.35 of its range, is at t = 5; the 40 periods are the slow test's), and sound
+    margin is least (0.0074 m/s at t = 0, X_0's own corner; 0.0169 or more after 0.5 s, from
+    benchmarks/bench_docking.py --falsify): proved over its first 10 periods (the runs' controls
+    spread 0.35 (of 2) at t = 5 s against 0.03 at t = 0; the 40 periods are the slow test's), and sound
     on 48 dense runs and its corners."""
     from engine.system import FLOAT_OPS
     from scenes.arch import docking_speed_limit
