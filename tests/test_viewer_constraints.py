@@ -97,7 +97,8 @@ def test_the_viewer_draws_the_constraint_in_x_u_colour_with_its_legend_entry():
         r = np.hypot(segs[..., 0], segs[..., 1])
         assert len(segs) > 10 and np.allclose(r, 0.4557, atol=0.011)
         names = {h.name: h for h in app.layers.level_nodes}
-        fill, outline = names["/sets/constraint"], names["/sets/constraint_outline"]
+        fill = names["/sets/constraint"]
+        assert "/sets/constraint_outline" in names
         assert tuple(fill.color) == UNSAFE_COLOUR == REGION_STYLE["unsafe"][0]
         assert fill.opacity == REGION_STYLE["unsafe"][1]
         world = app.layers.frame.world(np.concatenate(polys))
