@@ -52,6 +52,13 @@ lists (n <= 4) need hulls, scipy.spatial 0.35 s (its package imports scipy.spars
 and scipy.spatial.transform; the array-API layer alone ~0.1 s) plus the hulls (4-D: ~0.2 s);
 a violated case adds scipy.stats and scipy.integrate (0.5-1 s).  The 0.4 s target is out of reach
 while the default JSON carries vertex lists for n <= 4.
+
+2026-12-18, idle (min of 2), after the 2-D (monotone chain) and 3-D (``engine/hull.py``) hulls of
+our own and executors' lazy imports: the overhead of every reached case with 2 or 3 states is
+0.24-0.34 s (target met); 4 states (b6, Qhull) 0.66-0.68 s; the violated cases 1.09-1.16 s, of
+which ``import scipy.stats`` (for its scrambled Sobol points, ``engine.sets``) is 0.77 s: meeting
+the target there needs quasi-random points of our own, which would change every sample the
+metrics and falsifiers draw.  ``vitl --help`` 0.051 s.
 """
 
 from __future__ import annotations
