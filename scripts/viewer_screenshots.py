@@ -88,6 +88,7 @@ def timeplot_shot(chromium: str) -> None:
         page.get_by_role("button", name="Start").click()
         wait(lambda: app.worker.state.status in ("proved", "stopped") and app.wait_idle(1), timeout=600)
         collapse(page, "Problem", "Learning", "Run", "Status")
+        close_notifications(page)
         page.wait_for_timeout(2500)
         page.screenshot(path=str(ROOT / "docs" / "screenshot_timeplot.png"))
 
@@ -155,7 +156,8 @@ def main() -> None:
         app.gui_sim_n.value = 30
         page.get_by_role("button", name="Simulate").click()
         page.get_by_text("Simulations of iteration").first.wait_for(timeout=60000)
-        collapse(page, "Problem", "Learning", "Run", "Status")
+        collapse(page, "Problem", "Learning", "Run", "Status", "Time plot")
+        close_notifications(page)
         page.wait_for_timeout(2500)
         page.screenshot(path=str(ROOT / "docs" / "screenshot.png"))
 
@@ -171,6 +173,7 @@ def main() -> None:
         wait(lambda: app.worker.state.search is not None and app.worker.state.search.state == "done" and app.wait_idle(1))
         x0 = app.worker.state.problem.x0
         app.gui_pick.content = app.nav.pick(x0.lo + [0.1, 0.9] * (x0.hi - x0.lo))
+        close_notifications(page)
         page.wait_for_timeout(2500)
         page.screenshot(path=str(ROOT / "docs" / "screenshot_xi.png"))
     timeplot_shot(chromium)

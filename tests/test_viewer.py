@@ -1035,3 +1035,27 @@ def test_the_gradient_chosen_in_the_viewer_is_the_one_learning_follows(viewer):
     while viewer.gui_gradient.value != kind:  # the painter shows the gradient in use again
         assert time.time() < deadline, viewer.gui_gradient.value
         time.sleep(0.05)
+
+
+def test_the_colour_key_is_on_the_plot_above_its_frame(viewer):
+    """The legend is on the plot (not only in the panel below the fold): a chip and a label for X_0 and
+    every region drawn, the flowpipe's first and last period colours and the violation colour, each
+    chip in the colour the plot draws it with, every entry above the frame's top edge and inside
+    its width."""
+    from vitl_viz.layers import REGION_STYLE, regions
+    from vitl_viz.palette import VIOLATION
+    from vitl_viz.plot import time_colours
+
+    st = viewer.worker.state
+    nodes = {h.name: h for h in viewer.layers.static_nodes if hasattr(h, "name")}
+    labels = [nodes[k].text for k in sorted(k for k in nodes if k.startswith("/key/label_"))]
+    chips = [nodes[k] for k in sorted(k for k in nodes if k.startswith("/key/chip_"))]
+    want = [label for _, label, _, _ in regions(st)] + ["flowpipe, period 0", f"period {st.horizon}", "failing period / run"]
+    assert labels == want and len(chips) == len(want)
+    colours = [REGION_STYLE[name.split("_")[0]][0] for name, _, _, _ in regions(st)]
+    first, last = time_colours(st.horizon + 1)[[0, -1]]
+    colours += [tuple(int(c) for c in first), tuple(int(c) for c in last), VIOLATION]
+    assert [tuple(int(c) for c in h.color) for h in chips] == [tuple(int(v) for v in c) for c in colours]
+    fr = viewer.layers.frame
+    for h in chips:
+        assert h.vertices[:, 1].min() > fr.height / 2 and np.all(np.abs(h.vertices[:, 0]) <= fr.width / 2 + 1e-6)

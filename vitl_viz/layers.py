@@ -296,6 +296,37 @@ class PlotLayers:
             nodes.append(scene.add_line_segments(f"/sets/{name}_outline", fr.world_segments(closed_edges(poly), z + 1e-4), colour,
                                                  thickness=2 if opacity is not None else 3, thickness_units="screen"))
 
+        self._draw_key(st, fr)
+
+    # world units of the legend row above the plot: a label's character at the home camera (about
+    # 5 px of a 2-unit-wide frame drawn 730 px wide), a chip's side, the gap between entries
+    _KEY_CHAR, _KEY_CHIP, _KEY_GAP = 0.0135, 0.035, 0.05
+
+    def _draw_key(self, st: State, fr: PlotFrame) -> None:
+        """The colour key on the plot itself, in rows above the frame (matplotlib's legend "outside,
+        upper"): a chip and a label for X_0 and every region drawn, the flowpipe's colours from
+        period 0 to H, and the violation colour; the panel's legend has the rest (X_I cells, runs)."""
+        scene = self.server.scene
+        H = st.horizon
+        entries = [(REGION_STYLE[name.split("_")[0]][0], label) for name, label, _, _ in regions(st)]
+        entries += [(REGION_STYLE["unsafe"][0], f"{label} violated") for _, label, _ in level_regions(st)]
+        colours = time_colours(max(H + 1, 2))
+        entries += [(tuple(int(c) for c in colours[0]), "flowpipe, period 0"), (tuple(int(c) for c in colours[-1]), f"period {H}"),
+                    (VIOLATION, "failing period / run")]
+        left, right = -fr.width / 2, fr.width / 2
+        x, y = left, fr.height / 2 + 0.05
+        c = self._KEY_CHIP
+        for k, (colour, label) in enumerate(entries):
+            w = c + 0.015 + self._KEY_CHAR * len(label)
+            if x > left and x + w > right:  # a new row above
+                x, y = left, y + 1.6 * c
+            quad = np.array([[x, y - c / 2, 0.0], [x + c, y - c / 2, 0.0], [x + c, y + c / 2, 0.0], [x, y + c / 2, 0.0]], np.float32)
+            self.static_nodes.append(scene.add_mesh_simple(f"/key/chip_{k:02d}", quad, fan_faces(4), color=tuple(int(v) for v in colour),
+                                                           opacity=0.8, side="double"))
+            self.static_nodes.append(scene.add_label(f"/key/label_{k:02d}", label, position=(x + c + 0.015, y, 0.0), anchor="center-left",
+                                                     font_screen_scale=0.8))
+            x += w + self._KEY_GAP
+
     def draw_levels(self, st: State, dims: tuple[int, int], at: np.ndarray, text: str) -> None:
         """Where a nonlinear constraint is violated (:func:`level_regions`) in the window of :attr:`frame`,
         the other states at ``at`` (said by ``text``, :func:`slice_of`), in X_u's style (what violates
