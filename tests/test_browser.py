@@ -182,6 +182,19 @@ def test_load_scrub_and_the_verdict_shown_is_a_fresh_verification(served, tmp_pa
         page.wait_for_timeout(1000)
         for c in app.server.get_clients().values():
             assert np.allclose(np.abs(c.camera.wxyz), [0, 1, 0, 0], atol=1e-3), c.camera.wxyz  # looking straight down
+        # the wheel zooms the data window, not the camera: once it settles the window is narrower, the
+        # ticks are the new window's and the camera is back home
+        from vitl_viz.navigation import CAMERA
+
+        lo1, hi1 = app.layers.frame.lo.copy(), app.layers.frame.hi.copy()
+        page.mouse.move(575, 420)
+        page.mouse.wheel(0, -300)
+        _until(lambda: np.all(app.layers.frame.hi - app.layers.frame.lo < 0.95 * (hi1 - lo1)), "the wheel did not zoom the window")
+        _until(lambda: all(np.allclose(c.camera.position, CAMERA[0], atol=1e-3) for c in app.server.get_clients().values()),
+               "the camera did not go home")
+        fr = app.layers.frame
+        ticks = [h.text for h in app.layers.static_nodes if getattr(h, "name", "").startswith("/axes/ticks/")]
+        assert ticks == [text for text, _, _ in fr.axes()[1]]  # the labels are the new window's
 
 
 KEY_DELAY_MS = 600  # a person typing slowly (issue 21): longer than a keystroke's trip, shorter than the pause

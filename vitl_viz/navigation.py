@@ -5,7 +5,9 @@ The plot is 2-D in viser's 3-D scene: the camera looks straight down from +z wit
 never moves the camera: it changes the *data window* ``[lo, hi]`` that
 :class:`~vitl_viz.layers.PlotLayers` maps onto the fixed frame, so tick labels
 stay in the scene's units.  A drag draws a box to zoom to, shift+click zooms in
-at the cursor, ctrl+click zooms out, a click reports what is drawn under the cursor,
+at the cursor, ctrl+click zooms out, the wheel and a right-drag (viser's dolly and pan of the
+camera) become a data window once the camera settles (the camera then goes home), a click
+reports what is drawn under the cursor,
 *Fit* fits the window to the sets and the flowpipe, *Zoom to X_0* shows the X_I cells.
 
 A projection is a pair of state indices ``dims`` (the scene's own first); a new
@@ -65,6 +67,8 @@ class Navigation:
         self.window: tuple[np.ndarray, np.ndarray] | None = None  # None: the scene's window
         self._auto = True  # the window is the scene's own, chosen before a flowpipe was there to fit
         self._dims_scene: str | None = None  # the scene whose projection self.dims started from
+        self._camera_lock = threading.Lock()
+        self._camera_timers: dict[int, threading.Timer] = {}  # client id -> the settle timer of its camera's last move
 
     # ------------------------------------------------------------ projection
     def open(self, st: State) -> bool:
@@ -159,6 +163,7 @@ class Navigation:
             @client.camera.on_update
             def _(cam) -> None:
                 self._keep_flat(cam)
+                self._camera_moved(client)
 
         for modifier, zoom in ((None, 1.0), ("shift", 0.5), ("cmd/ctrl", 2.0)):
             scene.on_click(modifier=modifier)(lambda ev, zoom=zoom: self._click(ev, zoom))
@@ -169,6 +174,50 @@ class Navigation:
             b = self._data_at(ev.client, *ev.screen_max)
             if a is not None and b is not None:
                 self.zoom_to(np.minimum(a, b), np.maximum(a, b))
+
+    CAMERA_SETTLE_S = 0.3
+    """A wheel or a right-drag moves viser's camera; this long after its last move the move becomes
+    a change of the data window (and the camera goes home), so that the ticks follow."""
+
+    def _camera_moved(self, client) -> None:
+        with self._camera_lock:
+            timer = self._camera_timers.pop(client.client_id, None)
+            if timer is not None:
+                timer.cancel()
+            timer = threading.Timer(self.CAMERA_SETTLE_S, self._camera_to_window, args=(client,))
+            timer.daemon = True
+            self._camera_timers[client.client_id] = timer
+            timer.start()
+
+    def _camera_to_window(self, client) -> None:
+        """The data window the frame shows under ``client``'s camera (a dolly or a pan of the straight-down
+        view maps the plane affinely: scale and shift, read off two screen points), then the camera home."""
+        fr = self.layers.frame
+        cam = client.camera
+        try:
+            position, wxyz, fov = np.asarray(cam.position, float), np.asarray(cam.wxyz, float), float(cam.fov)
+            aspect = cam.image_width / max(cam.image_height, 1) if cam.image_height else 1400 / 900
+        except AssertionError:  # no camera state from this client yet
+            return
+        if fr is None:
+            return
+        home_pos, home_look = (np.asarray(v, float) for v in CAMERA)
+        if np.allclose(position, home_pos, atol=1e-4) or np.linalg.norm(position - home_pos) < 1e-4:
+            return
+        home_wxyz = _look_down_wxyz()
+        pts = ((0.25, 0.25), (0.75, 0.75))
+        now = [screen_to_plane(u, v, position, wxyz, fov, aspect) for u, v in pts]
+        home = [screen_to_plane(u, v, home_pos, home_wxyz, fov, aspect) for u, v in pts]
+        if any(p is None for p in now + home):
+            return
+        scale = (now[1] - now[0]) / np.where(np.abs(home[1] - home[0]) > 1e-12, home[1] - home[0], 1.0)
+        if not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            return
+        shift = now[0] - scale * home[0]
+        corners = np.array([[-fr.width / 2, -fr.height / 2], [fr.width / 2, fr.height / 2]]) * scale + shift
+        lo, hi = fr.data(corners)
+        self._home(client)
+        self.zoom_to(lo, hi)
 
     def _home_all(self) -> None:
         for client in self.server.get_clients().values():
@@ -213,3 +262,9 @@ class Navigation:
             fr = self.layers.frame
             half = 0.5 * (fr.hi - fr.lo) * zoom
             self.zoom_to(p - half, p + half)
+
+
+def _look_down_wxyz() -> np.ndarray:
+    """The home camera's orientation: looking along -z (viser's camera looks along its local +z, +y
+    down), with the plot's +y up on the screen: a rotation of pi about the x axis."""
+    return np.array([0.0, 1.0, 0.0, 0.0])
