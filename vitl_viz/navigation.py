@@ -201,8 +201,8 @@ class Navigation:
             return
         if fr is None:
             return
-        home_pos, home_look = (np.asarray(v, float) for v in CAMERA)
-        if np.allclose(position, home_pos, atol=1e-4) or np.linalg.norm(position - home_pos) < 1e-4:
+        home_pos = np.asarray(CAMERA[0], float)
+        if np.allclose(position, home_pos, atol=1e-4):  # at home: nothing moved (or the camera just went home)
             return
         home_wxyz = _look_down_wxyz()
         pts = ((0.25, 0.25), (0.75, 0.75))
