@@ -151,7 +151,12 @@ def _dense_runs_agree(p, controller, res, n, seed):
     return traj
 
 
-@pytest.mark.parametrize("name", sorted(SMALL))
+# Double Pendulum (more robust) verifies the 16 cells of its grid (~13 s idle) before the split
+# simulates X_0 and finds the violation: the second stage
+_SLOW_SMALL = {"double-pendulum-more"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in _SLOW_SMALL else n for n in sorted(SMALL)])
 def test_small_instance_verdict_and_dense_runs_inside(name):
     sc = get_scene(f"arch-{name}")
     p = sc.problem
