@@ -192,22 +192,18 @@ class Navigation:
     def _camera_to_window(self, client) -> None:
         """The data window the frame shows under ``client``'s camera (a dolly or a pan of the straight-down
         view maps the plane affinely: scale and shift, read off two screen points), then the camera home."""
-        fr = self.layers.frame
-        cam = client.camera
-        try:
-            position, wxyz, fov = np.asarray(cam.position, float), np.asarray(cam.wxyz, float), float(cam.fov)
-            aspect = cam.image_width / max(cam.image_height, 1) if cam.image_height else 1400 / 900
-        except AssertionError:  # no camera state from this client yet
+        with self._camera_lock:
+            self._camera_timers.pop(client.client_id, None)
+        fr, view = self.layers.frame, _view(client)
+        if fr is None or view is None:
             return
-        if fr is None:
-            return
+        position, wxyz, fov, aspect = view
         home_pos = np.asarray(CAMERA[0], float)
         if np.allclose(position, home_pos, atol=1e-4):  # at home: nothing moved (or the camera just went home)
             return
-        home_wxyz = _look_down_wxyz()
         pts = ((0.25, 0.25), (0.75, 0.75))
         now = [screen_to_plane(u, v, position, wxyz, fov, aspect) for u, v in pts]
-        home = [screen_to_plane(u, v, home_pos, home_wxyz, fov, aspect) for u, v in pts]
+        home = [screen_to_plane(u, v, home_pos, HOME_WXYZ, fov, aspect) for u, v in pts]
         if any(p is None for p in now + home):
             return
         scale = (now[1] - now[0]) / np.where(np.abs(home[1] - home[0]) > 1e-12, home[1] - home[0], 1.0)
@@ -243,12 +239,8 @@ class Navigation:
         cam.up_direction = (0.0, 1.0, 0.0)
 
     def _data_at(self, client, u: float, v: float) -> np.ndarray | None:
-        cam = client.camera
-        try:
-            aspect = cam.image_width / max(cam.image_height, 1) if cam.image_height else 1400 / 900
-            w = screen_to_plane(u, v, cam.position, cam.wxyz, cam.fov, aspect)
-        except AssertionError:  # no camera state from this client yet
-            return None
+        view = _view(client)
+        w = None if view is None else screen_to_plane(u, v, *view)
         fr = self.layers.frame
         return None if w is None or fr is None else fr.data(w)[0]
 
@@ -264,7 +256,17 @@ class Navigation:
             self.zoom_to(p - half, p + half)
 
 
-def _look_down_wxyz() -> np.ndarray:
-    """The home camera's orientation: looking along -z (viser's camera looks along its local +z, +y
-    down), with the plot's +y up on the screen: a rotation of pi about the x axis."""
-    return np.array([0.0, 1.0, 0.0, 0.0])
+HOME_WXYZ = np.array([0.0, 1.0, 0.0, 0.0])
+"""The home camera's orientation: looking along -z (viser's camera looks along its local +z, +y
+down), with the plot's +y up on the screen: a rotation of pi about the x axis."""
+
+
+def _view(client):
+    """``(position, wxyz, fov, aspect)`` of ``client``'s camera (what :func:`screen_to_plane` takes),
+    or None before the client has sent its camera."""
+    cam = client.camera
+    try:
+        aspect = cam.image_width / max(cam.image_height, 1) if cam.image_height else 1400 / 900
+        return np.asarray(cam.position, float), np.asarray(cam.wxyz, float), float(cam.fov), aspect
+    except AssertionError:  # no camera state from this client yet
+        return None

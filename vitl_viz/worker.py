@@ -657,27 +657,25 @@ class Worker(threading.Thread):
             # Step lengths are tuned per metric: take the scene's for the new one (the boxes follow).
             base = s.scene.learn_options(changes["metric"], seed=s.options.seed, max_iter=s.options.max_iter)
             changes = {k: v for k, v in changes.items() if k != "metric"}
-        try:
-            new = base.replace(**changes)
-        except (TypeError, ValueError) as exc:
-            names = ", ".join(OPTION_LABELS.get(k, k) for k in changes)
-            self.listener.on_message(s, "Invalid setting", f"{names} not changed: {exc}.", "error")
-            self.listener.on_status(s)
-            return
+        refused = None
         with self.lock:
-            if self._learner is not None:
-                try:  # the learner checks what the options ask of this problem (autodiff gradients)
-                    self._learner.options = new
-                except ValueError as exc:
-                    self._learner.options = s.options  # the options in use, whole again
-                    names = ", ".join(OPTION_LABELS.get(k, k) for k in changes)
-                    self.listener.on_message(s, "Invalid setting", f"{names} not changed: {exc}.", "error")
-                    self.listener.on_status(s)
-                    return
-            seed_changed = new.seed != s.options.seed
-            s.options = new
-            if seed_changed:
-                s.pending["seed"] = new.seed
+            try:
+                new = base.replace(**changes)
+                if self._learner is not None:
+                    try:  # the learner checks what the options ask of this problem (autodiff gradients)
+                        self._learner.options = new
+                    except ValueError:
+                        self._learner.options = s.options  # the options in use, whole again
+                        raise
+            except (TypeError, ValueError) as exc:
+                refused = exc
+            else:
+                if new.seed != s.options.seed:
+                    s.pending["seed"] = new.seed
+                s.options = new
+        if refused is not None:
+            names = ", ".join(OPTION_LABELS.get(k, k) for k in changes)
+            self.listener.on_message(s, "Invalid setting", f"{names} not changed: {refused}.", "error")
         self.listener.on_status(s)
 
     def _cmd_verifier(self, **changes) -> None:

@@ -418,7 +418,7 @@ def _counterexample(problem, controller, res: ReachResult, search: bool) -> Verd
     whose sets are safe over the horizon and miss the goal, a run outside the goal at every allowed
     instant: the verifiers do not search it (a flowpipe that misses the goal is ``unknown`` to them;
     learning verifies such controllers at every iteration and needs no search), here it is searched
-    once, at the ladder's end, and no tighter setting or split can prove it away."""
+    on the first try's sets and the best try's, and no tighter setting or split can prove it away."""
     pm, v = res.point_map, res.verdict
     if pm is None or not isinstance(problem.x0, Box) or res.proved or res.violated:
         return None

@@ -358,7 +358,7 @@ def decide_sets(problem: ReachAvoidProblem, controller, flowpipe: Flowpipe, poin
     only: a diverged one often means a stiff closed loop, whose tight-tolerance rollouts would take
     minutes), a run violating some part for the other kinds.  ``goal_miss``: for a reach-avoid problem
     whose sets are safe over the horizon and miss the goal, a run that never reaches it too (the
-    automatic strategy's search, once, at its ladder's end: :func:`decide_problem`).  Called by
+    automatic strategy's search on its first and its best try: :func:`decide_problem`).  Called by
     :func:`reach_taylor` and by the strategy on a result already computed without the search (the
     flowpipe does not depend on it).
     """
